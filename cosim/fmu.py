@@ -1,0 +1,453 @@
+"""FMU adapter: the only fmpy-aware code of the ILC master.
+
+:class:`FmuPlant` opens an FMI 2.0 or 3.0 co-simulation FMU once, instantiates
+it once, and runs trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls
+doStep(h) at t0 + t*h and reads ``y(t+1)``.  Each trial restarts the FMU from
+the state after initialisation: by a state snapshot (get/set FMU state) when
+the FMU declares it can, else by reset plus re-initialisation, else by
+re-instantiation.  The hot loop calls the FMU's C functions directly with
+preallocated ctypes arrays and checks every returned status.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fmpy import read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.fmi3 import FMU3Slave
+
+from fmus.build import sha256_file
+
+RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+MAX_ARCHIVE_BYTES = 2 << 30
+MAX_ARCHIVE_ENTRIES = 20_000
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+
+class FmuError(RuntimeError):
+    """The FMU could not be opened, or an FMI call failed or gave bad output."""
+
+
+@dataclass(frozen=True)
+class FmuInfo:
+    """What the ILC master records about an FMU."""
+
+    path: str
+    sha256: str
+    fmi_version: str
+    model_name: str
+    step_size: float | None
+    restart_method: str
+    can_get_set_state: bool
+
+
+def _check_archive(path: Path) -> None:
+    """Refuse archives that are not FMUs or could exhaust the disk when extracted."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise FmuError(f"{path}: not a readable FMU (zip) archive: {exc}") from None
+    if len(infos) > MAX_ARCHIVE_ENTRIES:
+        raise FmuError(
+            f"{path}: archive has {len(infos)} entries, more than the limit {MAX_ARCHIVE_ENTRIES}"
+        )
+    total = sum(i.file_size for i in infos)
+    if total > MAX_ARCHIVE_BYTES:
+        raise FmuError(
+            f"{path}: archive unpacks to {total} bytes, more than the limit {MAX_ARCHIVE_BYTES}"
+        )
+    for info in infos:
+        name = info.filename
+        if name.startswith(("/", "\\")) or ".." in Path(name).parts or ":" in name:
+            raise FmuError(f"{path}: archive entry {name!r} points outside the FMU")
+    if "modelDescription.xml" not in {i.filename for i in infos}:
+        raise FmuError(
+            f"{path}: archive has no modelDescription.xml, so it is not an FMU"
+        )
+
+
+class FmuPlant:
+    """A co-simulation FMU stepped trial by trial.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file.
+    input, disturbance, output : str
+        Names of the control input, the disturbance input (may be None for an
+        FMU without one) and the output variable.
+    step_size : float, optional
+        Communication step; defaults to the FMU's DefaultExperiment stepSize.
+    start_values : dict, optional
+        Parameter values (by variable name) applied before initialisation.
+    restart : str, optional
+        Force a restart method (``"snapshot"``, ``"reset"``, ``"reinstantiate"``);
+        by default the best one the FMU supports.
+
+    Raises
+    ------
+    FmuError
+        If the file is not a usable co-simulation FMU or a variable is missing.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        input: str = "u",
+        disturbance: str | None = "tau",
+        output: str = "y",
+        step_size: float | None = None,
+        start_values: dict[str, float] | None = None,
+        restart: str | None = None,
+        start_time: float = 0.0,
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FmuError(f"{self.path}: FMU file not found")
+        _check_archive(self.path)
+        self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
+        self._fmu = None
+        self._snapshot = None
+        self.log: list[str] = []
+        try:
+            self._open(
+                input,
+                disturbance,
+                output,
+                step_size,
+                dict(start_values or {}),
+                restart,
+                start_time,
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    # -- opening -----------------------------------------------------------------------------------------
+    def _open(
+        self, input, disturbance, output, step_size, start_values, restart, start_time
+    ) -> None:
+        with zipfile.ZipFile(self.path) as zf:
+            zf.extractall(self._tmp)
+        try:
+            md = read_model_description(self._tmp, validate=False)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken description
+            raise FmuError(
+                f"{self.path}: cannot read modelDescription.xml: {exc}"
+            ) from None
+        if md.coSimulation is None:
+            raise FmuError(
+                f"{self.path}: not a co-simulation FMU (only Model Exchange is declared)"
+            )
+        if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
+            raise FmuError(
+                f"{self.path}: FMI version {md.fmiVersion} is not supported (need 2.0 or 3.0)"
+            )
+        self.model_description = md
+        self.fmi3 = md.fmiVersion.startswith("3.")
+        variables = {v.name: v for v in md.modelVariables}
+
+        def vr_of(name: str, causality: str) -> int:
+            var = variables.get(name)
+            if var is None:
+                candidates = sorted(
+                    v.name for v in md.modelVariables if v.causality == causality
+                )
+                raise FmuError(
+                    f"{self.path}: no variable {name!r}; {causality} variables: {', '.join(candidates) or 'none'}"
+                )
+            if var.type not in ("Real", "Float64"):
+                raise FmuError(
+                    f"{self.path}: variable {name!r} has type {var.type}, expected a real"
+                )
+            return var.valueReference
+
+        self.input_vrs = [vr_of(input, "input")] + (
+            [vr_of(disturbance, "input")] if disturbance else []
+        )
+        self.output_vr = vr_of(output, "output")
+        self.start_values = {}
+        for name, value in start_values.items():
+            self.start_values[vr_of(name, "parameter")] = float(value)
+        default_step = md.defaultExperiment.stepSize if md.defaultExperiment else None
+        self.step_size = float(
+            step_size if step_size is not None else (default_step or math.nan)
+        )
+        if not (self.step_size > 0):
+            raise FmuError(
+                f"{self.path}: no step size given and the FMU declares no DefaultExperiment stepSize"
+            )
+        self.start_time = float(start_time)
+        self.can_get_set_state = bool(md.coSimulation.canGetAndSetFMUstate)
+        if restart is None:
+            restart = "snapshot" if self.can_get_set_state else "reset"
+        if restart not in RESTART_METHODS:
+            raise FmuError(
+                f"restart method must be one of {', '.join(RESTART_METHODS)}, got {restart!r}"
+            )
+        if restart == "snapshot" and not self.can_get_set_state:
+            raise FmuError(
+                f"{self.path}: restart 'snapshot' requested, but the FMU cannot get/set its state"
+            )
+        self.restart_method = restart
+        self.sha256 = sha256_file(self.path)
+        self._instantiate()
+        self._initialize()
+        if self.restart_method == "snapshot":
+            self._snapshot = (
+                self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
+            )
+        self._needs_restart = False
+        self._bind_hot_loop()
+
+    def _log(self, status: int, message: bytes | str) -> None:
+        text = (
+            message.decode("utf-8", "replace")
+            if isinstance(message, bytes)
+            else str(message)
+        )
+        self.log.append(
+            f"[{_STATUS[status] if 0 <= status < len(_STATUS) else status}] {text}"
+        )
+        del self.log[:-50]
+
+    def _instantiate(self) -> None:
+        md = self.model_description
+        common = dict(
+            unzipDirectory=self._tmp,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="smcilc",
+        )
+        try:
+            if self.fmi3:
+                fmu = FMU3Slave(guid=md.guid, **common)
+                fmu.instantiate(
+                    logMessage=lambda env, status, category, message: self._log(
+                        status, message
+                    )
+                )
+            else:
+                fmu = FMU2Slave(guid=md.guid, **common)
+                from fmpy import calloc, free
+                from fmpy.logging import addLoggerProxy
+
+                callbacks = fmi2CallbackFunctions()
+                callbacks.logger = fmi2CallbackLoggerTYPE(
+                    lambda env, name, status, category, message: self._log(
+                        status, message
+                    )
+                )
+                callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+                callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+                addLoggerProxy(ctypes.byref(callbacks))
+                self._callbacks = callbacks  # keep the ctypes callbacks alive
+                fmu.instantiate(callbacks=callbacks)
+        except FmuError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on a NULL instance
+            raise FmuError(
+                f"{self.path}: instantiation failed: {exc}; FMU log: {self._log_tail()}"
+            ) from None
+        self._fmu = fmu
+
+    def _initialize(self) -> None:
+        fmu = self._fmu
+        try:
+            if self.fmi3:
+                fmu.enterInitializationMode(startTime=self.start_time)
+            else:
+                fmu.setupExperiment(startTime=self.start_time)
+                fmu.enterInitializationMode()
+            if self.start_values:
+                vrs, values = zip(*self.start_values.items())
+                (fmu.setFloat64 if self.fmi3 else fmu.setReal)(list(vrs), list(values))
+            fmu.exitInitializationMode()
+        except Exception as exc:  # noqa: BLE001
+            raise FmuError(
+                f"{self.path}: initialisation failed: {exc}; FMU log: {self._log_tail()}"
+            ) from None
+
+    def _bind_hot_loop(self) -> None:
+        dll = self._fmu.dll
+        prefix = "fmi3" if self.fmi3 else "fmi2"
+        self._set = getattr(dll, prefix + ("SetFloat64" if self.fmi3 else "SetReal"))
+        self._get = getattr(dll, prefix + ("GetFloat64" if self.fmi3 else "GetReal"))
+        self._do_step = getattr(dll, prefix + "DoStep")
+        n_in = len(self.input_vrs)
+        self._in_vr = (ctypes.c_uint32 * n_in)(*self.input_vrs)
+        self._in_val = (ctypes.c_double * n_in)()
+        self._out_vr = (ctypes.c_uint32 * 1)(self.output_vr)
+        self._out_val = (ctypes.c_double * 1)()
+        self._flags = [ctypes.c_bool() for _ in range(3)]
+        self._last_time = ctypes.c_double()
+
+    def _log_tail(self) -> str:
+        return " | ".join(self.log[-3:]) or "(empty)"
+
+    # -- trials --------------------------------------------------------------------------------------------
+    def restart(self) -> None:
+        """Bring the FMU back to its state right after initialisation."""
+        fmu = self._fmu
+        try:
+            if self.restart_method == "snapshot":
+                (fmu.setFMUState if self.fmi3 else fmu.setFMUstate)(self._snapshot)
+            elif self.restart_method == "reset":
+                fmu.reset()
+                self._initialize()
+            else:
+                fmu.terminate()
+                fmu.freeInstance()
+                self._fmu = None
+                self._instantiate()
+                self._initialize()
+                self._bind_hot_loop()
+        except FmuError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise FmuError(
+                f"{self.path}: restart by {self.restart_method} failed: {exc}; "
+                f"FMU log: {self._log_tail()}"
+            ) from None
+
+    def trial(
+        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0
+    ) -> np.ndarray:
+        """Run one trial from the initial state.
+
+        Parameters
+        ----------
+        u : array_like, shape (N,)
+            Input u(0..N-1).
+        tau : array_like, shape (N,), optional
+            Disturbance tau(0..N-1); zeros when omitted.
+        k : int
+            Trial number, used in error messages.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Output y(1..N).
+        """
+        u = np.ascontiguousarray(u, dtype=float)
+        n = u.size
+        if tau is None:
+            tau = np.zeros(n)
+        tau = np.ascontiguousarray(tau, dtype=float)
+        if tau.shape != u.shape or u.ndim != 1:
+            raise ValueError(
+                f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}"
+            )
+        if len(self.input_vrs) == 1 and np.any(tau != 0):
+            raise FmuError(
+                f"{self.path}: the FMU has no disturbance input, but tau is non-zero"
+            )
+        if self._needs_restart:
+            self.restart()
+        self._needs_restart = True
+        y = np.empty(n)
+        inputs = np.column_stack([u, tau])[:, : len(self.input_vrs)].tolist()
+        self._run(inputs, y, k)
+        bad = np.flatnonzero(~np.isfinite(y))
+        if bad.size:
+            raise FmuError(
+                f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})"
+            )
+        return y
+
+    def _run(self, inputs: list, y: np.ndarray, k: int) -> None:
+        comp = self._fmu.component
+        set_, get, do_step = self._set, self._get, self._do_step
+        in_vr, in_val, out_vr, out_val = (
+            self._in_vr,
+            self._in_val,
+            self._out_vr,
+            self._out_val,
+        )
+        n_in = len(self.input_vrs)
+        t0, h = self.start_time, self.step_size
+        if self.fmi3:
+            f1, f2, f3 = (ctypes.byref(f) for f in self._flags)
+            last = ctypes.byref(self._last_time)
+        for t, values in enumerate(inputs):
+            in_val[:] = values
+            status = (
+                set_(comp, in_vr, n_in, in_val, n_in)
+                if self.fmi3
+                else set_(comp, in_vr, n_in, in_val)
+            )
+            if status:
+                self._fail(status, "set inputs", k, t)
+            if self.fmi3:
+                status = do_step(comp, t0 + t * h, h, True, f1, f2, f3, last)
+            else:
+                status = do_step(comp, t0 + t * h, h, True)
+            if status:
+                self._fail(status, "doStep", k, t)
+            status = (
+                get(comp, out_vr, 1, out_val, 1)
+                if self.fmi3
+                else get(comp, out_vr, 1, out_val)
+            )
+            if status:
+                self._fail(status, "get output", k, t)
+            y[t] = out_val[0]
+
+    def _fail(self, status: int, what: str, k: int, t: int) -> None:
+        name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        if status == 1:  # a warning is not a failure: record it and go on
+            self._log(status, f"{what} returned Warning at trial {k}, sample {t}")
+            return
+        raise FmuError(
+            f"{self.path}: trial {k}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}"
+        )
+
+    # -- bookkeeping ---------------------------------------------------------------------------------------
+    def info(self) -> FmuInfo:
+        """Metadata for result manifests."""
+        md = self.model_description
+        return FmuInfo(
+            path=str(self.path),
+            sha256=self.sha256,
+            fmi_version=md.fmiVersion,
+            model_name=md.modelName,
+            step_size=self.step_size,
+            restart_method=self.restart_method,
+            can_get_set_state=self.can_get_set_state,
+        )
+
+    def close(self) -> None:
+        """Free the instance and delete the extracted files."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                if self._snapshot is not None:
+                    (fmu.freeFMUState if self.fmi3 else fmu.freeFMUstate)(
+                        self._snapshot
+                    )
+                fmu.terminate()
+                fmu.freeInstance()
+            except Exception:  # noqa: BLE001, S110 - best effort while tearing down
+                pass
+        self._snapshot = None
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,193 @@
+"""Build plant FMUs: spec -> source FMU -> compiled binary FMU -> validated.
+
+Built FMUs are cached by the SHA-256 build key of spec, templates and FMI
+headers (see :func:`fmus.generate.build_key`): ``DIR/<name>-fmi<v>-<key12>.fmu``
+with a sidecar ``.json`` that records the validation.  An unchanged plant is
+never rebuilt.  ``DIR`` defaults to ``$SMCILC_FMU_DIR`` or
+``~/.cache/smcilc/fmus``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import fmpy
+import numpy as np
+from fmpy.validation import validate_fmu
+
+from fmus.generate import FMI_VERSIONS, build_key, write_source_fmu, wrapper_name
+from fmus.spec import PlantSpec, bundled_spec_paths, load_spec
+
+
+class BuildError(RuntimeError):
+    """Compiling, packaging or validating an FMU failed."""
+
+
+@dataclass(frozen=True)
+class BuiltFmu:
+    """A built and validated FMU on disk (the sidecar JSON holds the same data)."""
+
+    name: str
+    fmi_version: int
+    nx: int
+    sample_time: float
+    build_key: str
+    sha256: str
+    path: str
+    validated: bool
+    problems: tuple[str, ...]
+
+
+def default_fmu_dir() -> Path:
+    """Where built FMUs go unless ``--out`` says otherwise."""
+    env = os.environ.get("SMCILC_FMU_DIR")
+    if env:
+        return Path(env)
+    cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(cache) / "smcilc" / "fmus"
+
+
+def fmu_path(spec: PlantSpec, fmi_version: int, out_dir: Path) -> Path:
+    """Cache path of the FMU for a spec and FMI version."""
+    return Path(out_dir) / f"{spec.name}-fmi{fmi_version}-{build_key(spec, fmi_version)[:12]}.fmu"
+
+
+def sha256_file(path: str | Path) -> str:
+    """SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _binary_dir(fmi_version: int) -> str:
+    return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
+
+
+def compile_binary(source_dir: Path, spec: PlantSpec, fmi_version: int) -> Path:
+    """Compile the sources of a source FMU into ``binaries/<platform>/<name>.so``."""
+    suffix = {"darwin": ".dylib", "windows": ".dll"}.get(fmpy.system, ".so")
+    target = source_dir / "binaries" / _binary_dir(fmi_version) / (spec.name + suffix)
+    target.parent.mkdir(parents=True)
+    cc = os.environ.get("CC", "cc")
+    sources = source_dir / "sources"
+    command = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
+               "-Werror", "-I", str(sources), str(sources / wrapper_name(fmi_version)), "-o", str(target), "-lm"]
+    try:
+        result = subprocess.run(command, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise BuildError(f"C compiler {cc!r} not found: install gcc or set CC") from None
+    if result.returncode != 0:
+        raise BuildError(f"compiling {spec.name} (FMI {fmi_version}) failed:\n{' '.join(command)}\n{result.stderr}")
+    return target
+
+
+def _zip_dir(directory: Path, archive: Path) -> None:
+    """Zip with fixed timestamps so that the same inputs give the same sha256."""
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        for path in sorted(directory.rglob("*")):
+            if path.is_file():
+                info = zipfile.ZipInfo(path.relative_to(directory).as_posix(), date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, path.read_bytes())
+
+
+def validate(path: Path, spec: PlantSpec) -> list[str]:
+    """Schema-validate the model description and run a short simulation.
+
+    The simulation steps 10 sample times with zero inputs and checks that the
+    output is finite and starts at ``C x0``.
+    """
+    problems = list(validate_fmu(str(path)))
+    try:
+        result = fmpy.simulate_fmu(str(path), stop_time=10 * spec.sample_time, output_interval=spec.sample_time,
+                                   output=["y"])
+    except Exception as exc:  # noqa: BLE001 - any failure of the native code is a validation problem
+        return [*problems, f"short simulation failed: {exc}"]
+    y = result["y"]
+    if len(y) != 11 or not np.all(np.isfinite(y)):
+        problems.append(f"short simulation returned {len(y)} samples, finite={bool(np.all(np.isfinite(y)))}")
+    elif not np.isclose(y[0], float(spec.C @ spec.x0), rtol=1e-12, atol=1e-15):
+        problems.append(f"initial output {y[0]!r} differs from C x0 = {float(spec.C @ spec.x0)!r}")
+    return problems
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_suffix(".json")
+
+
+def read_built(path: Path) -> BuiltFmu | None:
+    """The record of a built FMU, or None if it is missing, stale or unreadable."""
+    side = _sidecar(path)
+    if not (path.exists() and side.exists()):
+        return None
+    try:
+        data = json.loads(side.read_text(encoding="utf-8"))
+        record = BuiltFmu(**{**data, "problems": tuple(data["problems"])})
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    return record if record.sha256 == sha256_file(path) else None
+
+
+def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, force: bool = False) -> BuiltFmu:
+    """Build, validate and cache one FMU; reuse the cached one when unchanged.
+
+    Raises
+    ------
+    BuildError
+        If compilation fails or the FMU does not validate.
+    """
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"FMI version must be one of {FMI_VERSIONS}, got {fmi_version!r}")
+    out_dir = Path(out_dir or default_fmu_dir()).resolve()
+    path = fmu_path(spec, fmi_version, out_dir)
+    cached = None if force else read_built(path)
+    if cached is not None and cached.validated:
+        return cached
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f"smcilc-{spec.name}-") as tmp:
+        source = write_source_fmu(spec, fmi_version, Path(tmp) / "fmu")
+        compile_binary(source, spec, fmi_version)
+        staged = Path(tmp) / path.name
+        _zip_dir(source, staged)
+        problems = validate(staged, spec)
+        if problems:
+            raise BuildError(f"{spec.name} (FMI {fmi_version}) did not validate:\n  " + "\n  ".join(problems))
+        shutil.move(staged, path.with_suffix(".fmu.partial"))
+        os.replace(path.with_suffix(".fmu.partial"), path)
+    record = BuiltFmu(name=spec.name, fmi_version=fmi_version, nx=spec.nx, sample_time=spec.sample_time,
+                      build_key=build_key(spec, fmi_version), sha256=sha256_file(path), path=str(path),
+                      validated=True, problems=())
+    side = _sidecar(path)
+    tmp_side = side.with_suffix(".json.partial")
+    tmp_side.write_text(json.dumps(asdict(record), indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp_side, side)
+    return record
+
+
+def ensure_bundled_fmu(name: str, fmi_version: int = 2, out_dir: Path | None = None) -> BuiltFmu:
+    """Build (or reuse) the FMU of a bundled plant by name."""
+    paths = bundled_spec_paths()
+    if name not in paths:
+        raise KeyError(f"unknown bundled plant {name!r}; available: {', '.join(paths)}")
+    return build_fmu(load_spec(paths[name]), fmi_version, out_dir)
+
+
+def compiler_version() -> str:
+    """First line of the C compiler's ``--version``, for manifests."""
+    try:
+        out = subprocess.run([os.environ.get("CC", "cc"), "--version"], capture_output=True, text=True).stdout
+    except FileNotFoundError:
+        return "not found"
+    return out.splitlines()[0] if out else platform.python_compiler()

@@ -1,0 +1,233 @@
+"""Plant specifications: one TOML file per plant, validated on load.
+
+A spec holds everything needed to generate an FMU: the kind of plant, its
+sample time, the matrices (A, Bu, Btau, C, x0 for a discrete-time linear
+plant; C, x0, a C right-hand side and parameters for a continuous-time
+nonlinear one), variable units and descriptions, and where the model comes
+from.  See ``fmus/specs/*.toml`` for the bundled plants.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+SPEC_DIR = Path(__file__).parent / "specs"
+KINDS = ("discrete_linear", "continuous_nonlinear")
+VARIABLES = ("u", "tau", "y")
+
+
+class SpecError(ValueError):
+    """A plant specification file is invalid; the message names file and field."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A physical parameter of a nonlinear plant, exposed as an FMU parameter."""
+
+    name: str
+    value: float
+    unit: str
+    description: str
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """A validated plant specification.
+
+    Attributes
+    ----------
+    name : str
+        Plant name, also the FMU model identifier.
+    kind : str
+        ``"discrete_linear"`` or ``"continuous_nonlinear"``.
+    sample_time : float
+        ILC sample time (FMU communication step).
+    C, x0 : ndarray
+        Output row and initial state (length ``nx``).
+    A, Bu, Btau : ndarray or None
+        Discrete-time matrices (linear plants only).
+    rhs_source : str or None
+        C code of ``plant_rhs`` (nonlinear plants only).
+    """
+
+    path: Path
+    name: str
+    description: str
+    source: str
+    kind: str
+    sample_time: float
+    time_unit: str
+    state_names: tuple[str, ...]
+    units: dict[str, str]
+    descriptions: dict[str, str]
+    C: np.ndarray
+    x0: np.ndarray
+    A: np.ndarray | None = None
+    Bu: np.ndarray | None = None
+    Btau: np.ndarray | None = None
+    substeps: int = 1
+    rhs_source: str | None = None
+    parameters: tuple[Parameter, ...] = field(default_factory=tuple)
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return int(self.C.size)
+
+    @property
+    def is_discrete(self) -> bool:
+        """True for a discrete-time plant (doStep must use the sample time)."""
+        return self.kind == "discrete_linear"
+
+
+def _fail(path: Path, key: str, message: str) -> SpecError:
+    return SpecError(f"{path}: field '{key}': {message}")
+
+
+def _array(path: Path, data: dict, key: str, ndim: int) -> np.ndarray:
+    section, _, name = key.rpartition(".")
+    table = data.get(section, {}) if section else data
+    if name not in table:
+        raise _fail(path, key, "missing")
+    try:
+        value = np.array(table[name], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, key, f"expected a {'matrix' if ndim == 2 else 'vector'} of numbers ({exc})") from None
+    if value.ndim != ndim:
+        raise _fail(path, key, f"expected a {ndim}-dimensional array, found shape {value.shape}")
+    if value.size == 0:
+        raise _fail(path, key, "is empty")
+    if not np.all(np.isfinite(value)):
+        raise _fail(path, key, "contains non-finite entries (nan or inf)")
+    return value
+
+
+def _string(path: Path, data: dict, key: str, default: str | None = None) -> str:
+    value = data.get(key, default)
+    if not isinstance(value, str) or not value.strip():
+        raise _fail(path, key, f"expected a non-empty string, found {value!r}")
+    return value
+
+
+def _identifier(path: Path, key: str, value: str) -> str:
+    if not (value.isidentifier() and value.isascii()):
+        raise _fail(path, key, f"expected a C identifier (letters, digits, '_'), found {value!r}")
+    return value
+
+
+def load_spec(path: str | Path) -> PlantSpec:
+    """Read and validate a plant specification.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.toml`` spec file.
+
+    Returns
+    -------
+    PlantSpec
+
+    Raises
+    ------
+    SpecError
+        If the file cannot be read or any field is invalid; the message names
+        the file and the field.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read plant spec ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: not valid TOML ({exc})") from None
+
+    name = _identifier(path, "name", _string(path, data, "name"))
+    kind = _string(path, data, "kind")
+    if kind not in KINDS:
+        raise _fail(path, "kind", f"expected one of {', '.join(KINDS)}, found {kind!r}")
+    h = data.get("sample_time")
+    if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h <= 0:
+        raise _fail(path, "sample_time", f"expected a positive finite number, found {h!r}")
+
+    C = _array(path, data, "matrices.C", 1)
+    x0 = _array(path, data, "matrices.x0", 1)
+    nx = C.size
+    if x0.size != nx:
+        raise _fail(path, "matrices.x0", f"expected {nx} entries (the length of C), found {x0.size}")
+    states = data.get("state_names", [f"x{i + 1}" for i in range(nx)])
+    if not isinstance(states, list) or len(states) != nx or not all(isinstance(s, str) for s in states):
+        raise _fail(path, "state_names", f"expected a list of {nx} strings, found {states!r}")
+
+    units = data.get("units", {})
+    descriptions = data.get("descriptions", {})
+    for table_key, table in (("units", units), ("descriptions", descriptions)):
+        if not isinstance(table, dict):
+            raise _fail(path, table_key, "expected a table")
+        unknown = sorted(set(table) - set(VARIABLES))
+        if unknown:
+            raise _fail(path, f"{table_key}.{unknown[0]}", f"unknown variable; allowed: {', '.join(VARIABLES)}")
+
+    common = dict(
+        path=path, name=name, kind=kind, sample_time=float(h),
+        description=_string(path, data, "description"), source=_string(path, data, "source"),
+        time_unit=_string(path, data, "time_unit", "s"), state_names=tuple(states),
+        units={v: str(units.get(v, "1")) for v in VARIABLES},
+        descriptions={v: str(descriptions.get(v, "")) for v in VARIABLES}, C=C, x0=x0,
+    )
+    if kind == "discrete_linear":
+        A = _array(path, data, "matrices.A", 2)
+        if A.shape[0] != A.shape[1]:
+            raise _fail(path, "matrices.A", f"expected a square matrix, found shape {A.shape}")
+        if A.shape[0] != nx:
+            raise _fail(path, "matrices.A", f"expected {nx}x{nx} (the length of C), found {A.shape}")
+        vectors = {}
+        for key in ("Bu", "Btau"):
+            vec = _array(path, data, f"matrices.{key}", 1)
+            if vec.size != nx:
+                raise _fail(path, f"matrices.{key}", f"expected {nx} entries (the size of A), found {vec.size}")
+            vectors[key] = vec
+        return PlantSpec(A=A, **vectors, **common)
+
+    substeps = data.get("substeps")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise _fail(path, "substeps", f"expected a positive integer, found {substeps!r}")
+    rhs_name = _string(path, data, "rhs_file")
+    rhs_path = path.parent / rhs_name
+    try:
+        rhs_source = rhs_path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise _fail(path, "rhs_file", f"cannot read {rhs_path} ({exc.strerror})") from None
+    if "plant_rhs" not in rhs_source:
+        raise _fail(path, "rhs_file", f"{rhs_path} does not define plant_rhs")
+    params = []
+    table = data.get("parameters", {})
+    if not isinstance(table, dict):
+        raise _fail(path, "parameters", "expected a table")
+    for pname, entry in table.items():
+        key = f"parameters.{pname}"
+        _identifier(path, key, pname)
+        value = entry.get("value") if isinstance(entry, dict) else None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise _fail(path, f"{key}.value", f"expected a finite number, found {value!r}")
+        params.append(Parameter(pname, float(value), str(entry.get("unit", "1")), str(entry.get("description", ""))))
+    return PlantSpec(substeps=substeps, rhs_source=rhs_source, parameters=tuple(params), **common)
+
+
+def bundled_spec_paths() -> dict[str, Path]:
+    """Bundled plant specs by name, in alphabetical order."""
+    return {p.stem: p for p in sorted(SPEC_DIR.glob("*.toml"))}
+
+
+def bundled_specs() -> list[PlantSpec]:
+    """Load every bundled plant spec."""
+    return [load_spec(p) for p in bundled_spec_paths().values()]

@@ -1,0 +1,234 @@
+/* fmi2_plant.c -- FMI 2.0 co-simulation interface around plant_core.h. */
+#include "fmi2Functions.h"
+#include "plant_core.h"
+
+typedef struct {
+    PlantData d;
+    fmi2CallbackFunctions cb;
+    char *name;
+    int logging_on;
+} Instance;
+
+static void log_fmi2(void *instance, int status, const char *message) {
+    Instance *c = (Instance *)instance;
+    if (c->cb.logger)
+        c->cb.logger(c->cb.componentEnvironment, c->name, (fmi2Status)status,
+                     status == CORE_ERROR ? "logStatusError" : "logAll", "%s", message);
+}
+
+static fmi2Status unsupported(fmi2Component c, const char *what) {
+    core_log(log_fmi2, c, CORE_ERROR, "%s is not supported by this FMU", what);
+    return fmi2Error;
+}
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[]) {
+    (void)nCategories; (void)categories;
+    ((Instance *)c)->logging_on = loggingOn;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn) {
+    Instance *c;
+    (void)fmuResourceLocation; (void)visible;
+    if (!functions || !instanceName) return NULL;
+    if (fmuType != fmi2CoSimulation || !fmuGUID || strcmp(fmuGUID, MODEL_TOKEN) != 0) {
+        if (functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
+                              "logStatusError",
+                              "fmi2Instantiate: expected a co-simulation instance with GUID %s",
+                              MODEL_TOKEN);
+        return NULL;
+    }
+    c = (Instance *)calloc(1, sizeof(Instance));
+    if (!c) return NULL;
+    c->name = (char *)malloc(strlen(instanceName) + 1);
+    if (!c->name) { free(c); return NULL; }
+    strcpy(c->name, instanceName);
+    c->cb = *functions;
+    c->logging_on = loggingOn;
+    plant_defaults(&c->d);
+    return c;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return;
+    free(inst->name);
+    free(inst);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    Instance *inst = (Instance *)c;
+    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    inst->d.start_time = startTime;
+    inst->d.time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    ((Instance *)c)->d.mode = MODE_INITIALIZATION;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    Instance *inst = (Instance *)c;
+    plant_start(&inst->d, inst->d.start_time);
+    inst->d.mode = MODE_STEP;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    ((Instance *)c)->d.mode = MODE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    plant_defaults(&((Instance *)c)->d);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[]) {
+    Instance *inst = (Instance *)c;
+    size_t i;
+    for (i = 0; i < nvr; i++) {
+        if (plant_get(&inst->d, vr[i], &value[i]) != CORE_OK) {
+            core_log(log_fmi2, c, CORE_ERROR, "fmi2GetReal: unknown value reference %u", vr[i]);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[]) {
+    Instance *inst = (Instance *)c;
+    size_t i;
+    for (i = 0; i < nvr; i++)
+        if (plant_set(&inst->d, vr[i], value[i], log_fmi2, c) != CORE_OK) return fmi2Error;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[]) {
+    (void)vr; (void)value;
+    return nvr ? unsupported(c, "fmi2GetInteger") : fmi2OK;
+}
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[]) {
+    (void)vr; (void)value;
+    return nvr ? unsupported(c, "fmi2GetBoolean") : fmi2OK;
+}
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[]) {
+    (void)vr; (void)value;
+    return nvr ? unsupported(c, "fmi2GetString") : fmi2OK;
+}
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[]) {
+    (void)vr; (void)value;
+    return nvr ? unsupported(c, "fmi2SetInteger") : fmi2OK;
+}
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) {
+    (void)vr; (void)value;
+    return nvr ? unsupported(c, "fmi2SetBoolean") : fmi2OK;
+}
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[]) {
+    (void)vr; (void)value;
+    return nvr ? unsupported(c, "fmi2SetString") : fmi2OK;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    Instance *inst = (Instance *)c;
+    PlantData *copy = *state ? (PlantData *)*state : (PlantData *)malloc(sizeof(PlantData));
+    if (!copy) return fmi2Error;
+    *copy = inst->d;
+    *state = copy;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
+    if (!state) return unsupported(c, "fmi2SetFMUstate with a NULL state");
+    ((Instance *)c)->d = *(PlantData *)state;
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    (void)c;
+    if (state && *state) { free(*state); *state = NULL; }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
+    (void)state; (void)size;
+    return unsupported(c, "fmi2SerializedFMUstateSize");
+}
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[],
+                                 size_t size) {
+    (void)state; (void)bytes; (void)size;
+    return unsupported(c, "fmi2SerializeFMUstate");
+}
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
+                                   fmi2FMUstate *state) {
+    (void)bytes; (void)size; (void)state;
+    return unsupported(c, "fmi2DeSerializeFMUstate");
+}
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[]) {
+    (void)vUnknown; (void)nUnknown; (void)vKnown; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[]) {
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[], fmi2Real value[]) {
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    Instance *inst = (Instance *)c;
+    (void)currentCommunicationPoint; (void)noSetFMUStatePriorToCurrentPoint;
+    if (inst->d.mode != MODE_STEP) {
+        core_log(log_fmi2, c, CORE_ERROR, "fmi2DoStep called before initialization finished");
+        return fmi2Error;
+    }
+    return plant_step(&inst->d, communicationStepSize, log_fmi2, c) == CORE_OK ? fmi2OK : fmi2Error;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) { return unsupported(c, "fmi2CancelStep"); }
+
+static fmi2Status no_status(fmi2Component c) { return unsupported(c, "asynchronous doStep status"); }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    (void)s; (void)value; return no_status(c);
+}
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    Instance *inst = (Instance *)c;
+    if (s == fmi2LastSuccessfulTime) { *value = inst->d.time; return fmi2OK; }
+    return no_status(c);
+}
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    (void)s; (void)value; return no_status(c);
+}
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    (void)s; (void)value; return no_status(c);
+}
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    (void)s; (void)value; return no_status(c);
+}

@@ -1,0 +1,366 @@
+/* fmi3_plant.c -- FMI 3.0 co-simulation interface around plant_core.h.
+ * Built without FMI3_FUNCTION_PREFIX so the shared library exports the plain
+ * fmi3* names that importers look up. */
+#include "fmi3Functions.h"
+#include "plant_core.h"
+
+typedef struct {
+    PlantData d;
+    fmi3InstanceEnvironment env;
+    fmi3LogMessageCallback log_message;
+    int logging_on;
+} Instance;
+
+static void log_fmi3(void *instance, int status, const char *message) {
+    Instance *c = (Instance *)instance;
+    if (c->log_message)
+        c->log_message(c->env, (fmi3Status)status,
+                       status == CORE_ERROR ? "logStatusError" : "logAll", message);
+}
+
+static fmi3Status unsupported(fmi3Instance c, const char *what) {
+    core_log(log_fmi3, c, CORE_ERROR, "%s is not supported by this FMU", what);
+    return fmi3Error;
+}
+
+const char *fmi3GetVersion(void) { return fmi3Version; }
+
+fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean loggingOn, size_t nCategories,
+                               const fmi3String categories[]) {
+    (void)nCategories; (void)categories;
+    ((Instance *)c)->logging_on = loggingOn;
+    return fmi3OK;
+}
+
+fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String token,
+                                          fmi3String resourcePath, fmi3Boolean visible,
+                                          fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+                                          fmi3LogMessageCallback logMessage) {
+    (void)instanceName; (void)token; (void)resourcePath; (void)visible; (void)loggingOn;
+    if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Model Exchange is not supported");
+    return NULL;
+}
+
+fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String token,
+                                         fmi3String resourcePath, fmi3Boolean visible,
+                                         fmi3Boolean loggingOn, fmi3Boolean eventModeUsed,
+                                         fmi3Boolean earlyReturnAllowed,
+                                         const fmi3ValueReference requiredIntermediateVariables[],
+                                         size_t nRequiredIntermediateVariables,
+                                         fmi3InstanceEnvironment env,
+                                         fmi3LogMessageCallback logMessage,
+                                         fmi3IntermediateUpdateCallback intermediateUpdate) {
+    Instance *c;
+    (void)instanceName; (void)resourcePath; (void)visible; (void)earlyReturnAllowed;
+    (void)requiredIntermediateVariables; (void)nRequiredIntermediateVariables;
+    (void)intermediateUpdate;
+    if (!token || strcmp(token, MODEL_TOKEN) != 0 || eventModeUsed) {
+        if (logMessage)
+            logMessage(env, fmi3Error, "logStatusError",
+                       "fmi3InstantiateCoSimulation: wrong instantiation token, or event mode "
+                       "requested (not supported)");
+        return NULL;
+    }
+    c = (Instance *)calloc(1, sizeof(Instance));
+    if (!c) return NULL;
+    c->env = env;
+    c->log_message = logMessage;
+    c->logging_on = loggingOn;
+    plant_defaults(&c->d);
+    return c;
+}
+
+fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String token,
+                                               fmi3String resourcePath, fmi3Boolean visible,
+                                               fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+                                               fmi3LogMessageCallback logMessage,
+                                               fmi3ClockUpdateCallback clockUpdate,
+                                               fmi3LockPreemptionCallback lockPreemption,
+                                               fmi3UnlockPreemptionCallback unlockPreemption) {
+    (void)instanceName; (void)token; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
+    if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Scheduled Execution is not supported");
+    return NULL;
+}
+
+void fmi3FreeInstance(fmi3Instance c) { free(c); }
+
+fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean toleranceDefined,
+                                       fmi3Float64 tolerance, fmi3Float64 startTime,
+                                       fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
+    Instance *inst = (Instance *)c;
+    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    inst->d.start_time = startTime;
+    inst->d.mode = MODE_INITIALIZATION;
+    return fmi3OK;
+}
+
+fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
+    Instance *inst = (Instance *)c;
+    plant_start(&inst->d, inst->d.start_time);
+    inst->d.mode = MODE_STEP;
+    return fmi3OK;
+}
+
+fmi3Status fmi3EnterEventMode(fmi3Instance c) { return unsupported(c, "fmi3EnterEventMode"); }
+fmi3Status fmi3Terminate(fmi3Instance c) { ((Instance *)c)->d.mode = MODE_TERMINATED; return fmi3OK; }
+fmi3Status fmi3Reset(fmi3Instance c) { plant_defaults(&((Instance *)c)->d); return fmi3OK; }
+
+fmi3Status fmi3GetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                          fmi3Float64 values[], size_t nValues) {
+    Instance *inst = (Instance *)c;
+    size_t i;
+    if (nValues != nvr) return unsupported(c, "fmi3GetFloat64 with arrays");
+    for (i = 0; i < nvr; i++) {
+        if (plant_get(&inst->d, vr[i], &values[i]) != CORE_OK) {
+            core_log(log_fmi3, c, CORE_ERROR, "fmi3GetFloat64: unknown value reference %u", vr[i]);
+            return fmi3Error;
+        }
+    }
+    return fmi3OK;
+}
+
+fmi3Status fmi3SetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                          const fmi3Float64 values[], size_t nValues) {
+    Instance *inst = (Instance *)c;
+    size_t i;
+    if (nValues != nvr) return unsupported(c, "fmi3SetFloat64 with arrays");
+    for (i = 0; i < nvr; i++)
+        if (plant_set(&inst->d, vr[i], values[i], log_fmi3, c) != CORE_OK) return fmi3Error;
+    return fmi3OK;
+}
+
+/* Variables of other types do not exist in these FMUs. */
+#define NO_GET(NAME, T)                                                                  \
+    fmi3Status NAME(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, T values[], \
+                    size_t nValues) {                                                    \
+        (void)vr; (void)values; (void)nValues;                                           \
+        return nvr ? unsupported(c, #NAME) : fmi3OK;                                     \
+    }
+#define NO_SET(NAME, T)                                                                  \
+    fmi3Status NAME(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,           \
+                    const T values[], size_t nValues) {                                  \
+        (void)vr; (void)values; (void)nValues;                                           \
+        return nvr ? unsupported(c, #NAME) : fmi3OK;                                     \
+    }
+NO_GET(fmi3GetFloat32, fmi3Float32)
+NO_GET(fmi3GetInt8, fmi3Int8)
+NO_GET(fmi3GetUInt8, fmi3UInt8)
+NO_GET(fmi3GetInt16, fmi3Int16)
+NO_GET(fmi3GetUInt16, fmi3UInt16)
+NO_GET(fmi3GetInt32, fmi3Int32)
+NO_GET(fmi3GetUInt32, fmi3UInt32)
+NO_GET(fmi3GetInt64, fmi3Int64)
+NO_GET(fmi3GetUInt64, fmi3UInt64)
+NO_GET(fmi3GetBoolean, fmi3Boolean)
+NO_GET(fmi3GetString, fmi3String)
+NO_SET(fmi3SetFloat32, fmi3Float32)
+NO_SET(fmi3SetInt8, fmi3Int8)
+NO_SET(fmi3SetUInt8, fmi3UInt8)
+NO_SET(fmi3SetInt16, fmi3Int16)
+NO_SET(fmi3SetUInt16, fmi3UInt16)
+NO_SET(fmi3SetInt32, fmi3Int32)
+NO_SET(fmi3SetUInt32, fmi3UInt32)
+NO_SET(fmi3SetInt64, fmi3Int64)
+NO_SET(fmi3SetUInt64, fmi3UInt64)
+NO_SET(fmi3SetBoolean, fmi3Boolean)
+NO_SET(fmi3SetString, fmi3String)
+
+fmi3Status fmi3GetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                         size_t valueSizes[], fmi3Binary values[], size_t nValues) {
+    (void)vr; (void)valueSizes; (void)values; (void)nValues;
+    return nvr ? unsupported(c, "fmi3GetBinary") : fmi3OK;
+}
+fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                         const size_t valueSizes[], const fmi3Binary values[], size_t nValues) {
+    (void)vr; (void)valueSizes; (void)values; (void)nValues;
+    return nvr ? unsupported(c, "fmi3SetBinary") : fmi3OK;
+}
+fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                        fmi3Clock values[]) {
+    (void)vr; (void)values;
+    return nvr ? unsupported(c, "fmi3GetClock") : fmi3OK;
+}
+fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                        const fmi3Clock values[]) {
+    (void)vr; (void)values;
+    return nvr ? unsupported(c, "fmi3SetClock") : fmi3OK;
+}
+
+fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance c, fmi3ValueReference vr,
+                                               size_t *nDependencies) {
+    (void)vr; (void)nDependencies;
+    return unsupported(c, "fmi3GetNumberOfVariableDependencies");
+}
+fmi3Status fmi3GetVariableDependencies(fmi3Instance c, fmi3ValueReference dependent,
+                                       size_t elementIndicesOfDependent[],
+                                       fmi3ValueReference independents[],
+                                       size_t elementIndicesOfIndependents[],
+                                       fmi3DependencyKind dependencyKinds[], size_t n) {
+    (void)dependent; (void)elementIndicesOfDependent; (void)independents;
+    (void)elementIndicesOfIndependents; (void)dependencyKinds; (void)n;
+    return unsupported(c, "fmi3GetVariableDependencies");
+}
+
+fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *state) {
+    Instance *inst = (Instance *)c;
+    PlantData *copy = *state ? (PlantData *)*state : (PlantData *)malloc(sizeof(PlantData));
+    if (!copy) return fmi3Error;
+    *copy = inst->d;
+    *state = copy;
+    return fmi3OK;
+}
+fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState state) {
+    if (!state) return unsupported(c, "fmi3SetFMUState with a NULL state");
+    ((Instance *)c)->d = *(PlantData *)state;
+    return fmi3OK;
+}
+fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *state) {
+    (void)c;
+    if (state && *state) { free(*state); *state = NULL; }
+    return fmi3OK;
+}
+fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState state, size_t *size) {
+    (void)state; (void)size;
+    return unsupported(c, "fmi3SerializedFMUStateSize");
+}
+fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3Byte bytes[], size_t size) {
+    (void)state; (void)bytes; (void)size;
+    return unsupported(c, "fmi3SerializeFMUState");
+}
+fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte bytes[], size_t size,
+                                   fmi3FMUState *state) {
+    (void)bytes; (void)size; (void)state;
+    return unsupported(c, "fmi3DeserializeFMUState");
+}
+
+#define NO_DERIVATIVE(NAME)                                                                \
+    fmi3Status NAME(fmi3Instance c, const fmi3ValueReference unknowns[], size_t nUnknowns, \
+                    const fmi3ValueReference knowns[], size_t nKnowns,                     \
+                    const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[],     \
+                    size_t nSensitivity) {                                                 \
+        (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed;          \
+        (void)nSeed; (void)sensitivity; (void)nSensitivity;                                \
+        return unsupported(c, #NAME);                                                      \
+    }
+NO_DERIVATIVE(fmi3GetDirectionalDerivative)
+NO_DERIVATIVE(fmi3GetAdjointDerivative)
+
+fmi3Status fmi3EnterConfigurationMode(fmi3Instance c) { return unsupported(c, "fmi3EnterConfigurationMode"); }
+fmi3Status fmi3ExitConfigurationMode(fmi3Instance c) { return unsupported(c, "fmi3ExitConfigurationMode"); }
+
+fmi3Status fmi3GetIntervalDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                  fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]) {
+    (void)vr; (void)nvr; (void)intervals; (void)qualifiers;
+    return unsupported(c, "fmi3GetIntervalDecimal");
+}
+fmi3Status fmi3GetIntervalFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                   fmi3UInt64 counters[], fmi3UInt64 resolutions[],
+                                   fmi3IntervalQualifier qualifiers[]) {
+    (void)vr; (void)nvr; (void)counters; (void)resolutions; (void)qualifiers;
+    return unsupported(c, "fmi3GetIntervalFraction");
+}
+fmi3Status fmi3GetShiftDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                               fmi3Float64 shifts[]) {
+    (void)vr; (void)nvr; (void)shifts;
+    return unsupported(c, "fmi3GetShiftDecimal");
+}
+fmi3Status fmi3GetShiftFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                fmi3UInt64 counters[], fmi3UInt64 resolutions[]) {
+    (void)vr; (void)nvr; (void)counters; (void)resolutions;
+    return unsupported(c, "fmi3GetShiftFraction");
+}
+fmi3Status fmi3SetIntervalDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                  const fmi3Float64 intervals[]) {
+    (void)vr; (void)nvr; (void)intervals;
+    return unsupported(c, "fmi3SetIntervalDecimal");
+}
+fmi3Status fmi3SetIntervalFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                   const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
+    (void)vr; (void)nvr; (void)counters; (void)resolutions;
+    return unsupported(c, "fmi3SetIntervalFraction");
+}
+fmi3Status fmi3SetShiftDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                               const fmi3Float64 shifts[]) {
+    (void)vr; (void)nvr; (void)shifts;
+    return unsupported(c, "fmi3SetShiftDecimal");
+}
+fmi3Status fmi3SetShiftFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
+    (void)vr; (void)nvr; (void)counters; (void)resolutions;
+    return unsupported(c, "fmi3SetShiftFraction");
+}
+
+fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance c) { return unsupported(c, "fmi3EvaluateDiscreteStates"); }
+fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *discreteStatesNeedUpdate,
+                                    fmi3Boolean *terminateSimulation,
+                                    fmi3Boolean *nominalsOfContinuousStatesChanged,
+                                    fmi3Boolean *valuesOfContinuousStatesChanged,
+                                    fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime) {
+    (void)discreteStatesNeedUpdate; (void)terminateSimulation;
+    (void)nominalsOfContinuousStatesChanged; (void)valuesOfContinuousStatesChanged;
+    (void)nextEventTimeDefined; (void)nextEventTime;
+    return unsupported(c, "fmi3UpdateDiscreteStates");
+}
+
+/* Model Exchange functions: not supported (co-simulation only). */
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance c) { return unsupported(c, "fmi3EnterContinuousTimeMode"); }
+fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
+    (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
+    return unsupported(c, "fmi3CompletedIntegratorStep");
+}
+fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 time) { (void)time; return unsupported(c, "fmi3SetTime"); }
+fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n) {
+    (void)x; (void)n; return unsupported(c, "fmi3SetContinuousStates");
+}
+fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 dx[], size_t n) {
+    (void)dx; (void)n; return unsupported(c, "fmi3GetContinuousStateDerivatives");
+}
+fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 z[], size_t n) {
+    (void)z; (void)n; return unsupported(c, "fmi3GetEventIndicators");
+}
+fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) {
+    (void)x; (void)n; return unsupported(c, "fmi3GetContinuousStates");
+}
+fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 nominals[], size_t n) {
+    (void)nominals; (void)n; return unsupported(c, "fmi3GetNominalsOfContinuousStates");
+}
+fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *n) {
+    (void)n; return unsupported(c, "fmi3GetNumberOfEventIndicators");
+}
+fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *n) {
+    (void)n; return unsupported(c, "fmi3GetNumberOfContinuousStates");
+}
+
+fmi3Status fmi3EnterStepMode(fmi3Instance c) { return unsupported(c, "fmi3EnterStepMode"); }
+fmi3Status fmi3GetOutputDerivatives(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
+                                    const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues) {
+    (void)vr; (void)nvr; (void)orders; (void)values; (void)nValues;
+    return unsupported(c, "fmi3GetOutputDerivatives");
+}
+
+fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 currentCommunicationPoint,
+                      fmi3Float64 communicationStepSize, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                      fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation,
+                      fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime) {
+    Instance *inst = (Instance *)c;
+    int rc;
+    (void)currentCommunicationPoint; (void)noSetFMUStatePriorToCurrentPoint;
+    *eventHandlingNeeded = fmi3False;
+    *terminateSimulation = fmi3False;
+    *earlyReturn = fmi3False;
+    if (inst->d.mode != MODE_STEP) {
+        core_log(log_fmi3, c, CORE_ERROR, "fmi3DoStep called before initialization finished");
+        return fmi3Error;
+    }
+    rc = plant_step(&inst->d, communicationStepSize, log_fmi3, c);
+    *lastSuccessfulTime = inst->d.time;
+    return rc == CORE_OK ? fmi3OK : fmi3Error;
+}
+
+fmi3Status fmi3ActivateModelPartition(fmi3Instance c, fmi3ValueReference clockReference,
+                                      fmi3Float64 activationTime) {
+    (void)clockReference; (void)activationTime;
+    return unsupported(c, "fmi3ActivateModelPartition");
+}

@@ -1,0 +1,154 @@
+/* plant_core.h -- the plant itself, independent of the FMI version.
+ *
+ * Included once by fmi2_plant.c or fmi3_plant.c.  The generated header
+ * "model.h" defines the dimensions, the value references and either the
+ * matrices of a discrete-time linear plant (PLANT_DISCRETE) or the right-hand
+ * side of a continuous-time plant integrated by fixed-step RK4.
+ *
+ * Value references: 0 u, 1 tau, 2 y, 3.. states x, then x0, then parameters,
+ * then time (VR_TIME).
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "model.h"
+
+#define VR_U 0
+#define VR_TAU 1
+#define VR_Y 2
+#define VR_X 3
+#define VR_X0 (VR_X + NX)
+#define VR_PAR (VR_X0 + NX)
+#define VR_TIME (VR_PAR + NPAR)
+#define N_VR (VR_TIME + 1)
+
+enum { MODE_INSTANTIATED, MODE_INITIALIZATION, MODE_STEP, MODE_TERMINATED };
+enum { CORE_OK = 0, CORE_WARNING = 1, CORE_ERROR = 3 };
+
+typedef struct {
+    double x[NX];
+    double x0[NX];
+    double par[NPAR > 0 ? NPAR : 1];
+    double u, tau;
+    double start_time;
+    double time;
+    long long n_steps;
+    int mode;
+} PlantData;
+
+typedef void (*core_logger)(void *instance, int status, const char *message);
+
+static void core_log(core_logger log, void *instance, int status, const char *fmt, ...) {
+    char buffer[512];
+    va_list args;
+    if (!log) return;
+    va_start(args, fmt);
+    vsnprintf(buffer, sizeof buffer, fmt, args);
+    va_end(args);
+    log(instance, status, buffer);
+}
+
+static void plant_defaults(PlantData *d) {
+    int i;
+    memset(d, 0, sizeof *d);
+    for (i = 0; i < NX; i++) d->x0[i] = X0_START[i];
+#if NPAR > 0
+    for (i = 0; i < NPAR; i++) d->par[i] = PAR_START[i];
+#endif
+    d->mode = MODE_INSTANTIATED;
+}
+
+static void plant_start(PlantData *d, double start_time) {
+    memcpy(d->x, d->x0, sizeof d->x);
+    d->start_time = start_time;
+    d->time = start_time;
+    d->n_steps = 0;
+}
+
+static double plant_output(const PlantData *d) {
+    double y = 0.0;
+    int i;
+    for (i = 0; i < NX; i++) y += C_ROW[i] * d->x[i];
+    return y;
+}
+
+#ifdef PLANT_DISCRETE
+static int plant_step(PlantData *d, double h, core_logger log, void *instance) {
+    double next[NX];
+    int i, j;
+    if (fabs(h - SAMPLE_TIME) > 1e-9 * SAMPLE_TIME) {
+        core_log(log, instance, CORE_ERROR,
+                 "doStep: communication step size %.17g is not the sample time %.17g "
+                 "of this discrete-time plant; call doStep with step size %.17g",
+                 h, SAMPLE_TIME, SAMPLE_TIME);
+        return CORE_ERROR;
+    }
+    for (i = 0; i < NX; i++) {
+        double s = BU[i] * d->u + BTAU[i] * d->tau;
+        for (j = 0; j < NX; j++) s += A[i][j] * d->x[j];
+        next[i] = s;
+    }
+    memcpy(d->x, next, sizeof next);
+    d->n_steps++;
+    d->time = d->start_time + (double)d->n_steps * SAMPLE_TIME;
+    return CORE_OK;
+}
+#else
+static int plant_step(PlantData *d, double h, core_logger log, void *instance) {
+    double k1[NX], k2[NX], k3[NX], k4[NX], tmp[NX];
+    const double dt = h / N_SUBSTEPS;
+    int s, i;
+    if (!(h > 0.0)) {
+        core_log(log, instance, CORE_ERROR, "doStep: step size %.17g must be positive", h);
+        return CORE_ERROR;
+    }
+    for (s = 0; s < N_SUBSTEPS; s++) {
+        plant_rhs(d->x, d->u, d->tau, d->par, k1);
+        for (i = 0; i < NX; i++) tmp[i] = d->x[i] + 0.5 * dt * k1[i];
+        plant_rhs(tmp, d->u, d->tau, d->par, k2);
+        for (i = 0; i < NX; i++) tmp[i] = d->x[i] + 0.5 * dt * k2[i];
+        plant_rhs(tmp, d->u, d->tau, d->par, k3);
+        for (i = 0; i < NX; i++) tmp[i] = d->x[i] + dt * k3[i];
+        plant_rhs(tmp, d->u, d->tau, d->par, k4);
+        for (i = 0; i < NX; i++)
+            d->x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    d->n_steps++;
+    d->time += h;
+    return CORE_OK;
+}
+#endif
+
+static int plant_get(const PlantData *d, unsigned int vr, double *value) {
+    if (vr == VR_U) *value = d->u;
+    else if (vr == VR_TAU) *value = d->tau;
+    else if (vr == VR_Y) *value = plant_output(d);
+    else if (vr < VR_X0) *value = d->x[vr - VR_X];
+    else if (vr < VR_PAR) *value = d->x0[vr - VR_X0];
+    else if (vr < VR_TIME) *value = d->par[vr - VR_PAR];
+    else if (vr == VR_TIME) *value = d->time;
+    else return CORE_ERROR;
+    return CORE_OK;
+}
+
+static int plant_set(PlantData *d, unsigned int vr, double value, core_logger log, void *instance) {
+    const int configurable = d->mode == MODE_INSTANTIATED || d->mode == MODE_INITIALIZATION;
+    if (vr == VR_U) d->u = value;
+    else if (vr == VR_TAU) d->tau = value;
+    else if (vr >= VR_X0 && vr < VR_TIME) {
+        if (!configurable) {
+            core_log(log, instance, CORE_ERROR,
+                     "value reference %u is a fixed parameter: set it before initialization", vr);
+            return CORE_ERROR;
+        }
+        if (vr < VR_PAR) d->x0[vr - VR_X0] = value;
+        else d->par[vr - VR_PAR] = value;
+    } else {
+        core_log(log, instance, CORE_ERROR, "value reference %u cannot be set", vr);
+        return CORE_ERROR;
+    }
+    return CORE_OK;
+}
