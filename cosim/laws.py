@@ -1,0 +1,361 @@
+"""ILC update laws in lifted form: ``u_{k+1} = u_k + du_k``.
+
+Every law implements :class:`IlcLaw`: :meth:`IlcLaw.update` is called once per trial
+``k`` with ``e_k = y_d - y_k`` and returns an :class:`Update` holding ``du_k``.
+A law may carry a :class:`~cosim.observer.DisturbanceObserver` and a compensation gain
+``l``; then ``theta_hat_k = observer.estimate(e_k)``, ``du_k += l theta_hat_k`` and
+``observer.advance(du_k)`` (paper eqs. (9), (14)-(16)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike
+
+from cosim.gains import (
+    Direction,
+    armstrong_direction,
+    check_alpha,
+    p_direction,
+    smc_direction,
+)
+from cosim.observer import DisturbanceObserver
+
+__all__ = [
+    "ArmstrongIlc",
+    "IlcLaw",
+    "NormOptimalIlc",
+    "PIlc",
+    "SmcIlc",
+    "Update",
+]
+
+SWITCHING_RULES = ("boundary_layer", "lyapunov")
+
+
+@dataclass(frozen=True)
+class Update:
+    """One trial's learning update.
+
+    Attributes
+    ----------
+    du : numpy.ndarray, shape (N,)
+        Input correction ``du_k``; ``u_{k+1} = u_k + du``.
+    phase : str
+        ``"reaching"``, ``"sliding"``, ``"mixed"`` (SMC with fixed ``rho``, both phases
+        present in one trial) or ``"linear"`` for laws without phases.
+    theta_hat : numpy.ndarray or None
+        Observer estimate ``theta_hat_k`` used, None without observer.
+    """
+
+    du: np.ndarray
+    phase: str
+    theta_hat: np.ndarray | None
+
+
+class IlcLaw:
+    """Base class of the ILC laws.
+
+    Parameters
+    ----------
+    observer : DisturbanceObserver, optional
+        Disturbance observer (paper eq. (9)).
+    l : float, default 0.0
+        Compensation gain multiplying ``theta_hat_k``; must be 0 without observer.
+
+    Notes
+    -----
+    Subclasses implement ``_correction(e) -> (du, phase)`` and ``_gains() -> dict``.
+    """
+
+    name: str = "ilc"
+
+    def __init__(
+        self,
+        *,
+        observer: DisturbanceObserver | None = None,
+        l: float = 0.0,  # noqa: E741 - the paper's compensation gain
+    ) -> None:
+        lc = float(l)
+        if not math.isfinite(lc):
+            raise ValueError(f"compensation gain l must be finite, got {l}")
+        if observer is None and lc != 0.0:
+            raise ValueError("compensation gain l is non-zero but no observer was given")
+        self.observer = observer
+        self.l = lc
+
+    def update(self, e: ArrayLike) -> Update:
+        """Return the update ``du_k`` for trial ``k`` from its error ``e_k``.
+
+        Parameters
+        ----------
+        e : array_like, shape (N,)
+            Tracking error ``e_k = y_d - y_k`` (samples 1..N).
+
+        Returns
+        -------
+        Update
+        """
+        err = np.asarray(e, dtype=float)
+        if err.ndim != 1:
+            raise ValueError(f"e must be one-dimensional, got shape {err.shape}")
+        du, phase = self._correction(err)
+        theta_hat = None
+        if self.observer is not None:
+            theta_hat = self.observer.estimate(err)
+            du = du + self.l * theta_hat
+            self.observer.advance(du)
+        return Update(du=du, phase=phase, theta_hat=theta_hat)
+
+    def parameters(self) -> dict:
+        """JSON-able dictionary of every gain and parameter of the law."""
+        params = {"law": self.name, **self._gains(), "l": self.l}
+        params["observer"] = None if self.observer is None else self.observer.parameters()
+        return params
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        raise NotImplementedError
+
+    def _gains(self) -> dict:
+        raise NotImplementedError
+
+
+def _finite_gain(value: float, name: str) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return v
+
+
+class PIlc(IlcLaw):
+    """P-type (linear) ILC ``du_k = gamma e_k`` (the paper's LILC).
+
+    ``u(t, k+1) = u(t, k) + k1 e(t+1, k)`` with ``k1 = gamma``.
+
+    Parameters
+    ----------
+    gamma : float
+        Learning gain.
+    observer, l
+        See :class:`IlcLaw`.
+    """
+
+    name = "p"
+
+    def __init__(
+        self,
+        gamma: float,
+        *,
+        observer: DisturbanceObserver | None = None,
+        l: float = 0.0,  # noqa: E741 - the paper's compensation gain
+    ) -> None:
+        super().__init__(observer=observer, l=l)
+        self.gamma = _finite_gain(gamma, "gamma")
+        self.direction: Direction = p_direction()
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        return self.gamma * e, "linear"
+
+    def _gains(self) -> dict:
+        return {"gamma": self.gamma}
+
+
+class ArmstrongIlc(IlcLaw):
+    """Fast learning law after Armstrong et al. [3] -- a **reconstruction**.
+
+    ``du_k = gamma Sig^alpha(e_k)``, ``sig^alpha(e) = |e|^alpha sgn(e)``.
+
+    The text of the paper's reference [3] could not be obtained. This law is our
+    reconstruction from the paper's description (SMC-like shaping of the error
+    vector in the update term), not the published algorithm; results obtained with
+    it must be labelled as such.
+
+    Parameters
+    ----------
+    gamma : float
+        Learning gain.
+    alpha : float
+        Exponent, ``0 < alpha < 1``.
+    observer, l
+        See :class:`IlcLaw`.
+    """
+
+    name = "armstrong_reconstruction"
+
+    def __init__(
+        self,
+        gamma: float,
+        alpha: float,
+        *,
+        observer: DisturbanceObserver | None = None,
+        l: float = 0.0,  # noqa: E741 - the paper's compensation gain
+    ) -> None:
+        super().__init__(observer=observer, l=l)
+        self.gamma = _finite_gain(gamma, "gamma")
+        self.alpha = check_alpha(alpha)
+        self.direction: Direction = armstrong_direction(self.alpha)
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        return self.gamma * self.direction(e), "linear"
+
+    def _gains(self) -> dict:
+        return {"gamma": self.gamma, "alpha": self.alpha, "reconstruction": True}
+
+
+class SmcIlc(IlcLaw):
+    """SMC-based ILC of the paper, eqs. (13)-(15), per sample in lifted form.
+
+    Reaching term ``gamma tanh(|e|^q) sig^alpha(e)`` (``q = 1 - alpha``), sliding term
+    ``gamma e``; plus ``l theta_hat`` when an observer is attached.
+
+    Parameters
+    ----------
+    gamma : float
+        Learning gain.
+    alpha : float
+        Exponent, ``0 < alpha < 1``.
+    rho : float, optional
+        Boundary-layer size (required, > 0, for ``switching="boundary_layer"``; must
+        be None for ``"lyapunov"``).
+    switching : {"boundary_layer", "lyapunov"}
+        ``"boundary_layer"``: per sample, reaching where ``|e_k[i]| >= rho`` and sliding
+        where ``|e_k[i]| < rho`` (phase ``"reaching"``, ``"sliding"`` or ``"mixed"``).
+        ``"lyapunov"`` (Remark 7): the whole trial is in one phase; see Notes.
+    observer, l
+        See :class:`IlcLaw`.
+
+    Attributes
+    ----------
+    delta_v : float
+        Last Lyapunov difference ``dV(k-1) = ||e_k||^2 - ||e_{k-1}||^2`` (nan at
+        ``k = 0``); updated under both switching rules so a runner can log it.
+
+    Notes
+    -----
+    Lyapunov switching is our reading of Remark 7: trial 0 is reaching; at trial
+    ``k >= 1`` the law knows ``dV(k-1)`` and stays reaching while ``dV < 0``; the first
+    time ``dV >= 0`` it switches to sliding and **latches** there for all later trials
+    (the paper does not say whether the switch is reversible).
+    """
+
+    name = "smc"
+
+    def __init__(
+        self,
+        gamma: float,
+        alpha: float,
+        rho: float | None = None,
+        switching: str = "boundary_layer",
+        *,
+        observer: DisturbanceObserver | None = None,
+        l: float = 0.0,  # noqa: E741 - the paper's compensation gain
+    ) -> None:
+        super().__init__(observer=observer, l=l)
+        self.gamma = _finite_gain(gamma, "gamma")
+        self.alpha = check_alpha(alpha)
+        if switching not in SWITCHING_RULES:
+            raise ValueError(f"switching must be one of {SWITCHING_RULES}, got {switching!r}")
+        if switching == "boundary_layer":
+            if rho is None or not float(rho) > 0.0 or not math.isfinite(float(rho)):
+                raise ValueError(f"rho must be a finite number > 0 for boundary_layer switching, got {rho}")
+            rho = float(rho)
+        elif rho is not None:
+            raise ValueError("rho is not used with switching='lyapunov'; pass rho=None")
+        self.rho = rho
+        self.switching = switching
+        self.direction: Direction = smc_direction(self.alpha)
+        self.delta_v = math.nan
+        self._last_v: float | None = None
+        self._latched_sliding = False
+
+    def _track_lyapunov(self, e: np.ndarray) -> None:
+        v = float(e @ e)
+        self.delta_v = math.nan if self._last_v is None else v - self._last_v
+        self._last_v = v
+        if self.delta_v >= 0.0:  # nan compares False: trial 0 stays reaching
+            self._latched_sliding = True
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        self._track_lyapunov(e)
+        reaching_du = self.gamma * self.direction(e)
+        sliding_du = self.gamma * e
+        if self.switching == "lyapunov":
+            if self._latched_sliding:
+                return sliding_du, "sliding"
+            return reaching_du, "reaching"
+        outside = np.abs(e) >= self.rho
+        if outside.all():
+            phase = "reaching"
+        elif not outside.any():
+            phase = "sliding"
+        else:
+            phase = "mixed"
+        return np.where(outside, reaching_du, sliding_du), phase
+
+    def _gains(self) -> dict:
+        return {
+            "gamma": self.gamma,
+            "alpha": self.alpha,
+            "rho": self.rho,
+            "switching": self.switching,
+        }
+
+
+class NormOptimalIlc(IlcLaw):
+    """Lifted norm-optimal ILC with ``Q = q I`` and ``R = r I``.
+
+    Minimises ``||e_{k+1}||_Q^2 + ||du||_R^2`` for the nominal prediction
+    ``e_{k+1} = e_k - H du``: ``du = (H^T Q H + R)^{-1} H^T Q e_k``. The matrix is
+    Cholesky-factorised once in the constructor.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, N)
+        Lifted plant matrix.
+    q_weight : float
+        Error weight ``q > 0``.
+    r_weight : float
+        Input-change weight ``r > 0``.
+    observer, l
+        See :class:`IlcLaw`.
+    """
+
+    name = "norm_optimal"
+
+    def __init__(
+        self,
+        H: ArrayLike,
+        q_weight: float,
+        r_weight: float,
+        *,
+        observer: DisturbanceObserver | None = None,
+        l: float = 0.0,  # noqa: E741 - the paper's compensation gain
+    ) -> None:
+        super().__init__(observer=observer, l=l)
+        h = np.asarray(H, dtype=float)
+        if h.ndim != 2 or h.shape[0] != h.shape[1]:
+            raise ValueError(f"H must be a square matrix, got shape {h.shape}")
+        for name, value in (("q_weight", q_weight), ("r_weight", r_weight)):
+            if not (math.isfinite(float(value)) and float(value) > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        self.q_weight = float(q_weight)
+        self.r_weight = float(r_weight)
+        self._gain_rhs = self.q_weight * h.T
+        normal = self.q_weight * (h.T @ h) + self.r_weight * np.eye(h.shape[0])
+        self._factor = scipy.linalg.cho_factor(normal)
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        if e.shape != (self._gain_rhs.shape[0],):
+            raise ValueError(f"e must have length {self._gain_rhs.shape[0]}, got {e.shape}")
+        return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
+
+    def _gains(self) -> dict:
+        return {
+            "q_weight": self.q_weight,
+            "r_weight": self.r_weight,
+            "n_samples": int(self._gain_rhs.shape[0]),
+        }
