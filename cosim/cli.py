@@ -60,6 +60,77 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def resolve_scenario(name_or_path: str) -> Path:
+    """A scenario file path, or the bundled scenario of that name."""
+    from cosim.scenario import ScenarioError, bundled_scenarios
+
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{path}: scenario file not found")
+        return path
+    bundled = bundled_scenarios()
+    if name_or_path not in bundled:
+        raise ScenarioError(f"{name_or_path!r} is neither a scenario file nor a bundled scenario; bundled: "
+                            + ", ".join(bundled))
+    return bundled[name_or_path]
+
+
+def _fmt(x) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def summary_table(results) -> str:
+    """One row per campaign: initial/final RMS, trials to 10 % and 1 %, gains."""
+    rows = []
+    for r in results:
+        s, g = r.summary, r.manifest["gains"]
+        rows.append([r.scenario.name, r.scenario.law.kind, _fmt(s["initial_rms"]), _fmt(s["final_rms"]),
+                     _fmt(s["trials_to_10pct"]), _fmt(s["trials_to_1pct"]), _fmt(g["gamma"]), _fmt(g["l"]),
+                     "-" if s["diverged_at"] is None else f"trial {s['diverged_at']}"])
+    return format_table(["scenario", "law", "initial RMS", "final RMS", "to 10 %", "to 1 %", "gamma", "l",
+                         "diverged"], rows)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from cosim.campaign import run_campaign, write_results
+    from cosim.scenario import load_scenario
+
+    scenario = load_scenario(resolve_scenario(args.scenario))
+    if args.trials is not None:
+        scenario = scenario.replace(trials=args.trials)
+    out = Path(args.out) if args.out else Path("results") / scenario.name
+    result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only)
+    write_results(result, out)
+    print(summary_table([result]))
+    info = result.manifest["plant"]
+    print(f"\nplant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
+          f"wall time {result.manifest['wall_time_s']:.2f} s")
+    print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from cosim.reproduce import run_reproduction, write_summary
+
+    out = Path(args.out)
+    start = time.perf_counter()
+    rep = run_reproduction(out, progress=not args.quiet)
+    from reports.paper_figures import render_paper_figures
+
+    figures = render_paper_figures(out)
+    summary = write_summary(rep, figures)
+    print(summary_table(rep.campaigns.values()))
+    print()
+    for claim in rep.claims:
+        mark = "reproduced    " if claim["reproduced"] else "NOT reproduced"
+        print(f"{mark}  {claim['figure']:<8} {claim['claim']}")
+    print(f"\n{len(figures)} figures and {summary} written in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="smcilc", description=(
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
@@ -76,6 +147,26 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "build":
             p.add_argument("--force", action="store_true", help="rebuild even when a cached FMU is up to date")
         p.set_defaults(func=func)
+
+    run = sub.add_parser("run", help="run one ILC campaign (a scenario) on its FMU",
+                         description="Run a scenario trial by trial on its FMU and write metrics.csv, "
+                                     "signals.npz and manifest.json.")
+    run.add_argument("scenario", help="scenario TOML file, or the name of a bundled scenario "
+                                      "(e.g. gantry_nominal_smc)")
+    run.add_argument("--out", metavar="DIR", help="result folder (default: results/<scenario name>)")
+    run.add_argument("--trials", type=int, help="override the number of trials")
+    run.add_argument("--metrics-only", action="store_true", help="keep only metrics (no signals.npz), "
+                                                                 "for long campaigns")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    rep = sub.add_parser("reproduce", help="rerun both paper examples: figures 1-10 and summary.md",
+                         description="Rerun the paper's examples on the bundled FMUs and write PNG figures "
+                                     "equivalent to Figs. 1-10 and summary.md.")
+    rep.add_argument("--out", metavar="DIR", default="results/reproduce", help="output folder "
+                                                                                 "(default: results/reproduce)")
+    rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.set_defaults(func=cmd_reproduce)
     return parser
 
 
@@ -85,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (SpecError, BuildError, ValueError, KeyError, OSError) as exc:
+    except (SpecError, BuildError, ValueError, KeyError, OSError, RuntimeError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"smcilc: error: {message}", file=sys.stderr)
         return 2

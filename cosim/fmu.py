@@ -81,6 +81,36 @@ def _check_archive(path: Path) -> None:
         )
 
 
+class _TrialBuffers:
+    """Preallocated ctypes memory for trials of ``n`` samples.
+
+    Attributes
+    ----------
+    n : int
+        Trial length.
+    inputs : ndarray, shape (n, n_in)
+        NumPy view of the input rows passed to set-input, row t = (u(t), tau(t)).
+    outputs : ndarray, shape (n,)
+        NumPy view of the output cells filled by get-output, y(1..n).
+    steps : list of tuple
+        ``(t, c_double(t0 + t h), input row t, output cell t)`` for t = 0..n-1.
+    """
+
+    def __init__(self, n: int, n_in: int, t0: float, h: float) -> None:
+        self.n = n
+        row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * 1
+        self._in = (ctypes.c_double * max(n * n_in, 1))()
+        self._out = (ctypes.c_double * max(n, 1))()
+        self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * n_in].reshape(n, n_in)
+        self.outputs = np.frombuffer(self._out, dtype=np.float64)[:n]
+        row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
+        self.steps = [
+            (t, ctypes.c_double(t0 + t * h), row_type.from_buffer(self._in, t * row_bytes),
+             cell_type.from_buffer(self._out, t * cell_bytes))
+            for t in range(n)
+        ]
+
+
 class FmuPlant:
     """A co-simulation FMU stepped trial by trial.
 
@@ -283,18 +313,46 @@ class FmuPlant:
             ) from None
 
     def _bind_hot_loop(self) -> None:
+        """Bind the set-input, doStep and get-output C functions for the trial loop.
+
+        ``dll[name]`` gives a fresh function pointer without the argtypes fmpy
+        sets on ``dll.name``: every argument is passed as a prebuilt ctypes
+        object, so no per-call argument conversion is done.  Per-horizon
+        buffers (input rows, output cells, communication times) are built by
+        :meth:`_trial_buffers` and reused by every trial of that length.
+        """
         dll = self._fmu.dll
         prefix = "fmi3" if self.fmi3 else "fmi2"
-        self._set = getattr(dll, prefix + ("SetFloat64" if self.fmi3 else "SetReal"))
-        self._get = getattr(dll, prefix + ("GetFloat64" if self.fmi3 else "GetReal"))
-        self._do_step = getattr(dll, prefix + "DoStep")
+
+        def bare(name: str):
+            fn = dll[prefix + name]
+            fn.argtypes = None
+            fn.restype = ctypes.c_int
+            return fn
+
+        self._set = bare("SetFloat64" if self.fmi3 else "SetReal")
+        self._get = bare("GetFloat64" if self.fmi3 else "GetReal")
+        self._do_step = bare("DoStep")
         n_in = len(self.input_vrs)
+        self._component = ctypes.c_void_p(self._fmu.component)
         self._in_vr = (ctypes.c_uint32 * n_in)(*self.input_vrs)
-        self._in_val = (ctypes.c_double * n_in)()
+        self._n_in = ctypes.c_size_t(n_in)
         self._out_vr = (ctypes.c_uint32 * 1)(self.output_vr)
-        self._out_val = (ctypes.c_double * 1)()
+        self._one = ctypes.c_size_t(1)
+        self._h = ctypes.c_double(self.step_size)
+        # noSetFMUStatePriorToCurrentPoint: false when trials roll the state back by a snapshot
+        no_rollback = self.restart_method != "snapshot"
+        self._no_rollback = ctypes.c_bool(no_rollback) if self.fmi3 else ctypes.c_int(no_rollback)
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
+        self._buffers: _TrialBuffers | None = None
+
+    def _trial_buffers(self, n: int) -> _TrialBuffers:
+        """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
+        buffers = self._buffers
+        if buffers is None or buffers.n != n:
+            buffers = self._buffers = _TrialBuffers(n, len(self.input_vrs), self.start_time, self.step_size)
+        return buffers
 
     def _log_tail(self) -> str:
         return " | ".join(self.log[-3:]) or "(empty)"
@@ -359,9 +417,13 @@ class FmuPlant:
         if self._needs_restart:
             self.restart()
         self._needs_restart = True
-        y = np.empty(n)
-        inputs = np.column_stack([u, tau])[:, : len(self.input_vrs)].tolist()
-        self._run(inputs, y, k)
+        buffers = self._trial_buffers(n)
+        buffers.inputs[:, 0] = u
+        if len(self.input_vrs) > 1:
+            buffers.inputs[:, 1] = tau
+        if n:
+            self._run(buffers, k)
+        y = buffers.outputs.copy()
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(
@@ -369,43 +431,35 @@ class FmuPlant:
             )
         return y
 
-    def _run(self, inputs: list, y: np.ndarray, k: int) -> None:
-        comp = self._fmu.component
-        set_, get, do_step = self._set, self._get, self._do_step
-        in_vr, in_val, out_vr, out_val = (
-            self._in_vr,
-            self._in_val,
-            self._out_vr,
-            self._out_val,
-        )
-        n_in = len(self.input_vrs)
-        t0, h = self.start_time, self.step_size
+    def _run(self, buffers: _TrialBuffers, k: int) -> None:
+        """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
+        comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
+        set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
+        in_vr, out_vr = self._in_vr, self._out_vr
         if self.fmi3:
             f1, f2, f3 = (ctypes.byref(f) for f in self._flags)
             last = ctypes.byref(self._last_time)
-        for t, values in enumerate(inputs):
-            in_val[:] = values
-            status = (
-                set_(comp, in_vr, n_in, in_val, n_in)
-                if self.fmi3
-                else set_(comp, in_vr, n_in, in_val)
-            )
-            if status:
-                self._fail(status, "set inputs", k, t)
-            if self.fmi3:
-                status = do_step(comp, t0 + t * h, h, True, f1, f2, f3, last)
-            else:
-                status = do_step(comp, t0 + t * h, h, True)
-            if status:
-                self._fail(status, "doStep", k, t)
-            status = (
-                get(comp, out_vr, 1, out_val, 1)
-                if self.fmi3
-                else get(comp, out_vr, 1, out_val)
-            )
-            if status:
-                self._fail(status, "get output", k, t)
-            y[t] = out_val[0]
+            for t, time_t, row, out in buffers.steps:
+                status = set_(comp, in_vr, n_in, row, n_in)
+                if status:
+                    fail(status, "set inputs", k, t)
+                status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
+                if status:
+                    fail(status, "doStep", k, t)
+                status = get(comp, out_vr, one, out, one)
+                if status:
+                    fail(status, "get output", k, t)
+        else:
+            for t, time_t, row, out in buffers.steps:
+                status = set_(comp, in_vr, n_in, row)
+                if status:
+                    fail(status, "set inputs", k, t)
+                status = do_step(comp, time_t, h, flag)
+                if status:
+                    fail(status, "doStep", k, t)
+                status = get(comp, out_vr, one, out)
+                if status:
+                    fail(status, "get output", k, t)
 
     def _fail(self, status: int, what: str, k: int, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)

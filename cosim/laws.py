@@ -184,7 +184,7 @@ class ArmstrongIlc(IlcLaw):
         See :class:`IlcLaw`.
     """
 
-    name = "armstrong_reconstruction"
+    name = "armstrong"
 
     def __init__(
         self,

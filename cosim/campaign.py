@@ -1,0 +1,374 @@
+"""The ILC master: run a scenario trial by trial on its FMU and collect the results.
+
+One campaign: open the plant FMU, identify ``H`` and the free response from
+impulse trials, then for k = 0..K-1 run trial k with ``u_k`` and the
+disturbance draw ``tau_k``, compute ``e_k = y_d - y_k``, design the gains from
+trial 0 when they are ``auto`` (Theorem 3), and update ``u_{k+1} = u_k + du_k``
+with the scenario's law.  With an observer, a probe trial with ``u = 0`` under
+the same disturbance draw gives the true ``omega_k`` and hence
+``theta_k = omega_k - omega_{k+1}``, so the observer's estimation error is
+measured on the co-simulation itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from cosim.fmu import FmuPlant
+from cosim.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
+from cosim.identify import Identification, identify
+from cosim.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
+from cosim.lifted import rms
+from cosim.observer import DisturbanceObserver
+from cosim.scenario import Scenario
+from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
+
+METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
+DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_0)
+
+
+@dataclass
+class CampaignResult:
+    """Everything a campaign produced.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    metrics : dict of ndarray
+        One entry per column of ``metrics.csv`` (length K each).
+    signals : dict of ndarray or None
+        ``u, y, e, theta_hat, theta`` of shape (K, N), ``y_d`` and ``t`` of
+        shape (N,); None when the campaign kept only the metrics.
+    manifest : dict
+        Resolved scenario, gains, plant, identification, versions, timings.
+    """
+
+    scenario: Scenario
+    metrics: dict[str, np.ndarray]
+    signals: dict[str, np.ndarray] | None
+    manifest: dict = field(default_factory=dict)
+
+    @property
+    def summary(self) -> dict:
+        return self.manifest["summary"]
+
+
+def open_plant(scenario: Scenario) -> FmuPlant:
+    """Open the scenario's FMU (building a bundled plant first if needed)."""
+    cfg = scenario.plant
+    if cfg.bundled is not None:
+        from fmus.build import ensure_bundled_fmu
+
+        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi).path
+    else:
+        path = cfg.fmu
+    return FmuPlant(path, input=cfg.input, disturbance=cfg.disturbance, output=cfg.output,
+                    step_size=cfg.step_size, start_values=cfg.start_values)
+
+
+def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
+    """The reference y_d(1..N) and its sample times t = t0 + (1..N) h."""
+    n, ref = scenario.horizon, scenario.reference
+    t = plant.start_time + plant.step_size * np.arange(1, n + 1)
+    if ref.kind == "paper_gantry":
+        y_d = gantry_reference(n)
+    elif ref.kind == "paper_injection":
+        y_d = injection_reference(n)
+    elif ref.kind == "expression":
+        y_d = np.broadcast_to(expression_reference(ref.expression, t), (n,)).astype(float)
+    else:
+        y_d = csv_column(ref.csv, ref.column)
+        if y_d.size != n:
+            raise ValueError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
+    if not np.all(np.isfinite(y_d)):
+        raise ValueError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
+    return np.asarray(y_d, dtype=float), t
+
+
+def _observer_z0(scenario: Scenario, gains: np.ndarray, e0: np.ndarray) -> np.ndarray:
+    z0 = scenario.observer.z0
+    if z0 == "zero":
+        return np.zeros_like(e0)
+    if z0 == "k_e0":
+        return gains * e0
+    return np.asarray(z0, dtype=float)
+
+
+def _direction(law_cfg):
+    if law_cfg.kind == "armstrong":
+        return armstrong_direction(law_cfg.alpha)
+    if law_cfg.kind in ("smc", "p"):
+        # P-ILC uses the proposed law's gamma* (the paper: "the same selection of gain parameter")
+        return smc_direction(law_cfg.alpha) if law_cfg.alpha is not None else p_direction()
+    return None
+
+
+def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
+    """Resolve ``auto`` gains from trial-0 data by minimising the predicted trial-1 RMS (Theorem 3).
+
+    Returns a dict with ``gamma``, ``l`` and a record of how they were obtained.
+    """
+    law, obs = scenario.law, scenario.observer
+    gamma_auto = law.gamma == "auto"
+    l_auto = obs is not None and obs.l == "auto"
+    th = theta_hat0 if theta_hat0 is not None and np.any(theta_hat0) else None
+    record: dict = {"gamma_source": "auto" if gamma_auto else "explicit",
+                    "l_source": ("auto" if l_auto else "explicit") if obs else "no observer"}
+    gamma = None if law.kind == "norm_optimal" else (None if gamma_auto else float(law.gamma))
+    comp = 0.0 if obs is None else (None if l_auto else float(obs.l))
+    direction = _direction(law)
+    if gamma_auto and (comp is None or th is None):
+        d = design_gains(H, e0, direction, th if comp is None else None)
+        record["design"] = d.to_dict()
+        gamma = d.gamma
+        if comp is None:
+            comp = d.l if d.l is not None else 0.0
+            if th is not None:
+                pg, pl = paper_closed_form(H, e0, direction, th)
+                record["paper_closed_form"] = {"gamma": pg, "l": pl}
+    elif gamma_auto or comp is None:
+        # one gain free, the other fixed: least squares on the predicted error
+        # e1 = e0 + th - gamma H f(e0) - l H th  (th = theta_hat0, zero without observer)
+        thv = th if th is not None else np.zeros_like(e0)
+        columns, names, rhs = [], [], e0 + thv
+        if law.kind == "norm_optimal":
+            rhs = rhs - H @ NormOptimalIlc(H, law.q_weight, law.r_weight).update(e0).du
+        elif gamma_auto:
+            columns.append(H @ direction(e0))
+            names.append("gamma")
+        else:
+            rhs = rhs - gamma * (H @ direction(e0))
+        if comp is None:
+            if th is None:
+                comp = 0.0
+                record["l_source"] = "auto: theta_hat_0 = 0, so l has no effect on the prediction; l = 0"
+            else:
+                columns.append(H @ thv)
+                names.append("l")
+        else:
+            rhs = rhs - comp * (H @ thv)
+        if columns:
+            sol, *_ = np.linalg.lstsq(np.column_stack(columns), rhs, rcond=None)
+            values = dict(zip(names, (float(v) for v in sol)))
+            gamma = values.get("gamma", gamma)
+            comp = values.get("l", comp)
+            record["design"] = {"method": "least squares over " + ", ".join(names), **values}
+    return {"gamma": gamma, "l": comp, **record}
+
+
+def build_law(scenario: Scenario, H: np.ndarray, gamma: float | None, comp: float,
+              observer: DisturbanceObserver | None) -> IlcLaw:
+    """Construct the scenario's law with resolved gains."""
+    law = scenario.law
+    kw = {"observer": observer, "l": comp if observer is not None else 0.0}
+    if law.kind == "p":
+        return PIlc(gamma, **kw)
+    if law.kind == "armstrong":
+        return ArmstrongIlc(gamma, law.alpha, **kw)
+    if law.kind == "smc":
+        return SmcIlc(gamma, law.alpha, rho=law.rho, switching=law.switching, **kw)
+    return NormOptimalIlc(H, law.q_weight, law.r_weight, **kw)
+
+
+def _versions() -> dict:
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for dist in ("smcilc", "fmpy", "numpy", "scipy", "casadi"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def _first_below(values: np.ndarray, threshold: float) -> int | None:
+    hits = np.flatnonzero(values <= threshold)
+    return int(hits[0]) if hits.size else None
+
+
+def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identification: Identification | None = None,
+                 progress: bool = False, keep_signals: bool = True) -> CampaignResult:
+    """Run one scenario on its FMU.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    plant : FmuPlant, optional
+        An already opened FMU (reused across campaigns); opened and closed here otherwise.
+    identification : Identification, optional
+        A previous identification of the same plant and horizon.
+    progress : bool
+        Show a progress bar on stderr.
+    keep_signals : bool
+        Keep the per-trial signals (memory O(N K)); False keeps only the metrics.
+    """
+    with contextlib.ExitStack() as stack:
+        if plant is None:
+            plant = stack.enter_context(open_plant(scenario))
+        start = time.perf_counter()
+        n, trials = scenario.horizon, scenario.trials
+        if identification is None:
+            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed)
+        H = identification.H
+        y_d, t = reference(scenario, plant)
+        dist = scenario.disturbance
+        disturbance = Disturbance(dist.kind, n, seed=dist.seed, csv_path=dist.csv, csv_column=dist.column)
+        has_observer = scenario.observer is not None
+        obs_gains = None if not has_observer else np.broadcast_to(
+            np.asarray(scenario.observer.gains, dtype=float), (n,)).copy()
+
+        shape = (trials, n) if keep_signals else (0, n)
+        sig = {k: np.full(shape, np.nan) for k in ("u", "y", "e", "theta_hat", "theta")}
+        metrics = {c: np.full(trials, np.nan) for c in METRIC_COLUMNS if c != "phase"}
+        metrics["iteration"] = np.arange(trials)
+        phases = np.empty(trials, dtype=object)
+        u = np.zeros(n)
+        law = None
+        gains: dict = {}
+        v_prev = None
+        omega_next = None
+        diverged_at = None
+        trials_run = trials
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=trials, desc=scenario.name, unit="trial", file=sys.stderr, leave=False)
+        for k in range(trials):
+            tau = disturbance.trial(k)
+            y = plant.trial(u, tau, k)
+            e = y_d - y
+            if law is None:
+                observer = None
+                theta_hat0 = None
+                if has_observer:
+                    z0 = _observer_z0(scenario, obs_gains, e)
+                    theta_hat0 = obs_gains * e - z0
+                    observer = DisturbanceObserver(H, obs_gains, z0)
+                gains = design(scenario, H, e, theta_hat0)
+                law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
+            update = law.update(e)
+            v = float(e @ e)
+            if v_prev is not None:
+                metrics["delta_v"][k - 1] = v - v_prev  # dV(k-1) = ||e_k||^2 - ||e_{k-1}||^2
+            v_prev = v
+            metrics["rms"][k] = rms(e)
+            metrics["max_abs_error"][k] = float(np.max(np.abs(e)))
+            phases[k] = update.phase
+            if has_observer:
+                omega_k = omega_next if omega_next is not None else plant.trial(np.zeros(n), tau, k)
+                omega_next = plant.trial(np.zeros(n), disturbance.trial(k + 1), k + 1)
+                theta = omega_k - omega_next
+                metrics["observer_rms_error"][k] = rms(theta - update.theta_hat)
+            if keep_signals:
+                sig["u"][k], sig["y"][k], sig["e"][k] = u, y, e
+                if has_observer:
+                    sig["theta_hat"][k], sig["theta"][k] = update.theta_hat, theta
+            u = u + update.du
+            if diverged_at is None and (not np.all(np.isfinite(u)) or metrics["rms"][k] > DIVERGED * metrics["rms"][0]):
+                diverged_at = k  # a diverging law is a result, not a crash: stop and report it
+                trials_run = k + 1
+                break
+            if bar is not None:
+                bar.update()
+                bar.set_postfix(rms=f"{metrics['rms'][k]:.3g}", refresh=False)
+        if bar is not None:
+            bar.close()
+        metrics = {c: v[:trials_run] for c, v in metrics.items()}
+        metrics["phase"] = phases[:trials_run].astype(str)
+        sig = {c: v[:trials_run] for c, v in sig.items()}
+        wall = time.perf_counter() - start
+        rms0 = float(metrics["rms"][0])
+        summary = {
+            "initial_rms": rms0, "final_rms": float(metrics["rms"][-1]),
+            "min_rms": float(np.min(metrics["rms"])),
+            "trials_to_10pct": _first_below(metrics["rms"], 0.1 * rms0),
+            "trials_to_1pct": _first_below(metrics["rms"], 0.01 * rms0),
+            "trials_run": trials_run, "diverged_at": diverged_at,
+        }
+        manifest = {
+            "scenario": scenario.to_dict(), "law": law.parameters(), "gains": gains,
+            "plant": asdict(plant.info()), "identification": identification.summary(),
+            "probe_trials": "u = 0 probe per trial under the same disturbance draw (true theta_k)"
+            if has_observer else None,
+            "seed": scenario.seed, "versions": _versions(), "wall_time_s": wall,
+            "fmu_trials": trials_run * (2 if has_observer else 1) + (1 if has_observer else 0), "summary": summary,
+        }
+        signals = None
+        if keep_signals:
+            signals = {**sig, "y_d": y_d, "t": t}
+        return CampaignResult(scenario=scenario, metrics=metrics, signals=signals, manifest=manifest)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"cannot serialise {type(obj).__name__}")
+
+
+def _clean(obj):
+    """Replace non-finite floats by None so the manifest is strict JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
+    """Text of ``metrics.csv`` (``nan`` where a value does not exist)."""
+    lines = [",".join(METRIC_COLUMNS)]
+    for k in range(len(metrics["iteration"])):
+        row = [str(int(metrics["iteration"][k]))]
+        row += [repr(float(metrics[c][k])) for c in ("rms", "max_abs_error")]
+        row.append(str(metrics["phase"][k]))
+        row += [repr(float(metrics[c][k])) for c in ("delta_v", "observer_rms_error")]
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def write_results(result: CampaignResult, out_dir: str | Path) -> Path:
+    """Write metrics.csv, signals.npz (when kept) and manifest.json into ``out_dir``.
+
+    Each file is written to a temporary name in the same folder and renamed, so
+    a crash never leaves a half-written result file.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def atomic(name: str, write) -> None:
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out)
+        os.close(fd)
+        try:
+            write(tmp)
+            os.replace(tmp, out / name)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    atomic("metrics.csv", lambda p: Path(p).write_text(metrics_csv(result.metrics), encoding="utf-8"))
+    if result.signals is not None:
+        def save(p):
+            with open(p, "wb") as fh:
+                np.savez_compressed(fh, **result.signals)
+        atomic("signals.npz", save)
+    text = json.dumps(_clean(json.loads(json.dumps(result.manifest, default=_json_default))), indent=2)
+    atomic("manifest.json", lambda p: Path(p).write_text(text + "\n", encoding="utf-8"))
+    return out

@@ -1,0 +1,285 @@
+"""Reproduce the paper's two examples on the bundled FMUs.
+
+Runs, on the gantry robot (Example 1) and the injection-moulding process
+(Example 2), nominal and under the paper's non-repetitive disturbances, the
+proposed SMC-ILC against the Armstrong-type reconstruction and P-type ILC,
+with and without the disturbance observer.  Every campaign is written as a
+normal result folder (``DIR/campaigns/NAME``); :func:`write_summary` writes
+``summary.md`` with the paper's printed gains beside ours, the exponent
+``alpha`` (if any) that reproduces each printed gain, and each qualitative
+claim of the paper marked reproduced or not with its numbers.  Figures are
+drawn from the result folders by :mod:`reports.paper_figures`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cosim.campaign import CampaignResult, open_plant, run_campaign, write_results
+from cosim.gains import alpha_for_gamma, armstrong_direction, paper_closed_form, smc_direction
+from cosim.identify import identify
+from cosim.scenario import Scenario, bundled_scenarios, load_scenario
+
+# Gains printed in the paper (section 4); the paper does not state alpha.
+PAPER_GAINS = {
+    "gantry_nominal": {"gamma": 511.78, "l": None},
+    "gantry_disturbed": {"gamma": 198.87, "l": -1435.87},
+    "injection_nominal": {"gamma": 0.0201, "l": None},
+    "injection_disturbed": {"gamma": 0.0188, "l": -0.0027},
+}
+FIG10_X0 = (-60.0, -30.0, 0.0, 30.0, 60.0)
+
+
+@dataclass
+class Reproduction:
+    """All campaigns of a reproduction and what was derived from them."""
+
+    out: Path
+    campaigns: dict[str, CampaignResult] = field(default_factory=dict)
+    gains: list[dict] = field(default_factory=list)
+    claims: list[dict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def _with_law(scenario: Scenario, name: str, **law_changes) -> Scenario:
+    return scenario.replace(name=name, law=dataclasses.replace(scenario.law, **law_changes))
+
+
+def _mean(values: np.ndarray, lo: int, hi: int) -> float:
+    part = values[lo:hi]
+    return float(np.mean(part)) if part.size else math.nan
+
+
+def _fmt(x) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    return f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def run_reproduction(out: str | Path, progress: bool = False, trials_scale: float = 1.0) -> Reproduction:
+    """Run every campaign of the reproduction and write them under ``out/campaigns``.
+
+    ``trials_scale`` shortens every campaign (used by fast tests); 1.0 is the paper's length.
+    """
+    rep = Reproduction(out=Path(out))
+    files = bundled_scenarios()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=2 * 9 + len(FIG10_X0), unit="campaign", file=sys.stderr, leave=False)
+
+    def load(name: str) -> Scenario:
+        s = load_scenario(files[name])
+        return s.replace(trials=max(2, int(round(s.trials * trials_scale))))
+
+    for example in ("gantry", "injection"):
+        base = {case: load(f"{example}_{case}_smc") for case in ("nominal", "disturbed")}
+        with open_plant(base["nominal"]) as plant:
+            ident = identify(plant, base["nominal"].horizon, base["nominal"].plant.identification_amplitude)
+            H = ident.H
+            # trial-0 data: u = 0, so e0 = y_d - y(0, tau_0); taken from a short campaign on the FMU
+            probe = {case: run_campaign(s.replace(trials=1), plant=plant, identification=ident)
+                     for case, s in base.items()}
+            alpha = base["nominal"].law.alpha
+            alpha_note = f"alpha = {alpha} (bundled default; the paper does not state alpha)"
+            for case in ("nominal", "disturbed"):
+                key = f"{example}_{case}"
+                paper = PAPER_GAINS[key]
+                e0 = probe[case].signals["e"][0]
+                th0 = None if case == "nominal" else 0.2 * e0  # K = 0.2 I, z0 = 0: theta_hat_0 = K e0
+                roots = alpha_for_gamma(H, e0, paper["gamma"], smc_direction, th0)
+                roots_arm = alpha_for_gamma(H, e0, paper["gamma"], armstrong_direction, th0)
+                rep.gains.append({"case": key, "paper_gamma": paper["gamma"], "paper_l": paper["l"],
+                                  "e0": e0, "theta_hat0": th0, "alpha_reproducing_gamma_smc": roots,
+                                  "alpha_reproducing_gamma_armstrong": roots_arm})
+            nominal_roots = rep.gains[-2]["alpha_reproducing_gamma_smc"]
+            if example == "injection" and nominal_roots:
+                alpha = float(nominal_roots[0])
+                alpha_note = (f"alpha = {alpha:.4f}, **chosen to match** the paper's printed gamma_opt = "
+                              f"{PAPER_GAINS['injection_nominal']['gamma']} (nominal case); the paper does not "
+                              "state alpha")
+            rep.notes.append(f"{example}: {alpha_note}.")
+            for row in rep.gains[-2:]:  # our gains: the ones the proposed law's campaign designed, at this alpha
+                if row["theta_hat0"] is not None:
+                    row["paper_formula_l"] = paper_closed_form(H, row["e0"], smc_direction(alpha), row["theta_hat0"])[1]
+                row["alpha"] = alpha
+                del row["e0"], row["theta_hat0"]
+
+            runs: dict[str, Scenario] = {}
+            for case in ("nominal", "disturbed"):
+                for law in ("smc", "armstrong", "p"):
+                    s = load(f"{example}_{case}_{law}")
+                    runs[f"{example}_{case}_{law}"] = _with_law(s, s.name, alpha=alpha)
+            s = load(f"{example}_disturbed_smc_no_observer")
+            runs[s.name] = _with_law(s, s.name, alpha=alpha)
+            # the paper's printed gains, as printed and with l's sign made consistent with the law
+            paper = PAPER_GAINS[f"{example}_disturbed"]
+            dist = runs[f"{example}_disturbed_smc"]
+            for suffix, sign in (("paper_gains", 1.0), ("paper_gains_l_sign_flipped", -1.0)):
+                name = f"{example}_disturbed_smc_{suffix}"
+                runs[name] = _with_law(dist, name, gamma=paper["gamma"]).replace(
+                    observer=dataclasses.replace(dist.observer, l=sign * paper["l"]))
+            for name, scenario in runs.items():
+                if bar is not None:
+                    bar.set_description(name)
+                result = run_campaign(scenario, plant=plant, identification=ident)
+                if bar is not None:
+                    bar.update()
+                rep.campaigns[name] = result
+                write_results(result, rep.out / "campaigns" / name)
+        if example == "injection":  # Fig. 10: varying initial state x0 = (v, 0)
+            for v in FIG10_X0:
+                s = runs["injection_nominal_smc"]
+                name = f"injection_nominal_smc_x0_{v:+.0f}"
+                s = s.replace(name=name, plant=dataclasses.replace(s.plant, start_values={"x0[1]": v}))
+                result = run_campaign(s)
+                if bar is not None:
+                    bar.update()
+                rep.campaigns[name] = result
+                write_results(result, rep.out / "campaigns" / name)
+    if bar is not None:
+        bar.close()
+    for row in rep.gains:
+        gains = rep.campaigns[row["case"] + "_smc"].manifest["gains"]
+        row["our_gamma"] = gains["gamma"]
+        row["our_l"] = gains["l"] if row["paper_l"] is not None else None
+    rep.claims = evaluate_claims(rep.campaigns)
+    return rep
+
+
+def _rms(rep_campaigns: dict[str, CampaignResult], name: str) -> np.ndarray:
+    return rep_campaigns[name].metrics["rms"]
+
+
+def _at(values: np.ndarray, k: int) -> float:
+    return float(values[k]) if k < values.size else math.nan
+
+
+def evaluate_claims(c: dict[str, CampaignResult]) -> list[dict]:
+    """Each qualitative claim of the paper, with the numbers that decide it."""
+    claims = []
+
+    def claim(figure: str, text: str, ok: bool, numbers: str) -> None:
+        claims.append({"figure": figure, "claim": text, "reproduced": bool(ok), "numbers": numbers})
+
+    smc, arm, p = (_rms(c, f"gantry_nominal_{law}") for law in ("smc", "armstrong", "p"))
+    k = min(10, smc.size - 1)
+    claim("Fig. 1", "Gantry, nominal: the proposed method converges faster than P-ILC and the Armstrong-type "
+          "law in the initial phase (RMS after 10 trials)", smc[k] < p[k] and smc[k] < arm[k],
+          f"RMS(e_{k}): proposed {_fmt(smc[k])}, Armstrong-type {_fmt(arm[k])}, P-type {_fmt(p[k])}")
+    finals = [smc[-1] / smc[0], arm[-1] / arm[0], p[-1] / p[0]]
+    claim("Fig. 1", "Gantry, nominal: all three laws drive the error towards zero (final RMS below 1 % of "
+          "initial)", all(f < 0.01 for f in finals),
+          "final/initial RMS: " + ", ".join(f"{n} {_fmt(f)}" for n, f in zip(("proposed", "Armstrong", "P"), finals)))
+    d_smc, d_arm, d_p, d_noobs = (_rms(c, f"gantry_disturbed_{law}")
+                                 for law in ("smc", "armstrong", "p", "smc_no_observer"))
+    means = [_mean(x, 50, 500) for x in (d_smc, d_arm, d_p, d_noobs)]
+    claim("Fig. 4", "Gantry, disturbed: the proposed law with observer tracks better than the Armstrong-type law "
+          "and P-ILC (mean RMS over trials 50-500)", means[0] < means[1] and means[0] < means[2],
+          f"mean RMS 50-500: proposed+DOB {_fmt(means[0])}, Armstrong-type {_fmt(means[1])}, P-type {_fmt(means[2])}"
+          + _diverged_note(c, ("gantry_disturbed_smc",)))
+    claim("Fig. 6", "Gantry, disturbed: the observer lowers the RMS (mean over trials 50-500, with vs without DOB)",
+          means[0] < means[3], f"mean RMS 50-500: with DOB {_fmt(means[0])}, without DOB {_fmt(means[3])}"
+          + _diverged_note(c, ("gantry_disturbed_smc",)))
+    pg = _rms(c, "gantry_disturbed_smc_paper_gains")
+    pgf = _rms(c, "gantry_disturbed_smc_paper_gains_l_sign_flipped")
+    m_pg, m_pgf = _mean(pg, 50, 500), _mean(pgf, 50, 500)
+    claim("Fig. 6", "Gantry, disturbed, with the paper's printed gains (gamma = 198.87): the observer lowers the RMS "
+          "compared with no observer", min(m_pg, m_pgf) < means[3],
+          f"mean RMS 50-500: l = -1435.87 as printed {_fmt(m_pg)}, l = +1435.87 {_fmt(m_pgf)}, without DOB "
+          f"{_fmt(means[3])}" + _diverged_note(c, ("gantry_disturbed_smc_paper_gains",
+                                                    "gantry_disturbed_smc_paper_gains_l_sign_flipped")))
+    # theta_hat_k does not depend on the control input (Lemma 1's recursion), so any observer campaign
+    # that ran long enough shows the observer; the designed-gain one may have diverged
+    obs = c["gantry_disturbed_smc_paper_gains"].metrics["observer_rms_error"]
+    k = min(100, obs.size - 1)
+    claim("Fig. 3", "Gantry, disturbed: the observer's estimation error decreases over the first 100 trials",
+          obs[k] < obs[0], f"observer RMS error: trial 0 {_fmt(float(obs[0]))}, trial {k} {_fmt(float(obs[k]))}")
+    for case in ("nominal", "disturbed"):
+        r = c[f"injection_{case}_smc"]
+        t10 = r.summary["trials_to_10pct"]
+        claim("Fig. 7", f"Injection moulding, {case}: the proposed method converges rapidly (RMS below 10 % of "
+              "initial)", t10 is not None, f"trials to 10 %: {t10}; RMS {_fmt(r.summary['initial_rms'])} -> "
+              f"{_fmt(r.summary['final_rms'])}" + _diverged_note(c, (f"injection_{case}_smc",)))
+        run_smc = _monotone_run(r.metrics["rms"])
+        run_p = _monotone_run(c[f"injection_{case}_p"].metrics["rms"])
+        claim("Fig. 7", f"Injection moulding, {case}: the proposed law decreases the error monotonically in its "
+              "initial reaching phase, where P-ILC (same gamma) only converges asymptotically",
+              run_smc >= 2 and run_smc > run_p,
+              f"initial trials of monotone RMS decrease: proposed {run_smc}, P-type {run_p}")
+    runs = [c[f"injection_nominal_smc_x0_{v:+.0f}"] for v in FIG10_X0]
+    initial = np.array([r.summary["initial_rms"] for r in runs])
+    final = np.array([r.summary["final_rms"] for r in runs])
+    order = np.argsort(initial)
+    numbers = "; ".join(f"x0={v:+.0f}: RMS {_fmt(float(i))} -> {_fmt(float(f))}"
+                        for v, i, f in zip(FIG10_X0, initial, final))
+    claim("Fig. 10", "Injection moulding: x0 = 60 gives the smallest final error and x0 = -60 the largest",
+          int(np.argmin(final)) == FIG10_X0.index(60.0) and int(np.argmax(final)) == FIG10_X0.index(-60.0), numbers)
+    claim("Fig. 10", "Injection moulding: a higher initial RMS gives a better final accuracy (x0 = 60 has the "
+          "largest initial error)", bool(np.all(np.diff(final[order]) < 0)), numbers)
+    return claims
+
+
+def _monotone_run(rms: np.ndarray) -> int:
+    """Number of initial trials over which the RMS strictly decreases."""
+    steps = np.diff(rms) < 0
+    return int(np.argmin(steps)) if not steps.all() else int(steps.size)
+
+
+def _diverged_note(c: dict[str, CampaignResult], names: tuple[str, ...]) -> str:
+    notes = [f"{n} diverged at trial {c[n].summary['diverged_at']}" for n in names
+             if c[n].summary.get("diverged_at") is not None]
+    return (" (" + "; ".join(notes) + ")") if notes else ""
+
+
+def write_summary(rep: Reproduction, figures: list[str]) -> Path:
+    """Write ``summary.md`` (atomically) and return its path."""
+    lines = ["# Reproduction of the SMC-ILC paper on the bundled FMUs", "",
+             "Every number below was computed by this run: plants co-simulated as FMUs through fmpy, H identified "
+             "from impulse trials of the FMU, gains designed from trial 0 by Theorem 3 (law-consistent sign of l).",
+             "", "## Choices the paper leaves open", ""]
+    lines += [f"- {n}" for n in rep.notes]
+    lines += ["- Disturbance draws: seed 1; Example 2's upsilon_1, upsilon_2 drawn once per trial (our reading).",
+              "- Observer: K = 0.2 I, z0 = 0, so theta_hat_0 = K e0.",
+              "- Switching: Remark 7's dV rule (reaching while dV(k) < 0, then sliding, latched).",
+              "- The Armstrong-type law is a **reconstruction** (du = gamma Sig^alpha(e)); the text of the paper's "
+              "reference [3] could not be obtained.",
+              "- A campaign whose RMS exceeds 1e6 x its initial RMS is stopped and reported as diverged.", "",
+              "## Gains: paper vs ours", "",
+              "| case | paper gamma | our gamma* | paper l | our l* (law-consistent) | (32) as printed, l | "
+              "alpha used | alpha reproducing paper gamma (SMC direction) | (Armstrong direction) |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for g in rep.gains:
+        roots = ", ".join(f"{a:.4f}" for a in g["alpha_reproducing_gamma_smc"]) or "none in (0, 1)"
+        roots_a = ", ".join(f"{a:.4f}" for a in g["alpha_reproducing_gamma_armstrong"]) or "none in (0, 1)"
+        lines.append(f"| {g['case']} | {_fmt(g['paper_gamma'])} | {_fmt(g['our_gamma'])} | {_fmt(g['paper_l'])} | "
+                     f"{_fmt(g['our_l'])} | {_fmt(g.get('paper_formula_l'))} | {_fmt(g['alpha'])} | {roots} | "
+                     f"{roots_a} |")
+    lines += ["", "Our gains are those the proposed law's campaign designed from its trial 0 at the alpha used; the "
+              "alpha columns scan (0, 1) for an exponent whose design gives the paper's printed gamma.",
+              "Formula (32) as printed minimises gamma a + l b + c, while the law's prediction (34) has -l H theta_hat_0:"
+              " its l* has the opposite sign of the law-consistent minimiser (gamma* agrees).", "",
+              "## The paper's claims", "", "| figure | claim | reproduced | numbers |", "|---|---|---|---|"]
+    for cl in rep.claims:
+        lines.append(f"| {cl['figure']} | {cl['claim']} | {'yes' if cl['reproduced'] else '**no**'} | "
+                     f"{cl['numbers']} |")
+    lines += ["", "## Campaigns", "", "| campaign | gamma | l | initial RMS | final RMS | trials to 10 % | "
+              "trials to 1 % | diverged at |", "|---|---|---|---|---|---|---|---|"]
+    for name, r in rep.campaigns.items():
+        s, g = r.summary, r.manifest["gains"]
+        lines.append(f"| {name} | {_fmt(g['gamma'])} | {_fmt(g['l'])} | {_fmt(s['initial_rms'])} | "
+                     f"{_fmt(s['final_rms'])} | {_fmt(s['trials_to_10pct'])} | {_fmt(s['trials_to_1pct'])} | "
+                     f"{_fmt(s['diverged_at'])} |")
+    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
+    path = rep.out / "summary.md"
+    tmp = path.with_suffix(".md.partial")
+    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path

@@ -1,0 +1,351 @@
+"""Scenarios: one TOML file describes one ILC campaign, validated on load.
+
+Format (every key is documented in the README, section "Scenario format")::
+
+    name = "gantry_nominal_smc"        # optional, defaults to the file stem
+    description = "..."
+    trials = 500                        # number of trials K
+    horizon = 11                        # trial length N (samples y(1..N))
+    seed = 1                            # seeds every random draw of the campaign
+
+    [plant]
+    bundled = "gantry_x"                # a bundled plant ...
+    fmi = 2                             # ... built for FMI 2 or 3
+    # fmu = "my_plant.fmu"              # ... or a user FMU (path relative to this file)
+    # input = "u"; disturbance = "tau"; output = "y"; step_size = 0.01
+    # start_values = { "x0[1]" = 60.0 } # parameters set before initialisation
+    # identification_amplitude = 1.0
+
+    [reference]
+    kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
+    # expression = "0.06*sin(2*t - pi/3)"   (t = sample times of y(1..N))
+    # csv = "ref.csv"; column = "y_d"
+
+    [disturbance]
+    kind = "none"                       # none | paper_example1 | paper_example2 | csv
+    # seed = 7; csv = "tau.csv"; column = "tau"
+
+    [law]
+    kind = "smc"                        # p | armstrong | smc | norm_optimal
+    alpha = 0.5                         # 0 < alpha < 1 (smc, armstrong; p uses it to design gamma)
+    switching = "lyapunov"              # smc: lyapunov | boundary_layer (needs rho)
+    gamma = "auto"                      # number, or auto (Theorem 3 from trial 0)
+    # rho = 0.01; q_weight = 1.0; r_weight = 1e-6 (norm_optimal)
+
+    [observer]                          # omit the table for no observer
+    gains = 0.2                         # k_i, scalar or list of N, |1 - k_i| < 1
+    z0 = "zero"                         # zero | k_e0 (theta_hat_0 = 0) | list of N
+    l = "auto"                          # number, or auto (Theorem 3)
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from fmus.spec import bundled_spec_paths
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
+DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
+LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
+SWITCHING = ("lyapunov", "boundary_layer")
+Z0_KINDS = ("zero", "k_e0")
+
+_KEYS = {
+    "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
+         "observer"},
+    "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
+              "identification_amplitude"},
+    "reference": {"kind", "expression", "csv", "column"},
+    "disturbance": {"kind", "seed", "csv", "column"},
+    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
+    "observer": {"gains", "z0", "l"},
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario file is invalid; the message names the file, the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    bundled: str | None
+    fmi: int
+    fmu: str | None
+    input: str
+    disturbance: str | None
+    output: str
+    step_size: float | None
+    start_values: dict
+    identification_amplitude: float
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    kind: str
+    expression: str | None = None
+    csv: str | None = None
+    column: str | None = None
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    kind: str
+    seed: int
+    csv: str | None = None
+    column: str | None = None
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    kind: str
+    alpha: float | None
+    switching: str | None
+    rho: float | None
+    gamma: float | str | None
+    q_weight: float | None
+    r_weight: float | None
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    gains: float | tuple[float, ...]
+    z0: str | tuple[float, ...]
+    l: float | str  # noqa: E741 - the paper's compensation gain
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario; paths inside are absolute."""
+
+    path: str
+    name: str
+    description: str
+    trials: int
+    horizon: int
+    seed: int
+    plant: PlantConfig
+    reference: ReferenceConfig
+    disturbance: DisturbanceConfig
+    law: LawConfig
+    observer: ObserverConfig | None
+
+    def to_dict(self) -> dict:
+        """The resolved scenario as plain JSON-able data."""
+        return asdict(self)
+
+    def replace(self, **changes) -> Scenario:
+        """A copy with top-level fields or whole sections replaced."""
+        return Scenario(**{**self.__dict__, **changes})
+
+
+class _Reader:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def fail(self, key: str, message: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: key '{key}': {message}")
+
+    def table(self, data: dict, section: str, required: bool = True) -> dict | None:
+        if section not in data:
+            if required:
+                raise ScenarioError(f"{self.path}: missing table [{section}]")
+            return None
+        value = data[section]
+        if not isinstance(value, dict):
+            raise self.fail(section, "expected a table")
+        self.known(value, section)
+        return value
+
+    def known(self, table: dict, section: str) -> None:
+        unknown = sorted(set(table) - _KEYS[section])
+        if unknown:
+            key = f"{section}.{unknown[0]}" if section else unknown[0]
+            raise self.fail(key, f"unknown key; allowed: {', '.join(sorted(_KEYS[section]))}")
+
+    def choice(self, table: dict, key: str, allowed: tuple[str, ...], section: str, default: str | None = None) -> str:
+        value = table.get(key, default)
+        if value not in allowed:
+            raise self.fail(f"{section}.{key}", f"expected one of {', '.join(allowed)}, found {value!r}")
+        return value
+
+    def number(self, table: dict, key: str, section: str, *, low: float | None = None, high: float | None = None,
+               open_low: bool = True, open_high: bool = True, default=None, auto: bool = False, required=False):
+        full = f"{section}.{key}" if section else key
+        value = table.get(key, default)
+        if value is None:
+            if required:
+                raise self.fail(full, "missing")
+            return None
+        if auto and value == "auto":
+            return "auto"
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            allowed = "a finite number" + (" or \"auto\"" if auto else "")
+            raise self.fail(full, f"expected {allowed}, found {value!r}")
+        bad_low = low is not None and (value <= low if open_low else value < low)
+        bad_high = high is not None and (value >= high if open_high else value > high)
+        if bad_low or bad_high:
+            lo = "" if low is None else f"{low} {'<' if open_low else '<='} "
+            hi = "" if high is None else f" {'<' if open_high else '<='} {high}"
+            raise self.fail(full, f"expected {lo}{key}{hi}, found {value!r}")
+        return float(value)
+
+    def integer(self, table: dict, key: str, section: str, low: int, default=None) -> int:
+        full = f"{section}.{key}" if section else key
+        value = table.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise self.fail(full, f"expected an integer >= {low}, found {value!r}")
+        return value
+
+    def string(self, table: dict, key: str, section: str, default=None, required=False) -> str | None:
+        value = table.get(key, default)
+        if value is None and not required:
+            return None
+        if not isinstance(value, str) or not value:
+            raise self.fail(f"{section}.{key}", f"expected a non-empty string, found {value!r}")
+        return value
+
+    def file(self, table: dict, key: str, section: str) -> str:
+        name = self.string(table, key, section, required=True)
+        path = (self.path.parent / name).resolve()
+        if not path.is_file():
+            raise self.fail(f"{section}.{key}", f"file not found: {path}")
+        return str(path)
+
+
+def _plant(r: _Reader, t: dict) -> PlantConfig:
+    bundled = r.string(t, "bundled", "plant")
+    has_fmu = "fmu" in t
+    if (bundled is None) == (not has_fmu):
+        raise r.fail("plant", "give exactly one of 'bundled' (a plant name) or 'fmu' (a path)")
+    if bundled is not None:
+        names = tuple(bundled_spec_paths())
+        if bundled not in names:
+            raise r.fail("plant.bundled", f"expected one of {', '.join(names)}, found {bundled!r}")
+    fmi = t.get("fmi", 2)
+    if fmi not in (2, 3):
+        raise r.fail("plant.fmi", f"expected 2 or 3, found {fmi!r}")
+    if has_fmu and "fmi" in t:
+        raise r.fail("plant.fmi", "only for bundled plants; a user FMU declares its own FMI version")
+    start_values = t.get("start_values", {})
+    if not isinstance(start_values, dict) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in start_values.values()):
+        raise r.fail("plant.start_values", f"expected a table of numbers by variable name, found {start_values!r}")
+    disturbance = t.get("disturbance", "tau")
+    if disturbance is not None and (not isinstance(disturbance, str) or not disturbance):
+        raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
+    return PlantConfig(
+        bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else None,
+        input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
+        output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
+        start_values={k: float(v) for k, v in start_values.items()},
+        identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
+    )
+
+
+def _law(r: _Reader, t: dict) -> LawConfig:
+    kind = r.choice(t, "kind", LAW_KINDS, "law")
+    needs_alpha = kind in ("p", "armstrong", "smc")
+    alpha = r.number(t, "alpha", "law", low=0.0, high=1.0, required=needs_alpha and t.get("gamma", "auto") == "auto"
+                     or kind in ("armstrong", "smc"))
+    switching = rho = q = rr = None
+    gamma = r.number(t, "gamma", "law", default="auto", auto=True) if needs_alpha else None
+    if kind == "smc":
+        switching = r.choice(t, "switching", SWITCHING, "law", "lyapunov")
+        if switching == "boundary_layer":
+            rho = r.number(t, "rho", "law", low=0.0, required=True)
+        elif "rho" in t:
+            raise r.fail("law.rho", "only used with switching = \"boundary_layer\"")
+    if kind == "norm_optimal":
+        q = r.number(t, "q_weight", "law", low=0.0, default=1.0)
+        rr = r.number(t, "r_weight", "law", low=0.0, required=True)
+    for key, ok in (("switching", kind == "smc"), ("rho", kind == "smc"), ("gamma", needs_alpha),
+                    ("q_weight", kind == "norm_optimal"), ("r_weight", kind == "norm_optimal"),
+                    ("alpha", needs_alpha)):
+        if key in t and not ok:
+            raise r.fail(f"law.{key}", f"not used by law kind {kind!r}")
+    return LawConfig(kind=kind, alpha=alpha, switching=switching, rho=rho, gamma=gamma, q_weight=q, r_weight=rr)
+
+
+def _vector_or_scalar(r: _Reader, value, key: str, horizon: int, check) -> float | tuple[float, ...]:
+    items = value if isinstance(value, list) else [value]
+    if isinstance(value, list) and len(items) != horizon:
+        raise r.fail(key, f"expected a number or a list of {horizon} numbers (the horizon), found {len(items)}")
+    for item in items:
+        if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item) or not check(item):
+            raise r.fail(key, f"invalid entry {item!r}")
+    return tuple(float(i) for i in items) if isinstance(value, list) else float(value)
+
+
+def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None:
+    if t is None:
+        return None
+    if "gains" not in t:
+        raise r.fail("observer.gains", "missing (observer gains k_i with |1 - k_i| < 1)")
+    gains = t["gains"]
+    try:
+        gains = _vector_or_scalar(r, gains, "observer.gains", horizon, lambda k: abs(1.0 - k) < 1.0)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{exc} (each gain k_i must satisfy |1 - k_i| < 1, i.e. 0 < k_i < 2)") from None
+    z0 = t.get("z0", "zero")
+    if isinstance(z0, list):
+        z0 = _vector_or_scalar(r, z0, "observer.z0", horizon, lambda z: True)
+    elif z0 not in Z0_KINDS:
+        raise r.fail("observer.z0", f"expected one of {', '.join(Z0_KINDS)} or a list of {horizon} numbers, "
+                                    f"found {z0!r}")
+    return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        With the file, the key and the allowed values.
+    """
+    path = Path(path).resolve()
+    r = _Reader(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    r.known(data, "")
+    horizon = r.integer(data, "horizon", "", 1)
+    seed = r.integer(data, "seed", "", 0, default=0)
+    reference = r.table(data, "reference")
+    ref_kind = r.choice(reference, "kind", REFERENCE_KINDS, "reference")
+    ref = ReferenceConfig(
+        kind=ref_kind,
+        expression=r.string(reference, "expression", "reference", required=True) if ref_kind == "expression" else None,
+        csv=r.file(reference, "csv", "reference") if ref_kind == "csv" else None,
+        column=r.string(reference, "column", "reference", required=True) if ref_kind == "csv" else None,
+    )
+    dist = r.table(data, "disturbance", required=False) or {"kind": "none"}
+    dist_kind = r.choice(dist, "kind", DISTURBANCE_KINDS, "disturbance")
+    disturbance = DisturbanceConfig(
+        kind=dist_kind, seed=r.integer(dist, "seed", "disturbance", 0, default=seed),
+        csv=r.file(dist, "csv", "disturbance") if dist_kind == "csv" else None,
+        column=r.string(dist, "column", "disturbance") if dist_kind == "csv" else None,
+    )
+    return Scenario(
+        path=str(path), name=r.string(data, "name", "", path.stem), description=str(data.get("description", "")),
+        trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
+        plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
+        law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+    )
+
+
+def bundled_scenarios() -> dict[str, Path]:
+    """Bundled scenario files by name."""
+    return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml"))}

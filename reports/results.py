@@ -1,0 +1,436 @@
+"""Reading ILC campaign results from disk.
+
+A campaign directory, as written by ``smcilc run SCENARIO --out DIR``, holds three files:
+
+``metrics.csv``
+    Header ``iteration,rms,max_abs_error,phase,delta_v,observer_rms_error`` and one row
+    per trial ``k = 0..K-1``. ``phase`` is a string (``reaching``, ``sliding``, ``mixed``
+    or ``linear``); ``delta_v`` and ``observer_rms_error`` may be ``nan`` or empty.
+``signals.npz``
+    Arrays ``u``, ``y``, ``e``, ``theta_hat``, ``theta`` of shape ``(K, N)`` and ``y_d``,
+    ``t`` of shape ``(N,)`` (``t`` are the sample times of ``y(1..N)``).
+``manifest.json``
+    A JSON object with at least ``scenario.name``, ``law.law``, ``gains.gamma``,
+    ``gains.l`` and ``summary`` (``initial_rms``, ``final_rms``, ``trials_to_10pct``,
+    ``trials_to_1pct``).
+
+:func:`load_campaign` validates all three and returns a read-only :class:`CampaignData`.
+This module only reads results; it imports neither fmpy nor CasADi.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "FLOAT_COLUMNS",
+    "LAW_LABELS",
+    "MANIFEST_FILE",
+    "METRIC_COLUMNS",
+    "METRICS_FILE",
+    "PHASES",
+    "SIGNALS_FILE",
+    "SIGNAL_SERIES",
+    "CampaignData",
+    "ResultError",
+    "default_label",
+    "load_campaign",
+]
+
+METRICS_FILE = "metrics.csv"
+SIGNALS_FILE = "signals.npz"
+MANIFEST_FILE = "manifest.json"
+
+#: Required columns of ``metrics.csv``, in the order the ILC master writes them.
+METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
+#: Columns that must hold a number in every row.
+FLOAT_COLUMNS = ("rms", "max_abs_error")
+#: Columns where ``nan`` or an empty field is allowed (both read as ``nan``).
+OPTIONAL_FLOAT_COLUMNS = ("delta_v", "observer_rms_error")
+#: Phase names the ILC master writes (others are accepted and kept as read).
+PHASES = ("reaching", "sliding", "mixed", "linear")
+#: Per-trial signals of ``signals.npz``, shape ``(K, N)``.
+SIGNAL_SERIES = ("u", "y", "e", "theta_hat", "theta")
+#: Per-sample signals of ``signals.npz``, shape ``(N,)``.
+SIGNAL_SAMPLES = ("y_d", "t")
+
+#: Display names of the ILC laws, keyed by ``manifest["law"]["law"]``.
+LAW_LABELS: dict[str, str] = {
+    "smc": "Proposed SMC-ILC",
+    "armstrong": "Armstrong-type ILC (reconstruction)",
+    "p": "P-type ILC",
+    "norm_optimal": "Norm-optimal ILC",
+}
+
+
+class ResultError(ValueError):
+    """A campaign result file is missing or malformed.
+
+    Parameters
+    ----------
+    path : str or Path
+        The offending file (or directory).
+    problem : str
+        What is missing or wrong.
+
+    Attributes
+    ----------
+    path : Path
+        The offending file.
+    problem : str
+        What is missing or wrong, without the file name.
+    """
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+@dataclass(frozen=True, eq=False)
+class CampaignData:
+    """One ILC campaign as read from disk (read-only).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (``manifest["scenario"]["name"]``).
+    label : str
+        Legend label used by the figures.
+    metrics : dict of str to ndarray
+        One array of length K per ``metrics.csv`` column: ``iteration`` (int),
+        ``rms``, ``max_abs_error``, ``delta_v``, ``observer_rms_error`` (float, ``nan``
+        where not available) and ``phase`` (str). Extra columns are kept as float
+        arrays when every value parses as a number, otherwise as str arrays.
+    signals : dict of str to ndarray
+        ``u``, ``y``, ``e``, ``theta_hat``, ``theta`` with shape (K, N), ``y_d`` and
+        ``t`` with shape (N,), all float; any extra arrays of the file as stored.
+    manifest : dict
+        The parsed ``manifest.json``.
+    directory : Path or None
+        Where the campaign was read from.
+
+    Notes
+    -----
+    Equality is identity (the fields hold arrays). All arrays are marked read-only. Use
+    :meth:`with_label` to relabel a campaign for a figure (e.g. to tell apart runs of the
+    same law with different initial states).
+    """
+
+    name: str
+    label: str
+    metrics: dict[str, np.ndarray]
+    signals: dict[str, np.ndarray]
+    manifest: dict[str, Any]
+    directory: Path | None = None
+
+    @property
+    def law(self) -> str:
+        """The ILC law name, ``manifest["law"]["law"]`` (e.g. ``"smc"``)."""
+        return str(self.manifest["law"]["law"])
+
+    @property
+    def n_trials(self) -> int:
+        """Number of trials K."""
+        return int(self.metrics["iteration"].shape[0])
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples N per trial."""
+        return int(self.signals["t"].shape[0])
+
+    @property
+    def iterations(self) -> np.ndarray:
+        """Trial indices ``0..K-1``."""
+        return self.metrics["iteration"]
+
+    @property
+    def rms(self) -> np.ndarray:
+        """RMS tracking error per trial, shape (K,)."""
+        return self.metrics["rms"]
+
+    @property
+    def has_observer(self) -> bool:
+        """True if the campaign recorded any disturbance-observer estimate."""
+        estimated = np.any(np.isfinite(self.signals["theta_hat"]))
+        return bool(estimated or np.any(np.isfinite(self.metrics["observer_rms_error"])))
+
+    def phase_switches(self) -> np.ndarray:
+        """Trials at which the law left the reaching phase.
+
+        Returns
+        -------
+        ndarray of int
+            Every k >= 1 with ``phase[k-1] == "reaching"`` and ``phase[k]`` equal to
+            ``"sliding"`` or ``"mixed"`` (some samples sliding). Empty for laws without
+            phases.
+        """
+        phase = self.metrics["phase"]
+        if phase.shape[0] < 2:
+            return np.zeros(0, dtype=int)
+        hit = (phase[:-1] == "reaching") & np.isin(phase[1:], ("sliding", "mixed"))
+        return np.flatnonzero(hit) + 1
+
+    def with_label(self, label: str) -> CampaignData:
+        """A copy of this campaign with another legend label."""
+        return dataclasses.replace(self, label=label)
+
+
+def default_label(manifest: Mapping[str, Any], has_observer: bool = False) -> str:
+    """Legend label for a campaign from its manifest.
+
+    Parameters
+    ----------
+    manifest : mapping
+        Parsed ``manifest.json``.
+    has_observer : bool, optional
+        Whether the campaign used the disturbance observer; adds ``" with DOB"`` to the
+        proposed SMC-ILC label.
+
+    Returns
+    -------
+    str
+        ``manifest["label"]`` if it is a non-empty string, else the display name of the
+        law (:data:`LAW_LABELS`), else the raw law name.
+    """
+    explicit = manifest.get("label")
+    if isinstance(explicit, str) and explicit.strip():
+        return explicit
+    law = str(manifest["law"]["law"])
+    label = LAW_LABELS.get(law, law)
+    if law == "smc" and has_observer:
+        label += " with DOB"
+    return label
+
+
+def load_campaign(directory: str | Path, label: str | None = None) -> CampaignData:
+    """Read and validate a campaign result directory.
+
+    Parameters
+    ----------
+    directory : str or Path
+        Directory written by ``smcilc run SCENARIO --out DIR``.
+    label : str, optional
+        Legend label; by default :func:`default_label` of the manifest.
+
+    Returns
+    -------
+    CampaignData
+        The campaign, with read-only arrays.
+
+    Raises
+    ------
+    ResultError
+        If the directory or one of ``metrics.csv``, ``signals.npz``, ``manifest.json``
+        is missing or malformed: a missing column or key, a value that does not parse,
+        an array of the wrong shape, iterations that are not ``0..K-1`` or a trial
+        count that differs between ``metrics.csv`` and ``signals.npz``. The message
+        names the file and the problem.
+    """
+    root = Path(directory)
+    if not root.is_dir():
+        raise ResultError(root, "campaign directory does not exist")
+    manifest = _read_manifest(root / MANIFEST_FILE)
+    metrics = _read_metrics(root / METRICS_FILE)
+    signals = _read_signals(root / SIGNALS_FILE, n_trials=metrics["iteration"].shape[0])
+    for array in (*metrics.values(), *signals.values()):
+        array.setflags(write=False)
+    campaign = CampaignData(
+        name=manifest["scenario"]["name"],
+        label="",
+        metrics=metrics,
+        signals=signals,
+        manifest=manifest,
+        directory=root,
+    )
+    return campaign.with_label(label if label is not None else default_label(manifest, campaign.has_observer))
+
+
+# --------------------------------------------------------------------------- metrics.csv
+
+
+def _parse_float(text: str, path: Path, line: int, column: str, allow_missing: bool) -> float:
+    text = text.strip()
+    if text == "" and allow_missing:
+        return math.nan
+    try:
+        value = float(text)
+    except ValueError:
+        kind = "a number, nan or empty" if allow_missing else "a number"
+        raise ResultError(path, f"line {line}, column '{column}': expected {kind}, got {text!r}") from None
+    if math.isnan(value) and not allow_missing:
+        raise ResultError(path, f"line {line}, column '{column}': value is nan")
+    return value
+
+
+def _read_metrics(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise ResultError(path, "file is missing")
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            rows = list(csv.reader(handle))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ResultError(path, f"cannot read CSV ({exc})") from None
+    if not rows:
+        raise ResultError(path, "file is empty (no header)")
+    header = [name.strip() for name in rows[0]]
+    missing = [name for name in METRIC_COLUMNS if name not in header]
+    if missing:
+        names = ", ".join(f"'{name}'" for name in missing)
+        raise ResultError(path, f"missing column(s) {names} (header must contain {', '.join(METRIC_COLUMNS)})")
+    duplicate = sorted({name for name in header if header.count(name) > 1})
+    if duplicate:
+        raise ResultError(path, f"duplicate column(s) {', '.join(repr(n) for n in duplicate)}")
+    body = [(line, row) for line, row in enumerate(rows[1:], start=2) if any(cell.strip() for cell in row)]
+    if not body:
+        raise ResultError(path, "no data rows (need one row per trial)")
+    columns: dict[str, list[str]] = {name: [] for name in header}
+    for line, row in body:
+        if len(row) != len(header):
+            raise ResultError(path, f"line {line}: {len(row)} fields, header has {len(header)}")
+        for name, cell in zip(header, row, strict=True):
+            columns[name].append(cell)
+
+    metrics: dict[str, np.ndarray] = {}
+    lines = [line for line, _ in body]
+    iterations = []
+    for line, text in zip(lines, columns["iteration"], strict=True):
+        try:
+            iterations.append(int(text.strip()))
+        except ValueError:
+            raise ResultError(path, f"line {line}, column 'iteration': expected an integer, got {text!r}") from None
+    iteration = np.asarray(iterations, dtype=int)
+    expected = np.arange(iteration.shape[0])
+    if not np.array_equal(iteration, expected):
+        bad = int(np.flatnonzero(iteration != expected)[0])
+        raise ResultError(
+            path,
+            f"column 'iteration' must be 0..{expected[-1]} in order; line {lines[bad]} has {iteration[bad]}, "
+            f"expected {bad}",
+        )
+    metrics["iteration"] = iteration
+    for name in (*FLOAT_COLUMNS, *OPTIONAL_FLOAT_COLUMNS):
+        allow = name in OPTIONAL_FLOAT_COLUMNS
+        values = [_parse_float(text, path, line, name, allow) for line, text in zip(lines, columns[name], strict=True)]
+        metrics[name] = np.asarray(values, dtype=float)
+    phases = [text.strip() for text in columns["phase"]]
+    for line, text in zip(lines, phases, strict=True):
+        if not text:
+            raise ResultError(path, f"line {line}, column 'phase': empty (expected one of {', '.join(PHASES)})")
+    metrics["phase"] = np.asarray(phases, dtype=str)
+    for name in header:
+        if name in metrics:
+            continue
+        try:
+            metrics[name] = np.asarray([float(text) if text.strip() else math.nan for text in columns[name]])
+        except ValueError:
+            metrics[name] = np.asarray([text.strip() for text in columns[name]], dtype=str)
+    return metrics
+
+
+# --------------------------------------------------------------------------- signals.npz
+
+
+def _read_signals(path: Path, n_trials: int) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise ResultError(path, "file is missing")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            raw = {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ResultError(path, f"cannot read NPZ archive ({exc})") from None
+    missing = [name for name in (*SIGNAL_SERIES, *SIGNAL_SAMPLES) if name not in raw]
+    if missing:
+        raise ResultError(path, f"missing array(s) {', '.join(repr(n) for n in missing)}")
+    signals: dict[str, np.ndarray] = {}
+    for name in (*SIGNAL_SERIES, *SIGNAL_SAMPLES):
+        array = raw[name]
+        if array.dtype.kind not in "biuf":
+            raise ResultError(path, f"array '{name}' must be numeric, got dtype {array.dtype}")
+        signals[name] = np.array(array, dtype=float)
+    t = signals["t"]
+    if t.ndim != 1 or t.shape[0] < 1:
+        raise ResultError(path, f"array 't' must have shape (N,) with N >= 1, got {t.shape}")
+    n = t.shape[0]
+    if signals["y_d"].shape != (n,):
+        raise ResultError(path, f"array 'y_d' must have shape ({n},) like 't', got {signals['y_d'].shape}")
+    for name in SIGNAL_SERIES:
+        shape = signals[name].shape
+        if shape != (n_trials, n):
+            raise ResultError(
+                path,
+                f"array '{name}' must have shape (K, N) = ({n_trials}, {n}) "
+                f"(K trials from {METRICS_FILE}, N samples from 't'), got {shape}",
+            )
+    if not np.all(np.isfinite(t)):
+        raise ResultError(path, "array 't' contains nan or inf")
+    for name, array in raw.items():
+        signals.setdefault(name, array)
+    return signals
+
+
+# --------------------------------------------------------------------------- manifest.json
+
+
+def _require(path: Path, mapping: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in mapping:
+        raise ResultError(path, f"missing key '{where}{key}'")
+    return mapping[key]
+
+
+def _require_object(path: Path, mapping: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    value = _require(path, mapping, key, "")
+    if not isinstance(value, dict):
+        raise ResultError(path, f"key '{key}' must be an object, got {type(value).__name__}")
+    return value
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ResultError(path, "file is missing")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ResultError(path, f"invalid JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise ResultError(path, f"top level must be a JSON object, got {type(manifest).__name__}")
+
+    scenario = _require_object(path, manifest, "scenario")
+    name = _require(path, scenario, "name", "scenario.")
+    if not isinstance(name, str) or not name:
+        raise ResultError(path, f"key 'scenario.name' must be a non-empty string, got {name!r}")
+    law = _require_object(path, manifest, "law")
+    law_name = _require(path, law, "law", "law.")
+    if not isinstance(law_name, str) or not law_name:
+        raise ResultError(path, f"key 'law.law' must be a non-empty string, got {law_name!r}")
+
+    gains = _require_object(path, manifest, "gains")
+    for key in ("gamma", "l"):
+        value = _require(path, gains, key, "gains.")
+        if value is not None and not _is_number(value):
+            raise ResultError(path, f"key 'gains.{key}' must be a number or null, got {value!r}")
+
+    summary = _require_object(path, manifest, "summary")
+    for key in ("initial_rms", "final_rms"):
+        value = _require(path, summary, key, "summary.")
+        if not _is_number(value):
+            raise ResultError(path, f"key 'summary.{key}' must be a number, got {value!r}")
+    for key in ("trials_to_10pct", "trials_to_1pct"):
+        value = _require(path, summary, key, "summary.")
+        if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
+            raise ResultError(path, f"key 'summary.{key}' must be a non-negative integer or null, got {value!r}")
+    return manifest
