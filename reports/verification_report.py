@@ -222,7 +222,10 @@ def figure_objective(
         ax.set_ylabel("l")
         ax.set_title("Predicted mean-square error of trial 1, J(γ, l)")
     ax.grid(True, alpha=0.35, linewidth=0.6)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize="x-small", framealpha=0.92)
+    leg = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize="x-small", framealpha=0.92)
+    for handle in leg.legend_handles:
+        if hasattr(handle, "set_sizes"):
+            handle.set_sizes([50.0])  # equal legend symbols; the plot keeps nested sizes
     return fig
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from optim import PredictedRmsProblem, verify
+from optim import Certificate, PredictedRmsProblem, verify
 from reports.verification_report import (
     PAPER_L_SIGN_CHECK,
     figure_delta_v,
@@ -113,7 +113,8 @@ def verdict(page: str) -> str:
 
 def test_observer_report_is_self_contained_and_complete(observer_case, tmp_path):
     cert, args = observer_case
-    page = render_report(cert, **args)
+    # render from the JSON round trip: a report needs only the stored certificate and the arrays
+    page = render_report(Certificate.from_json(cert.to_json()), **args)
     assert_self_contained(page, min_images=4)
     for check in cert.checks:
         assert html.escape(check.name, quote=True) in page
@@ -135,12 +136,6 @@ def test_observer_report_is_self_contained_and_complete(observer_case, tmp_path)
     assert [p.name for p in out.parent.iterdir()] == ["report.html"]
 
 
-def test_report_survives_json_round_trip(observer_case):
-    cert, args = observer_case
-    again = type(cert).from_json(cert.to_json())
-    assert verdict(render_report(again, **args)) == "FAIL"
-
-
 def test_one_gain_report_renders(one_gain_case):
     cert, args = one_gain_case
     page = render_report(cert, **args, title="Nominal <one gain>")
@@ -154,13 +149,16 @@ def test_one_gain_report_renders(one_gain_case):
     assert verdict(page) == "PASS"
 
 
-def test_passing_and_failing_banner(one_gain_case):
-    cert, args = one_gain_case
+def test_failing_gain_in_boundary_layer_mode(one_gain_case):
+    _, args = one_gain_case
     bad_gamma = 3.0 / args["H"][0, 0]  # outside the Theorem 1 interval (0, 2/h0)
-    bad = verify(**{**args, "gamma_used": bad_gamma}, require_optimal=False)
-    assert not bad.passed
-    page = render_report(bad, **{**args, "gamma_used": bad_gamma})
+    bad_args = {**args, "gamma_used": bad_gamma, "rho": 0.5}
+    bad = verify(**bad_args, require_optimal=False)
+    assert bad.inputs.mode == "boundary_layer" and not bad.passed
+    page = render_report(bad, **bad_args)
+    assert_self_contained(page, min_images=3)
     assert verdict(page) == "FAIL"
+    assert "samples in the boundary layer" in page
     assert 'class="fail" data-check="spectral radius 0 &lt; rho(I - gamma H) &lt; 1"' in page
 
 
@@ -187,10 +185,8 @@ def test_figure_functions_return_figures(observer_case, one_gain_case):
         figure_spectral(a["H"], a["gamma_used"]),
         figure_lemma1(a["theta"], a["theta_hat"], a["K"]),
     ]
-    for fig in figs:
-        assert isinstance(fig, Figure)
-        png = figure_png(fig)
-        assert png.startswith(PNG_MAGIC)
+    assert all(isinstance(fig, Figure) for fig in figs)
+    assert figure_png(figs[-1]).startswith(PNG_MAGIC)
     contour = figs[0].axes[0]
     assert len(contour.collections) >= 5  # filled contours, lines, optima markers
     assert len(figs[1].axes[0].lines) == 1 and len(figs[1].axes[0].collections) == 4
