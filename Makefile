@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test nightly lint clean
+.PHONY: demo test nightly bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,12 +16,16 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/smcilc fmus build
 	$(BIN)/smcilc fmus list
+	$(BIN)/smcilc reproduce --out results/reproduce
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 nightly: $(STAMP)
 	$(BIN)/python -m pytest -q -m nightly
+
+bench: $(STAMP)
+	$(BIN)/smcilc bench
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -109,6 +109,10 @@ def _observer_z0(scenario: Scenario, gains: np.ndarray, e0: np.ndarray) -> np.nd
 def _direction(law_cfg):
     if law_cfg.kind == "armstrong":
         return armstrong_direction(law_cfg.alpha)
+    if law_cfg.kind == "smc" and law_cfg.switching == "boundary_layer":
+        # per sample, as the law acts on trial 0: reaching term outside the layer, linear inside
+        reaching, rho = smc_direction(law_cfg.alpha), law_cfg.rho
+        return lambda e: np.where(np.abs(e) >= rho, reaching(e), e)
     if law_cfg.kind in ("smc", "p"):
         # P-ILC uses the proposed law's gamma* (the paper: "the same selection of gain parameter")
         return smc_direction(law_cfg.alpha) if law_cfg.alpha is not None else p_direction()
@@ -305,6 +309,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
             "seed": scenario.seed, "versions": _versions(), "wall_time_s": wall,
             "fmu_trials": trials_run * (2 if has_observer else 1) + (1 if has_observer else 0), "summary": summary,
         }
+        manifest["_H"] = H  # the identified lifted matrix, for verification; not written to disk
         signals = None
         if keep_signals:
             signals = {**sig, "y_d": y_d, "t": t}
@@ -369,6 +374,7 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> Path:
             with open(p, "wb") as fh:
                 np.savez_compressed(fh, **result.signals)
         atomic("signals.npz", save)
-    text = json.dumps(_clean(json.loads(json.dumps(result.manifest, default=_json_default))), indent=2)
+    manifest = {k: v for k, v in result.manifest.items() if not k.startswith("_")}
+    text = json.dumps(_clean(json.loads(json.dumps(manifest, default=_json_default))), indent=2)
     atomic("manifest.json", lambda p: Path(p).write_text(text + "\n", encoding="utf-8"))
     return out

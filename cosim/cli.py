@@ -131,6 +131,57 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_verify(args: argparse.Namespace) -> int:
+    # casadi and matplotlib are needed here only: imported lazily so the ILC master stays free of them
+    from cosim.campaign import run_campaign
+    from cosim.scenario import ScenarioError, load_scenario
+    from fmus.build import sha256_file
+    from optim import verify
+    from reports.verification_report import render_report, write_report
+
+    path = resolve_scenario(args.scenario)
+    scenario = load_scenario(path)
+    law = scenario.law
+    if law.kind not in ("smc", "p", "armstrong"):
+        raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
+                            f"(smc, p, armstrong); {law.kind!r} has no learning gain gamma")
+    out = Path(args.out) if args.out else Path("results") / scenario.name / "verification"
+    result = run_campaign(scenario, progress=not args.quiet)
+    H = result.manifest.pop("_H", None)
+    e0 = result.signals["e"][0]
+    n = scenario.horizon
+    import numpy as np
+
+    if scenario.observer is not None:
+        K = np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (n,))
+        z0 = K * e0 - result.signals["theta_hat"][0]
+        trials = result.metrics["rms"].size
+        theta, theta_hat = result.signals["theta"][:trials], result.signals["theta_hat"][:trials]
+    else:  # no observer: theta_hat_0 = 0, the nominal one-gain problem (K is then irrelevant)
+        K, z0, theta, theta_hat = np.ones(n), e0.copy(), None, None
+    gains = result.manifest["gains"]
+    mode = "boundary_layer" if law.switching == "boundary_layer" else "reaching"
+    hashes = {"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)}
+    certificate = verify(H, e0, K, z0, law.alpha, law.rho, gains["gamma"], gains["l"], theta=theta,
+                         theta_hat=theta_hat, inputs={"scenario": scenario.name, "hashes": hashes}, mode=mode,
+                         require_optimal=law.kind != "armstrong")
+    html = render_report(certificate, H, e0, K, z0, law.alpha, law.rho, gains["gamma"], gains["l"], theta=theta,
+                         theta_hat=theta_hat, title=f"Gain verification: {scenario.name}")
+    out.mkdir(parents=True, exist_ok=True)
+    cert_path = out / "certificate.json"
+    tmp = cert_path.with_suffix(".json.partial")
+    tmp.write_text(certificate.to_json() + "\n", encoding="utf-8")
+    tmp.replace(cert_path)
+    write_report(out / "report.html", html)
+    rows = [[c.name, c.equation, "pass" if c.passed else "FAIL", c.detail] for c in certificate.checks]
+    print(format_table(["check", "eq.", "result", "detail"], rows))
+    failed = [c for c in certificate.checks if not c.passed]
+    verdict = "PASS" if certificate.passed else f"FAIL ({len(failed)} of {len(certificate.checks)} checks failed)"
+    print(f"\n{scenario.name}: gamma = {gains['gamma']:.6g}, l = {gains['l']}: {verdict}")
+    print(f"certificate: {cert_path}\nreport:      {out / 'report.html'}")
+    return 0 if certificate.passed else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="smcilc", description=(
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
@@ -167,6 +218,20 @@ def build_parser() -> argparse.ArgumentParser:
                                                                                  "(default: results/reproduce)")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     rep.set_defaults(func=cmd_reproduce)
+
+    ver = sub.add_parser("verify", help="verify a scenario's gains with CasADi: certificate.json and report.html",
+                         description="Co-simulate the scenario, then check Theorem 3's gains (closed form vs "
+                                     "CasADi exact and NLP), Theorems 1-2 and Lemma 1. Exit 0 if every check "
+                                     "passes, 1 if any fails, 2 for bad input.")
+    ver.add_argument("scenario", help="scenario TOML file or bundled scenario name")
+    ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
+    ver.add_argument("--quiet", action="store_true", help="no progress bar")
+    ver.set_defaults(func=cmd_verify)
+
+    bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
+                           add_help=False)
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER)
+    bench.set_defaults(func=lambda a: __import__("cosim.bench", fromlist=["main"]).main(a.bench_args))
     return parser
 
 

@@ -1,0 +1,706 @@
+"""Benchmark of the ILC master: ``smcilc bench [--quick] [--json PATH]``.
+
+On one FMU (``injection_molding``, FMI 2.0, h = 1 by default) it measures
+side by side, interleaved in rounds so that machine noise hits every variant
+alike, the cost of one trial of N samples for
+
+(a) ``raw``: a bare ctypes loop calling the FMU's set-input, doStep and
+    get-output C functions directly, with preallocated arguments and no status
+    checks -- the floor for any Python master;
+(a') ``raw_argtypes``: the same loop through fmpy's ``dll.fmi2SetReal`` etc.,
+    whose argtypes convert every argument on every call;
+(b) ``runner``: :meth:`cosim.fmu.FmuPlant.trial` (status checks, restart,
+    non-finite check included);
+(c) ``simulate_fmu``: :func:`fmpy.simulate_fmu` called once per trial with an
+    input signal, the approach a new fmpy user writes first;
+(d) ``lifted``: the numpy lifted model ``y = H u + omega``, the arithmetic
+    alone;
+
+then whole campaigns of every law on the FMU (runner), on the raw loop and on
+the lifted model, how campaign cost grows with N and with the number of
+trials (fitted log-log slopes), the cost of one ILC update of each law versus
+N, and the peak memory of a campaign with and without kept signals.
+
+The last printed line is ``ratio runner/raw per step at N=2000: <ratio>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import json
+import math
+import platform
+import sys
+import tempfile
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["BenchConfig", "FULL", "QUICK", "main", "run_bench"]
+
+VARIANTS = ("raw", "raw_simple", "raw_argtypes", "runner", "simulate_fmu", "lifted")
+LAWS = ("p", "armstrong", "smc", "smc_observer", "norm_optimal")
+TARGET_RUNNER_RAW = 1.25
+TARGET_SIMULATE_RUNNER = 10.0
+# Explicit gains: with gamma = "auto" (Theorem 3 from trial 0) the P, Armstrong and SMC laws diverge on
+# this plant within a few trials at N >= 200 and the campaign stops early; gamma = 0.01 runs every trial.
+_LAW_TOML = {
+    "p": '[law]\nkind = "p"\ngamma = 0.01\n',
+    "armstrong": '[law]\nkind = "armstrong"\nalpha = 0.5\ngamma = 0.01\n',
+    "smc": '[law]\nkind = "smc"\nalpha = 0.5\nswitching = "lyapunov"\ngamma = 0.01\n',
+    "smc_observer": '[law]\nkind = "smc"\nalpha = 0.5\nswitching = "lyapunov"\ngamma = 0.01\n'
+    '[observer]\ngains = 0.2\nz0 = "zero"\nl = 0.01\n',
+    "norm_optimal": '[law]\nkind = "norm_optimal"\nq_weight = 1.0\nr_weight = 1e-6\n',
+}
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Sizes and repetitions of one benchmark run.
+
+    Attributes
+    ----------
+    sizes : tuple of int
+        Trial lengths N of the trial-cost table.
+    rounds : int
+        Interleaved rounds per N (the table shows medians over rounds).
+    min_block_s : float
+        A variant is repeated within a round until one timed block lasts this long.
+    simulate_max_n, simulate_rounds : int
+        ``simulate_fmu`` is measured for N up to this size, in this many rounds.
+    lifted_max_n : int
+        The dense lifted model is measured for N up to this size (H takes 8 N^2 bytes).
+    campaign_n, campaign_trials : int
+        Horizon and trial count of the per-law campaigns.
+    scaling_n : tuple of int
+        Horizons of the campaign-cost-versus-N fit (P law, ``scaling_n_trials`` trials).
+    scaling_trials : tuple of int
+        Trial counts of the campaign-cost-versus-K fit (P law, N = ``scaling_trials_n``).
+    update_sizes, update_sizes_quadratic : tuple of int
+        N of the per-update costs: O(N) laws, and laws with an observer or norm-optimal.
+    memory_n, memory_trials : int
+        Campaign whose tracemalloc peak is measured with and without kept signals.
+    fmu : str
+        Bundled plant.
+    fmi : int
+        FMI version of the bundled plant.
+    """
+
+    sizes: tuple[int, ...] = (11, 200, 2000, 20000)
+    rounds: int = 7
+    min_block_s: float = 0.05
+    simulate_max_n: int = 20000
+    simulate_rounds: int = 3
+    lifted_max_n: int = 20000
+    campaign_n: int = 200
+    campaign_trials: int = 500
+    scaling_n: tuple[int, ...] = (11, 200, 2000, 20000)
+    scaling_n_trials: int = 50
+    scaling_trials: tuple[int, ...] = (50, 100, 200, 500)
+    scaling_trials_n: int = 200
+    update_sizes: tuple[int, ...] = (11, 200, 2000, 20000)
+    update_sizes_quadratic: tuple[int, ...] = (11, 200, 2000, 5000)
+    memory_n: int = 2000
+    memory_trials: int = 500
+    fmu: str = "injection_molding"
+    fmi: int = 2
+
+
+FULL = BenchConfig()
+QUICK = BenchConfig(rounds=3, min_block_s=0.02, simulate_max_n=2000, simulate_rounds=2, lifted_max_n=2000,
+                    scaling_n=(11, 200, 2000), scaling_n_trials=20,
+                    update_sizes_quadratic=(11, 200, 2000), memory_n=200)
+
+
+# -- the plants being compared ----------------------------------------------------------------------------
+class _RawLoop:
+    """Trials through bare ctypes calls on an open :class:`~cosim.fmu.FmuPlant`; no status is checked.
+
+    Parameters
+    ----------
+    plant : FmuPlant
+        The opened FMU; its instance, restart and value references are reused.
+    mode : {"floor", "simple", "argtypes"}
+        ``"floor"``: function pointers without argtypes, every argument a ctypes
+        object built once per horizon (one input row, output cell and time per
+        sample), so a step is exactly three foreign calls.  ``"simple"``: the same
+        pointers, one preallocated input array written per step.  ``"argtypes"``:
+        fmpy's ``dll.<name>`` with its argtypes, converting arguments per call.
+    """
+
+    def __init__(self, plant, mode: str) -> None:
+        if mode not in ("floor", "simple", "argtypes"):
+            raise ValueError(f"raw loop mode must be floor, simple or argtypes, got {mode!r}")
+        self.plant = plant
+        self.mode = mode
+        self.start_time, self.step_size = plant.start_time, plant.step_size
+        self._horizon: tuple | None = None
+
+    def _functions(self):
+        plant = self.plant
+        dll = plant._fmu.dll
+        prefix = "fmi3" if plant.fmi3 else "fmi2"
+        names = ("SetFloat64", "DoStep", "GetFloat64") if plant.fmi3 else ("SetReal", "DoStep", "GetReal")
+        if self.mode == "argtypes":
+            return [getattr(dll, prefix + name) for name in names]
+        fns = []
+        for name in names:
+            fn = dll[prefix + name]
+            fn.argtypes, fn.restype = None, ctypes.c_int
+            fns.append(fn)
+        return fns
+
+    def _floor_buffers(self, n: int, n_in: int):
+        if self._horizon is None or self._horizon[0] != n:
+            inputs = (ctypes.c_double * (n * n_in + 1))()
+            outputs = (ctypes.c_double * (n + 1))()
+            row, cell = ctypes.c_double * n_in, ctypes.c_double * 1
+            steps = [(ctypes.c_double(self.start_time + t * self.step_size),
+                      row.from_buffer(inputs, 8 * n_in * t), cell.from_buffer(outputs, 8 * t)) for t in range(n)]
+            in_np = np.frombuffer(inputs, dtype=np.float64)[: n * n_in].reshape(n, n_in)
+            self._horizon = (n, inputs, outputs, steps, in_np, np.frombuffer(outputs, dtype=np.float64)[:n])
+        return self._horizon[3:]
+
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+        """Run one trial: restart, then the bare loop.
+
+        Parameters
+        ----------
+        u, tau : ndarray, shape (N,)
+            Input and disturbance.
+        k : int
+            Trial number (unused).
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Output y(1..N).
+        """
+        plant = self.plant
+        plant.restart()
+        set_, do_step, get = self._functions()
+        n, n_in, fmi3 = len(u), len(plant.input_vrs), plant.fmi3
+        tau = np.zeros(n) if tau is None else tau
+        in_vr = (ctypes.c_uint32 * n_in)(*plant.input_vrs)
+        out_vr = (ctypes.c_uint32 * 1)(plant.output_vr)
+        t0, h = self.start_time, self.step_size
+        if self.mode == "argtypes":
+            comp = plant._fmu.component
+            in_val, out_val = (ctypes.c_double * n_in)(), (ctypes.c_double * 1)()
+            y = [0.0] * n
+            for t, values in enumerate(zip(u.tolist(), tau.tolist(), strict=True)):
+                in_val[:] = values[:n_in]
+                if fmi3:
+                    set_(comp, in_vr, n_in, in_val, n_in)
+                    do_step(comp, t0 + t * h, h, False, None, None, None, None)
+                    get(comp, out_vr, 1, out_val, 1)
+                else:
+                    set_(comp, in_vr, n_in, in_val)
+                    do_step(comp, t0 + t * h, h, False)
+                    get(comp, out_vr, 1, out_val)
+                y[t] = out_val[0]
+            return np.array(y)
+        comp = ctypes.c_void_p(plant._fmu.component)
+        c_n_in, c_one, c_h = ctypes.c_size_t(n_in), ctypes.c_size_t(1), ctypes.c_double(h)
+        flag = ctypes.c_bool(False) if fmi3 else ctypes.c_int(0)
+        extra = [ctypes.byref(ctypes.c_bool()) for _ in range(3)] + [ctypes.byref(ctypes.c_double())]
+        if self.mode == "floor":
+            steps, in_np, out_np = self._floor_buffers(n, n_in)
+            in_np[:, 0] = u
+            if n_in > 1:
+                in_np[:, 1] = tau
+            if fmi3:
+                for time_t, row, cell in steps:
+                    set_(comp, in_vr, c_n_in, row, c_n_in)
+                    do_step(comp, time_t, c_h, flag, *extra)
+                    get(comp, out_vr, c_one, cell, c_one)
+            else:
+                for time_t, row, cell in steps:
+                    set_(comp, in_vr, c_n_in, row)
+                    do_step(comp, time_t, c_h, flag)
+                    get(comp, out_vr, c_one, cell)
+            return out_np.copy()
+        in_val, out_val, c_t = (ctypes.c_double * n_in)(), (ctypes.c_double * 1)(), ctypes.c_double()
+        y = [0.0] * n
+        for t, values in enumerate(zip(u.tolist(), tau.tolist(), strict=True)):
+            in_val[:] = values[:n_in]
+            c_t.value = t0 + t * h
+            if fmi3:
+                set_(comp, in_vr, c_n_in, in_val, c_n_in)
+                do_step(comp, c_t, c_h, flag, *extra)
+                get(comp, out_vr, c_one, out_val, c_one)
+            else:
+                set_(comp, in_vr, c_n_in, in_val)
+                do_step(comp, c_t, c_h, flag)
+                get(comp, out_vr, c_one, out_val)
+            y[t] = out_val[0]
+        return np.array(y)
+
+    def info(self):
+        """The wrapped plant's :class:`~cosim.fmu.FmuInfo`."""
+        return self.plant.info()
+
+
+class _LiftedPlant:
+    """The lifted numpy model ``y = H u + Htau tau + H0 x0`` of a linear plant spec.
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        A discrete linear plant spec.
+    n : int
+        Trial length.
+    """
+
+    def __init__(self, spec, n: int) -> None:
+        from cosim.lifted import free_response_matrix, lifted_matrix, markov_parameters
+
+        self.spec = spec
+        self.H = lifted_matrix(markov_parameters(spec.A, spec.Bu, spec.C, n))
+        self.H_tau = lifted_matrix(markov_parameters(spec.A, spec.Btau, spec.C, n))
+        self.omega0 = free_response_matrix(spec.A, spec.C, n) @ spec.x0
+        self.start_time, self.step_size = 0.0, float(spec.sample_time)
+
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+        """``H u + Htau tau + H0 x0`` (two dense matrix-vector products)."""
+        y = self.H @ u + self.omega0
+        if tau is not None:
+            y += self.H_tau @ tau
+        return y
+
+    def info(self):
+        """A :class:`~cosim.fmu.FmuInfo` describing the numpy model."""
+        from cosim.fmu import FmuInfo
+
+        return FmuInfo(path="(lifted numpy model)", sha256="", fmi_version="-", model_name=self.spec.name,
+                       step_size=self.step_size, restart_method="none", can_get_set_state=False)
+
+
+class _TimedPlant:
+    """Proxy that adds up the time spent in ``trial`` (the rest of a campaign is the master)."""
+
+    def __init__(self, plant) -> None:
+        self._plant = plant
+        self.seconds = 0.0
+        self.trials = 0
+
+    def trial(self, u, tau=None, k=0):
+        start = time.perf_counter()
+        try:
+            return self._plant.trial(u, tau, k)
+        finally:
+            self.seconds += time.perf_counter() - start
+            self.trials += 1
+
+    def __getattr__(self, name):
+        return getattr(self._plant, name)
+
+
+def _simulate_fmu_trial(path: str, h: float, u: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """One trial the way a new fmpy user writes it: ``simulate_fmu`` with an input signal."""
+    import fmpy
+
+    signal = np.zeros(u.size, dtype=[("time", np.float64), ("u", np.float64), ("tau", np.float64)])
+    signal["time"] = h * np.arange(u.size)
+    signal["u"], signal["tau"] = u, tau
+    result = fmpy.simulate_fmu(path, start_time=0.0, stop_time=h * u.size, step_size=h, output_interval=h,
+                               input=signal, output=["y"])
+    return np.asarray(result["y"][1 : u.size + 1], dtype=float)
+
+
+# -- timing helpers -----------------------------------------------------------------------------------------
+def _timed(fn: Callable[[], object], reps: int) -> float:
+    """Mean wall time of ``reps`` calls, garbage collection off (as timeit does)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        start = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        return (time.perf_counter() - start) / reps
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _reps_for(fn: Callable[[], object], min_block_s: float, cap: int = 10_000) -> int:
+    """Repetitions so that one timed block lasts at least ``min_block_s``."""
+    once = _timed(fn, 1)
+    return int(min(cap, max(1, math.ceil(min_block_s / max(once, 1e-9)))))
+
+
+def _slope(xs, ys) -> float:
+    """Fitted log-log slope of ``ys`` against ``xs``."""
+    if len(xs) < 2:
+        return math.nan
+    return float(np.polyfit(np.log(np.asarray(xs, float)), np.log(np.asarray(ys, float)), 1)[0])
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
+    lines = ["  ".join(str(c).rjust(w) for c, w in zip(r, widths, strict=True)) for r in [header, *rows]]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _fmt_time(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "-"
+    for unit, scale in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6)):
+        if seconds >= scale:
+            return f"{seconds / scale:.3g} {unit}"
+    return f"{seconds / 1e-9:.3g} ns"
+
+
+def _fmt_ratio(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.3g}"
+
+
+# -- sections ----------------------------------------------------------------------------------------------
+def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
+    raws = {name: _RawLoop(plant, mode) for name, mode in
+            (("raw", "floor"), ("raw_simple", "simple"), ("raw_argtypes", "argtypes"))}
+    rng = np.random.default_rng(0)
+    results: dict = {}
+    for n in cfg.sizes:
+        u, tau = rng.standard_normal((2, n))
+        lifted = None
+        if n <= cfg.lifted_max_n:
+            lifted = _LiftedPlant(spec, n)
+            omega = lifted.H_tau @ tau + lifted.omega0  # the lifted model's omega for this draw
+        fns: dict[str, Callable[[], np.ndarray]] = {
+            **{name: (lambda u=u, tau=tau, loop=loop: loop.trial(u, tau)) for name, loop in raws.items()},
+            "runner": lambda u=u, tau=tau: plant.trial(u, tau),
+        }
+        if n <= cfg.simulate_max_n:
+            fns["simulate_fmu"] = lambda u=u, tau=tau: _simulate_fmu_trial(path, plant.step_size, u, tau)
+        if lifted is not None:
+            fns["lifted"] = lambda u=u, H=lifted.H, omega=omega: H @ u + omega
+        reference = plant.trial(u, tau)
+        agreement = {}
+        for name, fn in fns.items():
+            y = fn()
+            agreement[name] = float(np.max(np.abs(y - reference)) / max(1.0, float(np.max(np.abs(reference)))))
+            if name in raws and agreement[name] != 0.0:
+                raise RuntimeError(f"bench: {name} loop disagrees with the runner at N={n}")
+        reps = {name: 1 if name == "simulate_fmu" else _reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
+        samples: dict[str, list[float]] = {name: [] for name in fns}
+        names = list(fns)
+        for r in range(cfg.rounds):
+            order = names[r % len(names):] + names[: r % len(names)]
+            for name in order:
+                if name == "simulate_fmu" and r >= cfg.simulate_rounds:
+                    continue
+                samples[name].append(_timed(fns[name], reps[name]))
+        med = {name: float(np.median(s)) for name, s in samples.items()}
+        results[n] = {"median_s": med, "samples_s": samples, "reps": reps, "max_rel_diff_vs_runner": agreement}
+        del lifted, fns
+        gc.collect()
+    return results
+
+
+def _print_trial_costs(results: dict, cfg: BenchConfig, out) -> None:
+    rows, ratio_rows = [], []
+    for n, res in results.items():
+        med = res["median_s"]
+
+        def per_step(name, med=med, n=n):
+            return med[name] / n if name in med else None
+
+        rows.append([str(n)] + [_fmt_time(med.get(v)) for v in VARIANTS]
+                    + [f"{per_step(v) * 1e9:.0f}" if per_step(v) else "-" for v in ("raw", "runner")])
+        r = {
+            "runner/raw": med["runner"] / med["raw"],
+            "runner/raw_simple": med["runner"] / med["raw_simple"],
+            "runner/raw_argtypes": med["runner"] / med["raw_argtypes"],
+            "simulate_fmu/runner": med["simulate_fmu"] / med["runner"] if "simulate_fmu" in med else None,
+            "runner/lifted": med["runner"] / med["lifted"] if "lifted" in med else None,
+        }
+        res["ratios"] = r
+        ratio_rows.append([str(n)] + [_fmt_ratio(v) for v in r.values()])
+    print(f"\n== Trial cost: median per trial over {cfg.rounds} interleaved rounds "
+          f"(simulate_fmu: {cfg.simulate_rounds} rounds, N <= {cfg.simulate_max_n}; "
+          f"lifted: N <= {cfg.lifted_max_n}) ==", file=out)
+    print(_table(["N", *VARIANTS, "raw ns/step", "runner ns/step"], rows), file=out)
+    print("\n== Ratios measured side by side (same rounds) ==", file=out)
+    header = ["N", "runner/raw", "runner/raw_simple", "runner/raw_argtypes", "simulate_fmu/runner", "runner/lifted"]
+    print(_table(header, ratio_rows), file=out)
+
+
+def _write_scenarios(folder: Path, cfg: BenchConfig, n: int, trials: int, laws=LAWS) -> dict:
+    paths = {}
+    for law in laws:
+        text = (f'name = "bench_{law}"\ntrials = {trials}\nhorizon = {n}\nseed = 1\n'
+                f'[plant]\nbundled = "{cfg.fmu}"\nfmi = {cfg.fmi}\n'
+                '[reference]\nkind = "paper_injection"\n'
+                '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + _LAW_TOML[law])
+        path = folder / f"bench_{law}_{n}_{trials}.toml"
+        path.write_text(text, encoding="utf-8")
+        paths[law] = path
+    return paths
+
+
+def _identification(lifted: _LiftedPlant):
+    """An :class:`~cosim.identify.Identification` from the spec (no FMU identification trials)."""
+    from cosim.identify import Identification
+
+    return Identification(H=lifted.H, free_response=lifted.omega0, amplitude=1.0, h0=float(lifted.H[0, 0]),
+                          repeatability=0.0, superposition_error=0.0, prediction_error=0.0, causality_error=0.0,
+                          toeplitz_error=0.0, trials=0)
+
+
+def _campaign(scenario_path: Path, plant, ident, keep_signals: bool = True) -> dict:
+    from cosim.campaign import run_campaign
+    from cosim.scenario import load_scenario
+
+    timed = _TimedPlant(plant)
+    start = time.perf_counter()
+    result = run_campaign(load_scenario(scenario_path), plant=timed, identification=ident,
+                          keep_signals=keep_signals)
+    wall = time.perf_counter() - start
+    trials_run = int(np.count_nonzero(np.isfinite(result.metrics["rms"])))
+    return {"wall_s": wall, "plant_s": timed.seconds, "plant_trials": timed.trials, "trials_run": trials_run,
+            "final_rms": result.summary["final_rms"]}
+
+
+def _campaigns(cfg: BenchConfig, plant, spec, trial_results: dict, folder: Path, out) -> list[dict]:
+    n, trials = cfg.campaign_n, cfg.campaign_trials
+    lifted = _LiftedPlant(spec, n)
+    ident = _identification(lifted)
+    paths = _write_scenarios(folder, cfg, n, trials)
+    raw = _RawLoop(plant, "floor")
+    per_trial_sim = trial_results.get(n, {}).get("median_s", {}).get("simulate_fmu")
+    if per_trial_sim is None:  # N not in the trial table: time a few simulate_fmu trials here
+        rng = np.random.default_rng(1)
+        u, tau = rng.standard_normal((2, n))
+        per_trial_sim = float(np.median([_timed(lambda: _simulate_fmu_trial(str(plant.path), plant.step_size,
+                                                                            u, tau), 1) for _ in range(3)]))
+    rows, records = [], []
+    for law in LAWS:
+        rec = {"law": law, "N": n, "trials": trials}
+        for name, p in (("runner", plant), ("raw", raw), ("lifted", lifted)):
+            rec[name] = _campaign(paths[law], p, ident)
+        fmu_trials = rec["runner"]["plant_trials"]
+        rec["simulate_fmu_estimate_s"] = fmu_trials * per_trial_sim
+        rec["runner_over_raw"] = rec["runner"]["wall_s"] / rec["raw"]["wall_s"]
+        rec["simulate_over_runner"] = rec["simulate_fmu_estimate_s"] / rec["runner"]["wall_s"]
+        master = rec["runner"]["wall_s"] - rec["runner"]["plant_s"]
+        rec["master_share"] = master / rec["runner"]["wall_s"]
+        records.append(rec)
+        rows.append([law, str(fmu_trials), _fmt_time(rec["runner"]["wall_s"]), _fmt_time(rec["raw"]["wall_s"]),
+                     _fmt_time(rec["lifted"]["wall_s"]), _fmt_time(rec["simulate_fmu_estimate_s"]),
+                     _fmt_ratio(rec["runner_over_raw"]), _fmt_ratio(rec["simulate_over_runner"]),
+                     _fmt_time(master / trials), f"{100 * rec['master_share']:.0f}%",
+                     f"{rec['runner']['final_rms']:.3g}"])
+    print(f"\n== Whole campaigns: {trials} trials, N = {n} (H from the spec, no identification trials; "
+          "simulate_fmu = FMU trials x its median per-trial time, an estimate) ==", file=out)
+    print(_table(["law", "FMU trials", "runner", "raw loop", "lifted numpy", "simulate_fmu est.", "runner/raw",
+                  "simulate_fmu/runner", "master/trial", "master share", "final rms"], rows), file=out)
+    return records
+
+
+def _scaling(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
+    vs_n, vs_k = [], []
+    for n in cfg.scaling_n:
+        lifted = _LiftedPlant(spec, n)
+        path = _write_scenarios(folder, cfg, n, cfg.scaling_n_trials, laws=("p",))["p"]
+        vs_n.append({"N": n, "trials": cfg.scaling_n_trials, **_campaign(path, plant, _identification(lifted))})
+        del lifted
+        gc.collect()
+    lifted = _LiftedPlant(spec, cfg.scaling_trials_n)
+    ident = _identification(lifted)
+    for k in cfg.scaling_trials:
+        path = _write_scenarios(folder, cfg, cfg.scaling_trials_n, k, laws=("p",))["p"]
+        vs_k.append({"N": cfg.scaling_trials_n, "trials": k, **_campaign(path, plant, ident)})
+    big = [r for r in vs_n if r["N"] >= 200]
+    slope_n = _slope([r["N"] for r in big], [r["wall_s"] for r in big])
+    slope_k = _slope([r["trials"] for r in vs_k], [r["wall_s"] for r in vs_k])
+    print("\n== Campaign cost scaling (P law on the FMU, H given) ==", file=out)
+    rows = [[str(r["N"]), str(r["trials"]), _fmt_time(r["wall_s"]), _fmt_time(r["wall_s"] / r["trials"]),
+             f"{r['wall_s'] / (r['trials'] * r['N']) * 1e9:.0f}"] for r in vs_n + vs_k]
+    print(_table(["N", "trials", "campaign", "per trial", "ns per sample"], rows), file=out)
+    print(f"fitted log-log slope: campaign cost ~ N^{slope_n:.2f} (N >= 200, {cfg.scaling_n_trials} trials), "
+          f"~ K^{slope_k:.2f} (N = {cfg.scaling_trials_n})", file=out)
+    return {"vs_N": vs_n, "vs_trials": vs_k, "slope_N": slope_n, "slope_trials": slope_k}
+
+
+def _update_laws(spec, n: int):
+    """Fresh instances of every law for horizon ``n`` (norm-optimal construction timed separately)."""
+    from cosim.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
+    from cosim.lifted import lifted_matrix, markov_parameters
+    from cosim.observer import DisturbanceObserver
+
+    laws = {"p": lambda: PIlc(0.5), "armstrong": lambda: ArmstrongIlc(0.5, 0.5),
+            "smc": lambda: SmcIlc(0.5, 0.5, switching="lyapunov")}
+    quadratic = {}
+    H = None
+
+    def h_matrix():
+        nonlocal H
+        if H is None:
+            H = lifted_matrix(markov_parameters(spec.A, spec.Bu, spec.C, n))
+        return H
+
+    quadratic["smc_observer"] = lambda: SmcIlc(0.5, 0.5, switching="lyapunov",
+                                               observer=DisturbanceObserver(h_matrix(), 0.2), l=0.1)
+    quadratic["norm_optimal"] = lambda: NormOptimalIlc(h_matrix(), 1.0, 1e-6)
+    return laws, quadratic
+
+
+def _updates(cfg: BenchConfig, spec, out) -> dict:
+    sizes = sorted(set(cfg.update_sizes) | set(cfg.update_sizes_quadratic))
+    results: dict = {law: {} for law in LAWS}
+    setup: dict = {}
+    rng = np.random.default_rng(2)
+    for n in sizes:
+        linear, quadratic = _update_laws(spec, n)
+        chosen = {**({k: v for k, v in linear.items()} if n in cfg.update_sizes else {}),
+                  **(quadratic if n in cfg.update_sizes_quadratic else {})}
+        e = rng.standard_normal(n)
+        for law, make in chosen.items():
+            start = time.perf_counter()
+            obj = make()
+            setup.setdefault(law, {})[n] = time.perf_counter() - start
+            def step(obj=obj, e=e):
+                return obj.update(e)
+
+            reps = _reps_for(step, cfg.min_block_s / 2)
+            results[law][n] = float(np.median([_timed(step, reps) for _ in range(max(3, cfg.rounds))]))
+        del linear, quadratic, chosen
+        gc.collect()
+    slopes = {}
+    rows = []
+    for law in LAWS:
+        pts = {n: t for n, t in results[law].items() if n >= 200}
+        slopes[law] = _slope(list(pts), list(pts.values()))
+        rows.append([law] + [_fmt_time(results[law].get(n)) for n in sizes] + [f"{slopes[law]:.2f}",
+                     _fmt_time(max(setup[law].values())) if law == "norm_optimal" else "-"])
+    print("\n== ILC update cost per trial vs N (median; slope fitted on N >= 200; target: O(N) slope ~1 for "
+          "p/armstrong/smc, <= 2 with observer or norm-optimal) ==", file=out)
+    print(_table(["law", *(f"N={n}" for n in sizes), "slope", "factorise once"], rows), file=out)
+    return {"seconds": results, "setup_s": setup, "slopes": slopes}
+
+
+def _memory(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
+    n, k = cfg.memory_n, cfg.memory_trials
+    ident = _identification(_LiftedPlant(spec, n))
+    path = _write_scenarios(folder, cfg, n, k, laws=("smc",))["smc"]
+    res = {}
+    for keep in (True, False):
+        gc.collect()
+        tracemalloc.start()
+        try:
+            _campaign(path, plant, ident, keep_signals=keep)
+            res[keep] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    signals_bytes = 5 * n * k * 8
+    print(f"\n== Campaign memory (SMC law, N = {n}, {k} trials, tracemalloc peak; H and the FMU allocated "
+          "before) ==", file=out)
+    print(_table(["keep_signals", "peak", "5 signals x N x K x 8 B"],
+                 [["True", f"{res[True] / 2**20:.1f} MiB", f"{signals_bytes / 2**20:.1f} MiB"],
+                  ["False", f"{res[False] / 2**20:.1f} MiB", "-"]]), file=out)
+    return {"N": n, "trials": k, "peak_bytes_keep_signals": res[True], "peak_bytes_metrics_only": res[False],
+            "signals_bytes_expected": signals_bytes}
+
+
+# -- entry points ------------------------------------------------------------------------------------------
+def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = None) -> dict:
+    """Run the benchmark, print its tables to ``out`` and return the numbers.
+
+    Parameters
+    ----------
+    quick : bool
+        Fewer rounds and smaller campaigns (finishes within a minute).
+    out : file-like
+        Where the tables go.
+    config : BenchConfig, optional
+        Explicit sizes (overrides ``quick``); used by the tests with tiny sizes.
+
+    Returns
+    -------
+    dict
+        Every measured number (JSON-able), including
+        ``ratio_runner_raw_per_step_n2000``.
+    """
+    from cosim.fmu import FmuPlant
+    from fmus.build import ensure_bundled_fmu
+    from fmus.spec import bundled_spec_paths, load_spec
+
+    cfg = config or (QUICK if quick else FULL)
+    start = time.perf_counter()
+    spec = load_spec(bundled_spec_paths()[cfg.fmu])
+    if not spec.is_discrete:
+        raise ValueError(f"bench: plant {cfg.fmu!r} is not discrete linear; the lifted variant needs A, Bu, C")
+    path = str(ensure_bundled_fmu(cfg.fmu, cfg.fmi).path)
+    print(f"smcilc bench{' --quick' if quick and config is None else ''}: {cfg.fmu} FMI {cfg.fmi}.0 ({path}), "
+          f"{platform.python_implementation()} {platform.python_version()}, {platform.machine()}", file=out)
+    report: dict = {"config": asdict(cfg), "fmu": path, "python": platform.python_version(),
+                    "platform": platform.platform()}
+    with FmuPlant(path) as plant, tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
+        plant.trial(np.zeros(1))  # from here on every runner trial restarts, whatever ran before it
+        report["fmu_restart"] = plant.restart_method
+        trials = _trial_costs(cfg, plant, path, spec, out)
+        _print_trial_costs(trials, cfg, out)
+        report["trial"] = {str(n): r for n, r in trials.items()}
+        report["campaigns"] = _campaigns(cfg, plant, spec, trials, Path(tmp), out)
+        report["scaling"] = _scaling(cfg, plant, spec, Path(tmp), out)
+        report["updates"] = _updates(cfg, spec, out)
+        report["memory"] = _memory(cfg, plant, spec, Path(tmp), out)
+    n_ratio = 2000 if 2000 in trials else max(trials)
+    med = trials[n_ratio]["median_s"]
+    ratio = med["runner"] / med["raw"]
+    sim = [r["ratios"]["simulate_fmu/runner"] for r in trials.values() if r["ratios"]["simulate_fmu/runner"]]
+    report["ratio_runner_raw_per_step_n2000"] = ratio
+    report["wall_s"] = time.perf_counter() - start
+    print("\n== Targets ==", file=out)
+    print(f"runner <= {TARGET_RUNNER_RAW}x raw per step at N={n_ratio}: {ratio:.2f} "
+          f"({'met' if ratio <= TARGET_RUNNER_RAW else 'NOT met'})", file=out)
+    if sim:
+        print(f"runner >= {TARGET_SIMULATE_RUNNER:g}x faster than simulate_fmu per trial: smallest ratio "
+              f"{min(sim):.3g} ({'met' if min(sim) >= TARGET_SIMULATE_RUNNER else 'NOT met'})", file=out)
+    print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
+    print(f"ratio runner/raw per step at N={n_ratio}: {ratio:.2f}", file=out)
+    return report
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``smcilc bench [--quick] [--json PATH]``; returns the exit status.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments after ``bench`` (default: ``sys.argv[1:]``).
+    """
+    parser = argparse.ArgumentParser(prog="smcilc bench", description=(
+        "Benchmark the trial runner against a raw ctypes loop, fmpy.simulate_fmu and the numpy lifted model, "
+        "and whole ILC campaigns of every law."))
+    parser.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
+    parser.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
+    args = parser.parse_args(argv)
+    report = run_bench(quick=args.quick)
+    if args.json:
+        Path(args.json).write_text(json.dumps(_jsonable(report), indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
