@@ -165,7 +165,7 @@ def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.nda
             rhs = rhs - comp * (H @ thv)
         if columns:
             sol, *_ = np.linalg.lstsq(np.column_stack(columns), rhs, rcond=None)
-            values = dict(zip(names, (float(v) for v in sol)))
+            values = dict(zip(names, (float(v) for v in sol), strict=True))
             gamma = values.get("gamma", gamma)
             comp = values.get("l", comp)
             record["design"] = {"method": "least squares over " + ", ".join(names), **values}

@@ -177,7 +177,8 @@ def evaluate_claims(c: dict[str, CampaignResult]) -> list[dict]:
     finals = [smc[-1] / smc[0], arm[-1] / arm[0], p[-1] / p[0]]
     claim("Fig. 1", "Gantry, nominal: all three laws drive the error towards zero (final RMS below 1 % of "
           "initial)", all(f < 0.01 for f in finals),
-          "final/initial RMS: " + ", ".join(f"{n} {_fmt(f)}" for n, f in zip(("proposed", "Armstrong", "P"), finals)))
+          "final/initial RMS: " + ", ".join(f"{n} {_fmt(f)}"
+                                            for n, f in zip(("proposed", "Armstrong", "P"), finals, strict=True)))
     d_smc, d_arm, d_p, d_noobs = (_rms(c, f"gantry_disturbed_{law}")
                                  for law in ("smc", "armstrong", "p", "smc_no_observer"))
     means = [_mean(x, 50, 500) for x in (d_smc, d_arm, d_p, d_noobs)]
@@ -219,7 +220,7 @@ def evaluate_claims(c: dict[str, CampaignResult]) -> list[dict]:
     final = np.array([r.summary["final_rms"] for r in runs])
     order = np.argsort(initial)
     numbers = "; ".join(f"x0={v:+.0f}: RMS {_fmt(float(i))} -> {_fmt(float(f))}"
-                        for v, i, f in zip(FIG10_X0, initial, final))
+                        for v, i, f in zip(FIG10_X0, initial, final, strict=True))
     claim("Fig. 10", "Injection moulding: x0 = 60 gives the smallest final error and x0 = -60 the largest",
           int(np.argmin(final)) == FIG10_X0.index(60.0) and int(np.argmax(final)) == FIG10_X0.index(-60.0), numbers)
     claim("Fig. 10", "Injection moulding: a higher initial RMS gives a better final accuracy (x0 = 60 has the "
@@ -264,8 +265,8 @@ def write_summary(rep: Reproduction, figures: list[str]) -> Path:
                      f"{roots_a} |")
     lines += ["", "Our gains are those the proposed law's campaign designed from its trial 0 at the alpha used; the "
               "alpha columns scan (0, 1) for an exponent whose design gives the paper's printed gamma.",
-              "Formula (32) as printed minimises gamma a + l b + c, while the law's prediction (34) has -l H theta_hat_0:"
-              " its l* has the opposite sign of the law-consistent minimiser (gamma* agrees).", "",
+              "Formula (32) as printed minimises gamma a + l b + c, while the law's prediction (34) has "
+              "-l H theta_hat_0: its l* has the opposite sign of the law-consistent minimiser (gamma* agrees).", "",
               "## The paper's claims", "", "| figure | claim | reproduced | numbers |", "|---|---|---|---|"]
     for cl in rep.claims:
         lines.append(f"| {cl['figure']} | {cl['claim']} | {'yes' if cl['reproduced'] else '**no**'} | "

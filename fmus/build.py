@@ -24,7 +24,7 @@ import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
-from fmus.generate import FMI_VERSIONS, build_key, write_source_fmu, wrapper_name
+from fmus.generate import FMI_VERSIONS, build_key, wrapper_name, write_source_fmu
 from fmus.spec import PlantSpec, bundled_spec_paths, load_spec
 
 

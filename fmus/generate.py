@@ -25,7 +25,6 @@ from fmus.spec import PlantSpec
 TEMPLATE_DIR = Path(__file__).parent / "templates"
 FMI_HEADER_DIR = Path(fmpy.__file__).parent / "c-code"
 FMI_VERSIONS = (2, 3)
-GENERATOR_VERSION = "1"
 _HEADERS = {
     2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
     3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
@@ -52,9 +51,10 @@ def _spec_payload(spec: PlantSpec) -> dict:
 
 
 def build_key(spec: PlantSpec, fmi_version: int) -> str:
-    """SHA-256 over everything that determines the FMU: spec, templates, headers, version."""
+    """SHA-256 over everything that determines the FMU: spec, templates, headers, this generator, version."""
     digest = hashlib.sha256()
-    digest.update(f"smcilc-fmu-generator {GENERATOR_VERSION} fmi{fmi_version}\n".encode())
+    digest.update(f"smcilc-fmu fmi{fmi_version}\n".encode())
+    digest.update(Path(__file__).read_bytes())
     digest.update(json.dumps(_spec_payload(spec), sort_keys=True).encode())
     for path in sorted(TEMPLATE_DIR.iterdir()):
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
@@ -105,8 +105,8 @@ def _variables(spec: PlantSpec, fmi_version: int) -> list[str]:
     ]
     rows += [(f"x[{i + 1}]", "local", time_kind, "calculated", None, "", f"State {s}")
              for i, s in enumerate(spec.state_names)]
-    rows += [(f"x0[{i + 1}]", "parameter", "fixed", "exact", float(spec.x0[i]), "", f"Initial value of state {s}")
-             for i, s in enumerate(spec.state_names)]
+    rows += [(f"x0[{i + 1}]", "parameter", "fixed", "exact", float(spec.x0[i]), "",
+              f"Initial value of state {s}") for i, s in enumerate(spec.state_names)]
     rows += [(p.name, "parameter", "fixed", "exact", p.value, p.unit, p.description) for p in spec.parameters]
     if fmi_version == 3:  # FMI 3.0 requires the independent variable to be declared
         rows.append(("time", "independent", "continuous", None, None, "", "Simulation time"))
@@ -122,7 +122,8 @@ def _variables(spec: PlantSpec, fmi_version: int) -> list[str]:
         start_attr = f" start=\"{start!r}\"" if start is not None else ""
         unit_attr = f" unit={quoteattr(unit)}" if unit and unit != "1" else ""
         if fmi_version == 2:
-            elements.append(f"    <ScalarVariable {attrs}>\n      <Real{start_attr}{unit_attr}/>\n    </ScalarVariable>")
+            real = f"<Real{start_attr}{unit_attr}/>"
+            elements.append(f"    <ScalarVariable {attrs}>\n      {real}\n    </ScalarVariable>")
         else:
             elements.append(f"    <Float64 {attrs}{start_attr}{unit_attr}/>")
     return elements
@@ -140,7 +141,8 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str) -> str:
     """The ``modelDescription.xml`` text for a spec and FMI version."""
     head = (f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description)} "
             f"generationTool=\"smcilc\" variableNamingConvention=\"structured\"")
-    step = f"<DefaultExperiment startTime=\"0\" stopTime=\"{10 * spec.sample_time!r}\" stepSize=\"{spec.sample_time!r}\"/>"
+    step = (f"<DefaultExperiment startTime=\"0\" stopTime=\"{10 * spec.sample_time!r}\" "
+            f"stepSize=\"{spec.sample_time!r}\"/>")
     variables = "\n".join(_variables(spec, fmi_version))
     units = _unit_definitions(spec)
     if fmi_version == 2:
@@ -149,7 +151,8 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str) -> str:
             "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
             f"<fmiModelDescription fmiVersion=\"2.0\" {head} guid=\"{token}\" numberOfEventIndicators=\"0\">\n"
             f"  <CoSimulation modelIdentifier=\"{spec.name}\" canHandleVariableCommunicationStepSize=\"true\" "
-            "canGetAndSetFMUstate=\"true\" canSerializeFMUstate=\"false\" canNotUseMemoryManagementFunctions=\"true\">\n"
+            "canGetAndSetFMUstate=\"true\" canSerializeFMUstate=\"false\" "
+            "canNotUseMemoryManagementFunctions=\"true\">\n"
             f"{sources}\n  </CoSimulation>\n{units}  {step}\n"
             f"  <ModelVariables>\n{variables}\n  </ModelVariables>\n"
             "  <ModelStructure>\n    <Outputs>\n      <Unknown index=\"3\"/>\n    </Outputs>\n"

@@ -150,7 +150,7 @@ def test_run_cli_writes_documented_files(tmp_path, capsys):
     for key in ("scenario", "gains", "law", "plant", "identification", "versions", "seed", "wall_time_s", "summary"):
         assert key in manifest
     assert manifest["plant"]["sha256"] and manifest["plant"]["restart_method"] == "snapshot"
-    assert manifest["scenario"]["law"]["alpha"] == 0.5
+    assert manifest["scenario"]["law"]["alpha"] == load_scenario(SCENARIOS["injection_nominal_smc"]).law.alpha
     assert not list(out.glob(".*"))  # no temporary files left behind
 
 
