@@ -73,7 +73,7 @@ class BenchConfig:
     min_block_s : float
         A variant is repeated within a round until one timed block lasts this long.
     simulate_max_n, simulate_rounds : int
-        ``simulate_fmu`` is measured for N up to this size, in this many rounds.
+        ``simulate_fmu`` is measured for N up to this size, in this many rounds (one round above N = 2000).
     lifted_max_n : int
         The dense lifted model is measured for N up to this size (H takes 8 N^2 bytes).
     campaign_n, campaign_trials : int
@@ -395,7 +395,7 @@ def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
         for r in range(cfg.rounds):
             order = names[r % len(names):] + names[: r % len(names)]
             for name in order:
-                if name == "simulate_fmu" and r >= cfg.simulate_rounds:
+                if name == "simulate_fmu" and r >= (cfg.simulate_rounds if n <= 2000 else 1):
                     continue
                 samples[name].append(_timed(fns[name], reps[name]))
         med = {name: float(np.median(s)) for name, s in samples.items()}
@@ -425,7 +425,7 @@ def _print_trial_costs(results: dict, cfg: BenchConfig, out) -> None:
         res["ratios"] = r
         ratio_rows.append([str(n)] + [_fmt_ratio(v) for v in r.values()])
     print(f"\n== Trial cost: median per trial over {cfg.rounds} interleaved rounds "
-          f"(simulate_fmu: {cfg.simulate_rounds} rounds, N <= {cfg.simulate_max_n}; "
+          f"(simulate_fmu: {cfg.simulate_rounds} rounds, 1 above N=2000, N <= {cfg.simulate_max_n}; "
           f"lifted: N <= {cfg.lifted_max_n}) ==", file=out)
     print(_table(["N", *VARIANTS, "raw ns/step", "runner ns/step"], rows), file=out)
     print("\n== Ratios measured side by side (same rounds) ==", file=out)

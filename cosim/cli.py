@@ -182,6 +182,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if certificate.passed else 1
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from cosim.bench import main as bench_main
+
+    return bench_main((["--quick"] if args.quick else []) + (["--json", args.json] if args.json else []))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="smcilc", description=(
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
@@ -229,9 +235,12 @@ def build_parser() -> argparse.ArgumentParser:
     ver.set_defaults(func=cmd_verify)
 
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
-                           add_help=False)
-    bench.add_argument("bench_args", nargs=argparse.REMAINDER)
-    bench.set_defaults(func=lambda a: __import__("cosim.bench", fromlist=["main"]).main(a.bench_args))
+                           description="Measure, side by side, a raw ctypes loop, our trial runner, "
+                                       "fmpy.simulate_fmu per trial and the numpy lifted model; whole campaigns "
+                                       "of every law; scaling slopes. See benchmarks/README.md.")
+    bench.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
+    bench.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
+    bench.set_defaults(func=cmd_bench)
     return parser
 
 

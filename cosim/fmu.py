@@ -38,6 +38,42 @@ MAX_ARCHIVE_ENTRIES = 20_000
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
+# fmpy's FMI 2 logger proxy (which formats the variadic message in C) keeps ONE Python logger per
+# process: every callbacks struct passed to addLoggerProxy routes to the last logger registered, even
+# fmpy's own default callbacks. A per-instance ctypes logger that is later garbage-collected would
+# leave the proxy calling freed memory (a segfault). So one immortal logger is registered once and
+# dispatches on componentEnvironment to the instance that logged; unknown instances are printed as
+# fmpy would.
+_FMI2_LOG_TARGETS: dict[int, object] = {}
+
+
+def _fmi2_dispatch(env, name, status, category, message) -> None:
+    target = _FMI2_LOG_TARGETS.get(env or 0)
+    if target is None:
+        from fmpy.fmi2 import printLogMessage
+
+        printLogMessage(env, name, status, category, message)
+    else:
+        target(status, message)
+
+
+_FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_dispatch)
+
+
+def _fmi2_callbacks(key: int, log) -> fmi2CallbackFunctions:
+    from fmpy import calloc, free
+    from fmpy.logging import addLoggerProxy
+
+    _FMI2_LOG_TARGETS[key] = log
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _FMI2_LOGGER
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    callbacks.componentEnvironment = key
+    addLoggerProxy(ctypes.byref(callbacks))
+    return callbacks
+
+
 class FmuError(RuntimeError):
     """The FMU could not be opened, or an FMI call failed or gave bad output."""
 
@@ -273,20 +309,8 @@ class FmuPlant:
                 )
             else:
                 fmu = FMU2Slave(guid=md.guid, **common)
-                from fmpy import calloc, free
-                from fmpy.logging import addLoggerProxy
-
-                callbacks = fmi2CallbackFunctions()
-                callbacks.logger = fmi2CallbackLoggerTYPE(
-                    lambda env, name, status, category, message: self._log(
-                        status, message
-                    )
-                )
-                callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-                callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-                addLoggerProxy(ctypes.byref(callbacks))
-                self._callbacks = callbacks  # keep the ctypes callbacks alive
-                fmu.instantiate(callbacks=callbacks)
+                self._callbacks = _fmi2_callbacks(id(self), self._log)
+                fmu.instantiate(callbacks=self._callbacks)
         except FmuError:
             raise
         except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on a NULL instance
@@ -304,7 +328,7 @@ class FmuPlant:
                 fmu.setupExperiment(startTime=self.start_time)
                 fmu.enterInitializationMode()
             if self.start_values:
-                vrs, values = zip(*self.start_values.items())
+                vrs, values = zip(*self.start_values.items(), strict=True)
                 (fmu.setFloat64 if self.fmi3 else fmu.setReal)(list(vrs), list(values))
             fmu.exitInitializationMode()
         except Exception as exc:  # noqa: BLE001
@@ -498,6 +522,7 @@ class FmuPlant:
             except Exception:  # noqa: BLE001, S110 - best effort while tearing down
                 pass
         self._snapshot = None
+        _FMI2_LOG_TARGETS.pop(id(self), None)
         shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self) -> FmuPlant:
