@@ -105,9 +105,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only)
     write_results(result, out)
     print(summary_table([result]))
-    info = result.manifest["plant"]
+    info, ident = result.manifest["plant"], result.manifest["identification"]
     print(f"\nplant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
           f"wall time {result.manifest['wall_time_s']:.2f} s")
+    degree = "relative degree one" if ident["relative_degree_one"] else "ZERO: Assumption 3 fails"
+    repeat = "yes" if ident["repeatable"] else "NO (Assumption 1 fails)"
+    linear = "linear" if ident["linear"] else "nonlinear"
+    print(f"assumptions (identified from {ident['trials']} FMU trials): C Bu = {ident['h0_CBu']:.4g} ({degree}), "
+          f"repeatable trials: {repeat}, superposition error {ident['superposition_rel_error']:.2g} ({linear})")
     print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
     return 0
 
