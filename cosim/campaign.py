@@ -15,10 +15,8 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import platform
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
@@ -34,6 +32,7 @@ from cosim.lifted import rms
 from cosim.observer import DisturbanceObserver
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
+from fmus.atomic import atomic_path, write_text_atomic
 
 METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
 DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_0)
@@ -356,25 +355,11 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> Path:
     a crash never leaves a half-written result file.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-
-    def atomic(name: str, write) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out)
-        os.close(fd)
-        try:
-            write(tmp)
-            os.replace(tmp, out / name)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
-    atomic("metrics.csv", lambda p: Path(p).write_text(metrics_csv(result.metrics), encoding="utf-8"))
+    write_text_atomic(out / "metrics.csv", metrics_csv(result.metrics))
     if result.signals is not None:
-        def save(p):
-            with open(p, "wb") as fh:
-                np.savez_compressed(fh, **result.signals)
-        atomic("signals.npz", save)
+        with atomic_path(out / "signals.npz") as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **result.signals)
     manifest = {k: v for k, v in result.manifest.items() if not k.startswith("_")}
     text = json.dumps(_clean(json.loads(json.dumps(manifest, default=_json_default))), indent=2)
-    atomic("manifest.json", lambda p: Path(p).write_text(text + "\n", encoding="utf-8"))
+    write_text_atomic(out / "manifest.json", text + "\n")
     return out

@@ -140,6 +140,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     # casadi and matplotlib are needed here only: imported lazily so the ILC master stays free of them
     from cosim.campaign import run_campaign
     from cosim.scenario import ScenarioError, load_scenario
+    from fmus.atomic import write_text_atomic
     from fmus.build import sha256_file
     from optim import verify
     from reports.verification_report import render_report, write_report
@@ -172,11 +173,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
                          require_optimal=law.kind != "armstrong")
     html = render_report(certificate, H, e0, K, z0, law.alpha, law.rho, gains["gamma"], gains["l"], theta=theta,
                          theta_hat=theta_hat, title=f"Gain verification: {scenario.name}")
-    out.mkdir(parents=True, exist_ok=True)
-    cert_path = out / "certificate.json"
-    tmp = cert_path.with_suffix(".json.partial")
-    tmp.write_text(certificate.to_json() + "\n", encoding="utf-8")
-    tmp.replace(cert_path)
+    cert_path = write_text_atomic(out / "certificate.json", certificate.to_json() + "\n")
     write_report(out / "report.html", html)
     rows = [[c.name, c.equation, "pass" if c.passed else "FAIL", c.detail] for c in certificate.checks]
     print(format_table(["check", "eq.", "result", "detail"], rows))

@@ -25,6 +25,7 @@ from cosim.campaign import CampaignResult, open_plant, run_campaign, write_resul
 from cosim.gains import alpha_for_gamma, armstrong_direction, paper_closed_form, smc_direction
 from cosim.identify import identify
 from cosim.scenario import Scenario, bundled_scenarios, load_scenario
+from fmus.atomic import write_text_atomic
 
 # Gains printed in the paper (section 4); the paper does not state alpha.
 PAPER_GAINS = {
@@ -279,8 +280,4 @@ def write_summary(rep: Reproduction, figures: list[str]) -> Path:
                      f"{_fmt(s['final_rms'])} | {_fmt(s['trials_to_10pct'])} | {_fmt(s['trials_to_1pct'])} | "
                      f"{_fmt(s['diverged_at'])} |")
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
-    path = rep.out / "summary.md"
-    tmp = path.with_suffix(".md.partial")
-    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return write_text_atomic(rep.out / "summary.md", "\n".join(lines) + "\n")

@@ -24,6 +24,7 @@ import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
+from fmus.atomic import atomic_path, write_text_atomic
 from fmus.generate import FMI_VERSIONS, build_key, wrapper_name, write_source_fmu
 from fmus.spec import PlantSpec, bundled_spec_paths, load_spec
 
@@ -164,15 +165,12 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
         problems = validate(staged, spec)
         if problems:
             raise BuildError(f"{spec.name} (FMI {fmi_version}) did not validate:\n  " + "\n  ".join(problems))
-        shutil.move(staged, path.with_suffix(".fmu.partial"))
-        os.replace(path.with_suffix(".fmu.partial"), path)
+        with atomic_path(path) as partial:
+            shutil.copyfile(staged, partial)
     record = BuiltFmu(name=spec.name, fmi_version=fmi_version, nx=spec.nx, sample_time=spec.sample_time,
                       build_key=build_key(spec, fmi_version), sha256=sha256_file(path), path=str(path),
                       validated=True, problems=())
-    side = _sidecar(path)
-    tmp_side = side.with_suffix(".json.partial")
-    tmp_side.write_text(json.dumps(asdict(record), indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp_side, side)
+    write_text_atomic(_sidecar(path), json.dumps(asdict(record), indent=2) + "\n")
     return record
 
 

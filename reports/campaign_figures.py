@@ -21,7 +21,6 @@ Callers may pass their own colours.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fmus.atomic import atomic_path
 from reports.results import CampaignData
 
 __all__ = [
@@ -305,8 +305,8 @@ def observer_figure(
 def save_figure(fig: Figure, path: str | Path) -> Path:
     """Write a figure as PNG, atomically.
 
-    The image is written to ``path.with_suffix(".tmp.png")`` and then moved over
-    ``path`` with :func:`os.replace`, so readers never see a partial file.
+    The image goes to a temporary file beside ``path`` that then replaces it
+    (:func:`fmus.atomic.atomic_path`), so readers never see a partial file.
 
     Parameters
     ----------
@@ -320,18 +320,11 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     Path
         ``path``.
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_suffix(".tmp.png")
     if not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=DPI, format="png")
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return target
+    return Path(path)
 
 
 # --------------------------------------------------------------------------- helpers

@@ -26,7 +26,6 @@ import html
 import io
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from fmus.atomic import write_text_atomic
 from optim import Certificate, Check, PredictedRmsProblem, ProblemSolution, array_sha256, closed_form_gains
 from optim.checks import (
     delta_v_curve,
@@ -757,7 +757,7 @@ def write_report(path: str | os.PathLike[str], html: str) -> Path:
     """Write an HTML report atomically.
 
     The text goes to a temporary file in the destination folder, which then replaces
-    ``path`` with :func:`os.replace`; readers never see a partial report.
+    ``path`` (:func:`fmus.atomic.write_text_atomic`); readers never see a partial report.
 
     Parameters
     ----------
@@ -771,18 +771,4 @@ def write_report(path: str | os.PathLike[str], html: str) -> Path:
     Path
         ``path``.
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    mode = target.stat().st_mode & 0o777 if target.exists() else 0o644
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        os.chmod(tmp, mode)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(html)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    return write_text_atomic(path, html)
