@@ -221,7 +221,7 @@ def test_cli_build_reports_bad_spec_without_traceback(tmp_path, capsys):
 
 def test_console_script_help_lists_subcommands():
     out = subprocess.run([sys.executable, "-m", "cosim.cli", "--help"], capture_output=True, text=True, check=True)
-    for command in ("fmus",):
+    for command in ("fmus", "run", "reproduce", "verify", "bench"):
         assert command in out.stdout
 
 
