@@ -11,6 +11,7 @@ preallocated ctypes arrays and checks every returned status.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
 import shutil
@@ -89,6 +90,7 @@ class FmuInfo:
     step_size: float | None
     restart_method: str
     can_get_set_state: bool
+    restart_fallbacks: tuple[str, ...] = ()
 
 
 def _check_archive(path: Path) -> None:
@@ -260,6 +262,8 @@ class FmuPlant:
             )
         self.start_time = float(start_time)
         self.can_get_set_state = bool(md.coSimulation.canGetAndSetFMUstate)
+        self._auto_restart = restart is None
+        self.restart_fallbacks: list[str] = []
         if restart is None:
             restart = "snapshot" if self.can_get_set_state else "reset"
         if restart not in RESTART_METHODS:
@@ -275,9 +279,10 @@ class FmuPlant:
         self._instantiate()
         self._initialize()
         if self.restart_method == "snapshot":
-            self._snapshot = (
-                self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
-            )
+            try:
+                self._snapshot = self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
+            except Exception as exc:  # noqa: BLE001 - a declared capability that does not work
+                self._degrade("reset", f"getFMUState failed ({exc})")
         self._needs_restart = False
         self._bind_hot_loop()
 
@@ -382,18 +387,36 @@ class FmuPlant:
         return " | ".join(self.log[-3:]) or "(empty)"
 
     # -- trials --------------------------------------------------------------------------------------------
+    def _degrade(self, method: str, reason: str) -> None:
+        """Fall back to a weaker restart method (only when the method was not forced)."""
+        if not self._auto_restart:
+            raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {reason}; "
+                           f"FMU log: {self._log_tail()}")
+        self.restart_fallbacks.append(f"{self.restart_method} -> {method}: {reason}")
+        self._log(1, f"restart method {self.restart_method} does not work ({reason}); using {method}")
+        self.restart_method = method
+
     def restart(self) -> None:
-        """Bring the FMU back to its state right after initialisation."""
+        """Bring the FMU back to its state right after initialisation.
+
+        A method chosen automatically falls back (snapshot -> reset -> re-instantiation)
+        when the FMU fails it; :attr:`restart_fallbacks` records why.
+        """
         fmu = self._fmu
         try:
             if self.restart_method == "snapshot":
                 (fmu.setFMUState if self.fmi3 else fmu.setFMUstate)(self._snapshot)
             elif self.restart_method == "reset":
-                fmu.reset()
-                self._initialize()
+                try:
+                    fmu.reset()
+                    self._initialize()
+                except Exception as exc:  # noqa: BLE001 - many FMUs implement reset badly
+                    self._degrade("reinstantiate", f"reset failed ({exc})")
+                    self.restart()
             else:
-                fmu.terminate()
-                fmu.freeInstance()
+                with contextlib.suppress(Exception):  # the old instance may be broken already
+                    fmu.terminate()
+                    fmu.freeInstance()
                 self._fmu = None
                 self._instantiate()
                 self._initialize()
@@ -506,6 +529,7 @@ class FmuPlant:
             step_size=self.step_size,
             restart_method=self.restart_method,
             can_get_set_state=self.can_get_set_state,
+            restart_fallbacks=tuple(self.restart_fallbacks),
         )
 
     def close(self) -> None:

@@ -229,3 +229,33 @@ def test_sidecar_is_plain_json(fmu_dir, specs):
     record = build_fmu(specs["gantry_x"], 3, fmu_dir)
     data = json.loads(Path(record.path).with_suffix(".json").read_text())
     assert data["sha256"] == record.sha256 and data["fmi_version"] == 3
+
+
+def test_broken_reset_falls_back_to_reinstantiation(fmu_paths):
+    """An FMU that declares no state support and whose reset fails is re-instantiated instead."""
+    u = np.linspace(-1.0, 1.0, 11)
+    with FmuPlant(fmu_paths["gantry_x", 2]) as reference:
+        expected = reference.trial(u)
+    with FmuPlant(fmu_paths["gantry_x", 2]) as plant:
+        plant.restart_method, plant._auto_restart = "reset", True  # as chosen for an FMU without get/set state
+
+        def broken_reset():
+            raise RuntimeError("fmi2Reset returned Error")
+
+        plant._fmu.reset = broken_reset
+        plant.trial(np.zeros(11))
+        again = plant.trial(u)
+        assert plant.restart_method == "reinstantiate"
+        assert "reset failed" in plant.info().restart_fallbacks[0]
+    assert np.array_equal(again, expected)
+
+
+def test_forced_restart_method_does_not_fall_back(fmu_paths):
+    with FmuPlant(fmu_paths["gantry_x", 2], restart="reset") as plant:
+        def broken_reset():
+            raise RuntimeError("fmi2Reset returned Error")
+
+        plant._fmu.reset = broken_reset
+        plant.trial(np.zeros(11))
+        with pytest.raises(FmuError, match="restart by reset failed"):
+            plant.trial(np.zeros(11))
