@@ -41,16 +41,10 @@ Format (every key is documented in the README, section "Scenario format")::
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from fmus.spec import bundled_spec_paths
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from fmus.spec import bundled_spec_paths, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
@@ -314,12 +308,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path).resolve()
     r = _Reader(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "scenario", ScenarioError)
     r.known(data, "")
     horizon = r.integer(data, "horizon", "", 1)
     seed = r.integer(data, "seed", "", 0, default=0)

@@ -125,6 +125,16 @@ def _identifier(path: Path, key: str, value: str) -> str:
     return value
 
 
+def read_toml(path: Path, what: str, error: type[ValueError]) -> dict:
+    """Parse a TOML file; unreadable or malformed files raise ``error`` naming the file."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_spec(path: str | Path) -> PlantSpec:
     """Read and validate a plant specification.
 
@@ -144,12 +154,7 @@ def load_spec(path: str | Path) -> PlantSpec:
         the file and the field.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SpecError(f"{path}: cannot read plant spec ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "plant spec", SpecError)
 
     name = _identifier(path, "name", _string(path, data, "name"))
     kind = _string(path, data, "kind")
