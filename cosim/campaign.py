@@ -52,12 +52,15 @@ class CampaignResult:
         shape (N,); None when the campaign kept only the metrics.
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
+    identification : Identification or None
+        The lifted model identified from the FMU (H is kept in memory, not written to disk).
     """
 
     scenario: Scenario
     metrics: dict[str, np.ndarray]
     signals: dict[str, np.ndarray] | None
     manifest: dict = field(default_factory=dict)
+    identification: Identification | None = None
 
     @property
     def summary(self) -> dict:
@@ -248,8 +251,9 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
             from tqdm import tqdm
 
             bar = tqdm(total=trials, desc=scenario.name, unit="trial", file=sys.stderr, leave=False)
+        tau_next = disturbance.trial(0)
         for k in range(trials):
-            tau = disturbance.trial(k)
+            tau = tau_next
             y = plant.trial(u, tau, k)
             e = y_d - y
             if law is None:
@@ -269,9 +273,10 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
             metrics["rms"][k] = rms(e)
             metrics["max_abs_error"][k] = float(np.max(np.abs(e)))
             phases[k] = update.phase
+            tau_next = disturbance.trial(k + 1) if has_observer or k + 1 < trials else None
             if has_observer:
                 omega_k = omega_next if omega_next is not None else plant.trial(np.zeros(n), tau, k)
-                omega_next = plant.trial(np.zeros(n), disturbance.trial(k + 1), k + 1)
+                omega_next = plant.trial(np.zeros(n), tau_next, k + 1)
                 theta = omega_k - omega_next
                 metrics["observer_rms_error"][k] = rms(theta - update.theta_hat)
             if keep_signals:
@@ -279,7 +284,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
                 if has_observer:
                     sig["theta_hat"][k], sig["theta"][k] = update.theta_hat, theta
             u = u + update.du
-            if diverged_at is None and (not np.all(np.isfinite(u)) or metrics["rms"][k] > DIVERGED * metrics["rms"][0]):
+            if not np.all(np.isfinite(u)) or metrics["rms"][k] > DIVERGED * metrics["rms"][0]:
                 diverged_at = k  # a diverging law is a result, not a crash: stop and report it
                 trials_run = k + 1
                 break
@@ -308,11 +313,11 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
             "seed": scenario.seed, "versions": _versions(), "wall_time_s": wall,
             "fmu_trials": trials_run * (2 if has_observer else 1) + (1 if has_observer else 0), "summary": summary,
         }
-        manifest["_H"] = H  # the identified lifted matrix, for verification; not written to disk
         signals = None
         if keep_signals:
             signals = {**sig, "y_d": y_d, "t": t}
-        return CampaignResult(scenario=scenario, metrics=metrics, signals=signals, manifest=manifest)
+        return CampaignResult(scenario=scenario, metrics=metrics, signals=signals, manifest=manifest,
+                              identification=identification)
 
 
 def _json_default(obj):
@@ -359,7 +364,6 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> Path:
     if result.signals is not None:
         with atomic_path(out / "signals.npz") as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, **result.signals)
-    manifest = {k: v for k, v in result.manifest.items() if not k.startswith("_")}
-    text = json.dumps(_clean(json.loads(json.dumps(manifest, default=_json_default))), indent=2)
+    text = json.dumps(_clean(json.loads(json.dumps(result.manifest, default=_json_default))), indent=2)
     write_text_atomic(out / "manifest.json", text + "\n")
     return out

@@ -153,7 +153,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
                             f"(smc, p, armstrong); {law.kind!r} has no learning gain gamma")
     out = Path(args.out) if args.out else Path("results") / scenario.name / "verification"
     result = run_campaign(scenario, progress=not args.quiet)
-    H = result.manifest.pop("_H", None)
+    H = result.identification.H
     e0 = result.signals["e"][0]
     n = scenario.horizon
     import numpy as np
