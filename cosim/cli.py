@@ -138,6 +138,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_verify(args: argparse.Namespace) -> int:
     # casadi and matplotlib are needed here only: imported lazily so the ILC master stays free of them
+    import numpy as np
+
     from cosim.campaign import run_campaign
     from cosim.scenario import ScenarioError, load_scenario
     from fmus.atomic import write_text_atomic
@@ -156,8 +158,6 @@ def cmd_verify(args: argparse.Namespace) -> int:
     H = result.identification.H
     e0 = result.signals["e"][0]
     n = scenario.horizon
-    import numpy as np
-
     if scenario.observer is not None:
         K = np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (n,))
         z0 = K * e0 - result.signals["theta_hat"][0]
