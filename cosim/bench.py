@@ -9,7 +9,7 @@ alike, the cost of one trial of N samples for
     checks -- the floor for any Python master;
 (a') ``raw_argtypes``: the same loop through fmpy's ``dll.fmi2SetReal`` etc.,
     whose argtypes convert every argument on every call;
-(b) ``runner``: :meth:`cosim.fmu.FmuPlant.trial` (status checks, restart,
+(b) ``runner``: :meth:`cosim.fmi.plant.FmuPlant.trial` (status checks, restart,
     non-finite check included);
 (c) ``simulate_fmu``: :func:`fmpy.simulate_fmu` called once per trial with an
     input signal, the approach a new fmpy user writes first;
@@ -27,7 +27,6 @@ The last printed line is ``ratio runner/raw per step at N=2000: <ratio>``.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
 import json
 import math
@@ -41,6 +40,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from cosim.fmi.floor import RawLoop, simulate_fmu_trial
 
 __all__ = ["BenchConfig", "FULL", "QUICK", "main", "run_bench"]
 
@@ -119,134 +120,6 @@ QUICK = BenchConfig(rounds=3, min_block_s=0.02, simulate_max_n=2000, simulate_ro
 
 
 # -- the plants being compared ----------------------------------------------------------------------------
-class _RawLoop:
-    """Trials through bare ctypes calls on an open :class:`~cosim.fmu.FmuPlant`; no status is checked.
-
-    Parameters
-    ----------
-    plant : FmuPlant
-        The opened FMU; its instance, restart and value references are reused.
-    mode : {"floor", "simple", "argtypes"}
-        ``"floor"``: function pointers without argtypes, every argument a ctypes
-        object built once per horizon (one input row, output cell and time per
-        sample), so a step is exactly three foreign calls.  ``"simple"``: the same
-        pointers, one preallocated input array written per step.  ``"argtypes"``:
-        fmpy's ``dll.<name>`` with its argtypes, converting arguments per call.
-    """
-
-    def __init__(self, plant, mode: str) -> None:
-        if mode not in ("floor", "simple", "argtypes"):
-            raise ValueError(f"raw loop mode must be floor, simple or argtypes, got {mode!r}")
-        self.plant = plant
-        self.mode = mode
-        self.start_time, self.step_size = plant.start_time, plant.step_size
-        self._horizon: tuple | None = None
-
-    def _functions(self):
-        plant = self.plant
-        dll = plant._fmu.dll
-        prefix = "fmi3" if plant.fmi3 else "fmi2"
-        names = ("SetFloat64", "DoStep", "GetFloat64") if plant.fmi3 else ("SetReal", "DoStep", "GetReal")
-        if self.mode == "argtypes":
-            return [getattr(dll, prefix + name) for name in names]
-        fns = []
-        for name in names:
-            fn = dll[prefix + name]
-            fn.argtypes, fn.restype = None, ctypes.c_int
-            fns.append(fn)
-        return fns
-
-    def _floor_buffers(self, n: int, n_in: int):
-        if self._horizon is None or self._horizon[0] != n:
-            inputs = (ctypes.c_double * (n * n_in + 1))()
-            outputs = (ctypes.c_double * (n + 1))()
-            row, cell = ctypes.c_double * n_in, ctypes.c_double * 1
-            steps = [(ctypes.c_double(self.start_time + t * self.step_size),
-                      row.from_buffer(inputs, 8 * n_in * t), cell.from_buffer(outputs, 8 * t)) for t in range(n)]
-            in_np = np.frombuffer(inputs, dtype=np.float64)[: n * n_in].reshape(n, n_in)
-            self._horizon = (n, inputs, outputs, steps, in_np, np.frombuffer(outputs, dtype=np.float64)[:n])
-        return self._horizon[3:]
-
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
-        """Run one trial: restart, then the bare loop.
-
-        Parameters
-        ----------
-        u, tau : ndarray, shape (N,)
-            Input and disturbance.
-        k : int
-            Trial number (unused).
-
-        Returns
-        -------
-        ndarray, shape (N,)
-            Output y(1..N).
-        """
-        plant = self.plant
-        plant.restart()
-        set_, do_step, get = self._functions()
-        n, n_in, fmi3 = len(u), len(plant.input_vrs), plant.fmi3
-        tau = np.zeros(n) if tau is None else tau
-        in_vr = (ctypes.c_uint32 * n_in)(*plant.input_vrs)
-        out_vr = (ctypes.c_uint32 * 1)(plant.output_vr)
-        t0, h = self.start_time, self.step_size
-        if self.mode == "argtypes":
-            comp = plant._fmu.component
-            in_val, out_val = (ctypes.c_double * n_in)(), (ctypes.c_double * 1)()
-            y = [0.0] * n
-            for t, values in enumerate(zip(u.tolist(), tau.tolist(), strict=True)):
-                in_val[:] = values[:n_in]
-                if fmi3:
-                    set_(comp, in_vr, n_in, in_val, n_in)
-                    do_step(comp, t0 + t * h, h, False, None, None, None, None)
-                    get(comp, out_vr, 1, out_val, 1)
-                else:
-                    set_(comp, in_vr, n_in, in_val)
-                    do_step(comp, t0 + t * h, h, False)
-                    get(comp, out_vr, 1, out_val)
-                y[t] = out_val[0]
-            return np.array(y)
-        comp = ctypes.c_void_p(plant._fmu.component)
-        c_n_in, c_one, c_h = ctypes.c_size_t(n_in), ctypes.c_size_t(1), ctypes.c_double(h)
-        flag = ctypes.c_bool(False) if fmi3 else ctypes.c_int(0)
-        extra = [ctypes.byref(ctypes.c_bool()) for _ in range(3)] + [ctypes.byref(ctypes.c_double())]
-        if self.mode == "floor":
-            steps, in_np, out_np = self._floor_buffers(n, n_in)
-            in_np[:, 0] = u
-            if n_in > 1:
-                in_np[:, 1] = tau
-            if fmi3:
-                for time_t, row, cell in steps:
-                    set_(comp, in_vr, c_n_in, row, c_n_in)
-                    do_step(comp, time_t, c_h, flag, *extra)
-                    get(comp, out_vr, c_one, cell, c_one)
-            else:
-                for time_t, row, cell in steps:
-                    set_(comp, in_vr, c_n_in, row)
-                    do_step(comp, time_t, c_h, flag)
-                    get(comp, out_vr, c_one, cell)
-            return out_np.copy()
-        in_val, out_val, c_t = (ctypes.c_double * n_in)(), (ctypes.c_double * 1)(), ctypes.c_double()
-        y = [0.0] * n
-        for t, values in enumerate(zip(u.tolist(), tau.tolist(), strict=True)):
-            in_val[:] = values[:n_in]
-            c_t.value = t0 + t * h
-            if fmi3:
-                set_(comp, in_vr, c_n_in, in_val, c_n_in)
-                do_step(comp, c_t, c_h, flag, *extra)
-                get(comp, out_vr, c_one, out_val, c_one)
-            else:
-                set_(comp, in_vr, c_n_in, in_val)
-                do_step(comp, c_t, c_h, flag)
-                get(comp, out_vr, c_one, out_val)
-            y[t] = out_val[0]
-        return np.array(y)
-
-    def info(self):
-        """The wrapped plant's :class:`~cosim.fmu.FmuInfo`."""
-        return self.plant.info()
-
-
 class _LiftedPlant:
     """The lifted numpy model ``y = H u + Htau tau + H0 x0`` of a linear plant spec.
 
@@ -259,7 +132,7 @@ class _LiftedPlant:
     """
 
     def __init__(self, spec, n: int) -> None:
-        from cosim.lifted import free_response_matrix, lifted_matrix, markov_parameters
+        from cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
 
         self.spec = spec
         self.H = lifted_matrix(markov_parameters(spec.A, spec.Bu, spec.C, n))
@@ -275,8 +148,8 @@ class _LiftedPlant:
         return y
 
     def info(self):
-        """A :class:`~cosim.fmu.FmuInfo` describing the numpy model."""
-        from cosim.fmu import FmuInfo
+        """A :class:`~cosim.fmi.plant.FmuInfo` describing the numpy model."""
+        from cosim.fmi.plant import FmuInfo
 
         return FmuInfo(path="(lifted numpy model)", sha256="", fmi_version="-", model_name=self.spec.name,
                        step_size=self.step_size, restart_method="none", can_get_set_state=False)
@@ -300,18 +173,6 @@ class _TimedPlant:
 
     def __getattr__(self, name):
         return getattr(self._plant, name)
-
-
-def _simulate_fmu_trial(path: str, h: float, u: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """One trial the way a new fmpy user writes it: ``simulate_fmu`` with an input signal."""
-    import fmpy
-
-    signal = np.zeros(u.size, dtype=[("time", np.float64), ("u", np.float64), ("tau", np.float64)])
-    signal["time"] = h * np.arange(u.size)
-    signal["u"], signal["tau"] = u, tau
-    result = fmpy.simulate_fmu(path, start_time=0.0, stop_time=h * u.size, step_size=h, output_interval=h,
-                               input=signal, output=["y"])
-    return np.asarray(result["y"][1 : u.size + 1], dtype=float)
 
 
 # -- timing helpers -----------------------------------------------------------------------------------------
@@ -364,7 +225,7 @@ def _fmt_ratio(value: float | None) -> str:
 
 # -- sections ----------------------------------------------------------------------------------------------
 def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
-    raws = {name: _RawLoop(plant, mode) for name, mode in
+    raws = {name: RawLoop(plant, mode) for name, mode in
             (("raw", "floor"), ("raw_simple", "simple"), ("raw_argtypes", "argtypes"))}
     rng = np.random.default_rng(0)
     results: dict = {}
@@ -379,7 +240,7 @@ def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
             "runner": lambda u=u, tau=tau: plant.trial(u, tau),
         }
         if n <= cfg.simulate_max_n:
-            fns["simulate_fmu"] = lambda u=u, tau=tau: _simulate_fmu_trial(path, plant.step_size, u, tau)
+            fns["simulate_fmu"] = lambda u=u, tau=tau: simulate_fmu_trial(path, plant.step_size, u, tau)
         if lifted is not None:
             fns["lifted"] = lambda u=u, H=lifted.H, omega=omega: H @ u + omega
         reference = plant.trial(u, tau)
@@ -447,8 +308,8 @@ def _write_scenarios(folder: Path, cfg: BenchConfig, n: int, trials: int, laws=L
 
 
 def _identification(lifted: _LiftedPlant):
-    """An :class:`~cosim.identify.Identification` from the spec (no FMU identification trials)."""
-    from cosim.identify import Identification
+    """An :class:`~cosim.ilc.identify.Identification` from the spec (no FMU identification trials)."""
+    from cosim.ilc.identify import Identification
 
     return Identification(H=lifted.H, free_response=lifted.omega0, amplitude=1.0, h0=float(lifted.H[0, 0]),
                           repeatability=0.0, superposition_error=0.0, prediction_error=0.0, causality_error=0.0,
@@ -474,12 +335,12 @@ def _campaigns(cfg: BenchConfig, plant, spec, trial_results: dict, folder: Path,
     lifted = _LiftedPlant(spec, n)
     ident = _identification(lifted)
     paths = _write_scenarios(folder, cfg, n, trials)
-    raw = _RawLoop(plant, "floor")
+    raw = RawLoop(plant, "floor")
     per_trial_sim = trial_results.get(n, {}).get("median_s", {}).get("simulate_fmu")
     if per_trial_sim is None:  # N not in the trial table: time a few simulate_fmu trials here
         rng = np.random.default_rng(1)
         u, tau = rng.standard_normal((2, n))
-        per_trial_sim = float(np.median([_timed(lambda: _simulate_fmu_trial(str(plant.path), plant.step_size,
+        per_trial_sim = float(np.median([_timed(lambda: simulate_fmu_trial(str(plant.path), plant.step_size,
                                                                             u, tau), 1) for _ in range(3)]))
     rows, records = [], []
     for law in LAWS:
@@ -532,9 +393,9 @@ def _scaling(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
 
 def _update_laws(spec, n: int):
     """Fresh instances of every law for horizon ``n`` (norm-optimal construction timed separately)."""
-    from cosim.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
-    from cosim.lifted import lifted_matrix, markov_parameters
-    from cosim.observer import DisturbanceObserver
+    from cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
+    from cosim.ilc.lifted import lifted_matrix, markov_parameters
+    from cosim.ilc.observer import DisturbanceObserver
 
     laws = {"p": lambda: PIlc(0.5), "armstrong": lambda: ArmstrongIlc(0.5, 0.5),
             "smc": lambda: SmcIlc(0.5, 0.5, switching="lyapunov")}
@@ -629,7 +490,7 @@ def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = 
         Every measured number (JSON-able), including
         ``ratio_runner_raw_per_step_n2000``.
     """
-    from cosim.fmu import FmuPlant
+    from cosim.fmi.plant import FmuPlant
     from fmus.build import ensure_bundled_fmu
     from fmus.spec import bundled_spec_paths, load_spec
 

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmu import FmuPlant
-from cosim.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
-from cosim.identify import Identification, identify
-from cosim.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.lifted import rms
-from cosim.observer import DisturbanceObserver
+from cosim.fmi.plant import FmuPlant
+from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
+from cosim.ilc.identify import Identification, identify
+from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
+from cosim.ilc.lifted import rms
+from cosim.ilc.observer import DisturbanceObserver
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 from fmus.atomic import atomic_path, write_text_atomic

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from fmus.generate import FMI_VERSIONS
 from fmus.spec import SpecError, bundled_specs
@@ -20,14 +21,6 @@ from fmus.spec import SpecError, bundled_specs
 
 def _versions(choice: str) -> tuple[int, ...]:
     return FMI_VERSIONS if choice == "all" else (int(choice),)
-
-
-def format_table(header: list[str], rows: list[list[str]]) -> str:
-    """A plain-text table with left-aligned columns."""
-    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in [header, *rows]]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
 
 
 def cmd_fmus_build(args: argparse.Namespace) -> int:
@@ -60,43 +53,10 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def resolve_scenario(name_or_path: str) -> Path:
-    """A scenario file path, or the bundled scenario of that name."""
-    from cosim.scenario import ScenarioError, bundled_scenarios
-
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
-            raise ScenarioError(f"{path}: scenario file not found")
-        return path
-    bundled = bundled_scenarios()
-    if name_or_path not in bundled:
-        raise ScenarioError(f"{name_or_path!r} is neither a scenario file nor a bundled scenario; bundled: "
-                            + ", ".join(bundled))
-    return bundled[name_or_path]
-
-
-def _fmt(x) -> str:
-    if x is None:
-        return "-"
-    return f"{x:.4g}" if isinstance(x, float) else str(x)
-
-
-def summary_table(results) -> str:
-    """One row per campaign: initial/final RMS, trials to 10 % and 1 %, gains."""
-    rows = []
-    for r in results:
-        s, g = r.summary, r.manifest["gains"]
-        rows.append([r.scenario.name, r.scenario.law.kind, _fmt(s["initial_rms"]), _fmt(s["final_rms"]),
-                     _fmt(s["trials_to_10pct"]), _fmt(s["trials_to_1pct"]), _fmt(g["gamma"]), _fmt(g["l"]),
-                     "-" if s["diverged_at"] is None else f"trial {s['diverged_at']}"])
-    return format_table(["scenario", "law", "initial RMS", "final RMS", "to 10 %", "to 1 %", "gamma", "l",
-                         "diverged"], rows)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     from cosim.campaign import run_campaign, write_results
-    from cosim.scenario import load_scenario
+    from cosim.scenario import load_scenario, resolve_scenario
+    from cosim.summary import run_summary, summary_table
 
     scenario = load_scenario(resolve_scenario(args.scenario))
     if args.trials is not None:
@@ -105,20 +65,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only)
     write_results(result, out)
     print(summary_table([result]))
-    info, ident = result.manifest["plant"], result.manifest["identification"]
-    print(f"\nplant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
-          f"wall time {result.manifest['wall_time_s']:.2f} s")
-    degree = "relative degree one" if ident["relative_degree_one"] else "ZERO: Assumption 3 fails"
-    repeat = "yes" if ident["repeatable"] else "NO (Assumption 1 fails)"
-    linear = "linear" if ident["linear"] else "nonlinear"
-    print(f"assumptions (identified from {ident['trials']} FMU trials): C Bu = {ident['h0_CBu']:.4g} ({degree}), "
-          f"repeatable trials: {repeat}, superposition error {ident['superposition_rel_error']:.2g} ({linear})")
+    print("\n" + run_summary(result))
     print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
     return 0
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from cosim.reproduce import run_reproduction, write_summary
+    from cosim.paper.reproduce import run_reproduction, write_summary
+    from cosim.summary import summary_table
 
     out = Path(args.out)
     start = time.perf_counter()
@@ -138,48 +92,30 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_verify(args: argparse.Namespace) -> int:
     # casadi and matplotlib are needed here only: imported lazily so the ILC master stays free of them
-    import numpy as np
-
     from cosim.campaign import run_campaign
-    from cosim.scenario import ScenarioError, load_scenario
+    from cosim.scenario import load_scenario, resolve_scenario
+    from cosim.verification import check_verifiable, verification_inputs
     from fmus.atomic import write_text_atomic
-    from fmus.build import sha256_file
     from optim import verify
     from reports.verification_report import render_report, write_report
 
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
-    law = scenario.law
-    if law.kind not in ("smc", "p", "armstrong"):
-        raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
-                            f"(smc, p, armstrong); {law.kind!r} has no learning gain gamma")
+    check_verifiable(scenario, path)
     out = Path(args.out) if args.out else Path("results") / scenario.name / "verification"
     result = run_campaign(scenario, progress=not args.quiet)
-    H = result.identification.H
-    e0 = result.signals["e"][0]
-    n = scenario.horizon
-    if scenario.observer is not None:
-        K = np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (n,))
-        z0 = K * e0 - result.signals["theta_hat"][0]
-        trials = result.metrics["rms"].size
-        theta, theta_hat = result.signals["theta"][:trials], result.signals["theta_hat"][:trials]
-    else:  # no observer: theta_hat_0 = 0, the nominal one-gain problem (K is then irrelevant)
-        K, z0, theta, theta_hat = np.ones(n), e0.copy(), None, None
-    gains = result.manifest["gains"]
-    mode = "boundary_layer" if law.switching == "boundary_layer" else "reaching"
-    hashes = {"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)}
-    certificate = verify(H, e0, K, z0, law.alpha, law.rho, gains["gamma"], gains["l"], theta=theta,
-                         theta_hat=theta_hat, inputs={"scenario": scenario.name, "hashes": hashes}, mode=mode,
-                         require_optimal=law.kind != "armstrong")
-    html = render_report(certificate, H, e0, K, z0, law.alpha, law.rho, gains["gamma"], gains["l"], theta=theta,
-                         theta_hat=theta_hat, title=f"Gain verification: {scenario.name}")
+    v = verification_inputs(result, path)
+    certificate = verify(v.H, v.e0, v.K, v.z0, v.alpha, v.rho, v.gamma, v.l, theta=v.theta,
+                         theta_hat=v.theta_hat, inputs=v.inputs, mode=v.mode, require_optimal=v.require_optimal)
+    html = render_report(certificate, v.H, v.e0, v.K, v.z0, v.alpha, v.rho, v.gamma, v.l, theta=v.theta,
+                         theta_hat=v.theta_hat, title=f"Gain verification: {scenario.name}")
     cert_path = write_text_atomic(out / "certificate.json", certificate.to_json() + "\n")
     write_report(out / "report.html", html)
     rows = [[c.name, c.equation, "pass" if c.passed else "FAIL", c.detail] for c in certificate.checks]
     print(format_table(["check", "eq.", "result", "detail"], rows))
     failed = [c for c in certificate.checks if not c.passed]
     verdict = "PASS" if certificate.passed else f"FAIL ({len(failed)} of {len(certificate.checks)} checks failed)"
-    print(f"\n{scenario.name}: gamma = {gains['gamma']:.6g}, l = {gains['l']}: {verdict}")
+    print(f"\n{scenario.name}: gamma = {v.gamma:.6g}, l = {v.l}: {verdict}")
     print(f"certificate: {cert_path}\nreport:      {out / 'report.html'}")
     return 0 if certificate.passed else 1
 

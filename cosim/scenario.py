@@ -338,3 +338,17 @@ def load_scenario(path: str | Path) -> Scenario:
 def bundled_scenarios() -> dict[str, Path]:
     """Bundled scenario files by name."""
     return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml"))}
+
+
+def resolve_scenario(name_or_path: str) -> Path:
+    """A scenario file path, or the bundled scenario of that name."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{path}: scenario file not found")
+        return path
+    bundled = bundled_scenarios()
+    if name_or_path not in bundled:
+        raise ScenarioError(f"{name_or_path!r} is neither a scenario file nor a bundled scenario; bundled: "
+                            + ", ".join(bundled))
+    return bundled[name_or_path]

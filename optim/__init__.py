@@ -5,8 +5,10 @@
 """
 
 from optim.certificate import Certificate, CertificateInputs, array_sha256, verify
-from optim.checks import Check, ClosedFormGains, GainInterval, closed_form_gains
+from optim.check import Check
+from optim.gain_checks import ClosedFormGains, closed_form_gains
 from optim.problem import PredictedRmsProblem, ProblemSolution
+from optim.theorem_checks import GainInterval
 
 __all__ = [
     "Certificate",

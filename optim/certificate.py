@@ -1,4 +1,4 @@
-"""Verification certificate: every check of :mod:`optim.checks` as plain data.
+"""Verification certificate: every check (gain, theorem and observer modules) as plain data.
 
 JSON format
 -----------
@@ -20,8 +20,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from optim import checks as _checks
-from optim.checks import Check, from_jsonable, to_jsonable
+from optim import gain_checks, observer_checks, theorem_checks
+from optim.check import Check, from_jsonable, to_jsonable
 from optim.problem import PhaseMode, PredictedRmsProblem, as_gain_vector
 
 __all__ = ["Certificate", "CertificateInputs", "array_sha256", "verify"]
@@ -242,24 +242,24 @@ def verify(
     kv = as_gain_vector(K, n)
     z0v = problem.z0
     sol = problem.solve()
-    closed = _checks.closed_form_gains(Hm, e, problem.theta_hat0, alpha, shape=problem.shape)
+    closed = gain_checks.closed_form_gains(Hm, e, problem.theta_hat0, alpha, shape=problem.shape)
     l_eff = None if sol.one_gain else l_used
 
     out: list[Check] = []
-    out.append(_checks.check_observer_gains(kv, n))
-    out += _checks.check_closed_form(problem, sol, closed, rtol_exact, rtol_nlp)
-    out.append(_checks.check_paper_l_sign(problem, sol, closed, rtol_exact))
-    out.append(_checks.check_pi_nonzero(closed, sol))
-    out.append(_checks.check_hessian_pd(sol))
+    out.append(observer_checks.check_observer_gains(kv, n))
+    out += gain_checks.check_closed_form(problem, sol, closed, rtol_exact, rtol_nlp)
+    out.append(gain_checks.check_paper_l_sign(problem, sol, closed, rtol_exact))
+    out.append(gain_checks.check_pi_nonzero(closed, sol))
+    out.append(gain_checks.check_hessian_pd(sol))
     if require_optimal:
-        out.append(_checks.check_gains_used(sol, gamma_used, l_eff, rtol_exact))
-    out += _checks.check_theorem1(Hm, gamma_used)
-    out.append(_checks.check_bound19(Hm, gamma_used))
-    out += _checks.check_theorem2(problem, gamma_used, l_eff)
+        out.append(gain_checks.check_gains_used(sol, gamma_used, l_eff, rtol_exact))
+    out += theorem_checks.check_theorem1(Hm, gamma_used)
+    out.append(theorem_checks.check_bound19(Hm, gamma_used))
+    out += theorem_checks.check_theorem2(problem, gamma_used, l_eff)
     hashes = {"H": array_sha256(Hm), "e0": array_sha256(e), "K": array_sha256(kv),
               "z0": array_sha256(z0v)}
     if theta is not None and theta_hat is not None:
-        out += _checks.check_lemma1(theta, theta_hat, kv)
+        out += observer_checks.check_lemma1(theta, theta_hat, kv)
         hashes["theta"] = array_sha256(theta)
         hashes["theta_hat"] = array_sha256(theta_hat)
     hashes.update({str(k): str(v) for k, v in dict(info.get("hashes", {})).items()})

@@ -38,17 +38,10 @@ from numpy.typing import ArrayLike
 
 from fmus.atomic import write_text_atomic
 from optim import Certificate, Check, PredictedRmsProblem, ProblemSolution, array_sha256, closed_form_gains
-from optim.checks import (
-    delta_v_curve,
-    delta_v_interval,
-    j_grid,
-    lemma1_ratios,
-    norm_interval,
-    spectral_curves,
-    theorem1_interval,
-    theorem2_bound,
-)
+from optim.curves import delta_v_curve, j_grid, spectral_curves
+from optim.observer_checks import lemma1_ratios
 from optim.problem import as_gain_vector
+from optim.theorem_checks import delta_v_interval, norm_interval, theorem1_interval, theorem2_bound
 
 __all__ = [
     "DEFAULT_TITLE",

@@ -14,11 +14,11 @@ import pytest
 
 from cosim.campaign import METRIC_COLUMNS, run_campaign, write_results
 from cosim.cli import main
-from cosim.fmu import FmuPlant
-from cosim.gains import smc_direction
-from cosim.identify import identify
-from cosim.lifted import free_response_matrix, lifted_matrix, markov_parameters
-from cosim.reproduce import run_reproduction, write_summary
+from cosim.fmi.plant import FmuPlant
+from cosim.ilc.gains import smc_direction
+from cosim.ilc.identify import identify
+from cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
+from cosim.paper.reproduce import run_reproduction, write_summary
 from cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
 from cosim.signals import Disturbance
 

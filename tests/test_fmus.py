@@ -16,7 +16,7 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from cosim.cli import main
-from cosim.fmu import FmuError, FmuPlant
+from cosim.fmi.plant import FmuError, FmuPlant
 from fmus.build import build_fmu, read_built
 from fmus.spec import SpecError, load_spec
 

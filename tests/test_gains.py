@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosim.gains import (
+from cosim.ilc.gains import (
     GainDesign,
     alpha_for_gamma,
     armstrong_direction,

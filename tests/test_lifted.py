@@ -1,9 +1,9 @@
-"""Tests of cosim.lifted against direct time-domain simulation."""
+"""Tests of cosim.ilc.lifted against direct time-domain simulation."""
 
 import numpy as np
 import pytest
 
-from cosim.lifted import (
+from cosim.ilc.lifted import (
     free_response_matrix,
     lifted_matrix,
     markov_parameters,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cosim.campaign import run_campaign
-from cosim.reproduce import run_reproduction
+from cosim.paper.reproduce import run_reproduction
 from cosim.scenario import bundled_scenarios, load_scenario
 
 pytestmark = pytest.mark.nightly

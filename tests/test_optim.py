@@ -10,22 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from optim import checks
+from optim import gain_checks
 from optim.certificate import Certificate, verify
-from optim.checks import (
-    Check,
-    check_lemma1,
-    check_theorem1,
-    closed_form_gains,
-    delta_v_curve,
-    delta_v_interval,
-    j_grid,
-    lemma1_ratios,
-    norm_interval,
-    spectral_curves,
-    theorem1_interval,
-)
+from optim.check import Check, from_jsonable
+from optim.curves import delta_v_curve, j_grid, spectral_curves
+from optim.gain_checks import closed_form_gains
+from optim.observer_checks import check_lemma1, lemma1_ratios
 from optim.problem import PredictedRmsProblem
+from optim.theorem_checks import check_theorem1, check_theorem2, delta_v_interval, norm_interval, theorem1_interval
 
 
 # ---------------------------------------------------------------- helpers
@@ -207,7 +199,7 @@ def test_theorem2_reports_disagreement_with_exact_set():
     H, e0, K, alpha = random_problem(53, 10, off_scale=0.2, h0=1.0)
     prob = PredictedRmsProblem(H, e0, K, K * e0, alpha)
     gamma = prob.solve().gamma
-    c31, c26 = checks.check_theorem2(prob, gamma, None)
+    c31, c26 = check_theorem2(prob, gamma, None)
     m = H @ law_shape(e0, alpha)
     np.testing.assert_allclose(c31.values["bound_31"], np.linalg.norm(e0) / np.linalg.norm(m),
                                rtol=1e-12)
@@ -215,7 +207,7 @@ def test_theorem2_reports_disagreement_with_exact_set():
     np.testing.assert_allclose(c26.values["interval"], [0.0, 2 * (m @ e0) / (m @ m)],
                                rtol=1e-9, atol=1e-12)
     # (31) alone admits gamma <= 0, where dV(0) >= 0
-    bad = checks.from_jsonable(c31.values["admitted_by_31_alone_but_dV_ge_0"])
+    bad = from_jsonable(c31.values["admitted_by_31_alone_but_dV_ge_0"])
     assert bad[0][0] == -math.inf and bad[0][1] == pytest.approx(0.0, abs=1e-12)
     assert c31.passed and c26.passed
 
@@ -271,13 +263,13 @@ def test_nominal_certificate_passes_and_wrong_gain_fails():
 
 def test_corrupted_closed_form_fails(monkeypatch):
     H, e0, K, z0, alpha, gamma = nominal_case()
-    real = checks.closed_form_gains
+    real = gain_checks.closed_form_gains
 
     def corrupted(*args, **kwargs):
         cf = real(*args, **kwargs)
-        return checks.ClosedFormGains(**{**cf.__dict__, "gamma": cf.gamma * 1.01})
+        return gain_checks.ClosedFormGains(**{**cf.__dict__, "gamma": cf.gamma * 1.01})
 
-    monkeypatch.setattr(checks, "closed_form_gains", corrupted)
+    monkeypatch.setattr(gain_checks, "closed_form_gains", corrupted)
     cert = verify(H, e0, K, z0, alpha, None, gamma, None)
     assert not cert.passed
     assert [c.name for c in cert.failures()] == ["gamma: closed form vs exact stationarity",
@@ -307,7 +299,7 @@ def test_disturbed_certificate_flags_paper_l_sign_and_round_trips():
     c = Check("x", "(0)", {"a": math.inf, "b": [math.nan, 1.0]}, 0.0, True, "d")
     c2 = Check.from_dict(json.loads(json.dumps(c.to_dict(), allow_nan=False)))
     assert c2 == c and c2.values["a"] == "inf"  # stored form; decoded by from_jsonable
-    assert checks.from_jsonable(c2.values)["a"] == math.inf
+    assert from_jsonable(c2.values)["a"] == math.inf
 
 
 def test_j_grid_matches_objective():

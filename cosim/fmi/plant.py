@@ -31,11 +31,10 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi3 import FMU3Slave
 
+from cosim.fmi.archive import FmuError, check_archive
 from fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
-MAX_ARCHIVE_BYTES = 2 << 30
-MAX_ARCHIVE_ENTRIES = 20_000
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
@@ -75,10 +74,6 @@ def _fmi2_callbacks(key: int, log) -> fmi2CallbackFunctions:
     return callbacks
 
 
-class FmuError(RuntimeError):
-    """The FMU could not be opened, or an FMI call failed or gave bad output."""
-
-
 @dataclass(frozen=True)
 class FmuInfo:
     """What the ILC master records about an FMU."""
@@ -91,32 +86,6 @@ class FmuInfo:
     restart_method: str
     can_get_set_state: bool
     restart_fallbacks: tuple[str, ...] = ()
-
-
-def _check_archive(path: Path) -> None:
-    """Refuse archives that are not FMUs or could exhaust the disk when extracted."""
-    try:
-        with zipfile.ZipFile(path) as zf:
-            infos = zf.infolist()
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise FmuError(f"{path}: not a readable FMU (zip) archive: {exc}") from None
-    if len(infos) > MAX_ARCHIVE_ENTRIES:
-        raise FmuError(
-            f"{path}: archive has {len(infos)} entries, more than the limit {MAX_ARCHIVE_ENTRIES}"
-        )
-    total = sum(i.file_size for i in infos)
-    if total > MAX_ARCHIVE_BYTES:
-        raise FmuError(
-            f"{path}: archive unpacks to {total} bytes, more than the limit {MAX_ARCHIVE_BYTES}"
-        )
-    for info in infos:
-        name = info.filename
-        if name.startswith(("/", "\\")) or ".." in Path(name).parts or ":" in name:
-            raise FmuError(f"{path}: archive entry {name!r} points outside the FMU")
-    if "modelDescription.xml" not in {i.filename for i in infos}:
-        raise FmuError(
-            f"{path}: archive has no modelDescription.xml, so it is not an FMU"
-        )
 
 
 class _TrialBuffers:
@@ -187,7 +156,7 @@ class FmuPlant:
         self.path = Path(path)
         if not self.path.is_file():
             raise FmuError(f"{self.path}: FMU file not found")
-        _check_archive(self.path)
+        check_archive(self.path)
         self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
         self._fmu = None
         self._snapshot = None

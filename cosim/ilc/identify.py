@@ -10,11 +10,19 @@ further trials check Assumption 1 (trial-to-trial repeatability), Assumption 3
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from cosim.fmu import FmuPlant
-from cosim.lifted import lifted_matrix
+from cosim.ilc.lifted import lifted_matrix
+
+
+class TrialPlant(Protocol):
+    """What identification and campaigns need of a plant: one trial from the initial state."""
+
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+        """Apply ``u(0..N-1)`` (and ``tau``) from the initial state; return ``y(1..N)``."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -88,13 +96,13 @@ def _rel(num: np.ndarray, den: np.ndarray) -> float:
     return float(np.linalg.norm(num)) / d if d > 0 else float(np.linalg.norm(num))
 
 
-def identify(plant: FmuPlant, n_samples: int, amplitude: float = 1.0, seed: int = 0) -> Identification:
+def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: int = 0) -> Identification:
     """Identify ``H`` and the free response of an FMU from ``N + 5`` trials.
 
     Parameters
     ----------
-    plant : FmuPlant
-        The FMU, opened by the adapter.
+    plant : TrialPlant
+        The plant, e.g. an FMU opened by :class:`cosim.fmi.plant.FmuPlant`.
     n_samples : int
         Trial length N.
     amplitude : float

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from cosim.campaign import CampaignResult, open_plant, run_campaign, write_results
-from cosim.gains import alpha_for_gamma, armstrong_direction, paper_closed_form, smc_direction
-from cosim.identify import identify
+from cosim.ilc.gains import alpha_for_gamma, armstrong_direction, paper_closed_form, smc_direction
+from cosim.ilc.identify import identify
 from cosim.scenario import Scenario, bundled_scenarios, load_scenario
 from fmus.atomic import write_text_atomic
 

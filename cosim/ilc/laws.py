@@ -2,7 +2,7 @@
 
 Every law implements :class:`IlcLaw`: :meth:`IlcLaw.update` is called once per trial
 ``k`` with ``e_k = y_d - y_k`` and returns an :class:`Update` holding ``du_k``.
-A law may carry a :class:`~cosim.observer.DisturbanceObserver` and a compensation gain
+A law may carry a :class:`~cosim.ilc.observer.DisturbanceObserver` and a compensation gain
 ``l``; then ``theta_hat_k = observer.estimate(e_k)``, ``du_k += l theta_hat_k`` and
 ``observer.advance(du_k)`` (paper eqs. (9), (14)-(16)).
 """
@@ -16,14 +16,14 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from cosim.gains import (
+from cosim.ilc.gains import (
     Direction,
     armstrong_direction,
     check_alpha,
     p_direction,
     smc_direction,
 )
-from cosim.observer import DisturbanceObserver
+from cosim.ilc.observer import DisturbanceObserver
 
 __all__ = [
     "ArmstrongIlc",

@@ -1,0 +1,1 @@
+"""The only fmpy-aware code: archive checks and the FMU plant adapter."""

@@ -1,0 +1,1 @@
+"""The reproduction of the seed paper's examples, claims and gains table."""
