@@ -44,6 +44,7 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from cosim.errors import InputError
 from fmus.spec import bundled_spec_paths, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -65,7 +66,7 @@ _KEYS = {
 }
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file is invalid; the message names the file, the key and what is allowed."""
 
 

@@ -166,3 +166,17 @@ def test_gain_design_is_frozen():
     design = GainDesign(1.0, None, 0.1, 0.2, "one-gain")
     with pytest.raises(AttributeError):
         design.gamma = 2.0
+
+
+def test_two_gain_conditioning_matches_the_normalised_gram_matrix():
+    from cosim.ilc.gains import WELL_POSED_MAX_COS2, two_gain_conditioning
+
+    rng = np.random.default_rng(3)
+    m = rng.standard_normal(20)
+    for b in (rng.standard_normal(20), 3.0 * m + 1e-3 * rng.standard_normal(20)):
+        cols = np.column_stack([m / np.linalg.norm(m), b / np.linalg.norm(b)])
+        cond, cos2 = two_gain_conditioning(1e4 * m, b)  # independent of the scale of either direction
+        assert cond == pytest.approx(np.linalg.cond(cols.T @ cols), rel=1e-6)
+        assert cos2 == pytest.approx((m @ b) ** 2 / ((m @ m) * (b @ b)), rel=1e-12)
+    assert two_gain_conditioning(m, 2.0 * m)[1] > WELL_POSED_MAX_COS2
+    assert two_gain_conditioning(m, np.zeros(20))[0] == math.inf

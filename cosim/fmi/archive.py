@@ -5,12 +5,18 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
+from cosim.errors import PlantError
+
 MAX_ARCHIVE_BYTES = 2 << 30
 MAX_ARCHIVE_ENTRIES = 20_000
 
 
-class FmuError(RuntimeError):
-    """The FMU could not be opened, or an FMI call failed or gave bad output."""
+class FmuError(PlantError):
+    """The FMU could not be opened, or an FMI call failed or gave bad output.
+
+    Bad archives and model descriptions will become :class:`cosim.errors.InputError` (exit 2); failures while
+    the FMU runs stay :class:`FmuError` (exit 3).
+    """
 
 
 def check_archive(path: Path) -> None:

@@ -14,6 +14,7 @@ printed, which differs in the sign of ``l`` (see its notes).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
@@ -33,12 +34,34 @@ __all__ = [
     "predicted_error",
     "sig",
     "smc_direction",
+    "two_gain_conditioning",
 ]
 
 Direction = Callable[[np.ndarray], np.ndarray]
 """A law's update direction ``e -> f(e)`` (element-wise on a lifted error)."""
 
 _SINGULAR_RTOL = 1e-12
+
+WELL_POSED_MAX_COS2 = 0.999
+"""A two-gain design is well posed when ``cos^2(m, b) <= WELL_POSED_MAX_COS2`` (``m = H f(e0)``,
+``b = H theta_hat0``): beyond it the two directions are nearly collinear and (gamma*, l*) swing under a small
+change of the data.  The one rule shared by ``gamma = "auto"`` in campaigns and the certificate's
+"design well-posed" check."""
+
+
+def two_gain_conditioning(m: ArrayLike, b: ArrayLike) -> tuple[float, float]:
+    """``(condition number, cos^2)`` of the two-gain normal equations in the directions ``m`` and ``b``.
+
+    The condition number is that of the Gram matrix of the unit-normalised columns ``[m/|m|, b/|b|]``,
+    ``(1 + |cos|) / (1 - |cos|)``, so it does not depend on the units of gamma and l; ``inf`` when the
+    directions are collinear or one of them is zero.
+    """
+    mv, bv = np.asarray(m, dtype=float), np.asarray(b, dtype=float)
+    nm, nb = float(np.linalg.norm(mv)), float(np.linalg.norm(bv))
+    if nm == 0.0 or nb == 0.0:
+        return math.inf, 1.0
+    cos = min(1.0, abs(float(mv @ bv)) / (nm * nb))
+    return (math.inf if cos == 1.0 else (1.0 + cos) / (1.0 - cos)), cos * cos
 
 
 def check_alpha(alpha: float) -> float:
