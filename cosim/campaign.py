@@ -28,7 +28,7 @@ from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import rms
+from cosim.ilc.lifted import LiftedOperator, rms
 from cosim.ilc.observer import DisturbanceObserver
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
@@ -53,7 +53,7 @@ class CampaignResult:
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
-        The lifted model identified from the FMU (H is kept in memory, not written to disk).
+        The lifted model identified from the FMU (its operator H is kept in memory, not written to disk).
     """
 
     scenario: Scenario
@@ -121,7 +121,7 @@ def _direction(law_cfg):
     return None
 
 
-def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
+def design(scenario: Scenario, H: LiftedOperator, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
     """Resolve ``auto`` gains from trial-0 data by minimising the predicted trial-1 RMS (Theorem 3).
 
     Returns a dict with ``gamma``, ``l`` and a record of how they were obtained.
@@ -174,7 +174,7 @@ def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.nda
     return {"gamma": gamma, "l": comp, **record}
 
 
-def build_law(scenario: Scenario, H: np.ndarray, gamma: float | None, comp: float,
+def build_law(scenario: Scenario, H: LiftedOperator, gamma: float | None, comp: float,
               observer: DisturbanceObserver | None) -> IlcLaw:
     """Construct the scenario's law with resolved gains."""
     law = scenario.law
@@ -225,7 +225,8 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:
-            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed)
+            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed,
+                                      structure=scenario.plant.lifted_model)
         H = identification.H
         y_d, t = reference(scenario, plant)
         dist = scenario.disturbance

@@ -15,6 +15,7 @@ Format (every key is documented in the README, section "Scenario format")::
     # input = "u"; disturbance = "tau"; output = "y"; step_size = 0.01
     # start_values = { "x0[1]" = 60.0 } # parameters set before initialisation
     # identification_amplitude = 1.0
+    # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
 
     [reference]
     kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
@@ -45,6 +46,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from cosim.errors import InputError
+from cosim.ilc.identify import STRUCTURES
 from fmus.spec import bundled_spec_paths, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -58,7 +60,7 @@ _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
          "observer"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude"},
+              "identification_amplitude", "lifted_model"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
@@ -81,6 +83,7 @@ class PlantConfig:
     step_size: float | None
     start_values: dict
     identification_amplitude: float
+    lifted_model: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -243,6 +246,7 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values={k: float(v) for k, v in start_values.items()},
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
+        lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
     )
 
 

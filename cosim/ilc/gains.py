@@ -22,6 +22,8 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike
 
+from cosim.ilc.lifted import LiftedOperator, as_lifted_operator
+
 __all__ = [
     "Direction",
     "GainDesign",
@@ -151,8 +153,8 @@ class GainDesign:
         return asdict(self)
 
 
-def _lifted(H: ArrayLike, e0: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    h = np.asarray(H, dtype=float)
+def _lifted(H: LiftedOperator | ArrayLike, e0: ArrayLike) -> tuple[LiftedOperator, np.ndarray]:
+    h = as_lifted_operator(H)
     e = np.asarray(e0, dtype=float)
     if e.ndim != 1 or h.shape != (e.size, e.size):
         raise ValueError(f"H must be square matching e0: got H shape {h.shape}, e0 shape {e.shape}")
@@ -173,7 +175,7 @@ def _rms(v: np.ndarray) -> float:
 
 
 def predicted_error(
-    H: ArrayLike,
+    H: LiftedOperator | ArrayLike,
     e0: ArrayLike,
     direction: Direction,
     theta_hat0: ArrayLike | None,
@@ -184,7 +186,7 @@ def predicted_error(
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
+    H : LiftedOperator or array_like, shape (N, N)
         Lifted plant matrix.
     e0 : array_like, shape (N,)
         Error of trial 0.
@@ -209,7 +211,7 @@ def predicted_error(
 
 
 def design_gains(
-    H: ArrayLike,
+    H: LiftedOperator | ArrayLike,
     e0: ArrayLike,
     direction: Direction,
     theta_hat0: ArrayLike | None = None,
@@ -223,7 +225,7 @@ def design_gains(
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
+    H : LiftedOperator or array_like, shape (N, N)
         Lifted plant matrix.
     e0 : array_like, shape (N,)
         Error of trial 0.
@@ -271,7 +273,8 @@ def design_gains(
     return GainDesign(gamma, comp, _rms(e1), _rms(e), "two-gain")
 
 
-def paper_closed_form(H: ArrayLike, e0: ArrayLike, direction: Direction, theta_hat0: ArrayLike) -> tuple[float, float]:
+def paper_closed_form(H: LiftedOperator | ArrayLike, e0: ArrayLike, direction: Direction,
+                      theta_hat0: ArrayLike) -> tuple[float, float]:
     """Gains of paper eq. (32) evaluated exactly as printed.
 
     ``a = -H f(e0)``, ``b = H theta_hat0``, ``c = e0 + theta_hat0`` (``e0_hat = e0``),
@@ -314,7 +317,7 @@ def paper_closed_form(H: ArrayLike, e0: ArrayLike, direction: Direction, theta_h
 
 
 def alpha_for_gamma(
-    H: ArrayLike,
+    H: LiftedOperator | ArrayLike,
     e0: ArrayLike,
     target_gamma: float,
     direction_factory: Callable[[float], Direction],

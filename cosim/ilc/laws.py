@@ -13,8 +13,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 import scipy.linalg
 from numpy.typing import ArrayLike
+from scipy.sparse.linalg import LinearOperator, cg
 
 from cosim.ilc.gains import (
     Direction,
@@ -23,6 +25,7 @@ from cosim.ilc.gains import (
     p_direction,
     smc_direction,
 )
+from cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator
 from cosim.ilc.observer import DisturbanceObserver
 
 __all__ = [
@@ -305,57 +308,125 @@ class SmcIlc(IlcLaw):
         }
 
 
+NORM_OPTIMAL_SOLVERS = ("auto", "cholesky", "cg")
+CHOLESKY_MAX_N = 1000
+"""``solver = "auto"`` factorises the N x N normal matrix up to this N and solves matrix-free above it."""
+CG_RTOL = 1e-12
+"""Relative residual at which the conjugate-gradient solve of the normal equations stops."""
+CG_MAXITER = 5000
+
+
+def _strang_preconditioner(markov: np.ndarray, q: float, r: float) -> LinearOperator:
+    """``(q C^T C + r I)^{-1}`` for Strang's circulant ``C`` of a lower-triangular Toeplitz ``H``.
+
+    ``C`` keeps the central diagonals of ``H`` (``c_k = h_k`` for ``k <= N/2``, zero above),
+    so it is diagonalised by a length-N FFT and the inverse costs two transforms.
+    """
+    n = markov.size
+    c = np.where(np.arange(n) <= n // 2, markov, 0.0)
+    weight = 1.0 / (q * np.abs(scipy.fft.rfft(c)) ** 2 + r)
+
+    def apply(v: np.ndarray) -> np.ndarray:
+        return scipy.fft.irfft(weight * scipy.fft.rfft(np.ravel(v)), n)
+
+    return LinearOperator((n, n), matvec=apply, dtype=float)
+
+
 class NormOptimalIlc(IlcLaw):
     """Lifted norm-optimal ILC with ``Q = q I`` and ``R = r I``.
 
     Minimises ``||e_{k+1}||_Q^2 + ||du||_R^2`` for the nominal prediction
-    ``e_{k+1} = e_k - H du``: ``du = (H^T Q H + R)^{-1} H^T Q e_k``. The matrix is
-    Cholesky-factorised once in the constructor.
+    ``e_{k+1} = e_k - H du``: ``du = (H^T Q H + R)^{-1} H^T Q e_k``.
+
+    Two solvers: ``"cholesky"`` factorises the dense normal matrix once in the constructor
+    (O(N^2) memory, O(N^2) per trial); ``"cg"`` is matrix-free, conjugate gradients on
+    ``(q H^T H + r I) du = q H^T e`` with only ``H v`` and ``H^T v`` (O(N log N) per iteration
+    for a Toeplitz H, preconditioned by Strang's circulant approximation of H), stopping at a
+    relative residual of :data:`CG_RTOL`.
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
+    H : LiftedOperator or array_like, shape (N, N)
         Lifted plant matrix.
     q_weight : float
         Error weight ``q > 0``.
     r_weight : float
         Input-change weight ``r > 0``.
+    solver : {"auto", "cholesky", "cg"}
+        ``"auto"``: Cholesky for N <= :data:`CHOLESKY_MAX_N`, else CG.
     observer, l
         See :class:`IlcLaw`.
+
+    Attributes
+    ----------
+    cg_iterations : list of int
+        CG iterations of each update (empty with Cholesky).
     """
 
     name = "norm_optimal"
 
     def __init__(
         self,
-        H: ArrayLike,
+        H: LiftedOperator | ArrayLike,
         q_weight: float,
         r_weight: float,
         *,
+        solver: str = "auto",
         observer: DisturbanceObserver | None = None,
         l: float = 0.0,  # noqa: E741 - the paper's compensation gain
     ) -> None:
         super().__init__(observer=observer, l=l)
-        h = np.asarray(H, dtype=float)
-        if h.ndim != 2 or h.shape[0] != h.shape[1]:
-            raise ValueError(f"H must be a square matrix, got shape {h.shape}")
+        h = as_lifted_operator(H)
         for name, value in (("q_weight", q_weight), ("r_weight", r_weight)):
             if not (math.isfinite(float(value)) and float(value) > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        if solver not in NORM_OPTIMAL_SOLVERS:
+            raise ValueError(f"solver must be one of {NORM_OPTIMAL_SOLVERS}, got {solver!r}")
         self.q_weight = float(q_weight)
         self.r_weight = float(r_weight)
-        self._gain_rhs = self.q_weight * h.T
-        normal = self.q_weight * (h.T @ h) + self.r_weight * np.eye(h.shape[0])
-        self._factor = scipy.linalg.cho_factor(normal)
+        self.n = h.n
+        self.solver = solver if solver != "auto" else ("cholesky" if h.n <= CHOLESKY_MAX_N else "cg")
+        self.cg_iterations: list[int] = []
+        self._H = h
+        if self.solver == "cholesky":
+            dense = h.toarray()
+            self._gain_rhs = self.q_weight * dense.T
+            normal = self.q_weight * (dense.T @ dense) + self.r_weight * np.eye(h.n)
+            self._factor = scipy.linalg.cho_factor(normal)
+        else:
+            q, r = self.q_weight, self.r_weight
+
+            def normal(v: np.ndarray) -> np.ndarray:
+                v = np.ravel(v)
+                return q * h.rmatvec(h.matvec(v)) + r * v
+
+            self._normal = LinearOperator(h.shape, matvec=normal, dtype=float)
+            self._preconditioner = (_strang_preconditioner(h.markov, q, r) if isinstance(h, ToeplitzOperator)
+                                    else None)
 
     def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
-        if e.shape != (self._gain_rhs.shape[0],):
-            raise ValueError(f"e must have length {self._gain_rhs.shape[0]}, got {e.shape}")
-        return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
+        if e.shape != (self.n,):
+            raise ValueError(f"e must have length {self.n}, got {e.shape}")
+        if self.solver == "cholesky":
+            return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
+        rhs = self.q_weight * self._H.rmatvec(e)
+        count = [0]
+
+        def tick(_x) -> None:
+            count[0] += 1
+
+        du, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
+                      callback=tick)
+        if info != 0:
+            residual = float(np.linalg.norm(self._normal.matvec(du) - rhs) / max(np.linalg.norm(rhs), 1e-300))
+            raise RuntimeError(f"norm-optimal ILC: conjugate gradients did not reach relative residual {CG_RTOL:g} in "
+                               f"{CG_MAXITER} iterations (reached {residual:.3g}); raise r_weight")
+        self.cg_iterations.append(count[0])
+        return du, "linear"
 
     def _gains(self) -> dict:
-        return {
-            "q_weight": self.q_weight,
-            "r_weight": self.r_weight,
-            "n_samples": int(self._gain_rhs.shape[0]),
-        }
+        out = {"q_weight": self.q_weight, "r_weight": self.r_weight, "n_samples": self.n, "solver": self.solver}
+        if self.solver == "cg":
+            out["cg_rtol"] = CG_RTOL
+            out["cg_max_iterations"] = max(self.cg_iterations, default=0)
+        return out

@@ -7,21 +7,49 @@ Conventions (paper eqs. (4)-(7)) for a trial of ``N`` samples:
 - ``y_k = H u_k + omega_k`` with ``omega_k = H0 x0 + Htau tau_k``, where ``H`` is the
   lower-triangular Toeplitz matrix of the Markov parameters ``h_i = C A^i Bu``
   (``H[i, j] = h_{i-j}`` for ``i >= j``).
+
+``H`` is held as a :class:`LiftedOperator`: :class:`ToeplitzOperator` keeps only the
+first column (O(N) memory; ``H v`` and ``H^T v`` by convolution, FFT-based in
+O(N log N) for long trials) and is what a linear time-invariant plant gets;
+:class:`DenseOperator` keeps the N x N matrix, for time-varying or nonlinear plants,
+up to :func:`dense_limit_bytes` (``DENSE_LIMIT_BYTES`` by default, or
+``$SMCILC_DENSE_MAX_MB``), beyond which an :class:`~cosim.errors.InputError` names N
+and the memory needed.
 """
 
 from __future__ import annotations
 
+import math
+import os
+
 import numpy as np
+import scipy.fft
 import scipy.linalg
 from numpy.typing import ArrayLike
+from scipy.sparse.linalg import LinearOperator
+
+from cosim.errors import InputError
 
 __all__ = [
+    "DENSE_LIMIT_BYTES",
+    "DenseOperator",
+    "LiftedOperator",
+    "ToeplitzOperator",
+    "as_lifted_operator",
+    "check_dense_memory",
+    "dense_limit_bytes",
     "free_response_matrix",
     "lifted_matrix",
     "markov_parameters",
     "rms",
     "simulate_lifted",
 ]
+
+DENSE_LIMIT_BYTES = 2**30
+"""Default ceiling (1 GiB) on one dense N x N float64 matrix, i.e. N <= 11585."""
+
+DIRECT_CONVOLUTION_MAX_N = 512
+"""Toeplitz products use direct convolution up to this N and FFT convolution above it."""
 
 
 def _state_matrix(A: ArrayLike) -> np.ndarray:
@@ -89,6 +117,242 @@ def lifted_matrix(markov: ArrayLike) -> np.ndarray:
     if h.ndim != 1:
         raise ValueError(f"markov must be one-dimensional, got shape {h.shape}")
     return scipy.linalg.toeplitz(h, np.zeros_like(h))
+
+
+def dense_limit_bytes() -> int:
+    """The ceiling on one dense N x N matrix: ``$SMCILC_DENSE_MAX_MB`` MiB if set, else 1 GiB.
+
+    Raises
+    ------
+    InputError
+        If the environment variable is not a positive number.
+    """
+    text = os.environ.get("SMCILC_DENSE_MAX_MB")
+    if text is None:
+        return DENSE_LIMIT_BYTES
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"environment variable SMCILC_DENSE_MAX_MB: expected a positive number of MiB, got {text!r}")
+    return int(value * 2**20)
+
+
+def _size(nbytes: float) -> str:
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.1f} {unit}"
+    return f"{int(nbytes)} B"
+
+
+def check_dense_memory(n: int, why: str, remedy: str = "") -> None:
+    """Refuse a dense N x N float64 matrix above :func:`dense_limit_bytes`.
+
+    Parameters
+    ----------
+    n : int
+        Trial length N.
+    why : str
+        Why a dense matrix is needed (ends up in the message).
+    remedy : str
+        A further way out, appended to the message.
+
+    Raises
+    ------
+    InputError
+        Naming N, the memory needed and the ceiling.
+    """
+    need, limit = 8 * n * n, dense_limit_bytes()
+    if need > limit:
+        raise InputError(
+            f"N = {n}: {why} needs a dense {n} x {n} matrix of {_size(need)}, above the ceiling of {_size(limit)}; "
+            f"raise it with SMCILC_DENSE_MAX_MB{', ' if remedy else ' or '}shorten the horizon"
+            + (f", or {remedy}" if remedy else ""))
+
+
+class LiftedOperator:
+    """The lifted plant matrix ``H`` (N x N, lower triangular) as an operator.
+
+    ``H @ v`` (or :meth:`matvec`) and :meth:`rmatvec` (``H^T v``) are all that the laws, the
+    observer and the gain design use; :meth:`toarray` (and ``numpy.asarray(H)``) builds the
+    dense matrix, refused above :func:`dense_limit_bytes`.
+
+    Attributes
+    ----------
+    kind : str
+        ``"toeplitz"`` or ``"dense"``.
+    n : int
+        Trial length N.
+    """
+
+    kind: str = ""
+    n: int = 0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(N, N)``."""
+        return (self.n, self.n)
+
+    @property
+    def dtype(self) -> np.dtype:
+        """Always float64."""
+        return np.dtype(np.float64)
+
+    def _vector(self, v: ArrayLike) -> np.ndarray:
+        arr = np.asarray(v, dtype=float)
+        if arr.shape != (self.n,):
+            raise ValueError(f"H is {self.n} x {self.n}; cannot apply it to shape {arr.shape}")
+        return arr
+
+    def matvec(self, v: ArrayLike) -> np.ndarray:
+        """``H v`` for a vector of length N."""
+        return self._matvec(self._vector(v))
+
+    def rmatvec(self, v: ArrayLike) -> np.ndarray:
+        """``H^T v`` for a vector of length N."""
+        return self._rmatvec(self._vector(v))
+
+    def __matmul__(self, v: ArrayLike) -> np.ndarray:
+        return self.matvec(v)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        arr = self.toarray()
+        return arr if dtype is None else arr.astype(dtype, copy=False)
+
+    def aslinearoperator(self) -> LinearOperator:
+        """A :class:`scipy.sparse.linalg.LinearOperator` with the same products (for scipy solvers)."""
+        return LinearOperator(self.shape, matvec=self._matvec, rmatvec=self._rmatvec, dtype=float)
+
+    def summary(self) -> dict:
+        """JSON-able description: kind, N and the bytes held."""
+        return {"kind": self.kind, "N": self.n, "bytes": int(self.nbytes)}
+
+    # implemented by the subclasses
+    nbytes: int = 0
+
+    def _matvec(self, v: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _rmatvec(self, v: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def diagonal(self) -> np.ndarray:
+        """The diagonal of ``H`` (length N)."""
+        raise NotImplementedError
+
+    def max_abs(self) -> float:
+        """``max |H[i, j]|``."""
+        raise NotImplementedError
+
+    def first_column(self) -> np.ndarray:
+        """``H[:, 0]``: the Markov parameters ``h_0..h_{N-1}`` of a time-invariant plant."""
+        raise NotImplementedError
+
+    def toarray(self) -> np.ndarray:
+        """The dense N x N matrix (refused above :func:`dense_limit_bytes`)."""
+        raise NotImplementedError
+
+
+class ToeplitzOperator(LiftedOperator):
+    """Lower-triangular Toeplitz ``H`` kept as its first column (the Markov parameters).
+
+    ``H v`` is the first N samples of the convolution ``h * v`` and ``H^T v`` the matching
+    correlation: by direct summation for N <= :data:`DIRECT_CONVOLUTION_MAX_N`, else by real FFTs
+    of length >= 2N - 1 (O(N log N) time, O(N) memory: the transform of ``h`` is computed once).
+
+    Parameters
+    ----------
+    markov : array_like, shape (N,)
+        ``h_0, ..., h_{N-1}``.
+    """
+
+    kind = "toeplitz"
+
+    def __init__(self, markov: ArrayLike) -> None:
+        h = np.array(markov, dtype=float)
+        if h.ndim != 1 or h.size == 0:
+            raise ValueError(f"markov must be a non-empty one-dimensional array, got shape {h.shape}")
+        if not np.all(np.isfinite(h)):
+            raise ValueError("markov parameters must be finite")
+        h.setflags(write=False)
+        self.markov = h
+        self.n = h.size
+        self._fft_len = 0
+        self._h_hat = None
+        if self.n > DIRECT_CONVOLUTION_MAX_N:
+            self._fft_len = scipy.fft.next_fast_len(2 * self.n - 1, real=True)
+            self._h_hat = scipy.fft.rfft(h, self._fft_len)
+        self.nbytes = h.nbytes + (0 if self._h_hat is None else self._h_hat.nbytes)
+
+    def _matvec(self, v: np.ndarray) -> np.ndarray:
+        if self._h_hat is None:
+            return np.convolve(self.markov, v)[: self.n]
+        return scipy.fft.irfft(self._h_hat * scipy.fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
+
+    def _rmatvec(self, v: np.ndarray) -> np.ndarray:
+        if self._h_hat is None:
+            return np.convolve(self.markov, v[::-1])[: self.n][::-1].copy()
+        return scipy.fft.irfft(np.conj(self._h_hat) * scipy.fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
+
+    def diagonal(self) -> np.ndarray:
+        return np.full(self.n, self.markov[0])
+
+    def max_abs(self) -> float:
+        return float(np.max(np.abs(self.markov)))
+
+    def first_column(self) -> np.ndarray:
+        return self.markov.copy()
+
+    def toarray(self) -> np.ndarray:
+        check_dense_memory(self.n, "a dense copy of the Toeplitz H")
+        return lifted_matrix(self.markov)
+
+
+class DenseOperator(LiftedOperator):
+    """``H`` held as a dense N x N matrix (time-varying or nonlinear plants).
+
+    Parameters
+    ----------
+    H : array_like, shape (N, N)
+        The lifted matrix.
+    copy : bool, default True
+        Copy ``H``; False keeps a read-only view of a float64 array (the caller must not change it).
+    """
+
+    kind = "dense"
+
+    def __init__(self, H: ArrayLike, copy: bool = True) -> None:
+        h = np.array(H, dtype=float) if copy else np.asarray(H, dtype=float).view()
+        if h.ndim != 2 or h.shape[0] != h.shape[1] or h.size == 0:
+            raise ValueError(f"H must be a non-empty square matrix, got shape {h.shape}")
+        h.setflags(write=False)  # on the copy or on a view: the caller's array stays writable
+        self.matrix = h
+        self.n = h.shape[0]
+        self.nbytes = h.nbytes
+
+    def _matvec(self, v: np.ndarray) -> np.ndarray:
+        return self.matrix @ v
+
+    def _rmatvec(self, v: np.ndarray) -> np.ndarray:
+        return self.matrix.T @ v
+
+    def diagonal(self) -> np.ndarray:
+        return np.diag(self.matrix).copy()
+
+    def max_abs(self) -> float:
+        return float(np.max(np.abs(self.matrix)))
+
+    def first_column(self) -> np.ndarray:
+        return self.matrix[:, 0].copy()
+
+    def toarray(self) -> np.ndarray:
+        return self.matrix
+
+
+def as_lifted_operator(H: ArrayLike | LiftedOperator) -> LiftedOperator:
+    """``H`` as a :class:`LiftedOperator`: operators pass through, arrays become a :class:`DenseOperator` view."""
+    return H if isinstance(H, LiftedOperator) else DenseOperator(H, copy=False)
 
 
 def free_response_matrix(A: ArrayLike, C: ArrayLike, N: int) -> np.ndarray:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cosim.ilc.lifted import LiftedOperator, as_lifted_operator
+
 __all__ = ["DisturbanceObserver"]
 
 
@@ -19,8 +21,8 @@ class DisturbanceObserver:
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
-        Lifted plant matrix.
+    H : LiftedOperator or array_like, shape (N, N)
+        Lifted plant matrix (only ``H @ du`` is used: O(N log N) for a Toeplitz operator).
     gains : float or array_like, shape (N,)
         Diagonal of ``K``; a scalar is used for every sample. Each gain must satisfy
         ``|1 - k_i| < 1``.
@@ -38,19 +40,18 @@ class DisturbanceObserver:
     ``du_k``, once per trial.
     """
 
-    def __init__(self, H: ArrayLike, gains: float | ArrayLike, z0: ArrayLike | None = None) -> None:
-        h = np.asarray(H, dtype=float)
-        if h.ndim != 2 or h.shape[0] != h.shape[1]:
-            raise ValueError(f"H must be a square matrix, got shape {h.shape}")
-        n = h.shape[0]
+    def __init__(self, H: LiftedOperator | ArrayLike, gains: float | ArrayLike, z0: ArrayLike | None = None) -> None:
+        h = as_lifted_operator(H)
+        n = h.n
         k = np.asarray(gains, dtype=float)
         if k.ndim == 0:
             k = np.full(n, float(k))
         if k.shape != (n,):
             raise ValueError(f"observer gains must be a scalar or length {n}, got shape {k.shape}")
-        for i, ki in enumerate(k):
-            if not abs(1.0 - ki) < 1.0:
-                raise ValueError(f"observer gain k[{i}] = {float(ki)!r} violates |1 - k_i| < 1 (need 0 < k_i < 2)")
+        bad = np.flatnonzero(~(np.abs(1.0 - k) < 1.0))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"observer gain k[{i}] = {float(k[i])!r} violates |1 - k_i| < 1 (need 0 < k_i < 2)")
         z = np.zeros(n) if z0 is None else np.array(z0, dtype=float)
         if z.shape != (n,):
             raise ValueError(f"z0 must have length {n}, got shape {z.shape}")
@@ -107,7 +108,7 @@ class DisturbanceObserver:
         d = np.asarray(du, dtype=float)
         if d.shape != self._k.shape:
             raise ValueError(f"du must have length {self.n_samples}, got shape {d.shape}")
-        self._z = self._z + self._k * (-(self._H @ d) + self._theta_hat)
+        self._z = self._z + self._k * (-self._H.matvec(d) + self._theta_hat)
         self._theta_hat = None
 
     def state(self) -> np.ndarray:
