@@ -37,7 +37,8 @@ def run_summary(result) -> str:
     degree = "relative degree one" if ident["relative_degree_one"] else "ZERO: Assumption 3 fails"
     repeat = "yes" if ident["repeatable"] else "NO (Assumption 1 fails)"
     linear = "linear" if ident["linear"] else "nonlinear"
-    return (f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
-            f"wall time {result.manifest['wall_time_s']:.2f} s\n"
+    loop = info.get("trial_loop", "ctypes") + (f" ({info['trial_loop_note']})" if info.get("trial_loop_note") else "")
+    return (f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}, "
+            f"trial loop {loop}); wall time {result.manifest['wall_time_s']:.2f} s\n"
             f"assumptions (identified from {ident['trials']} FMU trials): C Bu = {ident['h0_CBu']:.4g} ({degree}), "
             f"repeatable trials: {repeat}, superposition error {ident['superposition_rel_error']:.2g} ({linear})")

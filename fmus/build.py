@@ -75,21 +75,43 @@ def _binary_dir(fmi_version: int) -> str:
     return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
 
 
+C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra", "-Werror")
+"""Flags of every shared library this project compiles: the plant FMUs and the native trial loop."""
+
+
+def c_compiler() -> str:
+    """The C compiler: ``$CC`` or ``cc``."""
+    return os.environ.get("CC", "cc")
+
+
+def compile_shared_library(sources: list[Path], target: Path, include_dirs: tuple[Path, ...] = (),
+                           what: str = "") -> None:
+    """Compile C sources into the shared library ``target`` with :func:`c_compiler` and :data:`C_FLAGS`.
+
+    Raises
+    ------
+    BuildError
+        If the compiler is missing or the compilation fails (the message holds the command and stderr).
+    """
+    cc = c_compiler()
+    command = [cc, *C_FLAGS, *(arg for d in include_dirs for arg in ("-I", str(d))),
+               *(str(src) for src in sources), "-o", str(target), "-lm"]
+    try:
+        result = subprocess.run(command, capture_output=True, text=True)
+    except (FileNotFoundError, PermissionError):
+        raise BuildError(f"C compiler {cc!r} not found: install gcc or set CC") from None
+    if result.returncode != 0:
+        raise BuildError(f"compiling {what or target.name} failed:\n{' '.join(command)}\n{result.stderr}")
+
+
 def compile_binary(source_dir: Path, spec: PlantSpec, fmi_version: int) -> Path:
     """Compile the sources of a source FMU into ``binaries/<platform>/<name>.so``."""
     suffix = {"darwin": ".dylib", "windows": ".dll"}.get(fmpy.system, ".so")
     target = source_dir / "binaries" / _binary_dir(fmi_version) / (spec.name + suffix)
     target.parent.mkdir(parents=True)
-    cc = os.environ.get("CC", "cc")
     sources = source_dir / "sources"
-    command = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
-               "-Werror", "-I", str(sources), str(sources / wrapper_name(fmi_version)), "-o", str(target), "-lm"]
-    try:
-        result = subprocess.run(command, capture_output=True, text=True)
-    except FileNotFoundError:
-        raise BuildError(f"C compiler {cc!r} not found: install gcc or set CC") from None
-    if result.returncode != 0:
-        raise BuildError(f"compiling {spec.name} (FMI {fmi_version}) failed:\n{' '.join(command)}\n{result.stderr}")
+    compile_shared_library([sources / wrapper_name(fmi_version)], target, (sources,),
+                           what=f"{spec.name} (FMI {fmi_version})")
     return target
 
 
@@ -185,7 +207,7 @@ def ensure_bundled_fmu(name: str, fmi_version: int = 2, out_dir: Path | None = N
 def compiler_version() -> str:
     """First line of the C compiler's ``--version``, for manifests."""
     try:
-        out = subprocess.run([os.environ.get("CC", "cc"), "--version"], capture_output=True, text=True).stdout
-    except FileNotFoundError:
+        out = subprocess.run([c_compiler(), "--version"], capture_output=True, text=True).stdout
+    except (FileNotFoundError, PermissionError):
         return "not found"
     return out.splitlines()[0] if out else platform.python_compiler()

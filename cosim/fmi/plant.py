@@ -5,8 +5,11 @@ it once, and runs trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls
 doStep(h) at t0 + t*h and reads ``y(t+1)``.  Each trial restarts the FMU from
 the state after initialisation: by a state snapshot (get/set FMU state) when
 the FMU declares it can, else by reset plus re-initialisation, else by
-re-instantiation.  The hot loop calls the FMU's C functions directly with
-preallocated ctypes arrays and checks every returned status.
+re-instantiation.  A trial runs in the native trial loop (:mod:`cosim.fmi.native`:
+one C call steps the whole trial through the FMU's own function pointers) when it can
+be compiled, else in a ctypes loop calling the same C functions with preallocated
+ctypes arrays; both check every returned status, pass identical arguments and report
+a failure with the same message.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from fmpy.fmi2 import (
 from fmpy.fmi3 import FMU3Slave
 
 from cosim.fmi.archive import FmuError, check_archive
+from cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
 from fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
@@ -86,10 +90,12 @@ class FmuInfo:
     restart_method: str
     can_get_set_state: bool
     restart_fallbacks: tuple[str, ...] = ()
+    trial_loop: str = "ctypes"
+    trial_loop_note: str = ""
 
 
 class _TrialBuffers:
-    """Preallocated ctypes memory for trials of ``n`` samples.
+    """Preallocated memory for trials of ``n`` samples, shared by both trial loops.
 
     Attributes
     ----------
@@ -99,23 +105,33 @@ class _TrialBuffers:
         NumPy view of the input rows passed to set-input, row t = (u(t), tau(t)).
     outputs : ndarray, shape (n,)
         NumPy view of the output cells filled by get-output, y(1..n).
+    times : ndarray, shape (n,)
+        Communication points ``t0 + t h`` of the doStep calls.
     steps : list of tuple
-        ``(t, c_double(t0 + t h), input row t, output cell t)`` for t = 0..n-1.
+        For the ctypes loop (built on first use): ``(t, c_double(times[t]), input row t, output cell t)``.
     """
 
     def __init__(self, n: int, n_in: int, t0: float, h: float) -> None:
-        self.n = n
-        row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * 1
+        self.n, self.n_in = n, n_in
         self._in = (ctypes.c_double * max(n * n_in, 1))()
         self._out = (ctypes.c_double * max(n, 1))()
         self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * n_in].reshape(n, n_in)
         self.outputs = np.frombuffer(self._out, dtype=np.float64)[:n]
-        row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
-        self.steps = [
-            (t, ctypes.c_double(t0 + t * h), row_type.from_buffer(self._in, t * row_bytes),
-             cell_type.from_buffer(self._out, t * cell_bytes))
-            for t in range(n)
-        ]
+        self.times = np.ascontiguousarray(t0 + np.arange(n) * h, dtype=np.float64)
+        self.pointers = (ctypes.addressof(self._in), self.times.ctypes.data, ctypes.addressof(self._out))
+        self._steps: list | None = None
+
+    @property
+    def steps(self) -> list:
+        if self._steps is None:
+            row_type, cell_type = ctypes.c_double * self.n_in, ctypes.c_double * 1
+            row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
+            self._steps = [
+                (t, ctypes.c_double(time_t), row_type.from_buffer(self._in, t * row_bytes),
+                 cell_type.from_buffer(self._out, t * cell_bytes))
+                for t, time_t in enumerate(self.times.tolist())
+            ]
+        return self._steps
 
 
 class FmuPlant:
@@ -135,6 +151,9 @@ class FmuPlant:
     restart : str, optional
         Force a restart method (``"snapshot"``, ``"reset"``, ``"reinstantiate"``);
         by default the best one the FMU supports.
+    trial_loop : {"auto", "native", "ctypes"}, optional
+        Which loop runs a trial; default ``$SMCILC_TRIAL_LOOP`` or ``"auto"`` (native when it can
+        be compiled, else ctypes). :attr:`trial_loop` tells which one runs.
 
     Raises
     ------
@@ -152,6 +171,7 @@ class FmuPlant:
         start_values: dict[str, float] | None = None,
         restart: str | None = None,
         start_time: float = 0.0,
+        trial_loop: str | None = None,
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
@@ -161,6 +181,19 @@ class FmuPlant:
         self._fmu = None
         self._snapshot = None
         self.log: list[str] = []
+        self.trial_loop, self.trial_loop_note = "ctypes", ""
+        requested = trial_loop_choice(trial_loop)
+        self._native = None
+        if requested != "ctypes":
+            self._native, why = native_library()
+            if self._native is None:
+                if requested == "native":
+                    raise FmuError(f"trial_loop 'native' requested, but the native loop is unavailable: {why}")
+                self.trial_loop_note = f"native loop unavailable ({why}); ctypes loop used"
+            else:
+                self.trial_loop = "native"
+        else:
+            self.trial_loop_note = "ctypes loop requested"
         try:
             self._open(
                 input,
@@ -344,6 +377,14 @@ class FmuPlant:
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
         self._buffers: _TrialBuffers | None = None
+        if self._native is not None:
+            self._native_trial = getattr(self._native, "smcilc_trial_fmi3" if self.fmi3 else "smcilc_trial_fmi2")
+            self._native_args = (self._component.value, *(ctypes.cast(f, ctypes.c_void_p).value
+                                                          for f in (self._set, self._do_step, self._get)),
+                                 ctypes.addressof(self._in_vr), n_in, ctypes.addressof(self._out_vr), 1)
+            self._fail_sample, self._fail_call = ctypes.c_size_t(), ctypes.c_int()
+            self._trial_k = 0
+            self._warn = WARNING_CALLBACK(self._native_warning)
 
     def _trial_buffers(self, n: int) -> _TrialBuffers:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
@@ -449,6 +490,26 @@ class FmuPlant:
 
     def _run(self, buffers: _TrialBuffers, k: int) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
+        if self.trial_loop == "native":
+            self._run_native(buffers, k)
+        else:
+            self._run_ctypes(buffers, k)
+
+    def _run_native(self, buffers: _TrialBuffers, k: int) -> None:
+        """One C call runs the trial; it stops at the first failing status and says where."""
+        self._trial_k = k
+        inputs, times, outputs = buffers.pointers
+        status = self._native_trial(*self._native_args, inputs, times, self._h, self._no_rollback.value, outputs,
+                                    buffers.n, self._warn, ctypes.byref(self._fail_sample),
+                                    ctypes.byref(self._fail_call))
+        if status:
+            self._fail(status, CALLS[self._fail_call.value], k, int(self._fail_sample.value))
+
+    def _native_warning(self, call: int, t: int) -> None:
+        self._fail(1, CALLS[call], self._trial_k, t)
+
+    def _run_ctypes(self, buffers: _TrialBuffers, k: int) -> None:
+        """The fallback loop: three ctypes calls per sample, every status checked."""
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
         in_vr, out_vr = self._in_vr, self._out_vr
@@ -458,24 +519,24 @@ class FmuPlant:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row, n_in)
                 if status:
-                    fail(status, "set inputs", k, t)
+                    fail(status, CALLS[0], k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
-                    fail(status, "doStep", k, t)
+                    fail(status, CALLS[1], k, t)
                 status = get(comp, out_vr, one, out, one)
                 if status:
-                    fail(status, "get output", k, t)
+                    fail(status, CALLS[2], k, t)
         else:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row)
                 if status:
-                    fail(status, "set inputs", k, t)
+                    fail(status, CALLS[0], k, t)
                 status = do_step(comp, time_t, h, flag)
                 if status:
-                    fail(status, "doStep", k, t)
+                    fail(status, CALLS[1], k, t)
                 status = get(comp, out_vr, one, out)
                 if status:
-                    fail(status, "get output", k, t)
+                    fail(status, CALLS[2], k, t)
 
     def _fail(self, status: int, what: str, k: int, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
@@ -499,6 +560,8 @@ class FmuPlant:
             restart_method=self.restart_method,
             can_get_set_state=self.can_get_set_state,
             restart_fallbacks=tuple(self.restart_fallbacks),
+            trial_loop=self.trial_loop,
+            trial_loop_note=self.trial_loop_note,
         )
 
     def close(self) -> None:
