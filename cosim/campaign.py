@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.errors import InputError
 from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
@@ -89,13 +90,16 @@ def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarr
     elif ref.kind == "paper_injection":
         y_d = injection_reference(n)
     elif ref.kind == "expression":
-        y_d = np.broadcast_to(expression_reference(ref.expression, t), (n,)).astype(float)
+        try:
+            y_d = expression_reference(ref.expression, t)
+        except InputError as exc:
+            raise InputError(f"{scenario.path}: key 'reference.expression': {exc}") from None
     else:
         y_d = csv_column(ref.csv, ref.column)
         if y_d.size != n:
-            raise ValueError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
+            raise InputError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
     if not np.all(np.isfinite(y_d)):
-        raise ValueError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
+        raise InputError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
     return np.asarray(y_d, dtype=float), t
 
 

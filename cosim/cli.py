@@ -1,9 +1,10 @@
 """Command-line interface: ``smcilc SUBCOMMAND ...``.
 
-Every subcommand returns an exit status: 0 success, 1 a failed verification
-or regression, 2 bad input (a message naming the file, key or variable is
-printed, never a traceback).  Subcommands that need CasADi or matplotlib
-import them lazily, so the ILC master itself stays free of both.
+Every subcommand returns an exit status (:data:`EXIT_STATUS`, shown by ``smcilc --help``): 0 success,
+1 a failed verification or regression check, 2 bad input, 3 the plant failed, 4 internal error,
+130 interrupted.  :func:`main` maps exceptions to them and prints one line, never a traceback
+(except the traceback of an internal error with ``--debug``).  Subcommands that need CasADi or
+matplotlib import them lazily, so the ILC master itself stays free of both.
 """
 
 from __future__ import annotations
@@ -11,12 +12,42 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import traceback
 from pathlib import Path
 
+from cosim.errors import (
+    EXIT_CHECK_FAILED,
+    EXIT_INPUT,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PLANT,
+    InputError,
+    PlantError,
+)
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from fmus.generate import FMI_VERSIONS
 from fmus.spec import SpecError, bundled_specs
+
+EXIT_STATUS = f"""exit status:
+  {EXIT_OK:<4} success
+  {EXIT_CHECK_FAILED:<4} a verification or regression check failed
+  {EXIT_INPUT:<4} bad input: scenario, command line, FMU archive or model description, output folder
+  {EXIT_PLANT:<4} the plant failed: FMI error status, non-finite output, crash, exit, timeout, memory limit
+  {EXIT_INTERNAL:<4} internal error: please report it (--debug shows the traceback)
+  {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C)"""
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {value}")
+    return value
 
 
 def _versions(choice: str) -> tuple[int, ...]:
@@ -129,7 +160,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="smcilc", description=(
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
-        "co-simulated trial by trial through fmpy, with CasADi gain verification."))
+        "co-simulated trial by trial through fmpy, with CasADi gain verification."),
+        epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an internal error (may be given anywhere on the command line)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
@@ -149,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="scenario TOML file, or the name of a bundled scenario "
                                       "(e.g. gantry_nominal_smc)")
     run.add_argument("--out", metavar="DIR", help="result folder (default: results/<scenario name>)")
-    run.add_argument("--trials", type=int, help="override the number of trials")
+    run.add_argument("--trials", type=positive_int, help="override the number of trials (>= 1)")
     run.add_argument("--metrics-only", action="store_true", help="keep only metrics (no signals.npz), "
                                                                  "for long campaigns")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -182,16 +216,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_error(exc: OSError) -> str:
+    names = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    return f"{names}: {exc.strerror or exc}" if names else str(exc)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the CLI; returns the exit status (see :data:`EXIT_STATUS`).
+
+    Bad input prints one line naming the file, key or variable (2); a plant failure one line naming
+    the cause, trial and sample (3); Ctrl-C one line (130); anything else is an internal error (4),
+    with its traceback only under ``--debug``.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args([a for a in argv if a != "--debug"])
+    except SystemExit as exc:  # --help (0) or a usage error (2, already printed by argparse)
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT
     try:
         return args.func(args)
-    except (SpecError, BuildError, ValueError, KeyError, OSError, RuntimeError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"smcilc: error: {message}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print("smcilc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (InputError, SpecError, BuildError) as exc:
+        print(f"smcilc: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except PlantError as exc:
+        print(f"smcilc: plant failed: {exc}", file=sys.stderr)
+        return EXIT_PLANT
+    except OSError as exc:
+        print(f"smcilc: error: {_os_error(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as exc:  # noqa: BLE001 - the one place that turns a bug into exit status 4
+        if debug:
+            traceback.print_exc()
+        print(f"smcilc: internal error ({type(exc).__name__}: {exc}); please report it with the command line"
+              + ("" if debug else "; rerun with --debug for the traceback"), file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,11 +15,14 @@ import ast
 import csv
 import math
 import operator
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from cosim.errors import InputError
 
 __all__ = [
     "DISTURBANCE_KINDS",
@@ -71,15 +74,19 @@ _COMPARE_OPS: dict[type, Callable] = {
     ast.Eq: operator.eq,
     ast.NotEq: operator.ne,
 }
-_FUNCTIONS: dict[str, Callable] = {
-    name: getattr(np, name)
-    for name in (
-        "sin", "cos", "tan", "arcsin", "arccos", "arctan", "arctan2", "sinh", "cosh",
-        "tanh", "exp", "log", "log10", "sqrt", "abs", "sign", "floor", "ceil", "where",
-        "minimum", "maximum", "clip", "mod", "heaviside",
-    )
-}  # fmt: skip
+# every allowed function with its number of (positional, array or scalar) arguments: a ufunc's
+# next positional argument would be its ``out`` array, so the count is enforced, never passed through
+_ARITY = {
+    **dict.fromkeys(("sin", "cos", "tan", "arcsin", "arccos", "arctan", "sinh", "cosh", "tanh", "exp", "log",
+                     "log10", "sqrt", "abs", "sign", "floor", "ceil"), 1),
+    **dict.fromkeys(("arctan2", "minimum", "maximum", "mod", "heaviside"), 2),
+    **dict.fromkeys(("where", "clip"), 3),
+}
+_FUNCTIONS: dict[str, Callable] = {name: getattr(np, name) for name in _ARITY}
 _CONSTANTS = {"pi": np.float64(math.pi), "e": np.float64(math.e)}
+MAX_EXPRESSION_CHARS = 10_000
+MAX_CSV_BYTES = 256 << 20
+_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_ .\[\]()-]{0,63}")
 
 
 def _evaluate(node: ast.AST, t: np.ndarray) -> np.ndarray | float:
@@ -87,14 +94,14 @@ def _evaluate(node: ast.AST, t: np.ndarray) -> np.ndarray | float:
         return _evaluate(node.body, t)
     if isinstance(node, ast.Constant):
         if type(node.value) not in (int, float):
-            raise ValueError(f"constant {node.value!r} is not allowed in expression")
+            raise InputError(f"constant {node.value!r} is not allowed in expression")
         return np.float64(node.value)  # numpy floats: no big-int arithmetic, inf on overflow
     if isinstance(node, ast.Name):
         if node.id == "t":
             return t
         if node.id in _CONSTANTS:
             return _CONSTANTS[node.id]
-        raise ValueError(f"name {node.id!r} is not allowed in expression")
+        raise InputError(f"name {node.id!r} is not allowed in expression")
     if isinstance(node, ast.BinOp) and type(node.op) in _BINARY_OPS:
         return _BINARY_OPS[type(node.op)](_evaluate(node.left, t), _evaluate(node.right, t))
     if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARY_OPS:
@@ -104,7 +111,7 @@ def _evaluate(node: ast.AST, t: np.ndarray) -> np.ndarray | float:
         result: np.ndarray | bool = True
         for op, comparator in zip(node.ops, node.comparators, strict=True):
             if type(op) not in _COMPARE_OPS:
-                raise ValueError(f"comparison {type(op).__name__} is not allowed in expression")
+                raise InputError(f"comparison {type(op).__name__} is not allowed in expression")
             right = _evaluate(comparator, t)
             result = np.logical_and(result, _COMPARE_OPS[type(op)](left, right))
             left = right
@@ -112,12 +119,16 @@ def _evaluate(node: ast.AST, t: np.ndarray) -> np.ndarray | float:
     if isinstance(node, ast.Call):
         name = getattr(node.func, "id", None)  # None unless a plain name is called
         if name not in _FUNCTIONS:
-            raise ValueError(f"call of {ast.unparse(node.func)!r} is not allowed in expression")
+            raise InputError(f"call of {ast.unparse(node.func)!r} is not allowed in expression; allowed: "
+                             + ", ".join(_FUNCTIONS))
         if node.keywords:
-            raise ValueError("keyword arguments are not allowed in expression")
+            raise InputError(f"keyword arguments are not allowed in expression ({ast.unparse(node)!r})")
+        if len(node.args) != _ARITY[name] or any(isinstance(arg, ast.Starred) for arg in node.args):
+            raise InputError(f"{name}() takes {_ARITY[name]} argument(s), found {len(node.args)} "
+                             f"in {ast.unparse(node)!r}")
         args = [_evaluate(arg, t) for arg in node.args]
         return _FUNCTIONS[name](*args)
-    raise ValueError(f"syntax {type(node).__name__} is not allowed in expression")
+    raise InputError(f"syntax {type(node).__name__} is not allowed in expression")
 
 
 def expression_reference(expr: str, t: np.ndarray) -> np.ndarray:
@@ -126,8 +137,9 @@ def expression_reference(expr: str, t: np.ndarray) -> np.ndarray:
     Allowed: numbers, ``t``, ``pi``, ``e``, arithmetic (``+ - * / // % **``),
     comparisons (giving 0/1) and calls of whitelisted numpy functions (``sin``, ``cos``,
     ``tan``, ``exp``, ``log``, ``sqrt``, ``abs``, ``tanh``, ``where``, ``minimum``,
-    ``maximum``, ``clip``, ...). The expression is parsed with :mod:`ast` and
-    interpreted node by node; nothing is passed to ``eval``.
+    ``maximum``, ``clip``, ...) with exactly their number of positional arguments (no
+    keywords, no ``out``). The expression is parsed with :mod:`ast` and interpreted node
+    by node; nothing is passed to ``eval``. It must give a finite value at every sample.
 
     Parameters
     ----------
@@ -143,44 +155,83 @@ def expression_reference(expr: str, t: np.ndarray) -> np.ndarray:
 
     Raises
     ------
-    ValueError
-        On a syntax error or any disallowed name or syntax (the message names it).
+    InputError
+        On a syntax error, any disallowed name, syntax or argument count, or a non-finite
+        value (the message names it).
     """
+    if not isinstance(expr, str) or len(expr) > MAX_EXPRESSION_CHARS:
+        raise InputError(f"expression must be a string of at most {MAX_EXPRESSION_CHARS} characters")
     try:
         tree = ast.parse(expr, mode="eval")
-    except SyntaxError as exc:
-        raise ValueError(f"invalid expression {expr!r}: {exc.msg}") from exc
-    tt = np.asarray(t, dtype=float)
+    except (SyntaxError, ValueError) as exc:  # ValueError: NUL bytes in the source
+        raise InputError(f"invalid expression {expr[:60]!r}: {getattr(exc, 'msg', exc)}") from None
+    except (RecursionError, MemoryError):
+        raise InputError(f"expression is nested too deeply: {expr[:60]!r}...") from None
+    tt = np.array(t, dtype=float)  # a private copy: nothing in the expression can change the caller's t
     try:
         with np.errstate(all="ignore"):
-            value = _evaluate(tree, tt)
+            value = np.asarray(_evaluate(tree, tt), dtype=float)
     except RecursionError:
-        raise ValueError(f"expression is nested too deeply: {expr[:60]!r}...") from None
-    return np.broadcast_to(np.asarray(value, dtype=float), tt.shape).copy()
+        raise InputError(f"expression is nested too deeply: {expr[:60]!r}...") from None
+    if value.shape not in ((), tt.shape):
+        raise InputError(f"expression {expr[:60]!r} gives shape {value.shape}, expected {tt.shape}")
+    values = np.broadcast_to(value, tt.shape).copy()
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise InputError(f"expression {expr[:60]!r} is not finite at sample {bad[0] + 1} of {values.size} "
+                         f"(t = {tt[bad[0]]:g}: {values[bad[0]]})")
+    return values
 
 
 # ------------------------------------------------------------------------------- CSV
 
 
+def _column_names(header: list[str]) -> str:
+    """The header for an error message, only if it looks like column names (never echo a file's content)."""
+    if all(_COLUMN_NAME.fullmatch(name) for name in header) and len(header) <= 50:
+        return "available columns: " + ", ".join(repr(name) for name in header)
+    return f"the header row has {len(header)} field(s) that do not look like column names"
+
+
+def _column(header: list[str], j: int) -> str:
+    name = header[j] if j < len(header) else ""
+    return f"column {j + 1} ({name!r})" if _COLUMN_NAME.fullmatch(name) else f"column {j + 1}"
+
+
 def _read_csv_table(path: str | Path) -> tuple[list[str], np.ndarray]:
-    """Read a headed numeric CSV file: (column names, array (rows, cols))."""
+    """Read a headed numeric CSV file: (column names, array (rows, cols)).
+
+    Errors name the file, the line and the column, never the content of a cell; every value must be a
+    finite number (a ``nan`` in a disturbance file is the file's fault, not the FMU's).
+    """
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"CSV file not found: {p}")
-    with p.open(newline="") as fh:
-        rows = [row for row in csv.reader(fh) if row and any(cell.strip() for cell in row)]
+        raise InputError(f"{p}: CSV file not found")
+    if p.stat().st_size > MAX_CSV_BYTES:
+        raise InputError(f"{p}: CSV file has {p.stat().st_size} bytes, more than the limit {MAX_CSV_BYTES}")
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            rows = [(line, row) for line, row in enumerate(csv.reader(fh), start=1)
+                    if row and any(cell.strip() for cell in row)]
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: CSV file is not UTF-8 text (byte offset {exc.start})") from None
+    except (OSError, csv.Error) as exc:
+        raise InputError(f"{p}: cannot read CSV file ({type(exc).__name__})") from None
     if not rows:
-        raise ValueError(f"{p}: CSV file is empty (a header row is required)")
-    header = [name.strip() for name in rows[0]]
+        raise InputError(f"{p}: CSV file is empty (a header row is required)")
+    header = [name.strip() for name in rows[0][1]]
     data = np.empty((len(rows) - 1, len(header)))
-    for line, row in enumerate(rows[1:], start=2):
+    for i, (line, row) in enumerate(rows[1:]):
         if len(row) != len(header):
-            raise ValueError(f"{p}, line {line}: expected {len(header)} fields, got {len(row)}")
+            raise InputError(f"{p}, line {line}: expected {len(header)} fields, found {len(row)}")
         for j, cell in enumerate(row):
             try:
-                data[line - 2, j] = float(cell)
+                value = float(cell)
             except ValueError:
-                raise ValueError(f"{p}, line {line}, column {header[j]!r}: not a number: {cell!r}") from None
+                raise InputError(f"{p}, line {line}, {_column(header, j)}: not a number") from None
+            if not math.isfinite(value):
+                raise InputError(f"{p}, line {line}, {_column(header, j)}: value is not finite ({value})")
+            data[i, j] = value
     return header, data
 
 
@@ -200,15 +251,14 @@ def csv_column(path: str | Path, column: str) -> np.ndarray:
 
     Raises
     ------
-    FileNotFoundError
-        If the file does not exist.
-    ValueError
-        If the column is missing (the message lists the available columns) or a value
-        is not numeric.
+    InputError
+        If the file does not exist or is not UTF-8, the column is missing (the message lists
+        the available columns when the header looks like column names), or a value is not a
+        finite number (the message names line and column).
     """
     header, data = _read_csv_table(path)
     if column not in header:
-        raise ValueError(f"{path}: no column {column!r}; available columns: {header}")
+        raise InputError(f"{path}: no column {column!r}; {_column_names(header)}")
     return data[:, header.index(column)].copy()
 
 
@@ -305,7 +355,7 @@ class Disturbance:
         else:
             table = _read_csv_table(self.csv_path)[1]
         if table.shape[0] != self.n_samples:
-            raise ValueError(
+            raise InputError(
                 f"{self.csv_path}: expected {self.n_samples} data rows (one per sample), got {table.shape[0]}"
             )
         object.__setattr__(self, "_table", table)
@@ -321,7 +371,7 @@ class Disturbance:
             if self.csv_column is not None:
                 return self._table[:, 0].copy()
             if k >= self._table.shape[1]:
-                raise ValueError(
+                raise InputError(
                     f"{self.csv_path}: trial {k} requested but the file has only {self._table.shape[1]} trial columns"
                 )
             return self._table[:, k].copy()

@@ -65,8 +65,9 @@ def test_expression_features():
         rtol=0,
         atol=0,
     )
-    # big powers stay floating point (no unbounded integer arithmetic)
-    assert np.all(np.isinf(expression_reference("9**9**9", t)))
+    # big powers stay floating point (no unbounded integer arithmetic), and inf is refused
+    with pytest.raises(ValueError, match="not finite at sample 1 of 4"):
+        expression_reference("9**9**9", t)
 
 
 @pytest.mark.parametrize(
@@ -92,13 +93,13 @@ def test_csv_column(tmp_path):
     path = tmp_path / "ref.csv"
     path.write_text("t,yd\n1,0.5\n2,-1.25\n")
     np.testing.assert_allclose(csv_column(path, "yd"), [0.5, -1.25], rtol=0, atol=0)
-    with pytest.raises(ValueError, match=r"ref\.csv.*'ydd'.*\['t', 'yd'\]"):
+    with pytest.raises(ValueError, match=r"ref\.csv.*'ydd'.*available columns: 't', 'yd'"):
         csv_column(path, "ydd")
-    with pytest.raises(FileNotFoundError, match="missing.csv"):
+    with pytest.raises(ValueError, match="missing.csv: CSV file not found"):
         csv_column(tmp_path / "missing.csv", "yd")
     bad = tmp_path / "bad.csv"
     bad.write_text("yd\n1\nabc\n")
-    with pytest.raises(ValueError, match=r"bad\.csv, line 3, column 'yd'"):
+    with pytest.raises(ValueError, match=r"bad\.csv, line 3, column 1 \('yd'\): not a number$"):
         csv_column(bad, "yd")
 
 

@@ -1,45 +1,153 @@
-"""Checks on an FMU archive before anything in it is extracted or loaded."""
+"""Checks on an FMU archive before anything in it is extracted or loaded, and a bounded extraction.
+
+An FMU is a zip file from someone else.  Before extraction the archive is checked for its entry count,
+declared total size, per-entry compression ratio (a zip bomb expands 1000-fold), entry names that
+would land outside the extraction folder, and encrypted or duplicate entries; extraction then streams
+each entry and enforces the limits on the bytes actually written (declared sizes can lie).  After
+extraction, :func:`binary_path` checks that the model identifier is a plain file name and that the
+shared library it names lies inside the extracted folder.
+"""
 
 from __future__ import annotations
 
+import os
+import re
 import zipfile
-from pathlib import Path
+import zlib
+from pathlib import Path, PurePosixPath
 
-from cosim.errors import PlantError
+from cosim.errors import InputError, PlantError
 
-MAX_ARCHIVE_BYTES = 2 << 30
+MAX_ARCHIVE_BYTES = 2 << 30  # total uncompressed size
 MAX_ARCHIVE_ENTRIES = 20_000
+MAX_COMPRESSION_RATIO = 200  # uncompressed / compressed, for entries larger than RATIO_MIN_BYTES
+RATIO_MIN_BYTES = 1 << 20
+_CHUNK = 1 << 20
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
 
 
 class FmuError(PlantError):
-    """The FMU could not be opened, or an FMI call failed or gave bad output.
+    """The FMU failed while it ran: an FMI call returned an error status or gave bad output (exit 3)."""
 
-    Bad archives and model descriptions will become :class:`cosim.errors.InputError` (exit 2); failures while
-    the FMU runs stay :class:`FmuError` (exit 3).
+
+class FmuInputError(InputError):
+    """The FMU file is unusable: a bad archive, model description, binary or variable choice (exit 2)."""
+
+
+def _entry_problem(name: str) -> str | None:
+    if "\x00" in name or "\\" in name or ":" in name:
+        return "has a backslash, colon or NUL in its name"
+    if name.startswith("/"):
+        return "is an absolute path"
+    if ".." in PurePosixPath(name).parts:
+        return "points outside the FMU ('..')"
+    return None
+
+
+def check_archive(path: str | Path) -> list[zipfile.ZipInfo]:
+    """Refuse archives that are not FMUs or could exhaust the disk when extracted.
+
+    Returns
+    -------
+    list of zipfile.ZipInfo
+        The entries, checked.
+
+    Raises
+    ------
+    FmuInputError
+        Naming the file and the limit or entry at fault.
     """
-
-
-def check_archive(path: Path) -> None:
-    """Refuse archives that are not FMUs or could exhaust the disk when extracted."""
     try:
         with zipfile.ZipFile(path) as zf:
             infos = zf.infolist()
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise FmuError(f"{path}: not a readable FMU (zip) archive: {exc}") from None
+    except (OSError, zipfile.BadZipFile, zipfile.LargeZipFile, ValueError) as exc:
+        raise FmuInputError(f"{path}: not a readable FMU (zip) archive: {exc}") from None
     if len(infos) > MAX_ARCHIVE_ENTRIES:
-        raise FmuError(
-            f"{path}: archive has {len(infos)} entries, more than the limit {MAX_ARCHIVE_ENTRIES}"
-        )
+        raise FmuInputError(f"{path}: archive has {len(infos)} entries, more than the limit {MAX_ARCHIVE_ENTRIES}")
     total = sum(i.file_size for i in infos)
     if total > MAX_ARCHIVE_BYTES:
-        raise FmuError(
-            f"{path}: archive unpacks to {total} bytes, more than the limit {MAX_ARCHIVE_BYTES}"
-        )
+        raise FmuInputError(f"{path}: archive unpacks to {total} bytes, more than the limit {MAX_ARCHIVE_BYTES}")
+    seen: set[str] = set()
     for info in infos:
         name = info.filename
-        if name.startswith(("/", "\\")) or ".." in Path(name).parts or ":" in name:
-            raise FmuError(f"{path}: archive entry {name!r} points outside the FMU")
-    if "modelDescription.xml" not in {i.filename for i in infos}:
-        raise FmuError(
-            f"{path}: archive has no modelDescription.xml, so it is not an FMU"
-        )
+        problem = _entry_problem(name)
+        if problem:
+            raise FmuInputError(f"{path}: archive entry {name!r} {problem}")
+        if name.rstrip("/") in seen:
+            raise FmuInputError(f"{path}: archive entry {name!r} appears twice")
+        seen.add(name.rstrip("/"))
+        if info.flag_bits & 0x1:
+            raise FmuInputError(f"{path}: archive entry {name!r} is encrypted")
+        if info.file_size > RATIO_MIN_BYTES and info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
+            raise FmuInputError(
+                f"{path}: archive entry {name!r} expands {info.compress_size} bytes to {info.file_size} "
+                f"(ratio {info.file_size / max(info.compress_size, 1):.0f}, limit {MAX_COMPRESSION_RATIO}): "
+                "refused as a zip bomb")
+    if "modelDescription.xml" not in seen:
+        raise FmuInputError(f"{path}: archive has no modelDescription.xml, so it is not an FMU")
+    return infos
+
+
+def extract_archive(path: str | Path, dest: str | Path) -> None:
+    """Check the archive, then extract it into ``dest`` with the limits enforced on the bytes written.
+
+    Raises
+    ------
+    FmuInputError
+        For an archive :func:`check_archive` refuses, corrupt data (bad deflate stream, CRC mismatch,
+        truncation) or an entry that writes more than it declares.
+    """
+    infos = check_archive(path)
+    root = Path(dest).resolve()
+    written = 0
+    with zipfile.ZipFile(path) as zf:
+        for info in infos:
+            target = (root / info.filename).resolve()
+            if root not in target.parents and target != root:
+                raise FmuInputError(f"{path}: archive entry {info.filename!r} points outside the FMU")
+            if info.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            size = 0
+            try:
+                with zf.open(info) as src, open(target, "wb") as dst:
+                    while block := src.read(_CHUNK):
+                        size += len(block)
+                        written += len(block)
+                        if size > info.file_size or written > MAX_ARCHIVE_BYTES:
+                            raise FmuInputError(
+                                f"{path}: archive entry {info.filename!r} writes more than its declared "
+                                f"{info.file_size} bytes")
+                        dst.write(block)
+            except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, ValueError) as exc:
+                if isinstance(exc, FmuInputError):
+                    raise
+                raise FmuInputError(f"{path}: corrupt archive: entry {info.filename!r}: {exc}") from None
+
+
+def binary_path(unzipdir: str | Path, model_identifier: str, fmi3: bool, fmu: str | Path) -> str:
+    """The shared library an FMU's ``modelIdentifier`` names, checked to lie inside ``unzipdir``.
+
+    Raises
+    ------
+    FmuInputError
+        If the identifier is not a plain file name, or the library for this platform is missing.
+    """
+    import fmpy
+
+    if not isinstance(model_identifier, str) or not _PLAIN_NAME.fullmatch(model_identifier) \
+            or ".." in model_identifier:
+        raise FmuInputError(f"{fmu}: modelIdentifier {model_identifier!r} is not a plain file name "
+                            "(letters, digits, '_', '.', '+', '-'; no path separators or '..')")
+    platform = fmpy.platform_tuple if fmi3 else fmpy.platform
+    root = os.path.realpath(unzipdir)
+    library = os.path.realpath(os.path.join(root, "binaries", platform,
+                                            model_identifier + fmpy.sharedLibraryExtension))
+    if os.path.commonpath([root, library]) != root:
+        raise FmuInputError(f"{fmu}: the binary for {model_identifier!r} resolves outside the FMU")
+    if not os.path.isfile(library):
+        raise FmuInputError(f"{fmu}: no binary for this platform: binaries/{platform}/"
+                            f"{model_identifier}{fmpy.sharedLibraryExtension} is missing")
+    return library
+

@@ -14,9 +14,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import math
+import os
 import shutil
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +31,8 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi3 import FMU3Slave
 
-from cosim.fmi.archive import FmuError, check_archive
+from cosim.errors import trial_name
+from cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
@@ -138,8 +139,11 @@ class FmuPlant:
 
     Raises
     ------
+    FmuInputError
+        If the file is not a usable co-simulation FMU (archive, model description, binary) or a
+        variable is missing (bad input, exit 2).
     FmuError
-        If the file is not a usable co-simulation FMU or a variable is missing.
+        If instantiation or initialisation fails (the plant failed, exit 3).
     """
 
     def __init__(
@@ -155,8 +159,7 @@ class FmuPlant:
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
-            raise FmuError(f"{self.path}: FMU file not found")
-        check_archive(self.path)
+            raise FmuInputError(f"{self.path}: FMU file not found")
         self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
         self._fmu = None
         self._snapshot = None
@@ -179,24 +182,24 @@ class FmuPlant:
     def _open(
         self, input, disturbance, output, step_size, start_values, restart, start_time
     ) -> None:
-        with zipfile.ZipFile(self.path) as zf:
-            zf.extractall(self._tmp)
+        extract_archive(self.path, self._tmp)
         try:
             md = read_model_description(self._tmp, validate=False)
         except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken description
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: cannot read modelDescription.xml: {exc}"
             ) from None
         if md.coSimulation is None:
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: not a co-simulation FMU (only Model Exchange is declared)"
             )
         if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: FMI version {md.fmiVersion} is not supported (need 2.0 or 3.0)"
             )
         self.model_description = md
         self.fmi3 = md.fmiVersion.startswith("3.")
+        self._library = binary_path(self._tmp, md.coSimulation.modelIdentifier, self.fmi3, self.path)
         variables = {v.name: v for v in md.modelVariables}
 
         def vr_of(name: str, causality: str) -> int:
@@ -205,11 +208,11 @@ class FmuPlant:
                 candidates = sorted(
                     v.name for v in md.modelVariables if v.causality == causality
                 )
-                raise FmuError(
+                raise FmuInputError(
                     f"{self.path}: no variable {name!r}; {causality} variables: {', '.join(candidates) or 'none'}"
                 )
             if var.type not in ("Real", "Float64"):
-                raise FmuError(
+                raise FmuInputError(
                     f"{self.path}: variable {name!r} has type {var.type}, expected a real"
                 )
             return var.valueReference
@@ -226,7 +229,7 @@ class FmuPlant:
             step_size if step_size is not None else (default_step or math.nan)
         )
         if not (self.step_size > 0):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: no step size given and the FMU declares no DefaultExperiment stepSize"
             )
         self.start_time = float(start_time)
@@ -236,11 +239,11 @@ class FmuPlant:
         if restart is None:
             restart = "snapshot" if self.can_get_set_state else "reset"
         if restart not in RESTART_METHODS:
-            raise FmuError(
+            raise FmuInputError(
                 f"restart method must be one of {', '.join(RESTART_METHODS)}, got {restart!r}"
             )
         if restart == "snapshot" and not self.can_get_set_state:
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: restart 'snapshot' requested, but the FMU cannot get/set its state"
             )
         self.restart_method = restart
@@ -272,17 +275,23 @@ class FmuPlant:
             unzipDirectory=self._tmp,
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName="smcilc",
+            libraryPath=self._library,
         )
+        cwd = os.getcwd()  # fmpy changes into the binary's folder and does not change back if loading fails
+        try:
+            fmu = FMU3Slave(guid=md.guid, **common) if self.fmi3 else FMU2Slave(guid=md.guid, **common)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception when the library does not load
+            raise FmuInputError(f"{self.path}: cannot load the binary {self._library}: {exc}") from None
+        finally:
+            os.chdir(cwd)
         try:
             if self.fmi3:
-                fmu = FMU3Slave(guid=md.guid, **common)
                 fmu.instantiate(
                     logMessage=lambda env, status, category, message: self._log(
                         status, message
                     )
                 )
             else:
-                fmu = FMU2Slave(guid=md.guid, **common)
                 self._callbacks = _fmi2_callbacks(id(self), self._log)
                 fmu.instantiate(callbacks=self._callbacks)
         except FmuError:
@@ -399,7 +408,7 @@ class FmuPlant:
             ) from None
 
     def trial(
-        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0
+        self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0
     ) -> np.ndarray:
         """Run one trial from the initial state.
 
@@ -409,8 +418,8 @@ class FmuPlant:
             Input u(0..N-1).
         tau : array_like, shape (N,), optional
             Disturbance tau(0..N-1); zeros when omitted.
-        k : int
-            Trial number, used in error messages.
+        k : int or str
+            Trial number, or a label such as ``"identification trial 3 of 16"``, used in error messages.
 
         Returns
         -------
@@ -427,7 +436,7 @@ class FmuPlant:
                 f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}"
             )
         if len(self.input_vrs) == 1 and np.any(tau != 0):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: the FMU has no disturbance input, but tau is non-zero"
             )
         if self._needs_restart:
@@ -443,11 +452,12 @@ class FmuPlant:
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(
-                f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})"
+                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output y(t+1) is not finite ({y[bad[0]]})",
+                trial=k, sample=int(bad[0]), cause="non-finite",
             )
         return y
 
-    def _run(self, buffers: _TrialBuffers, k: int) -> None:
+    def _run(self, buffers: _TrialBuffers, k: int | str) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
@@ -477,13 +487,14 @@ class FmuPlant:
                 if status:
                     fail(status, "get output", k, t)
 
-    def _fail(self, status: int, what: str, k: int, t: int) -> None:
+    def _fail(self, status: int, what: str, k: int | str, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         if status == 1:  # a warning is not a failure: record it and go on
-            self._log(status, f"{what} returned Warning at trial {k}, sample {t}")
+            self._log(status, f"{what} returned Warning at {trial_name(k)}, sample {t}")
             return
         raise FmuError(
-            f"{self.path}: trial {k}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}"
+            f"{self.path}: {trial_name(k)}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}",
+            trial=k, sample=t, cause="status",
         )
 
     # -- bookkeeping ---------------------------------------------------------------------------------------

@@ -20,8 +20,12 @@ from cosim.ilc.lifted import lifted_matrix
 class TrialPlant(Protocol):
     """What identification and campaigns need of a plant: one trial from the initial state."""
 
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
-        """Apply ``u(0..N-1)`` (and ``tau``) from the initial state; return ``y(1..N)``."""
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
+        """Apply ``u(0..N-1)`` (and ``tau``) from the initial state; return ``y(1..N)``.
+
+        ``k`` names the trial in error messages: a campaign trial number, or a label such as
+        ``"identification trial 3 of 16"``.
+        """
         ...
 
 
@@ -116,19 +120,25 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
     if not amplitude > 0:
         raise ValueError(f"identification amplitude must be > 0, got {amplitude}")
     zeros = np.zeros(n_samples)
-    omega = plant.trial(zeros, zeros, k=-1)
+    total = n_samples + 5
+    count = iter(range(1, total + 1))
+
+    def run(u: np.ndarray) -> np.ndarray:
+        return plant.trial(u, zeros, k=f"identification trial {next(count)} of {total}")
+
+    omega = run(zeros)
     H = np.empty((n_samples, n_samples))
     impulse = np.zeros(n_samples)
     for j in range(n_samples):
         impulse[j] = amplitude
-        H[:, j] = (plant.trial(impulse, zeros, k=-1) - omega) / amplitude
+        H[:, j] = (run(impulse) - omega) / amplitude
         impulse[j] = 0.0
     rng = np.random.default_rng(seed)
     u1, u2 = amplitude * rng.standard_normal((2, n_samples))
-    y1 = plant.trial(u1, zeros, k=-1)
-    y1_again = plant.trial(u1, zeros, k=-1)
-    y2 = plant.trial(u2, zeros, k=-1)
-    y12 = plant.trial(u1 + u2, zeros, k=-1)
+    y1 = run(u1)
+    y1_again = run(u1)
+    y2 = run(u2)
+    y12 = run(u1 + u2)
     scale = float(np.max(np.abs(H))) or 1.0
     toeplitz = lifted_matrix(H[:, 0])
     return Identification(
@@ -138,5 +148,5 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
         prediction_error=_rel(y1 - (H @ u1 + omega), y1 - omega),
         causality_error=float(np.max(np.abs(np.triu(H, 1)))) / scale,
         toeplitz_error=float(np.max(np.abs(H - toeplitz))) / scale,
-        trials=n_samples + 5,
+        trials=total,
     )
