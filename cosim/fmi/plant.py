@@ -17,9 +17,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import math
+import os
 import shutil
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +34,8 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi3 import FMU3Slave
 
-from cosim.fmi.archive import FmuError, check_archive
+from cosim.errors import trial_name
+from cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
 from fmus.build import sha256_file
 
@@ -157,8 +158,11 @@ class FmuPlant:
 
     Raises
     ------
+    FmuInputError
+        If the file is not a usable co-simulation FMU (archive, model description, binary) or a
+        variable is missing (bad input, exit 2).
     FmuError
-        If the file is not a usable co-simulation FMU or a variable is missing.
+        If instantiation or initialisation fails (the plant failed, exit 3).
     """
 
     def __init__(
@@ -175,8 +179,7 @@ class FmuPlant:
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
-            raise FmuError(f"{self.path}: FMU file not found")
-        check_archive(self.path)
+            raise FmuInputError(f"{self.path}: FMU file not found")
         self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
         self._fmu = None
         self._snapshot = None
@@ -212,24 +215,24 @@ class FmuPlant:
     def _open(
         self, input, disturbance, output, step_size, start_values, restart, start_time
     ) -> None:
-        with zipfile.ZipFile(self.path) as zf:
-            zf.extractall(self._tmp)
+        extract_archive(self.path, self._tmp)
         try:
             md = read_model_description(self._tmp, validate=False)
         except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken description
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: cannot read modelDescription.xml: {exc}"
             ) from None
         if md.coSimulation is None:
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: not a co-simulation FMU (only Model Exchange is declared)"
             )
         if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: FMI version {md.fmiVersion} is not supported (need 2.0 or 3.0)"
             )
         self.model_description = md
         self.fmi3 = md.fmiVersion.startswith("3.")
+        self._library = binary_path(self._tmp, md.coSimulation.modelIdentifier, self.fmi3, self.path)
         variables = {v.name: v for v in md.modelVariables}
 
         def vr_of(name: str, causality: str) -> int:
@@ -238,11 +241,11 @@ class FmuPlant:
                 candidates = sorted(
                     v.name for v in md.modelVariables if v.causality == causality
                 )
-                raise FmuError(
+                raise FmuInputError(
                     f"{self.path}: no variable {name!r}; {causality} variables: {', '.join(candidates) or 'none'}"
                 )
             if var.type not in ("Real", "Float64"):
-                raise FmuError(
+                raise FmuInputError(
                     f"{self.path}: variable {name!r} has type {var.type}, expected a real"
                 )
             return var.valueReference
@@ -259,7 +262,7 @@ class FmuPlant:
             step_size if step_size is not None else (default_step or math.nan)
         )
         if not (self.step_size > 0):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: no step size given and the FMU declares no DefaultExperiment stepSize"
             )
         self.start_time = float(start_time)
@@ -269,11 +272,11 @@ class FmuPlant:
         if restart is None:
             restart = "snapshot" if self.can_get_set_state else "reset"
         if restart not in RESTART_METHODS:
-            raise FmuError(
+            raise FmuInputError(
                 f"restart method must be one of {', '.join(RESTART_METHODS)}, got {restart!r}"
             )
         if restart == "snapshot" and not self.can_get_set_state:
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: restart 'snapshot' requested, but the FMU cannot get/set its state"
             )
         self.restart_method = restart
@@ -305,17 +308,23 @@ class FmuPlant:
             unzipDirectory=self._tmp,
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName="smcilc",
+            libraryPath=self._library,
         )
+        cwd = os.getcwd()  # fmpy changes into the binary's folder and does not change back if loading fails
+        try:
+            fmu = FMU3Slave(guid=md.guid, **common) if self.fmi3 else FMU2Slave(guid=md.guid, **common)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception when the library does not load
+            raise FmuInputError(f"{self.path}: cannot load the binary {self._library}: {exc}") from None
+        finally:
+            os.chdir(cwd)
         try:
             if self.fmi3:
-                fmu = FMU3Slave(guid=md.guid, **common)
                 fmu.instantiate(
                     logMessage=lambda env, status, category, message: self._log(
                         status, message
                     )
                 )
             else:
-                fmu = FMU2Slave(guid=md.guid, **common)
                 self._callbacks = _fmi2_callbacks(id(self), self._log)
                 fmu.instantiate(callbacks=self._callbacks)
         except FmuError:
@@ -440,7 +449,7 @@ class FmuPlant:
             ) from None
 
     def trial(
-        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0
+        self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0
     ) -> np.ndarray:
         """Run one trial from the initial state.
 
@@ -450,8 +459,8 @@ class FmuPlant:
             Input u(0..N-1).
         tau : array_like, shape (N,), optional
             Disturbance tau(0..N-1); zeros when omitted.
-        k : int
-            Trial number, used in error messages.
+        k : int or str
+            Trial number, or a label such as ``"identification trial 3 of 16"``, used in error messages.
 
         Returns
         -------
@@ -468,7 +477,7 @@ class FmuPlant:
                 f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}"
             )
         if len(self.input_vrs) == 1 and np.any(tau != 0):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: the FMU has no disturbance input, but tau is non-zero"
             )
         if self._needs_restart:
@@ -484,18 +493,19 @@ class FmuPlant:
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(
-                f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})"
+                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output y(t+1) is not finite ({y[bad[0]]})",
+                trial=k, sample=int(bad[0]), cause="non-finite",
             )
         return y
 
-    def _run(self, buffers: _TrialBuffers, k: int) -> None:
+    def _run(self, buffers: _TrialBuffers, k: int | str) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
         if self.trial_loop == "native":
             self._run_native(buffers, k)
         else:
             self._run_ctypes(buffers, k)
 
-    def _run_native(self, buffers: _TrialBuffers, k: int) -> None:
+    def _run_native(self, buffers: _TrialBuffers, k: int | str) -> None:
         """One C call runs the trial; it stops at the first failing status and says where."""
         self._trial_k = k
         inputs, times, outputs = buffers.pointers
@@ -508,7 +518,7 @@ class FmuPlant:
     def _native_warning(self, call: int, t: int) -> None:
         self._fail(1, CALLS[call], self._trial_k, t)
 
-    def _run_ctypes(self, buffers: _TrialBuffers, k: int) -> None:
+    def _run_ctypes(self, buffers: _TrialBuffers, k: int | str) -> None:
         """The fallback loop: three ctypes calls per sample, every status checked."""
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
@@ -538,13 +548,14 @@ class FmuPlant:
                 if status:
                     fail(status, CALLS[2], k, t)
 
-    def _fail(self, status: int, what: str, k: int, t: int) -> None:
+    def _fail(self, status: int, what: str, k: int | str, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         if status == 1:  # a warning is not a failure: record it and go on
-            self._log(status, f"{what} returned Warning at trial {k}, sample {t}")
+            self._log(status, f"{what} returned Warning at {trial_name(k)}, sample {t}")
             return
         raise FmuError(
-            f"{self.path}: trial {k}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}"
+            f"{self.path}: {trial_name(k)}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}",
+            trial=k, sample=t, cause="status",
         )
 
     # -- bookkeeping ---------------------------------------------------------------------------------------

@@ -37,8 +37,12 @@ LTI_RTOL = 1e-9
 class TrialPlant(Protocol):
     """What identification and campaigns need of a plant: one trial from the initial state."""
 
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
-        """Apply ``u(0..N-1)`` (and ``tau``) from the initial state; return ``y(1..N)``."""
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
+        """Apply ``u(0..N-1)`` (and ``tau``) from the initial state; return ``y(1..N)``.
+
+        ``k`` names the trial in error messages: a campaign trial number, or a label such as
+        ``"identification trial 3 of 16"``.
+        """
         ...
 
 
@@ -172,22 +176,29 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
         check_dense_memory(n_samples, "lifted_model = 'dense'")
     n = n_samples
     zeros = np.zeros(n)
-    omega = plant.trial(zeros, zeros, k=-1)
+    shift = n // 2
+    dense_trials, lti_trials = n + 5, 7 if shift else 6
+    plan = {"done": 0, "total": dense_trials if structure == "dense" else lti_trials}
+
+    def run(u: np.ndarray) -> np.ndarray:
+        plan["done"] += 1
+        return plant.trial(u, zeros, k=f"identification trial {plan['done']} of {plan['total']}")
+
+    omega = run(zeros)
 
     def impulse_response(j: int) -> np.ndarray:
         impulse = np.zeros(n)
         impulse[j] = amplitude
-        return (plant.trial(impulse, zeros, k=-1) - omega) / amplitude
+        return (run(impulse) - omega) / amplitude
 
     h = impulse_response(0)
-    shift = n // 2
     shifted = impulse_response(shift) if shift else h
     rng = np.random.default_rng(seed)
     u1, u2 = amplitude * rng.standard_normal((2, n))
-    y1 = plant.trial(u1, zeros, k=-1)
-    y1_again = plant.trial(u1, zeros, k=-1)
-    y2 = plant.trial(u2, zeros, k=-1)
-    y12 = plant.trial(u1 + u2, zeros, k=-1)
+    y1 = run(u1)
+    y1_again = run(u1)
+    y2 = run(u2)
+    y12 = run(u1 + u2)
     superposition = _rel(y12 - y1 - y2 + omega, y12 - omega)
     scale = float(np.max(np.abs(np.concatenate([h, shifted])))) or 1.0
     causality = float(np.max(np.abs(shifted[:shift]), initial=0.0)) / scale
@@ -195,7 +206,7 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
     lti = max(superposition, causality, toeplitz) < LTI_RTOL
     if structure == "toeplitz" or (structure == "auto" and lti):
         H: LiftedOperator = ToeplitzOperator(h)
-        trials = 7 if shift else 6
+        trials = lti_trials
         reason = ("linear and time invariant: Markov parameters from one impulse" if lti else
                   "lifted_model = 'toeplitz' (forced): the first impulse response as an LTI approximation")
     else:
@@ -207,6 +218,7 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
         check_dense_memory(n, f"the plant failed the {failed} test ({checks}), so H",
                            remedy="set [plant] lifted_model = \"toeplitz\" to use its impulse response as an "
                            "LTI approximation")
+        plan["total"] = dense_trials
         columns = np.empty((n, n))
         columns[:, 0] = h
         columns[:, shift] = shifted
@@ -220,7 +232,7 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
             causality = max(causality, float(np.max(np.abs(columns[:j, j]))))
             toeplitz = max(toeplitz, float(np.max(np.abs(columns[j:, j] - h[: n - j]))))
         causality, toeplitz = causality / scale, toeplitz / scale
-        trials = n + 5
+        trials = dense_trials
     return Identification(
         H=H, free_response=omega, amplitude=float(amplitude), h0=float(h[0]),
         repeatability=float(np.max(np.abs(y1 - y1_again))),
