@@ -1,4 +1,4 @@
-"""Benchmark of the ILC master: ``smcilc bench [--quick] [--json PATH]``.
+"""Benchmark of the ILC master: ``smcilc bench [--quick | --scale] [--json PATH]``.
 
 On one FMU (``injection_molding``, FMI 2.0, h = 1 by default) it measures
 side by side, interleaved in rounds so that machine noise hits every variant
@@ -10,18 +10,22 @@ alike, the cost of one trial of N samples for
 (a') ``raw_argtypes``: the same loop through fmpy's ``dll.fmi2SetReal`` etc.,
     whose argtypes convert every argument on every call;
 (b) ``runner``: :meth:`cosim.fmi.plant.FmuPlant.trial` (status checks, restart,
-    non-finite check included);
+    non-finite check included) with its native trial loop, and ``runner_ctypes``, the same
+    with the ctypes loop (the runner before the native loop);
+(b') ``bare_c``: a C loop over the same FMU functions without status checks, the floor
+    for this FMU;
 (c) ``simulate_fmu``: :func:`fmpy.simulate_fmu` called once per trial with an
     input signal, the approach a new fmpy user writes first;
-(d) ``lifted``: the numpy lifted model ``y = H u + omega``, the arithmetic
-    alone;
+(d) ``lifted``: the lifted model ``y = H u + omega`` with Toeplitz operators, the
+    arithmetic alone;
 
 then whole campaigns of every law on the FMU (runner), on the raw loop and on
 the lifted model, how campaign cost grows with N and with the number of
 trials (fitted log-log slopes), the cost of one ILC update of each law versus
 N, and the peak memory of a campaign with and without kept signals.
 
-The last printed line is ``ratio runner/raw per step at N=2000: <ratio>``.
+The last printed line is ``ratio runner/raw per step at N=2000: <ratio>``.  ``--scale`` runs
+:func:`cosim.bench_scale.run_scale` instead (long trials, N up to 10^5).
 """
 
 from __future__ import annotations
@@ -41,11 +45,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmi.floor import RawLoop, simulate_fmu_trial
+from cosim.fmi.floor import BareCLoop, RawLoop, simulate_fmu_trial
 
 __all__ = ["BenchConfig", "FULL", "QUICK", "main", "run_bench"]
 
-VARIANTS = ("raw", "raw_simple", "raw_argtypes", "runner", "simulate_fmu", "lifted")
+VARIANTS = ("raw", "raw_simple", "raw_argtypes", "runner", "runner_ctypes", "bare_c", "simulate_fmu", "lifted")
 LAWS = ("p", "armstrong", "smc", "smc_observer", "norm_optimal")
 TARGET_RUNNER_RAW = 1.25
 TARGET_SIMULATE_RUNNER = 10.0
@@ -76,7 +80,7 @@ class BenchConfig:
     simulate_max_n, simulate_rounds : int
         ``simulate_fmu`` is measured for N up to this size, in this many rounds (one round above N = 2000).
     lifted_max_n : int
-        The dense lifted model is measured for N up to this size (H takes 8 N^2 bytes).
+        The lifted (Toeplitz) model is measured for N up to this size.
     campaign_n, campaign_trials : int
         Horizon and trial count of the per-law campaigns.
     scaling_n : tuple of int
@@ -84,7 +88,7 @@ class BenchConfig:
     scaling_trials : tuple of int
         Trial counts of the campaign-cost-versus-K fit (P law, N = ``scaling_trials_n``).
     update_sizes, update_sizes_quadratic : tuple of int
-        N of the per-update costs: O(N) laws, and laws with an observer or norm-optimal.
+        N of the per-update costs: O(N) laws, and laws that apply H (observer, norm-optimal).
     memory_n, memory_trials : int
         Campaign whose tracemalloc peak is measured with and without kept signals.
     fmu : str
@@ -121,7 +125,7 @@ QUICK = BenchConfig(rounds=3, min_block_s=0.02, simulate_max_n=2000, simulate_ro
 
 # -- the plants being compared ----------------------------------------------------------------------------
 class _LiftedPlant:
-    """The lifted numpy model ``y = H u + Htau tau + H0 x0`` of a linear plant spec.
+    """The lifted model ``y = H u + Htau tau + H0 x0`` of a linear plant spec (Toeplitz operators).
 
     Parameters
     ----------
@@ -132,16 +136,16 @@ class _LiftedPlant:
     """
 
     def __init__(self, spec, n: int) -> None:
-        from cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
+        from cosim.ilc.lifted import ToeplitzOperator, free_response_matrix, markov_parameters
 
         self.spec = spec
-        self.H = lifted_matrix(markov_parameters(spec.A, spec.Bu, spec.C, n))
-        self.H_tau = lifted_matrix(markov_parameters(spec.A, spec.Btau, spec.C, n))
+        self.H = ToeplitzOperator(markov_parameters(spec.A, spec.Bu, spec.C, n))
+        self.H_tau = ToeplitzOperator(markov_parameters(spec.A, spec.Btau, spec.C, n))
         self.omega0 = free_response_matrix(spec.A, spec.C, n) @ spec.x0
         self.start_time, self.step_size = 0.0, float(spec.sample_time)
 
     def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
-        """``H u + Htau tau + H0 x0`` (two dense matrix-vector products)."""
+        """``H u + Htau tau + H0 x0`` (two Toeplitz products)."""
         y = self.H @ u + self.omega0
         if tau is not None:
             y += self.H_tau @ tau
@@ -151,7 +155,7 @@ class _LiftedPlant:
         """A :class:`~cosim.fmi.plant.FmuInfo` describing the numpy model."""
         from cosim.fmi.plant import FmuInfo
 
-        return FmuInfo(path="(lifted numpy model)", sha256="", fmi_version="-", model_name=self.spec.name,
+        return FmuInfo(path="(lifted model)", sha256="", fmi_version="-", model_name=self.spec.name,
                        step_size=self.step_size, restart_method="none", can_get_set_state=False)
 
 
@@ -224,9 +228,10 @@ def _fmt_ratio(value: float | None) -> str:
 
 
 # -- sections ----------------------------------------------------------------------------------------------
-def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
+def _trial_costs(cfg: BenchConfig, plant, ctypes_plant, path: str, spec, out) -> dict:
     raws = {name: RawLoop(plant, mode) for name, mode in
             (("raw", "floor"), ("raw_simple", "simple"), ("raw_argtypes", "argtypes"))}
+    raws["bare_c"] = BareCLoop(plant)
     rng = np.random.default_rng(0)
     results: dict = {}
     for n in cfg.sizes:
@@ -238,6 +243,7 @@ def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
         fns: dict[str, Callable[[], np.ndarray]] = {
             **{name: (lambda u=u, tau=tau, loop=loop: loop.trial(u, tau)) for name, loop in raws.items()},
             "runner": lambda u=u, tau=tau: plant.trial(u, tau),
+            "runner_ctypes": lambda u=u, tau=tau: ctypes_plant.trial(u, tau),
         }
         if n <= cfg.simulate_max_n:
             fns["simulate_fmu"] = lambda u=u, tau=tau: simulate_fmu_trial(path, plant.step_size, u, tau)
@@ -248,7 +254,7 @@ def _trial_costs(cfg: BenchConfig, plant, path: str, spec, out) -> dict:
         for name, fn in fns.items():
             y = fn()
             agreement[name] = float(np.max(np.abs(y - reference)) / max(1.0, float(np.max(np.abs(reference)))))
-            if name in raws and agreement[name] != 0.0:
+            if (name in raws or name == "runner_ctypes") and agreement[name] != 0.0:
                 raise RuntimeError(f"bench: {name} loop disagrees with the runner at N={n}")
         reps = {name: 1 if name == "simulate_fmu" else _reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
         samples: dict[str, list[float]] = {name: [] for name in fns}
@@ -275,9 +281,11 @@ def _print_trial_costs(results: dict, cfg: BenchConfig, out) -> None:
             return med[name] / n if name in med else None
 
         rows.append([str(n)] + [_fmt_time(med.get(v)) for v in VARIANTS]
-                    + [f"{per_step(v) * 1e9:.0f}" if per_step(v) else "-" for v in ("raw", "runner")])
+                    + [f"{per_step(v) * 1e9:.1f}" if per_step(v) else "-" for v in ("raw", "runner", "bare_c")])
         r = {
             "runner/raw": med["runner"] / med["raw"],
+            "runner/bare_c": med["runner"] / med["bare_c"],
+            "runner_ctypes/runner": med["runner_ctypes"] / med["runner"],
             "runner/raw_simple": med["runner"] / med["raw_simple"],
             "runner/raw_argtypes": med["runner"] / med["raw_argtypes"],
             "simulate_fmu/runner": med["simulate_fmu"] / med["runner"] if "simulate_fmu" in med else None,
@@ -288,9 +296,10 @@ def _print_trial_costs(results: dict, cfg: BenchConfig, out) -> None:
     print(f"\n== Trial cost: median per trial over {cfg.rounds} interleaved rounds "
           f"(simulate_fmu: {cfg.simulate_rounds} rounds, 1 above N=2000, N <= {cfg.simulate_max_n}; "
           f"lifted: N <= {cfg.lifted_max_n}) ==", file=out)
-    print(_table(["N", *VARIANTS, "raw ns/step", "runner ns/step"], rows), file=out)
+    print(_table(["N", *VARIANTS, "raw ns/step", "runner ns/step", "bare_c ns/step"], rows), file=out)
     print("\n== Ratios measured side by side (same rounds) ==", file=out)
-    header = ["N", "runner/raw", "runner/raw_simple", "runner/raw_argtypes", "simulate_fmu/runner", "runner/lifted"]
+    header = ["N", "runner/raw", "runner/bare_c", "runner_ctypes/runner", "runner/raw_simple", "runner/raw_argtypes",
+              "simulate_fmu/runner", "runner/lifted"]
     print(_table(header, ratio_rows), file=out)
 
 
@@ -311,7 +320,7 @@ def _identification(lifted: _LiftedPlant):
     """An :class:`~cosim.ilc.identify.Identification` from the spec (no FMU identification trials)."""
     from cosim.ilc.identify import Identification
 
-    return Identification(H=lifted.H, free_response=lifted.omega0, amplitude=1.0, h0=float(lifted.H[0, 0]),
+    return Identification(H=lifted.H, free_response=lifted.omega0, amplitude=1.0, h0=float(lifted.H.markov[0]),
                           repeatability=0.0, superposition_error=0.0, prediction_error=0.0, causality_error=0.0,
                           toeplitz_error=0.0, trials=0)
 
@@ -361,7 +370,7 @@ def _campaigns(cfg: BenchConfig, plant, spec, trial_results: dict, folder: Path,
                      f"{rec['runner']['final_rms']:.3g}"])
     print(f"\n== Whole campaigns: {trials} trials, N = {n} (H from the spec, no identification trials; "
           "simulate_fmu = FMU trials x its median per-trial time, an estimate) ==", file=out)
-    print(_table(["law", "FMU trials", "runner", "raw loop", "lifted numpy", "simulate_fmu est.", "runner/raw",
+    print(_table(["law", "FMU trials", "runner", "raw loop", "lifted", "simulate_fmu est.", "runner/raw",
                   "simulate_fmu/runner", "master/trial", "master share", "final rms"], rows), file=out)
     return records
 
@@ -394,7 +403,7 @@ def _scaling(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
 def _update_laws(spec, n: int):
     """Fresh instances of every law for horizon ``n`` (norm-optimal construction timed separately)."""
     from cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
-    from cosim.ilc.lifted import lifted_matrix, markov_parameters
+    from cosim.ilc.lifted import ToeplitzOperator, markov_parameters
     from cosim.ilc.observer import DisturbanceObserver
 
     laws = {"p": lambda: PIlc(0.5), "armstrong": lambda: ArmstrongIlc(0.5, 0.5),
@@ -405,7 +414,7 @@ def _update_laws(spec, n: int):
     def h_matrix():
         nonlocal H
         if H is None:
-            H = lifted_matrix(markov_parameters(spec.A, spec.Bu, spec.C, n))
+            H = ToeplitzOperator(markov_parameters(spec.A, spec.Bu, spec.C, n))
         return H
 
     quadratic["smc_observer"] = lambda: SmcIlc(0.5, 0.5, switching="lyapunov",
@@ -442,8 +451,9 @@ def _updates(cfg: BenchConfig, spec, out) -> dict:
         slopes[law] = _slope(list(pts), list(pts.values()))
         rows.append([law] + [_fmt_time(results[law].get(n)) for n in sizes] + [f"{slopes[law]:.2f}",
                      _fmt_time(max(setup[law].values())) if law == "norm_optimal" else "-"])
-    print("\n== ILC update cost per trial vs N (median; slope fitted on N >= 200; target: O(N) slope ~1 for "
-          "p/armstrong/smc, <= 2 with observer or norm-optimal) ==", file=out)
+    print("\n== ILC update cost per trial vs N (median; slope fitted on N >= 200; O(N) for p/armstrong/smc, "
+          "O(N log N) with observer (Toeplitz H); norm-optimal: Cholesky factor once for N <= 1000, "
+          "else matrix-free CG) ==", file=out)
     print(_table(["law", *(f"N={n}" for n in sizes), "slope", "factorise once"], rows), file=out)
     return {"seconds": results, "setup_s": setup, "slopes": slopes}
 
@@ -504,10 +514,13 @@ def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = 
           f"{platform.python_implementation()} {platform.python_version()}, {platform.machine()}", file=out)
     report: dict = {"config": asdict(cfg), "fmu": path, "python": platform.python_version(),
                     "platform": platform.platform()}
-    with FmuPlant(path) as plant, tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
-        plant.trial(np.zeros(1))  # from here on every runner trial restarts, whatever ran before it
+    with FmuPlant(path) as plant, FmuPlant(path, trial_loop="ctypes") as ctypes_plant, \
+            tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
+        for p in (plant, ctypes_plant):
+            p.trial(np.zeros(1))  # from here on every runner trial restarts, whatever ran before it
         report["fmu_restart"] = plant.restart_method
-        trials = _trial_costs(cfg, plant, path, spec, out)
+        report["trial_loop"] = plant.trial_loop
+        trials = _trial_costs(cfg, plant, ctypes_plant, path, spec, out)
         _print_trial_costs(trials, cfg, out)
         report["trial"] = {str(n): r for n, r in trials.items()}
         report["campaigns"] = _campaigns(cfg, plant, spec, trials, Path(tmp), out)
@@ -544,7 +557,7 @@ def _jsonable(obj):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``smcilc bench [--quick] [--json PATH]``; returns the exit status.
+    """``smcilc bench [--quick | --scale] [--json PATH]``; returns the exit status.
 
     Parameters
     ----------
@@ -552,12 +565,22 @@ def main(argv: list[str] | None = None) -> int:
         Arguments after ``bench`` (default: ``sys.argv[1:]``).
     """
     parser = argparse.ArgumentParser(prog="smcilc bench", description=(
-        "Benchmark the trial runner against a raw ctypes loop, fmpy.simulate_fmu and the numpy lifted model, "
-        "and whole ILC campaigns of every law."))
-    parser.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
+        "Benchmark the trial runner (native and ctypes loops) against a bare C loop, a raw ctypes loop, "
+        "fmpy.simulate_fmu and the lifted model, and whole ILC campaigns of every law; --scale: long trials "
+        "(N = 1e3..1e5). See benchmarks/README.md."))
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
+    mode.add_argument("--scale", action="store_true", help="long trials: per-step cost of the loops at N = 20000, "
+                      "campaigns at N = 1e3, 1e4, 1e5 in fresh processes, fitted exponent, peak memory "
+                      "(about a minute)")
     parser.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
     args = parser.parse_args(argv)
-    report = run_bench(quick=args.quick)
+    if args.scale:
+        from cosim.bench_scale import run_scale
+
+        report = run_scale()
+    else:
+        report = run_bench(quick=args.quick)
     if args.json:
         Path(args.json).write_text(json.dumps(_jsonable(report), indent=2) + "\n", encoding="utf-8")
     return 0

@@ -29,7 +29,7 @@ from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import LiftedOperator, rms
+from cosim.ilc.lifted import LiftedOperator, energy, rms
 from cosim.ilc.observer import DisturbanceObserver
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
@@ -271,7 +271,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
                 gains = design(scenario, H, e, theta_hat0)
                 law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
             update = law.update(e)
-            v = float(e @ e)
+            v = energy(e)
             if v_prev is not None:
                 metrics["delta_v"][k - 1] = v - v_prev  # dV(k-1) = ||e_k||^2 - ||e_{k-1}||^2
             v_prev = v

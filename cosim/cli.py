@@ -154,7 +154,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from cosim.bench import main as bench_main
 
-    return bench_main((["--quick"] if args.quick else []) + (["--json", args.json] if args.json else []))
+    return bench_main((["--quick"] if args.quick else []) + (["--scale"] if args.scale else [])
+                      + (["--json", args.json] if args.json else []))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -207,10 +208,14 @@ def build_parser() -> argparse.ArgumentParser:
     ver.set_defaults(func=cmd_verify)
 
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
-                           description="Measure, side by side, a raw ctypes loop, our trial runner, "
-                                       "fmpy.simulate_fmu per trial and the numpy lifted model; whole campaigns "
-                                       "of every law; scaling slopes. See benchmarks/README.md.")
-    bench.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
+                           description="Measure, side by side, a bare C loop, a raw ctypes loop, our trial "
+                                       "runner (native and ctypes loops), fmpy.simulate_fmu per trial and the "
+                                       "lifted model; whole campaigns of every law; scaling slopes; --scale for "
+                                       "long trials. See benchmarks/README.md.")
+    bench_mode = bench.add_mutually_exclusive_group()
+    bench_mode.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
+    bench_mode.add_argument("--scale", action="store_true", help="long trials: N = 1e3..1e5, native vs ctypes vs "
+                            "bare C loop per step, fitted exponent, peak memory")
     bench.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
     bench.set_defaults(func=cmd_bench)
     return parser

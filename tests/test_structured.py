@@ -16,11 +16,13 @@ from cosim.ilc.gains import WELL_POSED_MAX_COS2, design_gains, smc_direction, tw
 from cosim.ilc.identify import identify
 from cosim.ilc.laws import NormOptimalIlc
 from cosim.ilc.lifted import (
+    BLAS_DOT_MAX_N,
     DIRECT_CONVOLUTION_MAX_N,
     DenseOperator,
     ToeplitzOperator,
     check_dense_memory,
     dense_limit_bytes,
+    energy,
     lifted_matrix,
     markov_parameters,
 )
@@ -66,6 +68,15 @@ def test_toeplitz_products_equal_the_dense_matrix(n):
     np.testing.assert_array_equal(T.diagonal(), np.diag(H))
     assert T.max_abs() == np.max(np.abs(H))
     assert T.nbytes <= 64 * n  # O(N): first column and its transform only
+
+
+@pytest.mark.parametrize("n", [1, BLAS_DOT_MAX_N, BLAS_DOT_MAX_N + 1, 10**5])
+def test_energy_is_the_squared_norm(n):
+    e = np.random.default_rng(n).standard_normal(n)
+    expected = float(np.sum(np.square(e, dtype=np.longdouble)))  # extended-precision sum of squares
+    assert energy(e) == pytest.approx(expected, rel=1e-13, abs=0)
+    if n <= BLAS_DOT_MAX_N:
+        assert energy(e) == float(e @ e)  # unchanged where BLAS's dot is single-threaded
 
 
 def test_operators_refuse_wrong_shapes_and_values():

@@ -1,7 +1,7 @@
-"""The benchmark's reference loops over an open FMU: the ctypes call floor and ``simulate_fmu``.
+"""The benchmark's reference loops over an open FMU: the ctypes call floor, the bare C loop, ``simulate_fmu``.
 
-Used by ``smcilc bench`` only; :class:`RawLoop` reaches into the fmpy instance
-of an :class:`~cosim.fmi.plant.FmuPlant`, so it lives beside the adapter.
+Used by ``smcilc bench`` only; :class:`RawLoop` and :class:`BareCLoop` reach into the
+fmpy instance of an :class:`~cosim.fmi.plant.FmuPlant`, so they live beside the adapter.
 """
 
 from __future__ import annotations
@@ -133,6 +133,53 @@ class RawLoop:
                 get(comp, out_vr, c_one, out_val)
             y[t] = out_val[0]
         return np.array(y)
+
+    def info(self):
+        """The wrapped plant's :class:`~cosim.fmi.plant.FmuInfo`."""
+        return self.plant.info()
+
+
+class BareCLoop:
+    """Trials through ``smcilc_bare_fmi2/3`` of the native library: a C loop with no status check at all.
+
+    The physical floor of this FMU: per sample three calls through the FMU's function pointers
+    from C, nothing else.  Each trial restarts the plant first, as the runner does.
+
+    Parameters
+    ----------
+    plant : FmuPlant
+        The opened FMU, running its native trial loop (its function pointers and value references
+        are reused).
+
+    Raises
+    ------
+    RuntimeError
+        If the plant does not run the native loop (no compiler).
+    """
+
+    def __init__(self, plant) -> None:
+        if plant.trial_loop != "native":
+            raise RuntimeError(f"bare C loop: the plant runs the {plant.trial_loop} loop ({plant.trial_loop_note})")
+        self.plant = plant
+        self._fn = getattr(plant._native, "smcilc_bare_fmi3" if plant.fmi3 else "smcilc_bare_fmi2")
+        self._horizon: tuple | None = None
+
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+        """Restart, then the bare C loop; returns y(1..N)."""
+        plant = self.plant
+        plant.restart()
+        plant._needs_restart = True
+        n, n_in = len(u), len(plant.input_vrs)
+        if self._horizon is None or self._horizon[0] != n:
+            times = plant.start_time + np.arange(n) * plant.step_size
+            self._horizon = (n, np.zeros((n, n_in)), times, np.zeros(n))
+        _, inputs, times, outputs = self._horizon
+        inputs[:, 0] = u
+        if n_in > 1:
+            inputs[:, 1] = 0.0 if tau is None else tau
+        self._fn(*plant._native_args, inputs.ctypes.data, times.ctypes.data, plant._h, plant._no_rollback.value,
+                 outputs.ctypes.data, n)
+        return outputs.copy()
 
     def info(self):
         """The wrapped plant's :class:`~cosim.fmi.plant.FmuInfo`."""

@@ -25,7 +25,7 @@ from cosim.ilc.gains import (
     p_direction,
     smc_direction,
 )
-from cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator
+from cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator, energy
 from cosim.ilc.observer import DisturbanceObserver
 
 __all__ = [
@@ -276,7 +276,7 @@ class SmcIlc(IlcLaw):
         self._latched_sliding = False
 
     def _track_lyapunov(self, e: np.ndarray) -> None:
-        v = float(e @ e)
+        v = energy(e)
         self.delta_v = math.nan if self._last_v is None else v - self._last_v
         self._last_v = v
         if self.delta_v >= 0.0:  # nan compares False: trial 0 stays reaching

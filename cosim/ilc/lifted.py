@@ -38,6 +38,7 @@ __all__ = [
     "as_lifted_operator",
     "check_dense_memory",
     "dense_limit_bytes",
+    "energy",
     "free_response_matrix",
     "lifted_matrix",
     "markov_parameters",
@@ -429,6 +430,22 @@ def simulate_lifted(
         x = a @ x + bu * u[t] + btau * tau[t]
         y[t] = c @ x
     return y
+
+
+BLAS_DOT_MAX_N = 10_000
+""":func:`energy` uses the BLAS dot product up to this length (where OpenBLAS's ddot is single-threaded)."""
+
+
+def energy(e: np.ndarray) -> float:
+    """``||e||^2 = e . e`` of a 1-D float array, the Lyapunov function of the ILC laws.
+
+    Up to :data:`BLAS_DOT_MAX_N` samples by the BLAS dot product; above it by ``numpy.einsum``
+    (single-threaded): a longer BLAS dot product wakes BLAS worker threads, which on a loaded
+    machine cost milliseconds per call (measured: 9.8 ms instead of 0.3 ms at N = 10^5).
+    """
+    if e.size <= BLAS_DOT_MAX_N:
+        return float(e @ e)
+    return float(np.einsum("i,i->", e, e))
 
 
 def rms(e: ArrayLike) -> float:

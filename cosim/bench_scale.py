@@ -1,0 +1,242 @@
+"""Long-trial benchmark: ``smcilc bench --scale``.
+
+On the bundled injection plant (FMI 2.0) it measures
+
+1. **per-step cost**, side by side in interleaved rounds at N = ``step_n``: the runner
+   (:meth:`FmuPlant.trial <cosim.fmi.plant.FmuPlant.trial>`) with its native trial loop, the
+   runner with the ctypes loop, and the bare C loop (:class:`~cosim.fmi.floor.BareCLoop`: three
+   calls per sample through the FMU's function pointers and no status check, the floor for this FMU);
+2. **whole campaigns** for every N of ``sizes`` and every law of ``laws`` (P law, and SMC with the
+   disturbance observer; ``trials`` trials, metrics only, the gains of ``smcilc bench``), each in a
+   fresh Python process so that its peak resident memory (``ru_maxrss``) is its own: wall time of
+   ``run_campaign`` (opening the FMU, identification, every trial and update), peak memory, and
+   the fitted log-log exponent of wall time against N;
+3. the **target campaign**: ``target_trials`` trials with the observer at N = ``target_n``, once as is
+   and once with BLAS single-threaded (``OPENBLAS_NUM_THREADS=1`` etc. in the child's environment):
+   on a loaded machine the BLAS worker threads woken by the vector products compete for the cores.
+
+It ends with the three lines ``scale exponent time: X`` (the larger of the laws' exponents),
+``peak memory at N=<target_n>: Y MB`` (the largest peak of the campaigns at that N; MB = 2^20 bytes)
+and ``ratio runner/native per step at N=<step_n>: Z`` (runner with the native loop over the bare
+C loop).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.bench import _LAW_TOML, _fmt_time, _reps_for, _slope, _table, _timed
+
+__all__ = ["SCALE", "ScaleConfig", "run_scale"]
+
+TARGET_SECONDS = 60.0
+TARGET_MEMORY_MB = 1024.0
+TARGET_EXPONENT = 1.2
+TARGET_RUNNER_BARE = 2.0
+STEP_VARIANTS = ("runner_native", "runner_ctypes", "bare_c")
+SINGLE_THREAD_ENV = {name: "1" for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """Sizes of one ``bench --scale`` run.
+
+    Attributes
+    ----------
+    sizes : tuple of int
+        Horizons N of the campaign table (the exponent is fitted over all of them).
+    trials : int
+        Trials of each campaign of the table.
+    laws : tuple of str
+        Laws of the table (keys of ``cosim.bench._LAW_TOML``).
+    target_n, target_trials : int
+        The target campaign (SMC with observer).
+    step_n : int
+        N of the per-step comparison.
+    rounds : int
+        Interleaved rounds of the per-step comparison (medians are shown).
+    min_block_s : float
+        A variant is repeated within a round until one timed block lasts this long.
+    fmu : str
+        Bundled plant.
+    fmi : int
+        Its FMI version.
+    """
+
+    sizes: tuple[int, ...] = (1000, 10_000, 100_000)
+    trials: int = 10
+    laws: tuple[str, ...] = ("p", "smc_observer")
+    target_n: int = 100_000
+    target_trials: int = 100
+    step_n: int = 20_000
+    rounds: int = 7
+    min_block_s: float = 0.1
+    fmu: str = "injection_molding"
+    fmi: int = 2
+
+
+SCALE = ScaleConfig()
+
+
+def _scenario_text(cfg: ScaleConfig, n: int, law: str, trials: int) -> str:
+    return (f'name = "scale_{law}_{n}"\ntrials = {trials}\nhorizon = {n}\nseed = 1\n'
+            f'[plant]\nbundled = "{cfg.fmu}"\nfmi = {cfg.fmi}\n[reference]\nkind = "paper_injection"\n'
+            '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + _LAW_TOML[law])
+
+
+def _peak_rss_mb() -> float:
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 2**10  # bytes on macOS, KiB on Linux
+
+
+def campaign_child(scenario_path: str) -> dict:
+    """Run one campaign (metrics only) in this process and return its cost; used by the child process."""
+    from cosim.campaign import run_campaign
+    from cosim.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    before = _peak_rss_mb()
+    start = time.perf_counter()
+    result = run_campaign(scenario, keep_signals=False)
+    wall = time.perf_counter() - start
+    ident, plant = result.manifest["identification"], result.manifest["plant"]
+    return {"N": scenario.horizon, "trials": scenario.trials, "wall_s": wall, "peak_rss_mb": _peak_rss_mb(),
+            "rss_before_mb": before, "trials_run": result.summary["trials_run"],
+            "initial_rms": result.summary["initial_rms"], "final_rms": result.summary["final_rms"],
+            "structure": ident["structure"], "H_bytes": ident["H_bytes"], "identification_trials": ident["trials"],
+            "trial_loop": plant["trial_loop"], "fmu_trials": result.manifest["fmu_trials"]}
+
+
+def _campaign(cfg: ScaleConfig, folder: Path, n: int, law: str, trials: int, single_thread: bool = False) -> dict:
+    path = folder / f"scale_{law}_{n}_{trials}.toml"
+    path.write_text(_scenario_text(cfg, n, law, trials), encoding="utf-8")
+    env = {**os.environ, **(SINGLE_THREAD_ENV if single_thread else {})}
+    proc = subprocess.run([sys.executable, "-m", "cosim.bench_scale", str(path)], capture_output=True, text=True,
+                          env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench --scale: campaign {law} at N={n} failed:\n{proc.stderr.strip()}")
+    label = law + (" (BLAS 1 thread)" if single_thread else "")
+    return {"law": label, "single_thread_blas": single_thread, **json.loads(proc.stdout.strip().splitlines()[-1])}
+
+
+def _step_costs(cfg: ScaleConfig, path: str, out) -> dict:
+    from cosim.fmi.floor import BareCLoop
+    from cosim.fmi.plant import FmuPlant
+
+    n = cfg.step_n
+    rng = np.random.default_rng(0)
+    u, tau = rng.standard_normal((2, n))
+    with FmuPlant(path, trial_loop="native") as native, FmuPlant(path, trial_loop="ctypes") as ctypes_plant:
+        bare = BareCLoop(native)
+        fns = {"runner_native": lambda: native.trial(u, tau), "runner_ctypes": lambda: ctypes_plant.trial(u, tau),
+               "bare_c": lambda: bare.trial(u, tau)}
+        outputs = {name: fn() for name, fn in fns.items()}
+        for name, y in outputs.items():
+            if y.tobytes() != outputs["runner_native"].tobytes():
+                raise RuntimeError(f"bench --scale: {name} disagrees with the runner at N={n}")
+        reps = {name: _reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
+        samples: dict[str, list[float]] = {name: [] for name in fns}
+        names = list(fns)
+        for r in range(cfg.rounds):
+            for name in names[r % len(names):] + names[: r % len(names)]:
+                samples[name].append(_timed(fns[name], reps[name]))
+    med = {name: float(np.median(s)) for name, s in samples.items()}
+    per_step = {name: t / n for name, t in med.items()}
+    ratios = {"runner_native/bare_c": med["runner_native"] / med["bare_c"],
+              "runner_ctypes/bare_c": med["runner_ctypes"] / med["bare_c"],
+              "runner_ctypes/runner_native": med["runner_ctypes"] / med["runner_native"]}
+    print(f"\n== Per-step cost at N = {n}: median of {cfg.rounds} interleaved rounds (outputs bit-identical) ==",
+          file=out)
+    print(_table(["variant", "per trial", "ns per step"],
+                 [[name, _fmt_time(med[name]), f"{per_step[name] * 1e9:.1f}"] for name in STEP_VARIANTS]), file=out)
+    print("ratios: " + ", ".join(f"{k} {v:.3g}" for k, v in ratios.items()), file=out)
+    return {"N": n, "median_s": med, "samples_s": samples, "reps": reps, "per_step_s": per_step, "ratios": ratios}
+
+
+def _print_campaigns(rows: list[dict], title: str, out) -> None:
+    print(f"\n== {title} ==", file=out)
+    print(_table(["law", "N", "trials", "wall", "peak memory", "H held", "ident. trials", "loop", "RMS first -> last"],
+                 [[r["law"], str(r["N"]), str(r["trials_run"]), f"{r['wall_s']:.2f} s", f"{r['peak_rss_mb']:.0f} MB",
+                   f"{r['structure']} {r['H_bytes'] / 2**20:.2f} MB", str(r["identification_trials"]),
+                   r["trial_loop"], f"{r['initial_rms']:.3g} -> {r['final_rms']:.3g}"] for r in rows]), file=out)
+
+
+def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
+    """Run ``bench --scale``, print its tables and the three closing lines to ``out``; return the numbers.
+
+    Parameters
+    ----------
+    out : file-like
+        Where the tables go.
+    config : ScaleConfig, optional
+        Sizes (default :data:`SCALE`; the tests pass tiny ones).
+
+    Returns
+    -------
+    dict
+        Every measured number (JSON-able), with ``scale_exponent_time``, ``peak_memory_mb_at_target_n``
+        and ``ratio_runner_native_per_step``.
+    """
+    import platform
+
+    from fmus.build import ensure_bundled_fmu
+
+    cfg = config or SCALE
+    start = time.perf_counter()
+    path = str(ensure_bundled_fmu(cfg.fmu, cfg.fmi).path)
+    print(f"smcilc bench --scale: {cfg.fmu} FMI {cfg.fmi}.0 ({path}), {platform.python_implementation()} "
+          f"{platform.python_version()}, {platform.machine()}", file=out)
+    report: dict = {"config": asdict(cfg), "fmu": path, "python": platform.python_version(),
+                    "platform": platform.platform()}
+    report["steps"] = _step_costs(cfg, path, out)
+    with tempfile.TemporaryDirectory(prefix="smcilc-scale-") as tmp:
+        rows = [_campaign(cfg, Path(tmp), n, law, cfg.trials) for law in cfg.laws for n in cfg.sizes]
+        _print_campaigns(rows, f"Whole campaigns, {cfg.trials} trials each, one fresh process per campaign "
+                               "(wall time of run_campaign; peak resident memory of the process)", out)
+        target = _campaign(cfg, Path(tmp), cfg.target_n, "smc_observer", cfg.target_trials)
+        target_1t = _campaign(cfg, Path(tmp), cfg.target_n, "smc_observer", cfg.target_trials, single_thread=True)
+        _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
+                                              f"N = {cfg.target_n}", out)
+    exponents = {law: _slope([r["N"] for r in rows if r["law"] == law], [r["wall_s"] for r in rows if r["law"] == law])
+                 for law in cfg.laws}
+    print("fitted exponent of wall time vs N: " + ", ".join(f"{law} {e:.2f}" for law, e in exponents.items()),
+          file=out)
+    exponent = max(exponents.values())
+    peak = max(r["peak_rss_mb"] for r in [*rows, target] if r["N"] == cfg.target_n)
+    ratio = report["steps"]["ratios"]["runner_native/bare_c"]
+    report.update(campaigns=rows, target=target, target_single_thread_blas=target_1t, exponents=exponents,
+                  scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
+                  wall_s=time.perf_counter() - start)
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "NOT met"
+
+    print("\n== Targets ==", file=out)
+    print(f"{cfg.target_trials}-trial campaign with observer at N={cfg.target_n}: {target['wall_s']:.1f} s "
+          f"(< {TARGET_SECONDS:g} s: {verdict(target['wall_s'] < TARGET_SECONDS)}), {target['peak_rss_mb']:.0f} MB "
+          f"(< {TARGET_MEMORY_MB:g} MB: {verdict(target['peak_rss_mb'] < TARGET_MEMORY_MB)})", file=out)
+    print(f"time exponent <= {TARGET_EXPONENT:g} from N={min(cfg.sizes)} to {max(cfg.sizes)}: {exponent:.2f} "
+          f"({verdict(exponent <= TARGET_EXPONENT)})", file=out)
+    print(f"runner within {TARGET_RUNNER_BARE:g}x of the bare C loop per step: {ratio:.2f} "
+          f"({verdict(ratio <= TARGET_RUNNER_BARE)})", file=out)
+    print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
+    print(f"scale exponent time: {exponent:.2f}", file=out)
+    print(f"peak memory at N={cfg.target_n}: {peak:.0f} MB", file=out)
+    print(f"ratio runner/native per step at N={cfg.step_n}: {ratio:.2f}", file=out)
+    return report
+
+
+if __name__ == "__main__":  # the child process of one campaign: python -m cosim.bench_scale SCENARIO
+    print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                      for k, v in campaign_child(sys.argv[1]).items()}))

@@ -1,0 +1,41 @@
+"""Smoke test of ``smcilc bench --scale`` with tiny sizes (no timing assertions)."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+
+from cosim.bench import _jsonable
+from cosim.bench_scale import STEP_VARIANTS, ScaleConfig, run_scale
+from cosim.cli import main
+
+TINY = ScaleConfig(sizes=(60, 120, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
+                   min_block_s=0.0)
+
+
+def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
+    out = io.StringIO()
+    report = run_scale(out=out, config=TINY)
+    text = out.getvalue()
+    for title in ("Per-step cost at N = 300", "Whole campaigns, 2 trials each", "Target campaign: 3 trials",
+                  "fitted exponent of wall time vs N", "Targets"):
+        assert title in text
+    assert set(report["steps"]["median_s"]) == set(STEP_VARIANTS)
+    rows = report["campaigns"]
+    assert [(r["law"], r["N"]) for r in rows] == [(law, n) for law in TINY.laws for n in TINY.sizes]
+    for r in [*rows, report["target"], report["target_single_thread_blas"]]:
+        assert r["structure"] == "toeplitz" and r["identification_trials"] == 7 and r["trial_loop"] == "native"
+        assert r["peak_rss_mb"] >= r["rss_before_mb"] > 0 and r["trials_run"] == r["trials"]
+    assert report["target"]["trials_run"] == 3 and report["target_single_thread_blas"]["single_thread_blas"]
+    last = text.rstrip("\n").splitlines()[-3:]
+    assert re.fullmatch(r"scale exponent time: -?\d+\.\d\d", last[0])
+    assert re.fullmatch(r"peak memory at N=240: \d+ MB", last[1])
+    assert re.fullmatch(r"ratio runner/native per step at N=300: \d+\.\d\d", last[2])
+    assert float(last[2].rsplit(" ", 1)[1]) == round(report["ratio_runner_native_per_step"], 2)
+    json.dumps(_jsonable(report))
+
+
+def test_scale_and_quick_exclude_each_other(capsys):
+    assert main(["bench", "--scale", "--quick"]) == 2
+    assert "not allowed with argument" in capsys.readouterr().err
