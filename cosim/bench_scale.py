@@ -210,12 +210,17 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
                                               f"N = {cfg.target_n}", out)
     exponents = {law: _slope([r["N"] for r in rows if r["law"] == law], [r["wall_s"] for r in rows if r["law"] == law])
                  for law in cfg.laws}
-    print("fitted exponent of wall time vs N: " + ", ".join(f"{law} {e:.2f}" for law, e in exponents.items()),
+    top = sorted(cfg.sizes)[-2:]
+    local = {law: _slope(top, [next(r["wall_s"] for r in rows if r["law"] == law and r["N"] == n) for n in top])
+             for law in cfg.laws}
+    print("fitted exponent of wall time vs N: " + ", ".join(f"{law} {e:.2f}" for law, e in exponents.items())
+          + f"; between N={top[0]} and {top[1]} only: " + ", ".join(f"{law} {e:.2f}" for law, e in local.items()),
           file=out)
     exponent = max(exponents.values())
     peak = max(r["peak_rss_mb"] for r in [*rows, target] if r["N"] == cfg.target_n)
     ratio = report["steps"]["ratios"]["runner_native/bare_c"]
     report.update(campaigns=rows, target=target, target_single_thread_blas=target_1t, exponents=exponents,
+                  local_exponents=local,
                   scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
                   wall_s=time.perf_counter() - start)
 
