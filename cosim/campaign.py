@@ -24,13 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.fmi.instance import FmuInstance
 from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
 from cosim.ilc.lifted import rms
 from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import Scenario
+from cosim.scenario import Scenario, ScenarioError
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 from fmus.atomic import atomic_path, write_text_atomic
 
@@ -67,20 +68,38 @@ class CampaignResult:
         return self.manifest["summary"]
 
 
-def open_plant(scenario: Scenario) -> FmuPlant:
-    """Open the scenario's FMU (building a bundled plant first if needed)."""
+def open_plant(scenario: Scenario) -> FmuInstance:
+    """Open the scenario's FMU (building a bundled plant first if needed): the ONE place a plant is made.
+
+    ``plant.kind = "auto"`` takes co-simulation when the FMU declares it and model exchange otherwise.
+    A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError` naming the scenario file and key.
+    """
+    from cosim.fmi.description import read_description
+    from cosim.fmi.me import MePlant
+    from cosim.fmi.variables import VariableError
+
     cfg = scenario.plant
     if cfg.bundled is not None:
         from fmus.build import ensure_bundled_fmu
 
-        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi).path
+        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs").path
     else:
         path = cfg.fmu
-    return FmuPlant(path, input=cfg.input, disturbance=cfg.disturbance, output=cfg.output,
-                    step_size=cfg.step_size, start_values=cfg.start_values)
+    kind = cfg.kind
+    if kind == "auto":
+        kind = "cs" if "cs" in read_description(path).kinds else "me"
+    common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
+                  start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
+                  probe_amplitude=cfg.identification_amplitude)
+    try:
+        if kind == "me":
+            return MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)
+        return FmuPlant(path, **common)
+    except VariableError as exc:
+        raise ScenarioError(f"{scenario.path}: {exc}") from None
 
 
-def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
+def reference(scenario: Scenario, plant: FmuInstance) -> tuple[np.ndarray, np.ndarray]:
     """The reference y_d(1..N) and its sample times t = t0 + (1..N) h."""
     n, ref = scenario.horizon, scenario.reference
     t = plant.start_time + plant.step_size * np.arange(1, n + 1)
@@ -203,14 +222,14 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identification: Identification | None = None,
+def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identification: Identification | None = None,
                  progress: bool = False, keep_signals: bool = True) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuPlant, optional
+    plant : FmuInstance, optional
         An already opened FMU (reused across campaigns); opened and closed here otherwise.
     identification : Identification, optional
         A previous identification of the same plant and horizon.

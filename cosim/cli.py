@@ -15,7 +15,7 @@ from pathlib import Path
 
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
-from fmus.generate import FMI_VERSIONS
+from fmus.generate import FMI_VERSIONS, kinds_of
 from fmus.spec import SpecError, bundled_specs
 
 
@@ -27,9 +27,11 @@ def cmd_fmus_build(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_fmu_dir()
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            start = time.perf_counter()
-            record = build_fmu(spec, version, out, force=args.force)
-            print(f"{spec.name:<20} FMI {version}.0  validated  {time.perf_counter() - start:6.2f} s  {record.path}")
+            for kind in kinds_of(spec):
+                start = time.perf_counter()
+                record = build_fmu(spec, version, out, force=args.force, kind=kind)
+                print(f"{spec.name:<20} FMI {version}.0 {kind.upper()}  validated  "
+                      f"{time.perf_counter() - start:6.2f} s  {record.path}")
     return 0
 
 
@@ -38,16 +40,18 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     rows, missing = [], 0
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            path = fmu_path(spec, version, out)
-            record = read_built(path)
-            if record is None:
-                missing += 1
-                rows.append([spec.name, f"{version}.0", str(spec.nx), f"{spec.sample_time:g} {spec.time_unit}",
-                             "-", "not built", str(path)])
-            else:
-                rows.append([spec.name, f"{version}.0", str(record.nx), f"{record.sample_time:g} {spec.time_unit}",
-                             record.sha256[:16], "validated" if record.validated else "INVALID", record.path])
-    print(format_table(["name", "FMI", "states", "sample time", "sha256", "status", "path"], rows))
+            for kind in kinds_of(spec):
+                path = fmu_path(spec, version, out, kind)
+                record = read_built(path)
+                if record is None:
+                    missing += 1
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(spec.nx),
+                                 f"{spec.sample_time:g} {spec.time_unit}", "-", "not built", str(path)])
+                else:
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(record.nx),
+                                 f"{record.sample_time:g} {spec.time_unit}", record.sha256[:16],
+                                 "validated" if record.validated else "INVALID", record.path])
+    print(format_table(["name", "FMI", "kind", "states", "sample time", "sha256", "status", "path"], rows))
     if missing:
         print(f"\n{missing} FMU(s) not built yet: run `smcilc fmus build`", file=sys.stderr)
     return 0

@@ -13,7 +13,13 @@ Format (every key is documented in the README, section "Scenario format")::
     fmi = 2                             # ... built for FMI 2 or 3
     # fmu = "my_plant.fmu"              # ... or a user FMU (path relative to this file)
     # input = "u"; disturbance = "tau"; output = "y"; step_size = 0.01
-    # start_values = { "x0[1]" = 60.0 } # parameters set before initialisation
+    #   (disturbance: default "tau" for bundled plants, none for a user FMU; "" = none;
+    #    FMI 3 array elements as "u[1]", 1-based, row-major)
+    # allow_local_output = false        # true: the output may be a local variable
+    # start_values = { "x0[1]" = 60.0 } # start values of any type; arrays as nested lists
+    # kind = "auto"                     # auto (co-simulation when the FMU has it) | cs | me
+    # solver = "cvode"; tolerance = 1e-8; max_step = 0.01   (model exchange integration)
+    # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
     # identification_amplitude = 1.0
 
     [reference]
@@ -53,12 +59,16 @@ DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
+PLANT_KINDS = ("auto", "cs", "me")
+SOLVERS = ("cvode", "bdf", "radau", "lsoda")
+RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
          "observer"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude"},
+              "identification_amplitude", "kind", "solver", "tolerance", "max_step", "restart",
+              "allow_local_output"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
@@ -72,6 +82,13 @@ class ScenarioError(InputError):
 
 @dataclass(frozen=True)
 class PlantConfig:
+    """The ``[plant]`` table: which FMU, which variables, how to run it (see the module docstring).
+
+    ``kind`` is ``"auto"`` (co-simulation when the FMU declares it, else model exchange), ``"cs"`` or
+    ``"me"``; ``solver``/``tolerance``/``max_step`` apply to model exchange (None: the defaults of
+    :class:`cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
+    """
+
     bundled: str | None
     fmi: int
     fmu: str | None
@@ -81,6 +98,12 @@ class PlantConfig:
     step_size: float | None
     start_values: dict
     identification_amplitude: float
+    kind: str = "auto"
+    solver: str | None = None
+    tolerance: float | None = None
+    max_step: float | None = None
+    restart: str | None = None
+    allow_local_output: bool = False
 
 
 @dataclass(frozen=True)
@@ -231,19 +254,42 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     if has_fmu and "fmi" in t:
         raise r.fail("plant.fmi", "only for bundled plants; a user FMU declares its own FMI version")
     start_values = t.get("start_values", {})
-    if not isinstance(start_values, dict) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in start_values.values()):
-        raise r.fail("plant.start_values", f"expected a table of numbers by variable name, found {start_values!r}")
-    disturbance = t.get("disturbance", "tau")
-    if disturbance is not None and (not isinstance(disturbance, str) or not disturbance):
+    if not isinstance(start_values, dict):
+        raise r.fail("plant.start_values", f"expected a table of start values by variable name, found {start_values!r}")
+    for name, value in start_values.items():
+        if not _start_value_ok(value):
+            raise r.fail(f'plant.start_values."{name}"', "expected a number, boolean, string or (nested) list of "
+                                                         f"them, found {value!r}")
+    disturbance = t.get("disturbance", "tau" if bundled is not None else "")
+    if not isinstance(disturbance, str):
         raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
+    kind = r.choice(t, "kind", PLANT_KINDS, "plant", "auto")
+    solver = r.choice(t, "solver", SOLVERS, "plant", "cvode") if "solver" in t else None
+    restart = r.choice(t, "restart", RESTART_METHODS, "plant") if "restart" in t else None
+    local = t.get("allow_local_output", False)
+    if not isinstance(local, bool):
+        raise r.fail("plant.allow_local_output", f"expected true or false, found {local!r}")
+    if kind == "cs":
+        for key in ("solver", "tolerance", "max_step"):
+            if key in t:
+                raise r.fail(f"plant.{key}", 'only for model exchange (kind = "me" or "auto" on an ME-only FMU)')
     return PlantConfig(
         bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else None,
         input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
-        start_values={k: float(v) for k, v in start_values.items()},
+        start_values=dict(start_values),
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
+        kind=kind, solver=solver, tolerance=r.number(t, "tolerance", "plant", low=0.0, high=1.0),
+        max_step=r.number(t, "max_step", "plant", low=0.0), restart=restart, allow_local_output=local,
     )
+
+
+def _start_value_ok(value) -> bool:
+    if isinstance(value, list):
+        return all(_start_value_ok(v) for v in value)
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return isinstance(value, (bool, int, str))
 
 
 def _law(r: _Reader, t: dict) -> LawConfig:

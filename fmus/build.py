@@ -2,6 +2,7 @@
 
 Built FMUs are cached by the SHA-256 build key of spec, templates and FMI
 headers (see :func:`fmus.generate.build_key`): ``DIR/<name>-fmi<v>-<key12>.fmu``
+(``<name>-me-fmi<v>-...`` for the model exchange variant of a continuous plant)
 with a sidecar ``.json`` that records the validation.  An unchanged plant is
 never rebuilt.  ``DIR`` defaults to ``$SMCILC_FMU_DIR`` or
 ``~/.cache/smcilc/fmus``.
@@ -25,7 +26,7 @@ import numpy as np
 from fmpy.validation import validate_fmu
 
 from fmus.atomic import atomic_path, write_text_atomic
-from fmus.generate import FMI_VERSIONS, build_key, wrapper_name, write_source_fmu
+from fmus.generate import FMI_VERSIONS, build_key, check_kind, wrapper_name, write_source_fmu
 from fmus.spec import PlantSpec, bundled_spec_paths, load_spec
 
 
@@ -46,6 +47,7 @@ class BuiltFmu:
     path: str
     validated: bool
     problems: tuple[str, ...]
+    kind: str = "cs"
 
 
 def default_fmu_dir() -> Path:
@@ -57,9 +59,10 @@ def default_fmu_dir() -> Path:
     return Path(cache) / "smcilc" / "fmus"
 
 
-def fmu_path(spec: PlantSpec, fmi_version: int, out_dir: Path) -> Path:
-    """Cache path of the FMU for a spec and FMI version."""
-    return Path(out_dir) / f"{spec.name}-fmi{fmi_version}-{build_key(spec, fmi_version)[:12]}.fmu"
+def fmu_path(spec: PlantSpec, fmi_version: int, out_dir: Path, kind: str = "cs") -> Path:
+    """Cache path of the FMU for a spec, FMI version and kind (``"cs"`` or ``"me"``)."""
+    infix = "" if kind == "cs" else f"-{kind}"
+    return Path(out_dir) / f"{spec.name}{infix}-fmi{fmi_version}-{build_key(spec, fmi_version, kind)[:12]}.fmu"
 
 
 def sha256_file(path: str | Path) -> str:
@@ -141,8 +144,11 @@ def read_built(path: Path) -> BuiltFmu | None:
     return record if record.sha256 == sha256_file(path) else None
 
 
-def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, force: bool = False) -> BuiltFmu:
+def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, force: bool = False,
+              kind: str = "cs") -> BuiltFmu:
     """Build, validate and cache one FMU; reuse the cached one when unchanged.
+
+    ``kind="me"`` builds the model exchange variant of a continuous plant.
 
     Raises
     ------
@@ -151,14 +157,15 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
     """
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"FMI version must be one of {FMI_VERSIONS}, got {fmi_version!r}")
+    check_kind(spec, kind)
     out_dir = Path(out_dir or default_fmu_dir()).resolve()
-    path = fmu_path(spec, fmi_version, out_dir)
+    path = fmu_path(spec, fmi_version, out_dir, kind)
     cached = None if force else read_built(path)
     if cached is not None and cached.validated:
         return cached
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"smcilc-{spec.name}-") as tmp:
-        source = write_source_fmu(spec, fmi_version, Path(tmp) / "fmu")
+        source = write_source_fmu(spec, fmi_version, Path(tmp) / "fmu", kind)
         compile_binary(source, spec, fmi_version)
         staged = Path(tmp) / path.name
         _zip_dir(source, staged)
@@ -168,18 +175,18 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
         with atomic_path(path) as partial:
             shutil.copyfile(staged, partial)
     record = BuiltFmu(name=spec.name, fmi_version=fmi_version, nx=spec.nx, sample_time=spec.sample_time,
-                      build_key=build_key(spec, fmi_version), sha256=sha256_file(path), path=str(path),
-                      validated=True, problems=())
+                      build_key=build_key(spec, fmi_version, kind), sha256=sha256_file(path), path=str(path),
+                      validated=True, problems=(), kind=kind)
     write_text_atomic(_sidecar(path), json.dumps(asdict(record), indent=2) + "\n")
     return record
 
 
-def ensure_bundled_fmu(name: str, fmi_version: int = 2, out_dir: Path | None = None) -> BuiltFmu:
-    """Build (or reuse) the FMU of a bundled plant by name."""
+def ensure_bundled_fmu(name: str, fmi_version: int = 2, out_dir: Path | None = None, kind: str = "cs") -> BuiltFmu:
+    """Build (or reuse) the FMU of a bundled plant by name (``kind="me"``: its model exchange variant)."""
     paths = bundled_spec_paths()
     if name not in paths:
         raise KeyError(f"unknown bundled plant {name!r}; available: {', '.join(paths)}")
-    return build_fmu(load_spec(paths[name]), fmi_version, out_dir)
+    return build_fmu(load_spec(paths[name]), fmi_version, out_dir, kind=kind)
 
 
 def compiler_version() -> str:

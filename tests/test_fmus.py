@@ -208,10 +208,11 @@ def test_invalid_spec_is_refused_naming_file_and_field(tmp_path, old, new, field
     assert load_spec(good).nx == 2
 
 
-def test_cli_list_shows_six_validated_fmus(fmu_dir, capsys):
+def test_cli_list_shows_eight_validated_fmus(fmu_dir, capsys):
     assert main(["fmus", "list", "--out", str(fmu_dir)]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if "validated" in line]
-    assert len(rows) == 6
+    assert len(rows) == 8  # 3 plants x FMI 2/3 co-simulation + the stage's model exchange variants
+    assert sum(" ME " in row for row in rows) == 2
 
 
 def test_cli_build_reports_bad_spec_without_traceback(tmp_path, capsys):
@@ -256,6 +257,5 @@ def test_forced_restart_method_does_not_fall_back(fmu_paths):
             raise RuntimeError("fmi2Reset returned Error")
 
         plant._fmu.reset = broken_reset
-        plant.trial(np.zeros(11))
-        with pytest.raises(FmuError, match="restart by reset failed"):
+        with pytest.raises(FmuError, match="restart by reset failed"):  # found by the restart check
             plant.trial(np.zeros(11))

@@ -1,91 +1,26 @@
-"""FMU adapter: the only fmpy-aware code of the ILC master.
+"""Co-simulation plant adapter: the FMU stepped sample by sample, trial by trial.
 
-:class:`FmuPlant` opens an FMI 2.0 or 3.0 co-simulation FMU once, instantiates
-it once, and runs trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls
-doStep(h) at t0 + t*h and reads ``y(t+1)``.  Each trial restarts the FMU from
-the state after initialisation: by a state snapshot (get/set FMU state) when
-the FMU declares it can, else by reset plus re-initialisation, else by
-re-instantiation.  The hot loop calls the FMU's C functions directly with
-preallocated ctypes arrays and checks every returned status.
+:class:`FmuPlant` opens an FMI 2.0 or 3.0 co-simulation FMU once, instantiates it once, and runs
+trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls doStep(h) at t0 + t*h and reads
+``y(t+1)``.  Opening, start values and the (checked) restart between trials are
+:class:`cosim.fmi.instance.FmuInstance`'s.  The hot loop calls the FMU's C functions directly with
+preallocated ctypes arrays and checks every returned status.  An FMI 3 array input or output is
+exchanged whole each sample (the other elements keep their start values).
 """
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
-import math
-import shutil
-import tempfile
-import zipfile
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from fmpy import read_model_description
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
+from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
-from cosim.fmi.archive import FmuError, check_archive
-from fmus.build import sha256_file
+from cosim.fmi.archive import FmuError
+from cosim.fmi.instance import RESTART_METHODS, FmuInfo, FmuInstance, port_row, start_row
 
-RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+__all__ = ["RESTART_METHODS", "FmuError", "FmuInfo", "FmuPlant"]
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-
-
-# fmpy's FMI 2 logger proxy (which formats the variadic message in C) keeps ONE Python logger per
-# process: every callbacks struct passed to addLoggerProxy routes to the last logger registered, even
-# fmpy's own default callbacks. A per-instance ctypes logger that is later garbage-collected would
-# leave the proxy calling freed memory (a segfault). So one immortal logger is registered once and
-# dispatches on componentEnvironment to the instance that logged; unknown instances are printed as
-# fmpy would.
-_FMI2_LOG_TARGETS: dict[int, object] = {}
-
-
-def _fmi2_dispatch(env, name, status, category, message) -> None:
-    target = _FMI2_LOG_TARGETS.get(env or 0)
-    if target is None:
-        from fmpy.fmi2 import printLogMessage
-
-        printLogMessage(env, name, status, category, message)
-    else:
-        target(status, message)
-
-
-_FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_dispatch)
-
-
-def _fmi2_callbacks(key: int, log) -> fmi2CallbackFunctions:
-    from fmpy import calloc, free
-    from fmpy.logging import addLoggerProxy
-
-    _FMI2_LOG_TARGETS[key] = log
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = _FMI2_LOGGER
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    callbacks.componentEnvironment = key
-    addLoggerProxy(ctypes.byref(callbacks))
-    return callbacks
-
-
-@dataclass(frozen=True)
-class FmuInfo:
-    """What the ILC master records about an FMU."""
-
-    path: str
-    sha256: str
-    fmi_version: str
-    model_name: str
-    step_size: float | None
-    restart_method: str
-    can_get_set_state: bool
-    restart_fallbacks: tuple[str, ...] = ()
 
 
 class _TrialBuffers:
@@ -96,20 +31,23 @@ class _TrialBuffers:
     n : int
         Trial length.
     inputs : ndarray, shape (n, n_in)
-        NumPy view of the input rows passed to set-input, row t = (u(t), tau(t)).
-    outputs : ndarray, shape (n,)
-        NumPy view of the output cells filled by get-output, y(1..n).
+        NumPy view of the input rows passed to set-input: row t holds every element of the input
+        variables at sample t (u(t) and tau(t) in their columns, the others at their start values).
+    outputs : ndarray, shape (n, n_out)
+        NumPy view of the output rows filled by get-output (all elements of the output variable).
     steps : list of tuple
-        ``(t, c_double(t0 + t h), input row t, output cell t)`` for t = 0..n-1.
+        ``(t, c_double(t0 + t h), input row t, output row t)`` for t = 0..n-1.
     """
 
-    def __init__(self, n: int, n_in: int, t0: float, h: float) -> None:
+    def __init__(self, n: int, row: np.ndarray, n_out: int, t0: float, h: float) -> None:
         self.n = n
-        row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * 1
+        n_in = row.size
+        row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * n_out
         self._in = (ctypes.c_double * max(n * n_in, 1))()
-        self._out = (ctypes.c_double * max(n, 1))()
+        self._out = (ctypes.c_double * max(n * n_out, 1))()
         self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * n_in].reshape(n, n_in)
-        self.outputs = np.frombuffer(self._out, dtype=np.float64)[:n]
+        self.inputs[:] = row
+        self.outputs = np.frombuffer(self._out, dtype=np.float64)[: n * n_out].reshape(n, n_out)
         row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
         self.steps = [
             (t, ctypes.c_double(t0 + t * h), row_type.from_buffer(self._in, t * row_bytes),
@@ -118,197 +56,27 @@ class _TrialBuffers:
         ]
 
 
-class FmuPlant:
+class FmuPlant(FmuInstance):
     """A co-simulation FMU stepped trial by trial.
 
-    Parameters
-    ----------
-    path : str or Path
-        The ``.fmu`` file.
-    input, disturbance, output : str
-        Names of the control input, the disturbance input (may be None for an
-        FMU without one) and the output variable.
-    step_size : float, optional
-        Communication step; defaults to the FMU's DefaultExperiment stepSize.
-    start_values : dict, optional
-        Parameter values (by variable name) applied before initialisation.
-    restart : str, optional
-        Force a restart method (``"snapshot"``, ``"reset"``, ``"reinstantiate"``);
-        by default the best one the FMU supports.
+    Parameters are those of :class:`cosim.fmi.instance.FmuInstance` (the FMU file, the variables, step
+    size, start values, restart method, start time).
 
     Raises
     ------
+    cosim.errors.InputError
+        If the file is not a usable co-simulation FMU or a variable choice is wrong.
     FmuError
-        If the file is not a usable co-simulation FMU or a variable is missing.
+        If the FMU fails to instantiate, initialise or step.
     """
 
-    def __init__(
-        self,
-        path: str | Path,
-        input: str = "u",
-        disturbance: str | None = "tau",
-        output: str = "y",
-        step_size: float | None = None,
-        start_values: dict[str, float] | None = None,
-        restart: str | None = None,
-        start_time: float = 0.0,
-    ) -> None:
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise FmuError(f"{self.path}: FMU file not found")
-        check_archive(self.path)
-        self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
-        self._fmu = None
-        self._snapshot = None
-        self.log: list[str] = []
-        try:
-            self._open(
-                input,
-                disturbance,
-                output,
-                step_size,
-                dict(start_values or {}),
-                restart,
-                start_time,
-            )
-        except BaseException:
-            self.close()
-            raise
+    kind = "cs"
 
-    # -- opening -----------------------------------------------------------------------------------------
-    def _open(
-        self, input, disturbance, output, step_size, start_values, restart, start_time
-    ) -> None:
-        with zipfile.ZipFile(self.path) as zf:
-            zf.extractall(self._tmp)
-        try:
-            md = read_model_description(self._tmp, validate=False)
-        except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken description
-            raise FmuError(
-                f"{self.path}: cannot read modelDescription.xml: {exc}"
-            ) from None
-        if md.coSimulation is None:
-            raise FmuError(
-                f"{self.path}: not a co-simulation FMU (only Model Exchange is declared)"
-            )
-        if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
-            raise FmuError(
-                f"{self.path}: FMI version {md.fmiVersion} is not supported (need 2.0 or 3.0)"
-            )
-        self.model_description = md
-        self.fmi3 = md.fmiVersion.startswith("3.")
-        variables = {v.name: v for v in md.modelVariables}
+    def _fmu_classes(self):
+        return FMU2Slave, FMU3Slave
 
-        def vr_of(name: str, causality: str) -> int:
-            var = variables.get(name)
-            if var is None:
-                candidates = sorted(
-                    v.name for v in md.modelVariables if v.causality == causality
-                )
-                raise FmuError(
-                    f"{self.path}: no variable {name!r}; {causality} variables: {', '.join(candidates) or 'none'}"
-                )
-            if var.type not in ("Real", "Float64"):
-                raise FmuError(
-                    f"{self.path}: variable {name!r} has type {var.type}, expected a real"
-                )
-            return var.valueReference
-
-        self.input_vrs = [vr_of(input, "input")] + (
-            [vr_of(disturbance, "input")] if disturbance else []
-        )
-        self.output_vr = vr_of(output, "output")
-        self.start_values = {}
-        for name, value in start_values.items():
-            self.start_values[vr_of(name, "parameter")] = float(value)
-        default_step = md.defaultExperiment.stepSize if md.defaultExperiment else None
-        self.step_size = float(
-            step_size if step_size is not None else (default_step or math.nan)
-        )
-        if not (self.step_size > 0):
-            raise FmuError(
-                f"{self.path}: no step size given and the FMU declares no DefaultExperiment stepSize"
-            )
-        self.start_time = float(start_time)
-        self.can_get_set_state = bool(md.coSimulation.canGetAndSetFMUstate)
-        self._auto_restart = restart is None
-        self.restart_fallbacks: list[str] = []
-        if restart is None:
-            restart = "snapshot" if self.can_get_set_state else "reset"
-        if restart not in RESTART_METHODS:
-            raise FmuError(
-                f"restart method must be one of {', '.join(RESTART_METHODS)}, got {restart!r}"
-            )
-        if restart == "snapshot" and not self.can_get_set_state:
-            raise FmuError(
-                f"{self.path}: restart 'snapshot' requested, but the FMU cannot get/set its state"
-            )
-        self.restart_method = restart
-        self.sha256 = sha256_file(self.path)
-        self._instantiate()
-        self._initialize()
-        if self.restart_method == "snapshot":
-            try:
-                self._snapshot = self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
-            except Exception as exc:  # noqa: BLE001 - a declared capability that does not work
-                self._degrade("reset", f"getFMUState failed ({exc})")
-        self._needs_restart = False
+    def _bind(self) -> None:
         self._bind_hot_loop()
-
-    def _log(self, status: int, message: bytes | str) -> None:
-        text = (
-            message.decode("utf-8", "replace")
-            if isinstance(message, bytes)
-            else str(message)
-        )
-        self.log.append(
-            f"[{_STATUS[status] if 0 <= status < len(_STATUS) else status}] {text}"
-        )
-        del self.log[:-50]
-
-    def _instantiate(self) -> None:
-        md = self.model_description
-        common = dict(
-            unzipDirectory=self._tmp,
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName="smcilc",
-        )
-        try:
-            if self.fmi3:
-                fmu = FMU3Slave(guid=md.guid, **common)
-                fmu.instantiate(
-                    logMessage=lambda env, status, category, message: self._log(
-                        status, message
-                    )
-                )
-            else:
-                fmu = FMU2Slave(guid=md.guid, **common)
-                self._callbacks = _fmi2_callbacks(id(self), self._log)
-                fmu.instantiate(callbacks=self._callbacks)
-        except FmuError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on a NULL instance
-            raise FmuError(
-                f"{self.path}: instantiation failed: {exc}; FMU log: {self._log_tail()}"
-            ) from None
-        self._fmu = fmu
-
-    def _initialize(self) -> None:
-        fmu = self._fmu
-        try:
-            if self.fmi3:
-                fmu.enterInitializationMode(startTime=self.start_time)
-            else:
-                fmu.setupExperiment(startTime=self.start_time)
-                fmu.enterInitializationMode()
-            if self.start_values:
-                vrs, values = zip(*self.start_values.items(), strict=True)
-                (fmu.setFloat64 if self.fmi3 else fmu.setReal)(list(vrs), list(values))
-            fmu.exitInitializationMode()
-        except Exception as exc:  # noqa: BLE001
-            raise FmuError(
-                f"{self.path}: initialisation failed: {exc}; FMU log: {self._log_tail()}"
-            ) from None
 
     def _bind_hot_loop(self) -> None:
         """Bind the set-input, doStep and get-output C functions for the trial loop.
@@ -331,12 +99,18 @@ class FmuPlant:
         self._set = bare("SetFloat64" if self.fmi3 else "SetReal")
         self._get = bare("GetFloat64" if self.fmi3 else "GetReal")
         self._do_step = bare("DoStep")
-        n_in = len(self.input_vrs)
+        ports = [self.input_port] + ([self.disturbance_port] if self.disturbance_port else [])
+        vrs, sizes, columns = port_row(ports)
+        self._u_col = columns[self.input_port.name]
+        self._tau_col = columns[self.disturbance_port.name] if self.disturbance_port else None
+        self._row = start_row(self.description, ports, self.settings)
         self._component = ctypes.c_void_p(self._fmu.component)
-        self._in_vr = (ctypes.c_uint32 * n_in)(*self.input_vrs)
-        self._n_in = ctypes.c_size_t(n_in)
+        self._in_vr = (ctypes.c_uint32 * len(vrs))(*vrs)
+        self._n_in = ctypes.c_size_t(len(vrs))
+        self._n_values = ctypes.c_size_t(sum(sizes))
         self._out_vr = (ctypes.c_uint32 * 1)(self.output_vr)
         self._one = ctypes.c_size_t(1)
+        self._n_out = ctypes.c_size_t(self.output_port.size)
         self._h = ctypes.c_double(self.step_size)
         # noSetFMUStatePriorToCurrentPoint: false when trials roll the state back by a snapshot
         no_rollback = self.restart_method != "snapshot"
@@ -349,103 +123,18 @@ class FmuPlant:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
         buffers = self._buffers
         if buffers is None or buffers.n != n:
-            buffers = self._buffers = _TrialBuffers(n, len(self.input_vrs), self.start_time, self.step_size)
+            buffers = self._buffers = _TrialBuffers(n, self._row, self.output_port.size, self.start_time,
+                                                    self.step_size)
         return buffers
 
-    def _log_tail(self) -> str:
-        return " | ".join(self.log[-3:]) or "(empty)"
-
-    # -- trials --------------------------------------------------------------------------------------------
-    def _degrade(self, method: str, reason: str) -> None:
-        """Fall back to a weaker restart method (only when the method was not forced)."""
-        if not self._auto_restart:
-            raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {reason}; "
-                           f"FMU log: {self._log_tail()}")
-        self.restart_fallbacks.append(f"{self.restart_method} -> {method}: {reason}")
-        self._log(1, f"restart method {self.restart_method} does not work ({reason}); using {method}")
-        self.restart_method = method
-
-    def restart(self) -> None:
-        """Bring the FMU back to its state right after initialisation.
-
-        A method chosen automatically falls back (snapshot -> reset -> re-instantiation)
-        when the FMU fails it; :attr:`restart_fallbacks` records why.
-        """
-        fmu = self._fmu
-        try:
-            if self.restart_method == "snapshot":
-                (fmu.setFMUState if self.fmi3 else fmu.setFMUstate)(self._snapshot)
-            elif self.restart_method == "reset":
-                try:
-                    fmu.reset()
-                    self._initialize()
-                except Exception as exc:  # noqa: BLE001 - many FMUs implement reset badly
-                    self._degrade("reinstantiate", f"reset failed ({exc})")
-                    self.restart()
-            else:
-                with contextlib.suppress(Exception):  # the old instance may be broken already
-                    fmu.terminate()
-                    fmu.freeInstance()
-                self._fmu = None
-                self._instantiate()
-                self._initialize()
-                self._bind_hot_loop()
-        except FmuError:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            raise FmuError(
-                f"{self.path}: restart by {self.restart_method} failed: {exc}; "
-                f"FMU log: {self._log_tail()}"
-            ) from None
-
-    def trial(
-        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0
-    ) -> np.ndarray:
-        """Run one trial from the initial state.
-
-        Parameters
-        ----------
-        u : array_like, shape (N,)
-            Input u(0..N-1).
-        tau : array_like, shape (N,), optional
-            Disturbance tau(0..N-1); zeros when omitted.
-        k : int
-            Trial number, used in error messages.
-
-        Returns
-        -------
-        ndarray, shape (N,)
-            Output y(1..N).
-        """
-        u = np.ascontiguousarray(u, dtype=float)
-        n = u.size
-        if tau is None:
-            tau = np.zeros(n)
-        tau = np.ascontiguousarray(tau, dtype=float)
-        if tau.shape != u.shape or u.ndim != 1:
-            raise ValueError(
-                f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}"
-            )
-        if len(self.input_vrs) == 1 and np.any(tau != 0):
-            raise FmuError(
-                f"{self.path}: the FMU has no disturbance input, but tau is non-zero"
-            )
-        if self._needs_restart:
-            self.restart()
-        self._needs_restart = True
-        buffers = self._trial_buffers(n)
-        buffers.inputs[:, 0] = u
-        if len(self.input_vrs) > 1:
-            buffers.inputs[:, 1] = tau
-        if n:
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int) -> np.ndarray:
+        buffers = self._trial_buffers(u.size)
+        buffers.inputs[:, self._u_col] = u
+        if self._tau_col is not None:
+            buffers.inputs[:, self._tau_col] = tau
+        if u.size:
             self._run(buffers, k)
-        y = buffers.outputs.copy()
-        bad = np.flatnonzero(~np.isfinite(y))
-        if bad.size:
-            raise FmuError(
-                f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})"
-            )
-        return y
+        return buffers.outputs[:, self.output_port.index].copy()
 
     def _run(self, buffers: _TrialBuffers, k: int) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
@@ -455,14 +144,15 @@ class FmuPlant:
         if self.fmi3:
             f1, f2, f3 = (ctypes.byref(f) for f in self._flags)
             last = ctypes.byref(self._last_time)
+            n_values, n_out = self._n_values, self._n_out
             for t, time_t, row, out in buffers.steps:
-                status = set_(comp, in_vr, n_in, row, n_in)
+                status = set_(comp, in_vr, n_in, row, n_values)
                 if status:
                     fail(status, "set inputs", k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
                     fail(status, "doStep", k, t)
-                status = get(comp, out_vr, one, out, one)
+                status = get(comp, out_vr, one, out, n_out)
                 if status:
                     fail(status, "get output", k, t)
         else:
@@ -485,41 +175,3 @@ class FmuPlant:
         raise FmuError(
             f"{self.path}: trial {k}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}"
         )
-
-    # -- bookkeeping ---------------------------------------------------------------------------------------
-    def info(self) -> FmuInfo:
-        """Metadata for result manifests."""
-        md = self.model_description
-        return FmuInfo(
-            path=str(self.path),
-            sha256=self.sha256,
-            fmi_version=md.fmiVersion,
-            model_name=md.modelName,
-            step_size=self.step_size,
-            restart_method=self.restart_method,
-            can_get_set_state=self.can_get_set_state,
-            restart_fallbacks=tuple(self.restart_fallbacks),
-        )
-
-    def close(self) -> None:
-        """Free the instance and delete the extracted files."""
-        fmu, self._fmu = self._fmu, None
-        if fmu is not None:
-            try:
-                if self._snapshot is not None:
-                    (fmu.freeFMUState if self.fmi3 else fmu.freeFMUstate)(
-                        self._snapshot
-                    )
-                fmu.terminate()
-                fmu.freeInstance()
-            except Exception:  # noqa: BLE001, S110 - best effort while tearing down
-                pass
-        self._snapshot = None
-        _FMI2_LOG_TARGETS.pop(id(self), None)
-        shutil.rmtree(self._tmp, ignore_errors=True)
-
-    def __enter__(self) -> FmuPlant:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

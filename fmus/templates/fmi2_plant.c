@@ -1,4 +1,6 @@
-/* fmi2_plant.c -- FMI 2.0 co-simulation interface around plant_core.h. */
+/* fmi2_plant.c -- FMI 2.0 co-simulation interface around plant_core.h; with MODEL_EXCHANGE
+ * (model exchange variants of continuous plants, defined in model.h) the instance is a model
+ * exchange one and the model exchange functions at the end of this file are compiled in. */
 #include "fmi2Functions.h"
 #include "plant_core.h"
 
@@ -38,11 +40,17 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Instance *c;
     (void)fmuResourceLocation; (void)visible;
     if (!functions || !instanceName) return NULL;
-    if (fmuType != fmi2CoSimulation || !fmuGUID || strcmp(fmuGUID, MODEL_TOKEN) != 0) {
+#ifdef MODEL_EXCHANGE
+    const fmi2Type expected = fmi2ModelExchange;
+#else
+    const fmi2Type expected = fmi2CoSimulation;
+#endif
+    if (fmuType != expected || !fmuGUID || strcmp(fmuGUID, MODEL_TOKEN) != 0) {
         if (functions->logger)
             functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
                               "logStatusError",
-                              "fmi2Instantiate: expected a co-simulation instance with GUID %s",
+                              "fmi2Instantiate: expected a %s instance with GUID %s",
+                              expected == fmi2CoSimulation ? "co-simulation" : "model exchange",
                               MODEL_TOKEN);
         return NULL;
     }
@@ -232,3 +240,61 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
     (void)s; (void)value; return no_status(c);
 }
+
+#ifdef MODEL_EXCHANGE
+/* Model exchange: the importer integrates der(x) = plant_rhs(x, u, tau, par); no events. */
+fmi2Status fmi2EnterEventMode(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
+    (void)c;
+    info->newDiscreteStatesNeeded = fmi2False;
+    info->terminateSimulation = fmi2False;
+    info->nominalsOfContinuousStatesChanged = fmi2False;
+    info->valuesOfContinuousStatesChanged = fmi2False;
+    info->nextEventTimeDefined = fmi2False;
+    info->nextEventTime = 0.0;
+    return fmi2OK;
+}
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
+    (void)c; (void)noSetFMUStatePriorToCurrentPoint;
+    *enterEventMode = fmi2False;
+    *terminateSimulation = fmi2False;
+    return fmi2OK;
+}
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    ((Instance *)c)->d.time = time;
+    return fmi2OK;
+}
+static fmi2Status check_nx(fmi2Component c, const char *what, size_t nx) {
+    if (nx == NX) return fmi2OK;
+    core_log(log_fmi2, c, CORE_ERROR, "%s: expected %d continuous states, got %u", what, NX, (unsigned)nx);
+    return fmi2Error;
+}
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    if (check_nx(c, "fmi2SetContinuousStates", nx) != fmi2OK) return fmi2Error;
+    memcpy(((Instance *)c)->d.x, x, sizeof(double) * NX);
+    return fmi2OK;
+}
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    if (check_nx(c, "fmi2GetContinuousStates", nx) != fmi2OK) return fmi2Error;
+    memcpy(x, ((Instance *)c)->d.x, sizeof(double) * NX);
+    return fmi2OK;
+}
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t nx) {
+    PlantData *d = &((Instance *)c)->d;
+    if (check_nx(c, "fmi2GetDerivatives", nx) != fmi2OK) return fmi2Error;
+    plant_rhs(d->x, d->u, d->tau, d->par, dx);
+    return fmi2OK;
+}
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t ni) {
+    (void)z;
+    return ni ? unsupported(c, "fmi2GetEventIndicators with indicators") : fmi2OK;
+}
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real nominal[], size_t nx) {
+    size_t i;
+    if (check_nx(c, "fmi2GetNominalsOfContinuousStates", nx) != fmi2OK) return fmi2Error;
+    for (i = 0; i < nx; i++) nominal[i] = 1.0;
+    return fmi2OK;
+}
+#endif

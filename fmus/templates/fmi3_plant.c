@@ -1,4 +1,5 @@
-/* fmi3_plant.c -- FMI 3.0 co-simulation interface around plant_core.h.
+/* fmi3_plant.c -- FMI 3.0 co-simulation interface around plant_core.h; with MODEL_EXCHANGE
+ * (model exchange variants of continuous plants, defined in model.h) a model exchange one.
  * Built without FMI3_FUNCTION_PREFIX so the shared library exports the plain
  * fmi3* names that importers look up. */
 #include "fmi3Functions.h"
@@ -32,13 +33,34 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean loggingOn, size_t nCa
     return fmi3OK;
 }
 
+static Instance *new_instance(fmi3String token, fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+                              fmi3LogMessageCallback logMessage) {
+    Instance *c;
+    if (!token || strcmp(token, MODEL_TOKEN) != 0) {
+        if (logMessage) logMessage(env, fmi3Error, "logStatusError", "wrong instantiation token");
+        return NULL;
+    }
+    c = (Instance *)calloc(1, sizeof(Instance));
+    if (!c) return NULL;
+    c->env = env;
+    c->log_message = logMessage;
+    c->logging_on = loggingOn;
+    plant_defaults(&c->d);
+    return c;
+}
+
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String token,
                                           fmi3String resourcePath, fmi3Boolean visible,
                                           fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
                                           fmi3LogMessageCallback logMessage) {
-    (void)instanceName; (void)token; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)instanceName; (void)resourcePath; (void)visible;
+#ifdef MODEL_EXCHANGE
+    return new_instance(token, loggingOn, env, logMessage);
+#else
+    (void)token; (void)loggingOn;
     if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Model Exchange is not supported");
     return NULL;
+#endif
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String token,
@@ -50,24 +72,22 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
                                          fmi3InstanceEnvironment env,
                                          fmi3LogMessageCallback logMessage,
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
-    Instance *c;
     (void)instanceName; (void)resourcePath; (void)visible; (void)earlyReturnAllowed;
     (void)requiredIntermediateVariables; (void)nRequiredIntermediateVariables;
     (void)intermediateUpdate;
-    if (!token || strcmp(token, MODEL_TOKEN) != 0 || eventModeUsed) {
+#ifdef MODEL_EXCHANGE
+    (void)token; (void)loggingOn; (void)eventModeUsed;
+    if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Co-Simulation is not supported");
+    return NULL;
+#else
+    if (eventModeUsed) {
         if (logMessage)
             logMessage(env, fmi3Error, "logStatusError",
-                       "fmi3InstantiateCoSimulation: wrong instantiation token, or event mode "
-                       "requested (not supported)");
+                       "fmi3InstantiateCoSimulation: event mode requested (not supported)");
         return NULL;
     }
-    c = (Instance *)calloc(1, sizeof(Instance));
-    if (!c) return NULL;
-    c->env = env;
-    c->log_message = logMessage;
-    c->logging_on = loggingOn;
-    plant_defaults(&c->d);
-    return c;
+    return new_instance(token, loggingOn, env, logMessage);
+#endif
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String token,
@@ -102,7 +122,9 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
     return fmi3OK;
 }
 
+#ifndef MODEL_EXCHANGE
 fmi3Status fmi3EnterEventMode(fmi3Instance c) { return unsupported(c, "fmi3EnterEventMode"); }
+#endif
 fmi3Status fmi3Terminate(fmi3Instance c) { ((Instance *)c)->d.mode = MODE_TERMINATED; return fmi3OK; }
 fmi3Status fmi3Reset(fmi3Instance c) { plant_defaults(&((Instance *)c)->d); return fmi3OK; }
 
@@ -292,6 +314,67 @@ fmi3Status fmi3SetShiftFraction(fmi3Instance c, const fmi3ValueReference vr[], s
 }
 
 fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance c) { return unsupported(c, "fmi3EvaluateDiscreteStates"); }
+
+#ifdef MODEL_EXCHANGE
+/* Model exchange: the importer integrates der(x) = plant_rhs(x, u, tau, par); no events. */
+fmi3Status fmi3EnterEventMode(fmi3Instance c) { (void)c; return fmi3OK; }
+fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *discreteStatesNeedUpdate,
+                                    fmi3Boolean *terminateSimulation,
+                                    fmi3Boolean *nominalsOfContinuousStatesChanged,
+                                    fmi3Boolean *valuesOfContinuousStatesChanged,
+                                    fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime) {
+    (void)c;
+    *discreteStatesNeedUpdate = fmi3False;
+    *terminateSimulation = fmi3False;
+    *nominalsOfContinuousStatesChanged = fmi3False;
+    *valuesOfContinuousStatesChanged = fmi3False;
+    *nextEventTimeDefined = fmi3False;
+    *nextEventTime = 0.0;
+    return fmi3OK;
+}
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance c) { (void)c; return fmi3OK; }
+fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
+    (void)c; (void)noSetFMUStatePriorToCurrentPoint;
+    *enterEventMode = fmi3False;
+    *terminateSimulation = fmi3False;
+    return fmi3OK;
+}
+fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 time) { ((Instance *)c)->d.time = time; return fmi3OK; }
+static fmi3Status check_nx(fmi3Instance c, const char *what, size_t n) {
+    if (n == NX) return fmi3OK;
+    core_log(log_fmi3, c, CORE_ERROR, "%s: expected %d continuous states, got %u", what, NX, (unsigned)n);
+    return fmi3Error;
+}
+fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n) {
+    if (check_nx(c, "fmi3SetContinuousStates", n) != fmi3OK) return fmi3Error;
+    memcpy(((Instance *)c)->d.x, x, sizeof(double) * NX);
+    return fmi3OK;
+}
+fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 dx[], size_t n) {
+    PlantData *d = &((Instance *)c)->d;
+    if (check_nx(c, "fmi3GetContinuousStateDerivatives", n) != fmi3OK) return fmi3Error;
+    plant_rhs(d->x, d->u, d->tau, d->par, dx);
+    return fmi3OK;
+}
+fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 z[], size_t n) {
+    (void)z;
+    return n ? unsupported(c, "fmi3GetEventIndicators with indicators") : fmi3OK;
+}
+fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) {
+    if (check_nx(c, "fmi3GetContinuousStates", n) != fmi3OK) return fmi3Error;
+    memcpy(x, ((Instance *)c)->d.x, sizeof(double) * NX);
+    return fmi3OK;
+}
+fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 nominals[], size_t n) {
+    size_t i;
+    if (check_nx(c, "fmi3GetNominalsOfContinuousStates", n) != fmi3OK) return fmi3Error;
+    for (i = 0; i < n; i++) nominals[i] = 1.0;
+    return fmi3OK;
+}
+fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *n) { (void)c; *n = 0; return fmi3OK; }
+fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *n) { (void)c; *n = NX; return fmi3OK; }
+#else
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *discreteStatesNeedUpdate,
                                     fmi3Boolean *terminateSimulation,
                                     fmi3Boolean *nominalsOfContinuousStatesChanged,
@@ -332,6 +415,8 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *n) {
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *n) {
     (void)n; return unsupported(c, "fmi3GetNumberOfContinuousStates");
 }
+
+#endif
 
 fmi3Status fmi3EnterStepMode(fmi3Instance c) { return unsupported(c, "fmi3EnterStepMode"); }
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,

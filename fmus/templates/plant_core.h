@@ -6,7 +6,8 @@
  * side of a continuous-time plant integrated by fixed-step RK4.
  *
  * Value references: 0 u, 1 tau, 2 y, 3.. states x, then x0, then parameters,
- * then time (VR_TIME).
+ * then time (VR_TIME), then (model exchange variants, MODEL_EXCHANGE) the
+ * state derivatives der(x) (VR_DER).
  */
 #include <math.h>
 #include <stdarg.h>
@@ -23,7 +24,8 @@
 #define VR_X0 (VR_X + NX)
 #define VR_PAR (VR_X0 + NX)
 #define VR_TIME (VR_PAR + NPAR)
-#define N_VR (VR_TIME + 1)
+#define VR_DER (VR_TIME + 1)
+#define N_VR (VR_DER + NX)
 
 enum { MODE_INSTANTIATED, MODE_INITIALIZATION, MODE_STEP, MODE_TERMINATED };
 enum { CORE_OK = 0, CORE_WARNING = 1, CORE_ERROR = 3 };
@@ -130,6 +132,13 @@ static int plant_get(const PlantData *d, unsigned int vr, double *value) {
     else if (vr < VR_PAR) *value = d->x0[vr - VR_X0];
     else if (vr < VR_TIME) *value = d->par[vr - VR_PAR];
     else if (vr == VR_TIME) *value = d->time;
+#if defined(MODEL_EXCHANGE) && !defined(PLANT_DISCRETE)
+    else if (vr >= VR_DER && vr < VR_DER + NX) {
+        double dx[NX];
+        plant_rhs(d->x, d->u, d->tau, d->par, dx);
+        *value = dx[vr - VR_DER];
+    }
+#endif
     else return CORE_ERROR;
     return CORE_OK;
 }

@@ -1,0 +1,516 @@
+"""What every plant FMU shares, co-simulation or model exchange: opening, start values, restart.
+
+:class:`FmuInstance` extracts the archive once, reads the model description once
+(:mod:`cosim.fmi.description`), checks the scenario's variable choices and start values against it
+(:mod:`cosim.fmi.variables`), instantiates the FMU once and initialises it: FMI 3 structural
+parameters in configuration mode, the other start values before initialisation.
+
+Each trial starts from the state right after initialisation.  The restart method is the best the
+FMU allows -- a state snapshot (get/set FMU state), else ``reset`` plus re-initialisation, else a fresh
+instance (not for FMUs that declare ``canBeInstantiatedOnlyOncePerProcess``) -- and it is *checked*
+before the first trial: a probe trial (a step of ``probe_amplitude`` on the control input) runs from
+the fresh instance, then again after a restart; if the repeat differs, the restart did not restore
+the initial state (a reset that keeps the state, a snapshot that misses part of it) and the next
+method is tried.  :attr:`restart_method`, :attr:`restart_reason` and :attr:`restart_fallbacks` record
+what was chosen and why.
+
+Subclasses (:class:`cosim.fmi.plant.FmuPlant` for co-simulation, :class:`cosim.fmi.me.MePlant` for
+model exchange) provide the FMU class of their kind and :meth:`FmuInstance._simulate`, one trial from
+the current state.  The master sees only ``trial(u, tau, k) -> y``, :meth:`FmuInstance.info`,
+``start_time``, ``step_size`` and :meth:`FmuInstance.close`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import math
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fmpy.fmi2 import (
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from cosim.fmi.archive import FmuError, check_archive
+from cosim.fmi.description import DescriptionError, FmuDescription, read_description
+from cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
+from fmus.build import sha256_file
+
+RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+IO_TYPES = ("Real", "Float64")
+KIND_NAMES = {"cs": "co-simulation", "me": "model exchange"}
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+_SETTERS = {
+    2: {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger", "Boolean": "setBoolean",
+        "String": "setString"},
+    3: {"Float64": "setFloat64", "Float32": "setFloat32", "Int8": "setInt8", "UInt8": "setUInt8",
+        "Int16": "setInt16", "UInt16": "setUInt16", "Int32": "setInt32", "UInt32": "setUInt32", "Int64": "setInt64",
+        "UInt64": "setUInt64", "Boolean": "setBoolean", "String": "setString", "Binary": "setBinary",
+        "Enumeration": "setInt64"},
+}
+
+
+# fmpy's FMI 2 logger proxy (which formats the variadic message in C) keeps ONE Python logger per
+# process: every callbacks struct passed to addLoggerProxy routes to the last logger registered, even
+# fmpy's own default callbacks. A per-instance ctypes logger that is later garbage-collected would
+# leave the proxy calling freed memory (a segfault). So one immortal logger is registered once and
+# dispatches on componentEnvironment to the instance that logged; unknown instances are printed as
+# fmpy would.
+_FMI2_LOG_TARGETS: dict[int, object] = {}
+
+
+def _fmi2_dispatch(env, name, status, category, message) -> None:
+    target = _FMI2_LOG_TARGETS.get(env or 0)
+    if target is None:
+        from fmpy.fmi2 import printLogMessage
+
+        printLogMessage(env, name, status, category, message)
+    else:
+        target(status, message)
+
+
+_FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_dispatch)
+
+
+def _fmi2_callbacks(key: int, log) -> fmi2CallbackFunctions:
+    from fmpy import calloc, free
+    from fmpy.logging import addLoggerProxy
+
+    _FMI2_LOG_TARGETS[key] = log
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _FMI2_LOGGER
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    callbacks.componentEnvironment = key
+    addLoggerProxy(ctypes.byref(callbacks))
+    return callbacks
+
+
+@dataclass(frozen=True)
+class FmuInfo:
+    """What the ILC master records about an FMU.
+
+    Attributes
+    ----------
+    kind : str
+        ``"cs"`` (co-simulation) or ``"me"`` (model exchange, integrated by ``solver``).
+    restart_method, restart_reason : str
+        How each trial restarts and why (capability flags, repeat-trial check, fallbacks).
+    input, disturbance, output : str or None
+        The variables used (``disturbance`` None when the FMU has none).
+    feedthrough : bool or None
+        True when ``ModelStructure`` declares that the output depends directly on the control input
+        (relative degree 0), False when its declared dependencies exclude it, None when undeclared.
+    output_dependencies : tuple of str or None
+        The declared dependencies of the output variable (None: undeclared = depends on everything).
+    solver, tolerance, max_step
+        Model exchange only: the integrator, its relative tolerance and largest step.
+    """
+
+    path: str
+    sha256: str
+    fmi_version: str
+    model_name: str
+    step_size: float | None
+    restart_method: str
+    can_get_set_state: bool
+    restart_fallbacks: tuple[str, ...] = ()
+    kind: str = "cs"
+    restart_reason: str = ""
+    input: str = "u"
+    disturbance: str | None = None
+    output: str = "y"
+    feedthrough: bool | None = None
+    output_dependencies: tuple[str, ...] | None = None
+    generation_tool: str | None = None
+    solver: str | None = None
+    tolerance: float | None = None
+    max_step: float | None = None
+
+
+class FmuInstance:
+    """One instantiated FMU of one kind, restarted trial by trial (base of the plant adapters).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file.
+    input, disturbance, output : str
+        The control input, the disturbance input (None for an FMU without one) and the output;
+        FMI 3 array elements as ``name[i]`` (1-based, row-major).
+    step_size : float, optional
+        Sample time; defaults to the FMU's DefaultExperiment stepSize.
+    start_values : dict, optional
+        Start values by variable name (numbers, booleans, strings, enumeration item names, nested lists
+        for arrays), applied before initialisation.
+    restart : str, optional
+        Force a restart method (``"snapshot"``, ``"reset"``, ``"reinstantiate"``); by default the best
+        one the FMU supports, checked by a repeat trial.
+    start_time : float
+        Start of every trial.
+    allow_local_output : bool
+        Accept a local variable as the output.
+    probe_amplitude : float
+        Size of the step input of the restart check.
+
+    Raises
+    ------
+    cosim.errors.InputError
+        Bad archive contents, model description or variable choice (message names the key).
+    FmuError
+        The FMU failed to instantiate or initialise.
+    """
+
+    kind = "cs"
+
+    def __init__(self, path: str | Path, input: str = "u", disturbance: str | None = "tau", output: str = "y",
+                 step_size: float | None = None, start_values: dict | None = None, restart: str | None = None,
+                 start_time: float = 0.0, allow_local_output: bool = False, probe_amplitude: float = 1.0) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FmuError(f"{self.path}: FMU file not found")
+        check_archive(self.path)
+        self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
+        self._fmu = None
+        self._snapshot = None
+        self.log: list[str] = []
+        try:
+            self._open(input, disturbance, output, step_size, dict(start_values or {}), restart, start_time,
+                       allow_local_output, probe_amplitude)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- opening -----------------------------------------------------------------------------------------
+    def _open(self, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
+              probe_amplitude) -> None:
+        with zipfile.ZipFile(self.path) as zf:
+            zf.extractall(self._tmp)
+        desc = dataclasses.replace(read_description(self._tmp), path=str(self.path), _by_name={})
+        if self.kind not in desc.kinds:
+            other = "model exchange" if self.kind == "cs" else "co-simulation"
+            hint = 'set plant.kind = "me"' if self.kind == "cs" else 'set plant.kind = "cs"'
+            raise DescriptionError(f"{self.path}: key 'plant.kind': not a {KIND_NAMES[self.kind]} FMU (it declares "
+                                   f"{other} only); {hint}")
+        self.description = desc
+        self.model_description = desc  # the name the benchmark and older callers use
+        self.fmi3 = desc.fmi3
+        self.settings = start_settings(desc, start_values)
+        structural = self.settings.structural
+        self.input_port = resolve_io(desc, input, "input", "plant.input", structural)
+        self.disturbance_port = None
+        if disturbance:
+            self.disturbance_port = resolve_io(desc, disturbance, "input", "plant.disturbance", structural)
+            if self.disturbance_port.name == self.input_port.name:
+                raise VariableError(f"key 'plant.disturbance': {disturbance!r} is the control input itself; name "
+                                    f"another input, or \"\" for none")
+        self.output_port = resolve_io(desc, output, "output", "plant.output", structural, allow_local_output)
+        for port, key in ((self.input_port, "plant.input"), (self.disturbance_port, "plant.disturbance"),
+                          (self.output_port, "plant.output")):
+            if port is not None and port.variable.type not in IO_TYPES:
+                raise VariableError(f"key '{key}': {port.name!r} is {port.variable.type}; this tool exchanges "
+                                    f"Float64 (FMI 3) or Real (FMI 2) signals with the FMU")
+        self.input_vrs = [self.input_port.value_reference] + (
+            [self.disturbance_port.value_reference] if self.disturbance_port
+            and self.disturbance_port.value_reference != self.input_port.value_reference else [])
+        self.output_vr = self.output_port.value_reference
+        default_step = desc.default_experiment["step_size"]
+        self.step_size = float(step_size if step_size is not None else (default_step or math.nan))
+        if not (self.step_size > 0):
+            raise DescriptionError(f"{self.path}: key 'plant.step_size': not given and the FMU declares no "
+                                   "DefaultExperiment stepSize; set plant.step_size")
+        self.start_time = float(start_time)
+        self.probe_amplitude = float(probe_amplitude)
+        caps = desc.capabilities[self.kind]
+        self.can_get_set_state = caps["canGetAndSetFMUstate"]
+        self.only_once = caps["canBeInstantiatedOnlyOncePerProcess"]
+        self._chain = [m for m, ok in (("snapshot", self.can_get_set_state), ("reset", True),
+                                       ("reinstantiate", not self.only_once)) if ok]
+        self._auto_restart = restart is None
+        self.restart_fallbacks: list[str] = []
+        if restart is None:
+            restart = self._chain[0]
+            self.restart_reason = ("the FMU declares canGetAndSetFMUstate: state snapshot after initialisation"
+                                   if restart == "snapshot" else
+                                   "the FMU cannot get/set its state: reset and re-initialise")
+        else:
+            self.restart_reason = "forced by the caller"
+        if restart not in RESTART_METHODS:
+            raise VariableError(f"key 'plant.restart': expected one of {', '.join(RESTART_METHODS)}, "
+                                f"found {restart!r}")
+        if restart not in self._chain:
+            why = ("the FMU cannot get/set its state" if restart == "snapshot"
+                   else "the FMU declares canBeInstantiatedOnlyOncePerProcess")
+            raise VariableError(f"key 'plant.restart': {restart!r} is not possible: {why}; possible: "
+                                f"{', '.join(self._chain)}")
+        self.restart_method = restart
+        self._restart_checked = False
+        self.sha256 = sha256_file(self.path)
+        self._instantiate()
+        self._initialize()
+        if self.restart_method == "snapshot":
+            self._take_snapshot()
+        self._bind()
+        self._needs_restart = False
+
+    def _take_snapshot(self) -> None:
+        try:
+            self._snapshot = self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
+        except Exception as exc:  # noqa: BLE001 - a declared capability that does not work
+            self._degrade(f"getFMUState failed ({exc})")
+
+    def _log(self, status: int, message: bytes | str) -> None:
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        self.log.append(f"[{_STATUS[status] if 0 <= status < len(_STATUS) else status}] {text}")
+        del self.log[:-50]
+
+    def _log_tail(self) -> str:
+        return " | ".join(self.log[-3:]) or "(empty)"
+
+    def _fmu_classes(self) -> tuple[type, type]:
+        """The fmpy classes (FMI 2, FMI 3) of this kind."""
+        raise NotImplementedError
+
+    def _instantiate(self) -> None:
+        desc = self.description
+        cls2, cls3 = self._fmu_classes()
+        common = dict(unzipDirectory=self._tmp, modelIdentifier=desc.model_identifiers[self.kind],
+                      instanceName="smcilc")
+        try:
+            if self.fmi3:
+                fmu = cls3(guid=desc.guid, **common)
+                fmu.instantiate(logMessage=lambda env, status, category, message: self._log(status, message))
+            else:
+                fmu = cls2(guid=desc.guid, **common)
+                self._callbacks = _fmi2_callbacks(id(self), self._log)
+                fmu.instantiate(callbacks=self._callbacks)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on a NULL instance
+            raise FmuError(f"{self.path}: instantiation failed: {exc}; FMU log: {self._log_tail()}") from None
+        self._fmu = fmu
+
+    def _set_values(self, entries) -> None:
+        fmu, version = self._fmu, 3 if self.fmi3 else 2
+        for var, values in entries:
+            setter = getattr(fmu, _SETTERS[version][var.type])
+            setter([var.value_reference], list(values))
+
+    def _initialize(self) -> None:
+        fmu = self._fmu
+        stage = "configuration mode"
+        try:
+            if self.settings.configuration:
+                fmu.enterConfigurationMode()
+                self._set_values(self.settings.configuration)
+                fmu.exitConfigurationMode()
+            stage = "setting start values"
+            if not self.fmi3:
+                fmu.setupExperiment(startTime=self.start_time)
+            self._set_values(self.settings.instantiated)
+            stage = "initialisation"
+            if self.fmi3:
+                fmu.enterInitializationMode(startTime=self.start_time)
+            else:
+                fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            self._after_initialize()
+        except FmuError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise FmuError(f"{self.path}: {stage} failed: {exc}; FMU log: {self._log_tail()}") from None
+
+    def _after_initialize(self) -> None:
+        """Kind-specific steps right after exitInitializationMode (model exchange: the initial event)."""
+
+    def _bind(self) -> None:
+        """Called once the instance is initialised, and after each re-instantiation (the co-simulation
+        hot loop binds its C functions here)."""
+
+    # -- restart -----------------------------------------------------------------------------------------
+    def _degrade(self, reason: str) -> None:
+        """Fall back to the next restart method (only when the method was not forced)."""
+        if not self._auto_restart:
+            raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {reason}; "
+                           f"FMU log: {self._log_tail()}")
+        position = self._chain.index(self.restart_method)
+        if position + 1 >= len(self._chain):
+            raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {reason}, and no other method "
+                           f"is left (tried {', '.join(self._chain)}); FMU log: {self._log_tail()}")
+        method = self._chain[position + 1]
+        self.restart_fallbacks.append(f"{self.restart_method} -> {method}: {reason}")
+        self._log(1, f"restart method {self.restart_method} does not work ({reason}); using {method}")
+        self.restart_reason = f"{self.restart_method} did not work ({reason})"
+        self.restart_method = method
+
+    def restart(self) -> None:
+        """Bring the FMU back to its state right after initialisation.
+
+        A method chosen automatically falls back (snapshot -> reset -> re-instantiation) when the FMU
+        fails it; :attr:`restart_fallbacks` records why.
+        """
+        fmu = self._fmu
+        try:
+            if self.restart_method == "snapshot":
+                (fmu.setFMUState if self.fmi3 else fmu.setFMUstate)(self._snapshot)
+            elif self.restart_method == "reset":
+                try:
+                    fmu.reset()
+                    self._initialize()
+                except Exception as exc:  # noqa: BLE001 - many FMUs implement reset badly
+                    self._degrade(f"reset failed ({exc})")
+                    self.restart()
+            else:
+                with contextlib.suppress(Exception):  # the old instance may be broken already
+                    fmu.terminate()
+                    fmu.freeInstance()
+                self._fmu = None
+                self._instantiate()
+                self._initialize()
+                self._bind()
+        except FmuError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {exc}; "
+                           f"FMU log: {self._log_tail()}") from None
+
+    def _check_restart(self, n: int) -> None:
+        """Run a probe trial fresh and after a restart; fall back until the repeat reproduces it."""
+        self._restart_checked = True
+        probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
+        first = self._simulate(probe, zeros, -1)
+        tolerance = 1e-12 * float(np.max(np.abs(first)))
+        while True:
+            self.restart()
+            again = self._simulate(probe, zeros, -1)
+            diff = float(np.max(np.abs(again - first)))
+            if diff <= tolerance:
+                self.restart_reason += f"; checked: a repeat trial after restart by {self.restart_method} " \
+                                       f"reproduces the first (max difference {diff:.3g})"
+                break
+            reason = (f"a repeat trial after restart by {self.restart_method} differs from the first by {diff:.3g}: "
+                      "the restart does not restore the initial state")
+            if self.restart_method == self._chain[-1] and self._auto_restart:
+                self.restart_reason += f"; WARNING: {reason} (the FMU's trials are not repeatable)"
+                break
+            self._degrade(reason)
+        self._needs_restart = True
+
+    # -- trials --------------------------------------------------------------------------------------------
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int) -> np.ndarray:
+        """One trial from the current state: y(1..N) for u(0..N-1), tau(0..N-1)."""
+        raise NotImplementedError
+
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+        """Run one trial from the initial state.
+
+        Parameters
+        ----------
+        u : array_like, shape (N,)
+            Input u(0..N-1).
+        tau : array_like, shape (N,), optional
+            Disturbance tau(0..N-1); zeros when omitted.
+        k : int
+            Trial number, used in error messages.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Output y(1..N).
+        """
+        u = np.ascontiguousarray(u, dtype=float)
+        n = u.size
+        tau = np.zeros(n) if tau is None else np.ascontiguousarray(tau, dtype=float)
+        if tau.shape != u.shape or u.ndim != 1:
+            raise ValueError(f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}")
+        if self.disturbance_port is None and np.any(tau != 0):
+            raise FmuError(f"{self.path}: the FMU has no disturbance input, but tau is non-zero")
+        if not self._restart_checked and n and not self._needs_restart:
+            self._check_restart(n)
+        if self._needs_restart:
+            self.restart()
+        self._needs_restart = True
+        y = self._simulate(u, tau, k)
+        bad = np.flatnonzero(~np.isfinite(y))
+        if bad.size:
+            raise FmuError(f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})")
+        return y
+
+    # -- bookkeeping ---------------------------------------------------------------------------------------
+    def _info_extra(self) -> dict:
+        return {}
+
+    def info(self) -> FmuInfo:
+        """Metadata for result manifests."""
+        desc, out = self.description, self.output_port
+        deps = desc.dependencies.get(out.variable.name) if out.variable.causality == "output" else None
+        return FmuInfo(
+            path=str(self.path), sha256=self.sha256, fmi_version=desc.fmi_version, model_name=desc.model_name,
+            step_size=self.step_size, restart_method=self.restart_method, can_get_set_state=self.can_get_set_state,
+            restart_fallbacks=tuple(self.restart_fallbacks), kind=self.kind, restart_reason=self.restart_reason,
+            input=self.input_port.name, disturbance=self.disturbance_port.name if self.disturbance_port else None,
+            output=out.name, feedthrough=desc.feedthrough(out.name, self.input_port.name) if deps is not None else None,
+            output_dependencies=deps, generation_tool=desc.generation_tool, **self._info_extra(),
+        )
+
+    def close(self) -> None:
+        """Free the instance and delete the extracted files."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                if self._snapshot is not None:
+                    (fmu.freeFMUState if self.fmi3 else fmu.freeFMUstate)(self._snapshot)
+                fmu.terminate()
+                fmu.freeInstance()
+            except Exception:  # noqa: BLE001, S110 - best effort while tearing down
+                pass
+        self._snapshot = None
+        _FMI2_LOG_TARGETS.pop(id(self), None)
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def port_row(ports: list[Port]) -> tuple[list[int], list[int], dict[str, int]]:
+    """Layout of the input values written each sample.
+
+    Returns the value references of the distinct input variables, their sizes, and the column of each
+    port (by name) in the concatenated row of all their elements.
+    """
+    vrs, sizes, columns, offsets = [], [], {}, {}
+    for port in ports:
+        vr = port.value_reference
+        if vr not in offsets:
+            offsets[vr] = sum(sizes)
+            vrs.append(vr)
+            sizes.append(port.size)
+        columns[port.name] = offsets[vr] + port.index
+    return vrs, sizes, columns
+
+
+def start_row(desc: FmuDescription, ports: list[Port], settings) -> np.ndarray:
+    """Initial values of every input element (start values, then the scenario's start_values)."""
+    vrs, sizes, _ = port_row(ports)
+    given = {var.value_reference: values for var, values in settings.instantiated}
+    row = []
+    for vr, size in zip(vrs, sizes, strict=True):
+        var = desc.by_value_reference(vr)
+        if vr in given:
+            values = [float(v) for v in given[vr]]
+        elif var.start not in (None, ""):
+            values = [float(v) for v in var.start.split()]
+        else:
+            values = [0.0] * size
+        row += values if len(values) == size else [values[0]] * size
+    return np.asarray(row, dtype=float)

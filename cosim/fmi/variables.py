@@ -1,0 +1,237 @@
+"""The scenario's variable choices and start values, checked against the model description.
+
+Every check raises :class:`VariableError` (an :class:`~cosim.errors.InputError`, exit 2) whose message
+names the scenario key (``plant.input``, ``plant.start_values."A"``, ...), what was expected, what was
+found and the valid choices.
+
+- :func:`resolve_io` maps ``input``/``disturbance``/``output`` to a :class:`Port`: the variable, and
+  for an element of an FMI 3 array its flat (row-major) position.  The control input and the
+  disturbance must be inputs of a real type; the output an output (a local only when allowed).
+- :func:`start_settings` converts the ``start_values`` table into typed values per variable (every
+  FMI 2 and FMI 3 type: reals, integers of each width, booleans, strings, enumerations by value or
+  item name, binaries as hex strings; arrays as nested TOML lists, row-major) and sorts them by when
+  they are set: FMI 3 structural parameters in configuration mode, the others before initialisation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import InputError
+from cosim.fmi.description import FmuDescription, Variable, split_element
+
+_INT_RANGES = {
+    "Int8": (-(2**7), 2**7 - 1), "UInt8": (0, 2**8 - 1), "Int16": (-(2**15), 2**15 - 1), "UInt16": (0, 2**16 - 1),
+    "Int32": (-(2**31), 2**31 - 1), "UInt32": (0, 2**32 - 1), "Int64": (-(2**63), 2**63 - 1),
+    "UInt64": (0, 2**64 - 1), "Integer": (-(2**31), 2**31 - 1),
+}
+SETTABLE_CAUSALITIES = ("parameter", "structuralParameter", "input")
+
+
+class VariableError(InputError):
+    """A variable named in the scenario does not exist in the FMU or cannot play the role asked of it."""
+
+
+@dataclass(frozen=True)
+class Port:
+    """A scalar the master writes or reads each sample.
+
+    Attributes
+    ----------
+    name : str
+        As the scenario wrote it (``"u"``, ``"u[2]"``).
+    variable : Variable
+        The declared variable (for an array element, the whole array).
+    index : int
+        Flat row-major position of the element in the array (0 for a scalar).
+    size : int
+        Number of elements of the variable (1 for a scalar).
+    """
+
+    name: str
+    variable: Variable
+    index: int = 0
+    size: int = 1
+
+    @property
+    def value_reference(self) -> int:
+        return self.variable.value_reference
+
+
+def _choices(names: list[str]) -> str:
+    if not names:
+        return "none"
+    shown = names[:40]
+    return ", ".join(shown) + (f", ... ({len(names)} in all)" if len(names) > len(shown) else "")
+
+
+def _fail(desc: FmuDescription, key: str, message: str, choices: list[str] | None = None) -> VariableError:
+    tail = "" if choices is None else f"; valid choices: {_choices(choices)}"
+    return VariableError(f"key '{key}': {message} in {Path(desc.path).name}{tail}")
+
+
+def _lookup(desc: FmuDescription, name: str, key: str, choices: list[str], values: dict | None = None
+            ) -> tuple[Variable, int, int]:
+    """(variable, flat index, size) for a name or an array element ``name[i,j]``."""
+    var = desc.variable(name)
+    if var is not None:
+        shape = desc.shape(var, values)
+        if shape:
+            raise _fail(desc, key, f"{name!r} is an array of shape {shape}; name one element, e.g. "
+                                   f"{desc.elements(var, values)[0]!r}", choices)
+        return var, 0, 1
+    base, index = split_element(name)
+    var = desc.variable(base) if index else None
+    if var is None or not var.is_array:
+        raise _fail(desc, key, f"no variable {name!r}", choices)
+    shape = desc.shape(var, values)
+    if len(index) != len(shape) or any(not 1 <= i <= s for i, s in zip(index, shape, strict=True)):
+        raise _fail(desc, key, f"{name!r}: index out of range for {base!r} of shape {shape} (indices are 1-based)",
+                    choices)
+    flat = int(np.ravel_multi_index(tuple(i - 1 for i in index), shape))
+    return var, flat, int(np.prod(shape))
+
+
+def resolve_io(desc: FmuDescription, name: str, role: str, key: str, values: dict | None = None,
+               allow_local: bool = False) -> Port:
+    """Check a control input, disturbance or output choice and return its :class:`Port`.
+
+    Parameters
+    ----------
+    role : {"input", "output"}
+    key : str
+        The scenario key, for messages (``"plant.input"``).
+    values : dict, optional
+        Structural parameter values that size arrays.
+    allow_local : bool
+        Accept a local variable as the output (the user asked for it explicitly).
+    """
+    causalities = ("output", "local") if role == "output" and allow_local else (role,)
+    choices = [n for c in causalities for n in desc.candidates(c)]
+    var, index, size = _lookup(desc, name, key, choices, values)
+    if var.causality not in causalities:
+        hint = ""
+        if role == "output" and var.causality == "local":
+            hint = " (to learn on a local variable, set plant.allow_local_output = true)"
+        raise _fail(desc, key, f"{name!r} is a {var.causality}, not an {' or '.join(causalities)}{hint}", choices)
+    if not var.is_real:
+        raise _fail(desc, key, f"{name!r} has type {var.type}; the {role} must be of a real type "
+                               f"({'/'.join(t for t in ('Real', 'Float64', 'Float32'))})", choices)
+    return Port(name=name, variable=var, index=index, size=size)
+
+
+# -- start values --------------------------------------------------------------------------------------------
+def _scalar(var: Variable, value, where: str, desc: FmuDescription):
+    kind = var.type
+    if kind in ("Real", "Float64", "Float32"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise _fail(desc, where, f"{var.name!r} is {kind}: expected a finite number, found {value!r}")
+        return float(value)
+    if kind in _INT_RANGES:
+        lo, hi = _INT_RANGES[kind]
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise _fail(desc, where, f"{var.name!r} is {kind}: expected an integer in [{lo}, {hi}], found {value!r}")
+        return value
+    if kind == "Boolean":
+        if not isinstance(value, bool):
+            raise _fail(desc, where, f"{var.name!r} is Boolean: expected true or false, found {value!r}")
+        return value
+    if kind == "String":
+        if not isinstance(value, str):
+            raise _fail(desc, where, f"{var.name!r} is String: expected a string, found {value!r}")
+        return value
+    if kind == "Enumeration":
+        items = dict(var.items)
+        if isinstance(value, str) and value in items:
+            return items[value]
+        if isinstance(value, int) and not isinstance(value, bool) and (not items or value in items.values()):
+            return value
+        allowed = ", ".join(f"{n} ({v})" for n, v in var.items) or "integers"
+        raise _fail(desc, where, f"{var.name!r} is an enumeration: expected one of {allowed}, found {value!r}")
+    if kind == "Binary":
+        try:
+            return bytes.fromhex(value) if isinstance(value, str) else None
+        except ValueError:
+            pass
+        raise _fail(desc, where, f"{var.name!r} is Binary: expected a hex string such as \"0a1b\", found {value!r}")
+    raise _fail(desc, where, f"{var.name!r} has type {kind}, which has no start value to set")
+
+
+def _flatten(value, shape: tuple[int, ...], where: str, var: Variable, desc: FmuDescription) -> list:
+    """Nested TOML lists -> a flat row-major list, checking the shape."""
+    if not shape:
+        if isinstance(value, list):
+            raise _fail(desc, where, f"{var.name!r} is a scalar: expected one value, found a list")
+        return [value]
+    if not isinstance(value, list) or len(value) != shape[0]:
+        found = f"a list of {len(value)}" if isinstance(value, list) else repr(value)
+        raise _fail(desc, where, f"{var.name!r} has shape {shape}: expected nested lists of that shape "
+                                 f"(row-major), found {found}")
+    return [x for item in value for x in _flatten(item, shape[1:], where, var, desc)]
+
+
+@dataclass(frozen=True)
+class StartSettings:
+    """Typed start values by when they are set.
+
+    Attributes
+    ----------
+    configuration : tuple of (Variable, list)
+        FMI 3 structural parameters, set in configuration mode right after instantiation.
+    instantiated : tuple of (Variable, list)
+        Everything else, set before ``enterInitializationMode`` (and again in initialisation mode).
+    structural : dict
+        Structural parameter name -> value, for array shapes.
+    """
+
+    configuration: tuple = ()
+    instantiated: tuple = ()
+    structural: dict | None = None
+
+
+def start_settings(desc: FmuDescription, start_values: dict) -> StartSettings:
+    """Check the ``start_values`` table against the FMU and convert it to typed values.
+
+    Raises
+    ------
+    VariableError
+        For an unknown, unsettable or wrongly typed/shaped entry; names the key and lists the settable
+        variables.
+    """
+    settable = [v.name for v in desc.variables if _is_settable(v)]
+    structural: dict = {}
+    entries = []
+    for name in start_values:
+        where = f'plant.start_values."{name}"'
+        var = desc.variable(name)
+        if var is None:
+            raise _fail(desc, where, f"no variable {name!r}", settable)
+        if not _is_settable(var):
+            raise _fail(desc, where, f"{name!r} ({var.causality}, {var.variability}"
+                                     f"{', initial ' + var.initial if var.initial else ''}) cannot be set", settable)
+        entries.append((name, var))
+    for name, var in entries:  # structural parameters first: they size the arrays
+        if var.causality == "structuralParameter":
+            value = _scalar(var, start_values[name], f'plant.start_values."{name}"', desc)
+            structural[name] = value
+    configuration, instantiated = [], []
+    for name, var in entries:
+        where = f'plant.start_values."{name}"'
+        shape = desc.shape(var, structural)
+        values = [_scalar(var, x, where, desc) for x in _flatten(start_values[name], shape, where, var, desc)]
+        (configuration if var.causality == "structuralParameter" else instantiated).append((var, values))
+    return StartSettings(configuration=tuple(configuration), instantiated=tuple(instantiated), structural=structural)
+
+
+def _is_settable(var: Variable) -> bool:
+    if var.variability == "constant" or var.type == "Clock":
+        return False
+    if var.causality in SETTABLE_CAUSALITIES:
+        return var.initial != "calculated"
+    return var.initial in ("exact", "approx")
