@@ -124,6 +124,35 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if certificate.passed else 1
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import json
+
+    from cosim.fmi.inspect import format_inspection, inspect_fmu
+
+    info = inspect_fmu(args.fmu)
+    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from cosim.init_scenario import initial_scenario
+    from fmus.atomic import write_text_atomic
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"smcilc: error: {out} exists; choose another --out or pass --force", file=sys.stderr)
+        return 2
+    scenario = initial_scenario(args.fmu, args.input, args.output, args.disturbance or None, out, kind=args.kind,
+                                allow_local_output=args.allow_local_output)
+    write_text_atomic(out, scenario.text)
+    for note in scenario.notes:
+        print(f"note: {note}")
+    print(f"wrote {out}: {scenario.kind.upper()}, step {scenario.step_size:g}, horizon {scenario.horizon}, "
+          f"reference {scenario.reference}")
+    print(f"next: smcilc run {out}   (then: smcilc verify {out})")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cosim.bench import main as bench_main
 
@@ -175,6 +204,30 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
+
+    ins = sub.add_parser("inspect", help="show what an FMU offers: kinds, capabilities, variables, dependencies",
+                         description="Read an FMU's model description (no binary is loaded): FMI version, kinds, "
+                                     "generation tool, capability flags, default experiment, variables, output "
+                                     "dependencies (direct feedthrough marked) and which variables can serve as "
+                                     "control input, disturbance and output.")
+    ins.add_argument("fmu", help="the .fmu file")
+    ins.add_argument("--json", action="store_true", help="print the same as JSON")
+    ins.set_defaults(func=cmd_inspect)
+
+    ini = sub.add_parser("init", help="write a commented starting scenario for an FMU",
+                         description="Check the variables, probe the FMU with two short trials and write a "
+                                     "runnable scenario (step size, horizon, a reference of sensible size, P-type "
+                                     "ILC with gamma = auto) to edit.")
+    ini.add_argument("fmu", help="the .fmu file")
+    ini.add_argument("--input", required=True, help="control input variable (FMI 3 array element as u[1])")
+    ini.add_argument("--output", required=True, help="output variable")
+    ini.add_argument("--disturbance", default="", help="disturbance input variable (default: none)")
+    ini.add_argument("--kind", choices=["cs", "me"], help="co-simulation or model exchange (default: cs if the FMU "
+                                                          "has it)")
+    ini.add_argument("--allow-local-output", action="store_true", help="accept a local variable as the output")
+    ini.add_argument("--out", default="scenario.toml", help="scenario file to write (default: scenario.toml)")
+    ini.add_argument("--force", action="store_true", help="overwrite an existing file")
+    ini.set_defaults(func=cmd_init)
 
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
                            description="Measure, side by side, a raw ctypes loop, our trial runner, "

@@ -177,8 +177,11 @@ def split_element(name: str) -> tuple[str, tuple[int, ...]]:
     return m.group("base"), tuple(int(i) for i in m.group("index").split(","))
 
 
-def _capabilities(kind, extra: tuple[str, ...] = ()) -> dict:
-    return {flag: bool(getattr(kind, flag, False)) for flag in CAPABILITY_FLAGS + extra}
+def _capabilities(interface, kind: str) -> dict:
+    flags = [f for f in CAPABILITY_FLAGS if kind == "cs" or f != "canHandleVariableCommunicationStepSize"]
+    if kind == "me":
+        flags.append("needsCompletedIntegratorStep")
+    return {flag: bool(getattr(interface, flag, False)) for flag in flags}
 
 
 def _variable(v) -> Variable:
@@ -225,7 +228,7 @@ def read_description(path: str | Path) -> FmuDescription:
         if interface is not None:
             kinds.append(kind)
             identifiers[kind] = interface.modelIdentifier
-            caps[kind] = _capabilities(interface, ("needsCompletedIntegratorStep",) if kind == "me" else ())
+            caps[kind] = _capabilities(interface, kind)
     if not kinds:
         raise DescriptionError(f"{path}: declares neither co-simulation nor model exchange")
     variables = tuple(_variable(v) for v in md.modelVariables)

@@ -117,7 +117,8 @@ def resolve_io(desc: FmuDescription, name: str, role: str, key: str, values: dic
         hint = ""
         if role == "output" and var.causality == "local":
             hint = " (to learn on a local variable, set plant.allow_local_output = true)"
-        raise _fail(desc, key, f"{name!r} is a {var.causality}, not an {' or '.join(causalities)}{hint}", choices)
+        raise _fail(desc, key, f"{name!r} has causality {var.causality}, expected {' or '.join(causalities)}{hint}",
+                    choices)
     if not var.is_real:
         raise _fail(desc, key, f"{name!r} has type {var.type}; the {role} must be of a real type "
                                f"({'/'.join(t for t in ('Real', 'Float64', 'Float32'))})", choices)

@@ -1,0 +1,207 @@
+"""``smcilc init``: a commented, runnable starting scenario for a foreign FMU.
+
+:func:`initial_scenario` checks the chosen variables against the model description, picks the
+kind (co-simulation when declared, else model exchange), the sample time and horizon from the
+default experiment, then runs two short probe trials on the FMU -- ``u = 0`` and a step of the
+identification amplitude -- so that the reference has a size the plant reaches: a smooth rise
+``y0 + A (1 - cos(pi (t - t0) / T)) / 2`` over the horizon T from the free response's first value
+y0, with A half the step response's change over the horizon.  The law is P-type ILC with
+``gamma = "auto"``; the number of trials is predicted: H is identified from the FMU exactly as
+``smcilc run`` does, the gain designed by the same rule, and the lifted error recursion
+e_{k+1} = e_k - gamma H e_k iterated until the RMS falls to :data:`TARGET` of its initial value
+(plus a margin; at most :data:`MAX_TRIALS`).  Everything the user should look at is commented in
+the file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import InputError
+from cosim.fmi.description import read_description
+from cosim.fmi.variables import resolve_io
+
+DEFAULT_HORIZON = 50
+MAX_HORIZON = 200
+MAX_TRIALS = 1000
+TARGET = 1e-6
+
+
+@dataclass(frozen=True)
+class InitialScenario:
+    """The scenario text and what it was derived from."""
+
+    text: str
+    kind: str
+    step_size: float
+    horizon: int
+    reference: str
+    notes: tuple[str, ...]
+
+
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _g(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str | None = None,
+                     out: str | Path = "scenario.toml", kind: str | None = None,
+                     allow_local_output: bool = False) -> InitialScenario:
+    """Write nothing; return the text of a starting scenario for ``fmu``.
+
+    Parameters
+    ----------
+    fmu : path
+        The FMU file.
+    input, output, disturbance : str
+        Control input, output and (optional) disturbance input names.
+    out : path
+        Where the scenario will be written (the FMU path in it is relative to this file's folder).
+    kind : {"cs", "me"}, optional
+        Force the FMU kind (default: co-simulation when the FMU declares it).
+
+    Raises
+    ------
+    cosim.errors.InputError
+        For a wrong variable choice (naming the key and listing the valid choices) or an unusable FMU.
+    """
+    from cosim.fmi.me import MePlant
+    from cosim.fmi.plant import FmuPlant
+
+    fmu, out = Path(fmu).resolve(), Path(out).resolve()
+    desc = read_description(fmu)
+    resolve_io(desc, input, "input", "plant.input")
+    resolve_io(desc, output, "output", "plant.output", allow_local=allow_local_output)
+    if disturbance:
+        resolve_io(desc, disturbance, "input", "plant.disturbance")
+    if kind is None:
+        kind = "cs" if "cs" in desc.kinds else "me"
+    elif kind not in desc.kinds:
+        raise InputError(f"{fmu}: --kind {kind}: the FMU declares {', '.join(desc.kinds)} only")
+    notes = []
+    de = desc.default_experiment
+    step = de["step_size"]
+    if not step:
+        span = (de["stop_time"] or 0.0) - (de["start_time"] or 0.0)
+        step = span / DEFAULT_HORIZON if span > 0 else 0.01
+        notes.append(f"the FMU declares no DefaultExperiment stepSize: step_size = {_g(step)} was chosen here")
+    horizon = DEFAULT_HORIZON
+    if de["stop_time"] and de["step_size"]:
+        horizon = int(round((de["stop_time"] - (de["start_time"] or 0.0)) / de["step_size"]))
+        horizon = min(max(horizon, 10), MAX_HORIZON)
+    t0 = float(de["start_time"] or 0.0)
+    amplitude = 1.0
+    cls = FmuPlant if kind == "cs" else MePlant
+    plant = cls(fmu, input=input, disturbance=disturbance or None, output=output, step_size=step,
+                allow_local_output=allow_local_output, start_time=t0, probe_amplitude=amplitude)
+    with plant:
+        free = plant.trial(np.zeros(horizon))
+        stepped = plant.trial(np.full(horizon, amplitude))
+        info = plant.info()
+        change = float(stepped[-1] - free[-1])
+        if change == 0.0 or not math.isfinite(change):
+            peak = float(np.max(np.abs(stepped - free)))
+            change = peak if peak > 0 else 1.0
+            notes.append("the output's step response ends where it started: the reference size is a guess")
+        size = 0.5 * change
+        span = horizon * step
+        offset = float(free[0])
+        t_expr = "t" if t0 == 0 else f"(t - {_g(t0)})"
+        reference = (f"{_g(offset)} + " if offset else "") + f"{_g(size)} * (1 - cos(pi * {t_expr} / {_g(span)})) / 2"
+        text = _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, step, amplitude, info,
+                     horizon, span, change, reference, notes, "{trials}")
+        trials, why = _predict_trials(text, out, plant)
+    notes.append(why)
+    text = text.replace("{trials}", str(trials), 1)
+    return InitialScenario(text=text, kind=kind, step_size=float(step), horizon=horizon, reference=reference,
+                           notes=tuple(notes))
+
+
+def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
+    """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
+    from cosim.campaign import design, reference
+    from cosim.ilc.identify import identify
+    from cosim.scenario import load_scenario
+
+    with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".toml", delete=False) as fh:
+        fh.write(text.replace("{trials}", "1", 1))
+    try:
+        scenario = load_scenario(fh.name)
+    finally:
+        os.unlink(fh.name)
+    ident = identify(plant, scenario.horizon, scenario.plant.identification_amplitude, seed=scenario.seed)
+    y_d, _ = reference(scenario, plant)
+    e = y_d - ident.free_response
+    gamma = design(scenario, ident.H, e, None)["gamma"]
+    rms0 = float(np.sqrt(np.mean(e**2)))
+    for k in range(MAX_TRIALS):
+        rms = float(np.sqrt(np.mean(e**2)))
+        if rms <= TARGET * rms0:
+            trials = min(MAX_TRIALS, int(math.ceil(1.2 * k)) + 5)
+            lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
+            return trials, (f"trials = {trials}: the lifted model with the designed gamma = {gamma:.4g} reaches "
+                            f"{TARGET:g} of the initial RMS after {k} trials, plus a margin{lin}")
+        if not math.isfinite(rms) or rms > 1e6 * rms0:
+            break
+        e = e - gamma * (ident.H @ e)
+    return MAX_TRIALS, (f"trials = {MAX_TRIALS}: the lifted model with the designed gamma = {gamma:.4g} does not "
+                        f"reach {TARGET:g} of the initial RMS within {MAX_TRIALS} trials; consider another law "
+                        "(e.g. norm_optimal) or a larger sample time")
+
+
+def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, step, amplitude, info, horizon,
+          span, change, reference, notes, trials) -> str:
+    fmu_rel = os.path.relpath(fmu, out.parent)
+    lines = [
+        f"# Starting scenario for {fmu.name}, written by `smcilc init`; edit what you need (the reference first).",
+        f"# FMU: {desc.model_name}, FMI {desc.fmi_version}, generated by {desc.generation_tool or '?'}",
+        *[f"# NOTE: {n}" for n in notes],
+        f"name = {_toml_string(out.stem)}",
+        f"description = {_toml_string('P-type ILC on ' + desc.model_name + ' (from smcilc init)')}",
+        f"trials = {trials}                    # K (predicted, see the note above)",
+        f"horizon = {horizon}                     # N samples y(1..N) per trial ({_g(span)} time units)",
+        "seed = 1",
+        "",
+        "[plant]",
+        f"fmu = {_toml_string(fmu_rel)}",
+        f"kind = \"{kind}\"                          # cs | me (the FMU declares: {', '.join(desc.kinds)})",
+        f"input = {_toml_string(input)}",
+        f"disturbance = {_toml_string(disturbance or '')}" + ("" if disturbance else "          # \"\" = none"),
+        f"output = {_toml_string(output)}",
+        *(["allow_local_output = true"] if allow_local_output else []),
+        f"step_size = {step!r}"
+        + ("" if desc.default_experiment["step_size"] else "            # chosen here: the FMU declares none"),
+        f"identification_amplitude = {amplitude!r}     # size of the impulses that identify H (the operating range)",
+        "# start_values = { }                     # parameters before initialisation; arrays as nested lists",
+        *([f"# solver = \"{info.solver}\"; tolerance = {info.tolerance!r}   (model exchange integration)"]
+          if kind == "me" else []),
+        f"# restart by {info.restart_method}: {info.restart_reason}",
+        "",
+        "[reference]",
+        "kind = \"expression\"                  # expression | csv",
+        f"# a smooth rise of half the {_g(amplitude)}-step response's change ({_g(change)}) over the horizon",
+        f"expression = {_toml_string(reference)}",
+        "",
+        "[disturbance]",
+        "kind = \"none\"                        # none | csv (one column per trial) | paper_example1 | paper_example2",
+        "",
+        "[law]",
+        "kind = \"p\"                           # p | armstrong | smc | norm_optimal",
+        "gamma = \"auto\"                       # a number, or auto: minimise the predicted trial-1 RMS (Theorem 3)",
+        "alpha = 0.5                          # used by gamma = \"auto\" (and by smc / armstrong)",
+        "",
+        "# [observer]                         # a disturbance observer (Theorem 3's second gain l)",
+        "# gains = 0.2",
+        "# z0 = \"zero\"",
+        "# l = \"auto\"",
+    ]
+    return "\n".join(lines) + "\n"
