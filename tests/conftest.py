@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from fmus.build import build_fmu
@@ -37,3 +39,30 @@ def me_fmu_paths(fmu_dir, specs):
     """Path of each model exchange variant, keyed by (plant name, FMI version)."""
     return {(name, v): build_fmu(spec, v, fmu_dir, kind="me").path for name, spec in specs.items()
             if "me" in kinds_of(spec) for v in (2, 3)}
+
+
+FMU_SOURCES = Path(__file__).parent / "fmu_sources"
+
+
+@pytest.fixture(scope="session")
+def third_party_fmus(tmp_path_factory):
+    """FMUs made by third-party exporters from tests/fmu_sources, built once per session.
+
+    pythonfmu (FMI 2.0 co-simulation, no state get/set): ``Heater``, ``HeaterOnce`` (the same, declaring
+    canBeInstantiatedOnlyOncePerProcess), ``DriftyHeater`` (reset keeps the state), ``DriftyOnce``;
+    pythonfmu3 (FMI 3.0): ``Tank3`` (co-simulation, array input/output), ``SwitchedLag`` (model exchange
+    with a time and a state event), ``BothKinds`` (co-simulation and model exchange).
+    """
+    from pythonfmu.builder import FmuBuilder as Builder2
+    from pythonfmu3.builder import FmuBuilder as Builder3
+
+    out = tmp_path_factory.mktemp("third_party")
+    plan = {"Heater": (Builder2, "Heater", {}), "HeaterOnce": (Builder2, "Heater", {"only": True}),
+            "DriftyHeater": (Builder2, "DriftyHeater", {}), "DriftyOnce": (Builder2, "DriftyHeater", {"only": True}),
+            "Tank3": (Builder3, "Tank3", {}), "SwitchedLag": (Builder3, "SwitchedLag", {}),
+            "BothKinds": (Builder3, "BothKinds", {})}
+    paths = {}
+    for name, (builder, source, opts) in plan.items():
+        options = {"canBeInstantiatedOnlyOncePerProcess": "true"} if opts.get("only") else {}
+        paths[name] = str(builder.build_FMU(FMU_SOURCES / f"{source}.py", dest=out / f"{name}.fmu", **options))
+    return paths

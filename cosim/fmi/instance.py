@@ -397,7 +397,8 @@ class FmuInstance:
                 break
             reason = (f"a repeat trial after restart by {self.restart_method} differs from the first by {diff:.3g}: "
                       "the restart does not restore the initial state")
-            if self.restart_method == self._chain[-1] and self._auto_restart:
+            if self.restart_method == "reinstantiate" and self._auto_restart:
+                # even a fresh instance differs: the FMU itself is not repeatable (identification reports it)
                 self.restart_reason += f"; WARNING: {reason} (the FMU's trials are not repeatable)"
                 break
             self._degrade(reason)

@@ -4,8 +4,16 @@ dx/dt = (u - x) / T; the co-simulation doStep uses ONE explicit Euler step (so i
 from an accurate model-exchange integration of the same equation).
 """
 
-from pythonfmu3 import (CoSimulation, DefaultExperiment, Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Variability,
-                        Float64, ModelExchange)
+from pythonfmu3 import (
+    CoSimulation,
+    DefaultExperiment,
+    Float64,
+    Fmi3Causality,
+    Fmi3Initial,
+    Fmi3SlaveBase,
+    Fmi3Variability,
+    ModelExchange,
+)
 
 
 class BothKinds(Fmi3SlaveBase, ModelExchange, CoSimulation):

@@ -6,7 +6,7 @@ plant is linear (affine) in the input power P.  No state get/set (pythonfmu's de
 
 import math
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Boolean, Integer, Real, String
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
 
 class Heater(Fmi2Slave):

@@ -5,8 +5,16 @@ the time constant T halved once x rises through `threshold` (a state event; the 
 is never reached, so the plant is linear).  Output x.
 """
 
-from pythonfmu3 import (Boolean, DefaultExperiment, Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Variability,
-                        Float64, ModelExchange)
+from pythonfmu3 import (
+    Boolean,
+    DefaultExperiment,
+    Float64,
+    Fmi3Causality,
+    Fmi3Initial,
+    Fmi3SlaveBase,
+    Fmi3Variability,
+    ModelExchange,
+)
 from pythonfmu3.modelexchange import Fmi3UpdateDiscreteStatesResult
 
 

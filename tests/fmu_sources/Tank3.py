@@ -12,8 +12,19 @@ Fatal status on the first set).
 import math
 
 import numpy as np
-from pythonfmu3 import (Boolean, DefaultExperiment, Dimension, Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64,
-                        Int32, Int64, String, UInt64)
+from pythonfmu3 import (
+    Boolean,
+    DefaultExperiment,
+    Dimension,
+    Float64,
+    Fmi3Causality,
+    Fmi3Slave,
+    Fmi3Variability,
+    Int32,
+    Int64,
+    String,
+    UInt64,
+)
 
 
 class Tank3(Fmi3Slave):
