@@ -21,6 +21,7 @@ Format (every key is documented in the README, section "Scenario format")::
     # solver = "cvode"; tolerance = 1e-8; max_step = 0.01   (model exchange integration)
     # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
     # identification_amplitude = 1.0
+    # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
 
     [reference]
     kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
@@ -51,6 +52,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from cosim.errors import InputError
+from cosim.ilc.identify import STRUCTURES
 from fmus.spec import bundled_spec_paths, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -67,7 +69,7 @@ _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
          "observer"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude", "kind", "solver", "tolerance", "max_step", "restart",
+              "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
               "allow_local_output"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
@@ -98,6 +100,7 @@ class PlantConfig:
     step_size: float | None
     start_values: dict
     identification_amplitude: float
+    lifted_model: str = "auto"
     kind: str = "auto"
     solver: str | None = None
     tolerance: float | None = None
@@ -279,6 +282,7 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values=dict(start_values),
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
+        lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
         kind=kind, solver=solver, tolerance=r.number(t, "tolerance", "plant", low=0.0, high=1.0),
         max_step=r.number(t, "max_step", "plant", low=0.0), restart=restart, allow_local_output=local,
     )

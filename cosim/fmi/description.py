@@ -24,7 +24,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from cosim.errors import InputError
+from cosim.fmi.archive import FmuInputError
 
 REAL_TYPES = ("Real", "Float64", "Float32")
 CAPABILITY_FLAGS = (
@@ -34,7 +34,7 @@ CAPABILITY_FLAGS = (
 _ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\s*\d+\s*(?:,\s*\d+\s*)*)\]$")
 
 
-class DescriptionError(InputError):
+class DescriptionError(FmuInputError):
     """The FMU's model description cannot be read, or declares nothing this tool can run."""
 
 

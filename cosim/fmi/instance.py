@@ -26,9 +26,9 @@ import contextlib
 import ctypes
 import dataclasses
 import math
+import os
 import shutil
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,7 +40,8 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from cosim.fmi.archive import FmuError, check_archive
+from cosim.errors import trial_name
+from cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from cosim.fmi.description import DescriptionError, FmuDescription, read_description
 from cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
 from fmus.build import sha256_file
@@ -132,6 +133,8 @@ class FmuInfo:
     feedthrough: bool | None = None
     output_dependencies: tuple[str, ...] | None = None
     generation_tool: str | None = None
+    trial_loop: str = "ctypes"
+    trial_loop_note: str = ""
     solver: str | None = None
     tolerance: float | None = None
     max_step: float | None = None
@@ -164,8 +167,8 @@ class FmuInstance:
 
     Raises
     ------
-    cosim.errors.InputError
-        Bad archive contents, model description or variable choice (message names the key).
+    FmuInputError
+        Bad archive contents, model description, binary or variable choice (message names the key).
     FmuError
         The FMU failed to instantiate or initialise.
     """
@@ -177,8 +180,7 @@ class FmuInstance:
                  start_time: float = 0.0, allow_local_output: bool = False, probe_amplitude: float = 1.0) -> None:
         self.path = Path(path)
         if not self.path.is_file():
-            raise FmuError(f"{self.path}: FMU file not found")
-        check_archive(self.path)
+            raise FmuInputError(f"{self.path}: FMU file not found")
         self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
         self._fmu = None
         self._snapshot = None
@@ -193,8 +195,7 @@ class FmuInstance:
     # -- opening -----------------------------------------------------------------------------------------
     def _open(self, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
               probe_amplitude) -> None:
-        with zipfile.ZipFile(self.path) as zf:
-            zf.extractall(self._tmp)
+        extract_archive(self.path, self._tmp)
         desc = dataclasses.replace(read_description(self._tmp), path=str(self.path), _by_name={})
         if self.kind not in desc.kinds:
             other = "model exchange" if self.kind == "cs" else "co-simulation"
@@ -204,6 +205,7 @@ class FmuInstance:
         self.description = desc
         self.model_description = desc  # the name the benchmark and older callers use
         self.fmi3 = desc.fmi3
+        self._library = binary_path(self._tmp, desc.model_identifiers[self.kind], self.fmi3, self.path)
         self.settings = start_settings(desc, start_values)
         structural = self.settings.structural
         self.input_port = resolve_io(desc, input, "input", "plant.input", structural)
@@ -284,13 +286,18 @@ class FmuInstance:
         desc = self.description
         cls2, cls3 = self._fmu_classes()
         common = dict(unzipDirectory=self._tmp, modelIdentifier=desc.model_identifiers[self.kind],
-                      instanceName="smcilc")
+                      instanceName="smcilc", libraryPath=self._library)
+        cwd = os.getcwd()  # fmpy changes into the binary's folder and does not change back if loading fails
+        try:
+            fmu = cls3(guid=desc.guid, **common) if self.fmi3 else cls2(guid=desc.guid, **common)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception when the library does not load
+            raise FmuInputError(f"{self.path}: cannot load the binary {self._library}: {exc}") from None
+        finally:
+            os.chdir(cwd)
         try:
             if self.fmi3:
-                fmu = cls3(guid=desc.guid, **common)
                 fmu.instantiate(logMessage=lambda env, status, category, message: self._log(status, message))
             else:
-                fmu = cls2(guid=desc.guid, **common)
                 self._callbacks = _fmi2_callbacks(id(self), self._log)
                 fmu.instantiate(callbacks=self._callbacks)
         except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on a NULL instance
@@ -381,15 +388,18 @@ class FmuInstance:
             raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {exc}; "
                            f"FMU log: {self._log_tail()}") from None
 
-    def _check_restart(self, n: int) -> None:
-        """Run a probe trial fresh and after a restart; fall back until the repeat reproduces it."""
+    def _check_restart(self, n: int, k: int | str) -> None:
+        """Run a probe trial fresh and after a restart; fall back until the repeat reproduces it.
+
+        The probe runs on behalf of the first trial ``k`` and a failure in it is reported as that trial's.
+        """
         self._restart_checked = True
         probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
-        first = self._simulate(probe, zeros, -1)
+        first = self._simulate(probe, zeros, k)
         tolerance = 1e-12 * float(np.max(np.abs(first)))
         while True:
             self.restart()
-            again = self._simulate(probe, zeros, -1)
+            again = self._simulate(probe, zeros, k)
             diff = float(np.max(np.abs(again - first)))
             if diff <= tolerance:
                 self.restart_reason += f"; checked: a repeat trial after restart by {self.restart_method} " \
@@ -405,11 +415,11 @@ class FmuInstance:
         self._needs_restart = True
 
     # -- trials --------------------------------------------------------------------------------------------
-    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int) -> np.ndarray:
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
         """One trial from the current state: y(1..N) for u(0..N-1), tau(0..N-1)."""
         raise NotImplementedError
 
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
         """Run one trial from the initial state.
 
         Parameters
@@ -418,8 +428,8 @@ class FmuInstance:
             Input u(0..N-1).
         tau : array_like, shape (N,), optional
             Disturbance tau(0..N-1); zeros when omitted.
-        k : int
-            Trial number, used in error messages.
+        k : int or str
+            Trial number, or a label such as ``"identification trial 3 of 16"``, used in error messages.
 
         Returns
         -------
@@ -432,16 +442,20 @@ class FmuInstance:
         if tau.shape != u.shape or u.ndim != 1:
             raise ValueError(f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}")
         if self.disturbance_port is None and np.any(tau != 0):
-            raise FmuError(f"{self.path}: the FMU has no disturbance input, but tau is non-zero")
+            raise FmuInputError(f"{self.path}: the FMU has no disturbance input (plant.disturbance), but the "
+                                "scenario's disturbance is non-zero")
         if not self._restart_checked and n and not self._needs_restart:
-            self._check_restart(n)
+            self._check_restart(n, k)
         if self._needs_restart:
             self.restart()
         self._needs_restart = True
         y = self._simulate(u, tau, k)
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
-            raise FmuError(f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})")
+            raise FmuError(
+                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output y(t+1) is not finite ({y[bad[0]]})",
+                trial=k, sample=int(bad[0]), cause="non-finite",
+            )
         return y
 
     # -- bookkeeping ---------------------------------------------------------------------------------------

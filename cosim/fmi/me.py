@@ -32,6 +32,7 @@ import numpy as np
 from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model
 
+from cosim.errors import trial_name
 from cosim.fmi.archive import FmuError
 from cosim.fmi.instance import FmuInstance, port_row, start_row
 from cosim.fmi.variables import VariableError
@@ -132,15 +133,16 @@ class MePlant(FmuInstance):
             return self._fmu.getFloat64([port.value_reference], nValues=port.size)[port.index]
         return self._fmu.getReal([port.value_reference])[0]
 
-    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int) -> np.ndarray:
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
         try:
             return self._integrate(u, tau, k)
         except FmuError:
             raise
         except Exception as exc:  # noqa: BLE001 - fmpy/CVode report FMI and solver errors as exceptions
-            raise FmuError(f"{self.path}: trial {k}: {exc}; FMU log: {self._log_tail()}") from None
+            raise FmuError(f"{self.path}: {trial_name(k)}: {exc}; FMU log: {self._log_tail()}", trial=k,
+                           cause="status") from None
 
-    def _integrate(self, u: np.ndarray, tau: np.ndarray, k: int) -> np.ndarray:
+    def _integrate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
         fmu, n = self._fmu, u.size
         t0, h = self.start_time, self.step_size
         y = np.empty(n)
@@ -165,7 +167,8 @@ class MePlant(FmuInstance):
                 if self._needs_completed:
                     step_event, terminate = fmu.completedIntegratorStep()
                     if terminate:
-                        raise FmuError(f"{self.path}: trial {k}, sample t={t}: the FMU requested termination")
+                        raise FmuError(f"{self.path}: {trial_name(k)}, sample t={t}: the FMU requested termination",
+                                       trial=k, sample=t, cause="terminate")
                 time_event = _close(time, next_event) or time > next_event
                 if state_event or time_event or step_event:
                     next_event = self._event(time)
@@ -174,7 +177,8 @@ class MePlant(FmuInstance):
         return y
 
     def _info_extra(self) -> dict:
-        return {"solver": self.solver, "tolerance": self.tolerance, "max_step": self.max_step}
+        return {"solver": self.solver, "tolerance": self.tolerance, "max_step": self.max_step,
+                "trial_loop": "model exchange", "trial_loop_note": f"integrated by {self.solver}"}
 
 
 class _CVode:

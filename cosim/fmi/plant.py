@@ -3,9 +3,12 @@
 :class:`FmuPlant` opens an FMI 2.0 or 3.0 co-simulation FMU once, instantiates it once, and runs
 trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls doStep(h) at t0 + t*h and reads
 ``y(t+1)``.  Opening, start values and the (checked) restart between trials are
-:class:`cosim.fmi.instance.FmuInstance`'s.  The hot loop calls the FMU's C functions directly with
-preallocated ctypes arrays and checks every returned status.  An FMI 3 array input or output is
-exchanged whole each sample (the other elements keep their start values).
+:class:`cosim.fmi.instance.FmuInstance`'s.  A trial runs in the native trial loop
+(:mod:`cosim.fmi.native`: one C call steps the whole trial through the FMU's own function pointers)
+when it can be compiled, else in a ctypes loop calling the same C functions with preallocated ctypes
+arrays; both check every returned status, pass identical arguments and report a failure with the same
+message.  An FMI 3 array input or output is exchanged whole each sample (the other elements keep their
+start values); such FMUs run in the ctypes loop.
 """
 
 from __future__ import annotations
@@ -16,15 +19,17 @@ import numpy as np
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
+from cosim.errors import trial_name
 from cosim.fmi.archive import FmuError
 from cosim.fmi.instance import RESTART_METHODS, FmuInfo, FmuInstance, port_row, start_row
+from cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
 
 __all__ = ["RESTART_METHODS", "FmuError", "FmuInfo", "FmuPlant"]
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
 class _TrialBuffers:
-    """Preallocated ctypes memory for trials of ``n`` samples.
+    """Preallocated memory for trials of ``n`` samples, shared by both trial loops.
 
     Attributes
     ----------
@@ -35,42 +40,73 @@ class _TrialBuffers:
         variables at sample t (u(t) and tau(t) in their columns, the others at their start values).
     outputs : ndarray, shape (n, n_out)
         NumPy view of the output rows filled by get-output (all elements of the output variable).
+    times : ndarray, shape (n,)
+        Communication points ``t0 + t h`` of the doStep calls.
     steps : list of tuple
-        ``(t, c_double(t0 + t h), input row t, output row t)`` for t = 0..n-1.
+        For the ctypes loop (built on first use): ``(t, c_double(times[t]), input row t, output row t)``.
     """
 
     def __init__(self, n: int, row: np.ndarray, n_out: int, t0: float, h: float) -> None:
-        self.n = n
-        n_in = row.size
-        row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * n_out
-        self._in = (ctypes.c_double * max(n * n_in, 1))()
+        self.n, self.n_in, self.n_out = n, row.size, n_out
+        self._in = (ctypes.c_double * max(n * self.n_in, 1))()
         self._out = (ctypes.c_double * max(n * n_out, 1))()
-        self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * n_in].reshape(n, n_in)
+        self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * self.n_in].reshape(n, self.n_in)
         self.inputs[:] = row
         self.outputs = np.frombuffer(self._out, dtype=np.float64)[: n * n_out].reshape(n, n_out)
-        row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
-        self.steps = [
-            (t, ctypes.c_double(t0 + t * h), row_type.from_buffer(self._in, t * row_bytes),
-             cell_type.from_buffer(self._out, t * cell_bytes))
-            for t in range(n)
-        ]
+        self.times = np.ascontiguousarray(t0 + np.arange(n) * h, dtype=np.float64)
+        self.pointers = (ctypes.addressof(self._in), self.times.ctypes.data, ctypes.addressof(self._out))
+        self._steps: list | None = None
+
+    @property
+    def steps(self) -> list:
+        if self._steps is None:
+            row_type, cell_type = ctypes.c_double * self.n_in, ctypes.c_double * self.n_out
+            row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
+            self._steps = [
+                (t, ctypes.c_double(time_t), row_type.from_buffer(self._in, t * row_bytes),
+                 cell_type.from_buffer(self._out, t * cell_bytes))
+                for t, time_t in enumerate(self.times.tolist())
+            ]
+        return self._steps
 
 
 class FmuPlant(FmuInstance):
     """A co-simulation FMU stepped trial by trial.
 
     Parameters are those of :class:`cosim.fmi.instance.FmuInstance` (the FMU file, the variables, step
-    size, start values, restart method, start time).
+    size, start values, restart method, start time), and:
+
+    trial_loop : {"auto", "native", "ctypes"}, optional
+        Which loop runs a trial; default ``$SMCILC_TRIAL_LOOP`` or ``"auto"`` (native when it can
+        be compiled, else ctypes). :attr:`trial_loop` tells which one runs.
 
     Raises
     ------
-    cosim.errors.InputError
-        If the file is not a usable co-simulation FMU or a variable choice is wrong.
+    cosim.fmi.archive.FmuInputError
+        If the file is not a usable co-simulation FMU (archive, model description, binary) or a
+        variable choice is wrong (bad input, exit 2).
     FmuError
-        If the FMU fails to instantiate, initialise or step.
+        If instantiation, initialisation or a step fails (the plant failed, exit 3).
     """
 
     kind = "cs"
+
+    def __init__(self, path, *, trial_loop: str | None = None, **kwargs) -> None:
+        self.trial_loop, self.trial_loop_note = "ctypes", ""
+        requested = trial_loop_choice(trial_loop)
+        self._requested_loop = requested
+        self._native = None
+        if requested != "ctypes":
+            self._native, why = native_library()
+            if self._native is None:
+                if requested == "native":
+                    raise FmuError(f"trial_loop 'native' requested, but the native loop is unavailable: {why}")
+                self.trial_loop_note = f"native loop unavailable ({why}); ctypes loop used"
+            else:
+                self.trial_loop = "native"
+        else:
+            self.trial_loop_note = "ctypes loop requested"
+        super().__init__(path, **kwargs)
 
     def _fmu_classes(self):
         return FMU2Slave, FMU3Slave
@@ -118,6 +154,20 @@ class FmuPlant(FmuInstance):
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
         self._buffers: _TrialBuffers | None = None
+        if self._native is not None and (sum(sizes) != len(vrs) or self.output_port.size != 1):
+            # the native routine passes one value per value reference: FMI 3 arrays use the ctypes loop
+            if self._requested_loop == "native":
+                raise FmuError(f"{self.path}: trial_loop 'native' requested, but array variables need the ctypes loop")
+            self._native, self.trial_loop = None, "ctypes"
+            self.trial_loop_note = "array input or output (more values than value references): ctypes loop used"
+        if self._native is not None:
+            self._native_trial = getattr(self._native, "smcilc_trial_fmi3" if self.fmi3 else "smcilc_trial_fmi2")
+            self._native_args = (self._component.value, *(ctypes.cast(f, ctypes.c_void_p).value
+                                                          for f in (self._set, self._do_step, self._get)),
+                                 ctypes.addressof(self._in_vr), len(vrs), ctypes.addressof(self._out_vr), 1)
+            self._fail_sample, self._fail_call = ctypes.c_size_t(), ctypes.c_int()
+            self._trial_k = 0
+            self._warn = WARNING_CALLBACK(self._native_warning)
 
     def _trial_buffers(self, n: int) -> _TrialBuffers:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
@@ -127,7 +177,7 @@ class FmuPlant(FmuInstance):
                                                     self.step_size)
         return buffers
 
-    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int) -> np.ndarray:
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
         buffers = self._trial_buffers(u.size)
         buffers.inputs[:, self._u_col] = u
         if self._tau_col is not None:
@@ -136,8 +186,28 @@ class FmuPlant(FmuInstance):
             self._run(buffers, k)
         return buffers.outputs[:, self.output_port.index].copy()
 
-    def _run(self, buffers: _TrialBuffers, k: int) -> None:
+    def _run(self, buffers: _TrialBuffers, k: int | str) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
+        if self.trial_loop == "native":
+            self._run_native(buffers, k)
+        else:
+            self._run_ctypes(buffers, k)
+
+    def _run_native(self, buffers: _TrialBuffers, k: int | str) -> None:
+        """One C call runs the trial; it stops at the first failing status and says where."""
+        self._trial_k = k
+        inputs, times, outputs = buffers.pointers
+        status = self._native_trial(*self._native_args, inputs, times, self._h, self._no_rollback.value, outputs,
+                                    buffers.n, self._warn, ctypes.byref(self._fail_sample),
+                                    ctypes.byref(self._fail_call))
+        if status:
+            self._fail(status, CALLS[self._fail_call.value], k, int(self._fail_sample.value))
+
+    def _native_warning(self, call: int, t: int) -> None:
+        self._fail(1, CALLS[call], self._trial_k, t)
+
+    def _run_ctypes(self, buffers: _TrialBuffers, k: int | str) -> None:
+        """The fallback loop: three ctypes calls per sample, every status checked."""
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
         in_vr, out_vr = self._in_vr, self._out_vr
@@ -148,30 +218,34 @@ class FmuPlant(FmuInstance):
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row, n_values)
                 if status:
-                    fail(status, "set inputs", k, t)
+                    fail(status, CALLS[0], k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
-                    fail(status, "doStep", k, t)
+                    fail(status, CALLS[1], k, t)
                 status = get(comp, out_vr, one, out, n_out)
                 if status:
-                    fail(status, "get output", k, t)
+                    fail(status, CALLS[2], k, t)
         else:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row)
                 if status:
-                    fail(status, "set inputs", k, t)
+                    fail(status, CALLS[0], k, t)
                 status = do_step(comp, time_t, h, flag)
                 if status:
-                    fail(status, "doStep", k, t)
+                    fail(status, CALLS[1], k, t)
                 status = get(comp, out_vr, one, out)
                 if status:
-                    fail(status, "get output", k, t)
+                    fail(status, CALLS[2], k, t)
 
-    def _fail(self, status: int, what: str, k: int, t: int) -> None:
+    def _fail(self, status: int, what: str, k: int | str, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         if status == 1:  # a warning is not a failure: record it and go on
-            self._log(status, f"{what} returned Warning at trial {k}, sample {t}")
+            self._log(status, f"{what} returned Warning at {trial_name(k)}, sample {t}")
             return
         raise FmuError(
-            f"{self.path}: trial {k}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}"
+            f"{self.path}: {trial_name(k)}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}",
+            trial=k, sample=t, cause="status",
         )
+
+    def _info_extra(self) -> dict:
+        return {"trial_loop": self.trial_loop, "trial_loop_note": self.trial_loop_note}

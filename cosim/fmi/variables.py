@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
+from cosim.fmi.archive import FmuInputError
 from cosim.fmi.description import FmuDescription, Variable, split_element
 
 _INT_RANGES = {
@@ -32,7 +32,7 @@ _INT_RANGES = {
 SETTABLE_CAUSALITIES = ("parameter", "structuralParameter", "input")
 
 
-class VariableError(InputError):
+class VariableError(FmuInputError):
     """A variable named in the scenario does not exist in the FMU or cannot play the role asked of it."""
 
 
