@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test nightly bench lint clean
+.PHONY: demo test nightly baselines bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +21,18 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# The nightly regression: both bundled suites on 2 Dask workers (JUnit + HTML under results/nightly/), then the
+# pytest nightly marker; fails if either fails (exit status of `smcilc regress`: 1 fail, 2 stale baseline, 3 error).
 nightly: $(STAMP)
-	$(BIN)/python -m pytest -q -m nightly
+	$(BIN)/smcilc regress nightly --workers 2 --out results/nightly; s1=$$?; \
+	$(BIN)/smcilc regress paper --workers 2 --out results/nightly/paper; s2=$$?; \
+	$(BIN)/python -m pytest -q -m nightly; s3=$$?; \
+	test $$s1 -eq 0 -a $$s2 -eq 0 -a $$s3 -eq 0
+
+# Refresh the bundled baselines after an intended change; review with `git diff cosim/suites/baselines`.
+baselines: $(STAMP)
+	$(BIN)/smcilc regress nightly --workers 2 --update-baseline --out results/nightly
+	$(BIN)/smcilc regress paper --workers 2 --update-baseline --out results/nightly/paper
 
 bench: $(STAMP)
 	$(BIN)/smcilc bench

@@ -120,10 +120,53 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if certificate.passed else 1
 
 
+def _engine_config(args: argparse.Namespace):
+    from cosim.regress.engine import EngineConfig
+
+    return EngineConfig(workers=args.workers or 0, scheduler=args.scheduler, retries=args.retries,
+                        recycle_after=args.recycle_after, progress=not args.quiet)
+
+
+def cmd_regress(args: argparse.Namespace) -> int:
+    # reports (matplotlib) are imported here: the suite runner itself never plots
+    from cosim.regress.run import run_suite, summary_table
+    from cosim.regress.suite import load_suite, resolve_suite
+    from reports.regress_html import write_regress_html
+    from reports.regress_junit import write_junit
+
+    suite = load_suite(resolve_suite(args.suite))
+    out = Path(args.out) if args.out else Path("results") / "regress" / suite.name
+    patterns = [p.strip() for p in args.cases.split(",") if p.strip()] if args.cases else None
+    run = run_suite(suite, out, _engine_config(args), baseline=args.baseline, update_baseline=args.update_baseline,
+                    patterns=patterns)
+    junit = write_junit(Path(args.junit) if args.junit else out / "junit.xml", run.record, run.timing)
+    page = write_regress_html(Path(args.html) if args.html else out, run.record, run.timing, run.history, run.pairs)
+    print(summary_table(run))
+    if args.update_baseline:
+        written = sum(e["baseline_updated"] for e in run.record["cases"])
+        print(f"baseline updated: {written} case(s) written to {run.record['baseline']}; review with git diff")
+    print(f"results: {out / 'regress.json'}\nJUnit:   {junit}\nHTML:    {page}")
+    return run.exit_status
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cosim.bench import main as bench_main
 
     return bench_main((["--quick"] if args.quick else []) + (["--json", args.json] if args.json else []))
+
+
+def _engine_arguments(parser: argparse.ArgumentParser) -> None:
+    from cosim.regress.engine import RECYCLE_AFTER, RETRIES
+
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="run on a local Dask cluster of N worker processes (default: serially in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster, e.g. tcp://host:8786")
+    parser.add_argument("--retries", type=int, default=RETRIES,
+                        help=f"extra attempts when a worker dies, local cluster (default {RETRIES})")
+    parser.add_argument("--recycle-after", type=int, default=RECYCLE_AFTER, metavar="N",
+                        help=f"restart a worker after N cases, 0 never (default {RECYCLE_AFTER})")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -171,6 +214,23 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
+
+    reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
+                         description="Run every case of a suite (campaign, and verification where asked), compare "
+                                     "with the baseline (RMS tube, learned input, gains, trials to 10 %% / 1 %%, "
+                                     "certificate statuses) and the case's expectations. Exit 0 all pass, 1 a case "
+                                     "failed, 2 bad suite or baseline (also: a stale baseline), 3 a case is an error.")
+    reg.add_argument("suite", help="suite TOML file, or the name of a bundled suite (nightly, paper)")
+    reg.add_argument("--baseline", metavar="DIR", help="baseline folder (default: the suite's, beside the suite file)")
+    reg.add_argument("--update-baseline", action="store_true",
+                     help="write the cases run (and only those) into the baseline, for review as a git diff")
+    reg.add_argument("--junit", metavar="FILE", help="JUnit XML file (default: OUT/junit.xml)")
+    reg.add_argument("--html", metavar="DIR", help="folder of the HTML summary index.html (default: OUT)")
+    reg.add_argument("--out", metavar="DIR", help="result folder: regress.json, cases/, timing.json, history.jsonl "
+                                                  "(default: results/regress/<suite>)")
+    reg.add_argument("--cases", metavar="PATTERN", help="run only the cases matching these comma-separated globs")
+    _engine_arguments(reg)
+    reg.set_defaults(func=cmd_regress)
 
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
                            description="Measure, side by side, a raw ctypes loop, our trial runner, "

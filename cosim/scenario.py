@@ -40,7 +40,9 @@ Format (every key is documented in the README, section "Scenario format")::
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -299,8 +301,60 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
     return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+def apply_overrides(data: dict, overrides: Mapping[str, object], origin: str) -> dict:
+    """A copy of raw scenario data with dotted keys replaced, before validation.
+
+    Keys are ``KEY`` (top level, e.g. ``seed``), ``SECTION.KEY`` (e.g. ``law.gamma``; a missing section
+    is created) or ``SECTION.KEY.NAME`` inside a table-valued key (e.g. ``plant.start_values.x0[1]``).
+
+    Parameters
+    ----------
+    data : dict
+        Parsed scenario TOML.
+    overrides : mapping
+        Dotted key -> value (a TOML value: number, string, bool, list or table).
+    origin : str
+        Where the overrides come from (e.g. ``--set`` or the suite file and case), named in errors.
+
+    Raises
+    ------
+    ScenarioError
+        For a key the scenario format does not have.
+    """
+    out = copy.deepcopy(data)
+    tables = sorted(k for k in _KEYS if k)
+    for key, value in overrides.items():
+        section, _, rest = key.partition(".")
+        if not rest:
+            if key not in _KEYS[""] or key in tables:
+                scalars = sorted(_KEYS[""] - set(tables))
+                raise ScenarioError(f"{origin}: key '{key}': not a scenario key; expected one of "
+                                    f"{', '.join(scalars)} or SECTION.KEY with SECTION in {', '.join(tables)}")
+            out[key] = value
+            continue
+        if section not in tables:
+            raise ScenarioError(f"{origin}: key '{key}': unknown section '{section}'; expected one of "
+                                f"{', '.join(tables)}")
+        name, _, sub = rest.partition(".")
+        if name not in _KEYS[section]:
+            raise ScenarioError(f"{origin}: key '{key}': unknown key '{name}' in [{section}]; allowed: "
+                                f"{', '.join(sorted(_KEYS[section]))}")
+        table = out.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{origin}: key '{key}': [{section}] is not a table in the scenario")
+        if sub:
+            inner = table.setdefault(name, {})
+            if not isinstance(inner, dict):
+                raise ScenarioError(f"{origin}: key '{key}': '{section}.{name}' is not a table")
+            inner[sub] = value
+        else:
+            table[name] = value
+    return out
+
+
+def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = None,
+                  origin: str = "override") -> Scenario:
+    """Read and validate a scenario file, optionally with some keys replaced (see :func:`apply_overrides`).
 
     Raises
     ------
@@ -310,6 +364,8 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path).resolve()
     r = _Reader(path)
     data = read_toml(path, "scenario", ScenarioError)
+    if overrides:
+        data = apply_overrides(data, overrides, origin)
     r.known(data, "")
     horizon = r.integer(data, "horizon", "", 1)
     seed = r.integer(data, "seed", "", 0, default=0)

@@ -14,8 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 RULES = (
     (("cosim.ilc",), (), ("fmpy", "cosim.fmi"), "the ILC algorithms work on arrays and the plant protocol"),
     (("cosim",), ("cosim.fmi",), ("fmpy",), "cosim.fmi is the only fmpy-aware code of the master"),
-    (("cosim",), ("cosim.cli",), ("matplotlib", "casadi", "optim", "reports"),
-     "the master never plots or verifies; only the CLI composes it with optim and reports"),
+    (("cosim",), ("cosim.cli",), ("matplotlib", "casadi", "reports"),
+     "the master never plots; only the CLI composes it with reports"),
+    (("cosim",), ("cosim.cli", "cosim.regress.case"), ("optim",),
+     "the master never verifies; the CLI and a regression case compose a campaign with its verification"),
+    (("cosim", "optim", "reports", "fmus"), ("cosim.regress.engine",), ("dask", "distributed"),
+     "only the regression engine talks to Dask"),
     (("optim",), (), ("fmpy", "cosim", "matplotlib", "reports"), "optim works on plain arrays"),
     (("reports",), (), ("fmpy", "cosim.fmi", "casadi"), "reports only read results and certificates"),
 )
@@ -63,7 +67,7 @@ def test_layout_import_rules_hold():
 
 
 def test_layout_has_the_designed_packages():
-    for package in ("cosim/fmi", "cosim/ilc", "cosim/paper", "optim", "reports", "fmus"):
+    for package in ("cosim/fmi", "cosim/ilc", "cosim/paper", "cosim/regress", "optim", "reports", "fmus"):
         assert (ROOT / package / "__init__.py").is_file(), package
 
 
@@ -75,9 +79,14 @@ def test_import_rule_checker_finds_each_kind_of_violation(tmp_path):
         "cosim/scenario.py": "from fmpy.fmi2 import FMU2Slave\n",
         "optim/problem.py": "from cosim import campaign\n",
         "reports/results.py": "from cosim.fmi import plant\n",
+        "cosim/regress/run.py": "def h():\n    from reports import regress_html\n",
+        "cosim/regress/suite.py": "from optim import verify\n",
+        "cosim/regress/compare.py": "import distributed\n",
     }
     good = {"cosim/fmi/plant.py": "import fmpy\n", "cosim/cli.py": "from optim import verify\n",
-            "reports/figures.py": "from cosim.scenario import Scenario\n"}
+            "reports/figures.py": "from cosim.scenario import Scenario\n",
+            "cosim/regress/case.py": "def v():\n    from optim import verify\n",
+            "cosim/regress/engine.py": "from distributed import LocalCluster\n"}
     for rel, text in {**bad, **good}.items():
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)

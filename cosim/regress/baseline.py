@@ -1,0 +1,188 @@
+"""The case folder: what a case produced, as plain files (a baseline is one of these per case).
+
+``DIR/<case>/`` holds
+
+``rms.csv``
+    ``iteration,rms``: the RMS tracking error of every trial run.
+``input.csv``
+    ``sample,u``: the learned input, i.e. the input u(0..N-1) of the last trial run.
+``record.json``
+    ``format_version``, ``case``, ``status`` (``ok`` or ``error``), ``scenario`` (``source``, ``hash`` and
+    the ``resolved`` scenario the hash is taken of), ``summary`` (initial/final/min RMS, trials to 10 % and
+    1 %, trials run, ``diverged_at``), ``gains`` (``gamma``, ``l``) and ``certificate`` (``passed`` and
+    ``checks``: name -> status) or null without verification; an errored case has ``error``
+    (``kind``, ``message``) instead of results.
+``sidecar.json``
+    Where the numbers come from: tool, fmpy, numpy and Python versions, platform, and the FMU (file name,
+    model name, FMI version, sha256).
+
+Every file is written atomically and files of earlier runs that this run does not write are removed,
+so ``--update-baseline`` gives a clean ``git diff``.  Floats are written with ``repr`` (exact round trip).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import InputError
+from fmus.atomic import write_text_atomic
+
+FORMAT_VERSION = 1
+RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE = "rms.csv", "input.csv", "record.json", "sidecar.json"
+CASE_FILES = (RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE)
+
+
+class BaselineError(InputError):
+    """A case folder (baseline or result) is missing a file or holds something malformed."""
+
+
+@dataclass(frozen=True, eq=False)
+class CaseData:
+    """One case's results as compared and stored.
+
+    Attributes
+    ----------
+    name : str
+    record : dict
+        The content of ``record.json``.
+    rms : ndarray
+        RMS per trial.
+    u : ndarray
+        The learned input (last trial), samples 0..N-1.
+    sidecar : dict
+        The content of ``sidecar.json``.
+    """
+
+    name: str
+    record: dict
+    rms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sidecar: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.record.get("status") == "ok"
+
+
+def clean_json(obj):
+    """Plain JSON data: numpy scalars/arrays to Python, non-finite floats to None, tuples to lists."""
+    if isinstance(obj, dict):
+        return {str(k): clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [clean_json(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def dumps(obj) -> str:
+    """Deterministic, strict JSON text (used for every record this package writes)."""
+    return json.dumps(clean_json(obj), indent=2, allow_nan=False) + "\n"
+
+
+def _csv_text(header: tuple[str, str], first: list, second: list) -> str:
+    lines = [",".join(header)] + [f"{a!r},{b!r}" for a, b in zip(first, second, strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def write_case(directory: str | Path, data: CaseData) -> Path:
+    """Write a case folder (see the module docstring); returns the folder."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [RECORD_FILE]
+    if data.ok:
+        rms = np.asarray(data.rms, dtype=float).tolist()
+        write_text_atomic(out / RMS_FILE, _csv_text(("iteration", "rms"), list(range(len(rms))), rms))
+        u = np.asarray(data.u, dtype=float).tolist()
+        write_text_atomic(out / INPUT_FILE, _csv_text(("sample", "u"), list(range(len(u))), u))
+        write_text_atomic(out / SIDECAR_FILE, dumps(data.sidecar))
+        written = list(CASE_FILES)
+    write_text_atomic(out / RECORD_FILE, dumps({"format_version": FORMAT_VERSION, "case": data.name, **data.record}))
+    for stale in out.iterdir():
+        if stale.is_file() and stale.name not in written:
+            stale.unlink()
+    return out
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise BaselineError(f"{path}: file is missing") from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise BaselineError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise BaselineError(f"{path}: expected a JSON object")
+    return data
+
+
+def _read_columns(path: Path, header: tuple[str, str]) -> np.ndarray:
+    """The second column of a two-column CSV whose first column counts 0, 1, 2, ..."""
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise BaselineError(f"{path}: file is missing") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise BaselineError(f"{path}: not readable CSV ({exc})") from None
+    if not rows or tuple(c.strip() for c in rows[0]) != header:
+        found = ",".join(rows[0]) if rows else "nothing"
+        raise BaselineError(f"{path}: expected the header {','.join(header)}, found {found}")
+    values = []
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != 2:
+            raise BaselineError(f"{path}: line {line}: expected 2 fields, found {len(row)}")
+        try:
+            values.append((float(row[0]), float(row[1])))
+        except ValueError:
+            raise BaselineError(f"{path}: line {line}: expected two numbers") from None
+    if not values:
+        raise BaselineError(f"{path}: no data rows")
+    arr = np.asarray(values, dtype=float)
+    if not np.array_equal(arr[:, 0], np.arange(len(values))):
+        raise BaselineError(f"{path}: column '{header[0]}' must count 0..{len(values) - 1} in order")
+    return arr[:, 1]
+
+
+def read_case(directory: str | Path) -> CaseData:
+    """Read a case folder written by :func:`write_case`.
+
+    Raises
+    ------
+    BaselineError
+        Naming the file and what is wrong.
+    """
+    root = Path(directory)
+    record = _read_json(root / RECORD_FILE)
+    if record.get("format_version") != FORMAT_VERSION:
+        raise BaselineError(f"{root / RECORD_FILE}: key 'format_version': expected {FORMAT_VERSION}, "
+                            f"found {record.get('format_version')!r}")
+    for key in ("case", "status", "scenario"):
+        if key not in record:
+            raise BaselineError(f"{root / RECORD_FILE}: missing key '{key}'")
+    name = record.pop("case")
+    record.pop("format_version")
+    if record["status"] != "ok":
+        return CaseData(name, record)
+    for key in ("summary", "gains"):
+        if not isinstance(record.get(key), dict):
+            raise BaselineError(f"{root / RECORD_FILE}: missing object '{key}'")
+    rms = _read_columns(root / RMS_FILE, ("iteration", "rms"))
+    u = _read_columns(root / INPUT_FILE, ("sample", "u"))
+    return CaseData(name, record, rms, u, _read_json(root / SIDECAR_FILE))
+
+
+def baseline_cases(directory: str | Path) -> list[str]:
+    """Names of the case folders in a baseline folder (those holding a ``record.json``)."""
+    root = Path(directory)
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / RECORD_FILE).is_file())

@@ -1,0 +1,301 @@
+"""A regression run: select cases, run them on the engine, compare with the baseline, write the records.
+
+Files written into ``--out`` (README, section "Regression suites"):
+
+``regress.json``
+    The run's verdicts: per case the verdict (pass, fail, error, new, stale), whether it improved, every
+    comparison with its numbers, the current and baseline summaries and FMU sha256, and ``missing``
+    (baseline folders of cases the suite no longer has).  It holds no dates or wall times: serial and
+    distributed runs of the same suite write the same bytes.
+``cases/<case>/``
+    Each case's results, in the baseline format (:mod:`cosim.regress.baseline`).
+``timing.json``
+    Engine, start time, wall time of the run and of every case, the worker that ran it, workers recycled.
+``history.jsonl``
+    One JSON line per run (appended): start time, counts and per case the verdict and final RMS against
+    the baseline's, for the history in the HTML summary.
+
+Exit status (:func:`exit_status`): 3 if a case is an error, else 2 if a baseline is stale (made from a
+different resolved scenario), else 1 if a case failed, else 0.  With ``update_baseline`` the cases that ran
+without error are written into the baseline (and only those); their comparisons with the previous
+baseline are kept as information and they pass unless an expectation fails.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import fnmatch
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cosim.regress.baseline import BaselineError, CaseData, baseline_cases, clean_json, dumps, read_case, write_case
+from cosim.regress.case import error_data, run_case
+from cosim.regress.compare import Verdict, judge
+from cosim.regress.engine import Engine, EngineConfig, TaskResult
+from cosim.regress.suite import Case, Suite, SuiteError
+from cosim.summary import format_table
+from fmus.atomic import write_text_atomic
+
+REGRESS_FILE, TIMING_FILE, HISTORY_FILE, CASES_DIR = "regress.json", "timing.json", "history.jsonl", "cases"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class RegressRun:
+    """Everything a regression run produced (what the reports render).
+
+    Attributes
+    ----------
+    record : dict
+        The content of ``regress.json``.
+    timing : dict
+        The content of ``timing.json``.
+    history : list of dict
+        Every line of ``history.jsonl``, this run's last.
+    pairs : dict
+        Case name -> (current, baseline) :class:`CaseData` for cases with both (the baseline as it was
+        before an update).
+    out : Path
+    """
+
+    record: dict
+    timing: dict
+    history: list[dict]
+    pairs: dict[str, tuple[CaseData, CaseData]] = field(default_factory=dict)
+    out: Path = Path(".")
+
+    @property
+    def exit_status(self) -> int:
+        return int(self.record["exit_status"])
+
+
+def select_cases(suite: Suite, patterns: list[str] | None) -> list[Case]:
+    """The suite's cases whose names match any of the glob ``patterns`` (all cases without patterns)."""
+    if not patterns:
+        return list(suite.cases)
+    chosen = [c for c in suite.cases if any(fnmatch.fnmatchcase(c.name, p) for p in patterns)]
+    if not chosen:
+        raise SuiteError(f"--cases {','.join(patterns)}: no case of {suite.path} matches; cases: "
+                         + ", ".join(c.name for c in suite.cases))
+    return chosen
+
+
+def estimated_cost(case: Case, previous: dict) -> float:
+    """Wall time of the case in the previous run, else an estimate from trials and horizon."""
+    known = previous.get(case.name, {}).get("wall_time_s")
+    if isinstance(known, (int, float)) and known == known:
+        return float(known)
+    s = case.scenario
+    quadratic = s.observer is not None or s.law.kind == "norm_optimal"
+    campaign = 1e-6 * s.trials * s.horizon * (1.0 + (s.horizon / 50.0 if quadratic else 0.0))
+    return campaign + (1.0 if case.verify else 0.0)
+
+
+def exit_status(verdicts: list[str]) -> int:
+    """3 an error, 2 a stale baseline, 1 a failure, 0 otherwise (new and missing cases do not fail)."""
+    for verdict, status in (("error", 3), ("stale", 2), ("fail", 1)):
+        if verdict in verdicts:
+            return status
+    return 0
+
+
+def _read_baselines(directory: Path, cases: list[Case]) -> dict[str, CaseData | None]:
+    out: dict[str, CaseData | None] = {}
+    for case in cases:
+        folder = directory / case.name
+        if not folder.exists():
+            out[case.name] = None
+            continue
+        data = read_case(folder)
+        if data.name != case.name:
+            raise BaselineError(f"{folder}: holds case '{data.name}', expected '{case.name}'")
+        if not data.ok:
+            raise BaselineError(f"{folder}: a baseline must hold results, found an error record")
+        out[case.name] = data
+    return out
+
+
+def _summary_only(data: CaseData | None) -> dict | None:
+    return None if data is None or not data.ok else data.record["summary"]
+
+
+def _case_entry(case: Case, data: CaseData, baseline: CaseData | None, verdict: Verdict, updated: bool,
+                was: str | None) -> dict:
+    sidecar, base_sidecar = data.sidecar, (baseline.sidecar if baseline is not None else {})
+    certificate = data.record.get("certificate")
+    return {
+        "name": case.name,
+        "scenario": {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash,
+                     "baseline_hash": None if baseline is None else baseline.record["scenario"].get("hash")},
+        "verify": case.verify,
+        "verdict": verdict.verdict,
+        "improved": verdict.improved,
+        "baseline_updated": updated,
+        "verdict_before_update": was,
+        "error": data.record.get("error"),
+        "comparisons": [c.to_dict() for c in verdict.comparisons],
+        "summary": _summary_only(data),
+        "baseline_summary": _summary_only(baseline),
+        "gains": data.record.get("gains"),
+        "baseline_gains": None if baseline is None else baseline.record.get("gains"),
+        "certificate": None if certificate is None else {
+            "passed": certificate["passed"], "failed": [n for n, s in certificate["checks"].items() if s == "fail"]},
+        "fmu": sidecar.get("fmu"),
+        "baseline_fmu_sha256": (base_sidecar.get("fmu") or {}).get("sha256"),
+        "versions": sidecar.get("versions"),
+        "platform": sidecar.get("platform"),
+        "tolerances": dataclasses.asdict(case.tolerances),
+        "expectations": dataclasses.asdict(case.expectations),
+    }
+
+
+def _read_history(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    lines = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            entry = json.loads(line)
+        except ValueError:
+            continue  # a torn line (a run killed while appending) is skipped
+        if isinstance(entry, dict) and isinstance(entry.get("cases"), dict):
+            lines.append(entry)
+    return lines
+
+
+def _history_entry(started: str, record: dict) -> dict:
+    cases = {}
+    for entry in record["cases"]:
+        s, b = entry["summary"] or {}, entry["baseline_summary"] or {}
+        cases[entry["name"]] = {"verdict": entry["verdict"], "improved": entry["improved"],
+                                "final_rms": s.get("final_rms"), "baseline_final_rms": b.get("final_rms"),
+                                "trials_to_1pct": s.get("trials_to_1pct")}
+    return {"started": started, "suite": record["suite"]["name"], "counts": record["counts"],
+            "exit_status": record["exit_status"], "cases": cases}
+
+
+def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None, baseline: str | Path | None = None,
+              update_baseline: bool = False, patterns: list[str] | None = None) -> RegressRun:
+    """Run (a selection of) a suite and compare every case with its baseline.
+
+    Parameters
+    ----------
+    suite : Suite
+    out : path
+        Output folder (see the module docstring).
+    engine : EngineConfig
+        Serial, local cluster or an existing cluster.
+    baseline : path, optional
+        Baseline folder; default: the suite's.
+    update_baseline : bool
+        Write the cases that ran without error into the baseline.
+    patterns : list of str, optional
+        Glob patterns of case names to run.
+
+    Raises
+    ------
+    SuiteError, BaselineError
+        Before anything runs, for a bad selection or an unreadable baseline.
+    """
+    out = Path(out)
+    engine = engine or EngineConfig()
+    base_dir = Path(baseline).resolve() if baseline is not None else suite.baseline
+    cases = select_cases(suite, patterns)
+    baselines = _read_baselines(base_dir, cases)
+    previous = {}
+    if (out / TIMING_FILE).is_file():
+        try:
+            previous = json.loads((out / TIMING_FILE).read_text(encoding="utf-8")).get("cases", {})
+        except ValueError:
+            previous = {}
+    started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    start = time.perf_counter()
+    counts: dict[str, int] = {}
+
+    def postfix(result: TaskResult) -> str:
+        ok = result.value is not None and result.value.ok
+        counts["ok" if ok else "error"] = counts.get("ok" if ok else "error", 0) + 1
+        return ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+
+    with Engine(engine) as eng:
+        results = eng.map(run_case, cases, [c.name for c in cases], [estimated_cost(c, previous) for c in cases],
+                          label=f"regress {suite.name}", postfix=postfix)
+        recycled = eng.recycled
+    wall = time.perf_counter() - start
+
+    entries, pairs, timing_cases = [], {}, {}
+    for case, result in zip(cases, results, strict=True):
+        data = result.value if result.lost is None else error_data(case, "worker_lost", result.lost)
+        old = baselines[case.name]
+        write_case(out / CASES_DIR / case.name, data)
+        if not data.ok:
+            verdict, was = Verdict("error"), None
+        else:
+            stale = old is not None and old.record["scenario"].get("hash") != case.scenario_hash
+            verdict = judge(data, old, stale, case.tolerances, case.expectations)
+            was = None
+            if update_baseline:
+                was = verdict.verdict
+                expectation_failed = any(not c.passed and c.kind == "expectation" for c in verdict.comparisons)
+                verdict = dataclasses.replace(verdict, verdict="fail" if expectation_failed else "pass")
+                write_case(base_dir / case.name, data)
+            if old is not None:
+                pairs[case.name] = (data, old)
+        entries.append(_case_entry(case, data, old, verdict, update_baseline and data.ok, was))
+        timing_cases[case.name] = {"wall_time_s": result.wall_time_s, "worker": result.worker}
+
+    missing = [] if patterns else sorted(set(baseline_cases(base_dir)) - {c.name for c in suite.cases})
+    verdicts = [e["verdict"] for e in entries]
+    tally = {v: verdicts.count(v) for v in ("pass", "fail", "error", "new", "stale") if v in verdicts}
+    if missing:
+        tally["missing"] = len(missing)
+    record = {
+        "format_version": FORMAT_VERSION,
+        "suite": {"name": suite.name, "file": str(suite.path), "description": suite.description},
+        "baseline": str(base_dir),
+        "selection": patterns or None,
+        "update_baseline": update_baseline,
+        "counts": tally,
+        "improved": [e["name"] for e in entries if e["improved"]],
+        "exit_status": exit_status(verdicts),
+        "cases": entries,
+        "missing": missing,
+    }
+    timing = {"engine": engine.describe(), "started": started, "wall_time_s": wall, "workers_recycled": recycled,
+              "cases": timing_cases}
+    write_text_atomic(out / REGRESS_FILE, dumps(record))
+    write_text_atomic(out / TIMING_FILE, dumps(timing))
+    history = _read_history(out / HISTORY_FILE)
+    line = _history_entry(started, record)
+    with open(out / HISTORY_FILE, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(clean_json(line), allow_nan=False) + "\n")
+    return RegressRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
+
+
+def summary_table(run: RegressRun) -> str:
+    """What ``smcilc regress`` prints: one row per case, then the counts and where the files are."""
+    record, times = run.record, run.timing["cases"]
+
+    def g(x) -> str:
+        return "-" if x is None else f"{x:.4g}" if isinstance(x, float) else str(x)
+
+    rows = []
+    for e in record["cases"]:
+        failed = [c for c in e["comparisons"] if not c["passed"]]
+        what = (e["error"] or {}).get("message", "") if e["verdict"] == "error" else \
+            "baseline from a different scenario: not compared" if e["verdict"] == "stale" else \
+            "; ".join(f"{c['name']}: {c['detail']}" for c in failed)
+        verdict = e["verdict"] + (" (improved)" if e["improved"] else "")
+        s, b = e["summary"] or {}, e["baseline_summary"] or {}
+        wall = times.get(e["name"], {}).get("wall_time_s")
+        rows.append([e["name"], verdict, g(s.get("final_rms")), g(b.get("final_rms")), g(s.get("trials_to_1pct")),
+                     f"{wall:.2f} s" if isinstance(wall, float) and wall == wall else "-",
+                     what if len(what) <= 90 else what[:87] + "..."])
+    rows += [[name, "missing", "-", "-", "-", "-", "baseline only"] for name in record["missing"]]
+    table = format_table(["case", "verdict", "final RMS", "baseline", "to 1 %", "time", "what changed"], rows)
+    counts = ", ".join(f"{n} {k}" for k, n in record["counts"].items())
+    return (f"{table}\n\n{record['suite']['name']}: {counts} in {run.timing['wall_time_s']:.1f} s "
+            f"({run.timing['engine']}); exit status {record['exit_status']}")

@@ -1,0 +1,371 @@
+"""Self-contained HTML summary of a regression run (reads suite records only).
+
+The page (inline CSS, figures as inline base64 PNG, no scripts or links) shows
+
+- a banner with the counts and the exit status;
+- a table of every case, coloured by verdict (pass, fail, error, new, stale, missing), improvements
+  marked as such, with what changed, final RMS and trials to 1 % against the baseline, the certificate
+  and the FMU (a changed sha256 is flagged);
+- for every changed case (fail or stale with a baseline): the RMS curve against the baseline's tube and
+  the learned input against the baseline's;
+- the history of the last runs from ``history.jsonl``: a verdict grid and the drift of each case's final
+  RMS relative to its baseline, so that a slow drift over weeks is visible before it fails.
+
+==========================  ===============================================================
+function                    content
+==========================  ===============================================================
+:func:`figure_case`         RMS in the baseline's tube (log scale) and learned input
+:func:`figure_drift`        final RMS / baseline final RMS over the runs in the history
+:func:`render_regress_html` the page
+:func:`write_regress_html`  atomic write of ``index.html``
+==========================  ===============================================================
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from fmus.atomic import write_text_atomic
+
+__all__ = ["HISTORY_RUNS", "VERDICT_COLORS", "figure_case", "figure_drift", "render_regress_html",
+           "write_regress_html"]
+
+#: Runs shown in the history.
+HISTORY_RUNS = 30
+#: Background colour of each verdict (and of an improvement).
+VERDICT_COLORS = {"pass": "#1e7b34", "fail": "#b3261e", "error": "#6a1b9a", "new": "#1565c0",
+                  "stale": "#b36b00", "missing": "#757575", "improved": "#00838f"}
+_LIGHT = {"pass": "#e8f5e9", "fail": "#fdecea", "error": "#f3e5f5", "new": "#e3f2fd", "stale": "#fff4ce",
+          "missing": "#f1f1f1", "improved": "#e0f7fa"}
+DPI = 100
+
+
+def _e(x: Any) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _g(x) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        return "—" if not math.isfinite(x) else f"{x:.4g}"
+    return str(x)
+
+
+def _png(fig: Figure) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _figure(size: tuple[float, float], ncols: int = 1) -> tuple[Figure, list]:
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
+
+
+def figure_case(current, baseline, tolerances: dict, title: str) -> Figure:
+    """Baseline against current run of one case.
+
+    Parameters
+    ----------
+    current, baseline : CaseData
+        Objects with ``rms`` (per trial) and ``u`` (learned input) arrays.
+    tolerances : dict
+        The case's tolerances (``rms_rtol``, ``rms_floor``, ``rms_atol``, ``u_rtol``).
+    title : str
+
+    Returns
+    -------
+    Figure
+        Left: the baseline's RMS with its tube (log scale) and the current RMS, trials outside the tube
+        marked. Right: both learned inputs with the band ``u_rtol`` x range around the baseline's.
+    """
+    fig, (ax1, ax2) = _figure((10.5, 3.6), ncols=2)
+    b, c = np.asarray(baseline.rms, dtype=float), np.asarray(current.rms, dtype=float)
+    floor = max(tolerances["rms_atol"], tolerances["rms_floor"] * abs(b[0]) if b.size else 0.0, 1e-300)
+    width = 1.0 + tolerances["rms_rtol"]
+    kb, kc = np.arange(b.size), np.arange(c.size)
+    centre = np.maximum(b, floor)
+    ax1.fill_between(kb, centre / width, centre * width, color="#9e9e9e", alpha=0.35, linewidth=0,
+                     label=f"tube ×/÷ {width:g}, floor {floor:.2g}")
+    ax1.plot(kb, b, color="black", linestyle="--", linewidth=1.2, label="baseline")
+    ax1.plot(kc, c, color=VERDICT_COLORS["fail"], linewidth=1.4, label="this run")
+    n = min(b.size, c.size)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dev = np.abs(np.log(np.maximum(c[:n], floor)) - np.log(centre[:n]))
+    outside = np.flatnonzero(~(dev <= math.log(width)))
+    if outside.size:
+        ax1.scatter(outside, c[outside], s=14, color=VERDICT_COLORS["fail"], zorder=3,
+                    label=f"{outside.size} trials outside")
+    ax1.set_yscale("log", nonpositive="mask")
+    ax1.set_xlabel("trial k")
+    ax1.set_ylabel("RMS(e$_k$)")
+    ax1.set_title("RMS tracking error")
+    ax1.grid(True, alpha=0.35, linewidth=0.6)
+    ax1.legend(fontsize="x-small", loc="best")
+    ub, uc = np.asarray(baseline.u, dtype=float), np.asarray(current.u, dtype=float)
+    span = float(np.ptp(ub)) if ub.size else 0.0
+    band = tolerances["u_rtol"] * span
+    ax2.fill_between(np.arange(ub.size), ub - band, ub + band, color="#9e9e9e", alpha=0.35, linewidth=0,
+                     label=f"± {tolerances['u_rtol']:g} × range")
+    ax2.plot(np.arange(ub.size), ub, color="black", linestyle="--", linewidth=1.2, label="baseline")
+    ax2.plot(np.arange(uc.size), uc, color=VERDICT_COLORS["fail"], linewidth=1.4, label="this run")
+    ax2.set_xlabel("sample t")
+    ax2.set_ylabel("u$_K$(t)")
+    ax2.set_title("learned input (last trial)")
+    ax2.grid(True, alpha=0.35, linewidth=0.6)
+    ax2.legend(fontsize="x-small", loc="best")
+    fig.suptitle(title, fontsize="medium")
+    return fig
+
+
+def _drift_series(history: list[dict]) -> dict[str, list[float]]:
+    names = sorted({n for run in history for n in run["cases"]})
+    series = {}
+    for name in names:
+        values = []
+        for run in history:
+            entry = run["cases"].get(name) or {}
+            cur, base = entry.get("final_rms"), entry.get("baseline_final_rms")
+            ok = isinstance(cur, (int, float)) and isinstance(base, (int, float)) and base > 0 and cur > 0
+            values.append(cur / base if ok else math.nan)
+        series[name] = values
+    return series
+
+
+def figure_drift(history: list[dict], threshold: float = 1e-9, labelled: int = 8) -> Figure | None:
+    """Final RMS relative to the baseline's over the runs of the history.
+
+    Parameters
+    ----------
+    history : list of dict
+        ``history.jsonl`` lines, oldest first.
+    threshold : float
+        Cases whose ratio never leaves ``1 ± threshold`` are not drawn.
+    labelled : int
+        The cases that drifted most are named in the legend.
+
+    Returns
+    -------
+    Figure or None
+        None when no case drifted (every final RMS equals its baseline's in every run shown).
+    """
+    series = {n: v for n, v in _drift_series(history).items()
+              if any(math.isfinite(x) and abs(math.log(x)) > threshold for x in v)}
+    if not series:
+        return None
+    fig, (ax,) = _figure((10.5, 3.8))
+    ranked = sorted(series, key=lambda n: -np.nanmax(np.abs(np.log(np.asarray(series[n])))))
+    x = np.arange(len(history))
+    for rank, name in enumerate(ranked):
+        ax.plot(x, series[name], marker=".", linewidth=1.2, label=name if rank < labelled else "_nolegend_")
+    ax.axhline(1.0, color="black", linewidth=0.8)
+    ax.set_yscale("log", nonpositive="mask")
+    ax.set_xticks(x, [run["started"][:16].replace("T", " ") for run in history], rotation=45, ha="right",
+                  fontsize="x-small")
+    ax.set_ylabel("final RMS / baseline")
+    ax.set_title(f"Drift of the final RMS against the baseline ({len(series)} case(s) not equal to it)")
+    ax.grid(True, alpha=0.35, linewidth=0.6)
+    ax.legend(fontsize="x-small", loc="best")
+    return fig
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,'Segoe UI',Helvetica,Arial,sans-serif;margin:1.5em auto;max-width:1280px;
+color:#1b1b1b;line-height:1.4;padding:0 1em}
+h1{font-size:1.5em;margin-bottom:.2em}h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:.2em;
+margin-top:1.6em}
+.banner{font-size:1.25em;font-weight:bold;padding:.6em 1em;border-radius:6px;margin:1em 0;color:#fff}
+.banner small{display:block;font-size:.65em;font-weight:normal}
+table{border-collapse:collapse;width:100%;font-size:.85em}
+th,td{border:1px solid #d0d0d0;padding:.25em .45em;vertical-align:top;text-align:left}
+th{background:#f1f3f5}td.num{text-align:right;font-family:ui-monospace,Menlo,Consolas,monospace;white-space:nowrap}
+td.verdict{color:#fff;font-weight:bold;white-space:nowrap}
+.tag{display:inline-block;font-size:.75em;padding:0 .4em;border-radius:3px;color:#fff;margin-left:.3em}
+.changed{color:#b3261e;font-weight:bold}
+table.history td{padding:0;width:1.6em;height:1.3em;text-align:center;color:#fff;font-size:.75em}
+table.history td.name{width:auto;color:#1b1b1b;text-align:left;padding:0 .4em;font-size:.85em}
+figure{margin:1em 0;text-align:center}figure img{max-width:100%;border:1px solid #ddd}
+.mono{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.9em}
+details{margin:.3em 0}details ul{margin:.2em 0 .6em 0;font-size:.85em}
+"""
+
+
+def _verdict_cell(entry: dict) -> str:
+    verdict = entry["verdict"]
+    text = verdict
+    if entry.get("improved"):
+        text += " ▲ improved"
+    if entry.get("baseline_updated"):
+        text += " (baseline updated)"
+    color = VERDICT_COLORS["improved" if entry.get("improved") else verdict]
+    return f'<td class="verdict" style="background:{color}">{_e(text)}</td>'
+
+
+def _what_changed(entry: dict) -> str:
+    if entry["verdict"] == "error":
+        error = entry.get("error") or {}
+        return f"<b>{_e(error.get('kind', 'error'))}</b>: {_e(error.get('message', ''))}"
+    if entry["verdict"] == "stale":
+        s = entry["scenario"]
+        return (f"baseline made from a different scenario (hash {_e(str(s['baseline_hash'])[:12])} vs "
+                f"{_e(s['hash'][:12])}): not compared")
+    failed = [c for c in entry["comparisons"] if not c["passed"]]
+    was = entry.get("verdict_before_update")
+    prefix = f"was {_e(was)} against the previous baseline. " if was not in (None, "pass") else ""
+    if entry["verdict"] == "new":
+        return prefix + "no baseline yet"
+    if not failed:
+        return prefix + "—"
+    return prefix + "<br>".join(f"<b>{_e(c['name'])}</b>: {_e(c['detail'])}" for c in failed)
+
+
+def _fmu_cell(entry: dict) -> str:
+    fmu = entry.get("fmu") or {}
+    sha, base = fmu.get("sha256"), entry.get("baseline_fmu_sha256")
+    if not sha:
+        return "<td>—</td>"
+    changed = base is not None and base != sha
+    mark = f' <span class="changed" title="baseline FMU {_e(base)}">changed</span>' if changed else ""
+    return f'<td class="mono" title="{_e(sha)}">{_e(fmu.get("file", ""))}<br>{_e(sha[:12])}{mark}</td>'
+
+
+def _pair(entry: dict, key: str) -> str:
+    s, b = entry.get("summary") or {}, entry.get("baseline_summary") or {}
+    cur, old = s.get(key), b.get(key)
+    if not entry.get("baseline_summary"):
+        return f'<td class="num">{_g(cur)}</td>'
+    return f'<td class="num">{_g(cur)}<br><span style="color:#666">{_g(old)}</span></td>'
+
+
+def _certificate_cell(entry: dict) -> str:
+    cert = entry.get("certificate")
+    if cert is None:
+        return "<td>—</td>"
+    if cert["passed"]:
+        return "<td>pass</td>"
+    return f'<td title="{_e(", ".join(cert["failed"]))}">fail ({len(cert["failed"])})</td>'
+
+
+def _case_table(record: dict, times: dict) -> str:
+    rows = []
+    for entry in record["cases"]:
+        light = _LIGHT["improved" if entry.get("improved") else entry["verdict"]]
+        wall = times.get(entry["name"], {}).get("wall_time_s")
+        rows.append(f'<tr style="background:{light}"><td><a href="#case-{_e(entry["name"])}">{_e(entry["name"])}</a>'
+                    f'<br><span class="mono" style="color:#666">{_e(entry["scenario"]["source"])}</span></td>'
+                    f'{_verdict_cell(entry)}<td>{_what_changed(entry)}</td>'
+                    f'{_pair(entry, "final_rms")}{_pair(entry, "trials_to_1pct")}'
+                    f'{_certificate_cell(entry)}{_fmu_cell(entry)}<td class="num">{_g(wall)} s</td></tr>')
+    for name in record["missing"]:
+        rows.append(f'<tr style="background:{_LIGHT["missing"]}"><td>{_e(name)}</td>'
+                    f'<td class="verdict" style="background:{VERDICT_COLORS["missing"]}">missing</td>'
+                    '<td colspan="6">the baseline has this case, the suite does not '
+                    "(delete its folder to drop it)</td></tr>")
+    head = ("<tr><th>case<br><small>scenario</small></th><th>verdict</th><th>what changed</th>"
+            "<th>final RMS<br><small>baseline</small></th><th>trials to 1 %<br><small>baseline</small></th>"
+            "<th>certificate</th><th>FMU<br><small>sha256</small></th><th>time</th></tr>")
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
+def _history_table(history: list[dict]) -> str:
+    runs = history[-HISTORY_RUNS:]
+    names = sorted({n for run in runs for n in run["cases"]})
+    head = "".join(f'<th title="{_e(run["started"])}" style="font-size:.65em;writing-mode:vertical-rl">'
+                   f'{_e(run["started"][5:16].replace("T", " "))}</th>' for run in runs)
+    rows = []
+    for name in names:
+        cells = []
+        for run in runs:
+            entry = run["cases"].get(name)
+            if entry is None:
+                cells.append('<td style="background:#fff"></td>')
+                continue
+            key = "improved" if entry.get("improved") else entry["verdict"]
+            cells.append(f'<td style="background:{VERDICT_COLORS.get(key, "#999")}" '
+                         f'title="{_e(run["started"])}: {_e(key)}, final RMS {_g(entry.get("final_rms"))}">'
+                         f'{_e(key[0].upper())}</td>')
+        rows.append(f'<tr><td class="name">{_e(name)}</td>{"".join(cells)}</tr>')
+    return f'<table class="history" style="width:auto"><tr><th>case</th>{head}</tr>{"".join(rows)}</table>'
+
+
+def _legend() -> str:
+    return " ".join(f'<span class="tag" style="background:{c}">{_e(k)}</span>' for k, c in VERDICT_COLORS.items())
+
+
+def render_regress_html(record: dict, timing: dict, history: list[dict], pairs: dict) -> str:
+    """The HTML page of a run.
+
+    Parameters
+    ----------
+    record : dict
+        ``regress.json``.
+    timing : dict
+        ``timing.json``.
+    history : list of dict
+        ``history.jsonl`` lines, oldest first (this run last).
+    pairs : dict
+        Case name -> (current, baseline) data with ``rms`` and ``u`` arrays, for the changed-case plots.
+    """
+    suite, counts = record["suite"], record["counts"]
+    status = record["exit_status"]
+    text = ", ".join(f"{n} {k}" for k, n in counts.items())
+    if record["improved"]:
+        text += f" ({len(record['improved'])} improved)"
+    meaning = {0: "PASS", 1: "FAIL: regressions", 2: "STALE baseline: review and update", 3: "ERROR: cases did not run"}
+    color = VERDICT_COLORS["pass"] if status == 0 else VERDICT_COLORS["stale" if status == 2 else
+                                                                      "error" if status == 3 else "fail"]
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>smcilc regress {_e(suite['name'])}</title><style>{_CSS}</style></head><body>",
+        f"<h1>Regression suite <code>{_e(suite['name'])}</code></h1>",
+        f"<div>{_e(suite.get('description', ''))}</div>",
+        f'<div class="banner" style="background:{color}">{_e(meaning.get(status, status))} — {_e(text)}'
+        f"<small>exit status {status} · started {_e(timing.get('started', ''))} · {_e(timing.get('engine', ''))} · "
+        f"wall time {_g(timing.get('wall_time_s'))} s · baseline {_e(record['baseline'])}"
+        + (" · <b>baseline updated</b>" if record["update_baseline"] else "") + "</small></div>",
+        f"<h2>Cases</h2><p>{_legend()} · rows: this run, below it in grey the baseline.</p>",
+        _case_table(record, timing.get("cases", {})),
+    ]
+    changed = [e for e in record["cases"] if e["name"] in pairs
+               and (e["verdict"] in ("fail", "stale") or e.get("verdict_before_update") not in (None, "pass", "new"))]
+    parts.append(f"<h2>Changed cases ({len(changed)})</h2>")
+    if not changed:
+        parts.append("<p>No case differs from its baseline.</p>")
+    for entry in changed:
+        current, baseline = pairs[entry["name"]]
+        fig = figure_case(current, baseline, entry["tolerances"], entry["name"])
+        parts.append(f'<figure id="plot-{_e(entry["name"])}"><img alt="{_e(entry["name"])}: baseline vs this run" '
+                     f'src="data:image/png;base64,{_png(fig)}"><figcaption>{_what_changed(entry)}</figcaption></figure>')
+    parts.append(f"<h2>History (last {min(len(history), HISTORY_RUNS)} of {len(history)} runs)</h2>")
+    parts.append(_history_table(history))
+    drift = figure_drift(history[-HISTORY_RUNS:])
+    if drift is None:
+        parts.append("<p>Every final RMS equals its baseline's in every run shown: no drift.</p>")
+    else:
+        parts.append(f'<figure><img alt="drift" src="data:image/png;base64,{_png(drift)}"><figcaption>Final RMS of '
+                     "each case divided by its baseline's, per run; a line creeping away from 1 is a drift that has "
+                     "not failed yet.</figcaption></figure>")
+    parts.append("<h2>Comparisons</h2>")
+    for entry in record["cases"]:
+        items = "".join(f"<li>{'✔' if c['passed'] else '✘'} <b>{_e(c['name'])}</b>: {_e(c['detail'])}</li>"
+                        for c in entry["comparisons"])
+        parts.append(f'<details id="case-{_e(entry["name"])}"><summary>{_e(entry["name"])}: {_e(entry["verdict"])}'
+                     f"</summary><ul>{items or '<li>no comparisons</li>'}</ul></details>")
+    parts.append("</body></html>\n")
+    return "".join(parts)
+
+
+def write_regress_html(directory: str | Path, record: dict, timing: dict, history: list[dict], pairs: dict) -> Path:
+    """Write ``index.html`` of a run into ``directory`` atomically; returns its path."""
+    return write_text_atomic(Path(directory) / "index.html", render_regress_html(record, timing, history, pairs))

@@ -1,0 +1,112 @@
+"""JUnit XML of a regression run, for CI servers (reads the ``regress.json`` record only).
+
+One ``<testsuite>`` per run, one ``<testcase>`` per case (``classname`` = ``smcilc.<suite>``):
+
+==========  =================================================================================
+verdict     element
+==========  =================================================================================
+pass        none (a passing test case)
+fail        ``<failure type="regression">``: the failed comparisons, one per line, with numbers
+stale       ``<failure type="stale-baseline">``: the baseline comes from a different scenario
+error       ``<error type="KIND">``: the plant failed, a worker was lost, ... (KIND from the record)
+new         ``<skipped>``: no baseline yet
+missing     ``<skipped>``: a baseline folder of a case the suite no longer has
+==========  =================================================================================
+
+Each test case carries ``<properties>``: verdict, improved, scenario hash, FMU file and sha256,
+the baseline's FMU sha256, smcilc / fmpy / numpy / Python versions and platform.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from fmus.atomic import write_text_atomic
+
+__all__ = ["junit_xml", "write_junit"]
+
+
+def _properties(parent: ET.Element, values: dict) -> None:
+    props = ET.SubElement(parent, "properties")
+    for name, value in values.items():
+        if value is not None:
+            ET.SubElement(props, "property", name=name, value=str(value))
+
+
+def _case_properties(entry: dict) -> dict:
+    fmu, versions = entry.get("fmu") or {}, entry.get("versions") or {}
+    return {"verdict": entry["verdict"], "improved": str(entry["improved"]).lower(),
+            "scenario": entry["scenario"]["source"], "scenario_hash": entry["scenario"]["hash"],
+            "fmu": fmu.get("file"), "fmu_sha256": fmu.get("sha256"),
+            "baseline_fmu_sha256": entry.get("baseline_fmu_sha256"),
+            **{f"{k}_version": v for k, v in versions.items()}, "platform": entry.get("platform"),
+            "baseline_updated": str(entry["baseline_updated"]).lower()}
+
+
+def junit_xml(record: dict, timing: dict | None = None) -> str:
+    """The JUnit XML text of a run.
+
+    Parameters
+    ----------
+    record : dict
+        The ``regress.json`` record.
+    timing : dict, optional
+        The ``timing.json`` record (test-case times and the run's timestamp).
+    """
+    timing = timing or {}
+    times = timing.get("cases", {})
+    suite_name = record["suite"]["name"]
+    entries = record["cases"]
+    verdicts = [e["verdict"] for e in entries]
+    failures = verdicts.count("fail") + verdicts.count("stale")
+    errors = verdicts.count("error")
+    skipped = verdicts.count("new") + len(record["missing"])
+    tests = len(entries) + len(record["missing"])
+    total = f"{timing['wall_time_s']:.3f}" if isinstance(timing.get("wall_time_s"), float) else "0"
+    root = ET.Element("testsuites", name=f"smcilc regress {suite_name}", tests=str(tests), failures=str(failures),
+                      errors=str(errors), skipped=str(skipped), time=total)
+    suite = ET.SubElement(root, "testsuite", name=suite_name, tests=str(tests), failures=str(failures),
+                          errors=str(errors), skipped=str(skipped), time=total)
+    if timing.get("started"):
+        suite.set("timestamp", timing["started"])
+    _properties(suite, {"suite_file": record["suite"]["file"], "baseline": record["baseline"],
+                        "engine": timing.get("engine"), "update_baseline": str(record["update_baseline"]).lower()})
+    for entry in entries:
+        wall = times.get(entry["name"], {}).get("wall_time_s")
+        case = ET.SubElement(suite, "testcase", classname=f"smcilc.{suite_name}", name=entry["name"],
+                             time=f"{wall:.3f}" if isinstance(wall, float) and wall == wall else "0")
+        _properties(case, _case_properties(entry))
+        failed = [c for c in entry["comparisons"] if not c["passed"]]
+        lines = "\n".join(f"{'ok  ' if c['passed'] else 'FAIL'} {c['name']}: {c['detail']}"
+                          for c in entry["comparisons"])
+        verdict = entry["verdict"]
+        if verdict == "fail":
+            message = "; ".join(f"{c['name']}: {c['detail']}" for c in failed)
+            if entry["improved"]:
+                message = "improved (review and --update-baseline): " + message
+            ET.SubElement(case, "failure", message=message, type="regression").text = lines
+        elif verdict == "stale":
+            ET.SubElement(case, "failure", type="stale-baseline",
+                          message=f"baseline made from a different resolved scenario (hash "
+                                  f"{str(entry['scenario']['baseline_hash'])[:12]} vs "
+                                  f"{entry['scenario']['hash'][:12]}): not compared; review and run "
+                                  "--update-baseline").text = lines
+        elif verdict == "error":
+            error = entry["error"] or {}
+            ET.SubElement(case, "error", type=str(error.get("kind", "error")),
+                          message=str(error.get("message", ""))).text = error.get("traceback") or error.get("message")
+        elif verdict == "new":
+            ET.SubElement(case, "skipped", message="new case: no baseline yet (run with --update-baseline)")
+        if lines:
+            ET.SubElement(case, "system-out").text = lines
+    for name in record["missing"]:
+        case = ET.SubElement(suite, "testcase", classname=f"smcilc.{suite_name}", name=name, time="0")
+        ET.SubElement(case, "skipped", message="missing: the baseline has this case but the suite does not")
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def write_junit(path: str | Path, record: dict, timing: dict | None = None) -> Path:
+    """Write :func:`junit_xml` atomically; returns the path."""
+    return write_text_atomic(path, junit_xml(record, timing))

@@ -1,0 +1,236 @@
+"""Regression suites end to end: real FMUs compiled here, real baselines on disk, a real Dask LocalCluster."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import xml.etree.ElementTree as ET
+
+import dask
+import pytest
+from distributed import LocalCluster
+from regress_fixtures import P, build_test_plants, write_scenario, write_suite
+
+from cosim.cli import main
+
+SUITE = """
+    name = "demo"
+    [tolerances]
+    rms_rtol = 0.02
+
+    [[case]]
+    scenario = "smc.toml"
+    name = "plant_smc"
+    verify = true
+
+    [[case]]
+    scenario = "p.toml"
+    name = "plant_p"
+    converge_to = 0.05
+
+    [[case]]
+    scenario = "injection_nominal_smc"
+    name = "bundled_injection"
+    set = { trials = 8, horizon = 40 }
+"""
+
+
+@pytest.fixture(scope="module")
+def plants(tmp_path_factory):
+    return build_test_plants(tmp_path_factory.mktemp("plants"))
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One LocalCluster for the module (worker processes, one thread each), like --workers 2."""
+    settings = {"distributed.scheduler.allowed-failures": 1, "distributed.worker.daemon": False}
+    with dask.config.set(settings), LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                                  dashboard_address=None, silence_logs=logging.ERROR,
+                                                  scheduler_kwargs={"dashboard_address": ":0"}) as c:
+        yield c
+
+
+def demo_suite(folder, plant):
+    suite = write_suite(folder, SUITE, plant)
+    write_scenario(folder / "smc.toml", "plant.fmu")
+    write_scenario(folder / "p.toml", "plant.fmu", law=P)
+    return suite
+
+
+def regress(suite, out, *extra):
+    return main(["regress", str(suite), "--out", str(out), "--quiet", *extra])
+
+
+def verdicts(out):
+    record = json.loads((out / "regress.json").read_text())
+    return {c["name"]: c["verdict"] for c in record["cases"]}, record
+
+
+def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plants, capsys):
+    suite = demo_suite(tmp_path / "suite", plants["a"])
+    out = tmp_path / "out"
+    assert regress(suite, out) == 0  # no baseline yet: new cases do not fail
+    assert verdicts(out)[0] == dict.fromkeys(("plant_smc", "plant_p", "bundled_injection"), "new")
+    assert regress(suite, out, "--update-baseline") == 0
+    baseline = tmp_path / "suite" / "baselines" / "demo"
+    assert sorted(p.name for p in (baseline / "plant_smc").iterdir()) == ["input.csv", "record.json", "rms.csv",
+                                                                          "sidecar.json"]
+    assert regress(suite, out) == 0
+    assert set(verdicts(out)[0].values()) == {"pass"}
+
+    shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # same variables, a11 0.60 -> 0.63
+    capsys.readouterr()
+    assert regress(suite, out) == 1
+    found, record = verdicts(out)
+    assert found == {"plant_smc": "fail", "plant_p": "fail", "bundled_injection": "pass"}
+    smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
+    failed = {c["name"] for c in smc["comparisons"] if not c["passed"]}
+    assert "rms tube" in failed and "gains" in failed
+    assert smc["fmu"]["sha256"] != smc["baseline_fmu_sha256"]
+    assert "rms tube" in capsys.readouterr().out
+
+    junit = ET.parse(out / "junit.xml").getroot()
+    suite_el = junit.find("testsuite")
+    assert suite_el.get("tests") == "3" and suite_el.get("failures") == "2" and suite_el.get("errors") == "0"
+    cases = {c.get("name"): c for c in suite_el.iter("testcase")}
+    assert cases["plant_smc"].find("failure").get("type") == "regression"
+    assert "rms tube" in cases["plant_smc"].find("failure").get("message")
+    assert cases["bundled_injection"].find("failure") is None and cases["bundled_injection"].find("error") is None
+    props = {p.get("name"): p.get("value") for p in cases["plant_smc"].find("properties")}
+    assert props["fmu_sha256"] == smc["fmu"]["sha256"] and props["numpy_version"] and props["fmpy_version"]
+
+    page = (out / "index.html").read_text()
+    assert all(name in page for name in found) and page.count('<figure id="plot-') == 2
+
+    # --update-baseline rewrites only the cases run; a rerun then passes
+    untouched = {p.name: p.read_bytes() for p in (baseline / "plant_p").iterdir()}
+    assert regress(suite, out, "--update-baseline", "--cases", "plant_s*") == 0
+    assert {p.name: p.read_bytes() for p in (baseline / "plant_p").iterdir()} == untouched
+    assert regress(suite, out, "--cases", "plant_smc,bundled_*") == 0
+    assert regress(suite, out) == 1 and verdicts(out)[0]["plant_p"] == "fail"
+    history = (out / "history.jsonl").read_text().splitlines()
+    assert len(history) == 7 and json.loads(history[-1])["counts"] == {"pass": 2, "fail": 1}
+
+
+def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
+    suite = demo_suite(tmp_path / "suite", plants["a"])
+    assert regress(suite, tmp_path / "base", "--update-baseline") == 0
+    shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # some verdicts fail: more to compare
+    outs = {"serial": (), "workers1": ("--workers", "1"),
+            "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")}
+    for name, extra in outs.items():
+        assert regress(suite, tmp_path / name, *extra) == 1
+    texts = {name: (tmp_path / name / "regress.json").read_bytes() for name in outs}
+    assert texts["serial"] == texts["workers1"] == texts["cluster"]
+    for case in ("plant_smc", "plant_p", "bundled_injection"):
+        files = {name: (tmp_path / name / "cases" / case / "rms.csv").read_bytes() for name in outs}
+        assert len(set(files.values())) == 1
+    timing = json.loads((tmp_path / "cluster" / "timing.json").read_text())
+    assert timing["workers_recycled"] == 3 and all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
+
+
+def test_a_crashing_fmu_is_an_error_while_the_other_cases_pass(tmp_path, plants, cluster):
+    folder = tmp_path / "suite"
+    suite = write_suite(folder, """
+        [[case]]
+        scenario = "good.toml"
+        [[case]]
+        scenario = "crash.toml"
+        [[case]]
+        scenario = "injection_nominal_p"
+        set = { trials = 5, horizon = 30 }
+    """, plants["a"])
+    write_scenario(folder / "good.toml", "plant.fmu")
+    shutil.copyfile(plants["crash"], folder / "crash.fmu")
+    write_scenario(folder / "crash.toml", "crash.fmu", horizon=10)
+    assert regress(suite, tmp_path / "out", "--scheduler", cluster.scheduler_address, "--update-baseline") == 3
+    found, record = verdicts(tmp_path / "out")
+    assert found == {"good": "pass", "crash": "error", "injection_nominal_p": "pass"}
+    crash = next(c for c in record["cases"] if c["name"] == "crash")
+    assert crash["error"]["kind"] in ("worker_lost", "plant") and crash["baseline_updated"] is False
+    assert not (folder / "baselines" / "suite" / "crash").exists()
+    junit = ET.parse(tmp_path / "out" / "junit.xml").getroot().find("testsuite")
+    assert junit.get("errors") == "1" and junit.get("failures") == "0"
+    error = next(c for c in junit.iter("testcase") if c.get("name") == "crash").find("error")
+    assert error.get("type") == crash["error"]["kind"] and error.get("message")
+
+
+def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
+    suite = demo_suite(tmp_path / "suite", plants["a"])
+    assert regress(suite, tmp_path / "out", "--update-baseline") == 0
+    (tmp_path / "suite" / "smc.toml").write_text((tmp_path / "suite" / "smc.toml").read_text()
+                                                 .replace("trials = 12", "trials = 13"))
+    assert regress(suite, tmp_path / "out") == 2
+    found, record = verdicts(tmp_path / "out")
+    assert found == {"plant_smc": "stale", "plant_p": "pass", "bundled_injection": "pass"}
+    smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
+    assert smc["scenario"]["hash"] != smc["scenario"]["baseline_hash"]
+    assert all(c["kind"] == "expectation" for c in smc["comparisons"])
+    assert ET.parse(tmp_path / "out" / "junit.xml").find(".//testcase[@name='plant_smc']/failure").get(
+        "type") == "stale-baseline"
+
+
+def test_missing_case_and_bad_baseline(tmp_path, plants, capsys):
+    suite = demo_suite(tmp_path / "suite", plants["a"])
+    assert regress(suite, tmp_path / "out", "--update-baseline") == 0
+    baseline = tmp_path / "suite" / "baselines" / "demo"
+    shutil.copytree(baseline / "plant_p", baseline / "old_case")
+    (baseline / "old_case" / "record.json").write_text(
+        (baseline / "old_case" / "record.json").read_text().replace('"plant_p"', '"old_case"'))
+    assert regress(suite, tmp_path / "out") == 0
+    assert verdicts(tmp_path / "out")[1]["missing"] == ["old_case"]
+    (baseline / "plant_p" / "rms.csv").write_text("iteration,rms\n0,abc\n")
+    capsys.readouterr()
+    assert regress(suite, tmp_path / "out") == 2
+    err = capsys.readouterr().err.strip()
+    assert "plant_p" in err and "rms.csv" in err and "line 2" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(("body", "needle"), [
+    ('[[case]]\nscenario = "nope_scenario"\n', "is not a bundled scenario"),
+    ('[[case]]\nscenario = "missing.toml"\n', "file not found"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nspeed = 1\n', "key 'speed': unknown key"),
+    ('[[case]]\nscenario = "injection_nominal_p"\n[[case]]\nscenario = "injection_nominal_p"\n', "already used"),
+    ('[[case]]\nscenario = "injection_nominal_p"\ncertificate = "pass"\n', "verify = false"),
+    ('[[case]]\nscenario = "injection_nominal_norm_optimal"\nverify = true\n', "law.kind"),
+    ('[[case]]\nscenario = "injection_nominal_p"\ntolerances = { rms_rtol = -1 }\n', "rms_rtol"),
+    ('[[case]]\nscenario = "injection_nominal_p"\ntolerances = { rms_tol = 1 }\n', "unknown tolerance"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nset = { "law.gama" = 1 }\n', "unknown key 'gama'"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nset = { trials = 0 }\n', "trials"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nconverge_to = 2\n', "below 1"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nname = "../x"\n', "folder name"),
+    ("name = 'x'\n", "no [[case]] tables"),
+    ("[[case]\n", "not valid TOML"),
+])
+def test_bad_suite_is_one_line_and_exit_2(tmp_path, capsys, body, needle):
+    suite = write_suite(tmp_path, body)
+    assert regress(suite, tmp_path / "out") == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and str(suite) in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_cases_pattern_that_matches_nothing_is_bad_input(tmp_path, plants, capsys):
+    suite = demo_suite(tmp_path / "suite", plants["a"])
+    assert regress(suite, tmp_path / "out", "--cases", "nothing*") == 2
+    assert "plant_smc" in capsys.readouterr().err
+
+
+def test_workers_and_scheduler_exclude_each_other(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["regress", "nightly", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"])
+    assert exc.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+def test_bundled_suites_load():
+    from cosim.regress.suite import bundled_suites, load_suite
+
+    suites = {name: load_suite(path) for name, path in bundled_suites().items()}
+    assert {"nightly", "paper"} <= set(suites)
+    from cosim.scenario import bundled_scenarios
+
+    nightly = suites["nightly"]
+    pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
+    assert pairs == {(name, v) for name in bundled_scenarios() for v in (2, 3)}
+    assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong")) for c in nightly.cases)

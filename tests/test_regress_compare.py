@@ -1,0 +1,171 @@
+"""Each comparison of a case with its baseline, fed right and wrong inputs; verdicts and exit codes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cosim.regress.baseline import BaselineError, CaseData, read_case, write_case
+from cosim.regress.compare import (
+    Expectations,
+    Tolerances,
+    check_expectations,
+    compare_certificate,
+    compare_gains,
+    compare_input,
+    compare_rms,
+    compare_trials,
+    judge,
+)
+from cosim.regress.run import exit_status
+
+TOL = Tolerances()
+CURVE = 0.5 * 0.6 ** np.arange(60)  # converges to 1e-14 of the initial RMS: far below the floor at the end
+
+
+def data(rms=CURVE, u=None, gains=None, summary=None, certificate=None) -> CaseData:
+    rms = np.asarray(rms, dtype=float)
+    u = np.sin(np.linspace(0, 3, 20)) if u is None else np.asarray(u, dtype=float)
+    base = {"initial_rms": float(rms[0]), "final_rms": float(rms[-1]), "trials_to_10pct": 5, "trials_to_1pct": 10,
+            "trials_run": rms.size, "diverged_at": None}
+    record = {"status": "ok", "scenario": {"hash": "h"}, "summary": {**base, **(summary or {})},
+              "gains": gains or {"gamma": 2.5, "l": None}, "certificate": certificate}
+    return CaseData("c", record, rms, u, {"fmu": {"sha256": "s"}})
+
+
+def test_rms_tube_ignores_round_off_and_values_below_the_floor():
+    rng = np.random.default_rng(0)
+    noisy = CURVE * (1 + 1e-13 * rng.standard_normal(CURVE.size))
+    assert compare_rms(noisy, CURVE, TOL).passed
+    tail = CURVE.copy()
+    tail[-5:] = [1e-16, 3e-16, 2e-17, 5e-16, 1e-16]  # round-off level vs ~1e-12 .. 1e-14 in the baseline
+    assert compare_rms(tail, CURVE, TOL).passed
+
+
+def test_rms_tube_fails_a_shifted_convergence_and_a_small_factor():
+    shifted = np.r_[CURVE[0], CURVE[:-1]]  # converging one trial later
+    result = compare_rms(shifted, CURVE, TOL)
+    assert not result.passed and result.direction == "worse" and "factor 1.667" in result.detail
+    assert compare_rms(np.r_[CURVE[1:], CURVE[-1] * 0.6], CURVE, TOL).direction == "better"
+    assert not compare_rms(CURVE * 1.03, CURVE, TOL).passed
+    assert compare_rms(CURVE * 1.019, CURVE, TOL).passed
+    assert compare_rms(CURVE * 1.03, CURVE, dataclasses.replace(TOL, rms_rtol=0.05)).passed
+
+
+def test_rms_tube_floor_is_relative_and_absolute():
+    wrong_tail = CURVE.copy()
+    wrong_tail[-10:] *= 10  # 4e-11 and below: still under the floor 1e-9 x initial RMS = 5e-10
+    assert compare_rms(wrong_tail, CURVE, TOL).passed
+    assert not compare_rms(wrong_tail, CURVE, dataclasses.replace(TOL, rms_floor=1e-16)).passed
+    assert compare_rms(CURVE * 3, CURVE, dataclasses.replace(TOL, rms_atol=10.0)).passed
+
+
+def test_rms_tube_fails_on_length_nan_and_divergence():
+    assert not compare_rms(CURVE[:40], CURVE, TOL).passed
+    assert compare_rms(CURVE[:40], CURVE, TOL).direction == "worse"
+    bad = CURVE.copy()
+    bad[3] = np.nan
+    assert not compare_rms(bad, CURVE, TOL).passed
+
+
+def test_learned_input_relative_to_its_range():
+    base = np.sin(np.linspace(0, 3, 20))  # range 1.0 (0 at t = 0, 1 near pi / 2)
+    assert compare_input(base + 0.005, base, TOL).passed
+    result = compare_input(base + 0.02, base, TOL)
+    assert not result.passed and "0.02 of the baseline's range" in result.detail
+    assert not compare_input(base[:-1], base, TOL).passed
+    assert not compare_input(np.full(20, 1e-9), np.zeros(20), TOL).passed
+
+
+def test_gains_within_rtol_and_none_only_equals_none():
+    assert compare_gains({"gamma": 2.5001, "l": None}, {"gamma": 2.5, "l": None}, TOL).passed
+    assert not compare_gains({"gamma": 2.51, "l": None}, {"gamma": 2.5, "l": None}, TOL).passed
+    assert not compare_gains({"gamma": 2.5, "l": 0.1}, {"gamma": 2.5, "l": None}, TOL).passed
+    assert not compare_gains({"gamma": 2.5, "l": -0.1}, {"gamma": 2.5, "l": 0.1}, TOL).passed
+
+
+def test_trials_to_within_a_count():
+    base = {"trials_to_1pct": 10}
+    assert compare_trials({"trials_to_1pct": 11}, base, TOL, "trials_to_1pct", "1 %").passed
+    slower = compare_trials({"trials_to_1pct": 12}, base, TOL, "trials_to_1pct", "1 %")
+    assert not slower.passed and slower.direction == "worse"
+    never = compare_trials({"trials_to_1pct": None}, base, TOL, "trials_to_1pct", "1 %")
+    assert not never.passed and never.direction == "worse"
+    assert compare_trials({"trials_to_1pct": None}, {"trials_to_1pct": None}, TOL, "trials_to_1pct", "1 %").passed
+
+
+def test_certificate_statuses_must_be_equal():
+    base = {"passed": False, "checks": {"a": "pass", "b": "fail"}}
+    assert compare_certificate(base, base).passed
+    better = compare_certificate({"passed": True, "checks": {"a": "pass", "b": "pass"}}, base)
+    assert not better.passed and better.direction == "better" and "b: fail -> pass" in better.detail
+    worse = compare_certificate({"passed": False, "checks": {"a": "fail", "b": "fail"}}, base)
+    assert not worse.passed and worse.direction == "worse"
+    assert not compare_certificate({"passed": False, "checks": {"a": "pass"}}, base).passed
+    assert not compare_certificate({"passed": False, "checks": {"a": "pass", "b": "not_applicable"}}, base).passed
+    assert not compare_certificate(None, base).passed
+
+
+def test_expectations():
+    case = data(certificate={"passed": False, "checks": {"a": "fail"}})
+    assert check_expectations(case, Expectations(converge_to=1e-3))[0].passed
+    assert not check_expectations(data(rms=np.full(10, 0.5)), Expectations(converge_to=0.5 - 1e-9))[0].passed
+    diverged = data(summary={"diverged_at": 59})
+    assert not check_expectations(diverged, Expectations(converge_to=1e-3))[0].passed
+    assert not check_expectations(case, Expectations(certificate="pass"))[0].passed
+    assert check_expectations(case, Expectations(certificate="fail"))[0].passed
+    assert not check_expectations(data(certificate=None), Expectations(certificate="fail"))[0].passed
+    assert check_expectations(case, Expectations(max_final_rms=1e-12))[0].passed
+    assert not check_expectations(data(rms=CURVE[:10]), Expectations(max_final_rms=1e-3))[0].passed
+
+
+def test_judge_verdicts_and_improvements():
+    base = data()
+    assert judge(data(), base, False, TOL, Expectations()).verdict == "pass"
+    assert judge(data(), None, False, TOL, Expectations()).verdict == "new"
+    assert judge(data(), base, True, TOL, Expectations()).verdict == "stale"
+    assert judge(data(), None, False, TOL, Expectations(max_final_rms=0.0)).verdict == "fail"
+    faster = data(rms=np.r_[CURVE[1:], CURVE[-1] * 0.6], summary={"trials_to_1pct": 8}, u=np.sin(np.linspace(0, 3.1, 20)))
+    verdict = judge(faster, base, False, TOL, Expectations())
+    assert verdict.verdict == "fail" and verdict.improved
+    slower = data(rms=np.r_[CURVE[0], CURVE[:-1]])
+    assert not judge(slower, base, False, TOL, Expectations()).improved
+    assert not judge(faster, base, False, TOL, Expectations(max_final_rms=0.0)).improved
+
+
+def test_exit_status_order():
+    assert exit_status(["pass", "new"]) == 0
+    assert exit_status(["pass", "fail"]) == 1
+    assert exit_status(["fail", "stale"]) == 2
+    assert exit_status(["fail", "stale", "error"]) == 3
+
+
+def test_case_folder_round_trip_is_exact(tmp_path):
+    case = data(rms=CURVE * np.pi, certificate={"passed": True, "checks": {"x": "pass"}})
+    write_case(tmp_path / "c", case)
+    (tmp_path / "c" / "leftover.npz").write_bytes(b"x")
+    write_case(tmp_path / "c", case)
+    assert not (tmp_path / "c" / "leftover.npz").exists()
+    back = read_case(tmp_path / "c")
+    assert np.array_equal(back.rms, case.rms) and np.array_equal(back.u, case.u)
+    assert back.record == case.record and back.sidecar == case.sidecar
+
+
+@pytest.mark.parametrize(("file", "text", "needle"), [
+    ("record.json", "{", "not readable JSON"),
+    ("record.json", '{"format_version": 9, "case": "c", "status": "ok", "scenario": {}}', "format_version"),
+    ("rms.csv", "iteration,rms\n0,1.0\n2,0.5\n", "must count"),
+    ("input.csv", "t,u\n0,1\n", "expected the header sample,u"),
+    ("sidecar.json", None, "file is missing"),
+])
+def test_malformed_case_folder_names_the_file(tmp_path, file, text, needle):
+    write_case(tmp_path / "c", data())
+    if text is None:
+        (tmp_path / "c" / file).unlink()
+    else:
+        (tmp_path / "c" / file).write_text(text)
+    with pytest.raises(BaselineError, match=needle) as exc:
+        read_case(tmp_path / "c")
+    assert file in str(exc.value)
