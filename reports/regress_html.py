@@ -216,10 +216,6 @@ def _what_changed(entry: dict) -> str:
     if entry["verdict"] == "error":
         error = entry.get("error") or {}
         return f"<b>{_e(error.get('kind', 'error'))}</b>: {_e(error.get('message', ''))}"
-    if entry["verdict"] == "stale":
-        s = entry["scenario"]
-        return (f"baseline made from a different scenario (hash {_e(str(s['baseline_hash'])[:12])} vs "
-                f"{_e(s['hash'][:12])}): not compared")
     failed = [c for c in entry["comparisons"] if not c["passed"]]
     was = entry.get("verdict_before_update")
     prefix = f"was {_e(was)} against the previous baseline. " if was not in (None, "pass") else ""

@@ -87,11 +87,8 @@ def junit_xml(record: dict, timing: dict | None = None) -> str:
                 message = "improved (review and --update-baseline): " + message
             ET.SubElement(case, "failure", message=message, type="regression").text = lines
         elif verdict == "stale":
-            ET.SubElement(case, "failure", type="stale-baseline",
-                          message=f"baseline made from a different resolved scenario (hash "
-                                  f"{str(entry['scenario']['baseline_hash'])[:12]} vs "
-                                  f"{entry['scenario']['hash'][:12]}): not compared; review and run "
-                                  "--update-baseline").text = lines
+            message = "; ".join(c["detail"] for c in failed) + " (not compared; review and run --update-baseline)"
+            ET.SubElement(case, "failure", type="stale-baseline", message=message).text = lines
         elif verdict == "error":
             error = entry["error"] or {}
             ET.SubElement(case, "error", type=str(error.get("kind", "error")),

@@ -166,7 +166,8 @@ def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
     assert found == {"plant_smc": "stale", "plant_p": "pass", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
     assert smc["scenario"]["hash"] != smc["scenario"]["baseline_hash"]
-    assert all(c["kind"] == "expectation" for c in smc["comparisons"])
+    assert [c["name"] for c in smc["comparisons"]] == ["scenario"]  # results not compared
+    assert "trials: 12 -> 13" in smc["comparisons"][0]["detail"]
     assert ET.parse(tmp_path / "out" / "junit.xml").find(".//testcase[@name='plant_smc']/failure").get(
         "type") == "stale-baseline"
 
@@ -218,9 +219,8 @@ def test_cases_pattern_that_matches_nothing_is_bad_input(tmp_path, plants, capsy
 
 
 def test_workers_and_scheduler_exclude_each_other(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["regress", "nightly", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"])
-    assert exc.value.code == 2 and "not allowed with" in capsys.readouterr().err
+    assert main(["regress", "nightly", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "not allowed with" in capsys.readouterr().err
 
 
 def test_bundled_suites_load():

@@ -16,6 +16,7 @@ from cosim.regress.compare import (
     compare_gains,
     compare_input,
     compare_rms,
+    compare_scenario,
     compare_trials,
     judge,
 )
@@ -30,7 +31,7 @@ def data(rms=CURVE, u=None, gains=None, summary=None, certificate=None) -> CaseD
     u = np.sin(np.linspace(0, 3, 20)) if u is None else np.asarray(u, dtype=float)
     base = {"initial_rms": float(rms[0]), "final_rms": float(rms[-1]), "trials_to_10pct": 5, "trials_to_1pct": 10,
             "trials_run": rms.size, "diverged_at": None}
-    record = {"status": "ok", "scenario": {"hash": "h"}, "summary": {**base, **(summary or {})},
+    record = {"status": "ok", "scenario": {"hash": "h", "resolved": {"trials": 60, "law": {"kind": "p"}}}, "summary": {**base, **(summary or {})},
               "gains": gains or {"gamma": 2.5, "l": None}, "certificate": certificate}
     return CaseData("c", record, rms, u, {"fmu": {"sha256": "s"}})
 
@@ -123,16 +124,20 @@ def test_expectations():
 
 def test_judge_verdicts_and_improvements():
     base = data()
-    assert judge(data(), base, False, TOL, Expectations()).verdict == "pass"
-    assert judge(data(), None, False, TOL, Expectations()).verdict == "new"
-    assert judge(data(), base, True, TOL, Expectations()).verdict == "stale"
-    assert judge(data(), None, False, TOL, Expectations(max_final_rms=0.0)).verdict == "fail"
-    faster = data(rms=np.r_[CURVE[1:], CURVE[-1] * 0.6], summary={"trials_to_1pct": 8}, u=np.sin(np.linspace(0, 3.1, 20)))
-    verdict = judge(faster, base, False, TOL, Expectations())
+    assert judge(data(), base, TOL, Expectations()).verdict == "pass"
+    assert judge(data(), None, TOL, Expectations()).verdict == "new"
+    other = data()
+    other.record["scenario"]["resolved"] = {"trials": 61, "law": {"kind": "p"}}
+    stale = judge(other, base, TOL, Expectations())
+    assert stale.verdict == "stale" and "trials: 60 -> 61" in stale.comparisons[0].detail
+    assert judge(data(), None, TOL, Expectations(max_final_rms=0.0)).verdict == "fail"
+    faster = data(rms=np.r_[CURVE[1:], CURVE[-1] * 0.6], summary={"trials_to_1pct": 8},
+                  u=np.sin(np.linspace(0, 3.1, 20)))
+    verdict = judge(faster, base, TOL, Expectations())
     assert verdict.verdict == "fail" and verdict.improved
     slower = data(rms=np.r_[CURVE[0], CURVE[:-1]])
-    assert not judge(slower, base, False, TOL, Expectations()).improved
-    assert not judge(faster, base, False, TOL, Expectations(max_final_rms=0.0)).improved
+    assert not judge(slower, base, TOL, Expectations()).improved
+    assert not judge(faster, base, TOL, Expectations(max_final_rms=0.0)).improved
 
 
 def test_exit_status_order():
@@ -140,6 +145,17 @@ def test_exit_status_order():
     assert exit_status(["pass", "fail"]) == 1
     assert exit_status(["fail", "stale"]) == 2
     assert exit_status(["fail", "stale", "error"]) == 3
+
+
+def test_scenario_comparison_names_changed_keys_and_tolerates_new_ones():
+    base = {"trials": 10, "plant": {"fmi": 2}, "law": {"gamma": "auto"}}
+    assert compare_scenario(base, base).passed
+    added = compare_scenario({**base, "plant": {"fmi": 2, "lifted_model": "auto"}}, base)
+    assert added.passed and "plant.lifted_model = 'auto'" in added.detail
+    changed = compare_scenario({**base, "plant": {"fmi": 3}}, base)
+    assert not changed.passed and "plant.fmi: 2 -> 3" in changed.detail
+    gone = compare_scenario({"trials": 10, "plant": {"fmi": 2}}, base)
+    assert not gone.passed and "law.gamma" in gone.detail
 
 
 def test_case_folder_round_trip_is_exact(tmp_path):

@@ -16,6 +16,8 @@ direction of the change where one exists, so that improvements can be told from 
     Within ``trials_tol`` trials; "never reached" only equals "never reached".
 ``certificate``
     The same checks with the same status each (``pass``, ``fail``, or a status the certificate names).
+``scenario``
+    The resolved scenario key by key; a different one makes the baseline stale (not compared).
 
 Expectations hold without a baseline: ``converge_to`` (RMS at or below that fraction of the initial RMS
 within the scenario's trials), ``certificate`` (``pass``, ``fail`` or ``any``) and ``max_final_rms``.
@@ -271,6 +273,34 @@ def check_expectations(data: CaseData, expect: Expectations) -> list[Comparison]
     return out
 
 
+def _flatten(obj, prefix: str = "") -> dict:
+    if isinstance(obj, dict):
+        out = {}
+        for key, value in obj.items():
+            out.update(_flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: obj}
+
+
+def compare_scenario(current: dict, baseline: dict) -> Comparison:
+    """The resolved scenario (fingerprint) of the case against the baseline's, key by key.
+
+    A key that differs, or that the baseline has and the current scenario lacks, makes the baseline
+    stale (``passed`` false).  Keys only the current scenario has were added to the scenario format after
+    the baseline was made: they are named in the detail but do not make it stale (what they change, the
+    comparisons of the results show).
+    """
+    cur, base = _flatten(current), _flatten(baseline)
+    changed = [f"{k}: {base[k]!r} -> {cur[k]!r}" for k in base if k in cur and cur[k] != base[k]]
+    changed += [f"{k}: {base[k]!r} -> (gone)" for k in base if k not in cur]
+    added = [f"{k} = {cur[k]!r}" for k in cur if k not in base]
+    note = f"; keys new since the baseline: {', '.join(added)}" if added else ""
+    if changed:
+        return Comparison("scenario", "baseline", False, "baseline made from a different scenario: "
+                          + "; ".join(changed) + note)
+    return Comparison("scenario", "baseline", True, "same resolved scenario" + note)
+
+
 def compare_case(current: CaseData, baseline: CaseData, tol: Tolerances) -> list[Comparison]:
     """Every baseline comparison of a case."""
     cs, bs = current.record["summary"], baseline.record["summary"]
@@ -284,19 +314,20 @@ def compare_case(current: CaseData, baseline: CaseData, tol: Tolerances) -> list
     ]
 
 
-def judge(current: CaseData, baseline: CaseData | None, stale: bool, tol: Tolerances,
-          expect: Expectations) -> Verdict:
+def judge(current: CaseData, baseline: CaseData | None, tol: Tolerances, expect: Expectations) -> Verdict:
     """The verdict of a case that ran: ``pass``, ``fail``, ``new`` (no baseline) or ``stale``.
 
-    A stale baseline (made from a different resolved scenario) is not compared; expectations are
-    checked in every case, and a failed expectation makes the case ``fail``.
+    A stale baseline (made from a different resolved scenario, :func:`compare_scenario`) is not compared;
+    expectations are checked in every case, and a failed expectation makes the case ``fail``.
     """
     expectations = check_expectations(current, expect)
     expectation_failed = any(not c.passed for c in expectations)
-    if baseline is None or stale:
-        verdict = "fail" if expectation_failed else ("stale" if stale else "new")
-        return Verdict(verdict, expectations)
-    comparisons = compare_case(current, baseline, tol) + expectations
+    if baseline is None:
+        return Verdict("fail" if expectation_failed else "new", expectations)
+    scenario = compare_scenario(current.record["scenario"]["resolved"], baseline.record["scenario"]["resolved"])
+    if not scenario.passed:
+        return Verdict("fail" if expectation_failed else "stale", [scenario, *expectations])
+    comparisons = [scenario, *compare_case(current, baseline, tol), *expectations]
     failed = [c for c in comparisons if not c.passed]
     if not failed:
         return Verdict("pass", comparisons)

@@ -234,8 +234,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         if not data.ok:
             verdict, was = Verdict("error"), None
         else:
-            stale = old is not None and old.record["scenario"].get("hash") != case.scenario_hash
-            verdict = judge(data, old, stale, case.tolerances, case.expectations)
+            verdict = judge(data, old, case.tolerances, case.expectations)
             was = None
             if update_baseline:
                 was = verdict.verdict
@@ -286,7 +285,6 @@ def summary_table(run: RegressRun) -> str:
     for e in record["cases"]:
         failed = [c for c in e["comparisons"] if not c["passed"]]
         what = (e["error"] or {}).get("message", "") if e["verdict"] == "error" else \
-            "baseline from a different scenario: not compared" if e["verdict"] == "stale" else \
             "; ".join(f"{c['name']}: {c['detail']}" for c in failed)
         verdict = e["verdict"] + (" (improved)" if e["improved"] else "")
         s, b = e["summary"] or {}, e["baseline_summary"] or {}
