@@ -31,7 +31,8 @@ def data(rms=CURVE, u=None, gains=None, summary=None, certificate=None) -> CaseD
     u = np.sin(np.linspace(0, 3, 20)) if u is None else np.asarray(u, dtype=float)
     base = {"initial_rms": float(rms[0]), "final_rms": float(rms[-1]), "trials_to_10pct": 5, "trials_to_1pct": 10,
             "trials_run": rms.size, "diverged_at": None}
-    record = {"status": "ok", "scenario": {"hash": "h", "resolved": {"trials": 60, "law": {"kind": "p"}}}, "summary": {**base, **(summary or {})},
+    scenario = {"hash": "h", "resolved": {"trials": 60, "law": {"kind": "p"}}}
+    record = {"status": "ok", "scenario": scenario, "summary": {**base, **(summary or {})},
               "gains": gains or {"gamma": 2.5, "l": None}, "certificate": certificate}
     return CaseData("c", record, rms, u, {"fmu": {"sha256": "s"}})
 
