@@ -27,7 +27,7 @@ from cosim.errors import (
 )
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
-from fmus.generate import FMI_VERSIONS
+from fmus.generate import FMI_VERSIONS, kinds_of
 from fmus.spec import SpecError, bundled_specs
 
 EXIT_STATUS = f"""exit status:
@@ -58,9 +58,11 @@ def cmd_fmus_build(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_fmu_dir()
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            start = time.perf_counter()
-            record = build_fmu(spec, version, out, force=args.force)
-            print(f"{spec.name:<20} FMI {version}.0  validated  {time.perf_counter() - start:6.2f} s  {record.path}")
+            for kind in kinds_of(spec):
+                start = time.perf_counter()
+                record = build_fmu(spec, version, out, force=args.force, kind=kind)
+                print(f"{spec.name:<20} FMI {version}.0 {kind.upper()}  validated  "
+                      f"{time.perf_counter() - start:6.2f} s  {record.path}")
     return 0
 
 
@@ -69,16 +71,18 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     rows, missing = [], 0
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            path = fmu_path(spec, version, out)
-            record = read_built(path)
-            if record is None:
-                missing += 1
-                rows.append([spec.name, f"{version}.0", str(spec.nx), f"{spec.sample_time:g} {spec.time_unit}",
-                             "-", "not built", str(path)])
-            else:
-                rows.append([spec.name, f"{version}.0", str(record.nx), f"{record.sample_time:g} {spec.time_unit}",
-                             record.sha256[:16], "validated" if record.validated else "INVALID", record.path])
-    print(format_table(["name", "FMI", "states", "sample time", "sha256", "status", "path"], rows))
+            for kind in kinds_of(spec):
+                path = fmu_path(spec, version, out, kind)
+                record = read_built(path)
+                if record is None:
+                    missing += 1
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(spec.nx),
+                                 f"{spec.sample_time:g} {spec.time_unit}", "-", "not built", str(path)])
+                else:
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(record.nx),
+                                 f"{record.sample_time:g} {spec.time_unit}", record.sha256[:16],
+                                 "validated" if record.validated else "INVALID", record.path])
+    print(format_table(["name", "FMI", "kind", "states", "sample time", "sha256", "status", "path"], rows))
     if missing:
         print(f"\n{missing} FMU(s) not built yet: run `smcilc fmus build`", file=sys.stderr)
     return 0
@@ -151,11 +155,83 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if certificate.passed else 1
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import json
+
+    from cosim.fmi.inspect import format_inspection, inspect_fmu
+
+    info = inspect_fmu(args.fmu)
+    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from cosim.init_scenario import initial_scenario
+    from fmus.atomic import write_text_atomic
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"smcilc: error: {out} exists; choose another --out or pass --force", file=sys.stderr)
+        return 2
+    scenario = initial_scenario(args.fmu, args.input, args.output, args.disturbance or None, out, kind=args.kind,
+                                allow_local_output=args.allow_local_output)
+    write_text_atomic(out, scenario.text)
+    for note in scenario.notes:
+        print(f"note: {note}")
+    print(f"wrote {out}: {scenario.kind.upper()}, step {scenario.step_size:g}, horizon {scenario.horizon}, "
+          f"reference {scenario.reference}")
+    print(f"next: smcilc run {out}   (then: smcilc verify {out})")
+    return 0
+
+
+def _engine_config(args: argparse.Namespace):
+    from cosim.regress.engine import EngineConfig
+
+    return EngineConfig(workers=args.workers or 0, scheduler=args.scheduler, retries=args.retries,
+                        recycle_after=args.recycle_after, progress=not args.quiet)
+
+
+def cmd_regress(args: argparse.Namespace) -> int:
+    # reports (matplotlib) are imported here: the suite runner itself never plots
+    from cosim.regress.run import run_suite, summary_table
+    from cosim.regress.suite import load_suite, resolve_suite
+    from reports.regress_html import write_regress_html
+    from reports.regress_junit import write_junit
+
+    suite = load_suite(resolve_suite(args.suite))
+    out = Path(args.out) if args.out else Path("results") / "regress" / suite.name
+    patterns = [p.strip() for p in args.cases.split(",") if p.strip()] if args.cases else None
+    run = run_suite(suite, out, _engine_config(args), baseline=args.baseline, update_baseline=args.update_baseline,
+                    patterns=patterns)
+    junit = write_junit(Path(args.junit) if args.junit else out / "junit.xml", run.record, run.timing)
+    page = write_regress_html(Path(args.html) if args.html else out, run.record, run.timing, run.history, run.pairs)
+    print(summary_table(run))
+    if args.update_baseline:
+        written = sum(e["baseline_updated"] for e in run.record["cases"])
+        print(f"baseline updated: {written} case(s) written to {run.record['baseline']}; review with git diff")
+    print(f"results: {out / 'regress.json'}\nJUnit:   {junit}\nHTML:    {page}")
+    return run.exit_status
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cosim.bench import main as bench_main
 
     return bench_main((["--quick"] if args.quick else []) + (["--scale"] if args.scale else [])
                       + (["--json", args.json] if args.json else []))
+
+
+def _engine_arguments(parser: argparse.ArgumentParser) -> None:
+    from cosim.regress.engine import RECYCLE_AFTER, RETRIES
+
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="run on a local Dask cluster of N worker processes (default: serially in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster, e.g. tcp://host:8786")
+    parser.add_argument("--retries", type=int, default=RETRIES,
+                        help=f"extra attempts when a worker dies, local cluster (default {RETRIES})")
+    parser.add_argument("--recycle-after", type=int, default=RECYCLE_AFTER, metavar="N",
+                        help=f"restart a worker after N cases, 0 never (default {RECYCLE_AFTER})")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -206,6 +282,47 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
+
+    ins = sub.add_parser("inspect", help="show what an FMU offers: kinds, capabilities, variables, dependencies",
+                         description="Read an FMU's model description (no binary is loaded): FMI version, kinds, "
+                                     "generation tool, capability flags, default experiment, variables, output "
+                                     "dependencies (direct feedthrough marked) and which variables can serve as "
+                                     "control input, disturbance and output.")
+    ins.add_argument("fmu", help="the .fmu file")
+    ins.add_argument("--json", action="store_true", help="print the same as JSON")
+    ins.set_defaults(func=cmd_inspect)
+
+    ini = sub.add_parser("init", help="write a commented starting scenario for an FMU",
+                         description="Check the variables, probe the FMU with two short trials and write a "
+                                     "runnable scenario (step size, horizon, a reference of sensible size, P-type "
+                                     "ILC with gamma = auto) to edit.")
+    ini.add_argument("fmu", help="the .fmu file")
+    ini.add_argument("--input", required=True, help="control input variable (FMI 3 array element as u[1])")
+    ini.add_argument("--output", required=True, help="output variable")
+    ini.add_argument("--disturbance", default="", help="disturbance input variable (default: none)")
+    ini.add_argument("--kind", choices=["cs", "me"], help="co-simulation or model exchange (default: cs if the FMU "
+                                                          "has it)")
+    ini.add_argument("--allow-local-output", action="store_true", help="accept a local variable as the output")
+    ini.add_argument("--out", default="scenario.toml", help="scenario file to write (default: scenario.toml)")
+    ini.add_argument("--force", action="store_true", help="overwrite an existing file")
+    ini.set_defaults(func=cmd_init)
+
+    reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
+                         description="Run every case of a suite (campaign, and verification where asked), compare "
+                                     "with the baseline (RMS tube, learned input, gains, trials to 10 %% / 1 %%, "
+                                     "certificate statuses) and the case's expectations. Exit 0 all pass, 1 a case "
+                                     "failed, 2 bad suite or baseline (also: a stale baseline), 3 a case is an error.")
+    reg.add_argument("suite", help="suite TOML file, or the name of a bundled suite (nightly, paper)")
+    reg.add_argument("--baseline", metavar="DIR", help="baseline folder (default: the suite's, beside the suite file)")
+    reg.add_argument("--update-baseline", action="store_true",
+                     help="write the cases run (and only those) into the baseline, for review as a git diff")
+    reg.add_argument("--junit", metavar="FILE", help="JUnit XML file (default: OUT/junit.xml)")
+    reg.add_argument("--html", metavar="DIR", help="folder of the HTML summary index.html (default: OUT)")
+    reg.add_argument("--out", metavar="DIR", help="result folder: regress.json, cases/, timing.json, history.jsonl "
+                                                  "(default: results/regress/<suite>)")
+    reg.add_argument("--cases", metavar="PATTERN", help="run only the cases matching these comma-separated globs")
+    _engine_arguments(reg)
+    reg.set_defaults(func=cmd_regress)
 
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
                            description="Measure, side by side, a bare C loop, a raw ctypes loop, our trial "
