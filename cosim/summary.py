@@ -33,6 +33,8 @@ def summary_table(results: Iterable) -> str:
 
 def run_summary(result) -> str:
     """What ``smcilc run`` prints under the table: the plant, wall time and identified assumptions."""
+    from cosim.ilc.lifted import format_bytes  # scipy: not needed by the CLI's other commands
+
     info, ident = result.manifest["plant"], result.manifest["identification"]
     degree = "relative degree one" if ident["relative_degree_one"] else "ZERO: Assumption 3 fails"
     repeat = "yes" if ident["repeatable"] else "NO (Assumption 1 fails)"
@@ -41,4 +43,6 @@ def run_summary(result) -> str:
     return (f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}, "
             f"trial loop {loop}); wall time {result.manifest['wall_time_s']:.2f} s\n"
             f"assumptions (identified from {ident['trials']} FMU trials): C Bu = {ident['h0_CBu']:.4g} ({degree}), "
-            f"repeatable trials: {repeat}, superposition error {ident['superposition_rel_error']:.2g} ({linear})")
+            f"repeatable trials: {repeat}, superposition error {ident['superposition_rel_error']:.2g} ({linear})\n"
+            f"lifted model: {ident['structure']} H of {format_bytes(ident['H_bytes'])} ({ident['structure_reason']}); "
+            f"prediction error {ident['prediction_rel_error']:.2g}")

@@ -152,4 +152,7 @@ def test_trial_loop_choice(monkeypatch):
 def test_manifest_and_run_summary_name_the_loop():
     result = run_campaign(load_scenario(bundled_scenarios()["gantry_nominal_p"]).replace(trials=3))
     assert result.manifest["plant"]["trial_loop"] == "native"
-    assert "trial loop native" in run_summary(result)
+    text = run_summary(result)
+    assert "trial loop native" in text
+    assert "lifted model: toeplitz H of 88 B (linear and time invariant: Markov parameters from one impulse)" \
+        in text

@@ -269,6 +269,18 @@ def test_norm_optimal_cg_matches_cholesky_and_reports_failure(monkeypatch):
         NormOptimalIlc(T, 1.0, 1e-6, solver="qr")
 
 
+def test_norm_optimal_cg_converges_on_an_integrating_plant():
+    """Markov parameters that do not decay (a mass: position after a force impulse) need a good preconditioner."""
+    n = 3000
+    h = 1e-3 * (1.0 - 0.95 ** np.arange(1, n + 1))
+    law = NormOptimalIlc(ToeplitzOperator(h), 1.0, 1e-6, solver="cg")
+    e = np.sin(np.linspace(0.0, 20.0, n))
+    du = law.update(e).du
+    assert law.cg_iterations[0] < 60  # measured 14; Strang's circulant (central diagonals) needs 187
+    residual = (ToeplitzOperator(h).rmatvec(ToeplitzOperator(h) @ du) + 1e-6 * du) - ToeplitzOperator(h).rmatvec(e)
+    assert np.linalg.norm(residual) <= 1e-11 * np.linalg.norm(ToeplitzOperator(h).rmatvec(e))
+
+
 def test_observer_and_gain_design_take_the_operator():
     rng = np.random.default_rng(4)
     h = 0.8 ** np.arange(50)

@@ -316,14 +316,16 @@ CG_RTOL = 1e-12
 CG_MAXITER = 5000
 
 
-def _strang_preconditioner(markov: np.ndarray, q: float, r: float) -> LinearOperator:
-    """``(q C^T C + r I)^{-1}`` for Strang's circulant ``C`` of a lower-triangular Toeplitz ``H``.
+def _circulant_preconditioner(markov: np.ndarray, q: float, r: float) -> LinearOperator:
+    """``(q C^T C + r I)^{-1}`` for T. Chan's optimal circulant ``C`` of a lower-triangular Toeplitz ``H``.
 
-    ``C`` keeps the central diagonals of ``H`` (``c_k = h_k`` for ``k <= N/2``, zero above),
-    so it is diagonalised by a length-N FFT and the inverse costs two transforms.
+    ``C`` is the circulant nearest to ``H`` in the Frobenius norm, ``c_k = (N - k) h_k / N``; it is
+    diagonalised by a length-N FFT, so the inverse costs two transforms.  Unlike Strang's circulant
+    (the central diagonals) it stays a good approximation when ``h`` does not decay (an integrating
+    plant): measured on the positioning stage at N = 20000, 14 CG iterations instead of more than 3000.
     """
     n = markov.size
-    c = np.where(np.arange(n) <= n // 2, markov, 0.0)
+    c = (n - np.arange(n)) / n * markov
     weight = 1.0 / (q * np.abs(scipy.fft.rfft(c)) ** 2 + r)
 
     def apply(v: np.ndarray) -> np.ndarray:
@@ -341,7 +343,7 @@ class NormOptimalIlc(IlcLaw):
     Two solvers: ``"cholesky"`` factorises the dense normal matrix once in the constructor
     (O(N^2) memory, O(N^2) per trial); ``"cg"`` is matrix-free, conjugate gradients on
     ``(q H^T H + r I) du = q H^T e`` with only ``H v`` and ``H^T v`` (O(N log N) per iteration
-    for a Toeplitz H, preconditioned by Strang's circulant approximation of H), stopping at a
+    for a Toeplitz H, preconditioned by T. Chan's optimal circulant approximation of H), stopping at a
     relative residual of :data:`CG_RTOL`.
 
     Parameters
@@ -401,7 +403,7 @@ class NormOptimalIlc(IlcLaw):
                 return q * h.rmatvec(h.matvec(v)) + r * v
 
             self._normal = LinearOperator(h.shape, matvec=normal, dtype=float)
-            self._preconditioner = (_strang_preconditioner(h.markov, q, r) if isinstance(h, ToeplitzOperator)
+            self._preconditioner = (_circulant_preconditioner(h.markov, q, r) if isinstance(h, ToeplitzOperator)
                                     else None)
 
     def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:

@@ -39,6 +39,7 @@ __all__ = [
     "check_dense_memory",
     "dense_limit_bytes",
     "energy",
+    "format_bytes",
     "free_response_matrix",
     "lifted_matrix",
     "markov_parameters",
@@ -140,7 +141,8 @@ def dense_limit_bytes() -> int:
     return int(value * 2**20)
 
 
-def _size(nbytes: float) -> str:
+def format_bytes(nbytes: float) -> str:
+    """``nbytes`` as B, KiB, MiB or GiB with one decimal."""
     for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
         if nbytes >= scale:
             return f"{nbytes / scale:.1f} {unit}"
@@ -167,7 +169,8 @@ def check_dense_memory(n: int, why: str, remedy: str = "") -> None:
     need, limit = 8 * n * n, dense_limit_bytes()
     if need > limit:
         raise InputError(
-            f"N = {n}: {why} needs a dense {n} x {n} matrix of {_size(need)}, above the ceiling of {_size(limit)}; "
+            f"N = {n}: {why} needs a dense {n} x {n} matrix of {format_bytes(need)}, above the ceiling of "
+            f"{format_bytes(limit)}; "
             f"raise it with SMCILC_DENSE_MAX_MB{', ' if remedy else ' or '}shorten the horizon"
             + (f", or {remedy}" if remedy else ""))
 
