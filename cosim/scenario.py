@@ -55,7 +55,8 @@ from pathlib import Path
 
 from cosim.errors import InputError
 from cosim.ilc.identify import STRUCTURES
-from fmus.spec import bundled_spec_paths, read_toml
+from fmus.generate import kinds_of
+from fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
@@ -269,6 +270,9 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     if not isinstance(disturbance, str):
         raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
     kind = r.choice(t, "kind", PLANT_KINDS, "plant", "auto")
+    if bundled is not None and kind == "me" and "me" not in kinds_of(load_spec(bundled_spec_paths()[bundled])):
+        raise r.fail("plant.kind", f"bundled plant {bundled!r} has no model exchange variant (only continuous "
+                                   "plants do: positioning_stage); use kind = \"cs\"")
     solver = r.choice(t, "solver", SOLVERS, "plant", "cvode") if "solver" in t else None
     restart = r.choice(t, "restart", RESTART_METHODS, "plant") if "restart" in t else None
     local = t.get("allow_local_output", False)

@@ -66,3 +66,12 @@ def third_party_fmus(tmp_path_factory):
         options = {"canBeInstantiatedOnlyOncePerProcess": "true"} if opts.get("only") else {}
         paths[name] = str(builder.build_FMU(FMU_SOURCES / f"{source}.py", dest=out / f"{name}.fmu", **options))
     return paths
+
+
+@pytest.fixture(scope="session")
+def array_fmu(tmp_path_factory):
+    """The project-generated FMI 3 array plant (fmus/array_plant.py): u[2], y[2], structural nx = 2."""
+    from fmus.array_plant import build_array_fmu
+
+    return str(build_array_fmu(tmp_path_factory.mktemp("array"), A=[[0.6, 0.2], [0.0, 0.5]],
+                               B=[[1.0, 0.5], [0.3, 0.0]], C=[[1.0, 0.0], [0.0, 1.0]], x0=[0.0, 0.0]))
