@@ -135,7 +135,8 @@ def build_array_fmu(out_dir: str | Path, A, B, C, x0=None, sample_time: float = 
         raise ValueError(f"array plant: expected A ({nx}, {nx}), B ({nx}, 2), C (2, {nx}), x0 ({nx},) with "
                          f"nx <= {nx_max}; got {A.shape}, {B.shape}, {C.shape}, {x0.shape}")
     key = hashlib.sha256(repr((A.tolist(), B.tolist(), C.tolist(), x0.tolist(), sample_time, nx_max)).encode()
-                         + (TEMPLATE_DIR / WRAPPER).read_bytes()).hexdigest()
+                         + (TEMPLATE_DIR / WRAPPER).read_bytes()
+                         + (TEMPLATE_DIR / "fmi3_unsupported.h").read_bytes()).hexdigest()
     token = "{" + str(uuid.UUID(key[:32])) + "}"
     out = Path(out_dir) / f"{NAME}-{key[:12]}.fmu"
     with tempfile.TemporaryDirectory(prefix="smcilc-array-") as tmp:
@@ -146,7 +147,8 @@ def build_array_fmu(out_dir: str | Path, A, B, C, x0=None, sample_time: float = 
                                                      encoding="utf-8")
         (sources / "array_model.h").write_text(model_header(A, B, C, x0, sample_time, token, nx_max),
                                                encoding="utf-8")
-        shutil.copyfile(TEMPLATE_DIR / WRAPPER, sources / WRAPPER)
+        for name in (WRAPPER, "fmi3_unsupported.h"):
+            shutil.copyfile(TEMPLATE_DIR / name, sources / name)
         for name in _HEADERS:
             shutil.copyfile(FMI_HEADER_DIR / name, sources / name)
         (sources / "buildDescription.xml").write_text(

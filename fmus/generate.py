@@ -3,7 +3,8 @@
 The source FMU is a directory with ``modelDescription.xml`` and ``sources/``:
 the generated ``model.h`` (dimensions, matrices or right-hand side), the
 version-independent ``plant_core.h``, the FMI wrapper ``fmi2_plant.c`` or
-``fmi3_plant.c``, the standard FMI headers, and for FMI 3.0
+``fmi3_plant.c`` (with ``fmi3_unsupported.h``, the FMI 3 functions no plant here
+provides), the standard FMI headers, and for FMI 3.0
 ``sources/buildDescription.xml``.  Value references are fixed: 0 ``u``,
 1 ``tau``, 2 ``y``, then the states ``x[i]``, the initial states ``x0[i]``, the
 physical parameters, (declared in FMI 3.0 only) ``time``, and in the model
@@ -247,7 +248,7 @@ def write_source_fmu(spec: PlantSpec, fmi_version: int, directory: Path, kind: s
     (directory / "modelDescription.xml").write_text(model_description(spec, fmi_version, token, kind),
                                                     encoding="utf-8")
     (sources / "model.h").write_text(model_header(spec, token, kind), encoding="utf-8")
-    for name in ("plant_core.h", wrapper_name(fmi_version)):
+    for name in ("plant_core.h", wrapper_name(fmi_version), *(("fmi3_unsupported.h",) if fmi_version == 3 else ())):
         shutil.copyfile(TEMPLATE_DIR / name, sources / name)
     for name in _HEADERS[fmi_version]:
         shutil.copyfile(FMI_HEADER_DIR / name, sources / name)

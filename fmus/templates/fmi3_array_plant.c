@@ -61,6 +61,8 @@ static fmi3Status unsupported(fmi3Instance c, const char *what) {
     return fmi3Error;
 }
 
+#include "fmi3_unsupported.h"
+
 /* Start values for a given nx: the generated block where it fits, zeros elsewhere. */
 static void size_arrays(Data *d, size_t nx) {
     size_t i, j;
@@ -149,18 +151,6 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
     return c;
 }
 
-fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String token, fmi3String resourcePath,
-                                               fmi3Boolean visible, fmi3Boolean loggingOn,
-                                               fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage,
-                                               fmi3ClockUpdateCallback clockUpdate,
-                                               fmi3LockPreemptionCallback lockPreemption,
-                                               fmi3UnlockPreemptionCallback unlockPreemption) {
-    (void)instanceName; (void)token; (void)resourcePath; (void)visible; (void)loggingOn;
-    (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
-    if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Scheduled Execution is not supported");
-    return NULL;
-}
-
 void fmi3FreeInstance(fmi3Instance c) { free(c); }
 
 fmi3Status fmi3EnterConfigurationMode(fmi3Instance c) {
@@ -195,7 +185,6 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
     return fmi3OK;
 }
 
-fmi3Status fmi3EnterEventMode(fmi3Instance c) { return unsupported(c, "fmi3EnterEventMode"); }
 fmi3Status fmi3Terminate(fmi3Instance c) { ((Instance *)c)->d.mode = MODE_TERMINATED; return fmi3OK; }
 fmi3Status fmi3Reset(fmi3Instance c) { defaults(&((Instance *)c)->d); return fmi3OK; }
 
@@ -390,26 +379,6 @@ fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t n
     return fmi3OK;
 }
 
-fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[]) {
-    (void)vr; (void)values;
-    return nvr ? unsupported(c, "fmi3GetClock") : fmi3OK;
-}
-fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Clock values[]) {
-    (void)vr; (void)values;
-    return nvr ? unsupported(c, "fmi3SetClock") : fmi3OK;
-}
-
-fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance c, fmi3ValueReference vr, size_t *n) {
-    (void)vr; (void)n;
-    return unsupported(c, "fmi3GetNumberOfVariableDependencies");
-}
-fmi3Status fmi3GetVariableDependencies(fmi3Instance c, fmi3ValueReference dependent, size_t e1[],
-                                       fmi3ValueReference independents[], size_t e2[],
-                                       fmi3DependencyKind kinds[], size_t n) {
-    (void)dependent; (void)e1; (void)independents; (void)e2; (void)kinds; (void)n;
-    return unsupported(c, "fmi3GetVariableDependencies");
-}
-
 fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *state) {
     Data *copy = *state ? (Data *)*state : (Data *)malloc(sizeof(Data));
     if (!copy) return fmi3Error;
@@ -426,101 +395,6 @@ fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *state) {
     (void)c;
     if (state && *state) { free(*state); *state = NULL; }
     return fmi3OK;
-}
-fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState state, size_t *size) {
-    (void)state; (void)size;
-    return unsupported(c, "fmi3SerializedFMUStateSize");
-}
-fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3Byte bytes[], size_t size) {
-    (void)state; (void)bytes; (void)size;
-    return unsupported(c, "fmi3SerializeFMUState");
-}
-fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte bytes[], size_t size, fmi3FMUState *state) {
-    (void)bytes; (void)size; (void)state;
-    return unsupported(c, "fmi3DeserializeFMUState");
-}
-
-#define NO_DERIVATIVE(NAME)                                                                                   \
-    fmi3Status NAME(fmi3Instance c, const fmi3ValueReference unknowns[], size_t nUnknowns,                    \
-                    const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, \
-                    fmi3Float64 sensitivity[], size_t nSensitivity) {                                         \
-        (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed;                \
-        (void)sensitivity; (void)nSensitivity;                                                                \
-        return unsupported(c, #NAME);                                                                         \
-    }
-NO_DERIVATIVE(fmi3GetDirectionalDerivative)
-NO_DERIVATIVE(fmi3GetAdjointDerivative)
-
-fmi3Status fmi3GetIntervalDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[],
-                                  fmi3IntervalQualifier q[]) {
-    (void)vr; (void)nvr; (void)v; (void)q; return unsupported(c, "fmi3GetIntervalDecimal");
-}
-fmi3Status fmi3GetIntervalFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 a[],
-                                   fmi3UInt64 b[], fmi3IntervalQualifier q[]) {
-    (void)vr; (void)nvr; (void)a; (void)b; (void)q; return unsupported(c, "fmi3GetIntervalFraction");
-}
-fmi3Status fmi3GetShiftDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[]) {
-    (void)vr; (void)nvr; (void)v; return unsupported(c, "fmi3GetShiftDecimal");
-}
-fmi3Status fmi3GetShiftFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 a[],
-                                fmi3UInt64 b[]) {
-    (void)vr; (void)nvr; (void)a; (void)b; return unsupported(c, "fmi3GetShiftFraction");
-}
-fmi3Status fmi3SetIntervalDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[]) {
-    (void)vr; (void)nvr; (void)v; return unsupported(c, "fmi3SetIntervalDecimal");
-}
-fmi3Status fmi3SetIntervalFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3UInt64 a[],
-                                   const fmi3UInt64 b[]) {
-    (void)vr; (void)nvr; (void)a; (void)b; return unsupported(c, "fmi3SetIntervalFraction");
-}
-fmi3Status fmi3SetShiftDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[]) {
-    (void)vr; (void)nvr; (void)v; return unsupported(c, "fmi3SetShiftDecimal");
-}
-fmi3Status fmi3SetShiftFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3UInt64 a[],
-                                const fmi3UInt64 b[]) {
-    (void)vr; (void)nvr; (void)a; (void)b; return unsupported(c, "fmi3SetShiftFraction");
-}
-
-fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance c) { return unsupported(c, "fmi3EvaluateDiscreteStates"); }
-fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *a, fmi3Boolean *b, fmi3Boolean *d, fmi3Boolean *e,
-                                    fmi3Boolean *f, fmi3Float64 *g) {
-    (void)a; (void)b; (void)d; (void)e; (void)f; (void)g;
-    return unsupported(c, "fmi3UpdateDiscreteStates");
-}
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance c) { return unsupported(c, "fmi3EnterContinuousTimeMode"); }
-fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean a, fmi3Boolean *b, fmi3Boolean *d) {
-    (void)a; (void)b; (void)d; return unsupported(c, "fmi3CompletedIntegratorStep");
-}
-fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 time) { (void)time; return unsupported(c, "fmi3SetTime"); }
-fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n) {
-    (void)x; (void)n; return unsupported(c, "fmi3SetContinuousStates");
-}
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 dx[], size_t n) {
-    (void)dx; (void)n; return unsupported(c, "fmi3GetContinuousStateDerivatives");
-}
-fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 z[], size_t n) {
-    (void)z; (void)n; return unsupported(c, "fmi3GetEventIndicators");
-}
-fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) {
-    (void)x; (void)n; return unsupported(c, "fmi3GetContinuousStates");
-}
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 v[], size_t n) {
-    (void)v; (void)n; return unsupported(c, "fmi3GetNominalsOfContinuousStates");
-}
-fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *n) {
-    (void)n; return unsupported(c, "fmi3GetNumberOfEventIndicators");
-}
-fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *n) {
-    (void)n; return unsupported(c, "fmi3GetNumberOfContinuousStates");
-}
-fmi3Status fmi3EnterStepMode(fmi3Instance c) { return unsupported(c, "fmi3EnterStepMode"); }
-fmi3Status fmi3GetOutputDerivatives(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
-                                    const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues) {
-    (void)vr; (void)nvr; (void)orders; (void)values; (void)nValues;
-    return unsupported(c, "fmi3GetOutputDerivatives");
-}
-fmi3Status fmi3ActivateModelPartition(fmi3Instance c, fmi3ValueReference clockReference, fmi3Float64 t) {
-    (void)clockReference; (void)t; return unsupported(c, "fmi3ActivateModelPartition");
 }
 
 fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 currentCommunicationPoint, fmi3Float64 communicationStepSize,
