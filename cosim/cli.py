@@ -180,6 +180,22 @@ def cmd_regress(args: argparse.Namespace) -> int:
     return run.exit_status
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from cosim.regress.sweep import run_sweep, sweep_table
+    from cosim.scenario import load_scenario, resolve_scenario
+    from reports.sweep_figures import write_sweep_figures
+
+    path = resolve_scenario(args.scenario)
+    name = load_scenario(path).name
+    out = Path(args.out) if args.out else Path("results") / "sweep" / name
+    result = run_sweep(path, args.set, out, _engine_config(args), verify=args.verify)
+    curves = {p.index: d.rms for p, d in zip(result.points, result.data, strict=True) if d.ok}
+    figures = write_sweep_figures(out, result.rows, curves, result.keys, name) if curves else []
+    print(sweep_table(result))
+    print(f"results: {out / 'sweep.csv'}, curves.csv, sweep.json" + "".join(f"\nfigure:  {f}" for f in figures))
+    return EXIT_PLANT if result.record["errors"] else 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cosim.bench import main as bench_main
 
@@ -265,6 +281,20 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--cases", metavar="PATTERN", help="run only the cases matching these comma-separated globs")
     _engine_arguments(reg)
     reg.set_defaults(func=cmd_regress)
+
+    swp = sub.add_parser("sweep", help="grid / Monte Carlo over scenario keys: sweep.csv and robustness figures",
+                         description="Run a scenario at every point of a grid over scenario keys (Cartesian product "
+                                     "of the --set options) on the regression engine. VALUES: lo:hi:n (n points, "
+                                     "linear), lo:hi:n:log (geometric), a..b (integers), v1,v2,... or one value. "
+                                     "Keys seed / *.seed are the Monte Carlo dimension (bands in the figures). "
+                                     "Exit 0, or 3 if a point's plant failed (diverging campaigns are results).")
+    swp.add_argument("scenario", help="scenario TOML file or bundled scenario name")
+    swp.add_argument("--set", action="append", required=True, metavar="KEY=VALUES",
+                     help="a scenario key and its values, e.g. law.gamma=100:2000:20 or seed=1..50 (repeatable)")
+    swp.add_argument("--verify", action="store_true", help="also verify each point's gains (certificate column)")
+    swp.add_argument("--out", metavar="DIR", help="output folder (default: results/sweep/<scenario>)")
+    _engine_arguments(swp)
+    swp.set_defaults(func=cmd_sweep)
 
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
                            description="Measure, side by side, a raw ctypes loop, our trial runner, "

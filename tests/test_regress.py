@@ -234,3 +234,14 @@ def test_bundled_suites_load():
     pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
     assert pairs == {(name, v) for name in bundled_scenarios() for v in (2, 3)}
     assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong")) for c in nightly.cases)
+
+
+def test_engine_benchmark_runs_and_reports_every_number(tmp_path, plants):
+    from cosim.regress.bench import report, run_bench
+
+    suite = demo_suite(tmp_path / "suite", plants["a"])
+    result = run_bench(str(suite), workers=1, rounds=1, tiny=3)
+    assert result["cases"] == 3 and len(result["serial_s"]) == len(result["parallel_s"]) == 1
+    assert result["efficiency"] == pytest.approx(result["serial_median_s"] / result["parallel_median_s"], rel=1e-12)
+    text = report(result)
+    assert "parallel efficiency" in text and text.splitlines()[-1].startswith("parallel efficiency on 1 workers")

@@ -18,6 +18,7 @@ from cosim.campaign import CampaignResult, run_campaign
 from cosim.errors import InputError, PlantError
 from cosim.regress.baseline import CaseData
 from cosim.regress.suite import Case, scenario_fingerprint
+from cosim.scenario import Scenario
 from fmus.build import BuildError
 from fmus.spec import SpecError
 
@@ -43,43 +44,50 @@ def certificate_record(result: CampaignResult) -> dict:
     return {"passed": bool(certificate.passed), "checks": checks}
 
 
-def _scenario_record(case: Case) -> dict:
+def scenario_record(case: Case) -> dict:
+    """How a case's record names its scenario: source, overrides, hash and the resolved fingerprint."""
     return {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash,
             "resolved": scenario_fingerprint(case.scenario)}
 
 
-def error_data(case: Case, kind: str, message: str, detail: str | None = None) -> CaseData:
-    """The record of a case that did not produce results."""
+def error_data(name: str, scenario: dict, kind: str, message: str, detail: str | None = None) -> CaseData:
+    """The record of a case that did not produce results (``kind``: input, plant, build, internal, ...)."""
     error = {"kind": kind, "message": message}
     if detail:
         error["traceback"] = detail
-    return CaseData(case.name, {"status": "error", "scenario": _scenario_record(case), "error": error})
+    return CaseData(name, {"status": "error", "scenario": scenario, "error": error})
 
 
-def run_case(case: Case) -> CaseData:
-    """Run a case and return its results (or its error) as :class:`CaseData`.
+def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: dict) -> CaseData:
+    """Run a scenario (and verify its gains when asked); results or the error as :class:`CaseData`.
 
-    The record holds no wall time or date, so a case gives the same bytes wherever it runs.
+    The record holds no wall time or date, so a scenario gives the same bytes wherever it runs.
     """
     try:
-        result = run_campaign(case.scenario, keep_signals=True)
-        certificate = certificate_record(result) if case.verify else None
+        result = run_campaign(scenario, keep_signals=True)
+        certificate = certificate_record(result) if verify else None
     except (InputError, SpecError) as exc:
-        return error_data(case, "input", str(exc))
+        return error_data(name, scenario_record, "input", str(exc))
     except PlantError as exc:
-        return error_data(case, "plant", str(exc))
+        return error_data(name, scenario_record, "plant", str(exc))
     except BuildError as exc:
-        return error_data(case, "build", str(exc).splitlines()[0])
+        return error_data(name, scenario_record, "build", str(exc).splitlines()[0])
     except Exception as exc:  # noqa: BLE001 - a bug in one case must not stop the suite; reported as internal
-        return error_data(case, "internal", f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=8))
+        return error_data(name, scenario_record, "internal", f"{type(exc).__name__}: {exc}",
+                          traceback.format_exc(limit=8))
     summary = {k: result.summary[k] for k in SUMMARY_KEYS}
     gains = result.manifest["gains"]
     plant, versions = result.manifest["plant"], result.manifest["versions"]
-    record = {"status": "ok", "scenario": _scenario_record(case), "summary": summary,
+    record = {"status": "ok", "scenario": scenario_record, "summary": summary,
               "gains": {"gamma": gains["gamma"], "l": gains["l"]}, "certificate": certificate}
     sidecar = {"tool": "smcilc", "versions": {k: versions.get(k) for k in ("smcilc", "fmpy", "numpy", "python")},
                "platform": versions.get("platform"),
                "fmu": {"file": Path(plant["path"]).name, "model_name": plant["model_name"],
                        "fmi_version": plant["fmi_version"], "sha256": plant["sha256"],
                        "restart_method": plant["restart_method"]}}
-    return CaseData(case.name, record, result.metrics["rms"].copy(), result.signals["u"][-1].copy(), sidecar)
+    return CaseData(name, record, result.metrics["rms"].copy(), result.signals["u"][-1].copy(), sidecar)
+
+
+def run_case(case: Case) -> CaseData:
+    """Run a suite case (the engine's task): :func:`run_scenario` with the case's scenario record."""
+    return run_scenario(case.name, case.scenario, case.verify, scenario_record(case))

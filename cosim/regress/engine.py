@@ -30,7 +30,7 @@ from typing import Any
 
 from cosim.errors import InputError
 
-RECYCLE_AFTER = 25
+RECYCLE_AFTER = 100
 RETRIES = 1
 LOST = "worker lost"
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cosim.regress.baseline import BaselineError, CaseData, baseline_cases, clean_json, dumps, read_case, write_case
-from cosim.regress.case import error_data, run_case
+from cosim.regress.case import error_data, run_case, scenario_record
 from cosim.regress.compare import Verdict, judge
 from cosim.regress.engine import Engine, EngineConfig, TaskResult
 from cosim.regress.suite import Case, Suite, SuiteError
@@ -228,7 +228,8 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
 
     entries, pairs, timing_cases = [], {}, {}
     for case, result in zip(cases, results, strict=True):
-        data = result.value if result.lost is None else error_data(case, "worker_lost", result.lost)
+        data = result.value if result.lost is None else error_data(case.name, scenario_record(case), "worker_lost",
+                                                                   result.lost)
         old = baselines[case.name]
         write_case(out / CASES_DIR / case.name, data)
         if not data.ok:
