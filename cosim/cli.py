@@ -27,7 +27,7 @@ from cosim.errors import (
 )
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
-from fmus.generate import FMI_VERSIONS
+from fmus.generate import FMI_VERSIONS, kinds_of
 from fmus.spec import SpecError, bundled_specs
 
 EXIT_STATUS = f"""exit status:
@@ -58,9 +58,11 @@ def cmd_fmus_build(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_fmu_dir()
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            start = time.perf_counter()
-            record = build_fmu(spec, version, out, force=args.force)
-            print(f"{spec.name:<20} FMI {version}.0  validated  {time.perf_counter() - start:6.2f} s  {record.path}")
+            for kind in kinds_of(spec):
+                start = time.perf_counter()
+                record = build_fmu(spec, version, out, force=args.force, kind=kind)
+                print(f"{spec.name:<20} FMI {version}.0 {kind.upper()}  validated  "
+                      f"{time.perf_counter() - start:6.2f} s  {record.path}")
     return 0
 
 
@@ -69,16 +71,18 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     rows, missing = [], 0
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            path = fmu_path(spec, version, out)
-            record = read_built(path)
-            if record is None:
-                missing += 1
-                rows.append([spec.name, f"{version}.0", str(spec.nx), f"{spec.sample_time:g} {spec.time_unit}",
-                             "-", "not built", str(path)])
-            else:
-                rows.append([spec.name, f"{version}.0", str(record.nx), f"{record.sample_time:g} {spec.time_unit}",
-                             record.sha256[:16], "validated" if record.validated else "INVALID", record.path])
-    print(format_table(["name", "FMI", "states", "sample time", "sha256", "status", "path"], rows))
+            for kind in kinds_of(spec):
+                path = fmu_path(spec, version, out, kind)
+                record = read_built(path)
+                if record is None:
+                    missing += 1
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(spec.nx),
+                                 f"{spec.sample_time:g} {spec.time_unit}", "-", "not built", str(path)])
+                else:
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(record.nx),
+                                 f"{record.sample_time:g} {spec.time_unit}", record.sha256[:16],
+                                 "validated" if record.validated else "INVALID", record.path])
+    print(format_table(["name", "FMI", "kind", "states", "sample time", "sha256", "status", "path"], rows))
     if missing:
         print(f"\n{missing} FMU(s) not built yet: run `smcilc fmus build`", file=sys.stderr)
     return 0
@@ -149,6 +153,35 @@ def cmd_verify(args: argparse.Namespace) -> int:
     print(f"\n{scenario.name}: gamma = {v.gamma:.6g}, l = {v.l}: {verdict}")
     print(f"certificate: {cert_path}\nreport:      {out / 'report.html'}")
     return 0 if certificate.passed else 1
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import json
+
+    from cosim.fmi.inspect import format_inspection, inspect_fmu
+
+    info = inspect_fmu(args.fmu)
+    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from cosim.init_scenario import initial_scenario
+    from fmus.atomic import write_text_atomic
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"smcilc: error: {out} exists; choose another --out or pass --force", file=sys.stderr)
+        return 2
+    scenario = initial_scenario(args.fmu, args.input, args.output, args.disturbance or None, out, kind=args.kind,
+                                allow_local_output=args.allow_local_output)
+    write_text_atomic(out, scenario.text)
+    for note in scenario.notes:
+        print(f"note: {note}")
+    print(f"wrote {out}: {scenario.kind.upper()}, step {scenario.step_size:g}, horizon {scenario.horizon}, "
+          f"reference {scenario.reference}")
+    print(f"next: smcilc run {out}   (then: smcilc verify {out})")
+    return 0
 
 
 def _engine_config(args: argparse.Namespace):
@@ -264,6 +297,30 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
+
+    ins = sub.add_parser("inspect", help="show what an FMU offers: kinds, capabilities, variables, dependencies",
+                         description="Read an FMU's model description (no binary is loaded): FMI version, kinds, "
+                                     "generation tool, capability flags, default experiment, variables, output "
+                                     "dependencies (direct feedthrough marked) and which variables can serve as "
+                                     "control input, disturbance and output.")
+    ins.add_argument("fmu", help="the .fmu file")
+    ins.add_argument("--json", action="store_true", help="print the same as JSON")
+    ins.set_defaults(func=cmd_inspect)
+
+    ini = sub.add_parser("init", help="write a commented starting scenario for an FMU",
+                         description="Check the variables, probe the FMU with two short trials and write a "
+                                     "runnable scenario (step size, horizon, a reference of sensible size, P-type "
+                                     "ILC with gamma = auto) to edit.")
+    ini.add_argument("fmu", help="the .fmu file")
+    ini.add_argument("--input", required=True, help="control input variable (FMI 3 array element as u[1])")
+    ini.add_argument("--output", required=True, help="output variable")
+    ini.add_argument("--disturbance", default="", help="disturbance input variable (default: none)")
+    ini.add_argument("--kind", choices=["cs", "me"], help="co-simulation or model exchange (default: cs if the FMU "
+                                                          "has it)")
+    ini.add_argument("--allow-local-output", action="store_true", help="accept a local variable as the output")
+    ini.add_argument("--out", default="scenario.toml", help="scenario file to write (default: scenario.toml)")
+    ini.add_argument("--force", action="store_true", help="overwrite an existing file")
+    ini.set_defaults(func=cmd_init)
 
     reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
                          description="Run every case of a suite (campaign, and verification where asked), compare "
