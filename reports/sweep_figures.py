@@ -197,6 +197,6 @@ def write_sweep_figures(out: str | Path, rows: Sequence[dict], curves: dict[int,
         x = gains[0]
         paths.append(save_figure(figure_against(rows, keys, x, "final_rms", f"{name}: final RMS against {x}"),
                                  out / "sweep_final_rms.png"))
-        paths.append(save_figure(figure_against(rows, keys, x, "trials_to_1pct",
-                                                f"{name}: trials to 1 % against {x}"), out / "sweep_trials_to_1pct.png"))
+        trials = figure_against(rows, keys, x, "trials_to_1pct", f"{name}: trials to 1 % against {x}")
+        paths.append(save_figure(trials, out / "sweep_trials_to_1pct.png"))
     return paths
