@@ -132,6 +132,7 @@ def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
     from cosim.ilc.identify import identify
     from cosim.scenario import load_scenario
 
+    out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".toml", delete=False) as fh:
         fh.write(text.replace("{trials}", "1", 1))
     try:
