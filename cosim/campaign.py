@@ -48,8 +48,9 @@ class CampaignResult:
     metrics : dict of ndarray
         One entry per column of ``metrics.csv`` (length K each).
     signals : dict of ndarray or None
-        ``u, y, e, theta_hat, theta`` of shape (K, N), ``y_d`` and ``t`` of
-        shape (N,); None when the campaign kept only the metrics.
+        ``u, y, e, tau, theta_hat, theta, omega`` of shape (K, N) (``omega_k`` is the u = 0
+        probe output, measured with an observer; ``nan`` where not measured), ``y_d`` and ``t``
+        of shape (N,); None when the campaign kept only the metrics.
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
@@ -235,7 +236,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
             np.asarray(scenario.observer.gains, dtype=float), (n,)).copy()
 
         shape = (trials, n) if keep_signals else (0, n)
-        sig = {k: np.full(shape, np.nan) for k in ("u", "y", "e", "theta_hat", "theta")}
+        sig = {k: np.full(shape, np.nan) for k in ("u", "y", "e", "tau", "theta_hat", "theta", "omega")}
         metrics = {c: np.full(trials, np.nan) for c in METRIC_COLUMNS if c != "phase"}
         metrics["iteration"] = np.arange(trials)
         phases = np.empty(trials, dtype=object)
@@ -280,9 +281,9 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
                 theta = omega_k - omega_next
                 metrics["observer_rms_error"][k] = rms(theta - update.theta_hat)
             if keep_signals:
-                sig["u"][k], sig["y"][k], sig["e"][k] = u, y, e
+                sig["u"][k], sig["y"][k], sig["e"][k], sig["tau"][k] = u, y, e, tau
                 if has_observer:
-                    sig["theta_hat"][k], sig["theta"][k] = update.theta_hat, theta
+                    sig["theta_hat"][k], sig["theta"][k], sig["omega"][k] = update.theta_hat, theta, omega_k
             u = u + update.du
             if not np.all(np.isfinite(u)) or metrics["rms"][k] > DIVERGED * metrics["rms"][0]:
                 diverged_at = k  # a diverging law is a result, not a crash: stop and report it

@@ -90,13 +90,35 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _answer_rows(certificate) -> list[list[str]]:
+    rows = []
+    for name, a in certificate.answers.items():
+        if name == "transient_growth":
+            continue
+        mark = "required" if name in certificate.required else ""
+        rows.append([name, a["answer"], mark, a["detail"]])
+    return rows
+
+
+def _growth_line(certificate) -> str:
+    g = certificate.answers["transient_growth"]
+    if g.get("trial") is None:
+        return ("transient growth: unbounded (the learning diverges)" if g["factor"] == float("inf")
+                else "transient growth: not applicable")
+    return (f"transient growth: max_k ||(I - gamma H)^k||_2 = {g['factor']:.4g} at trial {g['trial']}"
+            + (" (lower bound)" if g.get("lower_bound") else ""))
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
     # casadi and matplotlib are needed here only: imported lazily so the ILC master stays free of them
+    if args.recheck:
+        return _recheck(args)
+    if not args.scenario:
+        raise ValueError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
     from cosim.campaign import run_campaign
     from cosim.scenario import load_scenario, resolve_scenario
-    from cosim.verification import check_verifiable, verification_inputs
-    from fmus.atomic import write_text_atomic
-    from optim import verify
+    from cosim.verification import check_verifiable, verification_data
+    from optim import VerificationData, verify
     from reports.verification_report import render_report, write_report
 
     path = resolve_scenario(args.scenario)
@@ -104,20 +126,46 @@ def cmd_verify(args: argparse.Namespace) -> int:
     check_verifiable(scenario, path)
     out = Path(args.out) if args.out else Path("results") / scenario.name / "verification"
     result = run_campaign(scenario, progress=not args.quiet)
-    v = verification_inputs(result, path)
-    certificate = verify(v.H, v.e0, v.K, v.z0, v.alpha, v.rho, v.gamma, v.l, theta=v.theta,
-                         theta_hat=v.theta_hat, inputs=v.inputs, mode=v.mode, require_optimal=v.require_optimal)
-    html = render_report(certificate, v.H, v.e0, v.K, v.z0, v.alpha, v.rho, v.gamma, v.l, theta=v.theta,
-                         theta_hat=v.theta_hat, title=f"Gain verification: {scenario.name}")
-    cert_path = write_text_atomic(out / "certificate.json", certificate.to_json() + "\n")
+    kwargs, theta_note = verification_data(result, path)
+    data = VerificationData(**kwargs)
+    certificate = verify(data, scenario.verify.require)
+    html = render_report(certificate, data, title=f"Gain verification: {scenario.name}", theta_note=theta_note)
+    cert_path = certificate.save(out, data)
     write_report(out / "report.html", html)
-    rows = [[c.name, c.equation, "pass" if c.passed else "FAIL", c.detail] for c in certificate.checks]
-    print(format_table(["check", "eq.", "result", "detail"], rows))
-    failed = [c for c in certificate.checks if not c.passed]
-    verdict = "PASS" if certificate.passed else f"FAIL ({len(failed)} of {len(certificate.checks)} checks failed)"
-    print(f"\n{scenario.name}: gamma = {v.gamma:.6g}, l = {v.l}: {verdict}")
-    print(f"certificate: {cert_path}\nreport:      {out / 'report.html'}")
+    rows = [[c.name, c.equation, c.status + ("" if c.decided else " (undecided)"), c.detail]
+            for c in certificate.checks]
+    print(format_table(["check", "eq.", "status", "detail"], rows))
+    print()
+    print(format_table(["answer", "", "", "decided by"], _answer_rows(certificate)))
+    print(_growth_line(certificate))
+    verdict = "PASS" if certificate.passed else "FAIL (" + "; ".join(certificate.failures()) + ")"
+    print(f"\n{scenario.name}: gamma = {data.gamma:.6g}" + ("" if data.l is None else f", l = {data.l:.6g}")
+          + f"; required {', '.join(certificate.required)}: {verdict}")
+    print(f"certificate: {cert_path} (arrays: {out / 'arrays.npz'})\nreport:      {out / 'report.html'}")
     return 0 if certificate.passed else 1
+
+
+def _recheck(args: argparse.Namespace) -> int:
+    from optim import recheck
+
+    if args.scenario:
+        raise ValueError("give either a scenario or --recheck CERTIFICATE, not both")
+    r = recheck(args.recheck)
+    if r.problems:
+        print("\n".join(f"TAMPERED: {p}" for p in r.problems))
+        print(f"recheck of {args.recheck}: FAILED, the saved inputs are not the certified ones")
+        return 1
+    stored = {c.name: c for c in r.stored.checks}
+    rows = [[c.name, stored[c.name].status if c.name in stored else "-", c.status] for c in r.recomputed.checks]
+    print(format_table(["check", "stored", "recomputed"], rows))
+    for d in r.differences:
+        print(f"NOT REPRODUCED: {d}")
+    if r.differences:
+        print(f"recheck of {args.recheck}: FAILED ({len(r.differences)} difference(s))")
+        return 1
+    print(f"recheck of {args.recheck}: every status and answer reproduced from the saved arrays "
+          f"(passed = {str(r.recomputed.passed).lower()})")
+    return 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -164,10 +212,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
 
     ver = sub.add_parser("verify", help="verify a scenario's gains with CasADi: certificate.json and report.html",
-                         description="Co-simulate the scenario, then check Theorem 3's gains (closed form vs "
-                                     "CasADi exact and NLP), Theorems 1-2 and Lemma 1. Exit 0 if every check "
-                                     "passes, 1 if any fails, 2 for bad input.")
-    ver.add_argument("scenario", help="scenario TOML file or bundled scenario name")
+                         description="Co-simulate the scenario, then check its gains: optimal (closed form (32) "
+                                     "vs CasADi/ipopt), converges (Theorem 1, diagonal vs matrix powers), "
+                                     "monotone (||I - gamma H|| < 1), well-posed design, co-simulation consistent "
+                                     "(predicted vs co-simulated error), the paper's conditions as printed. Exit 0 "
+                                     "if every required answer is yes (default: optimal, converges, well_posed, "
+                                     "cosim_consistent; set [verify] require = [...] in the scenario), 1 otherwise, "
+                                     "2 for bad input. --recheck recomputes a saved certificate without the FMU.")
+    ver.add_argument("scenario", nargs="?", help="scenario TOML file or bundled scenario name")
+    ver.add_argument("--recheck", metavar="CERTIFICATE", help="recompute DIR/certificate.json from DIR/arrays.npz "
+                                                               "(sha256 verified); exit 0 only if every status "
+                                                               "and answer is reproduced")
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)

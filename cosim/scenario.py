@@ -36,6 +36,9 @@ Format (every key is documented in the README, section "Scenario format")::
     gains = 0.2                         # k_i, scalar or list of N, |1 - k_i| < 1
     z0 = "zero"                         # zero | k_e0 (theta_hat_0 = 0) | list of N
     l = "auto"                          # number, or auto (Theorem 3)
+
+    [verify]                            # optional: what `smcilc verify` requires for exit 0
+    require = ["optimal", "converges", "well_posed", "cosim_consistent"]   # the default
 """
 
 from __future__ import annotations
@@ -53,16 +56,20 @@ DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
+VERIFY_ANSWERS = ("optimal", "converges", "monotone", "well_posed", "cosim_consistent", "paper_conditions")
+"""The certificate's answers (``optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
+VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consistent")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
-         "observer"},
+         "observer", "verify"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
               "identification_amplitude"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
     "observer": {"gains", "z0", "l"},
+    "verify": {"require"},
 }
 
 
@@ -118,6 +125,13 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class VerifyConfig:
+    """``[verify]``: the answers ``smcilc verify`` requires to be ``yes`` for exit status 0."""
+
+    require: tuple[str, ...] = VERIFY_DEFAULT_REQUIRE
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; paths inside are absolute."""
 
@@ -132,6 +146,7 @@ class Scenario:
     disturbance: DisturbanceConfig
     law: LawConfig
     observer: ObserverConfig | None
+    verify: VerifyConfig = VerifyConfig()
 
     def to_dict(self) -> dict:
         """The resolved scenario as plain JSON-able data."""
@@ -299,6 +314,18 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
     return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
 
 
+def _verify(r: _Reader, t: dict | None) -> VerifyConfig:
+    if t is None or "require" not in t:
+        return VerifyConfig()
+    req = t["require"]
+    if not isinstance(req, list) or not all(isinstance(x, str) for x in req):
+        raise r.fail("verify.require", f"expected a list of answer names, found {req!r}")
+    bad = [x for x in req if x not in VERIFY_ANSWERS]
+    if bad:
+        raise r.fail("verify.require", f"unknown answer {bad[0]!r}; allowed: {', '.join(VERIFY_ANSWERS)}")
+    return VerifyConfig(require=tuple(req))
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file.
 
@@ -333,6 +360,7 @@ def load_scenario(path: str | Path) -> Scenario:
         trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
         plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
         law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        verify=_verify(r, r.table(data, "verify", required=False)),
     )
 
 

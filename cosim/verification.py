@@ -1,67 +1,96 @@
 """What a gain verification needs from a co-simulated campaign, as plain arrays.
 
-``cosim`` does not import CasADi; the CLI hands these inputs to
-:func:`optim.verify` and :func:`reports.verification_report.render_report`.
+``cosim`` does not import CasADi or ``optim``: :func:`verification_data` returns the keyword
+arguments of :class:`optim.VerificationData`, which the CLI hands to :func:`optim.verify`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from cosim.scenario import ScenarioError
+from cosim.campaign import CampaignResult, open_plant
+from cosim.scenario import Scenario, ScenarioError
 from fmus.build import sha256_file
 
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")
+LINEAR_PHASES = ("sliding", "linear")
 
 
-@dataclass(frozen=True)
-class VerificationInputs:
-    """The arrays and settings of one campaign's trial 0 that the certificate is computed from."""
-
-    H: np.ndarray
-    e0: np.ndarray
-    K: np.ndarray
-    z0: np.ndarray
-    alpha: float
-    rho: float | None
-    gamma: float
-    l: float | None  # noqa: E741 -- the paper's name
-    theta: np.ndarray | None
-    theta_hat: np.ndarray | None
-    mode: str
-    require_optimal: bool
-    inputs: dict
-
-
-def check_verifiable(scenario, path: Path) -> None:
+def check_verifiable(scenario: Scenario, path: Path) -> None:
     """Refuse laws the paper's theorems do not apply to (no learning gain gamma)."""
     if scenario.law.kind not in VERIFIABLE_LAWS:
         raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
                             f"(smc, p, armstrong); {scenario.law.kind!r} has no learning gain gamma")
+    if scenario.trials < 2:
+        raise ScenarioError(f"{path}: key 'trials': verify needs at least 2 trials (the co-simulated e1 is "
+                            f"compared with the prediction), found {scenario.trials}")
 
 
-def verification_inputs(result, path: Path) -> VerificationInputs:
-    """Collect the certificate's inputs from a campaign result run with signals kept."""
-    scenario, law = result.scenario, result.scenario.law
-    H = result.identification.H
-    e0 = result.signals["e"][0]
-    n = scenario.horizon
+def design_law(scenario: Scenario, gains: dict) -> str | None:
+    """The law whose predicted error the campaign's gains minimise (``None``: explicit gains).
+
+    Mirrors :func:`cosim.campaign.design`: P-ILC with ``alpha`` takes the proposed (smc) law's
+    gamma* (the paper: "the same selection of gain parameter"), without ``alpha`` its own.
+    """
+    if gains.get("gamma_source") != "auto":
+        return None
+    law = scenario.law
+    if law.kind == "p":
+        return "smc" if law.alpha is not None else "p"
+    return law.kind
+
+
+def linear_from(phases: np.ndarray) -> int | None:
+    """First trial from which every later trial used the linear law ``gamma e`` (None if never)."""
+    linear = np.isin(np.asarray(phases, dtype=str), LINEAR_PHASES)
+    if not linear[-1]:
+        return None
+    nonlinear = np.flatnonzero(~linear)
+    return int(nonlinear[-1]) + 1 if nonlinear.size else 0
+
+
+def _theta(result: CampaignResult) -> tuple[np.ndarray, str]:
+    """True theta_k per trial: recorded with an observer, zero without disturbance, else probed for k = 0."""
+    scenario, sig = result.scenario, result.signals
+    trials, n = sig["e"].shape
     if scenario.observer is not None:
-        K = np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (n,))
-        z0 = K * e0 - result.signals["theta_hat"][0]
-        trials = result.metrics["rms"].size
-        theta, theta_hat = result.signals["theta"][:trials], result.signals["theta_hat"][:trials]
-    else:  # no observer: theta_hat_0 = 0, the nominal one-gain problem (K is then irrelevant)
-        K, z0, theta, theta_hat = np.ones(n), e0.copy(), None, None
+        return sig["theta"][:trials], "measured by u = 0 probe trials on every trial (observer campaign)"
+    if scenario.disturbance.kind == "none":
+        return np.zeros((trials, n)), "no disturbance: omega_k is the same free response on every trial"
+    theta = np.full((trials, n), np.nan)
+    with open_plant(scenario) as plant:
+        zeros = np.zeros(n)
+        theta[0] = plant.trial(zeros, sig["tau"][0], 0) - plant.trial(zeros, sig["tau"][1], 1)
+    return theta, "measured for trial 0 by two u = 0 probe trials (verify), unknown for later trials"
+
+
+def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
+    """Keyword arguments of ``optim.VerificationData`` for a campaign run with signals kept.
+
+    Returns
+    -------
+    tuple
+        ``(kwargs, how theta was obtained)``.
+    """
+    scenario, law, sig = result.scenario, result.scenario.law, result.signals
     gains = result.manifest["gains"]
-    hashes = {"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)}
-    return VerificationInputs(
-        H=H, e0=e0, K=K, z0=z0, alpha=law.alpha, rho=law.rho, gamma=gains["gamma"], l=gains["l"],
-        theta=theta, theta_hat=theta_hat,
+    ident = result.identification
+    theta, theta_note = _theta(result)
+    observer = result.manifest["law"]["observer"]
+    kwargs = dict(
+        H=ident.H, e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
-        require_optimal=law.kind != "armstrong",
-        inputs={"scenario": scenario.name, "hashes": hashes},
+        design_law=design_law(scenario, gains), e=sig["e"], u=sig["u"], theta=theta,
+        diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),
+        identification={"superposition_rel_error": ident.superposition_error,
+                        "prediction_rel_error": ident.prediction_error,
+                        "repeatability_max_abs": ident.repeatability, "amplitude": ident.amplitude},
+        scenario=scenario.name,
+        hashes={"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)},
     )
+    if observer is not None:
+        kwargs.update(K=np.asarray(observer["gains"], dtype=float), z0=np.asarray(observer["z0"], dtype=float),
+                      l=gains["l"], theta_hat=sig["theta_hat"])
+    return kwargs, theta_note

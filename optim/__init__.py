@@ -1,24 +1,32 @@
-"""CasADi verification of SMC-ILC gains: symbolic problem, checks, certificate.
+"""CasADi verification of ILC gains: symbolic problem, falsifiable checks, answers, certificate.
 
-``optim`` takes plain numpy arrays; it never imports fmpy, matplotlib or
-``cosim``.
+``optim`` takes plain numpy arrays (:class:`VerificationData`); it never imports fmpy,
+matplotlib or ``cosim``.
 """
 
-from optim.certificate import Certificate, CertificateInputs, array_sha256, verify
+from optim.answers import ANSWERS, DEFAULT_REQUIRED
+from optim.certificate import Certificate, Recheck, recheck, verify
 from optim.check import Check
-from optim.gain_checks import ClosedFormGains, closed_form_gains
+from optim.data import VerificationData, array_sha256
+from optim.gain_checks import WELL_POSED_MAX_COS2, ClosedFormGains, closed_form_gains, two_gain_conditioning
 from optim.problem import PredictedRmsProblem, ProblemSolution
 from optim.theorem_checks import GainInterval
 
 __all__ = [
+    "ANSWERS",
+    "DEFAULT_REQUIRED",
+    "WELL_POSED_MAX_COS2",
     "Certificate",
-    "CertificateInputs",
     "Check",
     "ClosedFormGains",
     "GainInterval",
     "PredictedRmsProblem",
     "ProblemSolution",
+    "Recheck",
+    "VerificationData",
     "array_sha256",
     "closed_form_gains",
+    "recheck",
+    "two_gain_conditioning",
     "verify",
 ]

@@ -1,102 +1,44 @@
-"""Verification certificate: every check (gain, theorem and observer modules) as plain data.
+"""Verification certificate: checks, answers, co-simulated evidence and margins as plain data.
 
-JSON format
------------
-:meth:`Certificate.to_json` writes plain JSON (no pickle).  numpy arrays become
-lists and numpy scalars Python numbers.  Non-finite floats, which plain JSON
-cannot hold, are written as the strings ``"inf"``, ``"-inf"`` and ``"nan"``;
-:meth:`Certificate.from_json` reads those three strings back as floats wherever
-they appear in ``values``, ``tolerance`` and the numeric input fields.
+Files (:meth:`Certificate.save`)
+--------------------------------
+``certificate.json``
+    ``format_version`` (2), ``passed`` (every required answer is ``yes``), ``required``,
+    ``answers`` (:mod:`optim.answers`, plus ``transient_growth``), ``margins``, ``cosim``
+    (the co-simulated RMS trend), ``inputs`` (every scalar input, the SHA-256 and shape of
+    every array, ``inputs_sha256`` over both, library versions) and ``checks``.
+    Non-finite floats are the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON).
+``arrays.npz``
+    The arrays the checks were computed from (:data:`optim.data.ARRAY_FIELDS`), no pickles.
+
+:func:`recheck` reads both, verifies every hash, recomputes every check without the FMU
+and reports any status or answer it does not reproduce.  SHA-256 detects an edited array or
+input; it is integrity, not a signature.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
-from numpy.typing import ArrayLike
 
-from optim import gain_checks, observer_checks, theorem_checks
-from optim.check import Check, from_jsonable, to_jsonable
-from optim.problem import PhaseMode, PredictedRmsProblem, as_gain_vector
+from fmus.atomic import write_text_atomic
+from optim import cosim_checks, gain_checks, observer_checks, theorem_checks
+from optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, validate_required
+from optim.check import Check, from_jsonable, not_applicable, to_jsonable
+from optim.data import VerificationData, array_sha256, inputs_digest
+from optim.powers import MatrixPowers, TransientGrowth, transient_growth
+from optim.problem import PredictedRmsProblem
 
-__all__ = ["Certificate", "CertificateInputs", "array_sha256", "verify"]
+__all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "recheck", "verify"]
 
-FORMAT_VERSION = 1
-
-
-def array_sha256(a: ArrayLike) -> str:
-    """SHA-256 of an array's shape and float64 little-endian bytes.
-
-    Parameters
-    ----------
-    a : array_like
-        Data to hash.
-
-    Returns
-    -------
-    str
-        Hex digest.
-    """
-    arr = np.ascontiguousarray(np.asarray(a, dtype="<f8"))
-    h = hashlib.sha256(repr(arr.shape).encode())
-    h.update(arr.tobytes())
-    return h.hexdigest()
-
-
-@dataclass
-class CertificateInputs:
-    """What a certificate was computed from.
-
-    Attributes
-    ----------
-    scenario : str
-        Scenario name (free text).
-    N : int
-        Trial length.
-    alpha : float
-        Exponent of ``sig_alpha``.
-    rho : float or None
-        Boundary-layer size.
-    mode : str
-        Phase mode of the problem.
-    K : list of float
-        Observer gains ``k_i``.
-    z0 : dict
-        Summary of ``z0``: ``norm``, ``min``, ``max`` and ``equals_K_e0``.
-    gamma_used, l_used : float or None
-        Gains being certified.
-    hashes : dict
-        SHA-256 of ``H``, ``e0``, ``K``, ``z0`` (and ``theta``/``theta_hat`` when
-        given) plus any hashes supplied by the caller (e.g. the FMU).
-    versions : dict
-        Library versions used.
-    """
-
-    scenario: str
-    N: int
-    alpha: float
-    rho: float | None
-    mode: str
-    K: list[float]
-    z0: dict[str, Any]
-    gamma_used: float
-    l_used: float | None
-    hashes: dict[str, str] = field(default_factory=dict)
-    versions: dict[str, str] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Return a JSON-able dict."""
-        return to_jsonable(dict(self.__dict__))
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> CertificateInputs:
-        """Build from :meth:`to_dict` output."""
-        return cls(**from_jsonable(d))
+FORMAT_VERSION = 2
+ARRAYS_FILE = "arrays.npz"
 
 
 @dataclass
@@ -105,74 +47,94 @@ class Certificate:
 
     Attributes
     ----------
-    inputs : CertificateInputs
-        What was verified.
+    inputs : dict
+        Scalar inputs, array hashes/shapes, ``inputs_sha256``, versions.
     checks : list of Check
-        All checks, in the order they ran.
+        Every check, in the order it ran.
+    answers : dict
+        Answer name -> ``{answer, checks, detail}``; ``transient_growth`` -> ``{factor, trial, ...}``.
+    required : tuple of str
+        Answers that must be ``yes`` for :attr:`passed`.
+    margins : dict
+        Identification uncertainty and the largest multiplicative uncertainties that keep the
+        verdicts.
+    cosim : dict or None
+        Co-simulated RMS trend (:func:`optim.cosim_checks.cosim_outcome`).
     """
 
-    inputs: CertificateInputs
+    inputs: dict[str, Any]
     checks: list[Check]
+    answers: dict[str, Any]
+    required: tuple[str, ...] = DEFAULT_REQUIRED
+    margins: dict[str, Any] = field(default_factory=dict)
+    cosim: dict[str, Any] | None = None
 
     @property
     def passed(self) -> bool:
-        """True iff every check passed."""
-        return all(c.passed for c in self.checks)
+        """True iff every required answer is ``yes`` (``n/a`` and ``undecided`` are not)."""
+        return all(self.answers[name]["answer"] == YES for name in self.required)
 
-    def failures(self) -> list[Check]:
-        """Return the checks that failed."""
-        return [c for c in self.checks if not c.passed]
+    def failures(self) -> list[str]:
+        """Required answers that are not ``yes``, as ``"name: answer"``."""
+        return [f"{n}: {self.answers[n]['answer']}" for n in self.required if self.answers[n]["answer"] != YES]
+
+    def check(self, name: str) -> Check:
+        """The check called ``name``."""
+        for c in self.checks:
+            if c.name == name:
+                return c
+        raise KeyError(name)
 
     def to_dict(self) -> dict[str, Any]:
-        """Return a JSON-able dict (see the module docstring for the format)."""
+        """JSON-able dict (module docstring)."""
         return {
             "format_version": FORMAT_VERSION,
             "passed": self.passed,
-            "inputs": self.inputs.to_dict(),
+            "required": list(self.required),
+            "answers": to_jsonable(self.answers),
+            "margins": to_jsonable(self.margins),
+            "cosim": to_jsonable(self.cosim),
+            "inputs": to_jsonable(self.inputs),
             "checks": [c.to_dict() for c in self.checks],
         }
 
     def to_json(self, indent: int | None = 2) -> str:
-        """Serialise to plain JSON text.
-
-        Parameters
-        ----------
-        indent : int or None
-            Passed to :func:`json.dumps`.
-
-        Returns
-        -------
-        str
-            JSON document (strict: no NaN/Infinity literals).
-        """
+        """Strict JSON text (no NaN/Infinity literals)."""
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
 
     @classmethod
     def from_json(cls, text: str) -> Certificate:
         """Read a certificate written by :meth:`to_json`.
 
-        Parameters
-        ----------
-        text : str
-            JSON document.
+        Raises
+        ------
+        ValueError
+            On an unknown format version or missing sections.
+        """
+        d = json.loads(text)
+        if d.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"unknown certificate format_version {d.get('format_version')!r} "
+                             f"(this version reads {FORMAT_VERSION})")
+        try:
+            return cls(inputs=from_jsonable(d["inputs"]), checks=[Check.from_dict(c) for c in d["checks"]],
+                       answers=from_jsonable(d["answers"]), required=validate_required(d["required"]),
+                       margins=from_jsonable(d["margins"]), cosim=from_jsonable(d["cosim"]))
+        except KeyError as exc:
+            raise ValueError(f"certificate has no {exc.args[0]!r} section") from None
 
-        Returns
-        -------
-        Certificate
-            Equal to the certificate that was written.
+    def save(self, out_dir: str | Path, data: VerificationData) -> Path:
+        """Write ``certificate.json`` and ``arrays.npz`` (atomically) into ``out_dir``.
 
         Raises
         ------
         ValueError
-            If the format version is unknown.
+            If ``data`` is not what the certificate was computed from.
         """
-        d = json.loads(text)
-        if d.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"unknown certificate format_version {d.get('format_version')!r}")
-        return cls(
-            inputs=CertificateInputs.from_dict(d["inputs"]),
-            checks=[Check.from_dict(c) for c in d["checks"]],
-        )
+        if data.digest() != self.inputs["inputs_sha256"]:
+            raise ValueError("the data differ from the certificate's inputs")
+        out = Path(out_dir)
+        data.save_arrays(out / ARRAYS_FILE)
+        return write_text_atomic(out / "certificate.json", self.to_json() + "\n")
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Certificate):
@@ -180,101 +142,186 @@ class Certificate:
         return self.to_dict() == other.to_dict()
 
 
-def verify(
-    H: ArrayLike,
-    e0: ArrayLike,
-    K: ArrayLike,
-    z0: ArrayLike,
-    alpha: float,
-    rho: float | None,
-    gamma_used: float,
-    l_used: float | None,
-    theta: ArrayLike | None = None,
-    theta_hat: ArrayLike | None = None,
-    inputs: dict[str, Any] | None = None,
-    mode: PhaseMode | None = None,
-    require_optimal: bool = True,
-    rtol_exact: float = 1e-6,
-    rtol_nlp: float = 1e-4,
-) -> Certificate:
-    """Run every check and return a certificate.
+def _problem(data: VerificationData, law: str) -> PredictedRmsProblem:
+    mode = data.mode if law == data.law else "reaching"
+    return PredictedRmsProblem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,  # type: ignore[arg-type]
+                               mode=mode, K=data.K, z0=data.z0)  # type: ignore[arg-type]
+
+
+def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAULT_REQUIRED) -> Certificate:
+    """Run every check on ``data`` and return the certificate.
 
     Parameters
     ----------
-    H : array_like
-        Lifted lower-triangular Toeplitz matrix ``(N, N)``.
-    e0 : array_like
-        Trial-0 error.
-    K : array_like
-        Observer gains (scalar, vector or diagonal matrix).
-    z0 : array_like
-        Observer initial state; ``z0 = K e0`` gives the nominal one-gain problem.
-    alpha : float
-        Exponent, ``0 < alpha < 1``.
-    rho : float or None
-        Boundary-layer size.
-    gamma_used, l_used : float
-        Gains to certify (``l_used`` ignored in the one-gain case).
-    theta, theta_hat : array_like, optional
-        True disturbance differences and observer estimates over a campaign,
-        shape ``(trials, N)``; enable the Lemma 1 checks.
-    inputs : dict, optional
-        ``scenario`` (str) and ``hashes`` (dict of extra hashes, e.g. the FMU's).
-    mode : {"reaching", "boundary_layer"}, optional
-        Phase mode; default ``"boundary_layer"`` if ``rho`` is given, else
-        ``"reaching"``.
-    require_optimal : bool
-        Include the check that the gains used are the predicted-RMS optimum.
-    rtol_exact, rtol_nlp : float
-        Tolerances closed form vs exact and NLP vs exact.
+    data : VerificationData
+        Arrays and settings (:mod:`optim.data`).
+    require : sequence of str
+        Answers that must be ``yes`` for the certificate to pass (:data:`optim.answers.ANSWERS`).
 
     Returns
     -------
     Certificate
-        Inputs summary and all checks.
     """
-    info = dict(inputs or {})
-    if mode is None:
-        mode = "reaching" if rho is None else "boundary_layer"
-    problem = PredictedRmsProblem(H, e0, K, z0, alpha, rho=rho, mode=mode)
-    Hm, e = problem.H, problem.e0
-    n = problem.N
-    kv = as_gain_vector(K, n)
-    z0v = problem.z0
-    sol = problem.solve()
-    closed = gain_checks.closed_form_gains(Hm, e, problem.theta_hat0, alpha, shape=problem.shape)
-    l_eff = None if sol.one_gain else l_used
+    required = validate_required(require)
+    delta = data.uncertainty
+    law_problem = _problem(data, data.law)
+    design_law = data.design_law or data.law
+    design_problem = law_problem if design_law == data.law else _problem(data, design_law)
+    sol = design_problem.solve()
+    shape = gain_checks.law_coefficient(data.e0, design_law, data.alpha, data.rho, design_problem.mode)
+    closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, shape)
 
-    out: list[Check] = []
-    out.append(observer_checks.check_observer_gains(kv, n))
-    out += gain_checks.check_closed_form(problem, sol, closed, rtol_exact, rtol_nlp)
-    out.append(gain_checks.check_paper_l_sign(problem, sol, closed, rtol_exact))
-    out.append(gain_checks.check_pi_nonzero(closed, sol))
-    out.append(gain_checks.check_hessian_pd(sol))
-    if require_optimal:
-        out.append(gain_checks.check_gains_used(sol, gamma_used, l_eff, rtol_exact))
-    out += theorem_checks.check_theorem1(Hm, gamma_used)
-    out.append(theorem_checks.check_bound19(Hm, gamma_used))
-    out += theorem_checks.check_theorem2(problem, gamma_used, l_eff)
-    hashes = {"H": array_sha256(Hm), "e0": array_sha256(e), "K": array_sha256(kv),
-              "z0": array_sha256(z0v)}
-    if theta is not None and theta_hat is not None:
-        out += observer_checks.check_lemma1(theta, theta_hat, kv)
-        hashes["theta"] = array_sha256(theta)
-        hashes["theta_hat"] = array_sha256(theta_hat)
-    hashes.update({str(k): str(v) for k, v in dict(info.get("hashes", {})).items()})
-    cin = CertificateInputs(
-        scenario=str(info.get("scenario", "")),
-        N=n,
-        alpha=float(alpha),
-        rho=None if rho is None else float(rho),
-        mode=str(mode),
-        K=[float(x) for x in kv],
-        z0={"norm": float(np.linalg.norm(z0v)), "min": float(z0v.min()),
-            "max": float(z0v.max()), "equals_K_e0": bool(sol.one_gain)},
-        gamma_used=float(gamma_used),
-        l_used=None if l_eff is None else float(l_eff),
-        hashes=hashes,
-        versions={"numpy": np.__version__, "casadi": ca.__version__},
-    )
-    return Certificate(inputs=cin, checks=out)
+    checks: list[Check] = [
+        gain_checks.check_optimum(closed, sol, design_problem),
+        gain_checks.check_gains_used(sol, design_problem, data.gamma, data.l, data.design_law),
+        gain_checks.check_well_posed(closed),
+        gain_checks.check_paper_l_sign(closed, sol, design_problem),
+        observer_checks.check_observer_gains(data.K),
+    ]
+    growth: TransientGrowth | None = None
+    if data.law == "armstrong":
+        why = "the Armstrong-type law has no linear phase gamma e, which Theorem 1 and (19) are about."
+        thm1 = not_applicable(theorem_checks.THEOREM1, "(17)", "converges", why)
+        checks += [thm1, not_applicable(theorem_checks.MONOTONE, "(19)", "monotone", why)]
+    else:
+        Hc, _, _ = theorem_checks.causal_part(data.H, delta)
+        powers = MatrixPowers(np.eye(data.N) - data.gamma * Hc)
+        thm1 = theorem_checks.check_theorem1(data.H, data.gamma, delta, powers)
+        diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
+        growth = transient_growth(powers, diverges)
+        checks += [thm1, theorem_checks.check_monotone(data.H, data.gamma, delta),
+                   theorem_checks.check_frequency_domain(data.H, data.gamma, delta)]
+    if data.law == "smc":
+        checks.append(theorem_checks.check_theorem2(law_problem, data.gamma, data.l, delta))
+    else:
+        checks.append(not_applicable("Theorem 2 as printed: (17) and gamma < ||e0|| / ||m||", "(17), (31)",
+                                     "paper_conditions", f"Theorem 2 is about the SMC law, not {data.law!r}."))
+
+    outcome = cosim_checks.cosim_outcome(data.e, data.diverged_at) if data.e is not None else None
+    tol = None
+    if data.e is not None and data.u is not None and data.e.shape[0] >= 2:
+        tol = cosim_checks.model_tolerance(data.H, data.e, data.u, data.theta, delta,
+                                           data.identification.get("repeatability_max_abs", 0.0))
+    e1_hat = law_problem.evaluate(data.gamma, data.l)["e1_hat"]
+    nominal = data.theta is not None and bool(np.all(data.theta == 0.0))
+    checks += [
+        cosim_checks.check_prediction(data.H, data.e, data.u, data.theta, e1_hat, data.theta_hat0, tol),
+        cosim_checks.check_lifted_model(data.H, data.e, data.u, data.theta, tol),
+        observer_checks.check_observer_recursion(data.theta, data.theta_hat, data.K, tol),
+        cosim_checks.check_outcome(outcome, thm1, growth, nominal, data.linear_from, data.e)
+        if growth is not None else not_applicable("co-simulation: RMS trend consistent with the convergence verdict",
+                                                  "(17)", "cosim_consistent", "no convergence verdict for this law."),
+    ]
+    answers: dict[str, Any] = {name: decide(checks, name) for name in ANSWERS}
+    answers["transient_growth"] = (growth.to_dict() if growth is not None
+                                   else {"factor": math.nan, "trial": None, "detail": "not applicable"})
+    freq = next(c for c in checks if c.name.startswith("frequency domain")) if growth is not None else None
+    margins = {
+        "identification_uncertainty": delta,
+        "identification": data.identification or "not given (uncertainty taken as 0)",
+        "converges_max_relative_error_of_CBu": thm1.values.get("margin_relative_CBu") if thm1.status == "pass"
+        else None,
+        "monotone_max_multiplicative_uncertainty": (freq.values.get("max_multiplicative_uncertainty")
+                                                    if freq is not None and freq.status == "pass" else None),
+        "model": "true plant G (1 + Delta), Delta causal LTI; rho depends only on Delta's feedthrough Delta_0",
+    }
+    inputs = {**data.scalars(), "N": data.N, "arrays": data.array_records(), "arrays_file": ARRAYS_FILE,
+              "inputs_sha256": data.digest(),
+              "versions": {"numpy": np.__version__, "casadi": ca.__version__}}
+    return Certificate(inputs=inputs, checks=checks, answers=answers, required=required, margins=margins,
+                       cosim=outcome)
+
+
+@dataclass
+class Recheck:
+    """Outcome of :func:`recheck`.
+
+    Attributes
+    ----------
+    stored : Certificate
+        The certificate read from disk.
+    recomputed : Certificate or None
+        Recomputed from the saved arrays (``None`` when an integrity problem stopped it).
+    problems : list of str
+        Integrity problems (an array or input whose hash differs).
+    differences : list of str
+        Statuses, decided flags or answers the recomputation does not reproduce.
+    """
+
+    stored: Certificate
+    recomputed: Certificate | None
+    problems: list[str]
+    differences: list[str]
+
+    @property
+    def ok(self) -> bool:
+        """True iff the files are intact and every status and answer is reproduced."""
+        return not self.problems and not self.differences
+
+
+def recheck(path: str | Path) -> Recheck:
+    """Recompute a saved certificate from the arrays beside it.
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``DIR/certificate.json`` written by :meth:`Certificate.save`.
+
+    Returns
+    -------
+    Recheck
+
+    Raises
+    ------
+    ValueError
+        If the certificate or its arrays file cannot be read.
+    """
+    cert_path = Path(path)
+    try:
+        text = cert_path.read_text(encoding="utf-8")
+        stored, stored_passed = Certificate.from_json(text), json.loads(text).get("passed")
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{cert_path}: cannot read the certificate: {exc}") from None
+    inp = stored.inputs
+    arrays_path = cert_path.parent / inp.get("arrays_file", ARRAYS_FILE)
+    try:
+        arrays = VerificationData.load_arrays(arrays_path)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{arrays_path}: cannot read the certificate's arrays: {exc}") from None
+    records = inp.get("arrays", {})
+    problems = [f"{arrays_path}: array {name!r} is missing" for name in records if name not in arrays]
+    problems += [f"{arrays_path}: array {name!r} is not in the certificate" for name in arrays if name not in records]
+    problems += [f"{arrays_path}: array {name!r} was edited (sha256 {array_sha256(a)[:12]}... differs from the "
+                 f"certificate's {records[name]['sha256'][:12]}...)"
+                 for name, a in arrays.items() if name in records and array_sha256(a) != records[name]["sha256"]]
+    scalar_keys = [k for k in inp if k not in ("N", "arrays", "arrays_file", "inputs_sha256", "versions")]
+    scalars = {k: inp[k] for k in scalar_keys}
+    if inputs_digest(scalars, records) != inp.get("inputs_sha256"):
+        problems.append(f"{cert_path}: the inputs were edited (inputs_sha256 differs)")
+    if problems:
+        return Recheck(stored, None, problems, [])
+    data = VerificationData.from_saved(scalars, arrays)
+    again = verify(data, stored.required)
+    differences = []
+    old = {c.name: c for c in stored.checks}
+    for c in again.checks:
+        o = old.pop(c.name, None)
+        if o is None:
+            differences.append(f"check {c.name!r} is not in the stored certificate")
+        elif (o.status, o.decided) != (c.status, c.decided):
+            differences.append(f"check {c.name!r}: stored {o.status}{'' if o.decided else ' (undecided)'}, "
+                               f"recomputed {c.status}{'' if c.decided else ' (undecided)'}")
+    differences += [f"check {name!r} of the stored certificate was not recomputed" for name in old]
+    for name in ANSWERS:
+        a, b = stored.answers.get(name, {}).get("answer"), again.answers[name]["answer"]
+        if a != b:
+            differences.append(f"answer {name}: stored {a}, recomputed {b}")
+    g_old, g_new = stored.answers.get("transient_growth", {}), again.answers["transient_growth"]
+    f_old, f_new = g_old.get("factor"), g_new["factor"]
+    if g_old.get("trial") != g_new["trial"] or not (f_old == f_new or (
+            isinstance(f_old, float) and math.isfinite(f_old) and abs(f_old - f_new) <= 1e-6 * abs(f_new))):
+        differences.append(f"transient growth: stored {f_old} at trial {g_old.get('trial')}, recomputed "
+                           f"{f_new} at trial {g_new['trial']}")
+    if stored_passed != again.passed:
+        differences.append(f"passed: stored {stored_passed}, recomputed {again.passed}")
+    return Recheck(stored, again, [], differences)

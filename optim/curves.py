@@ -1,10 +1,4 @@
-"""Curves for the verification report (no plotting here): J(gamma, l), DeltaV(0), rho and ||I - gamma H||_2.
-
-Notation (lifted SISO, see :mod:`optim.problem`): ``s`` is the per-sample
-coefficient of ``gamma`` in the update (reaching term ``tanh(|e|^q) sig^a(e)`` or
-``e`` in the boundary layer), ``a = -H s``, ``b = H theta_hat0``,
-``c = e0 + theta_hat0``.  The law (34) gives ``e1_hat = gamma a - l b + c``; the
-proof of Theorem 3 writes ``Phi = gamma a + l b + c``.
+"""Curves for the verification report (no plotting here): J(gamma, l), DeltaV(0), rho, ||I - gamma H||_2, ||A^k||.
 """
 
 from __future__ import annotations
@@ -14,13 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from optim.problem import (
-    PredictedRmsProblem,
-    validate_lifted_matrix,
-)
+from optim.problem import PredictedRmsProblem, validate_lifted_matrix
+
+__all__ = ["Curves", "JGrid", "delta_v_curve", "j_grid", "power_norms", "spectral_curves"]
 
 
-# ---------------------------------------------------------------- curves
 @dataclass(frozen=True)
 class JGrid:
     """Objective on a gain grid: ``J[i, j] = J(gamma[j], l[i])``."""
@@ -32,7 +24,7 @@ class JGrid:
 
 @dataclass(frozen=True)
 class Curves:
-    """Curves over a gain axis ``x`` (``series`` name -> values)."""
+    """Curves over an axis ``x`` (``series`` name -> values)."""
 
     x: NDArray[np.float64]
     series: dict[str, NDArray[np.float64]] = field(default_factory=dict)
@@ -40,10 +32,10 @@ class Curves:
 
 
 def j_grid(problem: PredictedRmsProblem, gammas: ArrayLike, ls: ArrayLike | None = None) -> JGrid:
-    """Evaluate ``J`` on a ``(gamma, l)`` grid using the exact quadratic.
+    """Evaluate ``J`` on a ``(gamma, l)`` grid with the exact quadratic.
 
-    ``J`` is quadratic, so ``J(x) = J(0) + g(0)'x + x'Hx/2`` with the symbolic
-    gradient and Hessian; this is exact, not an approximation.
+    ``J`` is quadratic, so ``J(x) = J(0) + g(0)'x + x'Hx/2`` with the symbolic gradient and
+    Hessian at 0; this is exact, not an approximation.
 
     Parameters
     ----------
@@ -57,7 +49,6 @@ def j_grid(problem: PredictedRmsProblem, gammas: ArrayLike, ls: ArrayLike | None
     Returns
     -------
     JGrid
-        Grid of values.
     """
     g = np.asarray(gammas, dtype=float)
     lv = np.array([0.0]) if (problem.one_gain or ls is None) else np.asarray(ls, dtype=float)
@@ -67,53 +58,69 @@ def j_grid(problem: PredictedRmsProblem, gammas: ArrayLike, ls: ArrayLike | None
     if problem.one_gain:
         J = J0 + g0[0] * G + 0.5 * Hs[0, 0] * G**2
     else:
-        J = (J0 + g0[0] * G + g0[1] * L
-             + 0.5 * (Hs[0, 0] * G**2 + 2 * Hs[0, 1] * G * L + Hs[1, 1] * L**2))
+        J = J0 + g0[0] * G + g0[1] * L + 0.5 * (Hs[0, 0] * G**2 + 2 * Hs[0, 1] * G * L + Hs[1, 1] * L**2)
     return JGrid(g, lv, J)
 
 
 def delta_v_curve(problem: PredictedRmsProblem, gammas: ArrayLike, l: float | None) -> Curves:  # noqa: E741
-    """``dV(0) = ||e1_hat||^2 - ||e0||^2`` versus ``gamma`` for fixed ``l``.
-
-    Parameters
-    ----------
-    problem : PredictedRmsProblem
-        Symbolic problem.
-    gammas : array_like
-        Gamma axis.
-    l : float or None
-        Fixed disturbance gain.
-
-    Returns
-    -------
-    Curves
-        Series ``"dV0"``.
-    """
+    """``dV(0) = ||e1_hat||^2 - ||e0||^2`` versus ``gamma`` for fixed ``l`` (series ``"dV0"``)."""
     g = np.asarray(gammas, dtype=float)
     A, B, C = problem.delta_v_coefficients(l)
     return Curves(g, {"dV0": A * g**2 + B * g + C})
 
 
 def spectral_curves(H: ArrayLike, gammas: ArrayLike) -> Curves:
-    """``rho(I - gamma H)`` (exact and eigvals) and ``||I - gamma H||_2`` vs ``gamma``.
+    """``rho(I - gamma D)`` from the diagonal and ``||I - gamma H||_2`` versus ``gamma``.
 
     Parameters
     ----------
     H : array_like
-        Lifted lower-triangular matrix.
+        Lifted matrix.
     gammas : array_like
         Gamma axis.
 
     Returns
     -------
     Curves
-        Series ``"rho"`` (from the diagonal), ``"rho_eigvals"`` and ``"norm2"``.
+        Series ``"rho"`` and ``"norm2"``.
     """
     Hm = validate_lifted_matrix(H)
     d = np.diag(Hm)
     g = np.asarray(gammas, dtype=float)
     eye = np.eye(Hm.shape[0])
     rho = np.array([np.max(np.abs(1.0 - x * d)) for x in g])
-    rho_e = np.array([np.max(np.abs(np.linalg.eigvals(eye - x * Hm))) for x in g])
     nrm = np.array([np.linalg.norm(eye - x * Hm, 2) for x in g])
-    return Curves(g, {"rho": rho, "rho_eigvals": rho_e, "norm2": nrm})
+    return Curves(g, {"rho": rho, "norm2": nrm})
+
+
+def power_norms(H: ArrayLike, gamma: float, trials: int) -> Curves:
+    """``||(I - gamma H)^k||_2`` for ``k = 1..trials`` (series ``"norm"``; ``inf`` past overflow).
+
+    Parameters
+    ----------
+    H : array_like
+        Lifted matrix.
+    gamma : float
+        Learning gain.
+    trials : int
+        Last ``k``.
+
+    Returns
+    -------
+    Curves
+        ``x`` = k.
+    """
+    Hm = validate_lifted_matrix(H)
+    A = np.eye(Hm.shape[0]) - gamma * Hm
+    k = np.arange(1, trials + 1)
+    logs = []
+    M, s = np.eye(Hm.shape[0]), 0.0
+    for _ in k:
+        M = M @ A
+        n = float(np.linalg.norm(M, 2))
+        if n == 0.0:
+            s = -np.inf
+        elif np.isfinite(s):
+            s, M = s + np.log(n), M / n
+        logs.append(s)
+    return Curves(k.astype(float), {"norm": np.exp(np.array(logs))}, xlabel="trial k")

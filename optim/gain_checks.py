@@ -1,48 +1,121 @@
-"""Gain optimality: Theorem 3's closed form (32) against CasADi, (39)-(41), the gains used.
+"""Gain optimality and well-posedness: Theorem 3's closed form (32) against CasADi, the gains used.
 
-Notation (lifted SISO, see :mod:`optim.problem`): ``s`` is the per-sample
-coefficient of ``gamma`` in the update (reaching term ``tanh(|e|^q) sig^a(e)`` or
-``e`` in the boundary layer), ``a = -H s``, ``b = H theta_hat0``,
-``c = e0 + theta_hat0``.  The law (34) gives ``e1_hat = gamma a - l b + c``; the
-proof of Theorem 3 writes ``Phi = gamma a + l b + c``.
+Notation (lifted SISO): ``s`` is the per-sample coefficient of ``gamma`` in the law's update
+(evaluated here with numpy, independently of the CasADi problem), ``a = -H s``,
+``b = H theta_hat0``, ``c = e0 + theta_hat0``.  The law (34) gives
+``e1_hat = gamma a - l b + c``; the proof of Theorem 3 writes ``Phi = gamma a + l b + c``, so the
+printed ``l* = Pi2/Pi`` has the opposite sign of the law's minimiser (``gamma*`` agrees).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
-from optim.check import Check, _close, _rel
-from optim.problem import (
-    PredictedRmsProblem,
-    ProblemSolution,
-    reaching_term,
-)
+from optim.check import Check, not_applicable, rel_diff, status_of
+from optim.problem import PredictedRmsProblem, ProblemSolution
+
+__all__ = [
+    "WELL_POSED_MAX_COS2",
+    "ClosedFormGains",
+    "check_gains_used",
+    "check_optimum",
+    "check_paper_l_sign",
+    "check_well_posed",
+    "closed_form_gains",
+    "law_coefficient",
+    "two_gain_conditioning",
+]
+
+WELL_POSED_MAX_COS2 = 0.999
+"""A two-gain design is well posed when ``cos^2(a, b) <= WELL_POSED_MAX_COS2``; beyond it the two
+directions are nearly collinear and ``(gamma*, l*)`` swing under a small change of the data.  The
+same value and rule as ``cosim.ilc.gains.WELL_POSED_MAX_COS2`` (which ``gamma = "auto"`` uses);
+``optim`` may not import ``cosim``, and a test keeps the two equal."""
+
+_RTOL_GAINS = 1e-6
 
 
-# ---------------------------------------------------------------- Theorem 3
+def law_coefficient(e: ArrayLike, law: str, alpha: float | None, rho: float | None = None,
+                    mode: str = "reaching") -> NDArray[np.float64]:
+    """Per-sample coefficient ``s`` of ``gamma`` in the law's update of trial 0 (numpy).
+
+    Parameters
+    ----------
+    e : array_like
+        Error ``e0``.
+    law : {"smc", "armstrong", "p"}
+        The law.
+    alpha : float or None
+        Exponent (``smc``, ``armstrong``).
+    rho : float or None
+        Boundary layer (``mode="boundary_layer"``).
+    mode : {"reaching", "boundary_layer"}
+        ``smc``: reaching law at every sample, or the per-sample switch of (13).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``tanh(|e|^q) sig^alpha(e)``, ``sig^alpha(e)`` or ``e`` (and ``e`` where ``|e| < rho``).
+    """
+    ev = np.asarray(e, dtype=float)
+    if law == "p":
+        return ev.copy()
+    sig = np.abs(ev) ** alpha * np.sign(ev)
+    s = sig if law == "armstrong" else np.tanh(np.abs(ev) ** (1.0 - alpha)) * sig
+    if mode == "boundary_layer":
+        s = np.where(np.abs(ev) < rho, ev, s)
+    return s
+
+
+def two_gain_conditioning(m: ArrayLike, b: ArrayLike) -> tuple[float, float]:
+    """``(condition number, cos^2)`` of the two-gain normal equations in the directions ``m``, ``b``.
+
+    The condition number is that of the Gram matrix of the unit columns ``[m/|m|, b/|b|]``,
+    ``(1 + |cos|) / (1 - |cos|)``, independent of the units of ``gamma`` and ``l``; ``inf``
+    when the directions are collinear or one is zero.
+
+    Parameters
+    ----------
+    m, b : array_like
+        The two directions.
+
+    Returns
+    -------
+    tuple of float
+        ``(cond, cos2)``.
+    """
+    mv, bv = np.asarray(m, dtype=float), np.asarray(b, dtype=float)
+    nm, nb = float(np.linalg.norm(mv)), float(np.linalg.norm(bv))
+    if nm == 0.0 or nb == 0.0:
+        return math.inf, 1.0
+    cos = min(1.0, abs(float(mv @ bv)) / (nm * nb))
+    return (math.inf if cos == 1.0 else (1.0 + cos) / (1.0 - cos)), cos * cos
+
+
 @dataclass(frozen=True)
 class ClosedFormGains:
-    """Closed form (32) of Theorem 3, evaluated as printed.
+    """Closed form (32) of Theorem 3 from numpy vectors ``a, b, c``.
 
     Attributes
     ----------
     gamma : float
         ``Pi1 / Pi`` (two gains) or ``-a'c / a'a`` (one gain, ``b = 0``).
     l_paper : float
-        ``Pi2 / Pi`` as printed (minimiser of ``||gamma a + l b + c||``).
+        ``Pi2 / Pi`` as printed (``nan`` for one gain).
     l_law : float
-        ``-l_paper``: minimiser of the law's ``||gamma a - l b + c||`` (34).
+        ``-Pi2 / Pi``: the minimiser of the law's ``||gamma a - l b + c||`` (34).
     Pi, Pi1, Pi2 : float
         Determinants of (32)/(40).
-    aa, ab, bb, ac, cb : float
-        Inner products of ``a, b, c``.
+    cond, cos2 : float
+        :func:`two_gain_conditioning` of ``a`` and ``b``.
+    norm_a, norm_s : float
+        ``||a||`` and ``||s||`` (one-gain well-posedness).
     one_gain : bool
-        ``b`` identically zero (nominal case); (32) is then ``0/0``.
+        ``b`` identically zero (no observer estimate); (32) is then ``0/0``.
     """
 
     gamma: float
@@ -51,339 +124,222 @@ class ClosedFormGains:
     Pi: float
     Pi1: float
     Pi2: float
-    aa: float
-    ab: float
-    bb: float
-    ac: float
-    cb: float
+    cond: float
+    cos2: float
+    norm_a: float
+    norm_s: float
     one_gain: bool
 
 
-def closed_form_gains(
-    H: ArrayLike,
-    e0: ArrayLike,
-    theta_hat0: ArrayLike,
-    alpha: float,
-    shape: ArrayLike | None = None,
-) -> ClosedFormGains:
-    """Evaluate the paper's closed form (32).
+def closed_form_gains(H: ArrayLike, e0: ArrayLike, theta_hat0: ArrayLike, shape: ArrayLike) -> ClosedFormGains:
+    """Evaluate the paper's closed form (32) with numpy.
 
     Parameters
     ----------
     H : array_like
         Lifted matrix ``(N, N)``.
     e0 : array_like
-        Trial-0 error.
+        Trial-0 error (the paper's ``e0_hat``).
     theta_hat0 : array_like
-        Observer estimate ``K e0 - z0``.
-    alpha : float
-        Exponent of ``sig_alpha``.
-    shape : array_like, optional
-        Per-sample coefficient of ``gamma`` (default: the reaching term at every
-        sample, which is the paper's ``Tanh(|e0|^q) Sig^a(e0)``).  Passing the
-        boundary-layer coefficient generalises (32) to the switched law.
+        Observer estimate ``K e0 - z0`` (zeros without an observer).
+    shape : array_like
+        Per-sample coefficient ``s`` of ``gamma`` (:func:`law_coefficient`).
 
     Returns
     -------
     ClosedFormGains
-        Gains and the intermediate quantities.
     """
     Hm = np.asarray(H, dtype=float)
-    e = np.asarray(e0, dtype=float)
+    s = np.asarray(shape, dtype=float)
     th = np.asarray(theta_hat0, dtype=float)
-    s = reaching_term(e, alpha) if shape is None else np.asarray(shape, dtype=float)
     a = -Hm @ s
     b = Hm @ th
-    c = e + th
+    c = np.asarray(e0, dtype=float) + th
     aa, ab, bb, ac, cb = (float(v) for v in (a @ a, a @ b, b @ b, a @ c, c @ b))
-    Pi = aa * bb - ab * ab
-    Pi1 = ab * cb - bb * ac
-    Pi2 = ab * ac - aa * cb
-    one_gain = not bool(np.any(b))
-    if one_gain:
+    Pi, Pi1, Pi2 = aa * bb - ab * ab, ab * cb - bb * ac, ab * ac - aa * cb
+    cond, cos2 = two_gain_conditioning(a, b)
+    na, ns = math.sqrt(aa), float(np.linalg.norm(s))
+    if not np.any(b):
         gamma = -ac / aa if aa != 0.0 else math.nan
-        return ClosedFormGains(gamma, math.nan, math.nan, Pi, Pi1, Pi2, aa, ab, bb, ac, cb, True)
+        return ClosedFormGains(gamma, math.nan, math.nan, Pi, Pi1, Pi2, cond, cos2, na, ns, True)
     gamma = Pi1 / Pi if Pi != 0.0 else math.nan
     lp = Pi2 / Pi if Pi != 0.0 else math.nan
-    return ClosedFormGains(gamma, lp, -lp, Pi, Pi1, Pi2, aa, ab, bb, ac, cb, False)
+    return ClosedFormGains(gamma, lp, -lp, Pi, Pi1, Pi2, cond, cos2, na, ns, False)
 
 
-def check_closed_form(
-    problem: PredictedRmsProblem,
-    solution: ProblemSolution,
-    closed: ClosedFormGains,
-    rtol_exact: float = 1e-6,
-    rtol_nlp: float = 1e-4,
-) -> list[Check]:
-    """Compare closed form (32), exact stationarity (39) and ipopt, per quantity.
+def _gains_close(g1: float, l1: float | None, g2: float, l2: float | None, rtol: float) -> bool:
+    pairs = [(g1, g2)] + ([] if l1 is None and l2 is None else [(l1, l2)])
+    return all(x is not None and y is not None and math.isfinite(x) and math.isfinite(y)
+               and rel_diff(x, y) <= rtol for x, y in pairs)
 
-    The closed-form ``l`` compared here is the law-consistent ``-Pi2/Pi``; the
-    printed sign is examined by :func:`check_paper_l_sign`.
+
+def check_optimum(closed: ClosedFormGains, solution: ProblemSolution, problem: PredictedRmsProblem,
+                  rtol: float = _RTOL_GAINS) -> Check:
+    """The closed form (32) (numpy ``a, b, c``, law's sign of ``l``) against CasADi/ipopt's minimiser.
+
+    Independent: the closed form is algebra on vectors; ipopt minimises the predicted error
+    CasADi states from the law's own update (:mod:`optim.problem`).  A slip in either (the
+    printed sign of ``l``, a wrong direction, an unconverged solve) makes them differ.
 
     Parameters
     ----------
-    problem : PredictedRmsProblem
-        Symbolic problem.
-    solution : ProblemSolution
-        Its solution.
     closed : ClosedFormGains
-        Output of :func:`closed_form_gains` (with the problem's ``shape``).
-    rtol_exact : float
-        Relative tolerance closed form vs exact.
-    rtol_nlp : float
-        Relative tolerance NLP vs exact.
+        :func:`closed_form_gains` of the design law.
+    solution : ProblemSolution
+        ``problem.solve()``.
+    problem : PredictedRmsProblem
+        The design law's problem (to evaluate ``J`` at the closed form).
+    rtol : float
+        Relative tolerance on each gain.
 
     Returns
     -------
-    list of Check
-        Checks for gamma, l (two-gain case) and J.
+    Check
+        Pass iff ipopt succeeded and the gains agree.
     """
-    checks: list[Check] = []
-    J_cf = problem.objective(closed.gamma, None if solution.one_gain else closed.l_law)
-    pairs: list[tuple[str, float, float, float]] = [
-        ("gamma", closed.gamma, solution.gamma, solution.nlp_gamma),
-    ]
-    if not solution.one_gain:
-        pairs.append(("l", closed.l_law, solution.l, solution.nlp_l))
-    pairs.append(("J", J_cf, solution.J, solution.nlp_J))
-    eq = "(32)" if not solution.one_gain else "(38)-(39)"
-    for q, cf, ex, nl in pairs:
-        ok_cf = _close(cf, ex, rtol_exact)
-        checks.append(
-            Check(
-                name=f"{q}: closed form vs exact stationarity",
-                equation=f"{eq}, (39)",
-                values={"closed_form": cf, "exact": ex, "rel_diff": _rel(cf, ex),
-                        "sign_convention": "law (34): l_closed = -Pi2/Pi"},
-                tolerance=rtol_exact,
-                passed=ok_cf,
-                detail=(
-                    f"{q} from the closed form {'agrees' if ok_cf else 'disagrees'} with the "
-                    f"exact CasADi stationarity solution (rel. diff {_rel(cf, ex):.2e})."
-                ),
-            )
-        )
-        ok_nl = _close(nl, ex, rtol_nlp, atol=1e-14) and solution.nlp_success
-        checks.append(
-            Check(
-                name=f"{q}: NLP (ipopt) vs exact stationarity",
-                equation="(37)",
-                values={"nlp": nl, "exact": ex, "rel_diff": _rel(nl, ex),
-                        "nlp_status": solution.nlp_status,
-                        "nlp_iterations": solution.nlp_iterations},
-                tolerance=rtol_nlp,
-                passed=ok_nl,
-                detail=(
-                    f"ipopt ({solution.nlp_status}, {solution.nlp_iterations} it.) gives {q} "
-                    f"{'equal to' if ok_nl else 'different from'} the exact optimum "
-                    f"(rel. diff {_rel(nl, ex):.2e})."
-                ),
-            )
-        )
-    grad_ok = bool(np.all(np.abs(solution.gradient) <= 1e-8 * max(1.0, abs(solution.J))))
-    checks.append(
-        Check(
-            name="gradient vanishes at the exact optimum",
-            equation="(38)",
-            values={"gradient": solution.gradient,
-                    "stationarity_linear": solution.stationarity_linear},
-            tolerance=1e-8,
-            passed=grad_ok and solution.stationarity_linear,
-            detail=(
-                "The symbolic gradient is "
-                f"{'zero' if grad_ok else 'not zero'} at the optimum and the stationarity "
-                f"system is {'linear' if solution.stationarity_linear else 'NOT linear'} "
-                "in the gains."
-            ),
-        )
+    l_cf = None if closed.one_gain else closed.l_law
+    l_ip = None if solution.one_gain else solution.l
+    ok = solution.success and _gains_close(closed.gamma, l_cf, solution.gamma, l_ip, rtol)
+    J_cf = problem.objective(closed.gamma, l_cf) if math.isfinite(closed.gamma) else math.nan
+    return Check(
+        name="optimum: closed form (32) vs CasADi/ipopt",
+        equation="(32), (37)-(39)",
+        answer="optimal",
+        status=status_of(ok),
+        values={"gamma_closed_form": closed.gamma, "gamma_ipopt": solution.gamma,
+                "l_closed_form": l_cf, "l_ipopt": l_ip, "J_closed_form": J_cf, "J_ipopt": solution.J,
+                "ipopt_status": solution.status, "ipopt_iterations": solution.iterations,
+                "law": problem.law},
+        tolerance=rtol,
+        detail=(f"The closed form gives gamma* = {closed.gamma:.8g}"
+                + ("" if l_cf is None else f", l* = {l_cf:.8g}")
+                + f"; ipopt ({solution.status}) on the {problem.law} law's predicted error gives gamma* = "
+                  f"{solution.gamma:.8g}" + ("" if l_ip is None else f", l* = {l_ip:.8g}")
+                + (": they agree." if ok else ": they DISAGREE.")),
     )
-    return checks
 
 
-def check_paper_l_sign(
-    problem: PredictedRmsProblem,
-    solution: ProblemSolution,
-    closed: ClosedFormGains,
-    rtol: float = 1e-6,
-) -> Check:
-    """Compare the printed ``l* = Pi2/Pi`` with the law-consistent optimum.
+def check_gains_used(solution: ProblemSolution, problem: PredictedRmsProblem, gamma: float, l: float | None,  # noqa: E741
+                     design_law: str | None, rtol: float = _RTOL_GAINS) -> Check:
+    """The gains the campaign used against CasADi/ipopt's minimiser of the design law's predicted error.
 
-    The proof of Theorem 3 minimises ``||gamma a + l b + c||`` (``Phi`` after (37))
-    while (34) and (36) give ``e1_hat = gamma a - l b + c`` (``-H L theta_hat0``).
-    Hence the printed ``l*`` has the wrong sign for the stated law; ``gamma*`` is
-    unaffected.  The check fails whenever the two differ.
+    The campaign designs its gains with numpy's normal equations (``cosim.ilc.gains``);
+    the comparison is with ipopt on the symbolic problem.
 
     Parameters
     ----------
-    problem : PredictedRmsProblem
-        Symbolic problem.
     solution : ProblemSolution
-        Its exact solution.
-    closed : ClosedFormGains
-        Closed form evaluated as printed.
+        Minimiser of the design law's problem.
+    problem : PredictedRmsProblem
+        That problem.
+    gamma, l : float
+        Gains used (``l`` ignored for one gain).
+    design_law : str or None
+        Law the gains were designed for; ``None`` for explicit gains.
     rtol : float
         Relative tolerance.
 
     Returns
     -------
     Check
-        Pass iff the printed ``l*`` equals the law's optimum (or one-gain case).
+        Pass iff the gains used equal the optimum.
     """
-    if solution.one_gain:
-        return Check(
-            name="paper l* vs law-consistent l*",
-            equation="(32), (34)",
-            values={"one_gain": True},
-            tolerance=rtol,
-            passed=True,
-            detail="Not applicable: theta_hat0 = 0, so l is absent (nominal one-gain case).",
-        )
-    J_paper = problem.objective(closed.gamma, closed.l_paper)
-    same = _close(closed.l_paper, solution.l, rtol)
+    l_used = None if solution.one_gain else (0.0 if l is None else float(l))
+    l_opt = None if solution.one_gain else solution.l
+    ok = _gains_close(gamma, l_used, solution.gamma, l_opt, rtol)
+    J_used = problem.objective(gamma, l_used)
+    source = "given explicitly" if design_law is None else f"designed for the {design_law} law's predicted error"
     return Check(
-        name="paper l* vs law-consistent l*",
+        name="gains used are the predicted-RMS optimum",
         equation="(32), (34)",
-        values={
-            "l_paper_printed": closed.l_paper,
-            "l_law_optimum": solution.l,
-            "ratio": closed.l_paper / solution.l if solution.l != 0.0 else math.nan,
-            "J_at_law_optimum": solution.J,
-            "J_law_at_paper_gains": J_paper,
-            "Pi2": closed.Pi2,
-            "Pi": closed.Pi,
-        },
+        answer="optimal",
+        status=status_of(ok),
+        values={"gamma_used": gamma, "gamma_opt": solution.gamma, "l_used": l_used, "l_opt": l_opt,
+                "J_used": J_used, "J_opt": solution.J, "design_law": design_law, "optimised_law": problem.law},
         tolerance=rtol,
-        passed=same,
-        detail=(
-            "The printed l* = Pi2/Pi agrees with the law's optimum."
-            if same
-            else (
-                f"DISAGREEMENT: printed l* = Pi2/Pi = {closed.l_paper:.6g} but the law (34) "
-                f"optimum is l* = {solution.l:.6g} = -Pi2/Pi, because the proof's "
-                "Phi = gamma a + l b + c uses +l H theta_hat0 while (34)/(36) have "
-                f"-l H theta_hat0; using the printed l raises J from {solution.J:.6g} to "
-                f"{J_paper:.6g}."
-            )
-        ),
+        detail=(f"The gains used ({source}) "
+                + ("are" if ok else "are NOT")
+                + f" the minimiser of the {problem.law} law's predicted trial-1 error (predicted RMS "
+                  f"{math.sqrt(max(J_used, 0.0)):.6g} vs optimum {solution.rms:.6g})."),
     )
 
 
-def check_pi_nonzero(closed: ClosedFormGains, solution: ProblemSolution, rtol: float = 1e-10) -> Check:
-    """Check (40): ``Pi != 0`` (two gains) or ``a'a > 0`` (one gain).
+def check_well_posed(closed: ClosedFormGains) -> Check:
+    """Design well-posed: ``cos^2(a, b) <= 0.999`` (two gains) or ``a = -H s != 0`` (one gain).
 
-    ``Pi = 0`` iff ``a`` and ``b`` are parallel (Cauchy-Schwarz), not "iff
-    ``a = b``" as (40) states.  ``Pi`` is tested relative to ``a'a b'b``.
+    The shared rule of ``cosim.ilc.gains`` (:data:`WELL_POSED_MAX_COS2`): beyond it the 2x2
+    normal equations (39) are so ill-conditioned that ``(gamma*, l*)`` swing under a small
+    change of the data (Pi = 0 exactly when ``a`` and ``b`` are parallel, not only when
+    ``a = b`` as (40) says).
 
     Parameters
     ----------
     closed : ClosedFormGains
-        Closed-form quantities.
-    solution : ProblemSolution
-        Exact solution (its ``Pi`` comes from the symbolic Hessian).
-    rtol : float
-        ``Pi`` must exceed ``rtol * a'a * b'b``.
+        Closed-form quantities of the design law.
 
     Returns
     -------
     Check
-        Outcome.
+        Outcome with the condition number and ``cos^2``.
     """
     if closed.one_gain:
-        ok = closed.aa > 0.0
+        ok = closed.norm_s > 0.0 and closed.norm_a > 1e-12 * closed.norm_s
         return Check(
-            name="Pi != 0 (one-gain: a'a > 0)",
-            equation="(40)",
-            values={"Pi": closed.Pi, "aa": closed.aa, "bb": closed.bb},
-            tolerance=rtol,
-            passed=ok,
-            detail=(
-                "b = H theta_hat0 = 0 so Pi = 0 and (32) is 0/0; the one-gain problem "
-                f"gamma* = -a'c/a'a is {'well posed' if ok else 'ill posed'} (a'a = "
-                f"{closed.aa:.3g})."
-            ),
+            name="design well-posed", equation="(38)-(39)", answer="well_posed", status=status_of(ok),
+            values={"one_gain": True, "norm_a": closed.norm_a, "norm_s": closed.norm_s},
+            tolerance=1e-12,
+            detail=("One gain: gamma* = -a'c / a'a " + ("is determined" if ok else "is UNDETERMINED")
+                    + f" (||a|| = ||H s|| = {closed.norm_a:.3g})."),
         )
-    scale = closed.aa * closed.bb
-    ok = closed.Pi > rtol * scale
-    cos2 = closed.ab**2 / scale if scale > 0 else math.nan
+    ok = closed.cos2 <= WELL_POSED_MAX_COS2
     return Check(
-        name="Pi != 0",
-        equation="(40)",
-        values={"Pi": closed.Pi, "Pi_from_hessian": solution.Pi, "aa_bb": scale,
-                "cos2_ab": cos2},
-        tolerance=rtol,
-        passed=ok,
-        detail=(
-            f"Pi = {closed.Pi:.6g} (Hessian gives {solution.Pi:.6g}); "
-            f"{'a and b are linearly independent' if ok else 'a and b are (nearly) parallel'}"
-            ", which is what (40) needs (a != b, as printed, is not enough)."
-        ),
+        name="design well-posed", equation="(39)-(40)", answer="well_posed", status=status_of(ok),
+        values={"one_gain": False, "cos2_ab": closed.cos2, "condition_number": closed.cond, "Pi": closed.Pi,
+                "max_cos2": WELL_POSED_MAX_COS2},
+        tolerance=WELL_POSED_MAX_COS2,
+        detail=(f"cos^2(a, b) = {closed.cos2:.6g}, condition number {closed.cond:.3g}: "
+                + ("the two gains are well determined." if ok else
+                   f"ILL-POSED (cos^2 > {WELL_POSED_MAX_COS2}): a = -H s and b = H theta_hat0 are nearly "
+                   "collinear, so gamma* and l* swing under a small change of the data.")),
     )
 
 
-def check_hessian_pd(solution: ProblemSolution, rtol: float = 1e-12) -> Check:
-    """Check (41): the Hessian of ``J`` is positive definite at the optimum.
+def check_paper_l_sign(closed: ClosedFormGains, solution: ProblemSolution, problem: PredictedRmsProblem,
+                       rtol: float = _RTOL_GAINS) -> Check:
+    """The printed ``l* = Pi2/Pi`` of (32) against the minimiser of the law's predicted error.
+
+    A finding about the paper (decides no answer): the proof minimises ``gamma a + l b + c``
+    while (34) has ``-l H theta_hat0``, so the two differ in sign whenever ``l* != 0``.
 
     Parameters
     ----------
+    closed : ClosedFormGains
+        Closed form as printed.
     solution : ProblemSolution
-        Exact solution.
-    rtol : float
-        Smallest eigenvalue must exceed ``rtol`` times the largest.
-
-    Returns
-    -------
-    Check
-        Outcome.
-    """
-    eig = solution.eigenvalues
-    ok = bool(eig[0] > rtol * max(abs(eig[-1]), 1e-300))
-    return Check(
-        name="Hessian positive definite",
-        equation="(41)",
-        values={"hessian": solution.hessian, "eigenvalues": eig},
-        tolerance=rtol,
-        passed=ok,
-        detail=(
-            f"Hessian eigenvalues {np.array2string(eig, precision=4)}: the stationary point "
-            f"is {'a strict minimum' if ok else 'NOT a strict minimum'}."
-        ),
-    )
-
-
-def check_gains_used(
-    solution: ProblemSolution, gamma_used: float, l_used: float | None, rtol: float = 1e-6
-) -> Check:
-    """Check that the gains used are the law-consistent predicted-RMS optimum.
-
-    Parameters
-    ----------
-    solution : ProblemSolution
-        Exact solution.
-    gamma_used, l_used : float
-        Gains used by the campaign (``l_used`` ignored for one gain).
+        ipopt's minimiser.
+    problem : PredictedRmsProblem
+        The problem (to evaluate ``J`` at the printed gains).
     rtol : float
         Relative tolerance.
 
     Returns
     -------
     Check
-        Outcome.
+        Not applicable without two gains.
     """
-    ok = _close(gamma_used, solution.gamma, rtol)
-    vals: dict[str, Any] = {"gamma_used": gamma_used, "gamma_opt": solution.gamma}
-    if not solution.one_gain:
-        lu = math.nan if l_used is None else float(l_used)
-        ok = ok and _close(lu, solution.l, rtol)
-        vals.update(l_used=lu, l_opt=solution.l)
+    name = "paper (32) as printed: l* = Pi2/Pi vs the law's optimum"
+    if closed.one_gain or solution.one_gain:
+        return not_applicable(name, "(32), (34)", None, "no observer estimate (theta_hat0 = 0), so there is no l.")
+    ok = rel_diff(closed.l_paper, solution.l) <= rtol
+    J_paper = problem.objective(closed.gamma, closed.l_paper)
     return Check(
-        name="gains used equal the predicted-RMS optimum",
-        equation="(32)",
-        values=vals,
+        name=name, equation="(32), (34)", answer=None, status=status_of(ok),
+        values={"l_paper_printed": closed.l_paper, "l_law_optimum": solution.l,
+                "ratio": closed.l_paper / solution.l if solution.l != 0.0 else math.nan,
+                "J_at_law_optimum": solution.J, "J_at_printed_gains": J_paper},
         tolerance=rtol,
-        passed=ok,
-        detail=(
-            "The gains used are the law-consistent Theorem 3 optimum."
-            if ok
-            else "The gains used differ from the law-consistent Theorem 3 optimum."
-        ),
+        detail=("The printed l* agrees with the law's optimum." if ok else
+                f"DISAGREEMENT (a finding about the paper): printed l* = {closed.l_paper:.6g}, the law (34) needs "
+                f"{solution.l:.6g}; the proof's Phi uses +l H theta_hat0 where (34) has -l H theta_hat0, and the "
+                f"printed l raises the predicted mean square from {solution.J:.6g} to {J_paper:.6g}."),
     )

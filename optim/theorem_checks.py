@@ -1,10 +1,13 @@
-"""Convergence: Theorem 1's interval, bound (19), Theorem 2 (31) and the exact DeltaV(0) < 0 set.
+"""Convergence: Theorem 1 (17), monotone convergence (19), the frequency-domain test and Theorem 2 (31).
 
-Notation (lifted SISO, see :mod:`optim.problem`): ``s`` is the per-sample
-coefficient of ``gamma`` in the update (reaching term ``tanh(|e|^q) sig^a(e)`` or
-``e`` in the boundary layer), ``a = -H s``, ``b = H theta_hat0``,
-``c = e0 + theta_hat0``.  The law (34) gives ``e1_hat = gamma a - l b + c``; the
-proof of Theorem 3 writes ``Phi = gamma a + l b + c``.
+Each check states its verdict together with a margin and the identification uncertainty
+``delta`` (:attr:`optim.data.VerificationData.uncertainty`): a verdict whose margin does not
+exceed what ``delta`` can change is marked undecided.
+
+Uncertainty model for the margins: the true plant is ``G (1 + Delta)`` with a causal LTI
+``Delta``; its lifted matrix stays lower-triangular and its diagonal ``C Bu`` changes by the
+factor ``1 + Delta_0`` (``|Delta_0| <= sup |Delta|``), so only that factor moves the spectral
+radius, while ``||I - gamma H||_2`` moves by at most ``gamma ||H||_2 delta``.
 """
 
 from __future__ import annotations
@@ -17,12 +20,31 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq, minimize_scalar
 
-from optim.check import Check
-from optim.problem import (
-    PredictedRmsProblem,
-    reaching_term,
-    validate_lifted_matrix,
-)
+from optim.check import FAIL, PASS, Check, status_of
+from optim.powers import MatrixPowers, log_triangular_power_bound
+from optim.problem import PredictedRmsProblem, validate_lifted_matrix
+
+__all__ = [
+    "MONOTONE",
+    "THEOREM1",
+    "GainInterval",
+    "causal_part",
+    "causality_deviation",
+    "check_frequency_domain",
+    "check_monotone",
+    "check_theorem1",
+    "check_theorem2",
+    "delta_v_interval",
+    "markov_symbol",
+    "norm_interval",
+    "theorem1_interval",
+    "theorem2_bound",
+    "toeplitz_deviation",
+]
+
+_LOG_RTOL = 1e-8  # rounding allowance on log ||A^k|| in the power relations
+THEOREM1 = "Theorem 1: rho(I - gamma H) < 1 (diagonal vs matrix powers)"
+MONOTONE = "monotone: ||I - gamma H||_2 < 1 (bound (19) finite)"
 
 
 # ---------------------------------------------------------------- intervals
@@ -52,28 +74,51 @@ class GainInterval:
         return bool(self.lo < g < self.hi and all(g != x for x in self.excluded))
 
     def to_list(self) -> list[Any]:
-        """Return ``[lo, hi]`` (JSON-able after :func:`to_jsonable`)."""
+        """Return ``[lo, hi]`` (JSON-able after :func:`optim.check.to_jsonable`)."""
         return [self.lo, self.hi]
 
 
-def theorem1_interval(H: ArrayLike) -> GainInterval:
-    """Exact set of ``gamma`` with ``0 < rho(I - gamma H) < 1``, eq. (17).
+def causality_deviation(H: ArrayLike) -> float:
+    """Largest entry above the diagonal of ``H`` relative to ``max |H|`` (0 for a causal plant)."""
+    Hm = np.asarray(H, dtype=float)
+    scale = float(np.max(np.abs(Hm))) or 1.0
+    return float(np.max(np.abs(np.triu(Hm, 1)), initial=0.0)) / scale
 
-    ``H`` is lower-triangular, so the eigenvalues of ``I - gamma H`` are
-    ``1 - gamma d_i`` with ``d = diag(H)`` (all equal to ``h0`` for a Toeplitz
-    ``H``).  ``rho < 1`` iff ``0 < gamma d_i < 2`` for all ``i``; ``rho > 0``
-    removes ``gamma = 1/h0`` when all ``d_i`` equal ``h0`` (dead-beat gain).
-    For ``h0 > 0`` the set is ``(0, 2/h0) \\ {1/h0}``.
+
+def toeplitz_deviation(H: ArrayLike) -> float:
+    """Largest deviation of ``tril(H)`` from the Toeplitz matrix of its first column, relative to ``max |H|``."""
+    Hm = np.tril(np.asarray(H, dtype=float))
+    n = Hm.shape[0]
+    idx = np.subtract.outer(np.arange(n), np.arange(n))
+    T = np.where(idx >= 0, Hm[np.clip(idx, 0, None), 0], 0.0)
+    scale = float(np.max(np.abs(Hm))) or 1.0
+    return float(np.max(np.abs(Hm - T))) / scale
+
+
+def causal_part(H: NDArray[np.float64], uncertainty: float) -> tuple[NDArray[np.float64], float, bool]:
+    """``(H used, causality deviation, projected)``: the upper part is dropped when within the uncertainty."""
+    dev = causality_deviation(H)
+    projected = 0.0 < dev <= uncertainty
+    return (np.tril(H) if projected else H), dev, projected
+
+
+def theorem1_interval(H: ArrayLike) -> GainInterval:
+    """Set of ``gamma`` with ``rho(I - gamma D) < 1``, ``D`` the diagonal of ``H``, eq. (17).
+
+    For a lower-triangular ``H`` the eigenvalues of ``I - gamma H`` are ``1 - gamma d_i``, so
+    ``rho < 1`` iff ``0 < gamma d_i < 2`` for all ``i``: ``(0, min 2/d_i)`` for a positive
+    diagonal.  The paper's strict ``0 < rho`` also removes the dead-beat gain ``1/d`` when every
+    ``d_i`` is the same; it is listed in ``excluded`` (it converges, in at most N trials).
 
     Parameters
     ----------
     H : array_like
-        Lifted lower-triangular matrix.
+        Lifted matrix.
 
     Returns
     -------
     GainInterval
-        The exact set (empty if some ``d_i = 0`` or the signs differ).
+        The set (empty if some ``d_i = 0`` or the signs differ).
     """
     d = np.diag(validate_lifted_matrix(H))
     if np.any(d == 0.0) or (np.any(d > 0) and np.any(d < 0)):
@@ -86,98 +131,129 @@ def theorem1_interval(H: ArrayLike) -> GainInterval:
     return GainInterval(lo, hi, excluded)
 
 
-def check_theorem1(H: ArrayLike, gamma: float, n_grid: int = 61) -> list[Check]:
-    """Check Theorem 1 (17) for ``gamma`` and confirm its interval numerically.
+def _diagonal_margin(gd: NDArray[np.float64]) -> float:
+    """Relative change of ``C Bu`` that flips ``rho(I - gamma D) < 1`` (``gd = gamma d``)."""
+    inside = (gd > 0.0) & (gd < 2.0)
+    if np.all(inside):
+        return float(min(1.0, np.min(2.0 / gd - 1.0)))
+    need = np.where(gd >= 2.0, 1.0 - 2.0 / np.where(gd > 0, gd, 1.0), 1.0)[~inside]
+    return float(np.max(need))
+
+
+def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
+                   powers: MatrixPowers | None = None) -> Check:
+    """Theorem 1 (17): ``rho(I - gamma H) < 1``, from the diagonal and from the matrix powers.
+
+    Two independent computations of the same verdict:
+
+    * the diagonal: ``rho_D = max_i |1 - gamma d_i|`` (exact for a lower-triangular ``H``);
+    * the powers: the first ``K = 2^j`` with ``||(I - gamma H)^K||_2 < 1``, found by
+      normalised squaring (:class:`optim.powers.MatrixPowers`) without reading the diagonal.
+
+    For a lower-triangular matrix they are tied by ``rho_D^K <= ||A^K|| <= B_K`` (``B_K`` of
+    :func:`optim.powers.log_triangular_power_bound`): a contracting power must exist by the
+    first ``K`` with ``B_K < 1`` when ``rho_D < 1``, and none may exist when ``rho_D >= 1``.  A
+    matrix that is not triangular (a non-causal identification, a shifted or mis-read
+    diagonal) breaks these relations and the check fails, although the diagonal alone
+    would say "converges".  An upper part within the identification uncertainty is treated
+    as noise and dropped (said in the values).
 
     Parameters
     ----------
     H : array_like
-        Lifted lower-triangular matrix.
+        Lifted matrix.
     gamma : float
-        Gain used.
-    n_grid : int
-        Grid points for the numerical confirmation with ``numpy.linalg.eigvals``.
+        Learning gain of the linear (sliding / P-type) phase.
+    uncertainty : float
+        Relative identification uncertainty ``delta``.
+    powers : MatrixPowers, optional
+        Powers of ``I - gamma H`` already formed (reused for the transient growth).
 
     Returns
     -------
-    list of Check
-        The condition for ``gamma`` and the numerical confirmation.
-
-    Notes
-    -----
-    ``I - gamma H`` with a Toeplitz ``H`` has one eigenvalue of multiplicity
-    ``N`` and is defective (Jordan-like); a general eigen-solver may perturb such
-    eigenvalues by ``O(eps**(1/N))``.  LAPACK's balancing permutes triangular
-    matrices to isolate every eigenvalue, so ``eigvals`` returns the diagonal
-    here; the check measures the deviation from ``1 - gamma d_i`` and fails if it
-    exceeds ``1e-9``, rather than trusting a general eigen-solver blindly.
+    Check
+        Pass iff both computations say ``rho < 1``; ``decided`` is False when the margin on
+        ``C Bu`` does not exceed ``delta`` or the powers could not settle it.
     """
-    Hm = validate_lifted_matrix(H)
+    Hm, upper, projected = causal_part(validate_lifted_matrix(H), uncertainty)
+    n = Hm.shape[0]
+    A = np.eye(n) - gamma * Hm
     d = np.diag(Hm)
+    rho_d = float(np.max(np.abs(1.0 - gamma * d)))
     iv = theorem1_interval(Hm)
-    rho = float(np.max(np.abs(1.0 - gamma * d)))
-    ok = 0.0 < rho < 1.0
-    c1 = Check(
-        name="spectral radius 0 < rho(I - gamma H) < 1",
-        equation="(17)",
-        values={"gamma": gamma, "rho": rho, "h0": float(d[0]), "interval": iv.to_list(),
-                "excluded": list(iv.excluded)},
-        tolerance=0.0,
-        passed=ok,
-        detail=(
-            f"rho(I - gamma H) = |1 - gamma h0| = {rho:.6g} for gamma = {gamma:.6g}; "
-            f"(17) holds exactly on ({iv.lo:.6g}, {iv.hi:.6g})"
-            + (f" minus the dead-beat gain {iv.excluded[0]:.6g} (excluded by the strict 0 <)"
-               if iv.excluded else "")
-            + "."
-        ),
-    )
-    # numerical confirmation on a grid around the interval
-    if iv.empty:
-        span = 2.0 / max(float(np.max(np.abs(d))), 1e-300)
-        grid = np.linspace(-span, span, n_grid)
+    pw = powers if powers is not None else MatrixPowers(A)
+    K, examined = pw.first_contracting_power()
+    norm_lower = float(np.linalg.norm(np.tril(A, -1), 2))
+    broken: list[str] = []
+    log_rho = math.log(rho_d) if rho_d > 0 else -math.inf
+    for j in range(len(pw.squares)):
+        k = 2**j
+        ln = pw.squares[j][1]
+        if ln == -math.inf:
+            if rho_d > 0:
+                broken.append(f"||A^{k}|| = 0 although the diagonal gives rho = {rho_d:.6g} > 0")
+            break
+        if ln < k * log_rho - _LOG_RTOL * (1.0 + abs(k * log_rho)):
+            broken.append(f"||A^{k}||^(1/{k}) = {math.exp(ln / k):.6g} < rho_diag = {rho_d:.6g}")
+        bound = log_triangular_power_bound(k, rho_d, norm_lower, n)
+        if ln > bound + _LOG_RTOL * (1.0 + abs(bound)):
+            broken.append(f"||A^{k}|| exceeds the triangular bound (log {ln:.6g} > {bound:.6g})")
+    k_bound = None
+    if rho_d < 1.0:
+        for j in range(400):
+            if log_triangular_power_bound(2**j, rho_d, norm_lower, n) < 0.0:
+                k_bound = 2**j
+                break
+    decided = True
+    if rho_d < 1.0 and K is None:
+        if k_bound is not None and examined >= k_bound:
+            broken.append(f"no power up to {examined} contracts although the diagonal requires one by {k_bound}")
+        else:
+            decided = False
+    if rho_d >= 1.0 and K is not None:
+        broken.append(f"||A^{K}|| < 1 although the diagonal gives rho = {rho_d:.6g} >= 1")
+    agree = not broken
+    ok = rho_d < 1.0 and agree
+    margin = _diagonal_margin(gamma * d)
+    if agree and decided and margin <= uncertainty:
+        decided = False
+    last = len(pw.squares) - 1
+    ln_last = pw.squares[last][1]
+    gelfand = math.exp(ln_last / 2**last) if ln_last != -math.inf else 0.0
+    if not agree:
+        detail = ("The two computations DISAGREE (" + "; ".join(broken[:2]) + "): I - gamma H is not the "
+                  "triangular matrix its diagonal describes, so rho from the diagonal cannot be trusted.")
     else:
-        w = iv.hi - iv.lo
-        grid = np.linspace(iv.lo - 0.5 * w, iv.hi + 0.5 * w, n_grid)
-        delta = 1e-6 * w
-        extra = [iv.lo - delta, iv.lo + delta, iv.hi - delta, iv.hi + delta, *iv.excluded]
-        grid = np.sort(np.r_[grid, extra])
-    eye = np.eye(Hm.shape[0])
-    rho_num = np.array([np.max(np.abs(np.linalg.eigvals(eye - g * Hm))) for g in grid])
-    rho_ex = np.array([np.max(np.abs(1.0 - g * d)) for g in grid])
-    dev = float(np.max(np.abs(rho_num - rho_ex)))
-    inside_num = (rho_num > 1e-12) & (rho_num < 1.0)
-    inside_ex = np.array([iv.contains(g) for g in grid])
-    scale = max(abs(iv.lo), abs(iv.hi), 1e-300)
-    far = np.array([
-        min([abs(g - iv.lo), abs(g - iv.hi)]) > 1e-9 * scale for g in grid
-    ])
-    far |= np.isin(grid, iv.excluded)
-    agree = bool(np.all(inside_num[far] == inside_ex[far]))
-    ok2 = agree and dev <= 1e-9
-    c2 = Check(
-        name="Theorem 1 interval confirmed with numpy.linalg.eigvals",
+        detail = (f"rho(I - gamma H) = {rho_d:.6g} from the diagonal; the powers "
+                  + (f"contract from K = {K} (||A^K||^(1/K) = {math.exp(pw.squares[K.bit_length() - 1][1] / K):.6g})"
+                     if K is not None else f"do not contract up to K = {examined}")
+                  + ("" if decided else "; UNDECIDED: " + ("the power search could not settle it"
+                                                          if rho_d < 1.0 and K is None
+                                                          else f"margin {margin:.3g} <= uncertainty {uncertainty:.3g}"))
+                  + f"; converges for gamma in ({iv.lo:.6g}, {iv.hi:.6g}).")
+    return Check(
+        name=THEOREM1,
         equation="(17)",
-        values={"n_grid": int(grid.size), "grid_min": float(grid[0]), "grid_max": float(grid[-1]),
-                "max_abs_dev_rho": dev, "classification_agrees": agree},
-        tolerance=1e-9,
-        passed=ok2,
-        detail=(
-            f"On {grid.size} gains the eigvals spectral radius deviates by at most {dev:.2e} "
-            f"from |1 - gamma h0| and the interval classification "
-            f"{'agrees' if agree else 'DISAGREES'}."
-        ),
+        answer="converges",
+        status=status_of(ok),
+        values={"gamma": gamma, "rho_diagonal": rho_d, "rho_positive": rho_d > 0.0, "interval": iv.to_list(),
+                "dead_beat_gain": list(iv.excluded), "contracting_power": K, "powers_examined": examined,
+                "powers_lost_precision": pw.lost, "gelfand_estimate": gelfand,
+                "contracting_power_required_by": k_bound, "relations_broken": broken,
+                "causality_deviation": upper, "upper_part_dropped_as_noise": projected,
+                "margin_relative_CBu": margin, "uncertainty": uncertainty},
+        tolerance=_LOG_RTOL,
+        detail=detail,
+        decided=decided,
     )
-    return [c1, c2]
 
 
+# ---------------------------------------------------------------- monotone, (19)
 def norm_interval(H: ArrayLike) -> GainInterval:
     """Set of ``gamma`` with ``||I - gamma H||_2 < 1`` (found numerically).
 
-    ``f(gamma) = ||I - gamma H||_2`` is convex with ``f(0) = 1`` and
-    ``f(gamma) >= |gamma| ||H|| - 1``, so the set is an open interval with one
-    endpoint at 0, inside ``|gamma| < 2/||H||``, or empty.  It is non-empty on
-    the positive side when ``H + H'`` is positive definite.
+    ``f(gamma) = ||I - gamma H||_2`` is convex with ``f(0) = 1``, so the set is an open
+    interval with one endpoint at 0, inside ``|gamma| < 2/||H||``, or empty.
 
     Parameters
     ----------
@@ -199,12 +275,9 @@ def norm_interval(H: ArrayLike) -> GainInterval:
         return float(np.linalg.norm(eye - g * Hm, 2)) - 1.0
 
     bound = 2.5 / nH
-    res = minimize_scalar(f, bounds=(-bound, bound), method="bounded",
-                          options={"xatol": 1e-12 * bound})
-    gmin = float(res.x)
-    fmin = float(res.fun)
-    # refine: probe small steps to the right and left to catch minima near 0
-    for g in (1e-6 * bound, -1e-6 * bound):
+    res = minimize_scalar(f, bounds=(-bound, bound), method="bounded", options={"xatol": 1e-12 * bound})
+    gmin, fmin = float(res.x), float(res.fun)
+    for g in (1e-6 * bound, -1e-6 * bound):  # minima near 0
         if f(g) < fmin:
             gmin, fmin = g, f(g)
     if not fmin < -1e-13 or gmin == 0.0:
@@ -214,51 +287,145 @@ def norm_interval(H: ArrayLike) -> GainInterval:
     return GainInterval(float(brentq(f, -bound, gmin, xtol=1e-14 * bound)), 0.0)
 
 
-def check_bound19(H: ArrayLike, gamma: float) -> Check:
-    """Check that bound (19) is finite: ``||I - gamma H||_2 < 1``.
+def check_monotone(H: ArrayLike, gamma: float, uncertainty: float = 0.0) -> Check:
+    """Monotone convergence and bound (19): ``||I - gamma H||_2 < 1``.
 
-    (19) divides by ``1 - ||I - H Gamma||``; (17) bounds only the spectral radius,
-    which for a non-normal ``H`` does not imply this norm condition.
+    (19) divides by ``1 - ||I - H Gamma||``; (17) bounds only the spectral radius, which for a
+    non-normal ``H`` does not make this norm smaller than 1.  When it holds, ``||e_k||``
+    decreases at every trial of the linear phase (nominal plant).
 
     Parameters
     ----------
     H : array_like
         Lifted matrix.
     gamma : float
-        Gain used.
+        Learning gain.
+    uncertainty : float
+        Relative identification uncertainty ``delta``; the norm can move by ``gamma ||H||_2 delta``.
 
     Returns
     -------
     Check
-        Outcome, with the numerically found interval.
+        Pass iff the norm is below 1.
     """
-    Hm = np.asarray(H, dtype=float)
+    Hm, _, _ = causal_part(validate_lifted_matrix(H), uncertainty)
     nrm = float(np.linalg.norm(np.eye(Hm.shape[0]) - gamma * Hm, 2))
+    spread = abs(gamma) * float(np.linalg.norm(Hm, 2)) * uncertainty
+    margin = abs(1.0 - nrm)
+    decided = margin > spread
     iv = norm_interval(Hm)
-    t1 = theorem1_interval(Hm)
     ok = nrm < 1.0
-    lam = float(np.linalg.eigvalsh(Hm + Hm.T)[0])
-    narrower = iv.empty or iv.lo > t1.lo or iv.hi < t1.hi
     return Check(
-        name="bound (19) finite: ||I - gamma H||_2 < 1",
+        name=MONOTONE,
         equation="(19)",
+        answer="monotone",
+        status=status_of(ok),
         values={"gamma": gamma, "norm2": nrm, "interval": iv.to_list(), "empty": iv.empty,
-                "theorem1_interval": t1.to_list(), "lambda_min_H_plus_HT": lam,
-                "amplification": 1.0 / (1.0 - nrm) if ok else math.inf},
+                "amplification_19": 1.0 / (1.0 - nrm) if ok else math.inf, "margin": margin,
+                "norm_change_under_uncertainty": spread},
         tolerance=0.0,
-        passed=ok,
-        detail=(
-            f"||I - gamma H||_2 = {nrm:.6g}; the norm condition holds on "
-            + ("no gamma at all (empty set)" if iv.empty else f"({iv.lo:.6g}, {iv.hi:.6g})")
-            + f", whereas (17) allows ({t1.lo:.6g}, {t1.hi:.6g})"
-            + (", so (17) alone does not make (19) finite." if narrower else ".")
-        ),
+        detail=(f"||I - gamma H||_2 = {nrm:.6g}: the error norm "
+                + ("decreases at every trial" if ok else "can grow from trial to trial (bound (19) is vacuous)")
+                + "; the norm is below 1 for "
+                + ("no gamma at all" if iv.empty else f"gamma in ({iv.lo:.6g}, {iv.hi:.6g})")
+                + ("" if decided else f"; UNDECIDED: margin {margin:.3g} <= {spread:.3g} from the uncertainty")
+                + "."),
+        decided=decided,
+    )
+
+
+def markov_symbol(h: ArrayLike, n_grid: int) -> tuple[NDArray[np.float64], NDArray[np.complex128]]:
+    """``G(e^{j w}) = sum_k h_k e^{-j k w}`` on ``w = 2 pi m / n_grid`` (rad/sample), by FFT.
+
+    Parameters
+    ----------
+    h : array_like
+        Markov parameters ``h_0 = C Bu, h_1 = C A Bu, ...``.
+    n_grid : int
+        Grid points on the unit circle (at least ``len(h)``).
+
+    Returns
+    -------
+    tuple
+        ``(w, G)``.
+    """
+    hv = np.asarray(h, dtype=float)
+    return 2.0 * np.pi * np.arange(n_grid) / n_grid, np.fft.fft(hv, n_grid)
+
+
+def check_frequency_domain(H: ArrayLike, gamma: float, uncertainty: float = 0.0) -> Check:
+    """Frequency-domain monotone convergence ``|1 - gamma G(e^{j w h})| < 1`` for every ``w``.
+
+    ``G`` is the symbol of the identified Markov parameters (the first column of ``H``).  This
+    is the trial-length-independent sufficient condition: ``||I - gamma T_N||_2 <= sup |1 - gamma
+    G|`` for every ``N``.  The supremum is bounded rigorously from a grid of ``M`` points plus
+    ``gamma (pi / M) sum_k k |h_k|`` (the symbol's Lipschitz constant), refining ``M`` until the
+    verdict is clear.  Also gives the largest multiplicative uncertainty
+    ``min_w (1 - |1 - gamma G|) / (gamma |G|)`` that keeps it.
+
+    Parameters
+    ----------
+    H : array_like
+        Lifted matrix (lower-triangular Toeplitz for an LTI plant).
+    gamma : float
+        Learning gain.
+    uncertainty : float
+        Relative identification uncertainty ``delta``.
+
+    Returns
+    -------
+    Check
+        Not applicable when ``H`` is not Toeplitz within ``max(delta, 1e-12)`` (a time-varying
+        or nonlinear plant has no symbol).
+    """
+    Hm = validate_lifted_matrix(H)
+    dev = toeplitz_deviation(Hm)
+    name = "frequency domain: |1 - gamma G(e^jw)| < 1 on the Markov-parameter symbol"
+    if dev > max(uncertainty, 1e-12) or causality_deviation(Hm) > max(uncertainty, 1e-12):
+        return Check(name, "beyond the paper", None, "not_applicable", {"toeplitz_deviation": dev}, 0.0,
+                     f"Not applicable: H is not lower-triangular Toeplitz (deviation {dev:.3g}), so the plant "
+                     "has no frequency response to test.")
+    h = Hm[:, 0]
+    lip = abs(gamma) * float(np.sum(np.arange(h.size) * np.abs(h)))
+    m = int(2 ** max(12, math.ceil(math.log2(16 * h.size))))
+    while True:
+        w, G = markov_symbol(h, m)
+        a = np.abs(1.0 - gamma * G)
+        peak = float(np.max(a))
+        slack = lip * math.pi / m
+        if peak >= 1.0 or peak + slack < 1.0 or m >= 2**22:
+            break
+        m *= 4
+    i = int(np.argmax(a))
+    ok = peak + slack < 1.0
+    clear = ok or peak >= 1.0
+    gG = np.abs(gamma * G)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(gG > 0, (1.0 - a) / gG, np.inf)
+    margin = float(np.min(room)) if ok else float(np.max(-room))
+    decided = clear and margin > uncertainty
+    return Check(
+        name=name,
+        equation="beyond the paper",
+        answer=None,
+        status=status_of(ok),
+        values={"gamma": gamma, "sup_abs_1_minus_gamma_G": peak, "at_w_rad_per_sample": float(w[i]),
+                "grid_points": m, "grid_slack": slack, "toeplitz_deviation": dev,
+                "max_multiplicative_uncertainty" if ok else "multiplicative_change_needed": margin,
+                "uncertainty": uncertainty},
+        tolerance=slack,
+        detail=(f"max_w |1 - gamma G(e^jw)| = {peak:.6g} at w = {float(w[i]):.4g} rad/sample: "
+                + (f"monotone for every trial length, and under any multiplicative uncertainty below {margin:.3g}"
+                   if ok else "the learning is not monotone for long trials at that frequency")
+                + ("" if decided else "; UNDECIDED within the grid slack or the identification uncertainty")
+                + "."),
+        decided=decided,
     )
 
 
 # ---------------------------------------------------------------- Theorem 2
 def theorem2_bound(H: ArrayLike, e0: ArrayLike, alpha: float) -> tuple[float, NDArray[np.float64]]:
-    """Bound (31) ``||e0|| / ||m||`` with ``m = H Tanh(|e0|^q) Sig^a(e0)``.
+    """Bound (31) ``||e0|| / ||m||`` with ``m = H Tanh(|e0|^q) Sig^alpha(e0)``.
 
     Parameters
     ----------
@@ -276,22 +443,23 @@ def theorem2_bound(H: ArrayLike, e0: ArrayLike, alpha: float) -> tuple[float, ND
     """
     Hm = np.asarray(H, dtype=float)
     e = np.asarray(e0, dtype=float)
-    m = Hm @ reaching_term(e, alpha)
+    s = np.tanh(np.abs(e) ** (1.0 - alpha)) * np.abs(e) ** alpha * np.sign(e)
+    m = Hm @ s
     nm = float(np.linalg.norm(m))
     return (float(np.linalg.norm(e)) / nm if nm > 0 else math.inf), m
 
 
 def delta_v_interval(problem: PredictedRmsProblem, l: float | None) -> tuple[GainInterval, NDArray[np.float64]]:  # noqa: E741
-    """Exact set of ``gamma`` with ``dV(0) = ||e1_hat||^2 - ||e0||^2 < 0``.
+    """Exact set of ``gamma`` with ``dV(0) = ||e1_hat||^2 - ||e0||^2 < 0`` for fixed ``l``.
 
     The quadratic's coefficients come from CasADi
-    (:meth:`PredictedRmsProblem.delta_v_coefficients`); the roots use the
+    (:meth:`optim.problem.PredictedRmsProblem.delta_v_coefficients`); the roots use the
     cancellation-free formula.
 
     Parameters
     ----------
     problem : PredictedRmsProblem
-        Symbolic problem (its phase mode defines ``m``).
+        Symbolic problem.
     l : float or None
         Fixed disturbance gain.
 
@@ -319,97 +487,49 @@ def delta_v_interval(problem: PredictedRmsProblem, l: float | None) -> tuple[Gai
     return (GainInterval(-math.inf, math.inf) if C < 0 else GainInterval(0.0, 0.0)), coeffs
 
 
-def _minus(x: tuple[float, float], y: tuple[float, float]) -> list[list[float]]:
-    """Open interval ``x`` minus open interval ``y`` (up to boundary points)."""
-    lo, hi = x
-    if not lo < hi:
-        return []
-    a, b = y
-    if not a < b or b <= lo or a >= hi:
-        return [[lo, hi]]
-    out = []
-    if a > lo:
-        out.append([lo, a])
-    if b < hi:
-        out.append([b, hi])
-    return out
+def check_theorem2(problem: PredictedRmsProblem, gamma: float, l: float | None,  # noqa: E741
+                   uncertainty: float = 0.0) -> Check:
+    """Theorem 2 as printed: (17) ``0 < rho(I - gamma H) < 1`` and (31) ``gamma < ||e0|| / ||m||``.
 
-
-def _fmt(ivs: list[list[float]]) -> str:
-    return " u ".join(f"({a:.6g}, {b:.6g})" for a, b in ivs)
-
-
-def check_theorem2(
-    problem: PredictedRmsProblem, gamma: float, l: float | None  # noqa: E741
-) -> list[Check]:
-    """Check Theorem 2 (31) and the exact reaching condition (26) for the gains.
+    A condition of the paper (part of ``paper_conditions``); the values hold the exact set where
+    the predicted ``dV(0) < 0`` (CasADi) for comparison with what the theorem admits.
 
     Parameters
     ----------
     problem : PredictedRmsProblem
-        Symbolic problem.
-    gamma : float
-        Learning gain used.
-    l : float or None
-        Disturbance gain used.
+        The smc problem of trial 0 (its ``alpha`` gives ``m``).
+    gamma, l : float
+        Gains used.
+    uncertainty : float
+        Relative identification uncertainty ``delta`` (``||m||`` scales with ``H``).
 
     Returns
     -------
-    list of Check
-        (31) with (17) for ``gamma``; exact ``dV(0) < 0`` for ``(gamma, l)``, whose
-        values list where the stated bound and the exact set disagree.
+    Check
+        Pass iff both conditions hold.
     """
     bound, m = theorem2_bound(problem.H, problem.e0, problem.alpha)
-    t1 = theorem1_interval(problem.H)
+    d = np.diag(problem.H)
+    rho = float(np.max(np.abs(1.0 - gamma * d)))
+    ok17 = 0.0 < rho < 1.0
     ok31 = gamma < bound
-    ok17 = t1.contains(gamma)
-    thm2 = (t1.lo, min(t1.hi, bound))  # conditions 1 and 2 of Theorem 2
-    ex, coeffs = delta_v_interval(problem, l)
-    exact = (ex.lo, ex.hi)
-    bound_only_bad = _minus((-math.inf, bound), exact)
-    admitted_bad = _minus(thm2, exact)
-    excluded_good = _minus(exact, thm2)
-    e0 = problem.e0
-    mte = float(m @ e0)
-    nominal_hi = 2.0 * mte / float(m @ m) if float(m @ m) > 0 else math.nan
-    c1 = Check(
-        name="Theorem 2: gamma < ||e0|| / ||m|| and (17)",
-        equation="(31)",
-        values={"gamma": gamma, "bound_31": bound, "norm_e0": float(np.linalg.norm(e0)),
-                "norm_m": float(np.linalg.norm(m)), "theorem1_holds": ok17,
-                "theorem2_set": list(thm2), "exact_dV_set": ex.to_list(),
-                "admitted_by_31_alone_but_dV_ge_0": bound_only_bad,
-                "admitted_by_theorem2_but_dV_ge_0": admitted_bad,
-                "dV_lt_0_but_excluded_by_theorem2": excluded_good},
+    ex, coeffs = delta_v_interval(problem, None if problem.one_gain else l)
+    margin31 = abs(bound - gamma) / abs(bound) if math.isfinite(bound) and bound != 0 else math.inf
+    margin17 = _diagonal_margin(gamma * d)
+    decided = min(margin31, margin17) > uncertainty
+    return Check(
+        name="Theorem 2 as printed: (17) and gamma < ||e0|| / ||m||",
+        equation="(17), (31)",
+        answer="paper_conditions",
+        status=PASS if ok17 and ok31 else FAIL,
+        values={"gamma": gamma, "bound_31": bound, "norm_e0": float(np.linalg.norm(problem.e0)),
+                "norm_m": float(np.linalg.norm(m)), "rho": rho, "holds_17": ok17, "holds_31": ok31,
+                "exact_dV0_lt_0_set": ex.to_list(), "dV0_coefficients_ABC": coeffs,
+                "margin_31_relative": margin31, "uncertainty": uncertainty},
         tolerance=0.0,
-        passed=ok31 and ok17,
-        detail=(
-            f"gamma = {gamma:.6g} {'satisfies' if ok31 else 'violates'} (31) (bound "
-            f"{bound:.6g}) and {'satisfies' if ok17 else 'violates'} (17); the exact "
-            f"dV(0) < 0 set is ({ex.lo:.6g}, {ex.hi:.6g}) while Theorem 2 admits "
-            f"({thm2[0]:.6g}, {thm2[1]:.6g})"
-            + (f", i.e. it admits {_fmt(admitted_bad)} where dV(0) >= 0 (not sufficient here)"
-               if admitted_bad else "")
-            + (f" and excludes {_fmt(excluded_good)} where dV(0) < 0" if excluded_good else "")
-            + "; (31) alone admits every gamma below the bound, including gamma <= 0."
-        ),
+        detail=(f"gamma = {gamma:.6g} {'satisfies' if ok31 else 'violates'} (31) (bound {bound:.6g}) and "
+                f"{'satisfies' if ok17 else 'violates'} (17) (rho = {rho:.6g}); the predicted dV(0) < 0 exactly for "
+                f"gamma in ({ex.lo:.6g}, {ex.hi:.6g})" + ("" if decided else "; UNDECIDED within the uncertainty")
+                + "."),
+        decided=decided,
     )
-    A, B, C = coeffs
-    dv = float(A * gamma**2 + B * gamma + C)
-    dv_direct = float(problem.N * problem.objective(gamma, l) - e0 @ e0)
-    ok26 = dv_direct < 0.0
-    c2 = Check(
-        name="exact reaching condition dV(0) < 0",
-        equation="(26)-(28)",
-        values={"gamma": gamma, "l": math.nan if l is None else l, "dV0": dv_direct,
-                "dV0_from_quadratic": dv, "coefficients_ABC": coeffs,
-                "interval": ex.to_list(), "nominal_upper_2mTe0_over_mTm": nominal_hi,
-                "mode": problem.mode, "n_sliding_samples": int(problem.sliding.sum())},
-        tolerance=0.0,
-        passed=ok26,
-        detail=(
-            f"dV(0) = {dv_direct:.6g} for the used gains (predicted error, theta_0 replaced "
-            f"by theta_hat0); dV(0) < 0 exactly for gamma in ({ex.lo:.6g}, {ex.hi:.6g})."
-        ),
-    )
-    return [c1, c2]

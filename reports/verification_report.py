@@ -1,8 +1,9 @@
 """Self-contained HTML report of a gain-verification certificate.
 
-The report reads a :class:`optim.Certificate` (the checks) and the arrays it was
-computed from (to draw the curves). It refuses arrays whose hashes differ from the
-certificate's, so a report always shows the data that was certified.
+The report reads a :class:`optim.Certificate` (checks and answers) and the
+:class:`optim.VerificationData` it was computed from (to draw the curves). It refuses data
+whose digest differs from the certificate's ``inputs_sha256``, so a report always shows the
+data that was certified.
 
 ==========================  ==========================================================
 function                    content
@@ -10,8 +11,9 @@ function                    content
 :func:`figure_objective`    J(gamma, l) contours (J(gamma) for one gain) with optima
 :func:`figure_delta_v`      dV(0) vs gamma, Theorem 2 bound, exact dV(0) < 0 set
 :func:`figure_spectral`     rho(I - gamma H), ||I - gamma H||_2 vs gamma, Theorem 1 set
+:func:`figure_transient`    ||(I - gamma H)^k||_2 vs k (transient growth) and the co-simulated RMS
 :func:`figure_lemma1`       observer error max_j |theta_tilde| vs k, Lemma 1 bound
-:func:`render_report`       the HTML page (figures as inline base64 PNG, inline CSS)
+:func:`render_report`       the HTML page: answers banner, checks, evidence, figures (inline PNG, CSS)
 :func:`write_report`        atomic write of the page
 ==========================  ==========================================================
 
@@ -37,10 +39,10 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from fmus.atomic import write_text_atomic
-from optim import Certificate, Check, PredictedRmsProblem, ProblemSolution, array_sha256, closed_form_gains
-from optim.curves import delta_v_curve, j_grid, spectral_curves
+from optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
+from optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
+from optim.gain_checks import closed_form_gains, law_coefficient
 from optim.observer_checks import lemma1_ratios
-from optim.problem import as_gain_vector
 from optim.theorem_checks import delta_v_interval, norm_interval, theorem1_interval, theorem2_bound
 
 __all__ = [
@@ -51,6 +53,7 @@ __all__ = [
     "figure_objective",
     "figure_png",
     "figure_spectral",
+    "figure_transient",
     "render_report",
     "write_report",
 ]
@@ -58,7 +61,7 @@ __all__ = [
 #: Default page title.
 DEFAULT_TITLE = "SMC-ILC gain verification report"
 #: Name of the check comparing the printed l* of (32) with the law-consistent l*.
-PAPER_L_SIGN_CHECK = "paper l* vs law-consistent l*"
+PAPER_L_SIGN_CHECK = "paper (32) as printed: l* = Pi2/Pi vs the law's optimum"
 
 DPI = 110
 _SIZE = (6.4, 4.4)
@@ -70,43 +73,38 @@ _C_LAW_CF = "#9467bd"
 
 # (substring of the check name, plain-words explanation); first match wins.
 _EXPLANATIONS: tuple[tuple[str, str], ...] = (
+    ("optimum: closed form", "The paper's closed form (32), evaluated with numpy from its vectors a, b, c (l with the "
+     "sign the law needs), against the minimiser ipopt finds for the predicted error CasADi states from the law's own "
+     "update. Two independent computations: a slip in either (the printed sign, a wrong direction, an unconverged "
+     "solve) makes them differ."),
+    ("gains used", "The gains the campaign ran (designed with numpy's normal equations, or given explicitly) against "
+     "ipopt's minimiser of the design law's predicted trial-1 error."),
+    ("design well-posed", "Two gains are determined only if a = -H s and b = H θ̂0 are not nearly parallel: cos²(a, b) "
+     "must not exceed 0.999 (the same rule gamma = \"auto\" uses in campaigns). Beyond it γ* and l* swing under a "
+     "small change of the data. One gain: a must not vanish."),
+    (PAPER_L_SIGN_CHECK, "A finding about the paper, deciding no answer: the proof of Theorem 3 writes +l H θ̂0 where "
+     "the law (34) has −l H θ̂0, so the printed l* = Π2/Π has the opposite sign of the law's optimum."),
     ("observer gains", "The disturbance observer (9) forgets its initial error only if every gain satisfies "
-     "|1 - k_i| < 1; otherwise its estimate grows from trial to trial."),
-    ("closed form vs exact", "The paper's closed-form optimum (32) (with l taken with the sign the learning law "
-     "needs) is evaluated and compared with the minimiser that CasADi computes exactly by solving the "
-     "stationarity equations (39) of the symbolically stated predicted-RMS problem."),
-    ("NLP (ipopt)", "An independent numerical optimiser (ipopt) minimises the same CasADi objective from zero; "
-     "agreement shows the exact solution is the actual minimum, not an algebra slip."),
-    ("gradient vanishes", "At the optimum the symbolic gradient (38) must be zero, and the stationarity system "
-     "must be linear in the gains (the objective is quadratic), so the optimum is unique."),
-    (PAPER_L_SIGN_CHECK, "Compares l* = Pi2/Pi exactly as printed in (32) with the minimiser of the error the "
-     "learning law (34) actually produces. The proof of Theorem 3 uses +l H theta_hat0 where the law has "
-     "-l H theta_hat0, so the printed l* has the opposite sign. A failure here is a finding about the "
-     "paper, not a fault of the gains or of the tool."),
-    ("Pi != 0", "The determinant Pi of (32)/(40) must be non-zero for the two gains to be determined "
-     "uniquely; this holds exactly when the two directions a and b are not parallel."),
-    ("Hessian positive definite", "The second-derivative matrix (41) must be positive definite, so that the "
-     "stationary point is a minimum of the predicted error and not a saddle or maximum."),
-    ("gains used equal", "The gains used by the campaign must equal the certified optimum (within the tolerance); "
-     "otherwise the certificate is about different gains than the ones run."),
-    ("spectral radius", "Theorem 1 (17): the tracking error converges when the spectral radius of I - gamma H is "
-     "strictly between 0 and 1. For a lower-triangular H this is |1 - gamma h0| < 1, i.e. a gain interval."),
-    ("Theorem 1 interval confirmed", "The exact Theorem 1 interval is cross-checked on a gain grid with a "
-     "general eigenvalue solver, guarding against errors in the closed-form interval."),
-    ("bound (19)", "The ultimate error bound (19) divides by 1 - ||I - gamma H||_2; it is finite only if that "
-     "matrix norm is below 1, which is stronger than the spectral-radius condition (17) for non-normal H."),
-    ("Theorem 2", "Theorem 2 (31): the gain must satisfy (17) and be below ||e0|| / ||m||. The values list where "
-     "this stated condition and the exact set of gains with dV(0) < 0 disagree."),
-    ("exact reaching condition", "The exact decrease condition (26)-(28): the predicted squared error of trial 1 "
-     "must be smaller than that of trial 0 (dV(0) < 0) for the gains used."),
-    ("observer error recursion", "Consistency of the recorded observer data with the observer recursion (9): the "
-     "estimation error must stay below the bound that recursion implies. A failure means the data do not come "
-     "from the observer with these gains."),
-    ("intermediate bound", "The bound printed inside the proof of Lemma 1, applied trial by trial to the measured "
-     "observer error. It can fail on correct data because of slips in the printed proof (see the detail)."),
-    ("Lemma 1 bound", "Lemma 1 (12): every element of the observer estimation error stays below "
-     "beta/(1 - |mu_j|). The paper drops the transient term, so the bound may fail in early trials and hold "
-     "afterwards; beta is measured from the data."),
+     "|1 − k_i| < 1; otherwise its estimate grows from trial to trial."),
+    ("Theorem 1", "Theorem 1 (17): the error of the linear (sliding / P-type) phase converges iff ρ(I − γH) < 1. "
+     "Computed twice: from the diagonal of H (exact for a causal plant), and from the norms of the matrix powers "
+     "(I − γH)^K by repeated squaring, which never read the diagonal. For a triangular matrix the two are tied by "
+     "rigorous inequalities; a matrix that is not what its diagonal says (non-causal identification) breaks them."),
+    ("monotone:", "‖I − γH‖₂ < 1: the error norm decreases at every trial (nominal plant), and the ultimate bound "
+     "(19), which divides by 1 − ‖I − γH‖, is finite. For a non-normal H this is much stronger than (17)."),
+    ("frequency domain", "|1 − γ G(e^{jω})| < 1 on the symbol of the identified Markov parameters: monotone "
+     "convergence for every trial length, and the largest multiplicative plant uncertainty keeping it."),
+    ("Theorem 2", "Theorem 2 as printed: (17) with the strict 0 < ρ and γ < ‖e0‖/‖m‖ (31). The values give the exact "
+     "set where the predicted ΔV(0) < 0, which the theorem's condition approximates."),
+    ("predicted e1_hat", "The certificate's prediction of trial 1, ê1 (34) with the certified law and gains, against "
+     "the co-simulated e1 (corrected by θ0 − θ̂0, measured by probe trials): a wrong H, other gains or another law "
+     "than the one that ran cannot pass."),
+    ("lifted model", "Every co-simulated trial must follow e_(k+1) = e_k − H Δu_k + θ_k (8) within a tolerance from "
+     "the identification's linearity and repeatability errors: the certified H describes the FMU."),
+    ("Lemma 1 recursion", "Lemma 1's proof gives θ̂_(k+1) = (I − K)θ̂_k + Kθ_k; the recorded estimates must obey it "
+     "(the residual is K times the model error). The bounds (12) follow from it and are drawn in the figure."),
+    ("RMS trend", "When Theorem 1 says the learning converges, the campaign must not diverge and, nominally, no trial "
+     "of the linear phase may exceed the transient-growth factor times its starting error."),
 )
 
 
@@ -132,27 +130,26 @@ def _finite(x: float | None) -> bool:
     return x is not None and math.isfinite(float(x))
 
 
-def _problem_solution(problem: PredictedRmsProblem, solution: ProblemSolution | None) -> ProblemSolution:
-    return problem.solve() if solution is None else solution
-
-
 def figure_objective(
     problem: PredictedRmsProblem,
+    closed: ClosedFormGains,
+    solution: ProblemSolution,
     gamma_used: float | None = None,
     l_used: float | None = None,
-    solution: ProblemSolution | None = None,
     n_grid: int = 161,
 ) -> Figure:
-    """Predicted mean-square error J with the closed-form and CasADi optima.
+    """Predicted mean-square error J with the closed-form and CasADi/ipopt optima.
 
     Parameters
     ----------
     problem : PredictedRmsProblem
-        Symbolic problem (its phase mode decides the law's gamma coefficient).
+        The design law's symbolic problem.
+    closed : ClosedFormGains
+        The closed form (32) of that law.
+    solution : ProblemSolution
+        ``problem.solve()``.
     gamma_used, l_used : float, optional
         Gains used by the campaign, marked when given.
-    solution : ProblemSolution, optional
-        ``problem.solve()``; computed when not given.
     n_grid : int, optional
         Grid points per axis.
 
@@ -160,23 +157,20 @@ def figure_objective(
     -------
     Figure
         Two-gain case: filled contours of ``J(gamma, l)`` with the paper's closed form
-        (32) as printed ``(gamma*, Pi2/Pi)``, the law-consistent closed form
-        ``(gamma*, -Pi2/Pi)``, the exact CasADi optimum, the ipopt optimum and the
-        gains used. One-gain case (``theta_hat0 = 0``): the curve ``J(gamma)`` with
-        the same points on it.
+        (32) as printed ``(gamma*, Pi2/Pi)``, the closed form with the law's sign
+        ``(gamma*, -Pi2/Pi)``, ipopt's optimum and the gains used. One-gain case: the
+        curve ``J(gamma)`` with the same points on it.
     """
-    sol = _problem_solution(problem, solution)
-    cf = closed_form_gains(problem.H, problem.e0, problem.theta_hat0, problem.alpha, shape=problem.shape)
+    cf, sol = closed, solution
     fig, (ax,) = _new_figure((6.4, 5.6))
-    gpts = [0.0, cf.gamma, sol.gamma, sol.nlp_gamma, gamma_used]
+    gpts = [0.0, cf.gamma, sol.gamma, gamma_used]
     if problem.one_gain:
         g = np.linspace(*_span(gpts, pad=0.35), n_grid)
         grid = j_grid(problem, g)
         ax.plot(g, grid.J[0], color="black", linewidth=1.5, label="J(γ)")
         pts = [
             ("closed form (38)-(39): γ = −a'c/a'a", cf.gamma, None, _C_PAPER, "X", 90),
-            ("CasADi exact optimum", sol.gamma, None, _C_EXACT, "o", 230),
-            ("CasADi NLP (ipopt)", sol.nlp_gamma, None, _C_NLP, "+", 260),
+            ("CasADi/ipopt optimum", sol.gamma, None, _C_EXACT, "o", 230),
         ]
         if _finite(gamma_used):
             pts.append(("gain used", float(gamma_used), None, _C_USED, "s", 420))
@@ -186,24 +180,22 @@ def figure_objective(
                 _marker(ax, gx, jv, color, marker, size, f"{label}: γ={gx:.4g}, J={jv:.3g}")
         ax.set_xlabel("γ")
         ax.set_ylabel("J = ‖ê₁‖² / N")
-        ax.set_title("Predicted mean-square error of trial 1 (one gain, θ̂₀ = 0)")
+        ax.set_title(f"Predicted mean-square error of trial 1 ({problem.law} law, one gain, θ̂₀ = 0)")
     else:
-        lpts = [0.0, cf.l_paper, cf.l_law, sol.l, sol.nlp_l, l_used]
+        lpts = [0.0, cf.l_paper, cf.l_law, sol.l, l_used]
         g = np.linspace(*_span(gpts, pad=0.35), n_grid)
         lv = np.linspace(*_span(lpts, pad=0.3), n_grid)
         grid = j_grid(problem, g, lv)
         jmin = float(min(np.min(grid.J), sol.J))
         jmax = float(np.max(grid.J))
-        levels = jmin + (jmax - jmin) * np.linspace(0.0, 1.0, 16) ** 2
-        levels = np.unique(levels)
+        levels = np.unique(jmin + (jmax - jmin) * np.linspace(0.0, 1.0, 16) ** 2)
         cs = ax.contourf(grid.gamma, grid.l, grid.J, levels=levels, cmap="Blues_r", alpha=0.85)
         ax.contour(grid.gamma, grid.l, grid.J, levels=levels, colors="k", linewidths=0.4, alpha=0.5)
         fig.colorbar(cs, ax=ax, label="J(γ, l) = ‖ê₁‖² / N")
         pts = [
             ("paper (32) as printed: (γ*, Π₂/Π)", cf.gamma, cf.l_paper, _C_PAPER, "X", 120),
             ("(32) with law sign: (γ*, −Π₂/Π)", cf.gamma, cf.l_law, _C_LAW_CF, "D", 50),
-            ("CasADi exact optimum", sol.gamma, sol.l, _C_EXACT, "o", 230),
-            ("CasADi NLP (ipopt)", sol.nlp_gamma, sol.nlp_l, _C_NLP, "+", 260),
+            ("CasADi/ipopt optimum", sol.gamma, sol.l, _C_EXACT, "o", 230),
         ]
         if _finite(gamma_used) and _finite(l_used):
             pts.append(("gains used", float(gamma_used), float(l_used), _C_USED, "s", 420))
@@ -213,7 +205,7 @@ def figure_objective(
                 _marker(ax, gx, lx, color, marker, size, f"{label}: γ={gx:.4g}, l={lx:.4g}, J={jv:.3g}")
         ax.set_xlabel("γ")
         ax.set_ylabel("l")
-        ax.set_title("Predicted mean-square error of trial 1, J(γ, l)")
+        ax.set_title(f"Predicted mean-square error of trial 1, J(γ, l) ({problem.law} law)")
     ax.grid(True, alpha=0.35, linewidth=0.6)
     leg = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize="x-small", framealpha=0.92)
     for handle in leg.legend_handles:
@@ -260,7 +252,7 @@ def figure_delta_v(
         and the bound ``||e0||/||m||`` (31) as a vertical line.
     """
     lval = None if problem.one_gain else l_used
-    bound, _m = theorem2_bound(problem.H, problem.e0, problem.alpha)
+    bound = theorem2_bound(problem.H, problem.e0, problem.alpha)[0] if problem.law == "smc" else math.nan
     exact, _coeffs = delta_v_interval(problem, lval)
     t1 = theorem1_interval(problem.H)
     pts = [0.0, bound, gamma_used, t1.lo, t1.hi]
@@ -351,6 +343,54 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int =
     return fig
 
 
+def figure_transient(H: ArrayLike, gamma: float, e: ArrayLike | None = None, linear_from: int | None = None,
+                     peak_trial: int | None = None) -> Figure:
+    """Transient growth ``||(I - gamma H)^k||_2`` against ``k`` with the co-simulated error.
+
+    Parameters
+    ----------
+    H : array_like
+        Lifted matrix.
+    gamma : float
+        Learning gain.
+    e : array_like, optional
+        Co-simulated errors ``(trials, N)``; ``||e_k|| / ||e_s||`` is drawn from the first
+        linear trial ``s`` (``linear_from``, else 0).
+    linear_from : int, optional
+        First trial of the linear phase.
+    peak_trial : int, optional
+        Where the growth peaks (the axis extends past it).
+
+    Returns
+    -------
+    Figure
+        Log-scale curves with the line 1 (above it the error can grow).
+    """
+    trials = 60 if e is None else np.asarray(e).shape[0]
+    last = int(min(max(trials, 2 * (peak_trial or 0), 20), 2000))
+    curve = power_norms(H, gamma, last)
+    fig, (ax,) = _new_figure()
+    ax.plot(curve.x, curve.series["norm"], color=_C_EXACT, linewidth=1.6, label="‖(I − γH)^k‖₂ (worst case)")
+    if e is not None:
+        ev = np.asarray(e, dtype=float)
+        s = linear_from or 0
+        ref = float(np.linalg.norm(ev[s]))
+        if ref > 0 and s < ev.shape[0] - 1:
+            k = np.arange(1, ev.shape[0] - s)
+            ax.plot(k, np.linalg.norm(ev[s + 1:], axis=1) / ref, color=_C_USED, linewidth=1.2, marker=".",
+                    markersize=3, label=f"co-simulated ‖e_(s+k)‖ / ‖e_s‖, s = {s}")
+    ax.axhline(1.0, color="black", linestyle="--", linewidth=1.0, label="1")
+    if peak_trial:
+        ax.axvline(peak_trial, color=_C_PAPER, linestyle=":", linewidth=1.2, label=f"peak at k = {peak_trial}")
+    ax.set_yscale("log", nonpositive="mask")
+    ax.set_xlabel("trial k of the linear phase")
+    ax.set_ylabel("amplification")
+    ax.set_title("Transient growth of the linear learning dynamics")
+    ax.grid(True, alpha=0.35, linewidth=0.6)
+    ax.legend(loc="best", fontsize="x-small", framealpha=0.92)
+    return fig
+
+
 def figure_lemma1(theta: ArrayLike, theta_hat: ArrayLike, K: ArrayLike) -> Figure:
     """Observer estimation error against iteration with the bounds of Lemma 1.
 
@@ -375,7 +415,7 @@ def figure_lemma1(theta: ArrayLike, theta_hat: ArrayLike, K: ArrayLike) -> Figur
     th = np.atleast_2d(np.asarray(theta, dtype=float))
     tk = np.atleast_2d(np.asarray(theta_hat, dtype=float))
     r = lemma1_ratios(th, tk, K)
-    mu = np.abs(1.0 - as_gain_vector(K, th.shape[1]))
+    mu = np.abs(1.0 - np.broadcast_to(np.asarray(K, dtype=float), (th.shape[1],)))
     err = np.max(np.abs(th - tk), axis=1)
     with np.errstate(divide="ignore"):
         bnd = r.beta_theta / (1.0 - mu)
@@ -445,6 +485,14 @@ table.inputs{width:auto}table.inputs th{width:14em}
 tr.fail td{background:#fdecea}tr.fail td.status{background:#b3261e;color:#fff;font-weight:bold}
 tr.pass td.status{background:#1e7b34;color:#fff;font-weight:bold}
 tr.paper td{background:#fff4ce}tr.paper td.status{background:#b36b00;color:#fff;font-weight:bold}
+tr.na td{color:#666}tr.na td.status{background:#9e9e9e;color:#fff}
+.chips{display:flex;flex-wrap:wrap;gap:.4em;margin-bottom:.4em}
+.chip{font-size:.7em;font-weight:normal;padding:.15em .6em;border-radius:1em;background:#fff;color:#1b1b1b}
+.chip.required{outline:2px solid #fff}.chip.a-yes b{color:#1e7b34}.chip.a-no b{color:#b3261e}
+.chip.a-undecided b{color:#b36b00}.chip.a-na b{color:#666}
+tr.ans.a-yes td.status{background:#1e7b34;color:#fff}tr.ans.a-no td.status{background:#b3261e;color:#fff}
+tr.ans.a-undecided td.status{background:#b36b00;color:#fff}tr.ans.a-na td.status{background:#9e9e9e;color:#fff}
+.tag.und{background:#7a5c00}
 .tag{display:inline-block;font-size:.75em;padding:0 .4em;border-radius:3px;background:#b36b00;color:#fff;
 margin-left:.3em}
 code,.mono{font-family:ui-monospace,'SFMono-Regular',Menlo,Consolas,monospace;font-size:.92em}
@@ -494,15 +542,24 @@ def _fmt_value(v: Any, max_items: int = 6) -> str:
     return _num(v)
 
 
+_STATUS_CLASS = {"pass": "pass", "fail": "fail", "not_applicable": "na"}
+_STATUS_TEXT = {"pass": "PASS", "fail": "FAIL", "not_applicable": "n/a"}
+_ANSWER_LABEL = {"optimal": "optimal", "converges": "converges", "monotone": "monotone",
+                 "well_posed": "design well-posed", "cosim_consistent": "co-simulation consistent",
+                 "paper_conditions": "paper's conditions (as printed)"}
+
+
 def _check_row(index: int, check: Check) -> str:
-    paper = (not check.passed) and check.name == PAPER_L_SIGN_CHECK
-    cls = "paper" if paper else ("pass" if check.passed else "fail")
-    status = "PASS" if check.passed else "FAIL"
-    tag = '<span class="tag">paper discrepancy</span>' if paper else ""
+    paper = check.answer is None and check.status == "fail"
+    cls = "paper" if paper else _STATUS_CLASS[check.status]
+    tag = '<span class="tag">finding about the paper</span>' if paper else ""
+    if not check.decided:
+        tag += '<span class="tag und">undecided</span>'
     values = "".join(f"<div>{_e(k)} = {_e(_fmt_value(v))}</div>" for k, v in check.values.items())
     return (
-        f'<tr class="{cls}" data-check="{_e(check.name)}"><td>{index}</td><td>{_e(check.name)}{tag}</td>'
-        f"<td>{_e(check.equation)}</td><td class=\"status\">{status}</td><td>{_e(_num(check.tolerance))}</td>"
+        f'<tr class="{cls}" data-check="{_e(check.name)}" data-status="{check.status}"><td>{index}</td>'
+        f"<td>{_e(check.name)}{tag}</td><td>{_e(check.equation)}</td><td>{_e(check.answer or '—')}</td>"
+        f'<td class="status">{_STATUS_TEXT[check.status]}</td><td>{_e(_num(check.tolerance))}</td>'
         f'<td class="values">{values}</td><td>{_e(check.detail)}</td></tr>'
     )
 
@@ -521,75 +578,61 @@ def _k_summary(k: Sequence[float]) -> str:
     return f"k_i in [{_num(float(kv.min()))}, {_num(float(kv.max()))}], max |1 − k_i| = {_num(mu)}"
 
 
-def _consistency(certificate: Certificate, problem: PredictedRmsProblem, alpha: float, rho: float | None,
-                 gamma_used: float, l_used: float | None, theta: ArrayLike | None,
-                 theta_hat: ArrayLike | None) -> list[str]:
-    """Differences between the report's arguments and the certificate's inputs."""
-    inp = certificate.inputs
-    mine = {"H": array_sha256(problem.H), "e0": array_sha256(problem.e0), "K": array_sha256(problem.K),
-            "z0": array_sha256(problem.z0)}
-    if theta is not None and theta_hat is not None:
-        mine["theta"] = array_sha256(np.asarray(theta, dtype=float))
-        mine["theta_hat"] = array_sha256(np.asarray(theta_hat, dtype=float))
-    problems = [f"hash of {k} differs from the certificate" for k, h in mine.items()
-                if inp.hashes.get(k) != h]
-    for key in ("theta", "theta_hat"):
-        if key in inp.hashes and key not in mine:
-            problems.append(f"the certificate has {key} but none was passed to the report")
-
-    def differ(a: float | None, b: float | None) -> bool:
-        if a is None or b is None:
-            return (a is None) != (b is None)
-        return not math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
-
-    if differ(alpha, inp.alpha):
-        problems.append(f"alpha = {alpha!r} but the certificate has {inp.alpha!r}")
-    if differ(rho, inp.rho):
-        problems.append(f"rho = {rho!r} but the certificate has {inp.rho!r}")
-    if differ(gamma_used, inp.gamma_used):
-        problems.append(f"gamma_used = {gamma_used!r} but the certificate has {inp.gamma_used!r}")
-    if not problem.one_gain and differ(l_used, inp.l_used):
-        problems.append(f"l_used = {l_used!r} but the certificate has {inp.l_used!r}")
-    return problems
+def _growth_text(g: dict[str, Any]) -> str:
+    if g.get("trial") is None:
+        return "unbounded: the learning diverges" if g.get("factor") == math.inf else "not applicable"
+    text = f"‖(I − γH)^k‖₂ peaks at {_num(g['factor'])} at trial {g['trial']}"
+    return text + (" (lower bound)" if g.get("lower_bound") else "")
 
 
-def render_report(
-    certificate: Certificate,
-    H: ArrayLike,
-    e0: ArrayLike,
-    K: ArrayLike,
-    z0: ArrayLike,
-    alpha: float,
-    rho: float | None,
-    gamma_used: float,
-    l_used: float | None,
-    theta: ArrayLike | None = None,
-    theta_hat: ArrayLike | None = None,
-    title: str = DEFAULT_TITLE,
-) -> str:
+def _banner(certificate: Certificate) -> str:
+    passed = certificate.passed
+    chips = []
+    for name, label in _ANSWER_LABEL.items():
+        ans = certificate.answers[name]["answer"]
+        req = " required" if name in certificate.required else ""
+        chips.append(f'<span class="chip a-{ans.replace("/", "")}{req}" data-answer="{name}" data-value="{ans}">'
+                     f"{_e(label)}: <b>{_e(ans)}</b></span>")
+    growth = _growth_text(certificate.answers["transient_growth"])
+    verdict = ("PASS: every required answer is yes" if passed
+               else "FAIL: " + "; ".join(certificate.failures()))
+    return (f'<div class="banner {"pass" if passed else "fail"}" id="verdict" data-passed="{str(passed).lower()}">'
+            f'<div class="chips">{"".join(chips)}</div>'
+            f"<div>Transient growth: {_e(growth)}</div>"
+            f"<small>{_e(verdict)} (required: {_e(', '.join(certificate.required))}; set [verify] require "
+            "in the scenario)</small></div>")
+
+
+def _table(rows: list[tuple[str, str]]) -> str:
+    return ('<table class="inputs">' + "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
+            + "</table>")
+
+
+def _design_problem(data: VerificationData) -> PredictedRmsProblem:
+    law = data.design_law or data.law
+    return PredictedRmsProblem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,  # type: ignore[arg-type]
+                               mode=data.mode if law == data.law else "reaching", K=data.K,  # type: ignore[arg-type]
+                               z0=data.z0)
+
+
+def render_report(certificate: Certificate, data: VerificationData, title: str = DEFAULT_TITLE,
+                  theta_note: str | None = None) -> str:
     """Render a certificate as one self-contained HTML page.
 
-    The page has inline CSS, figures as inline base64 PNG and no links or scripts.
-    The arrays must be the ones the certificate was computed from (checked by hash);
-    they are only used to draw the figures, every verdict comes from the certificate.
+    The page has inline CSS, figures as inline base64 PNG and no links or scripts. The
+    banner states the answers (optimal, converges, monotone, ...) and the transient growth;
+    every verdict comes from the certificate, the data only draw the figures.
 
     Parameters
     ----------
     certificate : Certificate
-        Output of :func:`optim.verify` (or :meth:`Certificate.from_json`).
-    H, e0, K, z0 : array_like
-        Lifted matrix, trial-0 error, observer gains and observer initial state.
-    alpha : float
-        Exponent of ``sig_alpha``.
-    rho : float or None
-        Boundary-layer size.
-    gamma_used, l_used : float or None
-        Certified gains (``l_used`` is ignored in the one-gain case).
-    theta, theta_hat : array_like, optional
-        Campaign disturbance differences and observer estimates ``(trials, N)``;
-        add the Lemma 1 figure.
+        Output of :func:`optim.verify` (or :meth:`optim.Certificate.from_json`).
+    data : VerificationData
+        The data the certificate was computed from (checked by digest).
     title : str, optional
         Page title.
+    theta_note : str, optional
+        How the true ``theta_k`` was obtained (shown with the co-simulated evidence).
 
     Returns
     -------
@@ -599,28 +642,18 @@ def render_report(
     Raises
     ------
     ValueError
-        If the arrays or parameters differ from those recorded in the certificate.
+        If the data differ from those recorded in the certificate.
     """
     inp = certificate.inputs
-    problem = PredictedRmsProblem(H, e0, K, z0, alpha, rho=rho, mode=inp.mode)  # type: ignore[arg-type]
-    mismatch = _consistency(certificate, problem, alpha, rho, gamma_used, l_used, theta, theta_hat)
-    if mismatch:
-        raise ValueError("report data do not match the certificate: " + "; ".join(mismatch))
+    if data.digest() != inp.get("inputs_sha256"):
+        raise ValueError("report data do not match the certificate (inputs_sha256 differs)")
+    problem = _design_problem(data)
     sol = problem.solve()
-    cf = closed_form_gains(problem.H, problem.e0, problem.theta_hat0, problem.alpha, shape=problem.shape)
-    l_eff = None if problem.one_gain else l_used
-
+    cf = closed_form_gains(data.H, data.e0, data.theta_hat0,
+                           law_coefficient(data.e0, problem.law, data.alpha, data.rho, problem.mode))
+    l_eff = None if problem.one_gain else data.l
     checks = certificate.checks
-    failures = certificate.failures()
-    passed = certificate.passed
-    paper_fail = [c for c in failures if c.name == PAPER_L_SIGN_CHECK]
-    verdict = "PASS" if passed else "FAIL"
-    sub = f"{len(checks) - len(failures)} of {len(checks)} checks passed"
-    if paper_fail:
-        sub += ("; one failure is the known sign discrepancy of the printed l* in (32) "
-                "(a finding about the paper, see the note below the table)")
-        if len(failures) == 1:
-            sub += "; every other check passed"
+    growth = certificate.answers["transient_growth"]
 
     parts: list[str] = [
         "<!DOCTYPE html>",
@@ -628,118 +661,114 @@ def render_report(
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{_e(title)}</h1>",
-        f"<p>Scenario: <b>{_e(inp.scenario or '(unnamed)')}</b></p>",
-        f'<div class="banner {verdict.lower()}" id="verdict" data-passed="{str(passed).lower()}">'
-        f"{verdict}<small>{_e(sub)}</small></div>",
+        f"<p>Scenario: <b>{_e(data.scenario or '(unnamed)')}</b> · law <b>{_e(data.law)}</b>"
+        + (f" (gains designed for the {_e(data.design_law)} law)" if data.design_law not in (None, data.law)
+           else "") + "</p>",
+        _banner(certificate),
     ]
-
-    # ---- inputs
-    z = inp.z0
-    mode_text = {"reaching": "reaching law (14) at every sample (as Theorem 3 assumes)",
-                 "boundary_layer": "per-sample switch (13): sliding law (15) where |e0| < rho"}.get(inp.mode, inp.mode)
+    mode_text = {"reaching": "reaching law (14) at every sample of trial 0",
+                 "boundary_layer": "per-sample switch (13): sliding law (15) where |e0| < rho"}[data.mode]
     rows = [
-        ("N (trial length)", str(inp.N)),
-        ("alpha (q = 1 − alpha)", f"{_num(inp.alpha)} (q = {_num(1.0 - inp.alpha)})"),
-        ("rho (boundary layer)", "none" if inp.rho is None else _num(inp.rho)),
-        ("phase mode", f"{inp.mode}: {mode_text}"
-         + (f"; {int(problem.sliding.sum())} of {inp.N} samples in the boundary layer"
-            if inp.mode == "boundary_layer" else "")),
-        ("observer gains K", _k_summary(inp.K)),
-        ("observer initial state z0", f"‖z0‖ = {_num(z.get('norm'))}, min {_num(z.get('min'))}, "
-         f"max {_num(z.get('max'))}; z0 = K e0 (θ̂0 = 0, one gain): {_num(bool(z.get('equals_K_e0')))}"),
-        ("‖e0‖₂, ‖θ̂0‖₂", f"{_num(float(np.linalg.norm(problem.e0)))}, "
-         f"{_num(float(np.linalg.norm(problem.theta_hat0)))}"),
-        ("gains used", f"γ = {_num(inp.gamma_used)}"
-         + ("" if inp.l_used is None else f", l = {_num(inp.l_used)}")),
-        ("exact optimum (CasADi)", f"γ* = {_num(sol.gamma)}"
-         + ("" if sol.one_gain else f", l* = {_num(sol.l)}") + f", J = {_num(sol.J)}, RMS = {_num(sol.rms)}"),
-        ("paper closed form (32)", f"γ* = {_num(cf.gamma)}"
-         + ("" if cf.one_gain else f", l* = Π2/Π = {_num(cf.l_paper)} as printed")),
-        ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp.versions.items()))),
+        ("N (trial length)", str(data.N)),
+        ("law", data.law + ("" if data.law != "smc" else f"; {mode_text}")),
+        ("alpha", "—" if data.alpha is None else _num(data.alpha)),
+        ("rho (boundary layer)", "none" if data.rho is None else _num(data.rho)),
+        ("observer", "none" if data.K is None else _k_summary(data.K)
+         + f"; ‖z0‖ = {_num(float(np.linalg.norm(data.z0)))}, ‖θ̂0‖ = {_num(float(np.linalg.norm(data.theta_hat0)))}"),
+        ("gains used", f"γ = {_num(data.gamma)}" + ("" if data.l is None else f", l = {_num(data.l)}")
+         + ("  (explicit)" if data.design_law is None else "")),
+        ("CasADi/ipopt optimum", f"γ* = {_num(sol.gamma)}" + ("" if sol.one_gain else f", l* = {_num(sol.l)}")
+         + f", predicted RMS of trial 1 = {_num(sol.rms)}"),
+        ("paper closed form (32)", f"γ* = {_num(cf.gamma)}" + ("" if cf.one_gain else
+                                                               f", l* = Π2/Π = {_num(cf.l_paper)} as printed")),
+        ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()))),
     ]
-    parts.append("<h2>Inputs</h2><table class=\"inputs\">")
-    parts += [f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows]
-    parts.append("</table><h3>Input hashes (SHA-256)</h3><table class=\"inputs\">")
-    parts += [f"<tr><th>{_e(k)}</th><td><code>{_e(v)}</code></td></tr>" for k, v in sorted(inp.hashes.items())]
-    parts.append("</table>")
+    parts.append("<h2>Inputs</h2>" + _table(rows))
+    hashes = [(f"array {k} {tuple(v['shape'])}", v["sha256"]) for k, v in sorted(inp["arrays"].items())]
+    hashes += sorted(data.hashes.items()) + [("inputs_sha256", inp["inputs_sha256"])]
+    parts.append("<h3>SHA-256 (arrays saved in arrays.npz; smcilc verify --recheck recomputes from them)</h3>"
+                 + "<table class=\"inputs\">" + "".join(f"<tr><th>{_e(k)}</th><td><code>{_e(v)}</code></td></tr>"
+                                                          for k, v in hashes) + "</table>")
 
-    # ---- checks
-    order = sorted(range(len(checks)), key=lambda i: (checks[i].passed, i))
-    parts.append("<h2>Checks</h2>")
-    parts.append(f"<p>{len(failures)} failing check(s) are listed first; # is the order in which the "
-                 "checks ran. Tolerances are relative unless the detail says otherwise (0 for strict "
-                 "inequalities).</p>")
-    parts.append('<table class="checks"><thead><tr><th>#</th><th>check</th><th>equation</th><th>result</th>'
-                 "<th>tolerance</th><th>key values</th><th>detail</th></tr></thead><tbody>")
+    # ---- answers and checks
+    parts.append("<h2>Answers</h2><table class=\"checks\"><thead><tr><th>answer</th><th>value</th><th>required"
+                 "</th><th>deciding checks</th><th>why</th></tr></thead><tbody>")
+    for name, label in _ANSWER_LABEL.items():
+        a = certificate.answers[name]
+        parts.append(f'<tr class="ans a-{a["answer"].replace("/", "")}"><td>{_e(label)}</td><td class="status">'
+                     f'{_e(a["answer"])}</td><td>{"yes" if name in certificate.required else ""}</td>'
+                     f'<td>{_e("; ".join(a["checks"]))}</td><td>{_e(a["detail"])}</td></tr>')
+    parts.append("</tbody></table>")
+    order = sorted(range(len(checks)), key=lambda i: ({"fail": 0, "pass": 1, "not_applicable": 2}[checks[i].status], i))
+    parts.append("<h2>Checks</h2><p>Each check compares two independently obtained quantities or tests a condition "
+                 "a plausible design violates. Failing checks come first, not-applicable ones last (they are never "
+                 "counted as passed); # is the order in which the checks ran.</p>")
+    parts.append('<table class="checks"><thead><tr><th>#</th><th>check</th><th>equation</th><th>answer</th>'
+                 "<th>status</th><th>tolerance</th><th>key values</th><th>detail</th></tr></thead><tbody>")
     parts += [_check_row(i + 1, checks[i]) for i in order]
     parts.append("</tbody></table>")
-    parts.append(
-        '<p class="warn"><b>Note on the paper l* sign check.</b> '
-        + _e("A failing \"paper l* vs law-consistent l*\" check is an honest discrepancy with the formula (32) "
-             "as printed, not a tool error: the printed l* = Π2/Π has the opposite sign to the minimiser of "
-             "the error produced by the learning law (34), because the proof of Theorem 3 writes +l H θ̂0 "
-             "where the law has −l H θ̂0. The tool certifies the law-consistent l* = −Π2/Π (γ* is unaffected).")
-        + "</p>"
-    )
+
+    # ---- evidence and margins
+    m = certificate.margins
+    parts.append("<h2>Margins against the identification uncertainty</h2>" + _table([
+        ("identification uncertainty δ (relative)", _num(m["identification_uncertainty"])),
+        ("from", str(m["identification"])),
+        ("converges stays yes while C·Bu is off by less than",
+         "—" if m["converges_max_relative_error_of_CBu"] is None else _num(m["converges_max_relative_error_of_CBu"])),
+        ("monotone (frequency domain) stays yes under multiplicative uncertainty below",
+         "—" if m["monotone_max_multiplicative_uncertainty"] is None
+         else _num(m["monotone_max_multiplicative_uncertainty"])),
+        ("uncertainty model", m["model"]),
+    ]))
+    cs = certificate.cosim
+    if cs is not None:
+        parts.append("<h2>Co-simulated evidence</h2>" + _table([
+            ("trials run", str(cs["trials"])),
+            ("RMS: initial → final", f"{_num(cs['initial_rms'])} → {_num(cs['final_rms'])} "
+                                     f"(final/initial {_num(cs['final_over_initial'])})"),
+            ("largest RMS / initial", f"{_num(cs['max_over_initial'])} at trial {cs['max_at_trial']}"),
+            ("trials to 10 % / 1 % of initial", f"{_num(cs['trials_to_10pct'])} / {_num(cs['trials_to_1pct'])}"),
+            ("monotone decrease", _num(cs["monotone_decrease"])),
+            ("diverged at", "—" if cs["diverged_at"] is None else str(cs["diverged_at"])),
+            ("true θ_k", theta_note or "—"),
+        ]))
 
     # ---- figures
     parts.append("<h2>Figures</h2><div class=\"grid\">")
-    if problem.one_gain:
-        cap1 = ("Figure 1. Predicted mean-square error of trial 1, J(γ) = ‖ê1‖²/N, in the one-gain case "
-                "(θ̂0 = 0, no disturbance gain). Marked: the closed form γ* = −a'c/a'a, CasADi's exact "
-                "optimum (hollow circle), ipopt's optimum (cross) and the gain used.")
-    else:
-        cap1 = ("Figure 1. Contours of the predicted mean-square error of trial 1, J(γ, l) = ‖ê1‖²/N. "
-                "Marked: the paper's closed form (32) as printed (γ*, Π2/Π), the closed form with the "
-                "law's sign (γ*, −Π2/Π), CasADi's exact optimum (hollow circle), ipopt's optimum (cross) "
-                "and the gains used. The printed point lies off the minimum when the sign check fails.")
-    parts.append(_img(figure_objective(problem, inp.gamma_used, l_eff, sol), "J contours", cap1))
+    cap1 = ("Figure 1. Predicted mean-square error of trial 1, J = ‖ê1‖²/N, of the design law, with the closed "
+            "form (32) (as printed and with the law's sign of l), CasADi/ipopt's optimum (hollow circle) and the "
+            "gains used.")
+    parts.append(_img(figure_objective(problem, cf, sol, data.gamma, l_eff), "J of the gains", cap1))
     parts.append(_img(
-        figure_delta_v(problem, inp.gamma_used, l_eff), "Delta V(0) against gamma",
-        "Figure 2. Predicted decrease ΔV(0) = ‖ê1‖² − ‖e0‖² against γ"
-        + ("" if problem.one_gain else " with l held at the value used")
-        + ". Green: the exact set where ΔV(0) < 0. Hatched: the set Theorem 2 admits (Theorem 1 interval and "
-          "γ < ‖e0‖/‖m‖, dashed red line, m = H Tanh(|e0|^q) Sig^α(e0)). Where hatching lies outside the "
-          "green band, Theorem 2 admits gains that do not decrease the error.",
-    ))
-    parts.append(_img(
-        figure_spectral(problem.H, inp.gamma_used), "spectral radius against gamma",
-        "Figure 3. Spectral radius ρ(I − γH) (Theorem 1, (17)) and 2-norm ‖I − γH‖₂ (needed for the bound "
-        "(19) to be finite) against γ. Green: the Theorem 1 interval; the orange bar at the bottom marks "
-        "where the norm is below 1; the dashed line is 1; the red line is the gain used.",
-    ))
-    if theta is not None and theta_hat is not None:
+        figure_delta_v(problem, data.gamma, l_eff), "Delta V(0) against gamma",
+        "Figure 2. Predicted decrease ΔV(0) = ‖ê1‖² − ‖e0‖² against γ. Green: the exact set where ΔV(0) < 0; hatched: "
+        "the set Theorem 2 admits; dashed red: the bound (31) ‖e0‖/‖m‖ (smc law only)."))
+    if data.law != "armstrong":
         parts.append(_img(
-            figure_lemma1(theta, theta_hat, problem.K), "observer error against iteration",
-            "Figure 4. Observer estimation error θ̃k = θk − θ̂k (worst sample j) against iteration k with "
-            "Lemma 1's bound β/(1 − |μj|), β measured from the data (top), and the worst ratio of the error "
-            "to each bound (bottom): above 1 the bound is violated on that trial.",
-        ))
+            figure_spectral(data.H, data.gamma), "spectral radius against gamma",
+            "Figure 3. ρ(I − γH) (Theorem 1) and ‖I − γH‖₂ (monotone, (19)) against γ. Green: the Theorem 1 interval; "
+            "the orange bar marks where the norm is below 1; the red line is the gain used."))
+        parts.append(_img(
+            figure_transient(data.H, data.gamma, data.e, data.linear_from, growth.get("trial")), "transient growth",
+            "Figure 4. Worst-case amplification ‖(I − γH)^k‖₂ of the linear learning dynamics against k (it converges "
+            "when ρ < 1, but may first grow: the transient growth), and the co-simulated error relative to the start "
+            "of the linear phase."))
+    if data.theta is not None and data.theta_hat is not None and np.all(np.isfinite(data.theta)):
+        parts.append(_img(
+            figure_lemma1(data.theta, data.theta_hat, data.K), "observer error against iteration",
+            "Figure 5. Observer estimation error θ̃k = θk − θ̂k (worst sample) with Lemma 1's bound β/(1 − |μj|), β "
+            "measured from the data (top), and the worst ratio of the error to each bound (bottom)."))
     parts.append("</div>")
 
-    # ---- explanations
     parts.append("<h2>What each check means</h2><dl>")
-    seen: set[str] = set()
     for c in checks:
-        text = next((t for key, t in _EXPLANATIONS if key in c.name), None)
-        key = text or c.name
-        if key in seen:
-            continue
-        seen.add(key)
-        label = c.name
-        if "closed form vs exact" in c.name:
-            label = "γ, l, J: closed form vs exact stationarity"
-        elif "NLP (ipopt)" in c.name:
-            label = "γ, l, J: NLP (ipopt) vs exact stationarity"
-        parts.append(f"<dt>{_e(label)} {_e(c.equation)}</dt>"
-                     f"<dd>{_e(text or 'No explanation recorded for this check; see its detail column.')}</dd>")
+        text = next((t for key, t in _EXPLANATIONS if key in c.name), "See the detail column.")
+        parts.append(f"<dt>{_e(c.name)} {_e(c.equation)}</dt><dd>{_e(text)}</dd>")
     parts.append("</dl>")
-    parts.append(
-        "<p>" + _e("Notation: e0 is the trial-0 tracking error, H the lifted plant matrix (Markov parameters), "
-                   "θ̂0 = K e0 − z0 the observer's first disturbance estimate, ê1 = e0 − H Δu0 + θ̂0 the "
-                   "predicted error of trial 1 (34), J = ‖ê1‖²/N the predicted mean-square error that "
-                   "Theorem 3 minimises over γ and l.") + "</p>"
-    )
+    parts.append("<p>" + _e("Notation: e0 is the trial-0 tracking error, H the lifted plant matrix (Markov "
+                            "parameters), θ̂0 = K e0 − z0 the observer's first disturbance estimate, ê1 = e0 − H Δu0 "
+                            "+ θ̂0 the predicted error of trial 1 (34), J = ‖ê1‖²/N the predicted mean square Theorem 3 "
+                            "minimises.") + "</p>")
     parts.append("<h2>Certificate (JSON)</h2><details><summary>show the full certificate</summary>"
                  f"<pre>{_e(certificate.to_json())}</pre></details>")
     parts.append("</body></html>")
