@@ -178,7 +178,7 @@ def check_outcome(outcome: dict[str, Any] | None, converges: Check, growth: Tran
     When Theorem 1 says the learning converges, the campaign must not diverge, and on a
     nominal campaign every trial of the linear phase must satisfy
     ``||e_k|| <= G ||e_s||`` (``G`` the transient growth, ``s`` the first linear trial), since
-    there ``e_k = (I - gamma H)^(k-s) e_s``.
+    there ``e_k = (I - gamma H)^(k-s) e_s`` (``G`` is taken as at least 1: ``k = s`` is included).
 
     Parameters
     ----------
@@ -214,7 +214,7 @@ def check_outcome(outcome: dict[str, Any] | None, converges: Check, growth: Tran
     if nominal and linear_from is not None and linear_from < e.shape[0] - 1:
         norms = np.linalg.norm(e[linear_from:], axis=1)
         ref = float(norms[0])
-        excess = float(np.max(norms) / (growth.factor * ref)) if ref > 0 else 0.0
+        excess = float(np.max(norms) / (max(1.0, growth.factor) * ref)) if ref > 0 else 0.0
         values["max_norm_over_growth_bound"] = excess
     ok = not diverged and excess <= 1.0 + 1e-9
     return Check(

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from optim.powers import norm2
 from optim.problem import PredictedRmsProblem, validate_lifted_matrix
 
 __all__ = ["Curves", "JGrid", "delta_v_curve", "j_grid", "power_norms", "spectral_curves"]
@@ -89,7 +90,7 @@ def spectral_curves(H: ArrayLike, gammas: ArrayLike) -> Curves:
     g = np.asarray(gammas, dtype=float)
     eye = np.eye(Hm.shape[0])
     rho = np.array([np.max(np.abs(1.0 - x * d)) for x in g])
-    nrm = np.array([np.linalg.norm(eye - x * Hm, 2) for x in g])
+    nrm = np.array([norm2(eye - x * Hm) for x in g])
     return Curves(g, {"rho": rho, "norm2": nrm})
 
 
@@ -117,7 +118,7 @@ def power_norms(H: ArrayLike, gamma: float, trials: int) -> Curves:
     M, s = np.eye(Hm.shape[0]), 0.0
     for _ in k:
         M = M @ A
-        n = float(np.linalg.norm(M, 2))
+        n = float(norm2(M))
         if n == 0.0:
             s = -np.inf
         elif np.isfinite(s):

@@ -37,6 +37,7 @@ same value and rule as ``cosim.ilc.gains.WELL_POSED_MAX_COS2`` (which ``gamma = 
 ``optim`` may not import ``cosim``, and a test keeps the two equal."""
 
 _RTOL_GAINS = 1e-6
+_RTOL_J = 1e-12
 
 
 def law_coefficient(e: ArrayLike, law: str, alpha: float | None, rho: float | None = None,
@@ -167,10 +168,21 @@ def closed_form_gains(H: ArrayLike, e0: ArrayLike, theta_hat0: ArrayLike, shape:
     return ClosedFormGains(gamma, lp, -lp, Pi, Pi1, Pi2, cond, cos2, na, ns, False)
 
 
-def _gains_close(g1: float, l1: float | None, g2: float, l2: float | None, rtol: float) -> bool:
-    pairs = [(g1, g2)] + ([] if l1 is None and l2 is None else [(l1, l2)])
-    return all(x is not None and y is not None and math.isfinite(x) and math.isfinite(y)
-               and rel_diff(x, y) <= rtol for x, y in pairs)
+def _gains_close(g1: float, l1: float | None, g2: float, l2: float | None, rtol: float,
+                 solution: ProblemSolution) -> bool:
+    """Equal gains: each within ``rtol``, or so close that ``J`` differs by under 1e-12 of the optimum.
+
+    The second test is ``(x - y)' Hess (x - y) / 2 <= 1e-12 J*`` (``J`` is quadratic); it accepts
+    rounding-level differences of a gain whose optimum is 0 (where a relative test cannot).
+    """
+    x = [g1] + ([] if solution.one_gain else [l1])
+    y = [g2] + ([] if solution.one_gain else [l2])
+    if any(v is None or not math.isfinite(v) for v in x + y):
+        return False
+    if all(rel_diff(a, b) <= rtol for a, b in zip(x, y, strict=True)):
+        return True
+    d = np.subtract(x, y)
+    return bool(0.5 * d @ solution.hessian @ d <= _RTOL_J * max(solution.J, 1e-300))
 
 
 def check_optimum(closed: ClosedFormGains, solution: ProblemSolution, problem: PredictedRmsProblem,
@@ -190,7 +202,7 @@ def check_optimum(closed: ClosedFormGains, solution: ProblemSolution, problem: P
     problem : PredictedRmsProblem
         The design law's problem (to evaluate ``J`` at the closed form).
     rtol : float
-        Relative tolerance on each gain.
+        Relative tolerance on each gain (or a change of ``J`` under 1e-12 of the optimum).
 
     Returns
     -------
@@ -199,7 +211,7 @@ def check_optimum(closed: ClosedFormGains, solution: ProblemSolution, problem: P
     """
     l_cf = None if closed.one_gain else closed.l_law
     l_ip = None if solution.one_gain else solution.l
-    ok = solution.success and _gains_close(closed.gamma, l_cf, solution.gamma, l_ip, rtol)
+    ok = solution.success and _gains_close(closed.gamma, l_cf, solution.gamma, l_ip, rtol, solution)
     J_cf = problem.objective(closed.gamma, l_cf) if math.isfinite(closed.gamma) else math.nan
     return Check(
         name="optimum: closed form (32) vs CasADi/ipopt",
@@ -246,7 +258,7 @@ def check_gains_used(solution: ProblemSolution, problem: PredictedRmsProblem, ga
     """
     l_used = None if solution.one_gain else (0.0 if l is None else float(l))
     l_opt = None if solution.one_gain else solution.l
-    ok = _gains_close(gamma, l_used, solution.gamma, l_opt, rtol)
+    ok = _gains_close(gamma, l_used, solution.gamma, l_opt, rtol, solution)
     J_used = problem.objective(gamma, l_used)
     source = "given explicitly" if design_law is None else f"designed for the {design_law} law's predicted error"
     return Check(
@@ -330,7 +342,7 @@ def check_paper_l_sign(closed: ClosedFormGains, solution: ProblemSolution, probl
     name = "paper (32) as printed: l* = Pi2/Pi vs the law's optimum"
     if closed.one_gain or solution.one_gain:
         return not_applicable(name, "(32), (34)", None, "no observer estimate (theta_hat0 = 0), so there is no l.")
-    ok = rel_diff(closed.l_paper, solution.l) <= rtol
+    ok = _gains_close(closed.gamma, closed.l_paper, solution.gamma, solution.l, rtol, solution)
     J_paper = problem.objective(closed.gamma, closed.l_paper)
     return Check(
         name=name, equation="(32), (34)", answer=None, status=status_of(ok),

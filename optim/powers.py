@@ -18,10 +18,29 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MatrixPowers", "TransientGrowth", "log_triangular_power_bound", "transient_growth"]
+__all__ = ["MatrixPowers", "TransientGrowth", "log_triangular_power_bound", "norm2", "transient_growth"]
 
 _LOST_DIAGONAL = 1e-250  # below this (relative to ||M_j|| = 1) the diagonal is about to underflow
 _EXACT_WINDOW = 64  # transient growth: every k up to this is evaluated
+
+
+def norm2(M: NDArray[np.float64]) -> float:
+    """Spectral norm ``||M||_2`` of a square matrix.
+
+    Computed as the square root of the largest eigenvalue of the symmetric ``M M'``, which is
+    accurate to rounding for the largest singular value and several times cheaper than an SVD.
+
+    Parameters
+    ----------
+    M : numpy.ndarray
+        Square matrix.
+
+    Returns
+    -------
+    float
+    """
+    G = M @ M.T
+    return float(math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (G + G.T))[-1]), 0.0)))
 
 
 @dataclass
@@ -110,12 +129,20 @@ class MatrixPowers:
 
 
 def _normalised(M: NDArray[np.float64], scale: float) -> tuple[NDArray[np.float64], float]:
-    n = float(np.linalg.norm(M, 2)) if np.all(np.isfinite(M)) else math.inf
+    """``(M / ||M||_2, scale + log ||M||_2)``; entries below 1e-300 of the norm are flushed to 0.
+
+    Flushing keeps the products out of subnormal arithmetic (orders of magnitude slower) at a
+    relative change of 1e-300; the diagonal test of :class:`MatrixPowers` stops long before it
+    could touch a triangular matrix's spectrum.
+    """
+    n = norm2(M) if np.all(np.isfinite(M)) else math.inf
     if n == 0.0:
         return np.zeros_like(M), -math.inf
     if not math.isfinite(n):
         raise FloatingPointError("matrix power overflowed despite normalisation")
-    return M / n, scale + math.log(n)
+    out = M / n
+    out[np.abs(out) < 1e-300] = 0.0
+    return out, scale + math.log(n)
 
 
 def log_triangular_power_bound(k: int, rho: float, norm_lower: float, n: int) -> float:

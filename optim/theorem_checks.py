@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq, minimize_scalar
 
 from optim.check import FAIL, PASS, Check, status_of
-from optim.powers import MatrixPowers, log_triangular_power_bound
+from optim.powers import MatrixPowers, log_triangular_power_bound, norm2
 from optim.problem import PredictedRmsProblem, validate_lifted_matrix
 
 __all__ = [
@@ -183,7 +183,7 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
     iv = theorem1_interval(Hm)
     pw = powers if powers is not None else MatrixPowers(A)
     K, examined = pw.first_contracting_power()
-    norm_lower = float(np.linalg.norm(np.tril(A, -1), 2))
+    norm_lower = float(norm2(np.tril(A, -1)))
     broken: list[str] = []
     log_rho = math.log(rho_d) if rho_d > 0 else -math.inf
     for j in range(len(pw.squares)):
@@ -267,12 +267,12 @@ def norm_interval(H: ArrayLike) -> GainInterval:
     """
     Hm = np.asarray(H, dtype=float)
     eye = np.eye(Hm.shape[0])
-    nH = float(np.linalg.norm(Hm, 2))
+    nH = float(norm2(Hm))
     if nH == 0.0:
         return GainInterval(0.0, 0.0)
 
     def f(g: float) -> float:
-        return float(np.linalg.norm(eye - g * Hm, 2)) - 1.0
+        return float(norm2(eye - g * Hm)) - 1.0
 
     bound = 2.5 / nH
     res = minimize_scalar(f, bounds=(-bound, bound), method="bounded", options={"xatol": 1e-12 * bound})
@@ -309,8 +309,8 @@ def check_monotone(H: ArrayLike, gamma: float, uncertainty: float = 0.0) -> Chec
         Pass iff the norm is below 1.
     """
     Hm, _, _ = causal_part(validate_lifted_matrix(H), uncertainty)
-    nrm = float(np.linalg.norm(np.eye(Hm.shape[0]) - gamma * Hm, 2))
-    spread = abs(gamma) * float(np.linalg.norm(Hm, 2)) * uncertainty
+    nrm = float(norm2(np.eye(Hm.shape[0]) - gamma * Hm))
+    spread = abs(gamma) * float(norm2(Hm)) * uncertainty
     margin = abs(1.0 - nrm)
     decided = margin > spread
     iv = norm_interval(Hm)

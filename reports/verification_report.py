@@ -43,7 +43,14 @@ from optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, Prob
 from optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
 from optim.gain_checks import closed_form_gains, law_coefficient
 from optim.observer_checks import lemma1_ratios
-from optim.theorem_checks import delta_v_interval, norm_interval, theorem1_interval, theorem2_bound
+from optim.theorem_checks import (
+    MONOTONE,
+    GainInterval,
+    delta_v_interval,
+    norm_interval,
+    theorem1_interval,
+    theorem2_bound,
+)
 
 __all__ = [
     "DEFAULT_TITLE",
@@ -289,7 +296,8 @@ def figure_delta_v(
     return fig
 
 
-def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int = 241) -> Figure:
+def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int = 81,
+                    norm_set: GainInterval | None = None) -> Figure:
     """Spectral radius and 2-norm of ``I - gamma H`` against ``gamma``.
 
     Parameters
@@ -300,6 +308,8 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int =
         Learning gain used, marked when given.
     n_grid : int, optional
         Points on the gamma axis.
+    norm_set : GainInterval, optional
+        Where ``||I - gamma H||_2 < 1`` (from the certificate); computed when not given.
 
     Returns
     -------
@@ -309,7 +319,7 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int =
         ``0 < rho``, dotted) and the set where ``||I - gamma H||_2 < 1`` as a bar.
     """
     t1 = theorem1_interval(H)
-    ni = norm_interval(H)
+    ni = norm_interval(H) if norm_set is None else norm_set
     pts = [0.0, gamma_used] + ([t1.lo, t1.hi] if not t1.empty else [])
     if t1.empty:
         d0 = abs(float(np.asarray(H, dtype=float)[0, 0])) or 1.0
@@ -408,9 +418,8 @@ def figure_lemma1(theta: ArrayLike, theta_hat: ArrayLike, K: ArrayLike) -> Figur
     Figure
         Top: ``max_j |theta_tilde_k^j|`` and the bound (12) ``beta/(1 - |mu_j|)``
         (a band over ``j`` when the gains differ). Bottom: the worst ratio over ``j``
-        of the error to each bound (the printed (12), the proof's intermediate bound,
-        the bound implied by the observer recursion), with the line 1 above which a
-        bound is violated.
+        of the error to each bound (the printed (12) and the bound implied by the
+        observer recursion), with the line 1 above which a bound is violated.
     """
     th = np.atleast_2d(np.asarray(theta, dtype=float))
     tk = np.atleast_2d(np.asarray(theta_hat, dtype=float))
@@ -432,8 +441,7 @@ def figure_lemma1(theta: ArrayLike, theta_hat: ArrayLike, K: ArrayLike) -> Figur
     ax1.set_ylabel("|θ̃| (worst sample)")
     ax1.set_title(f"Observer estimation error (β measured = {r.beta_theta:.3g}, κ = ‖θ̂₀‖ = {r.kappa:.3g})")
     for name, vals, color in (("(12) printed", r.asymptotic, _C_PAPER),
-                              ("proof's intermediate bound", r.intermediate, _C_LAW_CF),
-                              ("observer recursion bound", r.recursion, _C_EXACT)):
+                              ("bound implied by the recursion", r.recursion, _C_EXACT)):
         shown = np.where(np.isfinite(vals), vals, np.nan)
         ax2.plot(k, shown, linewidth=1.4, color=color, marker=".", label=name)
     ax2.axhline(1.0, color="black", linestyle="--", linewidth=1.0, label="1 (bound reached)")
@@ -745,7 +753,8 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
         "the set Theorem 2 admits; dashed red: the bound (31) ‖e0‖/‖m‖ (smc law only)."))
     if data.law != "armstrong":
         parts.append(_img(
-            figure_spectral(data.H, data.gamma), "spectral radius against gamma",
+            figure_spectral(data.H, data.gamma, norm_set=GainInterval(
+                *certificate.check(MONOTONE).values["interval"])), "spectral radius against gamma",
             "Figure 3. ρ(I − γH) (Theorem 1) and ‖I − γH‖₂ (monotone, (19)) against γ. Green: the Theorem 1 interval; "
             "the orange bar marks where the norm is below 1; the red line is the gain used."))
         parts.append(_img(

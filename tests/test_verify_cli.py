@@ -1,4 +1,4 @@
-"""`smcilc verify`: certificate and report from a co-simulated scenario."""
+"""`smcilc verify`: certificate, answers, exit codes, recheck, from co-simulated scenarios."""
 
 from __future__ import annotations
 
@@ -8,52 +8,93 @@ import numpy as np
 
 from cosim.cli import main
 from cosim.scenario import bundled_scenarios
-from optim import Certificate
+
+GANTRY = bundled_scenarios()["gantry_nominal_smc"].read_text()
 
 
-def _checks(path):
-    return {c["name"]: c for c in json.loads(path.read_text())["checks"]}
+def cert_json(path):
+    return json.loads((path / "certificate.json").read_text())
 
 
-def test_verify_writes_certificate_and_report(tmp_path, capsys):
-    status = main(["verify", "gantry_nominal_smc", "--out", str(tmp_path), "--quiet"])
-    out = capsys.readouterr().out
-    cert = Certificate.from_json((tmp_path / "certificate.json").read_text())
-    assert status == (0 if cert.passed else 1)
-    assert "certificate" in out and "report" in out
-    checks = _checks(tmp_path / "certificate.json")
-    # the designed gamma* lies inside Theorem 1's interval (0, 2/h0); the bound (19) check reports that
-    # ||I - gamma H|| >= 1 for every gamma on this non-normal H, which is why the certificate fails
-    assert checks["spectral radius 0 < rho(I - gamma H) < 1"]["passed"]
-    assert not checks["bound (19) finite: ||I - gamma H||_2 < 1"]["passed"] and status == 1
-    for c in checks.values():
-        assert {"name", "equation", "values", "tolerance", "passed"} <= set(c)
-    hashes = json.loads((tmp_path / "certificate.json").read_text())["inputs"]["hashes"]
-    assert len(hashes["fmu_sha256"]) == 64 and len(hashes["scenario_sha256"]) == 64
-    html = (tmp_path / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 3 and "http://" not in html and "https://" not in html
+def checks(d):
+    return {c["name"]: c for c in d["checks"]}
 
 
-def test_gain_outside_theorem1_interval_fails(tmp_path):
-    text = bundled_scenarios()["gantry_nominal_smc"].read_text().replace('gamma = "auto"', "gamma = 9000.0")
-    path = tmp_path / "big_gain.toml"
-    path.write_text(text.replace('name = "gantry_nominal_smc"', 'name = "big_gain"'))
+def scenario(tmp_path, name, text):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text.replace('name = "gantry_nominal_smc"', f'name = "{name}"').replace("trials = 500",
+                                                                                          "trials = 60"))
+    return path
+
+
+def test_gantry_nominal_converges_not_monotone_and_exits_0(tmp_path, capsys):
+    out = tmp_path / "v"
+    assert main(["verify", str(scenario(tmp_path, "gn", GANTRY)), "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "transient growth: max_k ||(I - gamma H)^k||_2 = 5.564 at trial 11" in text
+    d = cert_json(out)
+    answers = {k: v["answer"] for k, v in d["answers"].items() if k != "transient_growth"}
+    assert answers["converges"] == "yes" and answers["monotone"] == "no" and answers["optimal"] == "yes"
+    assert answers["well_posed"] == "yes" and answers["cosim_consistent"] == "yes" and d["passed"] is True
+    assert d["answers"]["transient_growth"]["trial"] == 11
+    assert d["cosim"]["trials"] == 60 and d["cosim"]["diverged_at"] is None
+    assert len(d["inputs"]["hashes"]["fmu_sha256"]) == 64 and "K" not in d["inputs"]["arrays"]
+    assert {c["status"] for c in d["checks"]} <= {"pass", "fail", "not_applicable"}
+    assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "report.html"]
+    # recheck reproduces it without the FMU; an edited array and an edited status are caught
+    assert main(["verify", "--recheck", str(out / "certificate.json")]) == 0
+    assert "every status and answer reproduced" in capsys.readouterr().out
+    arrays = dict(np.load(out / "arrays.npz"))
+    arrays["e"][3, 4] += 1e-12
+    np.savez(out / "arrays.npz", **arrays)
+    assert main(["verify", "--recheck", str(out / "certificate.json")]) == 1
+    assert "array 'e' was edited" in capsys.readouterr().out
+
+
+def test_recheck_catches_an_edited_verdict(tmp_path, capsys):
+    out = tmp_path / "v"
+    main(["verify", str(scenario(tmp_path, "gn", GANTRY)), "--out", str(out), "--quiet"])
+    d = cert_json(out)
+    for c in d["checks"]:
+        if c["name"].startswith("monotone"):
+            c["status"] = "pass"
+    (out / "certificate.json").write_text(json.dumps(d))
+    capsys.readouterr()
+    assert main(["verify", "--recheck", str(out / "certificate.json")]) == 1
+    assert "NOT REPRODUCED: check 'monotone" in capsys.readouterr().out
+    assert main(["verify", "--recheck", str(tmp_path / "none" / "certificate.json")]) == 2
+
+
+def test_gain_outside_theorem1_interval_answers_no_and_exits_1(tmp_path):
+    path = scenario(tmp_path, "big_gain", GANTRY.replace('gamma = "auto"', "gamma = 9000.0"))
     assert main(["verify", str(path), "--out", str(tmp_path / "v"), "--quiet"]) == 1
-    checks = _checks(tmp_path / "v" / "certificate.json")
-    assert not checks["spectral radius 0 < rho(I - gamma H) < 1"]["passed"]
-    assert not checks["gains used equal the predicted-RMS optimum"]["passed"]
+    d = cert_json(tmp_path / "v")
+    assert d["answers"]["converges"]["answer"] == "no" and d["answers"]["optimal"]["answer"] == "no"
+    assert d["answers"]["transient_growth"]["factor"] == "inf" and d["passed"] is False
 
 
-def test_verify_with_observer_reports_paper_sign_and_lemma1(tmp_path):
-    main(["verify", "gantry_disturbed_smc", "--out", str(tmp_path), "--quiet"])
-    checks = _checks(tmp_path / "certificate.json")
-    sign = checks["paper l* vs law-consistent l*"]
-    assert not sign["passed"]  # the printed (32) gives l* with the opposite sign: a reported discrepancy
-    assert np.isclose(sign["values"]["l_paper_printed"], -sign["values"]["l_law_optimum"], rtol=1e-9)
-    assert any("Lemma 1" in c["equation"] or "(12)" in c["equation"] for c in checks.values())
+def test_require_table_sets_the_exit_code(tmp_path, capsys):
+    monotone = scenario(tmp_path, "need_monotone", GANTRY + '\n[verify]\nrequire = ["monotone"]\n')
+    assert main(["verify", str(monotone), "--out", str(tmp_path / "m"), "--quiet"]) == 1
+    assert cert_json(tmp_path / "m")["required"] == ["monotone"]
+    bad = scenario(tmp_path, "bad_require", GANTRY + '\n[verify]\nrequire = ["fast"]\n')
+    assert main(["verify", str(bad), "--out", str(tmp_path / "b"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "verify.require" in err and "'fast'" in err and not (tmp_path / "b").exists()
+
+
+def test_injection_disturbed_design_is_ill_posed(tmp_path):
+    assert main(["verify", "injection_disturbed_smc", "--out", str(tmp_path), "--quiet"]) == 1
+    d = cert_json(tmp_path)
+    well = checks(d)["design well-posed"]
+    assert well["status"] == "fail" and well["values"]["cos2_ab"] > 0.999
+    assert d["answers"]["well_posed"]["answer"] == "no"
+    assert checks(d)["observer: Lemma 1 recursion on the co-simulated estimates"]["status"] == "pass"
+    assert checks(d)["paper (32) as printed: l* = Pi2/Pi vs the law's optimum"]["status"] == "fail"
 
 
 def test_verify_bad_input_exits_2(tmp_path, capsys):
     assert main(["verify", "gantry_nominal_norm_optimal", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert "law.kind" in capsys.readouterr().err and not (tmp_path / "x").exists()
     assert main(["verify", str(tmp_path / "missing.toml"), "--quiet"]) == 2
+    assert main(["verify", "--quiet"]) == 2
