@@ -24,13 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.errors import InputError
+from cosim.fmi.instance import FmuInstance
 from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import rms
+from cosim.ilc.lifted import LiftedOperator, rms
 from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import Scenario
+from cosim.scenario import Scenario, ScenarioError
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 from fmus.atomic import atomic_path, write_text_atomic
 
@@ -54,7 +56,7 @@ class CampaignResult:
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
-        The lifted model identified from the FMU (H is kept in memory, not written to disk).
+        The lifted model identified from the FMU (its operator H is kept in memory, not written to disk).
     """
 
     scenario: Scenario
@@ -68,20 +70,38 @@ class CampaignResult:
         return self.manifest["summary"]
 
 
-def open_plant(scenario: Scenario) -> FmuPlant:
-    """Open the scenario's FMU (building a bundled plant first if needed)."""
+def open_plant(scenario: Scenario) -> FmuInstance:
+    """Open the scenario's FMU (building a bundled plant first if needed): the ONE place a plant is made.
+
+    ``plant.kind = "auto"`` takes co-simulation when the FMU declares it and model exchange otherwise.
+    A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError` naming the scenario file and key.
+    """
+    from cosim.fmi.description import read_description
+    from cosim.fmi.me import MePlant
+    from cosim.fmi.variables import VariableError
+
     cfg = scenario.plant
     if cfg.bundled is not None:
         from fmus.build import ensure_bundled_fmu
 
-        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi).path
+        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs").path
     else:
         path = cfg.fmu
-    return FmuPlant(path, input=cfg.input, disturbance=cfg.disturbance, output=cfg.output,
-                    step_size=cfg.step_size, start_values=cfg.start_values)
+    kind = cfg.kind
+    if kind == "auto":
+        kind = "cs" if "cs" in read_description(path).kinds else "me"
+    common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
+                  start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
+                  probe_amplitude=cfg.identification_amplitude)
+    try:
+        if kind == "me":
+            return MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)
+        return FmuPlant(path, **common)
+    except VariableError as exc:
+        raise ScenarioError(f"{scenario.path}: {exc}") from None
 
 
-def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
+def reference(scenario: Scenario, plant: FmuInstance) -> tuple[np.ndarray, np.ndarray]:
     """The reference y_d(1..N) and its sample times t = t0 + (1..N) h."""
     n, ref = scenario.horizon, scenario.reference
     t = plant.start_time + plant.step_size * np.arange(1, n + 1)
@@ -90,13 +110,16 @@ def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarr
     elif ref.kind == "paper_injection":
         y_d = injection_reference(n)
     elif ref.kind == "expression":
-        y_d = np.broadcast_to(expression_reference(ref.expression, t), (n,)).astype(float)
+        try:
+            y_d = expression_reference(ref.expression, t)
+        except InputError as exc:
+            raise InputError(f"{scenario.path}: key 'reference.expression': {exc}") from None
     else:
         y_d = csv_column(ref.csv, ref.column)
         if y_d.size != n:
-            raise ValueError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
+            raise InputError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
     if not np.all(np.isfinite(y_d)):
-        raise ValueError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
+        raise InputError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
     return np.asarray(y_d, dtype=float), t
 
 
@@ -122,7 +145,7 @@ def _direction(law_cfg):
     return None
 
 
-def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
+def design(scenario: Scenario, H: LiftedOperator, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
     """Resolve ``auto`` gains from trial-0 data by minimising the predicted trial-1 RMS (Theorem 3).
 
     Returns a dict with ``gamma``, ``l`` and a record of how they were obtained.
@@ -175,7 +198,7 @@ def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.nda
     return {"gamma": gamma, "l": comp, **record}
 
 
-def build_law(scenario: Scenario, H: np.ndarray, gamma: float | None, comp: float,
+def build_law(scenario: Scenario, H: LiftedOperator, gamma: float | None, comp: float,
               observer: DisturbanceObserver | None) -> IlcLaw:
     """Construct the scenario's law with resolved gains."""
     law = scenario.law
@@ -204,14 +227,14 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identification: Identification | None = None,
+def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identification: Identification | None = None,
                  progress: bool = False, keep_signals: bool = True) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuPlant, optional
+    plant : FmuInstance, optional
         An already opened FMU (reused across campaigns); opened and closed here otherwise.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
@@ -226,7 +249,8 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:
-            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed)
+            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed,
+                                      structure=scenario.plant.lifted_model)
         H = identification.H
         y_d, t = reference(scenario, plant)
         dist = scenario.disturbance

@@ -1,9 +1,10 @@
 """Command-line interface: ``smcilc SUBCOMMAND ...``.
 
-Every subcommand returns an exit status: 0 success, 1 a failed verification
-or regression, 2 bad input (a message naming the file, key or variable is
-printed, never a traceback).  Subcommands that need CasADi or matplotlib
-import them lazily, so the ILC master itself stays free of both.
+Every subcommand returns an exit status (:data:`EXIT_STATUS`, shown by ``smcilc --help``): 0 success,
+1 a failed verification or regression check, 2 bad input, 3 the plant failed, 4 internal error,
+130 interrupted.  :func:`main` maps exceptions to them and prints one line, never a traceback
+(except the traceback of an internal error with ``--debug``).  Subcommands that need CasADi or
+matplotlib import them lazily, so the ILC master itself stays free of both.
 """
 
 from __future__ import annotations
@@ -11,12 +12,42 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import traceback
 from pathlib import Path
 
+from cosim.errors import (
+    EXIT_CHECK_FAILED,
+    EXIT_INPUT,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PLANT,
+    InputError,
+    PlantError,
+)
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
-from fmus.generate import FMI_VERSIONS
+from fmus.generate import FMI_VERSIONS, kinds_of
 from fmus.spec import SpecError, bundled_specs
+
+EXIT_STATUS = f"""exit status:
+  {EXIT_OK:<4} success
+  {EXIT_CHECK_FAILED:<4} a verification or regression check failed
+  {EXIT_INPUT:<4} bad input: scenario, command line, FMU archive or model description, output folder
+  {EXIT_PLANT:<4} the plant failed: FMI error status, non-finite output, crash, exit, timeout, memory limit
+  {EXIT_INTERNAL:<4} internal error: please report it (--debug shows the traceback)
+  {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C)"""
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {value}")
+    return value
 
 
 def _versions(choice: str) -> tuple[int, ...]:
@@ -27,9 +58,11 @@ def cmd_fmus_build(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_fmu_dir()
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            start = time.perf_counter()
-            record = build_fmu(spec, version, out, force=args.force)
-            print(f"{spec.name:<20} FMI {version}.0  validated  {time.perf_counter() - start:6.2f} s  {record.path}")
+            for kind in kinds_of(spec):
+                start = time.perf_counter()
+                record = build_fmu(spec, version, out, force=args.force, kind=kind)
+                print(f"{spec.name:<20} FMI {version}.0 {kind.upper()}  validated  "
+                      f"{time.perf_counter() - start:6.2f} s  {record.path}")
     return 0
 
 
@@ -38,16 +71,18 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     rows, missing = [], 0
     for spec in bundled_specs():
         for version in _versions(args.fmi):
-            path = fmu_path(spec, version, out)
-            record = read_built(path)
-            if record is None:
-                missing += 1
-                rows.append([spec.name, f"{version}.0", str(spec.nx), f"{spec.sample_time:g} {spec.time_unit}",
-                             "-", "not built", str(path)])
-            else:
-                rows.append([spec.name, f"{version}.0", str(record.nx), f"{record.sample_time:g} {spec.time_unit}",
-                             record.sha256[:16], "validated" if record.validated else "INVALID", record.path])
-    print(format_table(["name", "FMI", "states", "sample time", "sha256", "status", "path"], rows))
+            for kind in kinds_of(spec):
+                path = fmu_path(spec, version, out, kind)
+                record = read_built(path)
+                if record is None:
+                    missing += 1
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(spec.nx),
+                                 f"{spec.sample_time:g} {spec.time_unit}", "-", "not built", str(path)])
+                else:
+                    rows.append([spec.name, f"{version}.0", kind.upper(), str(record.nx),
+                                 f"{record.sample_time:g} {spec.time_unit}", record.sha256[:16],
+                                 "validated" if record.validated else "INVALID", record.path])
+    print(format_table(["name", "FMI", "kind", "states", "sample time", "sha256", "status", "path"], rows))
     if missing:
         print(f"\n{missing} FMU(s) not built yet: run `smcilc fmus build`", file=sys.stderr)
     return 0
@@ -114,7 +149,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.recheck:
         return _recheck(args)
     if not args.scenario:
-        raise ValueError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
+        raise InputError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
     from cosim.campaign import run_campaign
     from cosim.scenario import load_scenario, resolve_scenario
     from cosim.verification import check_verifiable, verification_data
@@ -149,8 +184,11 @@ def _recheck(args: argparse.Namespace) -> int:
     from optim import recheck
 
     if args.scenario:
-        raise ValueError("give either a scenario or --recheck CERTIFICATE, not both")
-    r = recheck(args.recheck)
+        raise InputError("give either a scenario or --recheck CERTIFICATE, not both")
+    try:
+        r = recheck(args.recheck)
+    except ValueError as exc:  # unreadable certificate or arrays: bad input
+        raise InputError(str(exc)) from None
     if r.problems:
         print("\n".join(f"TAMPERED: {p}" for p in r.problems))
         print(f"recheck of {args.recheck}: FAILED, the saved inputs are not the certified ones")
@@ -168,16 +206,91 @@ def _recheck(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import json
+
+    from cosim.fmi.inspect import format_inspection, inspect_fmu
+
+    info = inspect_fmu(args.fmu)
+    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from cosim.init_scenario import initial_scenario
+    from fmus.atomic import write_text_atomic
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"smcilc: error: {out} exists; choose another --out or pass --force", file=sys.stderr)
+        return 2
+    scenario = initial_scenario(args.fmu, args.input, args.output, args.disturbance or None, out, kind=args.kind,
+                                allow_local_output=args.allow_local_output)
+    write_text_atomic(out, scenario.text)
+    for note in scenario.notes:
+        print(f"note: {note}")
+    print(f"wrote {out}: {scenario.kind.upper()}, step {scenario.step_size:g}, horizon {scenario.horizon}, "
+          f"reference {scenario.reference}")
+    print(f"next: smcilc run {out}   (then: smcilc verify {out})")
+    return 0
+
+
+def _engine_config(args: argparse.Namespace):
+    from cosim.regress.engine import EngineConfig
+
+    return EngineConfig(workers=args.workers or 0, scheduler=args.scheduler, retries=args.retries,
+                        recycle_after=args.recycle_after, progress=not args.quiet)
+
+
+def cmd_regress(args: argparse.Namespace) -> int:
+    # reports (matplotlib) are imported here: the suite runner itself never plots
+    from cosim.regress.run import run_suite, summary_table
+    from cosim.regress.suite import load_suite, resolve_suite
+    from reports.regress_html import write_regress_html
+    from reports.regress_junit import write_junit
+
+    suite = load_suite(resolve_suite(args.suite))
+    out = Path(args.out) if args.out else Path("results") / "regress" / suite.name
+    patterns = [p.strip() for p in args.cases.split(",") if p.strip()] if args.cases else None
+    run = run_suite(suite, out, _engine_config(args), baseline=args.baseline, update_baseline=args.update_baseline,
+                    patterns=patterns)
+    junit = write_junit(Path(args.junit) if args.junit else out / "junit.xml", run.record, run.timing)
+    page = write_regress_html(Path(args.html) if args.html else out, run.record, run.timing, run.history, run.pairs)
+    print(summary_table(run))
+    if args.update_baseline:
+        written = sum(e["baseline_updated"] for e in run.record["cases"])
+        print(f"baseline updated: {written} case(s) written to {run.record['baseline']}; review with git diff")
+    print(f"results: {out / 'regress.json'}\nJUnit:   {junit}\nHTML:    {page}")
+    return run.exit_status
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cosim.bench import main as bench_main
 
     return bench_main((["--quick"] if args.quick else []) + (["--json", args.json] if args.json else []))
 
 
+def _engine_arguments(parser: argparse.ArgumentParser) -> None:
+    from cosim.regress.engine import RECYCLE_AFTER, RETRIES
+
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="run on a local Dask cluster of N worker processes (default: serially in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster, e.g. tcp://host:8786")
+    parser.add_argument("--retries", type=int, default=RETRIES,
+                        help=f"extra attempts when a worker dies, local cluster (default {RETRIES})")
+    parser.add_argument("--recycle-after", type=int, default=RECYCLE_AFTER, metavar="N",
+                        help=f"restart a worker after N cases, 0 never (default {RECYCLE_AFTER})")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="smcilc", description=(
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
-        "co-simulated trial by trial through fmpy, with CasADi gain verification."))
+        "co-simulated trial by trial through fmpy, with CasADi gain verification."),
+        epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an internal error (may be given anywhere on the command line)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
@@ -197,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="scenario TOML file, or the name of a bundled scenario "
                                       "(e.g. gantry_nominal_smc)")
     run.add_argument("--out", metavar="DIR", help="result folder (default: results/<scenario name>)")
-    run.add_argument("--trials", type=int, help="override the number of trials")
+    run.add_argument("--trials", type=positive_int, help="override the number of trials (>= 1)")
     run.add_argument("--metrics-only", action="store_true", help="keep only metrics (no signals.npz), "
                                                                  "for long campaigns")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -227,6 +340,47 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
 
+    ins = sub.add_parser("inspect", help="show what an FMU offers: kinds, capabilities, variables, dependencies",
+                         description="Read an FMU's model description (no binary is loaded): FMI version, kinds, "
+                                     "generation tool, capability flags, default experiment, variables, output "
+                                     "dependencies (direct feedthrough marked) and which variables can serve as "
+                                     "control input, disturbance and output.")
+    ins.add_argument("fmu", help="the .fmu file")
+    ins.add_argument("--json", action="store_true", help="print the same as JSON")
+    ins.set_defaults(func=cmd_inspect)
+
+    ini = sub.add_parser("init", help="write a commented starting scenario for an FMU",
+                         description="Check the variables, probe the FMU with two short trials and write a "
+                                     "runnable scenario (step size, horizon, a reference of sensible size, P-type "
+                                     "ILC with gamma = auto) to edit.")
+    ini.add_argument("fmu", help="the .fmu file")
+    ini.add_argument("--input", required=True, help="control input variable (FMI 3 array element as u[1])")
+    ini.add_argument("--output", required=True, help="output variable")
+    ini.add_argument("--disturbance", default="", help="disturbance input variable (default: none)")
+    ini.add_argument("--kind", choices=["cs", "me"], help="co-simulation or model exchange (default: cs if the FMU "
+                                                          "has it)")
+    ini.add_argument("--allow-local-output", action="store_true", help="accept a local variable as the output")
+    ini.add_argument("--out", default="scenario.toml", help="scenario file to write (default: scenario.toml)")
+    ini.add_argument("--force", action="store_true", help="overwrite an existing file")
+    ini.set_defaults(func=cmd_init)
+
+    reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
+                         description="Run every case of a suite (campaign, and verification where asked), compare "
+                                     "with the baseline (RMS tube, learned input, gains, trials to 10 %% / 1 %%, "
+                                     "certificate statuses) and the case's expectations. Exit 0 all pass, 1 a case "
+                                     "failed, 2 bad suite or baseline (also: a stale baseline), 3 a case is an error.")
+    reg.add_argument("suite", help="suite TOML file, or the name of a bundled suite (nightly, paper)")
+    reg.add_argument("--baseline", metavar="DIR", help="baseline folder (default: the suite's, beside the suite file)")
+    reg.add_argument("--update-baseline", action="store_true",
+                     help="write the cases run (and only those) into the baseline, for review as a git diff")
+    reg.add_argument("--junit", metavar="FILE", help="JUnit XML file (default: OUT/junit.xml)")
+    reg.add_argument("--html", metavar="DIR", help="folder of the HTML summary index.html (default: OUT)")
+    reg.add_argument("--out", metavar="DIR", help="result folder: regress.json, cases/, timing.json, history.jsonl "
+                                                  "(default: results/regress/<suite>)")
+    reg.add_argument("--cases", metavar="PATTERN", help="run only the cases matching these comma-separated globs")
+    _engine_arguments(reg)
+    reg.set_defaults(func=cmd_regress)
+
     bench = sub.add_parser("bench", help="benchmark trial throughput against the raw FMI call floor",
                            description="Measure, side by side, a raw ctypes loop, our trial runner, "
                                        "fmpy.simulate_fmu per trial and the numpy lifted model; whole campaigns "
@@ -237,16 +391,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_error(exc: OSError) -> str:
+    names = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    return f"{names}: {exc.strerror or exc}" if names else str(exc)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the CLI; returns the exit status (see :data:`EXIT_STATUS`).
+
+    Bad input prints one line naming the file, key or variable (2); a plant failure one line naming
+    the cause, trial and sample (3); Ctrl-C one line (130); anything else is an internal error (4),
+    with its traceback only under ``--debug``.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args([a for a in argv if a != "--debug"])
+    except SystemExit as exc:  # --help (0) or a usage error (2, already printed by argparse)
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT
     try:
         return args.func(args)
-    except (SpecError, BuildError, ValueError, KeyError, OSError, RuntimeError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"smcilc: error: {message}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print("smcilc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (InputError, SpecError, BuildError) as exc:
+        print(f"smcilc: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except PlantError as exc:
+        print(f"smcilc: plant failed: {exc}", file=sys.stderr)
+        return EXIT_PLANT
+    except OSError as exc:
+        print(f"smcilc: error: {_os_error(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as exc:  # noqa: BLE001 - the one place that turns a bug into exit status 4
+        if debug:
+            traceback.print_exc()
+        print(f"smcilc: internal error ({type(exc).__name__}: {exc}); please report it with the command line"
+              + ("" if debug else "; rerun with --debug for the traceback"), file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover

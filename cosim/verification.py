@@ -80,7 +80,7 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     theta, theta_note = _theta(result)
     observer = result.manifest["law"]["observer"]
     kwargs = dict(
-        H=ident.H, e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
+        H=ident.H.toarray(), e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
         design_law=design_law(scenario, gains), e=sig["e"], u=sig["u"], theta=theta,
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),

@@ -5,8 +5,9 @@ than the ones that ran, must not pass; these checks compare the certificate's pr
 with what the FMU did.
 
 Tolerances: a linear plant follows the lifted model to rounding, so the allowance on the
-model error of trial ``k`` is ``10 (delta ||H du_k||_inf + 2 r) + 1e-10 s_k`` with ``delta`` the
-relative identification uncertainty, ``r`` the identification's repeatability and ``s_k`` the
+model error of trial ``k`` is ``10 (delta (||H|u_k| ||_inf + ||H|u_(k+1)| ||_inf) + 2 r) + 1e-10 s_k``
+with ``delta`` the relative identification uncertainty (each trial's response may be off by that
+fraction of its size: solver tolerance, nonlinearity), ``r`` the identification's repeatability and ``s_k`` the
 largest magnitude among ``e_k, e_(k+1), H du_k, theta_k, |H| |u_k|, |H| |u_(k+1)|`` (the terms the
 FMU's output sums, which set its rounding).  For a nonlinear plant ``delta`` is
 its superposition/prediction error, measured at the identification amplitude.
@@ -70,10 +71,10 @@ def model_tolerance(H: NDArray[np.float64], e: NDArray[np.float64], u: NDArray[n
     du = np.diff(u, axis=0)
     hdu = np.abs(du @ H.T).max(axis=1)
     th = np.zeros_like(e[:-1]) if theta is None else np.nan_to_num(np.abs(theta[: e.shape[0] - 1]))
-    hu = (np.abs(u) @ np.abs(H).T).max(axis=1)  # size of the output terms the FMU summed
+    hu = (np.abs(u) @ np.abs(H).T).max(axis=1)  # size of each trial's input response
     scale = np.max(np.stack([np.abs(e[:-1]).max(axis=1), np.abs(e[1:]).max(axis=1), hdu, th.max(axis=1),
                              hu[:-1], hu[1:]]), axis=0)
-    return _SAFETY * (uncertainty * hdu + 2.0 * repeatability) + _FLOOR * np.maximum(scale, 1e-300)
+    return _SAFETY * (uncertainty * (hu[:-1] + hu[1:]) + 2.0 * repeatability) + _FLOOR * np.maximum(scale, 1e-300)
 
 
 def _model_residual(H, e, u, theta, k) -> NDArray[np.float64]:
