@@ -27,21 +27,15 @@ SUMMARY_KEYS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trial
 
 
 def certificate_record(result: CampaignResult) -> dict:
-    """Verify a campaign's gains (as ``smcilc verify``): the verdict and every check's status by name."""
-    from cosim.verification import verification_inputs
-    from optim import verify
+    """Verify a campaign's gains (as ``smcilc verify``): the verdict, the answers and every check's status by name."""
+    from cosim.verification import verification_data
+    from optim import VerificationData, verify
 
-    v = verification_inputs(result, Path(result.scenario.path))
-    certificate = verify(v.H, v.e0, v.K, v.z0, v.alpha, v.rho, v.gamma, v.l, theta=v.theta,
-                         theta_hat=v.theta_hat, inputs=v.inputs, mode=v.mode, require_optimal=v.require_optimal)
-    checks: dict[str, str] = {}
-    for check in certificate.checks:
-        status = getattr(check, "status", None) or ("pass" if check.passed else "fail")
-        name, n = check.name, 2
-        while name in checks:  # keep repeated names apart, in order
-            name, n = f"{check.name} ({n})", n + 1
-        checks[name] = str(status)
-    return {"passed": bool(certificate.passed), "checks": checks}
+    kwargs, _ = verification_data(result, Path(result.scenario.path))
+    certificate = verify(VerificationData(**kwargs), result.scenario.verify.require)
+    checks = {check.name: check.status for check in certificate.checks}  # names are unique in a certificate
+    answers = {name: a["answer"] for name, a in certificate.answers.items() if name != "transient_growth"}
+    return {"passed": bool(certificate.passed), "answers": answers, "checks": checks}
 
 
 def scenario_record(case: Case) -> dict:
