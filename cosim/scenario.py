@@ -43,6 +43,9 @@ Format (every key is documented in the README, section "Scenario format")::
     gains = 0.2                         # k_i, scalar or list of N, |1 - k_i| < 1
     z0 = "zero"                         # zero | k_e0 (theta_hat_0 = 0) | list of N
     l = "auto"                          # number, or auto (Theorem 3)
+
+    [verify]                            # optional: what `smcilc verify` requires for exit 0
+    require = ["optimal", "converges", "well_posed", "cosim_consistent"]   # the default
 """
 
 from __future__ import annotations
@@ -55,7 +58,8 @@ from pathlib import Path
 
 from cosim.errors import InputError
 from cosim.ilc.identify import STRUCTURES
-from fmus.spec import bundled_spec_paths, read_toml
+from fmus.generate import kinds_of
+from fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
@@ -63,13 +67,16 @@ DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
+VERIFY_ANSWERS = ("optimal", "converges", "monotone", "well_posed", "cosim_consistent", "paper_conditions")
+"""The certificate's answers (``optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
+VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consistent")
 PLANT_KINDS = ("auto", "cs", "me")
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
-         "observer"},
+         "observer", "verify"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
               "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
               "allow_local_output"},
@@ -77,6 +84,7 @@ _KEYS = {
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
     "observer": {"gains", "z0", "l"},
+    "verify": {"require"},
 }
 
 
@@ -146,6 +154,13 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class VerifyConfig:
+    """``[verify]``: the answers ``smcilc verify`` requires to be ``yes`` for exit status 0."""
+
+    require: tuple[str, ...] = VERIFY_DEFAULT_REQUIRE
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; paths inside are absolute."""
 
@@ -160,6 +175,7 @@ class Scenario:
     disturbance: DisturbanceConfig
     law: LawConfig
     observer: ObserverConfig | None
+    verify: VerifyConfig = VerifyConfig()
 
     def to_dict(self) -> dict:
         """The resolved scenario as plain JSON-able data."""
@@ -269,6 +285,9 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     if not isinstance(disturbance, str):
         raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
     kind = r.choice(t, "kind", PLANT_KINDS, "plant", "auto")
+    if bundled is not None and kind == "me" and "me" not in kinds_of(load_spec(bundled_spec_paths()[bundled])):
+        raise r.fail("plant.kind", f"bundled plant {bundled!r} has no model exchange variant (only continuous "
+                                   "plants do: positioning_stage); use kind = \"cs\"")
     solver = r.choice(t, "solver", SOLVERS, "plant", "cvode") if "solver" in t else None
     restart = r.choice(t, "restart", RESTART_METHODS, "plant") if "restart" in t else None
     local = t.get("allow_local_output", False)
@@ -349,6 +368,18 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
         raise r.fail("observer.z0", f"expected one of {', '.join(Z0_KINDS)} or a list of {horizon} numbers, "
                                     f"found {z0!r}")
     return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
+
+
+def _verify(r: _Reader, t: dict | None) -> VerifyConfig:
+    if t is None or "require" not in t:
+        return VerifyConfig()
+    req = t["require"]
+    if not isinstance(req, list) or not all(isinstance(x, str) for x in req):
+        raise r.fail("verify.require", f"expected a list of answer names, found {req!r}")
+    bad = [x for x in req if x not in VERIFY_ANSWERS]
+    if bad:
+        raise r.fail("verify.require", f"unknown answer {bad[0]!r}; allowed: {', '.join(VERIFY_ANSWERS)}")
+    return VerifyConfig(require=tuple(req))
 
 
 def apply_overrides(data: dict, overrides: Mapping[str, object], origin: str) -> dict:
@@ -439,6 +470,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
         plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
         law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        verify=_verify(r, r.table(data, "verify", required=False)),
     )
 
 
