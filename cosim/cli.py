@@ -140,6 +140,9 @@ def _growth_line(certificate) -> str:
     if g.get("trial") is None:
         return ("transient growth: unbounded (the learning diverges)" if g["factor"] == float("inf")
                 else "transient growth: not applicable")
+    if g.get("upper_bound"):
+        return (f"transient growth: ||(I - gamma H)^k||_2 <= {g['factor']:.4g} for every k (bound from the Markov "
+                f"parameters, largest at trial {g['trial']})")
     return (f"transient growth: max_k ||(I - gamma H)^k||_2 = {g['factor']:.4g} at trial {g['trial']}"
             + (" (lower bound)" if g.get("lower_bound") else ""))
 

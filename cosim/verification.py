@@ -15,6 +15,9 @@ from cosim.scenario import Scenario, ScenarioError
 from fmus.build import sha256_file
 
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")
+DENSE_CERTIFICATE_MAX_N = 500
+"""Up to this N a Toeplitz H is certified as a dense matrix (exact norms and matrix powers); above it
+from its Markov parameters (``optim.structured``: O(N) data, bounds where the dense checks are exact)."""
 LINEAR_PHASES = ("sliding", "linear")
 
 
@@ -79,8 +82,10 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     ident = result.identification
     theta, theta_note = _theta(result)
     observer = result.manifest["law"]["observer"]
+    structured = ident.structure == "toeplitz" and ident.H.n > DENSE_CERTIFICATE_MAX_N
     kwargs = dict(
-        H=ident.H.toarray(), e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
+        H=ident.H.markov if structured else ident.H.toarray(),
+        e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
         design_law=design_law(scenario, gains), e=sig["e"], u=sig["u"], theta=theta,
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),

@@ -34,6 +34,13 @@ from optim.check import Check, from_jsonable, not_applicable, to_jsonable
 from optim.data import VerificationData, array_sha256, inputs_digest
 from optim.powers import MatrixPowers, TransientGrowth, transient_growth
 from optim.problem import PredictedRmsProblem
+from optim.structured import predicted_rms_problem
+from optim.structured_checks import (
+    check_monotone_structured,
+    check_theorem1_structured,
+    powers_of,
+    transient_growth_structured,
+)
 
 __all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "recheck", "verify"]
 
@@ -144,8 +151,8 @@ class Certificate:
 
 def _problem(data: VerificationData, law: str) -> PredictedRmsProblem:
     mode = data.mode if law == data.law else "reaching"
-    return PredictedRmsProblem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,  # type: ignore[arg-type]
-                               mode=mode, K=data.K, z0=data.z0)  # type: ignore[arg-type]
+    return predicted_rms_problem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho, mode=mode, K=data.K,
+                                 z0=data.z0)
 
 
 def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAULT_REQUIRED) -> Certificate:
@@ -183,6 +190,13 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
         why = "the Armstrong-type law has no linear phase gamma e, which Theorem 1 and (19) are about."
         thm1 = not_applicable(theorem_checks.THEOREM1, "(17)", "converges", why)
         checks += [thm1, not_applicable(theorem_checks.MONOTONE, "(19)", "monotone", why)]
+    elif data.structured:  # Markov parameters: O(N) data only (optim.structured)
+        cpowers = powers_of(data.H, data.gamma)
+        thm1 = check_theorem1_structured(data.H, data.gamma, delta, cpowers)
+        diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
+        growth = transient_growth_structured(cpowers, diverges)
+        checks += [thm1, check_monotone_structured(data.H, data.gamma, delta),
+                   theorem_checks.check_frequency_domain(data.H, data.gamma, delta)]
     else:
         Hc, _, _ = theorem_checks.causal_part(data.H, delta)
         powers = MatrixPowers(np.eye(data.N) - data.gamma * Hc)

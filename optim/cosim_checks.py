@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from optim.check import Check, not_applicable, status_of
 from optim.powers import TransientGrowth
+from optim.structured import is_structured, lifted_abs
 
 __all__ = ["check_lifted_model", "check_outcome", "check_prediction", "cosim_outcome", "model_tolerance"]
 
@@ -69,9 +70,13 @@ def model_tolerance(H: NDArray[np.float64], e: NDArray[np.float64], u: NDArray[n
                     theta: NDArray[np.float64] | None, uncertainty: float, repeatability: float) -> NDArray[np.float64]:
     """Allowance on ``|e_(k+1) - (e_k - H du_k + theta_k)|_inf`` for ``k = 0..trials-2`` (module docstring)."""
     du = np.diff(u, axis=0)
-    hdu = np.abs(du @ H.T).max(axis=1)
+    if is_structured(H):  # the same products, trial by trial as columns
+        hdu = np.abs(H @ du.T).max(axis=0)
+        hu = (lifted_abs(H) @ np.abs(u).T).max(axis=0)
+    else:
+        hdu = np.abs(du @ H.T).max(axis=1)
+        hu = (np.abs(u) @ np.abs(H).T).max(axis=1)  # size of each trial's input response
     th = np.zeros_like(e[:-1]) if theta is None else np.nan_to_num(np.abs(theta[: e.shape[0] - 1]))
-    hu = (np.abs(u) @ np.abs(H).T).max(axis=1)  # size of each trial's input response
     scale = np.max(np.stack([np.abs(e[:-1]).max(axis=1), np.abs(e[1:]).max(axis=1), hdu, th.max(axis=1),
                              hu[:-1], hu[1:]]), axis=0)
     return _SAFETY * (uncertainty * (hu[:-1] + hu[1:]) + 2.0 * repeatability) + _FLOOR * np.maximum(scale, 1e-300)

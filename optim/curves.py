@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from optim.powers import norm2
 from optim.problem import PredictedRmsProblem, validate_lifted_matrix
+from optim.structured import ConvolutionPowers, is_structured
 
 __all__ = ["Curves", "JGrid", "delta_v_curve", "j_grid", "power_norms", "spectral_curves"]
 
@@ -83,8 +84,15 @@ def spectral_curves(H: ArrayLike, gammas: ArrayLike) -> Curves:
     Returns
     -------
     Curves
-        Series ``"rho"`` and ``"norm2"``.
+        Series ``"rho"`` and ``"norm2"``; for ``H`` given by its Markov parameters ``"norm2"`` is the
+        frequency-domain upper bound ``sup_w |1 - gamma G(e^jw)|`` (no N x N matrix is formed).
     """
+    if is_structured(H):
+        g = np.asarray(gammas, dtype=float)
+        h = np.asarray(H.markov)
+        G = np.fft.rfft(h, int(2 ** max(12, np.ceil(np.log2(16 * h.size)))))
+        rho = np.abs(1.0 - g * h[0])
+        return Curves(g, {"rho": rho, "norm2": np.array([float(np.max(np.abs(1.0 - x * G))) for x in g])})
     Hm = validate_lifted_matrix(H)
     d = np.diag(Hm)
     g = np.asarray(gammas, dtype=float)
@@ -109,8 +117,19 @@ def power_norms(H: ArrayLike, gamma: float, trials: int) -> Curves:
     Returns
     -------
     Curves
-        ``x`` = k.
+        ``x`` = k.  For ``H`` given by its Markov parameters the values are the upper bounds of
+        :class:`optim.structured.ConvolutionPowers`, at every ``k`` up to 64 and on a log-spaced
+        set of ``k`` beyond.
     """
+    if is_structured(H):
+        a = -gamma * np.asarray(H.markov)
+        a[0] += 1.0
+        powers = ConvolutionPowers(a)
+        ks = np.unique(np.r_[np.arange(1, min(trials, 64) + 1),
+                             np.geomspace(min(trials, 64), max(trials, 1), 64).astype(int)])
+        logs = [powers.log_bound(int(k)) for k in ks]
+        return Curves(ks.astype(float), {"norm": np.exp(np.array([np.inf if v is None else v for v in logs]))},
+                      xlabel="trial k")
     Hm = validate_lifted_matrix(H)
     A = np.eye(Hm.shape[0]) - gamma * Hm
     k = np.arange(1, trials + 1)

@@ -28,7 +28,8 @@ from numpy.typing import NDArray
 
 from fmus.atomic import atomic_path
 from optim.check import to_jsonable
-from optim.problem import LAWS, as_gain_vector, validate_lifted_matrix
+from optim.problem import LAWS, as_gain_vector
+from optim.structured import as_lifted, is_structured, lifted_max_abs
 
 __all__ = ["ARRAY_FIELDS", "VerificationData", "array_sha256", "inputs_digest"]
 
@@ -83,8 +84,11 @@ class VerificationData:
 
     Attributes
     ----------
-    H : numpy.ndarray
-        Identified lifted matrix ``(N, N)`` (lower-triangular for a causal plant).
+    H : numpy.ndarray or ToeplitzLinearOperator
+        Identified lifted matrix ``(N, N)`` (lower-triangular for a causal plant), or the Markov
+        parameters ``(N,)`` of a lower-triangular Toeplitz ``H`` (an LTI plant): then ``H`` becomes a
+        :class:`optim.structured.ToeplitzLinearOperator`, ``arrays.npz`` holds the ``N`` parameters and
+        every check runs on O(N) data (:mod:`optim.structured`).
     e0 : numpy.ndarray
         Trial-0 error ``e(1..N, 0)``.
     law : {"smc", "armstrong", "p"}
@@ -146,7 +150,7 @@ class VerificationData:
     hashes: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.H = validate_lifted_matrix(self.H)
+        self.H = as_lifted(self.H)
         n = self.H.shape[0]
         self.e0 = _vec("e0", self.e0, n)
         if self.law not in LAWS:
@@ -204,13 +208,21 @@ class VerificationData:
         ident = self.identification
         rep = ident.get("repeatability_max_abs", 0.0)
         amp = ident.get("amplitude", 1.0)
-        scale = float(np.max(np.abs(self.H))) or 1.0
+        scale = lifted_max_abs(self.H) or 1.0
         return float(max(ident.get("superposition_rel_error", 0.0), ident.get("prediction_rel_error", 0.0),
                          2.0 * rep / (amp * scale)))
 
+    @property
+    def structured(self) -> bool:
+        """True when ``H`` is given by its Markov parameters."""
+        return is_structured(self.H)
+
     def arrays(self) -> dict[str, NDArray[np.float64]]:
-        """The arrays that are present, by name."""
-        return {name: getattr(self, name) for name in ARRAY_FIELDS if getattr(self, name) is not None}
+        """The arrays that are present, by name (a structured ``H`` as its Markov parameters)."""
+        out = {name: getattr(self, name) for name in ARRAY_FIELDS if getattr(self, name) is not None}
+        if self.structured:
+            out["H"] = np.asarray(self.H.markov)
+        return out
 
     def scalars(self) -> dict[str, Any]:
         """Every non-array input (JSON-able)."""

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from optim.check import Check, not_applicable, rel_diff, status_of
 from optim.problem import PredictedRmsProblem, ProblemSolution
+from optim.structured import is_structured
 
 __all__ = [
     "WELL_POSED_MAX_COS2",
@@ -150,7 +151,7 @@ def closed_form_gains(H: ArrayLike, e0: ArrayLike, theta_hat0: ArrayLike, shape:
     -------
     ClosedFormGains
     """
-    Hm = np.asarray(H, dtype=float)
+    Hm = H if is_structured(H) else np.asarray(H, dtype=float)
     s = np.asarray(shape, dtype=float)
     th = np.asarray(theta_hat0, dtype=float)
     a = -Hm @ s

@@ -204,6 +204,9 @@ class TransientGrowth:
     lower_bound : bool
         True when the search could not reach a contracting power (``factor`` is then only the
         largest value seen).
+    upper_bound : bool
+        True when ``factor`` bounds the norms from above instead of evaluating them (a structured
+        ``H`` at large N, :mod:`optim.structured`).
     """
 
     factor: float
@@ -211,11 +214,15 @@ class TransientGrowth:
     contracting_power: int | None
     exact: bool
     lower_bound: bool
+    upper_bound: bool = False
 
     def to_dict(self) -> dict:
         """JSON-able fields."""
-        return {"factor": self.factor, "trial": self.trial, "contracting_power": self.contracting_power,
-                "exact": self.exact, "lower_bound": self.lower_bound}
+        out = {"factor": self.factor, "trial": self.trial, "contracting_power": self.contracting_power,
+               "exact": self.exact, "lower_bound": self.lower_bound}
+        if self.upper_bound:
+            out["upper_bound"] = True
+        return out
 
 
 def transient_growth(powers: MatrixPowers, diverges: bool) -> TransientGrowth:

@@ -26,6 +26,7 @@ Index convention: ``e0[i]`` is ``e(i+1, 0)`` (lifted outputs are ``y(1..N)``), a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -209,8 +210,13 @@ class PredictedRmsProblem:
 
     def __post_init__(self) -> None:
         self.H = validate_lifted_matrix(self.H)
-        n = self.H.shape[0]
-        self.N = n
+        self.N = self.H.shape[0]
+        self._check_settings()
+        self._build()
+
+    def _check_settings(self) -> None:
+        """Validate ``e0`` and the law's settings; set ``theta_hat0``, ``one_gain``, ``sliding``."""
+        n = self.N
         e0 = np.array(self.e0, dtype=float).reshape(-1)
         if e0.shape != (n,) or not np.all(np.isfinite(e0)):
             raise ValueError(f"e0 must be a finite vector of length {n}, got shape {e0.shape}")
@@ -240,7 +246,6 @@ class PredictedRmsProblem:
         else:
             self.theta_hat0 = np.zeros(n)
         self.one_gain = not bool(np.any(self.theta_hat0))
-        self._build()
 
     # ------------------------------------------------------------------ symbols
     def _correction(self, ei: ca.SX, i: int) -> ca.SX:
@@ -340,6 +345,20 @@ class PredictedRmsProblem:
         return np.array([float(a2) / 2.0, float(b0), float(c0)])
 
     # ------------------------------------------------------------------ solving
+    def _nlp_options(self) -> dict[str, object]:
+        """Options of the ipopt solve, with the objective scaled by ``1 / J(0, 0)``.
+
+        At ipopt's tolerance of 1e-14 an unscaled ``J`` of order 1e2-1e4 can end in
+        ``Search_Direction_Becomes_Too_Small`` at the optimum (measured: injection_nominal_smc at
+        N = 60, injection_disturbed_smc_boundary with the O(N) problem), which the optimum check
+        reads as a failed solve; scaling does not move the minimiser.
+        """
+        options: dict[str, object] = dict(_NLP_OPTIONS)
+        j0 = float(self.evaluate(0.0, 0.0)["J"])
+        if j0 > 0.0 and math.isfinite(j0):
+            options["ipopt.obj_scaling_factor"] = 1.0 / j0
+        return options
+
     def solve(self, x0: ArrayLike | None = None) -> ProblemSolution:
         """Minimise ``J`` with ipopt (CasADi ``nlpsol``) from ``x0`` (default zeros).
 
@@ -354,7 +373,7 @@ class PredictedRmsProblem:
             The minimiser and ipopt's diagnostics.
         """
         nx = self.n_gains
-        solver = ca.nlpsol("S", "ipopt", {"x": self.x, "f": self.J, "p": self.e}, dict(_NLP_OPTIONS))
+        solver = ca.nlpsol("S", "ipopt", {"x": self.x, "f": self.J, "p": self.e}, self._nlp_options())
         guess = np.zeros(nx) if x0 is None else np.broadcast_to(np.asarray(x0, float), (nx,))
         res = solver(x0=guess, p=self.e0)
         stats = solver.stats()

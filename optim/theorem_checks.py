@@ -23,6 +23,7 @@ from scipy.optimize import brentq, minimize_scalar
 from optim.check import FAIL, PASS, Check, status_of
 from optim.powers import MatrixPowers, log_triangular_power_bound, norm2
 from optim.problem import PredictedRmsProblem, validate_lifted_matrix
+from optim.structured import is_structured, lifted_diagonal
 
 __all__ = [
     "MONOTONE",
@@ -120,7 +121,7 @@ def theorem1_interval(H: ArrayLike) -> GainInterval:
     GainInterval
         The set (empty if some ``d_i = 0`` or the signs differ).
     """
-    d = np.diag(validate_lifted_matrix(H))
+    d = lifted_diagonal(H) if is_structured(H) else np.diag(validate_lifted_matrix(H))
     if np.any(d == 0.0) or (np.any(d > 0) and np.any(d < 0)):
         return GainInterval(0.0, 0.0)
     if d[0] > 0:
@@ -378,14 +379,17 @@ def check_frequency_domain(H: ArrayLike, gamma: float, uncertainty: float = 0.0)
         Not applicable when ``H`` is not Toeplitz within ``max(delta, 1e-12)`` (a time-varying
         or nonlinear plant has no symbol).
     """
-    Hm = validate_lifted_matrix(H)
-    dev = toeplitz_deviation(Hm)
     name = "frequency domain: |1 - gamma G(e^jw)| < 1 on the Markov-parameter symbol"
-    if dev > max(uncertainty, 1e-12) or causality_deviation(Hm) > max(uncertainty, 1e-12):
-        return Check(name, "beyond the paper", None, "not_applicable", {"toeplitz_deviation": dev}, 0.0,
-                     f"Not applicable: H is not lower-triangular Toeplitz (deviation {dev:.3g}), so the plant "
-                     "has no frequency response to test.")
-    h = Hm[:, 0]
+    if is_structured(H):  # given by its Markov parameters: Toeplitz by construction
+        dev, h = 0.0, np.asarray(H.markov)
+    else:
+        Hm = validate_lifted_matrix(H)
+        dev = toeplitz_deviation(Hm)
+        if dev > max(uncertainty, 1e-12) or causality_deviation(Hm) > max(uncertainty, 1e-12):
+            return Check(name, "beyond the paper", None, "not_applicable", {"toeplitz_deviation": dev}, 0.0,
+                         f"Not applicable: H is not lower-triangular Toeplitz (deviation {dev:.3g}), so the plant "
+                         "has no frequency response to test.")
+        h = Hm[:, 0]
     lip = abs(gamma) * float(np.sum(np.arange(h.size) * np.abs(h)))
     m = int(2 ** max(12, math.ceil(math.log2(16 * h.size))))
     while True:
@@ -441,7 +445,7 @@ def theorem2_bound(H: ArrayLike, e0: ArrayLike, alpha: float) -> tuple[float, ND
     tuple
         ``(bound, m)``.
     """
-    Hm = np.asarray(H, dtype=float)
+    Hm = H if is_structured(H) else np.asarray(H, dtype=float)
     e = np.asarray(e0, dtype=float)
     s = np.tanh(np.abs(e) ** (1.0 - alpha)) * np.abs(e) ** alpha * np.sign(e)
     m = Hm @ s
@@ -509,7 +513,7 @@ def check_theorem2(problem: PredictedRmsProblem, gamma: float, l: float | None, 
         Pass iff both conditions hold.
     """
     bound, m = theorem2_bound(problem.H, problem.e0, problem.alpha)
-    d = np.diag(problem.H)
+    d = lifted_diagonal(problem.H)
     rho = float(np.max(np.abs(1.0 - gamma * d)))
     ok17 = 0.0 < rho < 1.0
     ok31 = gamma < bound

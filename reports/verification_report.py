@@ -43,6 +43,7 @@ from optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, Prob
 from optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
 from optim.gain_checks import closed_form_gains, law_coefficient
 from optim.observer_checks import lemma1_ratios
+from optim.structured import is_structured, lifted_diagonal, predicted_rms_problem
 from optim.theorem_checks import (
     MONOTONE,
     GainInterval,
@@ -322,14 +323,15 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int =
     ni = norm_interval(H) if norm_set is None else norm_set
     pts = [0.0, gamma_used] + ([t1.lo, t1.hi] if not t1.empty else [])
     if t1.empty:
-        d0 = abs(float(np.asarray(H, dtype=float)[0, 0])) or 1.0
+        d0 = abs(float(lifted_diagonal(H)[0])) or 1.0
         pts += [-2.0 / d0, 2.0 / d0]
     lo, hi = _span(pts, pad=0.2)
     g = np.linspace(lo, hi, n_grid)
     curves = spectral_curves(H, g)
     fig, (ax,) = _new_figure()
     ax.plot(g, curves.series["rho"], color=_C_EXACT, linewidth=1.6, label="ρ(I − γH)")
-    ax.plot(g, curves.series["norm2"], color=_C_NLP, linewidth=1.6, label="‖I − γH‖₂")
+    ax.plot(g, curves.series["norm2"], color=_C_NLP, linewidth=1.6,
+            label="sup_ω |1 − γG(e^jω)| ≥ ‖I − γH‖₂" if is_structured(H) else "‖I − γH‖₂")
     ax.axhline(1.0, color="black", linewidth=1.0, linestyle="--", label="1")
     if not t1.empty:
         ax.axvspan(t1.lo, t1.hi, color=_C_USED, alpha=0.15,
@@ -380,7 +382,8 @@ def figure_transient(H: ArrayLike, gamma: float, e: ArrayLike | None = None, lin
     last = int(min(max(trials, 2 * (peak_trial or 0), 20), 2000))
     curve = power_norms(H, gamma, last)
     fig, (ax,) = _new_figure()
-    ax.plot(curve.x, curve.series["norm"], color=_C_EXACT, linewidth=1.6, label="‖(I − γH)^k‖₂ (worst case)")
+    ax.plot(curve.x, curve.series["norm"], color=_C_EXACT, linewidth=1.6,
+            label="upper bound of ‖(I − γH)^k‖₂" if is_structured(H) else "‖(I − γH)^k‖₂ (worst case)")
     if e is not None:
         ev = np.asarray(e, dtype=float)
         s = linear_from or 0
@@ -589,6 +592,9 @@ def _k_summary(k: Sequence[float]) -> str:
 def _growth_text(g: dict[str, Any]) -> str:
     if g.get("trial") is None:
         return "unbounded: the learning diverges" if g.get("factor") == math.inf else "not applicable"
+    if g.get("upper_bound"):
+        return (f"‖(I − γH)^k‖₂ ≤ {_num(g['factor'])} for every k (bound from the Markov parameters, largest at "
+                f"trial {g['trial']})")
     text = f"‖(I − γH)^k‖₂ peaks at {_num(g['factor'])} at trial {g['trial']}"
     return text + (" (lower bound)" if g.get("lower_bound") else "")
 
@@ -618,9 +624,8 @@ def _table(rows: list[tuple[str, str]]) -> str:
 
 def _design_problem(data: VerificationData) -> PredictedRmsProblem:
     law = data.design_law or data.law
-    return PredictedRmsProblem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,  # type: ignore[arg-type]
-                               mode=data.mode if law == data.law else "reaching", K=data.K,  # type: ignore[arg-type]
-                               z0=data.z0)
+    return predicted_rms_problem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,
+                                 mode=data.mode if law == data.law else "reaching", K=data.K, z0=data.z0)
 
 
 def render_report(certificate: Certificate, data: VerificationData, title: str = DEFAULT_TITLE,
