@@ -119,8 +119,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(summary_table(rep.campaigns.values()))
     print()
     for claim in rep.claims:
-        mark = "reproduced    " if claim["reproduced"] else "NOT reproduced"
-        print(f"{mark}  {claim['figure']:<8} {claim['claim']}")
+        mark = claim["verdict"] if claim["reproduced"] else claim["verdict"].upper()
+        print(f"{mark:<16}  {claim['figure']:<8} {claim['claim']}")
     print(f"\n{len(figures)} figures and {summary} written in {time.perf_counter() - start:.1f} s")
     return 0
 

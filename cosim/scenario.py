@@ -29,7 +29,7 @@ Format (every key is documented in the README, section "Scenario format")::
     # csv = "ref.csv"; column = "y_d"
 
     [disturbance]
-    kind = "none"                       # none | paper_example1 | paper_example2 | csv
+    kind = "none"                       # none | paper_example1 | paper_example2 | paper_example2_fixed_upsilon | csv
     # seed = 7; csv = "tau.csv"; column = "tau"
 
     [law]
@@ -63,7 +63,7 @@ from fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
-DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
+DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "paper_example2_fixed_upsilon", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")

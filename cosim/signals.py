@@ -288,9 +288,10 @@ def paper_example1_disturbance(N: int, k: int, rng: np.random.Generator) -> np.n
 def paper_example2_disturbance(N: int, k: int, rng: np.random.Generator) -> np.ndarray:
     """Injection-moulding disturbance ``w(t, k) = 5 sin(v1 0.1 t + v2 0.2 k)``.
 
-    ``v1, v2 ~ U[0, 1]`` are drawn once per trial: the paper only says they "vary
-    arbitrarily" in [0, 1]; per-trial constants are our reading. ``t = 0..N-1``,
-    ``|w| <= 5``.
+    ``v1, v2 ~ U[0, 1]``: the paper only says they "vary arbitrarily" in [0, 1]. Kind
+    ``paper_example2`` draws them once per trial (our default reading), kind
+    ``paper_example2_fixed_upsilon`` once per campaign (the draw of trial 0, so the
+    iteration dependence is only ``0.2 v2 k``). ``t = 0..N-1``, ``|w| <= 5``.
     """
     t = np.arange(N, dtype=float)
     v1, v2 = rng.uniform(0.0, 1.0, size=2)
@@ -300,8 +301,10 @@ def paper_example2_disturbance(N: int, k: int, rng: np.random.Generator) -> np.n
 _GENERATORS: dict[str, Callable[[int, int, np.random.Generator], np.ndarray]] = {
     "paper_example1": paper_example1_disturbance,
     "paper_example2": paper_example2_disturbance,
+    "paper_example2_fixed_upsilon": paper_example2_disturbance,
 }
-DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
+_DRAWN_PER_CAMPAIGN = ("paper_example2_fixed_upsilon",)  # their random numbers come from trial 0's generator
+DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "paper_example2_fixed_upsilon", "csv")
 
 
 @dataclass(frozen=True)
@@ -375,7 +378,8 @@ class Disturbance:
                     f"{self.csv_path}: trial {k} requested but the file has only {self._table.shape[1]} trial columns"
                 )
             return self._table[:, k].copy()
-        return _GENERATORS[self.kind](self.n_samples, int(k), trial_rng(self.seed, k))
+        draw = 0 if self.kind in _DRAWN_PER_CAMPAIGN else k
+        return _GENERATORS[self.kind](self.n_samples, int(k), trial_rng(self.seed, draw))
 
     def to_dict(self) -> dict:
         """JSON-able settings of the disturbance source."""

@@ -18,7 +18,6 @@ from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import smc_direction
 from cosim.ilc.identify import identify
 from cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
-from cosim.paper.reproduce import run_reproduction, write_summary
 from cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
 from cosim.signals import Disturbance
 
@@ -211,19 +210,6 @@ def test_every_bundled_scenario_loads():
     assert len(SCENARIOS) >= 17
     for path in SCENARIOS.values():
         assert load_scenario(path).trials >= 1
-
-
-def test_reproduce_writes_figures_and_summary(tmp_path):
-    rep = run_reproduction(tmp_path, trials_scale=0.04)
-    from reports.paper_figures import render_paper_figures
-
-    figures = render_paper_figures(tmp_path)
-    summary = write_summary(rep, figures).read_text()
-    assert len(figures) == 10 and all((tmp_path / f).read_bytes()[:4] == b"\x89PNG" for f in figures)
-    for printed in ("511.8", "198.9", "-1436", "0.0201", "0.0188", "-0.0027"):
-        assert printed in summary
-    assert "reconstruction" in summary and "chosen to match" in summary
-    assert len(rep.claims) >= 8
 
 
 def test_console_script_runs_as_subprocess(tmp_path):

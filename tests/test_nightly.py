@@ -34,7 +34,13 @@ def test_norm_optimal_learns_the_nominal_plants(name):
 
 def test_full_reproduction_runs(tmp_path):
     rep = run_reproduction(tmp_path)
-    assert len(rep.campaigns) == 23 and len(rep.claims) == 12
+    assert len(rep.campaigns) == 29 and len(rep.claims) == 17
+    # readings: the stated gantry horizon with (14) as printed does not give 511.78; N = 10 does (alpha 0.8713)
+    nominal = [r for r in rep.readings if r.case == "gantry_nominal"]
+    assert not next(r for r in nominal if r.is_default).gamma_alpha
+    assert any(r.N == 10 and r.gamma_alpha for r in nominal)
+    assert not any(r.reproduces for r in rep.readings if r.case.endswith("disturbed"))
+    assert next(c for c in rep.claims if "faster than P-ILC" in c["claim"])["verdict"].startswith("tie")
     # the claims that this implementation reproduces; a change here is a regression to look at
     reproduced = {c["claim"] for c in rep.claims if c["reproduced"]}
     assert any("estimation error decreases" in c for c in reproduced)
