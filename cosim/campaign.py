@@ -26,6 +26,7 @@ import numpy as np
 
 from cosim.errors import InputError
 from cosim.fmi.plant import FmuPlant
+from cosim.fmi.worker import WorkerPlant, open_plant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
@@ -66,19 +67,6 @@ class CampaignResult:
     @property
     def summary(self) -> dict:
         return self.manifest["summary"]
-
-
-def open_plant(scenario: Scenario) -> FmuPlant:
-    """Open the scenario's FMU (building a bundled plant first if needed)."""
-    cfg = scenario.plant
-    if cfg.bundled is not None:
-        from fmus.build import ensure_bundled_fmu
-
-        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi).path
-    else:
-        path = cfg.fmu
-    return FmuPlant(path, input=cfg.input, disturbance=cfg.disturbance, output=cfg.output,
-                    step_size=cfg.step_size, start_values=cfg.start_values)
 
 
 def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
@@ -207,25 +195,31 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identification: Identification | None = None,
-                 progress: bool = False, keep_signals: bool = True) -> CampaignResult:
+def run_campaign(scenario: Scenario, plant: FmuPlant | WorkerPlant | None = None,
+                 identification: Identification | None = None, progress: bool = False, keep_signals: bool = True,
+                 in_process: bool = False) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuPlant, optional
-        An already opened FMU (reused across campaigns); opened and closed here otherwise.
+    plant : FmuPlant or WorkerPlant, optional
+        An already opened plant (reused across campaigns); opened and closed here otherwise: in a
+        worker process (:class:`~cosim.fmi.worker.WorkerPlant`, with the scenario's trial timeout and
+        memory limit) unless ``in_process``.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
     progress : bool
         Show a progress bar on stderr.
     keep_signals : bool
         Keep the per-trial signals (memory O(N K)); False keeps only the metrics.
+    in_process : bool
+        Open the FMU in this process (for debugging and the benchmark floor: no timeout, memory limit
+        or protection against a crashing FMU).
     """
     with contextlib.ExitStack() as stack:
         if plant is None:
-            plant = stack.enter_context(open_plant(scenario))
+            plant = stack.enter_context(open_plant(scenario.plant) if in_process else WorkerPlant(scenario.plant))
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:

@@ -10,6 +10,7 @@ matplotlib import them lazily, so the ILC master itself stays free of both.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 import traceback
@@ -25,6 +26,7 @@ from cosim.errors import (
     InputError,
     PlantError,
 )
+from cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from fmus.generate import FMI_VERSIONS
@@ -47,6 +49,25 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {value}")
+    return value
+
+
+def positive_float(text: str, low: float = 0.0) -> float:
+    """argparse type: a finite number > ``low``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > {low:g}, found {text!r}") from None
+    if not (low < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > {low:g}, found {text}")
+    return value
+
+
+def memory_mb(text: str) -> float:
+    """argparse type: a memory limit in MB, at least the worker's own footprint."""
+    value = positive_float(text)
+    if value < MIN_MEMORY_LIMIT:
+        raise argparse.ArgumentTypeError(f"expected at least {MIN_MEMORY_LIMIT:g} MB, found {text}")
     return value
 
 
@@ -92,8 +113,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(resolve_scenario(args.scenario))
     if args.trials is not None:
         scenario = scenario.replace(trials=args.trials)
+    limits = {key: value for key, value in (("trial_timeout", args.trial_timeout),
+                                            ("memory_limit", args.memory_limit)) if value is not None}
+    if limits:
+        scenario = scenario.replace(plant=dataclasses.replace(scenario.plant, **limits))
     out = Path(args.out) if args.out else Path("results") / scenario.name
-    result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only)
+    result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only,
+                          in_process=args.in_process)
     write_results(result, out)
     print(summary_table([result]))
     print("\n" + run_summary(result))
@@ -186,6 +212,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--trials", type=positive_int, help="override the number of trials (>= 1)")
     run.add_argument("--metrics-only", action="store_true", help="keep only metrics (no signals.npz), "
                                                                  "for long campaigns")
+    run.add_argument("--trial-timeout", type=positive_float, metavar="SECONDS",
+                     help=f"kill the FMU's worker process when one trial takes longer (default: [plant] "
+                          f"trial_timeout, else {DEFAULT_TRIAL_TIMEOUT:g})")
+    run.add_argument("--memory-limit", type=memory_mb, metavar="MB",
+                     help=f"kill the FMU's worker process when its resident memory exceeds this (default: "
+                          f"[plant] memory_limit, else {DEFAULT_MEMORY_LIMIT:g})")
+    run.add_argument("--in-process", action="store_true",
+                     help="run the FMU in this process (debugging, benchmark floor): no isolation, "
+                          "timeout or memory limit")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 

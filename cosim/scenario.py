@@ -15,6 +15,8 @@ Format (every key is documented in the README, section "Scenario format")::
     # input = "u"; disturbance = "tau"; output = "y"; step_size = 0.01
     # start_values = { "x0[1]" = 60.0 } # parameters set before initialisation
     # identification_amplitude = 1.0
+    # trial_timeout = 60.0              # seconds one FMU call (a trial, opening) may take
+    # memory_limit = 2048               # MB resident for the worker process hosting the FMU
 
     [reference]
     kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
@@ -58,7 +60,7 @@ _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
          "observer"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude"},
+              "identification_amplitude", "trial_timeout", "memory_limit"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
@@ -70,8 +72,18 @@ class ScenarioError(InputError):
     """A scenario file is invalid; the message names the file, the key and what is allowed."""
 
 
+DEFAULT_TRIAL_TIMEOUT = 60.0  # seconds: one trial (or opening the FMU) in the worker process
+DEFAULT_MEMORY_LIMIT = 2048.0  # MB: resident memory of the worker process hosting the FMU
+MIN_MEMORY_LIMIT = 64.0  # MB: below this the worker's Python alone does not fit
+
+
 @dataclass(frozen=True)
 class PlantConfig:
+    """The ``[plant]`` table: which FMU, its variables, and the limits of the worker process hosting it.
+
+    Frozen and picklable: the worker process (:mod:`cosim.fmi.worker`) builds its plant from it.
+    """
+
     bundled: str | None
     fmi: int
     fmu: str | None
@@ -81,6 +93,8 @@ class PlantConfig:
     step_size: float | None
     start_values: dict
     identification_amplitude: float
+    trial_timeout: float = DEFAULT_TRIAL_TIMEOUT
+    memory_limit: float = DEFAULT_MEMORY_LIMIT
 
 
 @dataclass(frozen=True)
@@ -243,6 +257,9 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values={k: float(v) for k, v in start_values.items()},
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
+        trial_timeout=r.number(t, "trial_timeout", "plant", low=0.0, default=DEFAULT_TRIAL_TIMEOUT),
+        memory_limit=r.number(t, "memory_limit", "plant", low=MIN_MEMORY_LIMIT, open_low=False,
+                              default=DEFAULT_MEMORY_LIMIT),
     )
 
 

@@ -28,3 +28,19 @@ def specs():
 def fmu_paths(fmu_dir, specs):
     """Path of each built FMU, keyed by (plant name, FMI version)."""
     return {(name, v): build_fmu(spec, v, fmu_dir).path for name, spec in specs.items() for v in (2, 3)}
+
+
+@pytest.fixture(scope="session")
+def faulty_library(tmp_path_factory):
+    """The shared library of tests/hostile/faulty_fmu.c, compiled once per session."""
+    from hostile import compile_faulty
+
+    return compile_faulty(tmp_path_factory.mktemp("faulty-build"))
+
+
+@pytest.fixture(scope="session")
+def faulty_fmu(tmp_path_factory, faulty_library):
+    """The faulty FMU (FMI 2.0 co-simulation): misbehaves as its parameters ``fault``, ``fault_step``... say."""
+    from hostile import faulty_entries, pack_fmu
+
+    return pack_fmu(tmp_path_factory.mktemp("faulty") / "faulty.fmu", faulty_entries(faulty_library))

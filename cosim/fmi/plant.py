@@ -102,13 +102,19 @@ class _TrialBuffers:
         NumPy view of the output cells filled by get-output, y(1..n).
     steps : list of tuple
         ``(t, c_double(t0 + t h), input row t, output cell t)`` for t = 0..n-1.
+
+    Parameters
+    ----------
+    out : writable buffer, optional
+        Memory for the output cells (at least ``n`` float64); private memory by default.
     """
 
-    def __init__(self, n: int, n_in: int, t0: float, h: float) -> None:
+    def __init__(self, n: int, n_in: int, t0: float, h: float, out=None) -> None:
         self.n = n
         row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * 1
         self._in = (ctypes.c_double * max(n * n_in, 1))()
-        self._out = (ctypes.c_double * max(n, 1))()
+        out_type = ctypes.c_double * max(n, 1)
+        self._out = out_type() if out is None else out_type.from_buffer(out)
         self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * n_in].reshape(n, n_in)
         self.outputs = np.frombuffer(self._out, dtype=np.float64)[:n]
         row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
@@ -163,6 +169,7 @@ class FmuPlant:
         self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
         self._fmu = None
         self._snapshot = None
+        self._out_memory = None
         self.log: list[str] = []
         try:
             self._open(
@@ -354,11 +361,22 @@ class FmuPlant:
         self._last_time = ctypes.c_double()
         self._buffers: _TrialBuffers | None = None
 
+    def write_outputs_to(self, memory) -> None:
+        """Let every trial write ``y(1..N)`` straight into ``memory`` as the samples are produced.
+
+        ``memory`` is a writable buffer of at least N float64 (e.g. shared memory): a process
+        watching it sees how far a running trial got, so the worker that hosts the FMU can report
+        the sample reached when the FMU crashes or hangs (:mod:`cosim.fmi.worker`).
+        """
+        self._out_memory = memory
+        self._buffers = None
+
     def _trial_buffers(self, n: int) -> _TrialBuffers:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
         buffers = self._buffers
         if buffers is None or buffers.n != n:
-            buffers = self._buffers = _TrialBuffers(n, len(self.input_vrs), self.start_time, self.step_size)
+            buffers = self._buffers = _TrialBuffers(n, len(self.input_vrs), self.start_time, self.step_size,
+                                                    out=self._out_memory)
         return buffers
 
     def _log_tail(self) -> str:

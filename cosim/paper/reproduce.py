@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.campaign import CampaignResult, open_plant, run_campaign, write_results
+from cosim.campaign import CampaignResult, run_campaign, write_results
+from cosim.fmi.worker import WorkerPlant
 from cosim.ilc.gains import alpha_for_gamma, armstrong_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import identify
 from cosim.scenario import Scenario, bundled_scenarios, load_scenario
@@ -82,7 +83,7 @@ def run_reproduction(out: str | Path, progress: bool = False, trials_scale: floa
 
     for example in ("gantry", "injection"):
         base = {case: load(f"{example}_{case}_smc") for case in ("nominal", "disturbed")}
-        with open_plant(base["nominal"]) as plant:
+        with WorkerPlant(base["nominal"].plant) as plant:
             ident = identify(plant, base["nominal"].horizon, base["nominal"].plant.identification_amplitude)
             H = ident.H
             # trial-0 data: u = 0, so e0 = y_d - y(0, tau_0); taken from a short campaign on the FMU

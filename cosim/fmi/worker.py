@@ -1,0 +1,604 @@
+"""The worker process that hosts an FMU, and the master's proxy for it.
+
+An FMU is foreign native code: a segfault, ``abort()``, ``exit(n)``, a hang or a leak inside it must
+end a worker, never the process that writes results and decides the exit status.  So the master
+talks to its plant through :class:`WorkerPlant`, a proxy with the plant interface (``trial``,
+``info``, ``start_time``, ``step_size``, ``close``; any other attribute of the plant is forwarded), and
+the FMU runs in a child process, ``python -m cosim.fmi.worker``, that builds its plant with
+:func:`open_plant` -- the one place a plant is constructed from a scenario's :class:`PlantConfig`.
+
+Channel: a Unix socket pair carries small framed messages; the trial arrays ``u``, ``tau`` and ``y``
+live in shared memory (an anonymous ``memfd``), so a trial costs one round trip of a few bytes.  The
+plant writes ``y`` into the shared memory sample by sample (:meth:`FmuPlant.write_outputs_to`), which
+is how the master knows the sample a crashed or hung trial reached.
+
+Limits, enforced by the master: every call must answer within ``trial_timeout`` seconds, and the
+worker's resident memory (reported after each trial, polled every 50 ms while one runs) must
+stay under ``memory_limit`` MB; otherwise the worker is killed and the failure is a
+:class:`~cosim.fmi.archive.FmuError` naming the cause, the trial, the sample reached and the tail of
+the FMU's log.  Ctrl-C in the master kills the worker at once.
+
+The worker is started with :class:`subprocess.Popen`, never with :mod:`multiprocessing`, so it can be
+started from a daemonic process such as a Dask worker ("daemonic processes are not allowed to have
+children" applies to multiprocessing only).  It runs in its own session (terminal signals reach the
+master only), dies with its master (a thread watches its stdin, which only the master holds open),
+and gets a private temporary folder -- where the FMU is extracted -- that the master deletes when the
+worker ends, however it ends.  The channel isolates faults; it is not a security sandbox.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import mmap
+import os
+import pickle
+import select
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import weakref
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cosim.errors import InputError, PlantError, trial_name
+from cosim.fmi.archive import FmuError, FmuInputError
+from cosim.fmi.plant import FmuPlant
+
+if TYPE_CHECKING:
+    from cosim.scenario import PlantConfig
+
+__all__ = ["WorkerError", "WorkerPlant", "open_plant"]
+
+POLL_S = 0.05  # how often the master looks at a running worker's memory and liveness
+SPIN_S = 100e-6  # how long the worker polls for the next message before it sleeps
+START_TIMEOUT_S = 60.0  # Python start-up and imports of the worker, before the FMU is opened
+CLOSE_TIMEOUT_S = 5.0
+_HEADER = struct.Struct("<cI")
+MAX_MESSAGE_BYTES = 64 << 20
+_FROM_WORKER = frozenset((b"S", b"V", b"K", b"E"))
+_TRIAL = struct.Struct("<I?")
+_RSS = struct.Struct("<q")
+_WORKER_PREFIX = "smcilc-worker-"
+
+
+def open_plant(config: PlantConfig) -> FmuPlant:
+    """Open the FMU a ``[plant]`` table describes (building a bundled plant first if needed).
+
+    The one place a plant is constructed: the worker process calls it, and so does ``--in-process``.
+    A bundled plant's cached FMU must match the sha256 its build record states.
+    """
+    record = None
+    if config.bundled is not None:
+        from fmus.build import ensure_bundled_fmu
+
+        record = ensure_bundled_fmu(config.bundled, config.fmi)
+        path = record.path
+    else:
+        path = config.fmu
+    plant = FmuPlant(path, input=config.input, disturbance=config.disturbance, output=config.output,
+                     step_size=config.step_size, start_values=config.start_values)
+    if record is not None and plant.sha256 != record.sha256:
+        plant.close()
+        raise FmuInputError(f"{path}: sha256 {plant.sha256[:16]} differs from its build record "
+                            f"({record.sha256[:16]}); rebuild it with `smcilc fmus build --force`")
+    return plant
+
+
+class WorkerError(RuntimeError):
+    """The worker process broke its protocol or raised something unexpected (an internal error, exit 4)."""
+
+
+# -- framing -----------------------------------------------------------------------------------------------
+def _send(sock: socket.socket, kind: bytes, payload: bytes = b"") -> None:
+    sock.sendall(_HEADER.pack(kind, len(payload)) + payload)
+
+
+def _recv_exact(sock: socket.socket, n: int) -> bytes:
+    buf = bytearray(n)
+    view, got = memoryview(buf), 0
+    while got < n:
+        chunk = sock.recv_into(view[got:])
+        if not chunk:
+            raise EOFError
+        got += chunk
+    return bytes(buf)
+
+
+class _BadFrame(Exception):
+    """Bytes on the channel that are not one of the protocol's messages."""
+
+
+def _recv(sock: socket.socket, first: bytes = b"", kinds: frozenset[bytes] | None = None) -> tuple[bytes, bytes]:
+    """One framed message; ``first`` holds bytes of it already read; ``kinds`` are the ones expected."""
+    data = first or sock.recv(4096)
+    if not data:
+        raise EOFError
+    if len(data) < _HEADER.size:
+        data += _recv_exact(sock, _HEADER.size - len(data))
+    kind, size = _HEADER.unpack_from(data)
+    if (kinds is not None and kind not in kinds) or size > MAX_MESSAGE_BYTES:
+        raise _BadFrame(data[:16])
+    payload = data[_HEADER.size:]
+    if len(payload) < size:
+        payload += _recv_exact(sock, size - len(payload))
+    return kind, payload
+
+
+def _recv_spinning(sock: socket.socket, spin_s: float) -> tuple[bytes, bytes]:
+    """Like :func:`_recv`, but poll without sleeping for ``spin_s`` first: the master usually answers a
+    trial with the next one within microseconds, and a sleeping process takes far longer to wake."""
+    end = time.perf_counter() + spin_s
+    while time.perf_counter() < end:
+        try:
+            data = sock.recv(4096, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            continue
+        return _recv(sock, data) if data else _recv(sock, b"")
+    return _recv(sock)
+
+
+def _label(k: int | str) -> bytes:
+    return (b"s" + k.encode()) if isinstance(k, str) else (b"i" + str(int(k)).encode())
+
+
+def _unlabel(data: bytes) -> int | str:
+    return data[1:].decode() if data[:1] == b"s" else int(data[1:])
+
+
+class _Arrays:
+    """``u``, ``tau`` and ``y`` of ``capacity`` samples each, in one shared mapping of a file descriptor."""
+
+    def __init__(self, fd: int, capacity: int) -> None:
+        self.capacity = capacity
+        self.map = mmap.mmap(fd, max(3 * capacity, 1) * 8)
+        flat = np.frombuffer(self.map, dtype=np.float64)
+        self.u, self.tau, self.y = flat[:capacity], flat[capacity:2 * capacity], flat[2 * capacity:3 * capacity]
+
+
+def _memory_fd() -> int:
+    if hasattr(os, "memfd_create"):
+        return os.memfd_create("smcilc-trial", 0)  # anonymous: nothing on disk, gone when both ends close
+    fh = tempfile.TemporaryFile()  # unlinked at once
+    fd = os.dup(fh.fileno())
+    fh.close()
+    return fd
+
+
+# -- the master's side -------------------------------------------------------------------------------------
+class _LogTail:
+    """The last lines the worker printed (FMU log lines are copied to its stdout), drained by a thread."""
+
+    def __init__(self, stream) -> None:
+        self.lines: collections.deque[str] = collections.deque(maxlen=20)
+        self._partial = b""
+        self._thread = threading.Thread(target=self._drain, args=(stream,), daemon=True, name="smcilc-worker-log")
+        self._thread.start()
+
+    def _drain(self, stream) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            while chunk := stream.read1(1 << 16):
+                *done, self._partial = (self._partial + chunk).split(b"\n")
+                self._partial = self._partial[-2000:]
+                for line in done:
+                    if line.strip():
+                        self.lines.append(line.decode("utf-8", "replace").strip()[:300])
+
+    def tail(self, n: int = 3) -> str:
+        self._thread.join(timeout=0.5)  # after the worker ended: let the last lines arrive
+        lines = list(self.lines)
+        if self._partial.strip():
+            lines.append(self._partial.decode("utf-8", "replace").strip()[:300])
+        return " | ".join(lines[-n:]) or "(empty)"
+
+
+def _resident_mb(pid: int) -> float | None:
+    """Resident memory of a process in MB (Linux ``/proc``; None where unavailable)."""
+    try:
+        with open(f"/proc/{pid}/status", "rb") as fh:
+            for line in fh:
+                if line.startswith(b"VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _remove_stale_worker_dirs() -> None:
+    """Delete temporary folders of workers whose master died without cleaning up (e.g. SIGKILL)."""
+    for path in Path(tempfile.gettempdir()).glob(_WORKER_PREFIX + "*-*"):
+        try:
+            pid = int(path.name[len(_WORKER_PREFIX):].split("-")[0])
+            if path.stat().st_uid != os.getuid() or pid == os.getpid():
+                continue
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(path, ignore_errors=True)
+        except (ValueError, OSError):
+            continue
+
+
+def _cleanup(proc: subprocess.Popen | None, tmp: str) -> None:
+    if proc is not None and proc.poll() is None:
+        with contextlib.suppress(OSError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=CLOSE_TIMEOUT_S)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+class WorkerPlant:
+    """A plant built by :func:`open_plant` in a worker process, behind the plant interface.
+
+    Parameters
+    ----------
+    config : PlantConfig
+        The scenario's ``[plant]`` table; ``trial_timeout`` and ``memory_limit`` are enforced here.
+    capacity : int
+        Initial trial length of the shared arrays (they grow when a longer trial comes).
+
+    Raises
+    ------
+    FmuInputError
+        If the FMU cannot be opened for a reason of the input (archive, model description, variable).
+    FmuError
+        If opening it fails at run time, or the worker crashes, exits or exceeds a limit.
+    """
+
+    def __init__(self, config: PlantConfig, capacity: int = 1024) -> None:
+        self.config = config
+        self.trial_timeout = float(config.trial_timeout)
+        self.memory_limit = float(config.memory_limit)
+        self._proc: subprocess.Popen | None = None
+        self._dead: str | None = None
+        if config.bundled is not None:  # build (or find) the cached FMU here, so the worker only opens it
+            from fmus.build import ensure_bundled_fmu
+
+            ensure_bundled_fmu(config.bundled, config.fmi)
+        from fmus.build import default_fmu_dir
+
+        _remove_stale_worker_dirs()
+        self._tmp = tempfile.mkdtemp(prefix=f"{_WORKER_PREFIX}{os.getpid()}-")
+        self._sock, child = socket.socketpair()
+        self._memory = _memory_fd()
+        try:
+            os.ftruncate(self._memory, max(3 * capacity, 1) * 8)
+            self._arrays = _Arrays(self._memory, capacity)
+            env = {**os.environ, "TMPDIR": self._tmp, "SMCILC_FMU_DIR": str(default_fmu_dir().resolve()),
+                   "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                   "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]),
+                                                  *filter(None, [os.environ.get("PYTHONPATH")])])}
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "cosim.fmi.worker", str(child.fileno()), str(self._memory), str(capacity)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                pass_fds=(child.fileno(), self._memory), env=env, cwd=self._tmp, start_new_session=True)
+        except BaseException:
+            self._sock.close()
+            os.close(self._memory)
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            raise
+        finally:
+            child.close()
+        self._finalizer = weakref.finalize(self, _cleanup, self._proc, self._tmp)
+        self._poller = select.poll()
+        self._poller.register(self._sock, select.POLLIN | select.POLLHUP | select.POLLERR)
+        self._sock.settimeout(max(self.trial_timeout, 1.0))  # no read or write on the channel blocks for ever
+        self._log = _LogTail(self._proc.stdout)
+        try:
+            self._expect(b"S", START_TIMEOUT_S, "starting the worker")
+            _send(self._sock, b"O", pickle.dumps(config))
+            ready = self._value(self.trial_timeout, "opening the FMU")
+        except BaseException:
+            self.close()
+            raise
+        self.start_time: float = ready["start_time"]
+        self.step_size: float = ready["step_size"]
+        self._progress: bool = ready["progress"]
+        self.pid: int = self._proc.pid
+
+    # -- plant interface ---------------------------------------------------------------------------------
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
+        """Run one trial in the worker; see :meth:`cosim.fmi.plant.FmuPlant.trial`."""
+        u = np.asarray(u, dtype=float)
+        n = u.size
+        if n > self._arrays.capacity:
+            self._grow(n)
+        arrays = self._arrays
+        arrays.u[:n] = u
+        if tau is not None:
+            arrays.tau[:n] = tau
+        arrays.y[:n] = np.nan
+        self._check_alive()
+        _send(self._sock, b"T", _TRIAL.pack(n, tau is not None) + _label(k))
+        kind, payload = self._reply(self.trial_timeout, k, n)
+        if kind != b"K":
+            self._fail("protocol", f"the worker answered a trial with message {kind!r}", k, n)
+        rss = _RSS.unpack(payload)[0] / (1 << 20)
+        if rss > self.memory_limit:
+            self._fail("memory", f"the worker's memory reached {rss:.0f} MB, past the limit of "
+                                 f"{self.memory_limit:g} MB,", k, n)
+        return arrays.y[:n].copy()
+
+    def info(self):
+        """The plant's :class:`~cosim.fmi.plant.FmuInfo` (restart method and fallbacks as of now)."""
+        return self._call("info")
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        self._check_alive()
+        _send(self._sock, b"A", name.encode())
+        value = self._value(self.trial_timeout, f"reading plant attribute {name!r}")
+        if isinstance(value, _Callable):
+            return lambda *args, **kwargs: self._call(name, *args, **kwargs)
+        return value
+
+    def close(self) -> None:
+        """Close the plant in the worker, end the worker and delete its temporary folder."""
+        proc = self._proc
+        if proc is not None and proc.poll() is None and self._dead is None:
+            with contextlib.suppress(Exception):
+                _send(self._sock, b"Q")
+                self._value(CLOSE_TIMEOUT_S, "closing the FMU")
+        self._dead = self._dead or "closed"
+        with contextlib.suppress(OSError):
+            self._sock.close()
+        if proc is not None and proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+        self._finalizer()
+        if proc is not None and proc.stdout is not None:
+            with contextlib.suppress(OSError):
+                proc.stdout.close()
+        with contextlib.suppress(OSError):
+            os.close(self._memory)
+
+    def __enter__(self) -> WorkerPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- channel ------------------------------------------------------------------------------------------
+    def _call(self, name: str, *args, **kwargs):
+        self._check_alive()
+        _send(self._sock, b"C", pickle.dumps((name, args, kwargs)))
+        return self._value(self.trial_timeout, f"calling plant.{name}()")
+
+    def _grow(self, n: int) -> None:
+        capacity = max(n, 2 * self._arrays.capacity)
+        os.ftruncate(self._memory, 3 * capacity * 8)
+        self._check_alive()
+        _send(self._sock, b"R", struct.pack("<Q", capacity))
+        self._value(self.trial_timeout, "resizing the shared trial arrays")
+        self._arrays = _Arrays(self._memory, capacity)
+
+    def _check_alive(self) -> None:
+        if self._dead is not None:
+            raise FmuError(f"the worker process hosting the FMU is no longer running ({self._dead})",
+                           cause="dead")
+
+    def _expect(self, kind: bytes, timeout: float, what: str) -> bytes:
+        got, payload = self._reply(timeout, what, None)
+        if got != kind:
+            self._fail("protocol", f"the worker sent message {got!r}, expected {kind!r},", what, None)
+        return payload
+
+    def _value(self, timeout: float, what: str):
+        payload = self._expect(b"V", timeout, what)
+        try:
+            return pickle.loads(payload)
+        except Exception:  # noqa: BLE001 - a garbled channel (something in the worker wrote to it)
+            self._fail("protocol", "the worker sent an unreadable message", what, None)
+
+    def _reply(self, timeout: float, k: int | str, n: int | None) -> tuple[bytes, bytes]:
+        """Wait for the worker's next message, enforcing the time and memory limits; re-raise its errors."""
+        deadline = time.monotonic() + timeout
+        try:
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self._fail("timeout", f"no answer within the trial timeout of {timeout:g} s", k, n)
+                if self._poller.poll(1000 * min(remaining, POLL_S)):
+                    try:
+                        kind, payload = _recv(self._sock, kinds=_FROM_WORKER)
+                    except (_BadFrame, TimeoutError) as exc:
+                        what = "a partial message" if isinstance(exc, TimeoutError) else f"bytes {exc.args[0]!r}"
+                        self._fail("protocol", f"the channel to the worker carried {what}, not a message "
+                                               "(did the FMU write to a file descriptor it does not own?)", k, n)
+                    except (EOFError, OSError):
+                        self._died(k, n)
+                    if kind == b"E":
+                        self._reraise(payload)
+                    return kind, payload
+                if self._proc.poll() is not None:
+                    self._died(k, n)
+                rss = _resident_mb(self._proc.pid)
+                if rss is not None and rss > self.memory_limit:
+                    self._fail("memory", f"the worker's memory reached {rss:.0f} MB, past the limit of "
+                                         f"{self.memory_limit:g} MB,", k, n)
+        except (KeyboardInterrupt, SystemExit):
+            self._kill("interrupted")
+            raise
+
+    def _where(self, k: int | str, n: int | None) -> tuple[str, int | None]:
+        if n is None:  # not a trial: k names what the worker was doing
+            return f"while {k}", None
+        sample = None
+        if self._progress and n:
+            pending = np.flatnonzero(np.isnan(self._arrays.y[:n]))
+            sample = int(pending[0]) if pending.size else n - 1
+        return f"during {trial_name(k)}, sample t={'?' if sample is None else sample} of {n}", sample
+
+    def _kill(self, reason: str) -> None:
+        self._dead = reason
+        _cleanup(self._proc, self._tmp)
+
+    def _fail(self, cause: str, what: str, k: int | str, n: int | None) -> None:
+        where, sample = self._where(k, n)
+        self._kill(cause)
+        hint = {"timeout": "; raise it with --trial-timeout or [plant] trial_timeout",
+                "memory": "; raise it with --memory-limit or [plant] memory_limit"}.get(cause, "")
+        raise FmuError(f"{self._fmu_name()}: {what} {where}; the worker was killed{hint}; "
+                       f"FMU log: {self._log.tail()}", trial=None if n is None else k, sample=sample, cause=cause)
+
+    def _died(self, k: int | str, n: int | None) -> None:
+        where, sample = self._where(k, n)
+        try:
+            code = self._proc.wait(timeout=CLOSE_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            code = None
+        self._kill("ended")
+        if code is not None and code < 0:
+            name = signal.Signals(-code).name if -code in signal.valid_signals() else f"signal {-code}"
+            what, cause = f"the worker process hosting the FMU was killed by {name} "\
+                          f"({signal.strsignal(-code) or 'unknown signal'})", "signal"
+        else:
+            what, cause = f"the FMU ended the worker process with exit status {code}", "exit"
+        raise FmuError(f"{self._fmu_name()}: {what} {where}; FMU log: {self._log.tail()}",
+                       trial=None if n is None else k, sample=sample, cause=cause)
+
+    def _reraise(self, payload: bytes) -> None:
+        try:
+            family, message, trial, sample, cause = pickle.loads(payload)
+        except Exception:  # noqa: BLE001 - a garbled channel
+            self._fail("protocol", "the worker sent an unreadable error message", "running the FMU", None)
+        if family == "plant":
+            raise FmuError(message, trial=trial, sample=sample, cause=cause)
+        if family == "input":
+            raise FmuInputError(message)
+        if family == "interrupt":
+            raise KeyboardInterrupt
+        if family == "attribute":
+            raise AttributeError(message)
+        raise WorkerError(f"in the worker process: {message}")
+
+    def _fmu_name(self) -> str:
+        return str(self.config.fmu) if self.config.bundled is None else f"bundled plant {self.config.bundled!r}"
+
+
+class _Callable:
+    """Marker: the attribute the master asked for is a method (call it through ``C`` messages)."""
+
+
+# -- the worker's side -------------------------------------------------------------------------------------
+class _TeeLog(list):
+    """The plant's log list, also copied line by line to stdout, which the master keeps reading."""
+
+    def append(self, line) -> None:
+        super().append(line)
+        with contextlib.suppress(OSError):
+            os.write(1, (str(line).replace("\n", " ") + "\n").encode("utf-8", "replace"))
+
+
+def _error_payload(exc: BaseException) -> bytes:
+    if isinstance(exc, PlantError):
+        family = "plant"
+    elif isinstance(exc, InputError):
+        family = "input"
+    elif isinstance(exc, KeyboardInterrupt):
+        family = "interrupt"
+    elif isinstance(exc, AttributeError):
+        family = "attribute"
+    else:
+        family = "internal"
+    message = f"{type(exc).__name__}: {exc}" if family == "internal" else str(exc)
+    return pickle.dumps((family, message, getattr(exc, "trial", None), getattr(exc, "sample", None),
+                         getattr(exc, "cause", None)))
+
+
+def _watch_master() -> None:
+    """End this worker when the master is gone (stdin, held open only by the master, reaches EOF)."""
+    with contextlib.suppress(OSError):
+        while os.read(0, 4096):
+            pass
+    os._exit(70)
+
+
+class _Resident:
+    """This process's resident memory in bytes, read from ``/proc/self/statm`` (one ``pread``; -1 elsewhere).
+
+    Not ``ru_maxrss``: Linux carries a process's peak over ``exec`` from the parent it was forked from.
+    """
+
+    def __init__(self) -> None:
+        self.page = os.sysconf("SC_PAGE_SIZE")
+        try:
+            self.fd = os.open("/proc/self/statm", os.O_RDONLY)
+        except OSError:
+            self.fd = None
+
+    def __call__(self) -> int:
+        if self.fd is None:
+            return -1
+        return int(os.pread(self.fd, 128, 0).split()[1]) * self.page
+
+
+def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
+    """The worker's loop: open the plant, then answer trial, attribute, call, resize and quit messages."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_master, daemon=True, name="smcilc-master-watch").start()
+    sock = socket.socket(fileno=sock_fd)
+    arrays = _Arrays(memory_fd, capacity)
+    resident = _Resident()
+    _send(sock, b"S")
+    kind, payload = _recv(sock)
+    try:
+        if kind != b"O":
+            raise WorkerError(f"expected the open message, got {kind!r}")
+        plant = open_plant(pickle.loads(payload))
+    except BaseException as exc:  # noqa: BLE001 - every failure goes back to the master
+        _send(sock, b"E", _error_payload(exc))
+        return
+    if isinstance(getattr(plant, "log", None), list):
+        for line in plant.log:
+            os.write(1, (str(line) + "\n").encode("utf-8", "replace"))
+        plant.log = _TeeLog(plant.log)
+    progress = hasattr(plant, "write_outputs_to")
+    if progress:
+        plant.write_outputs_to(arrays.y)
+    _send(sock, b"V", pickle.dumps({"start_time": plant.start_time, "step_size": plant.step_size,
+                                    "progress": progress}))
+    while True:
+        try:
+            kind, payload = _recv_spinning(sock, SPIN_S)
+        except EOFError:
+            break
+        try:
+            if kind == b"T":
+                n, has_tau = _TRIAL.unpack_from(payload)
+                y = plant.trial(arrays.u[:n], arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]))
+                arrays.y[:n] = y
+                _send(sock, b"K", _RSS.pack(resident()))
+            elif kind == b"R":
+                capacity = struct.unpack("<Q", payload)[0]
+                arrays = _Arrays(memory_fd, capacity)
+                if progress:
+                    plant.write_outputs_to(arrays.y)
+                _send(sock, b"V", pickle.dumps(None))
+            elif kind == b"A":
+                value = getattr(plant, payload.decode())
+                _send(sock, b"V", pickle.dumps(_Callable() if callable(value) else value))
+            elif kind == b"C":
+                name, args, kwargs = pickle.loads(payload)
+                _send(sock, b"V", pickle.dumps(getattr(plant, name)(*args, **kwargs)))
+            elif kind == b"Q":
+                plant.close()
+                _send(sock, b"V", pickle.dumps(None))
+                break
+            else:
+                raise WorkerError(f"unknown message {kind!r}")
+        except Exception as exc:  # noqa: BLE001 - every failure goes back to the master
+            _send(sock, b"E", _error_payload(exc))
+
+
+if __name__ == "__main__":
+    serve(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]))

@@ -1,0 +1,165 @@
+"""The worker process that hosts an FMU: same numbers as in-process, limits, crashes, Ctrl-C, daemonic parents."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hostile import scenario_text
+
+from cosim.campaign import run_campaign
+from cosim.fmi.archive import FmuError, FmuInputError
+from cosim.fmi.worker import WorkerPlant, open_plant
+from cosim.scenario import bundled_scenarios, load_scenario
+
+SCENARIOS = bundled_scenarios()
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_worker_trials_are_bit_identical_to_in_process():
+    config = load_scenario(SCENARIOS["injection_disturbed_smc"]).plant
+    rng = np.random.default_rng(3)
+    with WorkerPlant(config, capacity=8) as remote, open_plant(config) as local:
+        assert remote.start_time == local.start_time and remote.step_size == local.step_size
+        assert remote.info() == local.info() and remote.restart_method == "snapshot"  # forwarded attribute
+        for n in (5, 200, 2000):  # 200 and 2000 grow the shared arrays past capacity 8
+            u, tau = rng.standard_normal((2, n))
+            assert np.array_equal(remote.trial(u, tau, 1), local.trial(u, tau, 1))
+        assert np.array_equal(remote.trial(np.ones(7)), local.trial(np.ones(7)))  # tau omitted
+        assert remote.pid in _children(os.getpid())
+        pid = remote.pid
+    assert not _alive(pid)
+
+
+def test_campaign_isolated_equals_in_process():
+    s = load_scenario(SCENARIOS["gantry_disturbed_smc"]).replace(trials=8)
+    a, b = run_campaign(s), run_campaign(s, in_process=True)
+    for key in ("u", "y", "theta", "theta_hat"):
+        assert np.array_equal(a.signals[key], b.signals[key], equal_nan=True)
+
+
+def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):
+    s = load_scenario(SCENARIOS["gantry_nominal_p"])
+    with pytest.raises(FmuInputError, match="no variable 'speed'"):
+        WorkerPlant(s.plant.__class__(**{**s.plant.__dict__, "output": "speed"}))
+    path = tmp_path / "s.toml"
+    path.write_text(scenario_text(faulty_fmu, "error", step=1, after=1))
+    with WorkerPlant(load_scenario(path).plant) as plant:
+        assert np.array_equal(plant.trial(np.ones(3)), [1.0, 1.5, 1.75])  # step 1 reached once: no fault yet
+        with pytest.raises(FmuError, match="trial 5, sample t=1: doStep returned Error") as err:
+            plant.trial(np.zeros(3), k=5)
+        assert (err.value.trial, err.value.sample, err.value.cause) == (5, 1, "status")
+        assert plant.info().model_name == "faulty" and _alive(plant.pid)  # the worker survives an error status
+        with pytest.raises(FmuError, match="trial 6, sample t=1"):  # and the FMU keeps failing there
+            plant.trial(np.zeros(3), k=6)
+
+
+@pytest.mark.parametrize(("fault", "extra", "pattern", "cause"), [
+    ("segfault", "", r"killed by SIGSEGV \(Segmentation fault\) during trial 2, sample t=3 of 6", "signal"),
+    ("exit0", "", r"ended the worker process with exit status 0 during trial 2, sample t=3 of 6", "exit"),
+    ("hang", "trial_timeout = 0.5", r"trial timeout of 0.5 s during trial 2, sample t=3 of 6", "timeout"),
+    ("leak", "memory_limit = 200", r"past the limit of 200 MB, during trial 2", "memory"),
+])
+def test_worker_failure_names_cause_trial_and_sample(tmp_path, faulty_fmu, fault, extra, pattern, cause):
+    path = tmp_path / "s.toml"
+    path.write_text(scenario_text(faulty_fmu, fault, step=3, after=2, extra_plant=extra))
+    with WorkerPlant(load_scenario(path).plant) as plant:
+        for k in (0, 1):
+            plant.trial(np.zeros(6), k=k)
+        start = time.monotonic()
+        with pytest.raises(FmuError, match=pattern) as err:
+            plant.trial(np.zeros(6), k=2)
+        assert err.value.cause == cause and err.value.trial == 2
+        if fault == "hang":
+            assert time.monotonic() - start < 0.5 + 1.0
+        pid, tmp = plant.pid, plant._tmp
+        with pytest.raises(FmuError, match="no longer running"):
+            plant.trial(np.zeros(6), k=3)
+    assert not _alive(pid) and not Path(tmp).exists()
+
+
+def _start_hanging_run(tmp_path, faulty_fmu, **kwargs) -> tuple[subprocess.Popen, int]:
+    """``smcilc run`` on an FMU that hangs (sleeping) in its first doStep; returns it once the worker sleeps."""
+    path = tmp_path / "hang.toml"
+    path.write_text(scenario_text(faulty_fmu, "hang", step=1, after=0, extra_plant="trial_timeout = 600"))
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(path), "--out", str(tmp_path / "out"),
+                             "--quiet"], cwd=tmp_path, **kwargs)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        workers = _children(proc.pid)
+        if workers and _sleeping(workers[0]):
+            return proc, workers[0]
+        time.sleep(0.02)
+    proc.kill()
+    raise AssertionError("the worker never reached the hang")
+
+
+def _sleeping(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/wchan").read_text() in ("hrtimer_nanosleep", "do_nanosleep")
+    except OSError:
+        return False
+
+
+def test_ctrl_c_kills_a_hung_fmu_within_a_second(tmp_path, faulty_fmu):
+    proc, worker = _start_hanging_run(tmp_path, faulty_fmu, stderr=subprocess.PIPE, text=True)
+    start = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=30)[1]
+    assert time.monotonic() - start < 1.0
+    assert proc.returncode == 130 and err.count("\n") == 1 and "interrupted" in err
+    assert not _alive(worker)
+
+
+def test_worker_ends_when_its_master_is_killed(tmp_path, faulty_fmu):
+    proc, worker = _start_hanging_run(tmp_path, faulty_fmu, stderr=subprocess.DEVNULL)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while _alive(worker) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not _alive(worker)
+
+
+def _campaign_in_daemon(queue) -> None:
+    s = load_scenario(SCENARIOS["gantry_nominal_p"]).replace(trials=3)
+    queue.put(run_campaign(s).metrics["rms"].tolist())
+
+
+def test_worker_starts_from_a_daemonic_process():
+    """Dask workers are daemonic; multiprocessing refuses them children, subprocess does not."""
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_campaign_in_daemon, args=(queue,), daemon=True)
+    proc.start()
+    rms = queue.get(timeout=120)
+    proc.join(timeout=30)
+    s = load_scenario(SCENARIOS["gantry_nominal_p"]).replace(trials=3)
+    assert rms == run_campaign(s, in_process=True).metrics["rms"].tolist()
