@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import InputError
-from cosim.fmi.plant import FmuPlant
+from cosim.fmi.instance import FmuInstance
 from cosim.fmi.worker import WorkerPlant, open_plant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import rms
+from cosim.ilc.lifted import LiftedOperator, rms
 from cosim.ilc.observer import DisturbanceObserver
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
@@ -55,7 +55,7 @@ class CampaignResult:
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
-        The lifted model identified from the FMU (H is kept in memory, not written to disk).
+        The lifted model identified from the FMU (its operator H is kept in memory, not written to disk).
     """
 
     scenario: Scenario
@@ -69,7 +69,7 @@ class CampaignResult:
         return self.manifest["summary"]
 
 
-def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
+def reference(scenario: Scenario, plant: FmuInstance) -> tuple[np.ndarray, np.ndarray]:
     """The reference y_d(1..N) and its sample times t = t0 + (1..N) h."""
     n, ref = scenario.horizon, scenario.reference
     t = plant.start_time + plant.step_size * np.arange(1, n + 1)
@@ -113,7 +113,7 @@ def _direction(law_cfg):
     return None
 
 
-def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
+def design(scenario: Scenario, H: LiftedOperator, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
     """Resolve ``auto`` gains from trial-0 data by minimising the predicted trial-1 RMS (Theorem 3).
 
     Returns a dict with ``gamma``, ``l`` and a record of how they were obtained.
@@ -166,7 +166,7 @@ def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.nda
     return {"gamma": gamma, "l": comp, **record}
 
 
-def build_law(scenario: Scenario, H: np.ndarray, gamma: float | None, comp: float,
+def build_law(scenario: Scenario, H: LiftedOperator, gamma: float | None, comp: float,
               observer: DisturbanceObserver | None) -> IlcLaw:
     """Construct the scenario's law with resolved gains."""
     law = scenario.law
@@ -195,7 +195,7 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def run_campaign(scenario: Scenario, plant: FmuPlant | WorkerPlant | None = None,
+def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = None,
                  identification: Identification | None = None, progress: bool = False, keep_signals: bool = True,
                  in_process: bool = False) -> CampaignResult:
     """Run one scenario on its FMU.
@@ -203,7 +203,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | WorkerPlant | None = None
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuPlant or WorkerPlant, optional
+    plant : FmuInstance or WorkerPlant, optional
         An already opened plant (reused across campaigns); opened and closed here otherwise: in a
         worker process (:class:`~cosim.fmi.worker.WorkerPlant`, with the scenario's trial timeout and
         memory limit) unless ``in_process``.
@@ -219,11 +219,12 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | WorkerPlant | None = None
     """
     with contextlib.ExitStack() as stack:
         if plant is None:
-            plant = stack.enter_context(open_plant(scenario.plant) if in_process else WorkerPlant(scenario.plant))
+            plant = stack.enter_context(open_plant(scenario) if in_process else WorkerPlant(scenario))
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:
-            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed)
+            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed,
+                                      structure=scenario.plant.lifted_model)
         H = identification.H
         y_d, t = reference(scenario, plant)
         dist = scenario.disturbance

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import signal
@@ -44,9 +45,9 @@ def _alive(pid: int) -> bool:
 
 
 def test_worker_trials_are_bit_identical_to_in_process():
-    config = load_scenario(SCENARIOS["injection_disturbed_smc"]).plant
+    scenario = load_scenario(SCENARIOS["injection_disturbed_smc"])
     rng = np.random.default_rng(3)
-    with WorkerPlant(config, capacity=8) as remote, open_plant(config) as local:
+    with WorkerPlant(scenario, capacity=8) as remote, open_plant(scenario) as local:
         assert remote.start_time == local.start_time and remote.step_size == local.step_size
         assert remote.info() == local.info() and remote.restart_method == "snapshot"  # forwarded attribute
         for n in (5, 200, 2000):  # 200 and 2000 grow the shared arrays past capacity 8
@@ -68,11 +69,11 @@ def test_campaign_isolated_equals_in_process():
 def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):
     s = load_scenario(SCENARIOS["gantry_nominal_p"])
     with pytest.raises(FmuInputError, match="no variable 'speed'"):
-        WorkerPlant(s.plant.__class__(**{**s.plant.__dict__, "output": "speed"}))
+        WorkerPlant(s.replace(plant=dataclasses.replace(s.plant, output="speed")))
     path = tmp_path / "s.toml"
-    path.write_text(scenario_text(faulty_fmu, "error", step=1, after=1))
-    with WorkerPlant(load_scenario(path).plant) as plant:
-        assert np.array_equal(plant.trial(np.ones(3)), [1.0, 1.5, 1.75])  # step 1 reached once: no fault yet
+    path.write_text(scenario_text(faulty_fmu, "error", step=1, after=3))  # the restart check runs 2 probe trials
+    with WorkerPlant(load_scenario(path)) as plant:
+        assert np.array_equal(plant.trial(np.ones(3)), [1.0, 1.5, 1.75])  # step 1 reached 3 times: no fault yet
         with pytest.raises(FmuError, match="trial 5, sample t=1: doStep returned Error") as err:
             plant.trial(np.zeros(3), k=5)
         assert (err.value.trial, err.value.sample, err.value.cause) == (5, 1, "status")
@@ -89,8 +90,8 @@ def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):
 ])
 def test_worker_failure_names_cause_trial_and_sample(tmp_path, faulty_fmu, fault, extra, pattern, cause):
     path = tmp_path / "s.toml"
-    path.write_text(scenario_text(faulty_fmu, fault, step=3, after=2, extra_plant=extra))
-    with WorkerPlant(load_scenario(path).plant) as plant:
+    path.write_text(scenario_text(faulty_fmu, fault, step=3, after=4, extra_plant=extra))  # 2 probes, trials 0, 1
+    with WorkerPlant(load_scenario(path)) as plant:
         for k in (0, 1):
             plant.trial(np.zeros(6), k=k)
         start = time.monotonic()

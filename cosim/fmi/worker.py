@@ -51,10 +51,12 @@ import numpy as np
 
 from cosim.errors import InputError, PlantError, trial_name
 from cosim.fmi.archive import FmuError, FmuInputError
+from cosim.fmi.instance import FmuInstance
+from cosim.fmi.native import native_library, trial_loop_choice
 from cosim.fmi.plant import FmuPlant
 
 if TYPE_CHECKING:
-    from cosim.scenario import PlantConfig
+    from cosim.scenario import Scenario
 
 __all__ = ["WorkerError", "WorkerPlant", "open_plant"]
 
@@ -70,22 +72,41 @@ _RSS = struct.Struct("<q")
 _WORKER_PREFIX = "smcilc-worker-"
 
 
-def open_plant(config: PlantConfig) -> FmuPlant:
-    """Open the FMU a ``[plant]`` table describes (building a bundled plant first if needed).
+def open_plant(scenario: Scenario) -> FmuInstance:
+    """Open the scenario's FMU (building a bundled plant first if needed): the ONE place a plant is made.
 
-    The one place a plant is constructed: the worker process calls it, and so does ``--in-process``.
-    A bundled plant's cached FMU must match the sha256 its build record states.
+    Uses the scenario's ``[plant]`` table (and its path, for messages).  The worker process calls it,
+    and so does ``--in-process``.  ``plant.kind = "auto"`` takes co-simulation when the FMU declares it
+    and model exchange otherwise.  A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError`
+    naming the scenario file and key; a bundled plant's cached FMU must match the sha256 of its build record.
     """
+    from cosim.fmi.description import read_description
+    from cosim.fmi.me import MePlant
+    from cosim.fmi.variables import VariableError
+    from cosim.scenario import ScenarioError
+
+    cfg = scenario.plant
     record = None
-    if config.bundled is not None:
+    if cfg.bundled is not None:
         from fmus.build import ensure_bundled_fmu
 
-        record = ensure_bundled_fmu(config.bundled, config.fmi)
+        record = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs")
         path = record.path
     else:
-        path = config.fmu
-    plant = FmuPlant(path, input=config.input, disturbance=config.disturbance, output=config.output,
-                     step_size=config.step_size, start_values=config.start_values)
+        path = cfg.fmu
+    kind = cfg.kind
+    if kind == "auto":
+        kind = "cs" if "cs" in read_description(path).kinds else "me"
+    common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
+                  start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
+                  probe_amplitude=cfg.identification_amplitude)
+    try:
+        if kind == "me":
+            plant = MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)
+        else:
+            plant = FmuPlant(path, **common)
+    except VariableError as exc:
+        raise ScenarioError(f"{scenario.path}: {exc}") from None
     if record is not None and plant.sha256 != record.sha256:
         plant.close()
         raise FmuInputError(f"{path}: sha256 {plant.sha256[:16]} differs from its build record "
@@ -240,8 +261,8 @@ class WorkerPlant:
 
     Parameters
     ----------
-    config : PlantConfig
-        The scenario's ``[plant]`` table; ``trial_timeout`` and ``memory_limit`` are enforced here.
+    scenario : Scenario
+        The worker opens its ``[plant]``; ``plant.trial_timeout`` and ``plant.memory_limit`` are enforced here.
     capacity : int
         Initial trial length of the shared arrays (they grow when a longer trial comes).
 
@@ -253,16 +274,20 @@ class WorkerPlant:
         If opening it fails at run time, or the worker crashes, exits or exceeds a limit.
     """
 
-    def __init__(self, config: PlantConfig, capacity: int = 1024) -> None:
-        self.config = config
+    def __init__(self, scenario: Scenario, capacity: int = 1024) -> None:
+        config = self.config = scenario.plant
         self.trial_timeout = float(config.trial_timeout)
         self.memory_limit = float(config.memory_limit)
         self._proc: subprocess.Popen | None = None
         self._dead: str | None = None
-        if config.bundled is not None:  # build (or find) the cached FMU here, so the worker only opens it
+        # compile (or find) what is cached -- a bundled FMU, the native trial loop -- here, so that the
+        # worker only opens the FMU within its trial timeout
+        if config.bundled is not None:
             from fmus.build import ensure_bundled_fmu
 
-            ensure_bundled_fmu(config.bundled, config.fmi)
+            ensure_bundled_fmu(config.bundled, config.fmi, kind="me" if config.kind == "me" else "cs")
+        if trial_loop_choice() != "ctypes":
+            native_library()
         from fmus.build import default_fmu_dir
 
         _remove_stale_worker_dirs()
@@ -294,7 +319,7 @@ class WorkerPlant:
         self._log = _LogTail(self._proc.stdout)
         try:
             self._expect(b"S", START_TIMEOUT_S, "starting the worker")
-            _send(self._sock, b"O", pickle.dumps(config))
+            _send(self._sock, b"O", pickle.dumps(scenario))
             ready = self._value(self.trial_timeout, "opening the FMU")
         except BaseException:
             self.close()
@@ -378,7 +403,7 @@ class WorkerPlant:
         os.ftruncate(self._memory, 3 * capacity * 8)
         self._check_alive()
         _send(self._sock, b"R", struct.pack("<Q", capacity))
-        self._value(self.trial_timeout, "resizing the shared trial arrays")
+        self._progress = self._value(self.trial_timeout, "resizing the shared trial arrays")
         self._arrays = _Arrays(self._memory, capacity)
 
     def _check_alive(self) -> None:
@@ -562,9 +587,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
         for line in plant.log:
             os.write(1, (str(line) + "\n").encode("utf-8", "replace"))
         plant.log = _TeeLog(plant.log)
-    progress = hasattr(plant, "write_outputs_to")
-    if progress:
-        plant.write_outputs_to(arrays.y)
+    progress = hasattr(plant, "write_outputs_to") and plant.write_outputs_to(arrays.y)
     _send(sock, b"V", pickle.dumps({"start_time": plant.start_time, "step_size": plant.step_size,
                                     "progress": progress}))
     while True:
@@ -582,8 +605,8 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 capacity = struct.unpack("<Q", payload)[0]
                 arrays = _Arrays(memory_fd, capacity)
                 if progress:
-                    plant.write_outputs_to(arrays.y)
-                _send(sock, b"V", pickle.dumps(None))
+                    progress = plant.write_outputs_to(arrays.y)
+                _send(sock, b"V", pickle.dumps(progress))
             elif kind == b"A":
                 value = getattr(plant, payload.decode())
                 _send(sock, b"V", pickle.dumps(_Callable() if callable(value) else value))

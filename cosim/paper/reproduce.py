@@ -83,7 +83,7 @@ def run_reproduction(out: str | Path, progress: bool = False, trials_scale: floa
 
     for example in ("gantry", "injection"):
         base = {case: load(f"{example}_{case}_smc") for case in ("nominal", "disturbed")}
-        with WorkerPlant(base["nominal"].plant) as plant:
+        with WorkerPlant(base["nominal"]) as plant:
             ident = identify(plant, base["nominal"].horizon, base["nominal"].plant.identification_amplitude)
             H = ident.H
             # trial-0 data: u = 0, so e0 = y_d - y(0, tau_0); taken from a short campaign on the FMU
