@@ -69,6 +69,15 @@ def third_party_fmus(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def array_fmu(tmp_path_factory):
+    """The project-generated FMI 3 array plant (fmus/array_plant.py): u[2], y[2], structural nx = 2."""
+    from fmus.array_plant import build_array_fmu
+
+    return str(build_array_fmu(tmp_path_factory.mktemp("array"), A=[[0.6, 0.2], [0.0, 0.5]],
+                               B=[[1.0, 0.5], [0.3, 0.0]], C=[[1.0, 0.0], [0.0, 1.0]], x0=[0.0, 0.0]))
+
+
+@pytest.fixture(scope="session")
 def faulty_library(tmp_path_factory):
     """The shared library of tests/hostile/faulty_fmu.c, compiled once per session."""
     from hostile import compile_faulty
