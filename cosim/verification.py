@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.campaign import CampaignResult, open_plant
+from cosim.campaign import CampaignResult
+from cosim.fmi.worker import WorkerPlant
 from cosim.scenario import Scenario, ScenarioError
 from fmus.build import sha256_file
 
@@ -60,7 +61,7 @@ def _theta(result: CampaignResult) -> tuple[np.ndarray, str]:
     if scenario.disturbance.kind == "none":
         return np.zeros((trials, n)), "no disturbance: omega_k is the same free response on every trial"
     theta = np.full((trials, n), np.nan)
-    with open_plant(scenario) as plant:
+    with WorkerPlant(scenario) as plant:
         zeros = np.zeros(n)
         theta[0] = plant.trial(zeros, sig["tau"][0], 0) - plant.trial(zeros, sig["tau"][1], 1)
     return theta, "measured for trial 0 by two u = 0 probe trials (verify), unknown for later trials"

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.campaign import CampaignResult, open_plant, run_campaign, write_results
+from cosim.campaign import CampaignResult, run_campaign, write_results
+from cosim.fmi.worker import WorkerPlant
 from cosim.ilc.gains import alpha_for_gamma, paper_closed_form, smc_direction
 from cosim.ilc.identify import identify
 from cosim.paper.readings import HORIZONS, ReadingRow, format_intervals, scan_example, trial_zero
@@ -95,7 +96,7 @@ def run_reproduction(out: str | Path, progress: bool = False, trials_scale: floa
 
     for example in ("gantry", "injection"):
         base = {case: load(f"{example}_{case}_smc") for case in ("nominal", "disturbed")}
-        with open_plant(base["nominal"]) as plant:
+        with WorkerPlant(base["nominal"]) as plant:
             ident = identify(plant, base["nominal"].horizon, base["nominal"].plant.identification_amplitude)
             H = ident.H
             # trial-0 data: u = 0, so e0 = y_d - y(0, tau_0); taken from a short campaign on the FMU
