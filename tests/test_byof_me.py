@@ -55,18 +55,19 @@ def test_scipy_bdf_and_radau_agree_with_cvode(me_fmu_paths):
         assert np.max(np.abs(results[solver] - results["cvode"])) <= 2e-8, solver
 
 
-def test_time_and_state_events_are_located(third_party_fmus):
+@pytest.mark.parametrize("solver", ["cvode", "lsoda", "radau"])
+def test_time_and_state_events_are_located(third_party_fmus, solver):
     """SwitchedLag: gain 1 -> 2 at t = 1.05 (time event); time constant halved when x reaches the threshold."""
     path, T, ts = third_party_fmus["SwitchedLag"], 0.4, 1.05
     t = 0.1 * np.arange(1, 21)
     u = np.ones(20)
-    with MePlant(path, input="u", disturbance="d", output="x", tolerance=1e-10) as me:
+    with MePlant(path, input="u", disturbance="d", output="x", tolerance=1e-10, solver=solver) as me:
         y = me.trial(u)
     x_ts = 1 - math.exp(-ts / T)
     exact = np.where(t < ts, 1 - np.exp(-t / T), 2 + (x_ts - 2) * np.exp(-(t - ts) / T))
     np.testing.assert_allclose(y, exact, rtol=1e-6, atol=1e-8)
     # state event: x crosses 0.5 at tc = T ln 2; afterwards the time constant is T/2
-    with MePlant(path, input="u", disturbance="d", output="x", tolerance=1e-10,
+    with MePlant(path, input="u", disturbance="d", output="x", tolerance=1e-10, solver=solver,
                  start_values={"threshold": 0.5}) as me:
         y = me.trial(u)
     tc, fast = T * math.log(2), T / 2
@@ -74,6 +75,8 @@ def test_time_and_state_events_are_located(third_party_fmus):
     exact = np.where(t < tc, 1 - np.exp(-t / T), np.where(t < ts, 1 - 0.5 * np.exp(-(t - tc) / fast),
                                                            2 + (x_ts - 2) * np.exp(-(t - ts) / fast)))
     np.testing.assert_allclose(y, exact, rtol=1e-6, atol=1e-8)
+    # and the state event did act: between tc and ts the output has left the slow lag by far more than 1e-6
+    assert np.max(np.abs(y - np.where(t < ts, 1 - np.exp(-t / T), y))) > 1e-2
 
 
 def test_disturbance_input_of_a_model_exchange_fmu(third_party_fmus):
@@ -83,9 +86,7 @@ def test_disturbance_input_of_a_model_exchange_fmu(third_party_fmus):
     np.testing.assert_allclose(both, 2 * only_u, rtol=1e-6)  # dx/dt = (u + d - x) / T before the switch
 
 
-def test_scipy_solver_refuses_an_fmu_with_state_events(third_party_fmus):
-    with pytest.raises(VariableError, match="key 'plant.solver'.*1 event indicator.*use \"cvode\""):
-        MePlant(third_party_fmus["SwitchedLag"], input="u", disturbance="d", output="x", solver="lsoda")
+def test_unknown_solver_is_refused(third_party_fmus):
     with pytest.raises(VariableError, match="key 'plant.solver': expected one of cvode, bdf, radau, lsoda"):
         MePlant(third_party_fmus["SwitchedLag"], input="u", disturbance="d", output="x", solver="euler")
 

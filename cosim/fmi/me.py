@@ -10,7 +10,8 @@
    (the right-hand side is discontinuous there);
 2. the states are integrated to t0 + (t+1) h with the inputs held (zero-order hold), stopping exactly
    at every *time event* (``nextEventTime`` of the last event iteration), at every *state event*
-   (a root of an event indicator, located by CVode's root finding) and handling *step events*
+   (a sign change of an event indicator, located by CVode's root finding, or for the scipy solvers
+   by bisection on the dense output to 1e-12 relative) and handling *step events*
    (``completedIntegratorStep`` asks for event mode); each event runs the event iteration
    (``newDiscreteStates`` / ``updateDiscreteStates`` until no new discrete states are needed);
 3. y(t+1) is read.
@@ -18,7 +19,8 @@
 Solvers (``[plant] solver``): ``"cvode"`` -- SUNDIALS CVode (BDF, Newton with a dense Jacobian) as
 shipped in fmpy (``fmpy.sundials``), with a stop time at each sample and event so it never
 integrates past one; ``"bdf"``, ``"radau"``, ``"lsoda"`` -- :func:`scipy.integrate.solve_ivp` with
-that method (time and step events handled; an FMU with event indicators needs ``"cvode"``).
+that method, one call per stretch between events (an indicator changing sign twice within one
+sample is missed by the scipy solvers, as by any check at step ends).
 Tolerances: relative ``tolerance`` (default :data:`DEFAULT_TOLERANCE`), absolute ``tolerance``
 times each state's nominal value; largest step ``max_step`` (default: the sample time).
 """
@@ -104,10 +106,6 @@ class MePlant(FmuInstance):
 
     def _bind(self) -> None:
         desc = self.description
-        if self.solver != "cvode" and desc.n_event_indicators:
-            raise VariableError(f"key 'plant.solver': {self.path.name} has {desc.n_event_indicators} event "
-                                f"indicator(s) (state events); solver {self.solver!r} does not locate them, use "
-                                "\"cvode\"")
         ports = [self.input_port] + ([self.disturbance_port] if self.disturbance_port else [])
         self._vrs, sizes, columns = port_row(ports)
         self._u_col = columns[self.input_port.name]
@@ -213,22 +211,31 @@ class _CVode:
 
 
 class _Scipy:
-    """:func:`scipy.integrate.solve_ivp` from event to event (no event indicators)."""
+    """:func:`scipy.integrate.solve_ivp` from event to event; state events located on the dense output."""
 
     def __init__(self, plant: MePlant) -> None:
-        fmu, nx = plant._fmu, plant.description.n_states
-        self._fmu, self._nx, self._plant = fmu, nx, plant
+        fmu, nx, nz = plant._fmu, plant.description.n_states, plant.description.n_event_indicators
+        self._fmu, self._nx, self._nz, self._plant = fmu, nx, nz, plant
         self._x = (ctypes.c_double * max(nx, 1))()
         self._dx = (ctypes.c_double * max(nx, 1))()
+        self._z = (ctypes.c_double * max(nz, 1))()
         self._get_dx = fmu.getContinuousStateDerivatives if plant.fmi3 else fmu.getDerivatives
 
+    def _load(self, t: float, x: np.ndarray) -> None:
+        self._fmu.setTime(t)
+        if self._nx:
+            self._x[: self._nx] = x.tolist()
+            self._fmu.setContinuousStates(self._x, self._nx)
+
     def _rhs(self, t: float, x: np.ndarray) -> np.ndarray:
-        fmu = self._fmu
-        fmu.setTime(t)
-        self._x[: self._nx] = x.tolist()
-        fmu.setContinuousStates(self._x, self._nx)
+        self._load(t, x)
         self._get_dx(self._dx, self._nx)
         return np.array(self._dx[: self._nx])
+
+    def _indicators(self, t: float, x: np.ndarray) -> np.ndarray:
+        self._load(t, x)
+        self._fmu.getEventIndicators(self._z, self._nz)
+        return np.array(self._z[: self._nz])
 
     def reset(self, time: float) -> None:
         nominal = (ctypes.c_double * max(self._nx, 1))()
@@ -236,18 +243,40 @@ class _Scipy:
             self._fmu.getNominalsOfContinuousStates(nominal, self._nx)
         self._atol = self._plant.tolerance * np.abs(np.array(nominal[: self._nx]))
 
+    def _first_crossing(self, sol, time: float, target: float, z0: np.ndarray) -> float | None:
+        """Earliest time in (time, target] where an indicator leaves the sign it had at ``time``."""
+        def changed(t: float) -> bool:
+            z = self._indicators(t, sol.sol(t))
+            return bool(np.any((z0 != 0) & (np.sign(z) != np.sign(z0))))
+
+        if not changed(target):
+            return None
+        lo, hi = time, target
+        while hi - lo > 1e-12 * max(1.0, abs(hi)):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if changed(mid) else (mid, hi)
+        return hi  # just past the crossing, so the event iteration sees the new sign
+
     def step(self, time: float, target: float) -> tuple[bool, float]:
         from scipy.integrate import solve_ivp
 
         fmu, nx = self._fmu, self._nx
+        event = False
         if nx:
             fmu.getContinuousStates(self._x, nx)
-            sol = solve_ivp(self._rhs, (time, target), np.array(self._x[:nx]),
-                            method=_SCIPY_METHODS[self._plant.solver], rtol=self._plant.tolerance, atol=self._atol,
-                            max_step=self._plant.max_step)
+            x0 = np.array(self._x[:nx])
+            z0 = self._indicators(time, x0) if self._nz else None
+            sol = solve_ivp(self._rhs, (time, target), x0, method=_SCIPY_METHODS[self._plant.solver],
+                            rtol=self._plant.tolerance, atol=self._atol, max_step=self._plant.max_step,
+                            dense_output=self._nz > 0)
             if not sol.success:
                 raise FmuError(f"{self._plant.path}: solve_ivp ({self._plant.solver}) failed: {sol.message}")
-            self._x[:nx] = sol.y[:, -1].tolist()
-            fmu.setContinuousStates(self._x, nx)
-        fmu.setTime(target)
-        return False, target
+            x_end = sol.y[:, -1]
+            if self._nz:
+                crossing = self._first_crossing(sol, time, target, z0)
+                if crossing is not None:
+                    event, target, x_end = True, crossing, sol.sol(crossing)
+            self._load(target, x_end)
+        else:
+            fmu.setTime(target)
+        return event, target
