@@ -35,7 +35,7 @@ from optim.data import VerificationData, array_sha256, inputs_digest
 from optim.powers import MatrixPowers, TransientGrowth, transient_growth
 from optim.problem import PredictedRmsProblem
 
-__all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "recheck", "verify"]
+__all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "problem_for", "recheck", "verify"]
 
 FORMAT_VERSION = 2
 ARRAYS_FILE = "arrays.npz"
@@ -142,7 +142,12 @@ class Certificate:
         return self.to_dict() == other.to_dict()
 
 
-def _problem(data: VerificationData, law: str) -> PredictedRmsProblem:
+def problem_for(data: VerificationData, law: str | None = None) -> PredictedRmsProblem:
+    """The predicted-RMS problem of ``law`` on the data's trial 0 (default: the design law, else the law run).
+
+    The law that ran keeps its phase mode; another design law is taken in its reaching form.
+    """
+    law = law or data.design_law or data.law
     mode = data.mode if law == data.law else "reaching"
     return PredictedRmsProblem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,  # type: ignore[arg-type]
                                mode=mode, K=data.K, z0=data.z0)  # type: ignore[arg-type]
@@ -164,9 +169,9 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
     """
     required = validate_required(require)
     delta = data.uncertainty
-    law_problem = _problem(data, data.law)
+    law_problem = problem_for(data, data.law)
     design_law = data.design_law or data.law
-    design_problem = law_problem if design_law == data.law else _problem(data, design_law)
+    design_problem = law_problem if design_law == data.law else problem_for(data)
     sol = design_problem.solve()
     shape = gain_checks.law_coefficient(data.e0, design_law, data.alpha, data.rho, design_problem.mode)
     closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, shape)

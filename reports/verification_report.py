@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike
 
 from fmus.atomic import write_text_atomic
 from optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
+from optim.certificate import problem_for
 from optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
 from optim.gain_checks import closed_form_gains, law_coefficient
 from optim.observer_checks import lemma1_ratios
@@ -616,13 +617,6 @@ def _table(rows: list[tuple[str, str]]) -> str:
             + "</table>")
 
 
-def _design_problem(data: VerificationData) -> PredictedRmsProblem:
-    law = data.design_law or data.law
-    return PredictedRmsProblem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho,  # type: ignore[arg-type]
-                               mode=data.mode if law == data.law else "reaching", K=data.K,  # type: ignore[arg-type]
-                               z0=data.z0)
-
-
 def render_report(certificate: Certificate, data: VerificationData, title: str = DEFAULT_TITLE,
                   theta_note: str | None = None) -> str:
     """Render a certificate as one self-contained HTML page.
@@ -655,7 +649,7 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
     inp = certificate.inputs
     if data.digest() != inp.get("inputs_sha256"):
         raise ValueError("report data do not match the certificate (inputs_sha256 differs)")
-    problem = _design_problem(data)
+    problem = problem_for(data)
     sol = problem.solve()
     cf = closed_form_gains(data.H, data.e0, data.theta_hat0,
                            law_coefficient(data.e0, problem.law, data.alpha, data.rho, problem.mode))
