@@ -275,7 +275,7 @@ def norm_interval(H: ArrayLike) -> GainInterval:
         return float(norm2(eye - g * Hm)) - 1.0
 
     bound = 2.5 / nH
-    res = minimize_scalar(f, bounds=(-bound, bound), method="bounded", options={"xatol": 1e-12 * bound})
+    res = minimize_scalar(f, bounds=(-bound, bound), method="bounded", options={"xatol": 1e-6 * bound})
     gmin, fmin = float(res.x), float(res.fun)
     for g in (1e-6 * bound, -1e-6 * bound):  # minima near 0
         if f(g) < fmin:
@@ -283,8 +283,8 @@ def norm_interval(H: ArrayLike) -> GainInterval:
     if not fmin < -1e-13 or gmin == 0.0:
         return GainInterval(0.0, 0.0)
     if gmin > 0:
-        return GainInterval(0.0, float(brentq(f, gmin, bound, xtol=1e-14 * bound)))
-    return GainInterval(float(brentq(f, -bound, gmin, xtol=1e-14 * bound)), 0.0)
+        return GainInterval(0.0, float(brentq(f, gmin, bound, xtol=1e-12 * bound)))
+    return GainInterval(float(brentq(f, -bound, gmin, xtol=1e-12 * bound)), 0.0)
 
 
 def check_monotone(H: ArrayLike, gamma: float, uncertainty: float = 0.0) -> Check:

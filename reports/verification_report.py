@@ -297,7 +297,7 @@ def figure_delta_v(
     return fig
 
 
-def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int = 81,
+def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int | None = None,
                     norm_set: GainInterval | None = None) -> Figure:
     """Spectral radius and 2-norm of ``I - gamma H`` against ``gamma``.
 
@@ -308,7 +308,7 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int =
     gamma_used : float, optional
         Learning gain used, marked when given.
     n_grid : int, optional
-        Points on the gamma axis.
+        Points on the gamma axis (default 81, or 41 for N > 100: each point is one 2-norm).
     norm_set : GainInterval, optional
         Where ``||I - gamma H||_2 < 1`` (from the certificate); computed when not given.
 
@@ -326,7 +326,7 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int =
         d0 = abs(float(np.asarray(H, dtype=float)[0, 0])) or 1.0
         pts += [-2.0 / d0, 2.0 / d0]
     lo, hi = _span(pts, pad=0.2)
-    g = np.linspace(lo, hi, n_grid)
+    g = np.linspace(lo, hi, n_grid or (81 if np.shape(H)[0] <= 100 else 41))
     curves = spectral_curves(H, g)
     fig, (ax,) = _new_figure()
     ax.plot(g, curves.series["rho"], color=_C_EXACT, linewidth=1.6, label="ρ(I − γH)")
