@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -24,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
+from cosim.checkpoint import CampaignState, Checkpoint
+from cosim.errors import InputError, PlantError
 from cosim.fmi.instance import FmuInstance
 from cosim.fmi.worker import WorkerPlant, open_plant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
@@ -32,9 +34,9 @@ from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
 from cosim.ilc.lifted import LiftedOperator, energy, rms
 from cosim.ilc.observer import DisturbanceObserver
+from cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
-from fmus.atomic import atomic_path, write_text_atomic
 
 METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
 DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_0)
@@ -196,9 +198,101 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
+class CampaignFailed(PlantError):
+    """The plant failed during a campaign; :attr:`result` holds the trials that finished.
+
+    ``result.manifest`` has ``"status": "failed"`` and ``"failed_at"`` (stage, trial, sample, cause,
+    message); write it with :func:`write_results` so that nothing computed is lost.
+    """
+
+    def __init__(self, message: str, result: CampaignResult, **kwargs) -> None:
+        super().__init__(message, **kwargs)
+        self.result = result
+
+
+# what one campaign holds in memory, besides the plant: per trial 7 signals of N float64 (kept signals)
+# and 6 metrics; the identified H (dense: N^2, Toeplitz: N); norm-optimal ILC by Cholesky: three dense N^2
+_SIGNALS = ("u", "y", "e", "tau", "theta_hat", "theta", "omega")
+
+
+def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
+    """Bytes a campaign will hold in memory, by part (an estimate, checked before the campaign starts)."""
+    from cosim.ilc.laws import CHOLESKY_MAX_N
+
+    n, k = float(scenario.horizon), float(scenario.trials)
+    parts = {"metrics (6 x trials x 8 B)": 6 * k * 8}
+    if keep_signals:
+        parts[f"signals ({len(_SIGNALS)} x trials x horizon x 8 B)"] = len(_SIGNALS) * k * n * 8
+    dense = scenario.plant.lifted_model == "dense"
+    parts["lifted model H (" + ("N^2" if dense else "Toeplitz, a few N") + " x 8 B)"] = (n * n if dense else 8 * n) * 8
+    if scenario.law.kind == "norm_optimal" and n <= CHOLESKY_MAX_N:
+        parts["norm-optimal factorisation (3 N^2 x 8 B)"] = 3 * n * n * 8
+    return parts
+
+
+def available_memory() -> float:
+    """Memory available to this process in bytes (``MemAvailable`` on Linux, else physical memory)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def check_memory(scenario: Scenario, keep_signals: bool) -> None:
+    """Refuse a campaign whose estimated memory (:func:`memory_estimate`) exceeds what is available.
+
+    Raises
+    ------
+    InputError
+        Naming the scenario, the estimate by part and the memory available.
+    """
+    from cosim.ilc.lifted import format_bytes
+
+    parts = memory_estimate(scenario, keep_signals)
+    need, have = sum(parts.values()), available_memory()
+    if need > have:
+        detail = ", ".join(f"{what} {format_bytes(b)}" for what, b in parts.items() if b >= 0.01 * need)
+        raise InputError(f"{scenario.path}: horizon {scenario.horizon} x trials {scenario.trials}: the campaign needs "
+                         f"an estimated {format_bytes(need)} of memory ({detail}), more than the "
+                         f"{format_bytes(have)} available; use --metrics-only, fewer trials or a shorter horizon")
+
+
+def _observer_gains(scenario: Scenario) -> np.ndarray | None:
+    if scenario.observer is None:
+        return None
+    return np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (scenario.horizon,)).copy()
+
+
+def _law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) -> IlcLaw:
+    """The law of a checkpointed campaign: built from its gains, then its trial-to-trial state restored."""
+    observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
+    law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
+    law.restore(state.law_state)
+    return law
+
+
+def _fresh_state(scenario: Scenario, keep_signals: bool) -> CampaignState:
+    n, trials = scenario.horizon, scenario.trials
+    metrics = {c: np.full(trials, np.nan) for c in METRIC_COLUMNS if c != "phase"}
+    metrics["iteration"] = np.arange(trials)
+    metrics["phase"] = [None] * trials
+    shape = (trials, n) if keep_signals else (0, n)
+    return CampaignState(k=0, u=np.zeros(n), v_prev=None, omega_next=None, gains={}, z0=None, law_state=None,
+                         metrics=metrics, signals={name: np.full(shape, np.nan) for name in _SIGNALS})
+
+
+def _failure_record(exc: PlantError, stage: str) -> dict:
+    return {"stage": stage, "trial": exc.trial, "sample": exc.sample, "cause": exc.cause, "message": str(exc)}
+
+
 def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = None,
                  identification: Identification | None = None, progress: bool = False, keep_signals: bool = True,
-                 in_process: bool = False) -> CampaignResult:
+                 in_process: bool = False, checkpoint: Checkpoint | None = None,
+                 resume: bool = False) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
@@ -217,44 +311,97 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     in_process : bool
         Open the FMU in this process (for debugging and the benchmark floor: no timeout, memory limit
         or protection against a crashing FMU).
+    checkpoint : Checkpoint, optional
+        Save the campaign's state there every few seconds, and when the plant fails or Ctrl-C stops it.
+    resume : bool
+        Continue from ``checkpoint`` (refused for another scenario or FMU).
+
+    Raises
+    ------
+    CampaignFailed
+        The plant failed; the exception carries the finished trials (``status: failed``).
+    InputError
+        Bad input, among them a campaign too large for the memory available (:func:`check_memory`).
     """
+    check_memory(scenario, keep_signals)
+    state = None
+    if resume:
+        state, identification = checkpoint.load(scenario, keep_signals, scenario.trials, scenario.horizon)
     with contextlib.ExitStack() as stack:
-        if plant is None:
-            plant = stack.enter_context(open_plant(scenario) if in_process else WorkerPlant(scenario))
         start = time.perf_counter()
-        n, trials = scenario.horizon, scenario.trials
-        if identification is None:
-            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed,
-                                      structure=scenario.plant.lifted_model)
-        H = identification.H
-        y_d, t = reference(scenario, plant)
-        dist = scenario.disturbance
-        disturbance = Disturbance(dist.kind, n, seed=dist.seed, csv_path=dist.csv, csv_column=dist.column)
-        has_observer = scenario.observer is not None
-        obs_gains = None if not has_observer else np.broadcast_to(
-            np.asarray(scenario.observer.gains, dtype=float), (n,)).copy()
+        stage = "opening the plant"
+        try:
+            if plant is None:
+                plant = stack.enter_context(open_plant(scenario) if in_process else WorkerPlant(scenario))
+            info = plant.info()
+            if checkpoint is not None and resume:
+                checkpoint.check_fmu(info.sha256)
+            stage = "identification"
+            if identification is None:
+                identification = identify(plant, scenario.horizon, scenario.plant.identification_amplitude,
+                                          seed=scenario.seed, structure=scenario.plant.lifted_model)
+        except PlantError as exc:
+            failed = _failure_record(exc, stage)
+            result = _result(scenario, None, identification, _fresh_state(scenario, keep_signals), None, None,
+                             keep_signals, time.perf_counter() - start, None, failed)
+            raise CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause) from None
+        if checkpoint is not None and not resume:
+            checkpoint.start(scenario, keep_signals, info.sha256, identification)
+        return _run_trials(scenario, plant, info, identification, state or _fresh_state(scenario, keep_signals),
+                           progress, keep_signals, checkpoint, start)
 
-        shape = (trials, n) if keep_signals else (0, n)
-        sig = {k: np.full(shape, np.nan) for k in ("u", "y", "e", "tau", "theta_hat", "theta", "omega")}
-        metrics = {c: np.full(trials, np.nan) for c in METRIC_COLUMNS if c != "phase"}
-        metrics["iteration"] = np.arange(trials)
-        phases = np.empty(trials, dtype=object)
-        u = np.zeros(n)
-        law = None
-        gains: dict = {}
-        v_prev = None
-        omega_next = None
-        diverged_at = None
-        trials_run = trials
-        bar = None
-        if progress:
-            from tqdm import tqdm
 
-            bar = tqdm(total=trials, desc=scenario.name, unit="trial", file=sys.stderr, leave=False)
-        tau_next = disturbance.trial(0)
-        for k in range(trials):
+def _run_trials(scenario: Scenario, plant, info, identification: Identification, state: CampaignState,
+                progress: bool, keep_signals: bool, checkpoint: Checkpoint | None, start: float) -> CampaignResult:
+    """Trials ``state.k .. K-1`` of a campaign whose plant is open and identified."""
+    n, trials = scenario.horizon, scenario.trials
+    H = identification.H
+    y_d, t = reference(scenario, plant)
+    dist = scenario.disturbance
+    disturbance = Disturbance(dist.kind, n, seed=dist.seed, csv_path=dist.csv, csv_column=dist.column)
+    has_observer = scenario.observer is not None
+    obs_gains = _observer_gains(scenario)
+    metrics, sig, phases = state.metrics, state.signals, state.metrics["phase"]
+    u, v_prev, omega_next, gains, z0 = state.u, state.v_prev, state.omega_next, state.gains, state.z0
+    law = None if state.law_state is None else _law_from_state(scenario, H, state)
+    diverged_at = None
+    trials_run = trials
+    previous_wall = state.wall_s
+
+    def wall() -> float:
+        return previous_wall + time.perf_counter() - start
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=trials, initial=state.k, desc=scenario.name, unit="trial", file=sys.stderr, leave=False)
+    # The state between trials k-1 and k: u and omega_next are rebound, never changed in place, and every
+    # plant trial of trial k runs before the law's update, so when the plant fails (or Ctrl-C stops a
+    # plant trial) the law still holds the state of that boundary.
+    boundary = state
+    in_plant = False
+
+    def save() -> None:
+        boundary.law_state = None if law is None else law.state()
+        boundary.gains, boundary.z0 = gains, z0
+        checkpoint.save(boundary, wall())
+
+    try:
+        tau_next = disturbance.trial(state.k)
+        for k in range(state.k, trials):
+            boundary = CampaignState(k=k, u=u, v_prev=v_prev, omega_next=omega_next, gains=gains, z0=z0,
+                                     law_state=None, metrics=metrics, signals=sig)
+            if checkpoint is not None and (checkpoint.due() or k == 0):
+                save()
             tau = tau_next
+            tau_next = disturbance.trial(k + 1) if has_observer or k + 1 < trials else None
+            in_plant = True
             y = plant.trial(u, tau, k)
+            if has_observer:
+                omega_k = omega_next if omega_next is not None else plant.trial(np.zeros(n), tau, k)
+                omega_next = plant.trial(np.zeros(n), tau_next, k + 1)
+            in_plant = False
             e = y_d - y
             if law is None:
                 observer = None
@@ -273,10 +420,7 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
             metrics["rms"][k] = rms(e)
             metrics["max_abs_error"][k] = float(np.max(np.abs(e)))
             phases[k] = update.phase
-            tau_next = disturbance.trial(k + 1) if has_observer or k + 1 < trials else None
             if has_observer:
-                omega_k = omega_next if omega_next is not None else plant.trial(np.zeros(n), tau, k)
-                omega_next = plant.trial(np.zeros(n), tau_next, k + 1)
                 theta = omega_k - omega_next
                 metrics["observer_rms_error"][k] = rms(theta - update.theta_hat)
             if keep_signals:
@@ -291,33 +435,61 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
             if bar is not None:
                 bar.update()
                 bar.set_postfix(rms=f"{metrics['rms'][k]:.3g}", refresh=False)
+    except PlantError as exc:
+        if checkpoint is not None:
+            save()
+        failed = _failure_record(exc, "campaign")
+        boundary.gains = gains
+        result = _result(scenario, info, identification, boundary, law, (y_d, t), keep_signals, wall(), None,
+                         failed, trials_done=boundary.k)
+        raise CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause) from None
+    except KeyboardInterrupt:
+        if checkpoint is not None and in_plant:  # else the last checkpoint stands (the law may be mid-update)
+            save()
+        raise
+    finally:
         if bar is not None:
             bar.close()
-        metrics = {c: v[:trials_run] for c, v in metrics.items()}
-        metrics["phase"] = phases[:trials_run].astype(str)
-        sig = {c: v[:trials_run] for c, v in sig.items()}
-        wall = time.perf_counter() - start
-        rms0 = float(metrics["rms"][0])
-        summary = {
-            "initial_rms": rms0, "final_rms": float(metrics["rms"][-1]),
-            "min_rms": float(np.min(metrics["rms"])),
-            "trials_to_10pct": _first_below(metrics["rms"], 0.1 * rms0),
-            "trials_to_1pct": _first_below(metrics["rms"], 0.01 * rms0),
-            "trials_run": trials_run, "diverged_at": diverged_at,
-        }
-        manifest = {
-            "scenario": scenario.to_dict(), "law": law.parameters(), "gains": gains,
-            "plant": asdict(plant.info()), "identification": identification.summary(),
-            "probe_trials": "u = 0 probe per trial under the same disturbance draw (true theta_k)"
-            if has_observer else None,
-            "seed": scenario.seed, "versions": _versions(), "wall_time_s": wall,
-            "fmu_trials": trials_run * (2 if has_observer else 1) + (1 if has_observer else 0), "summary": summary,
-        }
-        signals = None
-        if keep_signals:
-            signals = {**sig, "y_d": y_d, "t": t}
-        return CampaignResult(scenario=scenario, metrics=metrics, signals=signals, manifest=manifest,
-                              identification=identification)
+    state = CampaignState(k=trials_run, u=u, v_prev=v_prev, omega_next=omega_next, gains=gains, z0=z0,
+                          law_state=None, metrics=metrics, signals=sig)
+    return _result(scenario, plant.info(), identification, state, law, (y_d, t), keep_signals, wall(), diverged_at,
+                   None, trials_done=trials_run)
+
+
+def _result(scenario: Scenario, info, identification: Identification | None, state: CampaignState,
+            law: IlcLaw | None, reference_t, keep_signals: bool, wall: float, diverged_at: int | None,
+            failed_at: dict | None, trials_done: int = 0) -> CampaignResult:
+    """The result of trials ``0..trials_done-1``: complete, or what finished before the plant failed."""
+    k = trials_done
+    metrics = {c: v[:k] for c, v in state.metrics.items() if c != "phase"}
+    metrics["phase"] = np.asarray(state.metrics["phase"][:k], dtype=str)
+    rms_k = metrics["rms"]
+    rms0 = float(rms_k[0]) if k else None
+    summary = {
+        "initial_rms": rms0, "final_rms": float(rms_k[-1]) if k else None,
+        "min_rms": float(np.min(rms_k)) if k else None,
+        "trials_to_10pct": _first_below(rms_k, 0.1 * rms0) if k else None,
+        "trials_to_1pct": _first_below(rms_k, 0.01 * rms0) if k else None,
+        "trials_run": k, "diverged_at": diverged_at,
+    }
+    has_observer = scenario.observer is not None
+    manifest = {
+        "status": "completed" if failed_at is None else "failed", "failed_at": failed_at,
+        "scenario": scenario.to_dict(),
+        "law": law.parameters() if law is not None else {"law": scenario.law.kind},
+        "gains": state.gains or {"gamma": None, "l": None},
+        "plant": asdict(info) if info is not None else None,
+        "identification": identification.summary() if identification is not None else None,
+        "probe_trials": "u = 0 probe per trial under the same disturbance draw (true theta_k)"
+        if has_observer else None,
+        "seed": scenario.seed, "versions": _versions(), "wall_time_s": wall,
+        "fmu_trials": k * (2 if has_observer else 1) + (1 if has_observer and k else 0), "summary": summary,
+    }
+    signals = None
+    if keep_signals and reference_t is not None:
+        signals = {**{c: v[:k] for c, v in state.signals.items()}, "y_d": reference_t[0], "t": reference_t[1]}
+    return CampaignResult(scenario=scenario, metrics=metrics, signals=signals, manifest=manifest,
+                          identification=identification)
 
 
 def _json_default(obj):
@@ -353,17 +525,23 @@ def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_results(result: CampaignResult, out_dir: str | Path) -> Path:
-    """Write metrics.csv, signals.npz (when kept) and manifest.json into ``out_dir``.
-
-    Each file is written to a temporary name in the same folder and renamed, so
-    a crash never leaves a half-written result file.
-    """
-    out = Path(out_dir)
-    write_text_atomic(out / "metrics.csv", metrics_csv(result.metrics))
+def result_files(result: CampaignResult) -> tuple[dict, dict]:
+    """The files of a campaign's result set (``metrics.csv``, ``signals.npz`` when kept) and its manifest."""
+    files: dict = {METRICS_FILE: metrics_csv(result.metrics).encode()}
     if result.signals is not None:
-        with atomic_path(out / "signals.npz") as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **result.signals)
-    text = json.dumps(_clean(json.loads(json.dumps(result.manifest, default=_json_default))), indent=2)
-    write_text_atomic(out / "manifest.json", text + "\n")
-    return out
+        files[SIGNALS_FILE] = result.signals
+    manifest = _clean(json.loads(json.dumps(result.manifest, default=_json_default)))
+    return files, manifest
+
+
+def write_results(result: CampaignResult, out: str | Path | ResultSet) -> Path:
+    """Write a campaign's result set: metrics.csv, signals.npz (when kept), then manifest.json listing both.
+
+    ``out`` is a folder (locked while it is written, and cleared of a previous run's files first), or the
+    :class:`~cosim.result_set.ResultSet` the campaign already holds.  Each file is written to a temporary
+    name and renamed, and the manifest comes last, so a crash never leaves a set that looks complete.
+    """
+    if isinstance(out, ResultSet):
+        return out.write(*result_files(result))
+    with ResultSet(out) as result_set:
+        return result_set.write(*result_files(result))

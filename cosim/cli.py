@@ -16,6 +16,7 @@ import time
 import traceback
 from pathlib import Path
 
+from cosim.checkpoint import DEFAULT_INTERVAL_S
 from cosim.errors import (
     EXIT_CHECK_FAILED,
     EXIT_INPUT,
@@ -110,8 +111,9 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from cosim.campaign import run_campaign, write_results
-    from cosim.scenario import load_scenario, resolve_scenario
+    from cosim.campaign import CampaignFailed, check_memory, memory_estimate, run_campaign, write_results
+    from cosim.result_set import ResultSet
+    from cosim.scenario import folder_name, load_scenario, resolve_scenario
     from cosim.summary import run_summary, summary_table
 
     scenario = load_scenario(resolve_scenario(args.scenario))
@@ -121,10 +123,29 @@ def cmd_run(args: argparse.Namespace) -> int:
                                             ("memory_limit", args.memory_limit)) if value is not None}
     if limits:
         scenario = scenario.replace(plant=dataclasses.replace(scenario.plant, **limits))
-    out = Path(args.out) if args.out else Path("results") / scenario.name
-    result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only,
-                          in_process=args.in_process)
-    write_results(result, out)
+    out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name)
+    keep = not args.metrics_only
+    check_memory(scenario, keep)  # before anything is written
+    with ResultSet(out, resume=args.resume, checkpoint_interval_s=args.checkpoint_every) as result_set:
+        if keep:
+            signals = next(b for what, b in memory_estimate(scenario, keep).items() if what.startswith("signals"))
+            result_set.check_space(signals, "the signals of this campaign (signals.npz and its checkpoint)")
+        try:
+            result = run_campaign(scenario, progress=not args.quiet, keep_signals=keep, in_process=args.in_process,
+                                  checkpoint=result_set.checkpoint, resume=args.resume)
+        except CampaignFailed as exc:
+            write_results(exc.result, result_set)
+            done = exc.result.summary["trials_run"]
+            raise PlantError(f"{exc}; {done} finished trial(s) written to {out} (manifest status: failed); "
+                             "once the cause is fixed, continue with --resume") from None
+        except KeyboardInterrupt:
+            where = "a checkpoint" if result_set.checkpoint.exists else "no checkpoint yet"
+            raise KeyboardInterrupt(f"{where} in {out}; continue with --resume") from None
+        except BaseException:
+            if not args.resume:  # bad input or a bug: nothing to resume
+                result_set.checkpoint.remove()
+            raise
+        write_results(result, result_set)
     print(summary_table([result]))
     print("\n" + run_summary(result))
     print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
@@ -177,7 +198,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if not args.scenario:
         raise InputError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
     from cosim.campaign import run_campaign
-    from cosim.scenario import load_scenario, resolve_scenario
+    from cosim.scenario import folder_name, load_scenario, resolve_scenario
     from cosim.verification import check_verifiable, verification_data
     from optim import VerificationData, verify
     from reports.verification_report import render_report, write_report
@@ -185,7 +206,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
     check_verifiable(scenario, path)
-    out = Path(args.out) if args.out else Path("results") / scenario.name / "verification"
+    out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
     result = run_campaign(scenario, progress=not args.quiet)
     kwargs, theta_note = verification_data(result, path)
     data = VerificationData(**kwargs)
@@ -362,6 +383,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--memory-limit", type=memory_mb, metavar="MB",
                      help=f"kill the FMU's worker process when its resident memory exceeds this (default: "
                           f"[plant] memory_limit, else {DEFAULT_MEMORY_LIMIT:g})")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the campaign checkpointed in --out (after Ctrl-C, a kill or a plant failure "
+                          "that was fixed); the final files equal those of an uninterrupted run")
+    run.add_argument("--checkpoint-every", type=positive_float, metavar="SECONDS", default=DEFAULT_INTERVAL_S,
+                     help=f"least time between two checkpoints (default: {DEFAULT_INTERVAL_S:g})")
     run.add_argument("--in-process", action="store_true",
                      help="run the FMU in this process (debugging, benchmark floor): no isolation, "
                           "timeout or memory limit")
@@ -481,8 +507,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_INPUT
     try:
         return args.func(args)
-    except KeyboardInterrupt:
-        print("smcilc: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"smcilc: interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except (InputError, SpecError, BuildError) as exc:
         print(f"smcilc: error: {exc}", file=sys.stderr)

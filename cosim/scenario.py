@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -491,6 +492,17 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
 def bundled_scenarios() -> dict[str, Path]:
     """Bundled scenario files by name."""
     return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml"))}
+
+
+def folder_name(name: str) -> str:
+    """A name made safe as one folder name: no separators, no ``..``, never absolute, never hidden.
+
+    Characters other than letters, digits, ``.``, ``_`` and ``-`` become ``_``; leading dots and dashes are
+    dropped; an empty result becomes ``"scenario"``.  Default output folders (``results/<name>``) use it,
+    so a scenario named ``"../../x"`` writes to ``results/x``, inside ``results/``.
+    """
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).lstrip(".-_")[:100].rstrip(".")
+    return safe or "scenario"
 
 
 def resolve_scenario(name_or_path: str) -> Path:

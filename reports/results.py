@@ -11,8 +11,10 @@ A campaign directory, as written by ``smcilc run SCENARIO --out DIR``, holds thr
     ``t`` of shape ``(N,)`` (``t`` are the sample times of ``y(1..N)``).
 ``manifest.json``
     A JSON object with at least ``scenario.name``, ``law.law``, ``gains.gamma``,
-    ``gains.l`` and ``summary`` (``initial_rms``, ``final_rms``, ``trials_to_10pct``,
-    ``trials_to_1pct``).
+    ``gains.l``, ``summary`` (``initial_rms``, ``final_rms``, ``trials_to_10pct``,
+    ``trials_to_1pct``) and ``files``: the size and sha256 of every other file of the set.
+    The manifest is written last, so a folder without it, or whose files do not match it,
+    is not a complete result set (a run was killed while writing, or a file was changed).
 
 :func:`load_campaign` validates all three and returns a read-only :class:`CampaignData`.
 This module only reads results; it imports neither fmpy nor CasADi.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
 import zipfile
@@ -233,8 +236,9 @@ def load_campaign(directory: str | Path, label: str | None = None) -> CampaignDa
     ResultError
         If the directory or one of ``metrics.csv``, ``signals.npz``, ``manifest.json``
         is missing or malformed: a missing column or key, a value that does not parse,
-        an array of the wrong shape, iterations that are not ``0..K-1`` or a trial
-        count that differs between ``metrics.csv`` and ``signals.npz``. The message
+        an array of the wrong shape, iterations that are not ``0..K-1``, a trial
+        count that differs between ``metrics.csv`` and ``signals.npz``, or files that
+        the manifest does not list or whose size or sha256 differs from it. The message
         names the file and the problem.
     """
     root = Path(directory)
@@ -243,6 +247,7 @@ def load_campaign(directory: str | Path, label: str | None = None) -> CampaignDa
     manifest = _read_manifest(root / MANIFEST_FILE)
     metrics = _read_metrics(root / METRICS_FILE)
     signals = _read_signals(root / SIGNALS_FILE, n_trials=metrics["iteration"].shape[0])
+    _check_files(root, manifest)
     for array in (*metrics.values(), *signals.values()):
         array.setflags(write=False)
     campaign = CampaignData(
@@ -254,6 +259,30 @@ def load_campaign(directory: str | Path, label: str | None = None) -> CampaignDa
         directory=root,
     )
     return campaign.with_label(label if label is not None else default_label(manifest, campaign.has_observer))
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _check_files(root: Path, manifest: Mapping[str, Any]) -> None:
+    """The set is complete: the manifest lists metrics and signals, and every listed file matches."""
+    files = manifest.get("files")
+    path = root / MANIFEST_FILE
+    if not isinstance(files, dict) or not {METRICS_FILE, SIGNALS_FILE} <= set(files):
+        raise ResultError(path, f"key 'files' does not list {METRICS_FILE} and {SIGNALS_FILE}: not a complete result "
+                                "set (written by an interrupted run or an older smcilc)")
+    for name, record in files.items():
+        target = root / str(name)
+        if not isinstance(record, dict) or not target.is_file() or "/" in str(name):
+            raise ResultError(target, f"listed in {MANIFEST_FILE} but missing")
+        if target.stat().st_size != record.get("bytes") or _sha256(target) != record.get("sha256"):
+            raise ResultError(target, f"size or sha256 differs from {MANIFEST_FILE}: the file was changed after "
+                                      "the set was written")
 
 
 # --------------------------------------------------------------------------- metrics.csv

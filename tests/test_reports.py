@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import hashlib
 import json
 import re
 from pathlib import Path
@@ -70,6 +71,9 @@ def write_campaign(
         "summary": {"initial_rms": float(rms[0]), "final_rms": float(rms[-1]), "trials_to_10pct": 7,
                     "trials_to_1pct": None},
     }
+    manifest["files"] = {name: {"bytes": (directory / name).stat().st_size,
+                                "sha256": hashlib.sha256((directory / name).read_bytes()).hexdigest()}
+                         for name in ("metrics.csv", "signals.npz")}
     (directory / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
     return directory
 

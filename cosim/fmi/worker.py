@@ -574,6 +574,13 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
     sock = socket.socket(fileno=sock_fd)
     arrays = _Arrays(memory_fd, capacity)
     resident = _Resident()
+    # import (and load) everything opening a plant needs before saying "started": the trial timeout that
+    # covers opening is then the FMU's alone
+    import cosim.fmi.me  # noqa: F401
+    import cosim.scenario  # noqa: F401
+
+    if trial_loop_choice() != "ctypes":
+        native_library()
     _send(sock, b"S")
     kind, payload = _recv(sock)
     try:

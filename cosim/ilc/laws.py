@@ -9,6 +9,7 @@ A law may carry a :class:`~cosim.ilc.observer.DisturbanceObserver` and a compens
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -72,10 +73,14 @@ class IlcLaw:
 
     Notes
     -----
-    Subclasses implement ``_correction(e) -> (du, phase)`` and ``_gains() -> dict``.
+    Subclasses implement ``_correction(e) -> (du, phase)`` and ``_gains() -> dict``, and name in
+    :attr:`trial_state` every attribute that changes from trial to trial.
     """
 
     name: str = "ilc"
+    #: Attributes that change from trial to trial; :meth:`state` and :meth:`restore` carry them (and the
+    #: observer's ``z``) across a checkpoint, so that a resumed campaign continues bit for bit.
+    trial_state: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -113,6 +118,20 @@ class IlcLaw:
             du = du + self.l * theta_hat
             self.observer.advance(du)
         return Update(du=du, phase=phase, theta_hat=theta_hat)
+
+    def state(self) -> dict:
+        """What changes from trial to trial (numbers, lists, arrays; copies), e.g. for a checkpoint."""
+        out = {name: copy.deepcopy(getattr(self, name)) for name in self.trial_state}
+        if self.observer is not None:
+            out["observer_z"] = self.observer.state()
+        return out
+
+    def restore(self, state: dict) -> None:
+        """Continue from a :meth:`state` taken between two trials."""
+        for name in self.trial_state:
+            setattr(self, name, copy.deepcopy(state[name]))
+        if self.observer is not None:
+            self.observer.restore(state["observer_z"])
 
     def parameters(self) -> dict:
         """JSON-able dictionary of every gain and parameter of the law."""
@@ -246,6 +265,7 @@ class SmcIlc(IlcLaw):
     """
 
     name = "smc"
+    trial_state = ("delta_v", "_last_v", "_latched_sliding")
 
     def __init__(
         self,
@@ -366,6 +386,7 @@ class NormOptimalIlc(IlcLaw):
     """
 
     name = "norm_optimal"
+    trial_state = ("cg_iterations",)
 
     def __init__(
         self,

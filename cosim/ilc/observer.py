@@ -115,6 +115,13 @@ class DisturbanceObserver:
         """Current observer state ``z_k`` (copy)."""
         return self._z.copy()
 
+    def restore(self, z: ArrayLike) -> None:
+        """Continue from a :meth:`state` taken between two trials (e.g. from a checkpoint)."""
+        state = np.array(z, dtype=float)
+        if state.shape != self._k.shape:
+            raise ValueError(f"z must have length {self.n_samples}, got shape {state.shape}")
+        self._z, self._theta_hat = state, None
+
     def parameters(self) -> dict:
         """JSON-able observer settings (gains and initial state)."""
         return {"gains": self._k.tolist(), "z0": self._z0.tolist()}

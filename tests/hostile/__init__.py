@@ -74,7 +74,7 @@ def scenario_text(fmu: Path, fault: str = "none", step: int = 2, after: int = 0,
     The restart check runs 2 probe trials and identification ``horizon + 5`` more, so
     ``after = horizon + 7 + k`` faults in campaign trial ``k``.
     """
-    return (f"trials = {trials}\nhorizon = {horizon}\n[plant]\nfmu = \"{fmu}\"\n"
+    return (f"trials = {trials}\nhorizon = {horizon}\n[plant]\nfmu = \"{fmu}\"\ndisturbance = \"tau\"\n"
             f"start_values = {{ fault = {FAULTS[fault]}, fault_step = {step}, fault_after = {after}, "
             f"fault_seconds = {seconds} }}\n{extra_plant}\n"
             "[reference]\nkind = \"expression\"\nexpression = \"1 + 0 * t\"\n"

@@ -1,0 +1,107 @@
+"""The output folder as a set: lock, writability before the first trial, stale files, manifest hashes, readers."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from cosim.campaign import check_memory
+from cosim.cli import main
+from cosim.errors import InputError
+from cosim.result_set import ResultSet, write_npz
+from cosim.scenario import bundled_scenarios, folder_name, load_scenario
+from reports.results import ResultError, load_campaign
+
+SCENARIO = str(bundled_scenarios()["gantry_nominal_p"])
+
+
+def test_a_second_run_into_a_locked_folder_is_refused(tmp_path, capsys):
+    out = tmp_path / "out"
+    with ResultSet(out):
+        assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "in use by another smcilc run" in err and str(out) in err
+    assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 0  # released
+    assert not (out / ".smcilc.lock").exists()
+
+
+def test_unwritable_output_is_refused_before_the_first_trial(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    for out in (blocker, blocker / "sub"):
+        assert main(["run", SCENARIO, "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert str(blocker) in err and "output folder" in err and err.count("\n") == 1
+    assert blocker.read_text() == "not a folder"
+
+
+def test_stale_files_of_a_previous_run_are_removed_and_others_kept(tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet"]) == 0
+    (out / "extra.csv").write_text("written by an older run")
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["files"]["extra.csv"] = {"bytes": 0, "sha256": ""}
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    (out / "notes.txt").write_text("mine")
+    (out / ".metrics.csv.abc.partial").write_text("left by a crash")
+    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--metrics-only"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "metrics.csv", "notes.txt"]
+    assert list(json.loads((out / "manifest.json").read_text())["files"]) == ["metrics.csv"]
+
+
+def test_readers_refuse_an_incomplete_or_changed_set(tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet"]) == 0
+    campaign = load_campaign(out)
+    assert campaign.n_trials == 3 and campaign.manifest["status"] == "completed"
+    text = (out / "metrics.csv").read_text()
+    (out / "metrics.csv").write_text(text.replace("\n2,", "\n2,1", 1))
+    with pytest.raises(ResultError, match=r"metrics\.csv: size or sha256 differs from manifest\.json"):
+        load_campaign(out)
+    (out / "metrics.csv").write_text(text)
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["files"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ResultError, match="not a complete result set"):
+        load_campaign(out)
+
+
+def test_signals_npz_bytes_depend_on_the_arrays_only(tmp_path):
+    arrays = {"u": np.arange(6.0).reshape(2, 3), "t": np.linspace(0, 1, 3)}
+    write_npz(tmp_path / "a.npz", arrays)
+    write_npz(tmp_path / "b.npz", dict(reversed(list(arrays.items()))))
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+    assert {i.date_time for i in zipfile.ZipFile(tmp_path / "a.npz").infolist()} == {(1980, 1, 1, 0, 0, 0)}
+    with np.load(tmp_path / "a.npz") as z:
+        assert np.array_equal(z["u"], arrays["u"])
+
+
+@pytest.mark.parametrize(("name", "expected"), [("../../x", "x"), ("/etc/passwd", "etc_passwd"), ("..", "scenario"),
+                                                ("a/../b", "a_.._b"), ("ok-name_1.2", "ok-name_1.2"),
+                                                ("C:\\temp\\x", "C_temp_x"), ("", "scenario"), (".hidden", "hidden")])
+def test_folder_names_from_scenarios_are_sanitised(name, expected):
+    safe = folder_name(name)
+    assert safe == expected and "/" not in safe and safe not in (".", "..") and not safe.startswith(".")
+
+
+def test_a_scenario_named_outside_results_writes_inside(tmp_path, monkeypatch):
+    path = tmp_path / "s.toml"
+    path.write_text(open(SCENARIO).read().replace('name = "gantry_nominal_p"', 'name = "../../escaped"'))
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(path), "--trials", "2", "--quiet"]) == 0
+    assert (tmp_path / "results" / "escaped" / "manifest.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results", "s.toml"]
+
+
+def test_a_campaign_larger_than_memory_is_refused_naming_the_estimate(tmp_path, capsys):
+    huge = load_scenario(SCENARIO).replace(horizon=2_000_000, trials=1_000_000)
+    with pytest.raises(InputError, match=r"horizon 2000000 x trials 1000000: the campaign needs an estimated"):
+        check_memory(huge, keep_signals=True)
+    check_memory(load_scenario(SCENARIO), keep_signals=True)  # the bundled one fits
+    out = tmp_path / "out"
+    assert main(["run", SCENARIO, "--trials", "100000000", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "signals (7 x trials x horizon x 8 B)" in err and "--metrics-only" in err and not out.exists()
