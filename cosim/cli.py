@@ -10,11 +10,13 @@ matplotlib import them lazily, so the ILC master itself stays free of both.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 import traceback
 from pathlib import Path
 
+from cosim.checkpoint import DEFAULT_INTERVAL_S
 from cosim.errors import (
     EXIT_CHECK_FAILED,
     EXIT_INPUT,
@@ -25,6 +27,7 @@ from cosim.errors import (
     InputError,
     PlantError,
 )
+from cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
 from cosim.summary import format_table
 from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from fmus.generate import FMI_VERSIONS, kinds_of
@@ -47,6 +50,25 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {value}")
+    return value
+
+
+def positive_float(text: str, low: float = 0.0) -> float:
+    """argparse type: a finite number > ``low``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > {low:g}, found {text!r}") from None
+    if not (low < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > {low:g}, found {text}")
+    return value
+
+
+def memory_mb(text: str) -> float:
+    """argparse type: a memory limit in MB, at least the worker's own footprint."""
+    value = positive_float(text)
+    if value < MIN_MEMORY_LIMIT:
+        raise argparse.ArgumentTypeError(f"expected at least {MIN_MEMORY_LIMIT:g} MB, found {text}")
     return value
 
 
@@ -89,16 +111,41 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from cosim.campaign import run_campaign, write_results
-    from cosim.scenario import load_scenario, resolve_scenario
+    from cosim.campaign import CampaignFailed, check_memory, memory_estimate, run_campaign, write_results
+    from cosim.result_set import ResultSet
+    from cosim.scenario import folder_name, load_scenario, resolve_scenario
     from cosim.summary import run_summary, summary_table
 
     scenario = load_scenario(resolve_scenario(args.scenario))
     if args.trials is not None:
         scenario = scenario.replace(trials=args.trials)
-    out = Path(args.out) if args.out else Path("results") / scenario.name
-    result = run_campaign(scenario, progress=not args.quiet, keep_signals=not args.metrics_only)
-    write_results(result, out)
+    limits = {key: value for key, value in (("trial_timeout", args.trial_timeout),
+                                            ("memory_limit", args.memory_limit)) if value is not None}
+    if limits:
+        scenario = scenario.replace(plant=dataclasses.replace(scenario.plant, **limits))
+    out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name)
+    keep = not args.metrics_only
+    check_memory(scenario, keep)  # before anything is written
+    with ResultSet(out, resume=args.resume, checkpoint_interval_s=args.checkpoint_every) as result_set:
+        if keep:
+            signals = next(b for what, b in memory_estimate(scenario, keep).items() if what.startswith("signals"))
+            result_set.check_space(signals, "the signals of this campaign (signals.npz and its checkpoint)")
+        try:
+            result = run_campaign(scenario, progress=not args.quiet, keep_signals=keep, in_process=args.in_process,
+                                  checkpoint=result_set.checkpoint, resume=args.resume)
+        except CampaignFailed as exc:
+            write_results(exc.result, result_set)
+            done = exc.result.summary["trials_run"]
+            raise PlantError(f"{exc}; {done} finished trial(s) written to {out} (manifest status: failed); "
+                             "once the cause is fixed, continue with --resume") from None
+        except KeyboardInterrupt:
+            where = "a checkpoint" if result_set.checkpoint.exists else "no checkpoint yet"
+            raise KeyboardInterrupt(f"{where} in {out}; continue with --resume") from None
+        except BaseException:
+            if not args.resume:  # bad input or a bug: nothing to resume
+                result_set.checkpoint.remove()
+            raise
+        write_results(result, result_set)
     print(summary_table([result]))
     print("\n" + run_summary(result))
     print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
@@ -119,8 +166,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(summary_table(rep.campaigns.values()))
     print()
     for claim in rep.claims:
-        mark = "reproduced    " if claim["reproduced"] else "NOT reproduced"
-        print(f"{mark}  {claim['figure']:<8} {claim['claim']}")
+        mark = claim["verdict"] if claim["reproduced"] else claim["verdict"].upper()
+        print(f"{mark:<16}  {claim['figure']:<8} {claim['claim']}")
     print(f"\n{len(figures)} figures and {summary} written in {time.perf_counter() - start:.1f} s")
     return 0
 
@@ -154,7 +201,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if not args.scenario:
         raise InputError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
     from cosim.campaign import run_campaign
-    from cosim.scenario import load_scenario, resolve_scenario
+    from cosim.scenario import folder_name, load_scenario, resolve_scenario
     from cosim.verification import check_verifiable, verification_data
     from optim import VerificationData, verify
     from reports.verification_report import render_report, write_report
@@ -162,7 +209,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
     check_verifiable(scenario, path)
-    out = Path(args.out) if args.out else Path("results") / scenario.name / "verification"
+    out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
     result = run_campaign(scenario, progress=not args.quiet)
     kwargs, theta_note = verification_data(result, path)
     data = VerificationData(**kwargs)
@@ -333,6 +380,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--trials", type=positive_int, help="override the number of trials (>= 1)")
     run.add_argument("--metrics-only", action="store_true", help="keep only metrics (no signals.npz), "
                                                                  "for long campaigns")
+    run.add_argument("--trial-timeout", type=positive_float, metavar="SECONDS",
+                     help=f"kill the FMU's worker process when one trial takes longer (default: [plant] "
+                          f"trial_timeout, else {DEFAULT_TRIAL_TIMEOUT:g})")
+    run.add_argument("--memory-limit", type=memory_mb, metavar="MB",
+                     help=f"kill the FMU's worker process when its resident memory exceeds this (default: "
+                          f"[plant] memory_limit, else {DEFAULT_MEMORY_LIMIT:g})")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the campaign checkpointed in --out (after Ctrl-C, a kill or a plant failure "
+                          "that was fixed); the final files equal those of an uninterrupted run")
+    run.add_argument("--checkpoint-every", type=positive_float, metavar="SECONDS", default=DEFAULT_INTERVAL_S,
+                     help=f"least time between two checkpoints (default: {DEFAULT_INTERVAL_S:g})")
+    run.add_argument("--in-process", action="store_true",
+                     help="run the FMU in this process (debugging, benchmark floor): no isolation, "
+                          "timeout or memory limit")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 
@@ -449,8 +510,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_INPUT
     try:
         return args.func(args)
-    except KeyboardInterrupt:
-        print("smcilc: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"smcilc: interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except (InputError, SpecError, BuildError) as exc:
         print(f"smcilc: error: {exc}", file=sys.stderr)

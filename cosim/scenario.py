@@ -22,6 +22,8 @@ Format (every key is documented in the README, section "Scenario format")::
     # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
     # identification_amplitude = 1.0
     # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
+    # trial_timeout = 60.0              # seconds one FMU call (a trial, opening) may take
+    # memory_limit = 2048               # MB resident for the worker process hosting the FMU
 
     [reference]
     kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
@@ -29,7 +31,7 @@ Format (every key is documented in the README, section "Scenario format")::
     # csv = "ref.csv"; column = "y_d"
 
     [disturbance]
-    kind = "none"                       # none | paper_example1 | paper_example2 | csv
+    kind = "none"                       # none | paper_example1 | paper_example2 | paper_example2_fixed_upsilon | csv
     # seed = 7; csv = "tau.csv"; column = "tau"
 
     [law]
@@ -52,6 +54,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -63,7 +66,7 @@ from fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
-DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
+DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "paper_example2_fixed_upsilon", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
@@ -79,7 +82,7 @@ _KEYS = {
          "observer", "verify"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
               "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
-              "allow_local_output"},
+              "allow_local_output", "trial_timeout", "memory_limit"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
@@ -92,6 +95,11 @@ class ScenarioError(InputError):
     """A scenario file is invalid; the message names the file, the key and what is allowed."""
 
 
+DEFAULT_TRIAL_TIMEOUT = 60.0  # seconds: one trial (or opening the FMU) in the worker process
+DEFAULT_MEMORY_LIMIT = 2048.0  # MB: resident memory of the worker process hosting the FMU
+MIN_MEMORY_LIMIT = 64.0  # MB: below this the worker's Python alone does not fit
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     """The ``[plant]`` table: which FMU, which variables, how to run it (see the module docstring).
@@ -99,6 +107,8 @@ class PlantConfig:
     ``kind`` is ``"auto"`` (co-simulation when the FMU declares it, else model exchange), ``"cs"`` or
     ``"me"``; ``solver``/``tolerance``/``max_step`` apply to model exchange (None: the defaults of
     :class:`cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
+    ``trial_timeout`` and ``memory_limit`` bound the worker process that hosts the FMU.  Frozen and
+    picklable: the worker process (:mod:`cosim.fmi.worker`) builds its plant from it.
     """
 
     bundled: str | None
@@ -117,6 +127,8 @@ class PlantConfig:
     max_step: float | None = None
     restart: str | None = None
     allow_local_output: bool = False
+    trial_timeout: float = DEFAULT_TRIAL_TIMEOUT
+    memory_limit: float = DEFAULT_MEMORY_LIMIT
 
 
 @dataclass(frozen=True)
@@ -306,6 +318,9 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
         kind=kind, solver=solver, tolerance=r.number(t, "tolerance", "plant", low=0.0, high=1.0),
         max_step=r.number(t, "max_step", "plant", low=0.0), restart=restart, allow_local_output=local,
+        trial_timeout=r.number(t, "trial_timeout", "plant", low=0.0, default=DEFAULT_TRIAL_TIMEOUT),
+        memory_limit=r.number(t, "memory_limit", "plant", low=MIN_MEMORY_LIMIT, open_low=False,
+                              default=DEFAULT_MEMORY_LIMIT),
     )
 
 
@@ -477,6 +492,17 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
 def bundled_scenarios() -> dict[str, Path]:
     """Bundled scenario files by name."""
     return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml"))}
+
+
+def folder_name(name: str) -> str:
+    """A name made safe as one folder name: no separators, no ``..``, never absolute, never hidden.
+
+    Characters other than letters, digits, ``.``, ``_`` and ``-`` become ``_``; leading dots and dashes are
+    dropped; an empty result becomes ``"scenario"``.  Default output folders (``results/<name>``) use it,
+    so a scenario named ``"../../x"`` writes to ``results/x``, inside ``results/``.
+    """
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).lstrip(".-_")[:100].rstrip(".")
+    return safe or "scenario"
 
 
 def resolve_scenario(name_or_path: str) -> Path:

@@ -75,3 +75,19 @@ def array_fmu(tmp_path_factory):
 
     return str(build_array_fmu(tmp_path_factory.mktemp("array"), A=[[0.6, 0.2], [0.0, 0.5]],
                                B=[[1.0, 0.5], [0.3, 0.0]], C=[[1.0, 0.0], [0.0, 1.0]], x0=[0.0, 0.0]))
+
+
+@pytest.fixture(scope="session")
+def faulty_library(tmp_path_factory):
+    """The shared library of tests/hostile/faulty_fmu.c, compiled once per session."""
+    from hostile import compile_faulty
+
+    return compile_faulty(tmp_path_factory.mktemp("faulty-build"))
+
+
+@pytest.fixture(scope="session")
+def faulty_fmu(tmp_path_factory, faulty_library):
+    """The faulty FMU (FMI 2.0 co-simulation): misbehaves as its parameters ``fault``, ``fault_step``... say."""
+    from hostile import faulty_entries, pack_fmu
+
+    return pack_fmu(tmp_path_factory.mktemp("faulty") / "faulty.fmu", faulty_entries(faulty_library))

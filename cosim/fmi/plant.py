@@ -44,12 +44,18 @@ class _TrialBuffers:
         Communication points ``t0 + t h`` of the doStep calls.
     steps : list of tuple
         For the ctypes loop (built on first use): ``(t, c_double(times[t]), input row t, output row t)``.
+
+    Parameters
+    ----------
+    out : writable buffer, optional
+        Memory for the output rows (at least ``n * n_out`` float64); private memory by default.
     """
 
-    def __init__(self, n: int, row: np.ndarray, n_out: int, t0: float, h: float) -> None:
+    def __init__(self, n: int, row: np.ndarray, n_out: int, t0: float, h: float, out=None) -> None:
         self.n, self.n_in, self.n_out = n, row.size, n_out
         self._in = (ctypes.c_double * max(n * self.n_in, 1))()
-        self._out = (ctypes.c_double * max(n * n_out, 1))()
+        out_type = ctypes.c_double * max(n * n_out, 1)
+        self._out = out_type() if out is None else out_type.from_buffer(out)
         self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * self.n_in].reshape(n, self.n_in)
         self.inputs[:] = row
         self.outputs = np.frombuffer(self._out, dtype=np.float64)[: n * n_out].reshape(n, n_out)
@@ -92,6 +98,7 @@ class FmuPlant(FmuInstance):
     kind = "cs"
 
     def __init__(self, path, *, trial_loop: str | None = None, **kwargs) -> None:
+        self._out_memory = None
         self.trial_loop, self.trial_loop_note = "ctypes", ""
         requested = trial_loop_choice(trial_loop)
         self._requested_loop = requested
@@ -169,12 +176,32 @@ class FmuPlant(FmuInstance):
             self._trial_k = 0
             self._warn = WARNING_CALLBACK(self._native_warning)
 
+    def write_outputs_to(self, memory: np.ndarray) -> bool:
+        """Let every trial write ``y(1..N)`` straight into ``memory`` as the samples are produced.
+
+        ``memory`` is a float64 array (e.g. in shared memory): a process watching it sees how far a
+        running trial got, so the worker that hosts the FMU can report the sample reached when the FMU
+        crashes or hangs (:mod:`cosim.fmi.worker`).  Trials longer than ``memory`` use private memory.
+
+        Returns
+        -------
+        bool
+            False (and nothing changes) when the output has more than one element per sample.
+        """
+        if self.output_port.size != 1:
+            return False
+        self._out_memory = memory
+        self._buffers = None
+        return True
+
     def _trial_buffers(self, n: int) -> _TrialBuffers:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
         buffers = self._buffers
         if buffers is None or buffers.n != n:
+            memory = self._out_memory
+            out = memory if memory is not None and n * self.output_port.size <= memory.size else None
             buffers = self._buffers = _TrialBuffers(n, self._row, self.output_port.size, self.start_time,
-                                                    self.step_size)
+                                                    self.step_size, out=out)
         return buffers
 
     def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
