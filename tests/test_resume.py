@@ -127,7 +127,9 @@ def test_ctrl_c_then_sigkill_then_resume_give_the_uninterrupted_files(tmp_path):
     assert main(["run", str(scenario), "--out", str(reference), *args]) == 0
     assert json.loads((reference / "manifest.json").read_text())["summary"]["diverged_at"] is None
     out = tmp_path / "out"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # the interrupted runs use the ctypes trial loop (bit-identical to the native one, ~60x slower per step), so
+    # that the campaign is still running when the signals arrive
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "SMCILC_TRIAL_LOOP": "ctypes"}
     proc = _cli(str(scenario), "--out", str(out), *args, stderr=subprocess.PIPE, text=True, env=env)
     _wait_for(out / "checkpoint" / "state.json", proc)
     time.sleep(rng.uniform(0.0, 0.3))
@@ -138,7 +140,7 @@ def test_ctrl_c_then_sigkill_then_resume_give_the_uninterrupted_files(tmp_path):
     assert time.monotonic() - start < 1.0, seed
     assert err.count("\n") == 1 and "--resume" in err and "Traceback" not in err
     assert (out / "checkpoint" / "state.json").exists() and not (out / "manifest.json").exists()
-    proc = _cli(str(scenario), "--out", str(out), *args, "--resume", stderr=subprocess.DEVNULL)
+    proc = _cli(str(scenario), "--out", str(out), *args, "--resume", stderr=subprocess.DEVNULL, env=env)
     first = json.loads((out / "checkpoint" / "state.json").read_text())["k"]
     deadline = time.monotonic() + 60
     while json.loads((out / "checkpoint" / "state.json").read_text())["k"] <= first:  # it made progress
