@@ -190,7 +190,7 @@ margin-top:1.6em}
 table{border-collapse:collapse;width:100%;font-size:.85em}
 th,td{border:1px solid #d0d0d0;padding:.25em .45em;vertical-align:top;text-align:left}
 th{background:#f1f3f5}td.num{text-align:right;font-family:ui-monospace,Menlo,Consolas,monospace;white-space:nowrap}
-td.verdict{color:#fff;font-weight:bold;white-space:nowrap}
+td.verdict{color:#fff;font-weight:bold;white-space:nowrap;width:1%}
 .tag{display:inline-block;font-size:.75em;padding:0 .4em;border-radius:3px;color:#fff;margin-left:.3em}
 .changed{color:#b3261e;font-weight:bold}
 table.history td{padding:0;width:1.6em;height:1.3em;text-align:center;color:#fff;font-size:.75em}

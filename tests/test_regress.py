@@ -240,8 +240,9 @@ def test_engine_benchmark_runs_and_reports_every_number(tmp_path, plants):
     from cosim.regress.bench import report, run_bench
 
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    result = run_bench(str(suite), workers=1, rounds=1, tiny=3)
+    result = run_bench(str(suite), workers=1, rounds=1, tiny=3, warm=False)
     assert result["cases"] == 3 and len(result["serial_s"]) == len(result["parallel_s"]) == 1
-    assert result["efficiency"] == pytest.approx(result["serial_median_s"] / result["parallel_median_s"], rel=1e-12)
+    expected = result["serial_single_blas_median_s"] / result["parallel_median_s"]
+    assert result["efficiency"] == pytest.approx(expected, rel=1e-12)
     text = report(result)
     assert "parallel efficiency" in text and text.splitlines()[-1].startswith("parallel efficiency on 1 workers")

@@ -2,16 +2,16 @@
 
 Measured side by side, in interleaved rounds (machine noise hits every variant alike):
 
-1. **Suite wall time**: every case of a suite (default the bundled ``nightly``: 48 full campaigns, 32 with
-   verification) run by the engine serially and on a local cluster of ``--workers`` processes; the cluster's
-   start-up is timed separately.  Parallel efficiency = T_serial / (workers x T_parallel), with and without
-   the start-up.
+1. **Suite wall time**: ``smcilc regress SUITE`` (default the bundled ``nightly``: 48 full campaigns, 32 with
+   verification) end to end in a fresh process each time, into a temporary folder with an empty baseline:
+   serially with the default BLAS threads, serially with one BLAS thread (as a Dask worker has:
+   ``OMP_NUM_THREADS=1`` etc.), and on a local cluster of ``--workers`` processes (cluster start-up included).
+   Parallel efficiency = T_serial / (workers x T_workers), against the one-BLAS-thread serial run (like for
+   like) and against the default one.
 2. **Per-case engine overhead**: ``--tiny`` cases that do almost nothing (one trial of 5 samples on
-   ``injection_molding``), serially and on one worker: (T_1 worker - T_serial) / cases is what the engine adds
-   to each case (submission, pickling, scheduling, result transfer).  Also: one worker restart (recycling).
-
-Only the engine's ``map`` is timed for the suite (no comparisons, no files), so the numbers are about the
-fan-out; ``smcilc regress`` adds its comparisons and report writing (well under a second for ``nightly``).
+   ``injection_molding``) in this process, serially and on one worker: (T_1 worker - T_serial) / cases is what
+   the engine adds to each case (submission, pickling, scheduling, result transfer); and the time of one
+   worker restart (recycling).
 """
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -50,29 +52,37 @@ def _timed_map(engine: Engine, cases: list[Case]) -> float:
     return elapsed
 
 
-def _cluster_run(cases: list[Case], workers: int) -> tuple[float, float]:
-    """(start-up time, map time) of a fresh local cluster."""
-    start = time.perf_counter()
-    with Engine(EngineConfig(workers=workers)) as engine:
-        startup = time.perf_counter() - start
-        return startup, _timed_map(engine, cases)
+SINGLE_BLAS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60) -> dict:
-    """Run both measurements; returns every number (see the module docstring)."""
-    cases = list(load_suite(resolve_suite(suite)).cases)
-    serial, parallel, startup = [], [], []
-    with Engine(EngineConfig()) as engine:
-        # this process pays its imports and FMU builds once, as a CLI run does; the workers pay theirs in
-        # every round, inside the timed parallel map
-        _timed_map(engine, cases[:1])
+def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> float:
+    """Wall time of ``smcilc regress SUITE [--workers N]`` in a fresh process (empty baseline, temp folder)."""
+    env = {**os.environ, **(SINGLE_BLAS if single_blas else {})}
+    with tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
+        command = [sys.executable, "-m", "cosim.cli", "regress", suite, "--out", f"{tmp}/out",
+                   "--baseline", f"{tmp}/baseline", "--quiet"] + (["--workers", str(workers)] if workers else [])
+        start = time.perf_counter()
+        proc = subprocess.run(command, env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
+    return wall
+
+
+def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60, warm: bool = True) -> dict:
+    """Run both measurements; returns every number (see the module docstring).
+
+    ``warm`` first runs the suite once untimed (it builds the bundled FMUs into the cache).
+    """
+    cases = len(load_suite(resolve_suite(suite)).cases)
+    if warm:
+        cli_wall_time(suite)
+    serial, serial1, parallel = [], [], []
     for _ in range(rounds):
-        with Engine(EngineConfig()) as engine:
-            serial.append(_timed_map(engine, cases))
-        up, run = _cluster_run(cases, workers)
-        startup.append(up)
-        parallel.append(run)
-    t1, tp, tu = statistics.median(serial), statistics.median(parallel), statistics.median(startup)
+        serial.append(cli_wall_time(suite))
+        serial1.append(cli_wall_time(suite, single_blas=True))
+        parallel.append(cli_wall_time(suite, workers))
+    t0, t1, tp = (statistics.median(x) for x in (serial, serial1, parallel))
     small = tiny_cases(tiny)
     tiny_serial, tiny_worker, restart = [], [], []
     for _ in range(rounds):
@@ -87,11 +97,11 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
             restart.append(time.perf_counter() - start)
     ts, tw = statistics.median(tiny_serial), statistics.median(tiny_worker)
     return {
-        "suite": suite, "cases": len(cases), "workers": workers, "rounds": rounds, "cpus": os.cpu_count(),
+        "suite": suite, "cases": cases, "workers": workers, "rounds": rounds, "cpus": os.cpu_count(),
         "load_average_at_end": os.getloadavg()[0], "platform": platform.platform(),
-        "serial_s": serial, "parallel_s": parallel, "startup_s": startup,
-        "serial_median_s": t1, "parallel_median_s": tp, "startup_median_s": tu,
-        "speedup": t1 / tp, "efficiency": t1 / (workers * tp), "efficiency_with_startup": t1 / (workers * (tp + tu)),
+        "serial_s": serial, "serial_single_blas_s": serial1, "parallel_s": parallel,
+        "serial_median_s": t0, "serial_single_blas_median_s": t1, "parallel_median_s": tp,
+        "speedup": t1 / tp, "efficiency": t1 / (workers * tp), "efficiency_vs_default_blas": t0 / (workers * tp),
         "tiny_cases": tiny, "tiny_serial_per_case_s": ts / tiny, "tiny_worker_per_case_s": tw / tiny,
         "overhead_per_case_s": (tw - ts) / tiny, "worker_restart_s": statistics.median(restart),
     }
@@ -100,22 +110,24 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
 def report(r: dict) -> str:
     """The printed table."""
     ms = 1e3
+
+    def rounds(key: str) -> str:
+        return "(rounds: " + ", ".join(f"{x:.2f}" for x in r[key]) + ")"
+
     return "\n".join([
-        f"suite {r['suite']}: {r['cases']} cases, {r['rounds']} interleaved round(s), {r['cpus']} CPUs, "
-        f"load average {r['load_average_at_end']:.2f} at the end",
-        f"  serial                      {r['serial_median_s']:8.2f} s   (rounds: "
-        + ", ".join(f"{x:.2f}" for x in r["serial_s"]) + ")",
-        f"  {r['workers']} workers (map)               {r['parallel_median_s']:8.2f} s   (rounds: "
-        + ", ".join(f"{x:.2f}" for x in r["parallel_s"]) + ")",
-        f"  cluster start-up            {r['startup_median_s']:8.2f} s",
-        f"  speed-up                    {r['speedup']:8.2f}",
-        f"  parallel efficiency         {100 * r['efficiency']:7.1f} %   (goal >= 80 %)",
-        f"  efficiency incl. start-up   {100 * r['efficiency_with_startup']:7.1f} %",
+        f"smcilc regress {r['suite']}: {r['cases']} cases, end to end, {r['rounds']} interleaved round(s), "
+        f"{r['cpus']} CPUs, load average {r['load_average_at_end']:.2f} at the end",
+        f"  serial                        {r['serial_median_s']:8.2f} s   {rounds('serial_s')}",
+        f"  serial, 1 BLAS thread         {r['serial_single_blas_median_s']:8.2f} s   {rounds('serial_single_blas_s')}",
+        f"  {r['workers']} workers (start-up incl.)    {r['parallel_median_s']:8.2f} s   {rounds('parallel_s')}",
+        f"  speed-up (vs 1 BLAS thread)   {r['speedup']:8.2f}",
+        f"  parallel efficiency           {100 * r['efficiency']:7.1f} %   (goal >= 80 %; vs default BLAS "
+        f"{100 * r['efficiency_vs_default_blas']:.1f} %)",
         f"per-case engine overhead ({r['tiny_cases']} tiny cases):",
-        f"  serial per case             {ms * r['tiny_serial_per_case_s']:8.2f} ms",
-        f"  1 worker per case           {ms * r['tiny_worker_per_case_s']:8.2f} ms",
-        f"  overhead per case           {ms * r['overhead_per_case_s']:8.2f} ms",
-        f"  worker restart (recycling)  {ms * r['worker_restart_s']:8.0f} ms",
+        f"  serial per case               {ms * r['tiny_serial_per_case_s']:8.2f} ms",
+        f"  1 worker per case             {ms * r['tiny_worker_per_case_s']:8.2f} ms",
+        f"  overhead per case             {ms * r['overhead_per_case_s']:8.2f} ms",
+        f"  worker restart (recycling)    {ms * r['worker_restart_s']:8.0f} ms",
         f"parallel efficiency on {r['workers']} workers: {100 * r['efficiency']:.1f} %",
     ])
 

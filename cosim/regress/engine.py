@@ -136,7 +136,7 @@ class Engine:
         settings = {"distributed.scheduler.allowed-failures": cfg.retries, "distributed.worker.daemon": False}
         with dask.config.set(settings):
             self.cluster = LocalCluster(n_workers=cfg.workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR,
+                                        dashboard_address=None, silence_logs=logging.CRITICAL,
                                         scheduler_kwargs={"dashboard_address": ":0"})  # no fixed port 8787
             self.client = Client(self.cluster)
         return self
