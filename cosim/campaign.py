@@ -26,13 +26,13 @@ import numpy as np
 
 from cosim.errors import InputError
 from cosim.fmi.instance import FmuInstance
-from cosim.fmi.plant import FmuPlant
+from cosim.fmi.worker import WorkerPlant, open_plant
 from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
 from cosim.ilc.identify import Identification, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
 from cosim.ilc.lifted import LiftedOperator, energy, rms
 from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import Scenario, ScenarioError
+from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 from fmus.atomic import atomic_path, write_text_atomic
 
@@ -50,8 +50,9 @@ class CampaignResult:
     metrics : dict of ndarray
         One entry per column of ``metrics.csv`` (length K each).
     signals : dict of ndarray or None
-        ``u, y, e, theta_hat, theta`` of shape (K, N), ``y_d`` and ``t`` of
-        shape (N,); None when the campaign kept only the metrics.
+        ``u, y, e, tau, theta_hat, theta, omega`` of shape (K, N) (``omega_k`` is the u = 0
+        probe output, measured with an observer; ``nan`` where not measured), ``y_d`` and ``t``
+        of shape (N,); None when the campaign kept only the metrics.
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
@@ -67,37 +68,6 @@ class CampaignResult:
     @property
     def summary(self) -> dict:
         return self.manifest["summary"]
-
-
-def open_plant(scenario: Scenario) -> FmuInstance:
-    """Open the scenario's FMU (building a bundled plant first if needed): the ONE place a plant is made.
-
-    ``plant.kind = "auto"`` takes co-simulation when the FMU declares it and model exchange otherwise.
-    A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError` naming the scenario file and key.
-    """
-    from cosim.fmi.description import read_description
-    from cosim.fmi.me import MePlant
-    from cosim.fmi.variables import VariableError
-
-    cfg = scenario.plant
-    if cfg.bundled is not None:
-        from fmus.build import ensure_bundled_fmu
-
-        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs").path
-    else:
-        path = cfg.fmu
-    kind = cfg.kind
-    if kind == "auto":
-        kind = "cs" if "cs" in read_description(path).kinds else "me"
-    common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
-                  start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
-                  probe_amplitude=cfg.identification_amplitude)
-    try:
-        if kind == "me":
-            return MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)
-        return FmuPlant(path, **common)
-    except VariableError as exc:
-        raise ScenarioError(f"{scenario.path}: {exc}") from None
 
 
 def reference(scenario: Scenario, plant: FmuInstance) -> tuple[np.ndarray, np.ndarray]:
@@ -226,25 +196,31 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identification: Identification | None = None,
-                 progress: bool = False, keep_signals: bool = True) -> CampaignResult:
+def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = None,
+                 identification: Identification | None = None, progress: bool = False, keep_signals: bool = True,
+                 in_process: bool = False) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuInstance, optional
-        An already opened FMU (reused across campaigns); opened and closed here otherwise.
+    plant : FmuInstance or WorkerPlant, optional
+        An already opened plant (reused across campaigns); opened and closed here otherwise: in a
+        worker process (:class:`~cosim.fmi.worker.WorkerPlant`, with the scenario's trial timeout and
+        memory limit) unless ``in_process``.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
     progress : bool
         Show a progress bar on stderr.
     keep_signals : bool
         Keep the per-trial signals (memory O(N K)); False keeps only the metrics.
+    in_process : bool
+        Open the FMU in this process (for debugging and the benchmark floor: no timeout, memory limit
+        or protection against a crashing FMU).
     """
     with contextlib.ExitStack() as stack:
         if plant is None:
-            plant = stack.enter_context(open_plant(scenario))
+            plant = stack.enter_context(open_plant(scenario) if in_process else WorkerPlant(scenario))
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:
@@ -259,7 +235,7 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identific
             np.asarray(scenario.observer.gains, dtype=float), (n,)).copy()
 
         shape = (trials, n) if keep_signals else (0, n)
-        sig = {k: np.full(shape, np.nan) for k in ("u", "y", "e", "theta_hat", "theta")}
+        sig = {k: np.full(shape, np.nan) for k in ("u", "y", "e", "tau", "theta_hat", "theta", "omega")}
         metrics = {c: np.full(trials, np.nan) for c in METRIC_COLUMNS if c != "phase"}
         metrics["iteration"] = np.arange(trials)
         phases = np.empty(trials, dtype=object)
@@ -304,9 +280,9 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identific
                 theta = omega_k - omega_next
                 metrics["observer_rms_error"][k] = rms(theta - update.theta_hat)
             if keep_signals:
-                sig["u"][k], sig["y"][k], sig["e"][k] = u, y, e
+                sig["u"][k], sig["y"][k], sig["e"][k], sig["tau"][k] = u, y, e, tau
                 if has_observer:
-                    sig["theta_hat"][k], sig["theta"][k] = update.theta_hat, theta
+                    sig["theta_hat"][k], sig["theta"][k], sig["omega"][k] = update.theta_hat, theta, omega_k
             u = u + update.du
             if not np.all(np.isfinite(u)) or metrics["rms"][k] > DIVERGED * metrics["rms"][0]:
                 diverged_at = k  # a diverging law is a result, not a crash: stop and report it

@@ -22,6 +22,8 @@ Format (every key is documented in the README, section "Scenario format")::
     # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
     # identification_amplitude = 1.0
     # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
+    # trial_timeout = 60.0              # seconds one FMU call (a trial, opening) may take
+    # memory_limit = 2048               # MB resident for the worker process hosting the FMU
 
     [reference]
     kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
@@ -29,7 +31,7 @@ Format (every key is documented in the README, section "Scenario format")::
     # csv = "ref.csv"; column = "y_d"
 
     [disturbance]
-    kind = "none"                       # none | paper_example1 | paper_example2 | csv
+    kind = "none"                       # none | paper_example1 | paper_example2 | paper_example2_fixed_upsilon | csv
     # seed = 7; csv = "tau.csv"; column = "tau"
 
     [law]
@@ -43,6 +45,9 @@ Format (every key is documented in the README, section "Scenario format")::
     gains = 0.2                         # k_i, scalar or list of N, |1 - k_i| < 1
     z0 = "zero"                         # zero | k_e0 (theta_hat_0 = 0) | list of N
     l = "auto"                          # number, or auto (Theorem 3)
+
+    [verify]                            # optional: what `smcilc verify` requires for exit 0
+    require = ["optimal", "converges", "well_posed", "cosim_consistent"]   # the default
 """
 
 from __future__ import annotations
@@ -60,29 +65,38 @@ from fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
-DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
+DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "paper_example2_fixed_upsilon", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
+VERIFY_ANSWERS = ("optimal", "converges", "monotone", "well_posed", "cosim_consistent", "paper_conditions")
+"""The certificate's answers (``optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
+VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consistent")
 PLANT_KINDS = ("auto", "cs", "me")
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
-         "observer"},
+         "observer", "verify"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
               "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
-              "allow_local_output"},
+              "allow_local_output", "trial_timeout", "memory_limit"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
     "observer": {"gains", "z0", "l"},
+    "verify": {"require"},
 }
 
 
 class ScenarioError(InputError):
     """A scenario file is invalid; the message names the file, the key and what is allowed."""
+
+
+DEFAULT_TRIAL_TIMEOUT = 60.0  # seconds: one trial (or opening the FMU) in the worker process
+DEFAULT_MEMORY_LIMIT = 2048.0  # MB: resident memory of the worker process hosting the FMU
+MIN_MEMORY_LIMIT = 64.0  # MB: below this the worker's Python alone does not fit
 
 
 @dataclass(frozen=True)
@@ -92,6 +106,8 @@ class PlantConfig:
     ``kind`` is ``"auto"`` (co-simulation when the FMU declares it, else model exchange), ``"cs"`` or
     ``"me"``; ``solver``/``tolerance``/``max_step`` apply to model exchange (None: the defaults of
     :class:`cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
+    ``trial_timeout`` and ``memory_limit`` bound the worker process that hosts the FMU.  Frozen and
+    picklable: the worker process (:mod:`cosim.fmi.worker`) builds its plant from it.
     """
 
     bundled: str | None
@@ -110,6 +126,8 @@ class PlantConfig:
     max_step: float | None = None
     restart: str | None = None
     allow_local_output: bool = False
+    trial_timeout: float = DEFAULT_TRIAL_TIMEOUT
+    memory_limit: float = DEFAULT_MEMORY_LIMIT
 
 
 @dataclass(frozen=True)
@@ -147,6 +165,13 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class VerifyConfig:
+    """``[verify]``: the answers ``smcilc verify`` requires to be ``yes`` for exit status 0."""
+
+    require: tuple[str, ...] = VERIFY_DEFAULT_REQUIRE
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; paths inside are absolute."""
 
@@ -161,6 +186,7 @@ class Scenario:
     disturbance: DisturbanceConfig
     law: LawConfig
     observer: ObserverConfig | None
+    verify: VerifyConfig = VerifyConfig()
 
     def to_dict(self) -> dict:
         """The resolved scenario as plain JSON-able data."""
@@ -291,6 +317,9 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
         kind=kind, solver=solver, tolerance=r.number(t, "tolerance", "plant", low=0.0, high=1.0),
         max_step=r.number(t, "max_step", "plant", low=0.0), restart=restart, allow_local_output=local,
+        trial_timeout=r.number(t, "trial_timeout", "plant", low=0.0, default=DEFAULT_TRIAL_TIMEOUT),
+        memory_limit=r.number(t, "memory_limit", "plant", low=MIN_MEMORY_LIMIT, open_low=False,
+                              default=DEFAULT_MEMORY_LIMIT),
     )
 
 
@@ -353,6 +382,18 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
         raise r.fail("observer.z0", f"expected one of {', '.join(Z0_KINDS)} or a list of {horizon} numbers, "
                                     f"found {z0!r}")
     return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
+
+
+def _verify(r: _Reader, t: dict | None) -> VerifyConfig:
+    if t is None or "require" not in t:
+        return VerifyConfig()
+    req = t["require"]
+    if not isinstance(req, list) or not all(isinstance(x, str) for x in req):
+        raise r.fail("verify.require", f"expected a list of answer names, found {req!r}")
+    bad = [x for x in req if x not in VERIFY_ANSWERS]
+    if bad:
+        raise r.fail("verify.require", f"unknown answer {bad[0]!r}; allowed: {', '.join(VERIFY_ANSWERS)}")
+    return VerifyConfig(require=tuple(req))
 
 
 def apply_overrides(data: dict, overrides: Mapping[str, object], origin: str) -> dict:
@@ -443,6 +484,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
         plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
         law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        verify=_verify(r, r.table(data, "verify", required=False)),
     )
 
 
