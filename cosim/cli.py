@@ -279,7 +279,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / "regress" / suite.name
     patterns = [p.strip() for p in args.cases.split(",") if p.strip()] if args.cases else None
     run = run_suite(suite, out, _engine_config(args), baseline=args.baseline, update_baseline=args.update_baseline,
-                    patterns=patterns)
+                    patterns=patterns, in_process=args.in_process)
     junit = write_junit(Path(args.junit) if args.junit else out / "junit.xml", run.record, run.timing)
     page = write_regress_html(Path(args.html) if args.html else out, run.record, run.timing, run.history, run.pairs)
     print(summary_table(run))
@@ -298,7 +298,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     path = resolve_scenario(args.scenario)
     name = load_scenario(path).name
     out = Path(args.out) if args.out else Path("results") / "sweep" / name
-    result = run_sweep(path, args.set, out, _engine_config(args), verify=args.verify)
+    result = run_sweep(path, args.set, out, _engine_config(args), verify=args.verify, in_process=args.in_process)
     curves = {p.index: d.rms for p, d in zip(result.points, result.data, strict=True) if d.ok}
     figures = write_sweep_figures(out, result.rows, curves, result.keys, name) if curves else []
     print(sweep_table(result))
@@ -324,6 +324,9 @@ def _engine_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"extra attempts when a worker dies, local cluster (default {RETRIES})")
     parser.add_argument("--recycle-after", type=int, default=RECYCLE_AFTER, metavar="N",
                         help=f"restart a worker after N cases, 0 never (default {RECYCLE_AFTER})")
+    parser.add_argument("--in-process", action="store_true",
+                        help="open each FMU in the process running its case, not in a worker process of its own "
+                             "(debugging; a crashing FMU then takes that process with it)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

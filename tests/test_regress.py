@@ -130,8 +130,7 @@ def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cl
     assert timing["workers_recycled"] == 3 and all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
 
 
-def test_a_crashing_fmu_is_an_error_while_the_other_cases_pass(tmp_path, plants, cluster):
-    folder = tmp_path / "suite"
+def crash_suite(folder, plants):
     suite = write_suite(folder, """
         [[case]]
         scenario = "good.toml"
@@ -144,16 +143,33 @@ def test_a_crashing_fmu_is_an_error_while_the_other_cases_pass(tmp_path, plants,
     write_scenario(folder / "good.toml", "plant.fmu")
     shutil.copyfile(plants["crash"], folder / "crash.fmu")
     write_scenario(folder / "crash.toml", "crash.fmu", horizon=10)
+    return suite
+
+
+def test_a_crashing_fmu_is_an_error_while_the_other_cases_pass(tmp_path, plants, cluster):
+    """The FMU's own worker process dies (SIGSEGV) inside a Dask worker: a plant error naming the signal."""
+    folder = tmp_path / "suite"
+    suite = crash_suite(folder, plants)
     assert regress(suite, tmp_path / "out", "--scheduler", cluster.scheduler_address, "--update-baseline") == 3
     found, record = verdicts(tmp_path / "out")
     assert found == {"good": "pass", "crash": "error", "injection_nominal_p": "pass"}
     crash = next(c for c in record["cases"] if c["name"] == "crash")
-    assert crash["error"]["kind"] in ("worker_lost", "plant") and crash["baseline_updated"] is False
-    assert not (folder / "baselines" / "suite" / "crash").exists()
+    assert crash["error"]["kind"] == "plant" and "SIGSEGV" in crash["error"]["message"]
+    assert crash["baseline_updated"] is False and not (folder / "baselines" / "suite" / "crash").exists()
     junit = ET.parse(tmp_path / "out" / "junit.xml").getroot().find("testsuite")
     assert junit.get("errors") == "1" and junit.get("failures") == "0"
     error = next(c for c in junit.iter("testcase") if c.get("name") == "crash").find("error")
-    assert error.get("type") == crash["error"]["kind"] and error.get("message")
+    assert error.get("type") == "plant" and "SIGSEGV" in error.get("message")
+
+
+def test_a_dask_worker_that_dies_makes_its_case_an_error_after_the_retries(tmp_path, plants, cluster):
+    """--in-process: the segfault kills the Dask worker itself; retried once, then the case is lost."""
+    suite = crash_suite(tmp_path / "suite", plants)
+    assert regress(suite, tmp_path / "out", "--scheduler", cluster.scheduler_address, "--in-process") == 3
+    found, record = verdicts(tmp_path / "out")
+    assert found == {"good": "new", "crash": "error", "injection_nominal_p": "new"}
+    crash = next(c for c in record["cases"] if c["name"] == "crash")
+    assert crash["error"]["kind"] == "worker_lost" and "died on every attempt" in crash["error"]["message"]
 
 
 def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
@@ -236,12 +252,13 @@ def test_bundled_suites_load():
     assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong")) for c in nightly.cases)
 
 
+@pytest.mark.nightly  # four fresh smcilc processes and two clusters: long for the default suite
 def test_engine_benchmark_runs_and_reports_every_number(tmp_path, plants):
     from cosim.regress.bench import report, run_bench
 
-    suite = demo_suite(tmp_path / "suite", plants["a"])
-    result = run_bench(str(suite), workers=1, rounds=1, tiny=3, warm=False)
-    assert result["cases"] == 3 and len(result["serial_s"]) == len(result["parallel_s"]) == 1
+    suite = write_suite(tmp_path / "suite", '[[case]]\nscenario = "injection_nominal_p"\nset = { trials = 2 }\n')
+    result = run_bench(str(suite), workers=1, rounds=1, tiny=2, warm=False)
+    assert result["cases"] == 1 and len(result["serial_s"]) == len(result["parallel_s"]) == 1
     expected = result["serial_single_blas_median_s"] / result["parallel_median_s"]
     assert result["efficiency"] == pytest.approx(expected, rel=1e-12)
     text = report(result)

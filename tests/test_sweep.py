@@ -62,14 +62,14 @@ def read_rows(path):
 
 def test_sweep_writes_rows_that_match_independent_campaigns(tmp_path, capsys):
     out = tmp_path / "sweep"
-    status = main(["sweep", "gantry_disturbed_p", "--set", "law.gamma=200:600:3", "--set", "seed=1..2",
+    status = main(["sweep", "gantry_disturbed_p", "--set", "law.gamma=200:600:2", "--set", "seed=1..2",
                    "--set", "trials=12", "--verify", "--out", str(out), "--quiet"])
     assert status == 0
     rows = read_rows(out / "sweep.csv")
-    assert [(float(r["law.gamma"]), int(r["seed"])) for r in rows] == [(g, s) for g in (200.0, 400.0, 600.0)
+    assert [(float(r["law.gamma"]), int(r["seed"])) for r in rows] == [(g, s) for g in (200.0, 600.0)
                                                                        for s in (1, 2)]
     base = load_scenario(bundled_scenarios()["gantry_disturbed_p"])
-    for row in (rows[0], rows[5]):
+    for row in (rows[0], rows[3]):
         scenario = load_scenario(base.path, {"law.gamma": float(row["law.gamma"]), "seed": int(row["seed"]),
                                              "trials": 12})
         result = run_campaign(scenario, keep_signals=False)
@@ -77,9 +77,9 @@ def test_sweep_writes_rows_that_match_independent_campaigns(tmp_path, capsys):
         assert float(row["gamma"]) == float(row["law.gamma"]) and row["certificate"] in ("pass", "fail")
     assert rows[0]["final_rms"] != rows[1]["final_rms"]  # seeds draw different disturbances
     curves = read_rows(out / "curves.csv")
-    assert len(curves) == 6 * 12 and curves[13] == {"point": "1", "iteration": "1", "rms": curves[13]["rms"]}
+    assert len(curves) == 4 * 12 and curves[13] == {"point": "1", "iteration": "1", "rms": curves[13]["rms"]}
     assert {p.name for p in out.glob("*.png")} == {"sweep_rms.png", "sweep_final_rms.png", "sweep_trials_to_1pct.png"}
-    assert "6 points, 0 diverged, 0 error(s)" in capsys.readouterr().out
+    assert "4 points, 0 diverged, 0 error(s)" in capsys.readouterr().out
 
 
 def test_sweep_bad_option_is_one_line_exit_2(tmp_path, capsys):

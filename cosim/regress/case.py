@@ -52,13 +52,16 @@ def error_data(name: str, scenario: dict, kind: str, message: str, detail: str |
     return CaseData(name, {"status": "error", "scenario": scenario, "error": error})
 
 
-def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: dict) -> CaseData:
+def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: dict,
+                 in_process: bool = False) -> CaseData:
     """Run a scenario (and verify its gains when asked); results or the error as :class:`CaseData`.
 
+    The FMU runs in its own worker process (a crash is a ``plant`` error) unless ``in_process`` (debugging:
+    a crash then ends the process running the case, i.e. the Dask worker, and the case is ``worker_lost``).
     The record holds no wall time or date, so a scenario gives the same bytes wherever it runs.
     """
     try:
-        result = run_campaign(scenario, keep_signals=True)
+        result = run_campaign(scenario, keep_signals=True, in_process=in_process)
         certificate = certificate_record(result) if verify else None
     except (InputError, SpecError) as exc:
         return error_data(name, scenario_record, "input", str(exc))
@@ -84,4 +87,4 @@ def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: d
 
 def run_case(case: Case) -> CaseData:
     """Run a suite case (the engine's task): :func:`run_scenario` with the case's scenario record."""
-    return run_scenario(case.name, case.scenario, case.verify, scenario_record(case))
+    return run_scenario(case.name, case.scenario, case.verify, scenario_record(case), case.in_process)

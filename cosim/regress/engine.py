@@ -228,10 +228,11 @@ class Engine:
                 future.release()
                 if not isinstance(exc, KilledWorker):
                     raise exc
-                attempts = self.config.retries + 1 if self.cluster is not None else "every"
-                done(i, TaskResult(None, f"{LOST}: the worker process running it died on {attempts} attempt(s) "
-                                         "(a crash or abort inside the FMU, or the worker's memory limit)",
-                                   math.nan, "?"))
+                attempts = (f"{self.config.retries + 1} attempt(s)" if self.cluster is not None else
+                            "every attempt the scheduler allows (distributed.scheduler.allowed-failures)")
+                done(i, TaskResult(None, f"{LOST}: the Dask worker process running it died on {attempts} "
+                                         "(a crash inside an FMU run with --in-process, or the worker's memory "
+                                         "limit)", math.nan, "?"))
                 continue
             value, wall, worker = future.result()
             future.release()

@@ -178,7 +178,7 @@ def _history_entry(started: str, record: dict) -> dict:
 
 
 def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None, baseline: str | Path | None = None,
-              update_baseline: bool = False, patterns: list[str] | None = None) -> RegressRun:
+              update_baseline: bool = False, patterns: list[str] | None = None, in_process: bool = False) -> RegressRun:
     """Run (a selection of) a suite and compare every case with its baseline.
 
     Parameters
@@ -194,6 +194,8 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         Write the cases that ran without error into the baseline.
     patterns : list of str, optional
         Glob patterns of case names to run.
+    in_process : bool
+        Open each FMU in the process running its case instead of a worker process of its own (debugging).
 
     Raises
     ------
@@ -203,7 +205,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     out = Path(out)
     engine = engine or EngineConfig()
     base_dir = Path(baseline).resolve() if baseline is not None else suite.baseline
-    cases = select_cases(suite, patterns)
+    cases = [dataclasses.replace(c, in_process=in_process) for c in select_cases(suite, patterns)]
     baselines = _read_baselines(base_dir, cases)
     previous = {}
     if (out / TIMING_FILE).is_file():

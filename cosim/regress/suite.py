@@ -73,6 +73,8 @@ class Case:
     expectations : Expectations
     scenario_hash : str
         SHA-256 of :func:`scenario_fingerprint`.
+    in_process : bool
+        Run the FMU in the process running the case (``--in-process``, debugging), not in its own worker.
     """
 
     name: str
@@ -83,6 +85,7 @@ class Case:
     tolerances: Tolerances
     expectations: Expectations
     scenario_hash: str
+    in_process: bool = False
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ trials to 10 % and 1 %, trials run, ``diverged``, ``diverged_at``, gamma, l, the
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import itertools
 import math
@@ -63,6 +64,7 @@ class SweepPoint:
     params: dict
     scenario: Scenario
     verify: bool
+    in_process: bool = False
 
 
 @dataclass
@@ -175,7 +177,7 @@ def sweep_points(path: Path, options: list[str], verify: bool = False) -> tuple[
 def run_point(point: SweepPoint) -> CaseData:
     """The engine's task: one campaign (and verification) of a sweep point."""
     record = {"params": point.params, "resolved": scenario_fingerprint(point.scenario)}
-    return run_scenario(f"point-{point.index}", point.scenario, point.verify, record)
+    return run_scenario(f"point-{point.index}", point.scenario, point.verify, record, point.in_process)
 
 
 def _row(point: SweepPoint, data: CaseData) -> dict:
@@ -223,10 +225,14 @@ def curves_csv(points: list[SweepPoint], data: list[CaseData]) -> str:
 
 
 def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: EngineConfig | None = None,
-              verify: bool = False) -> SweepResult:
-    """Run every point of a sweep on the engine and write ``sweep.csv``, ``curves.csv`` and ``sweep.json``."""
+              verify: bool = False, in_process: bool = False) -> SweepResult:
+    """Run every point of a sweep on the engine and write ``sweep.csv``, ``curves.csv`` and ``sweep.json``.
+
+    ``in_process`` opens each FMU in the process running its point (debugging) instead of a worker of its own.
+    """
     path, out, engine = Path(path), Path(out), engine or EngineConfig()
     keys, points = sweep_points(path, options, verify)
+    points = [dataclasses.replace(p, in_process=in_process) for p in points]
     start = time.perf_counter()
     with Engine(engine) as eng:
         results = eng.map(run_point, points, [f"point-{p.index}" for p in points], label="sweep")
