@@ -53,6 +53,7 @@ VARIANTS = ("raw", "raw_simple", "raw_argtypes", "runner", "runner_ctypes", "bar
 LAWS = ("p", "armstrong", "smc", "smc_observer", "norm_optimal")
 TARGET_RUNNER_RAW = 1.25
 TARGET_SIMULATE_RUNNER = 10.0
+TARGET_ISOLATION_OVERHEAD = 0.10  # the FMU in a worker process may cost at most 10 % more per trial
 # Explicit gains: with gamma = "auto" (Theorem 3 from trial 0) the P, Armstrong and SMC laws diverge on
 # this plant within a few trials at N >= 200 and the campaign stops early; gamma = 0.01 runs every trial.
 _LAW_TOML = {
@@ -91,6 +92,10 @@ class BenchConfig:
         N of the per-update costs: O(N) laws, and laws that apply H (observer, norm-optimal).
     memory_n, memory_trials : int
         Campaign whose tracemalloc peak is measured with and without kept signals.
+    isolation_sizes : tuple of int
+        N of the isolation overhead: the FMU in a worker process vs in this process, per trial.
+    isolation_rounds : int
+        Interleaved rounds of the isolation overhead (medians; each round one block per variant).
     fmu : str
         Bundled plant.
     fmi : int
@@ -113,6 +118,8 @@ class BenchConfig:
     update_sizes_quadratic: tuple[int, ...] = (11, 200, 2000, 5000)
     memory_n: int = 2000
     memory_trials: int = 500
+    isolation_sizes: tuple[int, ...] = (200, 2000)
+    isolation_rounds: int = 15
     fmu: str = "injection_molding"
     fmi: int = 2
 
@@ -120,7 +127,7 @@ class BenchConfig:
 FULL = BenchConfig()
 QUICK = BenchConfig(rounds=3, min_block_s=0.02, simulate_max_n=2000, simulate_rounds=2, lifted_max_n=2000,
                     scaling_n=(11, 200, 2000), scaling_n_trials=20,
-                    update_sizes_quadratic=(11, 200, 2000), memory_n=200)
+                    update_sizes_quadratic=(11, 200, 2000), memory_n=200, isolation_rounds=7)
 
 
 # -- the plants being compared ----------------------------------------------------------------------------
@@ -481,6 +488,64 @@ def _memory(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
             "signals_bytes_expected": signals_bytes}
 
 
+def _isolation(cfg: BenchConfig, spec, folder: Path, out) -> dict:
+    """What isolating the FMU in a worker process costs per trial, for both mechanisms, side by side.
+
+    (a) The plant behind a per-trial channel (:class:`~cosim.fmi.worker.WorkerPlant`): one round trip per
+    FMU trial.  (b) The whole campaign in the worker, results in shared memory (:mod:`cosim.isolation`, the
+    mechanism ``smcilc run`` uses): compared by the time of the trial loop of equal campaigns.
+    """
+    from cosim.campaign import run_campaign
+    from cosim.fmi.worker import WorkerPlant, open_plant
+    from cosim.isolation import run_isolated
+    from cosim.scenario import load_scenario
+
+    starts = []
+    for _ in range(3):
+        path = _write_scenarios(folder, cfg, max(cfg.isolation_sizes), 1, laws=("p",))["p"]
+        start = time.perf_counter()
+        WorkerPlant(load_scenario(path)).close()
+        starts.append(time.perf_counter() - start)
+    rows, results = [], {}
+    rng = np.random.default_rng(0)
+    for n in cfg.isolation_sizes:
+        scenario = load_scenario(_write_scenarios(folder, cfg, n, cfg.campaign_trials, laws=("p",))["p"])
+        ident = _identification(_LiftedPlant(spec, n))
+        with open_plant(scenario) as local, WorkerPlant(scenario, capacity=n) as remote:
+            u, tau = rng.standard_normal((2, n))
+            if not np.array_equal(local.trial(u, tau), remote.trial(u, tau)):
+                raise RuntimeError(f"bench: the worker's trial differs from the in-process one at N={n}")
+            fns = {"in_process": lambda u=u, tau=tau: local.trial(u, tau),
+                   "channel": lambda u=u, tau=tau: remote.trial(u, tau)}
+            reps = max(_reps_for(fn, cfg.min_block_s) for fn in fns.values())
+            samples: dict[str, list[float]] = {name: [] for name in (*fns, "campaign_in_process", "campaign_worker")}
+            for r in range(cfg.isolation_rounds):
+                for name in (list(fns) if r % 2 == 0 else list(fns)[::-1]):
+                    samples[name].append(_timed(fns[name], reps))
+                runs = (("campaign_in_process",
+                         lambda s=scenario, i=ident: run_campaign(s, plant=local, identification=i)),
+                        ("campaign_worker",
+                         lambda s=scenario, i=ident: run_isolated(s, i, None, False, True, None, remote)))
+                for name, run in (runs if r % 2 == 0 else runs[::-1]):
+                    result = run()
+                    samples[name].append(result.manifest["trials_wall_s"] / result.summary["trials_run"])
+        med = {name: float(np.median(v)) for name, v in samples.items()}
+        results[n] = {"median_s": med, "samples_s": samples, "reps": reps, "trials": cfg.campaign_trials,
+                      "channel_overhead": med["channel"] / med["in_process"] - 1.0,
+                      "worker_overhead": med["campaign_worker"] / med["campaign_in_process"] - 1.0}
+        rows.append([str(n), _fmt_time(med["in_process"]), _fmt_time(med["channel"]),
+                     f"{100 * results[n]['channel_overhead']:+.1f} %", _fmt_time(med["campaign_in_process"]),
+                     _fmt_time(med["campaign_worker"]), f"{100 * results[n]['worker_overhead']:+.1f} %"])
+    print(f"\n== Isolation (median of {cfg.isolation_rounds} interleaved rounds): (a) per-trial channel, one round "
+          "trip per FMU trial; (b) the campaign in the worker, results in shared memory (used by smcilc run): "
+          f"trial-loop time per campaign trial, P law, {cfg.campaign_trials} trials ==", file=out)
+    print(_table(["N", "FMU trial", "via channel", "(a) overhead", "campaign trial", "in worker",
+                  "(b) overhead"], rows), file=out)
+    print(f"worker start (process, imports, open and check the FMU): median {_fmt_time(float(np.median(starts)))}, "
+          "once per campaign", file=out)
+    return {"sizes": results, "worker_start_s": starts}
+
+
 # -- entry points ------------------------------------------------------------------------------------------
 def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = None) -> dict:
     """Run the benchmark, print its tables to ``out`` and return the numbers.
@@ -527,6 +592,7 @@ def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = 
         report["scaling"] = _scaling(cfg, plant, spec, Path(tmp), out)
         report["updates"] = _updates(cfg, spec, out)
         report["memory"] = _memory(cfg, plant, spec, Path(tmp), out)
+        report["isolation"] = _isolation(cfg, spec, Path(tmp), out)
     n_ratio = 2000 if 2000 in trials else max(trials)
     med = trials[n_ratio]["median_s"]
     ratio = med["runner"] / med["raw"]
@@ -539,6 +605,10 @@ def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = 
     if sim:
         print(f"runner >= {TARGET_SIMULATE_RUNNER:g}x faster than simulate_fmu per trial: smallest ratio "
               f"{min(sim):.3g} ({'met' if min(sim) >= TARGET_SIMULATE_RUNNER else 'NOT met'})", file=out)
+    for n, row in report["isolation"]["sizes"].items():
+        overhead = row["worker_overhead"]
+        print(f"isolation overhead per trial <= {100 * TARGET_ISOLATION_OVERHEAD:.0f} % at N={n}: "
+              f"{100 * overhead:.1f} % ({'met' if overhead <= TARGET_ISOLATION_OVERHEAD else 'NOT met'})", file=out)
     print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
     print(f"ratio runner/raw per step at N={n_ratio}: {ratio:.2f}", file=out)
     return report

@@ -327,28 +327,49 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     state = None
     if resume:
         state, identification = checkpoint.load(scenario, keep_signals, scenario.trials, scenario.horizon)
+    if plant is None and not in_process:
+        from cosim.isolation import run_isolated
+
+        return run_isolated(scenario, identification, state, progress, keep_signals, checkpoint)
     with contextlib.ExitStack() as stack:
         start = time.perf_counter()
-        stage = "opening the plant"
         try:
             if plant is None:
-                plant = stack.enter_context(open_plant(scenario) if in_process else WorkerPlant(scenario))
-            info = plant.info()
-            if checkpoint is not None and resume:
-                checkpoint.check_fmu(info.sha256)
-            stage = "identification"
-            if identification is None:
-                identification = identify(plant, scenario.horizon, scenario.plant.identification_amplitude,
-                                          seed=scenario.seed, structure=scenario.plant.lifted_model)
+                plant = stack.enter_context(open_plant(scenario))
         except PlantError as exc:
-            failed = _failure_record(exc, stage)
-            result = _result(scenario, None, identification, _fresh_state(scenario, keep_signals), None, None,
-                             keep_signals, time.perf_counter() - start, None, failed)
-            raise CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause) from None
-        if checkpoint is not None and not resume:
-            checkpoint.start(scenario, keep_signals, info.sha256, identification)
-        return _run_trials(scenario, plant, info, identification, state or _fresh_state(scenario, keep_signals),
-                           progress, keep_signals, checkpoint, start)
+            raise _failed_early(scenario, exc, "opening the plant", keep_signals, start) from None
+        return campaign_on(plant, scenario, identification, state or _fresh_state(scenario, keep_signals),
+                           state is not None, progress, keep_signals, checkpoint, start)
+
+
+def _failed_early(scenario: Scenario, exc: PlantError, stage: str, keep_signals: bool, start: float,
+                  info=None, identification: Identification | None = None) -> CampaignFailed:
+    """The failure of a campaign before its first trial (no trials finished)."""
+    result = _result(scenario, info, identification, _fresh_state(scenario, keep_signals), None, None, keep_signals,
+                     time.perf_counter() - start, None, _failure_record(exc, stage))
+    return CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause)
+
+
+def campaign_on(plant, scenario: Scenario, identification: Identification | None, state: CampaignState,
+                resumed: bool, progress: bool, keep_signals: bool, checkpoint, start: float) -> CampaignResult:
+    """Identify the open ``plant`` (unless ``identification`` is given), then run the trials of ``state``.
+
+    The one campaign loop, whether it runs in this process or in the worker process that hosts the
+    FMU (:mod:`cosim.isolation`); ``checkpoint`` is a :class:`~cosim.checkpoint.Checkpoint` or what the
+    worker uses to send its state to the master.
+    """
+    info = plant.info()
+    if checkpoint is not None and resumed:
+        checkpoint.check_fmu(info.sha256)
+    try:
+        if identification is None:
+            identification = identify(plant, scenario.horizon, scenario.plant.identification_amplitude,
+                                      seed=scenario.seed, structure=scenario.plant.lifted_model)
+    except PlantError as exc:
+        raise _failed_early(scenario, exc, "identification", keep_signals, start, info) from None
+    if checkpoint is not None and not resumed:
+        checkpoint.start(scenario, keep_signals, info, identification)
+    return _run_trials(scenario, plant, info, identification, state, progress, keep_signals, checkpoint, start)
 
 
 def _run_trials(scenario: Scenario, plant, info, identification: Identification, state: CampaignState,
@@ -387,12 +408,13 @@ def _run_trials(scenario: Scenario, plant, info, identification: Identification,
         boundary.gains, boundary.z0 = gains, z0
         checkpoint.save(boundary, wall())
 
+    loop_start = time.perf_counter()
     try:
         tau_next = disturbance.trial(state.k)
         for k in range(state.k, trials):
             boundary = CampaignState(k=k, u=u, v_prev=v_prev, omega_next=omega_next, gains=gains, z0=z0,
                                      law_state=None, metrics=metrics, signals=sig)
-            if checkpoint is not None and (checkpoint.due() or k == 0):
+            if checkpoint is not None and (checkpoint.due(k) or k == 0):
                 save()
             tau = tau_next
             tau_next = disturbance.trial(k + 1) if has_observer or k + 1 < trials else None
@@ -440,7 +462,8 @@ def _run_trials(scenario: Scenario, plant, info, identification: Identification,
             save()
         failed = _failure_record(exc, "campaign")
         boundary.gains = gains
-        result = _result(scenario, info, identification, boundary, law, (y_d, t), keep_signals, wall(), None,
+        result = _result(scenario, info, identification, boundary, None if law is None else law.parameters(),
+                         (y_d, t), keep_signals, wall(), None,
                          failed, trials_done=boundary.k)
         raise CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause) from None
     except KeyboardInterrupt:
@@ -452,12 +475,15 @@ def _run_trials(scenario: Scenario, plant, info, identification: Identification,
             bar.close()
     state = CampaignState(k=trials_run, u=u, v_prev=v_prev, omega_next=omega_next, gains=gains, z0=z0,
                           law_state=None, metrics=metrics, signals=sig)
-    return _result(scenario, plant.info(), identification, state, law, (y_d, t), keep_signals, wall(), diverged_at,
-                   None, trials_done=trials_run)
+    loop_s = time.perf_counter() - loop_start
+    result = _result(scenario, plant.info(), identification, state, law.parameters(), (y_d, t), keep_signals, wall(),
+                     diverged_at, None, trials_done=trials_run)
+    result.manifest["trials_wall_s"] = loop_s  # the trial loop of this run alone (no start, identification)
+    return result
 
 
 def _result(scenario: Scenario, info, identification: Identification | None, state: CampaignState,
-            law: IlcLaw | None, reference_t, keep_signals: bool, wall: float, diverged_at: int | None,
+            law_parameters: dict | None, reference_t, keep_signals: bool, wall: float, diverged_at: int | None,
             failed_at: dict | None, trials_done: int = 0) -> CampaignResult:
     """The result of trials ``0..trials_done-1``: complete, or what finished before the plant failed."""
     k = trials_done
@@ -476,7 +502,7 @@ def _result(scenario: Scenario, info, identification: Identification | None, sta
     manifest = {
         "status": "completed" if failed_at is None else "failed", "failed_at": failed_at,
         "scenario": scenario.to_dict(),
-        "law": law.parameters() if law is not None else {"law": scenario.law.kind},
+        "law": law_parameters or {"law": scenario.law.kind},
         "gains": state.gains or {"gamma": None, "l": None},
         "plant": asdict(info) if info is not None else None,
         "identification": identification.summary() if identification is not None else None,

@@ -140,15 +140,15 @@ class Checkpoint:
         """True when a committed checkpoint is on disk."""
         return (self.folder / "state.json").is_file()
 
-    def start(self, scenario: Scenario, keep_signals: bool, fmu_sha256: str, identification: Identification) -> None:
-        """Begin a fresh checkpoint of a campaign (the identification is written now, once)."""
+    def start(self, scenario: Scenario, keep_signals: bool, info, identification: Identification) -> None:
+        """Begin a fresh checkpoint of a campaign on the FMU ``info`` describes (the identification is written now)."""
         shutil.rmtree(self.folder, ignore_errors=True)
         self.folder.mkdir(parents=True)
-        self._key, self._fmu, self._rows = scenario_key(scenario, keep_signals), fmu_sha256, 0
+        self._key, self._fmu, self._rows = scenario_key(scenario, keep_signals), info.sha256, 0
         _write_identification(self.folder / "identification.npz", identification)
 
-    def due(self) -> bool:
-        """True when the last checkpoint is older than the interval."""
+    def due(self, k: int) -> bool:
+        """True when the last checkpoint is older than the interval (``k``: the trials done)."""
         return time.monotonic() - self._last >= self.interval_s
 
     def save(self, state: CampaignState, wall_s: float) -> None:
@@ -234,15 +234,25 @@ class Checkpoint:
                               signals=signals, wall_s=float(doc["wall_s"]))
         return state, identification
 
+    @property
+    def fmu_sha256(self) -> str | None:
+        """The sha256 of the FMU of the checkpoint (after :meth:`load` or :meth:`start`)."""
+        return self._fmu
+
     def check_fmu(self, sha256: str) -> None:
         """Refuse to resume on an FMU other than the checkpoint's."""
-        if self._fmu is not None and sha256 != self._fmu:
-            raise CheckpointError(f"{self.folder}: the checkpoint was made with an FMU of sha256 {self._fmu[:16]}, "
-                                  f"this one has {sha256[:16]}; run without --resume to start afresh")
+        check_fmu(self.folder, self._fmu, sha256)
 
     def remove(self) -> None:
         """Delete the checkpoint (the campaign completed)."""
         shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def check_fmu(folder: Path, expected: str | None, sha256: str) -> None:
+    """Refuse to resume a checkpoint made with an FMU of sha256 ``expected`` on one of ``sha256``."""
+    if expected is not None and sha256 != expected:
+        raise CheckpointError(f"{folder}: the checkpoint was made with an FMU of sha256 {expected[:16]}, this one "
+                              f"has {sha256[:16]}; run without --resume to start afresh")
 
 
 def _json_value(obj):

@@ -13,7 +13,8 @@ from cosim.bench import LAWS, VARIANTS, BenchConfig, _jsonable, run_bench
 TINY = BenchConfig(sizes=(11, 40), rounds=2, min_block_s=0.0, simulate_max_n=11, simulate_rounds=1, lifted_max_n=40,
                    campaign_n=12, campaign_trials=4, scaling_n=(11, 200, 300), scaling_n_trials=2,
                    scaling_trials=(2, 3), scaling_trials_n=12, update_sizes=(11, 200, 300),
-                   update_sizes_quadratic=(11, 200, 300), memory_n=12, memory_trials=3)
+                   update_sizes_quadratic=(11, 200, 300), memory_n=12, memory_trials=3,
+                   isolation_sizes=(11, 40), isolation_rounds=2)
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +27,7 @@ def bench_run():
 def test_bench_prints_every_table_and_the_final_ratio_line(bench_run):
     report, text = bench_run
     for title in ("Trial cost", "Ratios measured side by side", "Whole campaigns", "Campaign cost scaling",
-                  "ILC update cost", "Campaign memory", "Targets"):
+                  "ILC update cost", "Campaign memory", "Isolation", "Targets"):
         assert title in text
     for variant in VARIANTS:
         assert variant in text
@@ -43,6 +44,8 @@ def test_bench_prints_every_table_and_the_final_ratio_line(bench_run):
     assert report["memory"]["peak_bytes_keep_signals"] > 0
     last = text.rstrip("\n").splitlines()[-1]
     assert re.fullmatch(r"ratio runner/raw per step at N=40: \d+\.\d\d", last)
+    assert set(report["isolation"]["sizes"]) == {11, 40} and len(report["isolation"]["worker_start_s"]) == 3
+    assert re.search(r"^isolation overhead per trial <= 10 % at N=40: -?\d+\.\d %", text, re.MULTILINE)
     json.dumps(_jsonable(report))  # --json output is plain JSON
 
 

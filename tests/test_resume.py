@@ -113,18 +113,16 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None
         time.sleep(0.01)
 
 
-def test_ctrl_c_then_sigkill_then_resume_give_the_uninterrupted_files(tmp_path):
+def test_ctrl_c_then_sigkill_then_resume_give_the_uninterrupted_files(tmp_path, faulty_fmu):
     """Stop a campaign with Ctrl-C, resume it, kill -9 it at a random point, resume again: same bytes."""
     seed = random.randrange(1 << 30)
     rng = random.Random(seed)
-    scenario = tmp_path / "long.toml"  # SMC with observer, latched phase and explicit gains: runs every trial
-    scenario.write_text('trials = 800\nhorizon = 200\nseed = 1\n[plant]\nbundled = "injection_molding"\n'
-                        '[reference]\nkind = "paper_injection"\n[disturbance]\nkind = "paper_example2"\nseed = 7\n'
-                        '[law]\nkind = "smc"\nalpha = 0.5\nswitching = "lyapunov"\ngamma = 0.01\n'
-                        '[observer]\ngains = 0.2\nz0 = "zero"\nl = 0.01\n')
+    scenario = tmp_path / "long.toml"  # SMC with observer, latched phase; the FMU sleeps 2 ms in each trial
+    scenario.write_text(scenario_text(faulty_fmu, "slow", step=1, after=0, trials=250, seconds=0.002,
+                                      law=LAWS["smc_observer"]))
     args = ["--quiet", "--checkpoint-every", "0.05"]
     reference = tmp_path / "reference"
-    assert main(["run", str(scenario), "--out", str(reference), *args]) == 0
+    assert main(["run", str(scenario), "--out", str(reference), *args, "--in-process"]) == 0
     assert json.loads((reference / "manifest.json").read_text())["summary"]["diverged_at"] is None
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}

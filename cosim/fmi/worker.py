@@ -1,22 +1,28 @@
-"""The worker process that hosts an FMU, and the master's proxy for it.
+"""The worker process that hosts an FMU, and the master's handle on it.
 
 An FMU is foreign native code: a segfault, ``abort()``, ``exit(n)``, a hang or a leak inside it must
-end a worker, never the process that writes results and decides the exit status.  So the master
-talks to its plant through :class:`WorkerPlant`, a proxy with the plant interface (``trial``,
-``info``, ``start_time``, ``step_size``, ``close``; any other attribute of the plant is forwarded), and
-the FMU runs in a child process, ``python -m cosim.fmi.worker``, that builds its plant with
-:func:`open_plant` -- the one place a plant is constructed from a scenario's :class:`PlantConfig`.
+end a worker, never the process that writes results and decides the exit status.  The FMU runs in a
+child process, ``python -m cosim.fmi.worker``, that builds its plant with :func:`open_plant` -- the one
+place a plant is constructed from a scenario's ``[plant]`` table -- and :class:`WorkerPlant` is the
+master's handle on it.  The worker serves two kinds of requests:
 
-Channel: a Unix socket pair carries small framed messages; the trial arrays ``u``, ``tau`` and ``y``
-live in shared memory (an anonymous ``memfd``), so a trial costs one round trip of a few bytes.  The
-plant writes ``y`` into the shared memory sample by sample (:meth:`FmuPlant.write_outputs_to`), which
-is how the master knows the sample a crashed or hung trial reached.
+- a **job** (:meth:`WorkerPlant.run_job`): a whole campaign runs in the worker next to the FMU, its results
+  in shared memory (:mod:`cosim.isolation`; what ``smcilc run`` uses, chosen by measurement: it costs a few
+  per cent per trial, where a round trip per trial costs several times a native-loop trial);
+- **trials** one at a time: :class:`WorkerPlant` is then a proxy with the plant interface (``trial``,
+  ``info``, ``start_time``, ``step_size``, ``close``; any other attribute of the plant is forwarded), for
+  a plant shared by many campaigns (the paper reproduction) and for tests.
 
-Limits, enforced by the master: every call must answer within ``trial_timeout`` seconds, and the
-worker's resident memory (reported after each trial, polled every 50 ms while one runs) must
-stay under ``memory_limit`` MB; otherwise the worker is killed and the failure is a
-:class:`~cosim.fmi.archive.FmuError` naming the cause, the trial, the sample reached and the tail of
-the FMU's log.  Ctrl-C in the master kills the worker at once.
+Channel: a Unix socket pair carries small framed messages; the trial arrays ``u``, ``tau`` and ``y`` (and a
+job's results) live in shared memory (an anonymous ``memfd``).  The plant writes ``y`` into the shared
+memory sample by sample (:meth:`FmuPlant.write_outputs_to`), which is how the master knows the sample a
+crashed or hung trial reached.
+
+Limits, enforced by the master: a trial must finish within ``trial_timeout`` seconds (so must opening the
+FMU and every other call), and the worker's private resident memory (checked after each proxied trial and
+every 50 ms) must stay under ``memory_limit`` MB; otherwise the worker is killed and the failure is a
+:class:`~cosim.fmi.archive.FmuError` naming the cause, the trial, the sample reached and the tail of the
+FMU's log.  Ctrl-C in the master kills the worker at once.
 
 The worker is started with :class:`subprocess.Popen`, never with :mod:`multiprocessing`, so it can be
 started from a daemonic process such as a Dask worker ("daemonic processes are not allowed to have
@@ -66,7 +72,7 @@ START_TIMEOUT_S = 60.0  # Python start-up and imports of the worker, before the 
 CLOSE_TIMEOUT_S = 5.0
 _HEADER = struct.Struct("<cI")
 MAX_MESSAGE_BYTES = 64 << 20
-_FROM_WORKER = frozenset((b"S", b"V", b"K", b"E"))
+_FROM_WORKER = frozenset((b"S", b"V", b"K", b"E", b"U"))
 _TRIAL = struct.Struct("<I?")
 _RSS = struct.Struct("<q")
 _WORKER_PREFIX = "smcilc-worker-"
@@ -123,48 +129,54 @@ def _send(sock: socket.socket, kind: bytes, payload: bytes = b"") -> None:
     sock.sendall(_HEADER.pack(kind, len(payload)) + payload)
 
 
-def _recv_exact(sock: socket.socket, n: int) -> bytes:
-    buf = bytearray(n)
-    view, got = memoryview(buf), 0
-    while got < n:
-        chunk = sock.recv_into(view[got:])
-        if not chunk:
-            raise EOFError
-        got += chunk
-    return bytes(buf)
-
-
 class _BadFrame(Exception):
     """Bytes on the channel that are not one of the protocol's messages."""
 
 
-def _recv(sock: socket.socket, first: bytes = b"", kinds: frozenset[bytes] | None = None) -> tuple[bytes, bytes]:
-    """One framed message; ``first`` holds bytes of it already read; ``kinds`` are the ones expected."""
-    data = first or sock.recv(4096)
-    if not data:
-        raise EOFError
-    if len(data) < _HEADER.size:
-        data += _recv_exact(sock, _HEADER.size - len(data))
-    kind, size = _HEADER.unpack_from(data)
-    if (kinds is not None and kind not in kinds) or size > MAX_MESSAGE_BYTES:
-        raise _BadFrame(data[:16])
-    payload = data[_HEADER.size:]
-    if len(payload) < size:
-        payload += _recv_exact(sock, size - len(payload))
-    return kind, payload
+class _Reader:
+    """Framed messages from a socket, buffered: one read may bring several messages, or part of one.
 
+    Parameters
+    ----------
+    sock : socket.socket
+    kinds : frozenset of bytes, optional
+        The message kinds expected; anything else (or an absurd size) raises :class:`_BadFrame`.
+    """
 
-def _recv_spinning(sock: socket.socket, spin_s: float) -> tuple[bytes, bytes]:
-    """Like :func:`_recv`, but poll without sleeping for ``spin_s`` first: the master usually answers a
-    trial with the next one within microseconds, and a sleeping process takes far longer to wake."""
-    end = time.perf_counter() + spin_s
-    while time.perf_counter() < end:
-        try:
-            data = sock.recv(4096, socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            continue
-        return _recv(sock, data) if data else _recv(sock, b"")
-    return _recv(sock)
+    def __init__(self, sock: socket.socket, kinds: frozenset[bytes] | None = None) -> None:
+        self.sock, self.kinds, self.buffer = sock, kinds, bytearray()
+
+    def fill(self, flags: int = 0) -> None:
+        """Read what the socket has (blocks unless ``flags`` says otherwise); EOFError at its end."""
+        data = self.sock.recv(1 << 16, flags)
+        if not data:
+            raise EOFError
+        self.buffer += data
+
+    def pop(self) -> tuple[bytes, bytes] | None:
+        """The next complete message, or None if it has not all arrived."""
+        if len(self.buffer) < _HEADER.size:
+            return None
+        kind, size = _HEADER.unpack_from(self.buffer)
+        if (self.kinds is not None and kind not in self.kinds) or size > MAX_MESSAGE_BYTES:
+            raise _BadFrame(bytes(self.buffer[:16]))
+        if len(self.buffer) < _HEADER.size + size:
+            return None
+        payload = bytes(self.buffer[_HEADER.size:_HEADER.size + size])
+        del self.buffer[:_HEADER.size + size]
+        return kind, payload
+
+    def message(self, spin_s: float = 0.0) -> tuple[bytes, bytes]:
+        """The next message, blocking; poll without sleeping for ``spin_s`` first (the master usually
+        answers a trial with the next one within microseconds, and a sleeping process takes far longer to wake)."""
+        end = time.perf_counter() + spin_s
+        while (found := self.pop()) is None:
+            if time.perf_counter() < end:
+                with contextlib.suppress(BlockingIOError):
+                    self.fill(socket.MSG_DONTWAIT)
+            else:
+                self.fill()
+        return found
 
 
 def _label(k: int | str) -> bytes:
@@ -176,13 +188,15 @@ def _unlabel(data: bytes) -> int | str:
 
 
 class _Arrays:
-    """``u``, ``tau`` and ``y`` of ``capacity`` samples each, in one shared mapping of a file descriptor."""
+    """``u``, ``tau`` and ``y`` of ``capacity`` samples each, then ``extra`` bytes for a job, in one shared
+    mapping of a file descriptor."""
 
-    def __init__(self, fd: int, capacity: int) -> None:
+    def __init__(self, fd: int, capacity: int, extra: int = 0) -> None:
         self.capacity = capacity
-        self.map = mmap.mmap(fd, max(3 * capacity, 1) * 8)
-        flat = np.frombuffer(self.map, dtype=np.float64)
+        self.map = mmap.mmap(fd, max(3 * capacity, 1) * 8 + extra)
+        flat = np.frombuffer(self.map, dtype=np.float64, count=3 * capacity)
         self.u, self.tau, self.y = flat[:capacity], flat[capacity:2 * capacity], flat[2 * capacity:3 * capacity]
+        self.region = np.frombuffer(self.map, dtype=np.uint8, count=extra, offset=max(3 * capacity, 1) * 8)
 
 
 def _memory_fd() -> int:
@@ -222,11 +236,14 @@ class _LogTail:
 
 
 def _resident_mb(pid: int) -> float | None:
-    """Resident memory of a process in MB (Linux ``/proc``; None where unavailable)."""
+    """Private resident memory of a process in MB (Linux ``/proc``: ``RssAnon``; None where unavailable).
+
+    Shared memory (the trial arrays, a campaign's results) is the master's and does not count.
+    """
     try:
         with open(f"/proc/{pid}/status", "rb") as fh:
             for line in fh:
-                if line.startswith(b"VmRSS:"):
+                if line.startswith(b"RssAnon:"):
                     return int(line.split()[1]) / 1024.0
     except (OSError, ValueError, IndexError):
         return None
@@ -315,7 +332,8 @@ class WorkerPlant:
         self._finalizer = weakref.finalize(self, _cleanup, self._proc, self._tmp)
         self._poller = select.poll()
         self._poller.register(self._sock, select.POLLIN | select.POLLHUP | select.POLLERR)
-        self._sock.settimeout(max(self.trial_timeout, 1.0))  # no read or write on the channel blocks for ever
+        self._reader = _Reader(self._sock, _FROM_WORKER)
+        self._sock.settimeout(max(self.trial_timeout, 1.0))  # no write on the channel blocks for ever
         self._log = _LogTail(self._proc.stdout)
         try:
             self._expect(b"S", START_TIMEOUT_S, "starting the worker")
@@ -406,6 +424,30 @@ class WorkerPlant:
         self._progress = self._value(self.trial_timeout, "resizing the shared trial arrays")
         self._arrays = _Arrays(self._memory, capacity)
 
+    def run_job(self, job: dict, region_bytes: int, setup, on_update, watch):
+        """Run a job (:mod:`cosim.isolation`: a whole campaign) in the worker, next to the FMU.
+
+        The worker gets ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares
+        them here first (``region``: a uint8 array), ``on_update(obj)`` receives each update the job
+        sends, and ``watch()`` reports the trial in flight (see :meth:`_reply`).  Returns the job's value.
+        """
+        n = int(job.get("n", 0))
+        if n > self._arrays.capacity:
+            self._grow(n)
+        capacity = self._arrays.capacity
+        os.ftruncate(self._memory, max(3 * capacity, 1) * 8 + region_bytes)
+        self._arrays = _Arrays(self._memory, capacity, region_bytes)
+        setup(self._arrays.region)
+        self._check_alive()
+        _send(self._sock, b"M", pickle.dumps({**job, "region_bytes": region_bytes}))
+        while True:
+            kind, payload = self._reply(self.trial_timeout, "running the campaign", None, watch=watch)
+            if kind == b"V":
+                return pickle.loads(payload)
+            if kind != b"U":
+                self._fail("protocol", f"the worker sent message {kind!r} during a job,", "running it", None)
+            on_update(pickle.loads(payload))
+
     def _check_alive(self) -> None:
         if self._dead is not None:
             raise FmuError(f"the worker process hosting the FMU is no longer running ({self._dead})",
@@ -424,23 +466,36 @@ class WorkerPlant:
         except Exception:  # noqa: BLE001 - a garbled channel (something in the worker wrote to it)
             self._fail("protocol", "the worker sent an unreadable message", what, None)
 
-    def _reply(self, timeout: float, k: int | str, n: int | None) -> tuple[bytes, bytes]:
-        """Wait for the worker's next message, enforcing the time and memory limits; re-raise its errors."""
+    def _reply(self, timeout: float, k: int | str, n: int | None, watch=None) -> tuple[bytes, bytes]:
+        """Wait for the worker's next message, enforcing the time and memory limits; re-raise its errors.
+
+        ``watch``, for a job, is called every poll and returns ``(token, label, n)``: the deadline restarts
+        whenever ``token`` changes, and only runs while a trial is in flight (``label`` not None).
+        """
         deadline = time.monotonic() + timeout
+        token = None
         try:
             while True:
+                if watch is not None:
+                    now_token, label, length = watch()
+                    if now_token != token or label is None:
+                        token, deadline = now_token, time.monotonic() + timeout
+                    k, n = (label, length) if label is not None else (k, n)
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     self._fail("timeout", f"no answer within the trial timeout of {timeout:g} s", k, n)
-                if self._poller.poll(1000 * min(remaining, POLL_S)):
-                    try:
-                        kind, payload = _recv(self._sock, kinds=_FROM_WORKER)
-                    except (_BadFrame, TimeoutError) as exc:
-                        what = "a partial message" if isinstance(exc, TimeoutError) else f"bytes {exc.args[0]!r}"
-                        self._fail("protocol", f"the channel to the worker carried {what}, not a message "
-                                               "(did the FMU write to a file descriptor it does not own?)", k, n)
-                    except (EOFError, OSError):
-                        self._died(k, n)
+                try:
+                    found = self._reader.pop()
+                    if found is None and self._poller.poll(1000 * min(remaining, POLL_S)):
+                        self._reader.fill()
+                        found = self._reader.pop()
+                except _BadFrame as exc:
+                    self._fail("protocol", f"the channel to the worker carried bytes {exc.args[0]!r}, not a message "
+                                           "(did the FMU write to a file descriptor it does not own?)", k, n)
+                except (EOFError, OSError):
+                    self._died(k, n)
+                if found is not None:
+                    kind, payload = found
                     if kind == b"E":
                         self._reraise(payload)
                     return kind, payload
@@ -493,11 +548,13 @@ class WorkerPlant:
 
     def _reraise(self, payload: bytes) -> None:
         try:
-            family, message, trial, sample, cause = pickle.loads(payload)
+            family, message, trial, sample, cause, extra = pickle.loads(payload)
         except Exception:  # noqa: BLE001 - a garbled channel
             self._fail("protocol", "the worker sent an unreadable error message", "running the FMU", None)
         if family == "plant":
-            raise FmuError(message, trial=trial, sample=sample, cause=cause)
+            error = FmuError(message, trial=trial, sample=sample, cause=cause)
+            error.payload = extra
+            raise error
         if family == "input":
             raise FmuInputError(message)
         if family == "interrupt":
@@ -537,7 +594,7 @@ def _error_payload(exc: BaseException) -> bytes:
         family = "internal"
     message = f"{type(exc).__name__}: {exc}" if family == "internal" else str(exc)
     return pickle.dumps((family, message, getattr(exc, "trial", None), getattr(exc, "sample", None),
-                         getattr(exc, "cause", None)))
+                         getattr(exc, "cause", None), getattr(exc, "payload", None)))
 
 
 def _watch_master() -> None:
@@ -549,7 +606,8 @@ def _watch_master() -> None:
 
 
 class _Resident:
-    """This process's resident memory in bytes, read from ``/proc/self/statm`` (one ``pread``; -1 elsewhere).
+    """This process's private resident memory in bytes: resident minus shared pages of ``/proc/self/statm``
+    (one ``pread``; -1 elsewhere).
 
     Not ``ru_maxrss``: Linux carries a process's peak over ``exec`` from the parent it was forked from.
     """
@@ -564,7 +622,8 @@ class _Resident:
     def __call__(self) -> int:
         if self.fd is None:
             return -1
-        return int(os.pread(self.fd, 128, 0).split()[1]) * self.page
+        fields = os.pread(self.fd, 128, 0).split()
+        return (int(fields[1]) - int(fields[2])) * self.page
 
 
 def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
@@ -582,7 +641,8 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
     if trial_loop_choice() != "ctypes":
         native_library()
     _send(sock, b"S")
-    kind, payload = _recv(sock)
+    reader = _Reader(sock)
+    kind, payload = reader.message()
     try:
         if kind != b"O":
             raise WorkerError(f"expected the open message, got {kind!r}")
@@ -599,7 +659,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                                     "progress": progress}))
     while True:
         try:
-            kind, payload = _recv_spinning(sock, SPIN_S)
+            kind, payload = reader.message(SPIN_S)
         except EOFError:
             break
         try:
@@ -620,6 +680,16 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
             elif kind == b"C":
                 name, args, kwargs = pickle.loads(payload)
                 _send(sock, b"V", pickle.dumps(getattr(plant, name)(*args, **kwargs)))
+            elif kind == b"M":
+                from cosim.isolation import serve_job
+
+                job = pickle.loads(payload)
+                arrays = _Arrays(memory_fd, capacity, job["region_bytes"])
+                if progress:
+                    progress = plant.write_outputs_to(arrays.y)
+                value = serve_job(plant, job, arrays.region, arrays.y if progress else None,
+                                  lambda update: _send(sock, b"U", pickle.dumps(update)))
+                _send(sock, b"V", pickle.dumps(value))
             elif kind == b"Q":
                 plant.close()
                 _send(sock, b"V", pickle.dumps(None))

@@ -1,0 +1,301 @@
+"""A campaign in the worker process that hosts its FMU; this process only supervises and writes.
+
+Chosen by measurement (``smcilc bench``, section "Isolation"): with the native trial loop a trial of
+N = 200 samples takes ~15 us, so a round trip to a worker per trial (the plant behind a per-trial
+channel, :class:`cosim.fmi.worker.WorkerPlant`) would cost several times the trial itself; running the
+whole campaign loop next to the FMU and sharing its results costs almost nothing per trial.
+
+The master (:func:`run_isolated`) starts a :class:`~cosim.fmi.worker.WorkerPlant` and sends it the job; the
+worker (:func:`serve_job`) runs :func:`cosim.campaign.campaign_on` -- the same loop as in-process -- on
+arrays that live in shared memory: the metrics, the phases and the signal rows.  So whatever happens to
+the worker, the master holds every finished trial.  Between trials the worker publishes, also in shared
+memory, how many trials are done and which FMU trial is in flight (its label and length), which is how the
+master enforces the trial timeout and names the trial and sample a crash reached.  Every few seconds the
+worker sends its state between two trials (u, the law's state, ...), and the master writes the checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import time
+
+import numpy as np
+
+from cosim.campaign import (
+    _SIGNALS,
+    METRIC_COLUMNS,
+    CampaignFailed,
+    CampaignResult,
+    _failure_record,
+    _fresh_state,
+    _result,
+    campaign_on,
+    reference,
+)
+from cosim.checkpoint import CampaignState, Checkpoint, check_fmu
+from cosim.errors import PlantError
+from cosim.fmi.worker import WorkerPlant
+from cosim.ilc.identify import Identification
+from cosim.scenario import Scenario
+
+PHASES = ("reaching", "sliding", "mixed", "linear")  # the phases the laws report (cosim.ilc.laws.Update)
+_NUMERIC = tuple(c for c in METRIC_COLUMNS if c not in ("iteration", "phase"))
+# header: FMU trials started, finished; campaign trials done; length and integer label of the trial in
+# flight; length of a text label (-1: the label is the integer); then the text label's bytes
+_STARTED, _FINISHED, _DONE, _LENGTH, _LABEL, _TEXT = range(6)
+_HEADER_WORDS, _LABEL_BYTES = 8, 120
+
+
+class PhaseColumn:
+    """The ``phase`` column of a campaign as one byte per trial (index into :data:`PHASES`), in shared memory."""
+
+    def __init__(self, codes: np.ndarray) -> None:
+        self.codes = codes
+
+    def __setitem__(self, k: int, phase: str) -> None:
+        self.codes[k] = PHASES.index(phase) + 1
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return [self[k] for k in range(*index.indices(len(self.codes)))]
+        code = int(self.codes[index])
+        return PHASES[code - 1] if code else None
+
+    def __len__(self) -> int:
+        return len(self.codes)
+
+
+class _Region:
+    """The campaign's shared arrays, laid out in ``buffer`` (uint8): header, metrics, phases, signals."""
+
+    def __init__(self, buffer: np.ndarray, trials: int, n: int, keep_signals: bool) -> None:
+        words = buffer[: self.bytes(trials, n, keep_signals)].view(np.int64)
+        self.header = words[:_HEADER_WORDS]
+        self.text = buffer[8 * _HEADER_WORDS: 8 * _HEADER_WORDS + _LABEL_BYTES]
+        start = (8 * _HEADER_WORDS + _LABEL_BYTES) // 8
+        floats = buffer.view(np.float64)
+        self.metrics = {name: floats[start + i * trials: start + (i + 1) * trials] for i, name in enumerate(_NUMERIC)}
+        self.metrics["iteration"] = np.arange(trials)
+        start += len(_NUMERIC) * trials
+        self.metrics["phase"] = PhaseColumn(buffer[8 * start: 8 * start + trials])
+        start += -(-trials // 8)
+        rows = trials if keep_signals else 0
+        self.signals = {name: floats[start + i * rows * n: start + (i + 1) * rows * n].reshape(rows, n)
+                        for i, name in enumerate(_SIGNALS)}
+
+    @staticmethod
+    def bytes(trials: int, n: int, keep_signals: bool) -> int:
+        words = _HEADER_WORDS + _LABEL_BYTES // 8 + len(_NUMERIC) * trials + -(-trials // 8)
+        return 8 * (words + (len(_SIGNALS) * trials * n if keep_signals else 0))
+
+    def fill(self, state: CampaignState) -> None:
+        """Start from ``state``: the rows of its finished trials, NaN after them."""
+        for name in _NUMERIC:
+            self.metrics[name][:] = state.metrics[name]
+        phases = self.metrics["phase"]
+        phases.codes[:] = 0
+        for k in range(state.k):
+            phases[k] = state.metrics["phase"][k]
+        for name, rows in self.signals.items():
+            rows[:] = state.signals[name]
+
+    def state(self, k: int, update: dict | None) -> CampaignState:
+        """The state between trials ``k - 1`` and ``k``: the worker's last update and the shared rows."""
+        update = update or {}
+        return CampaignState(k=k, u=update.get("u"), v_prev=update.get("v_prev"), omega_next=update.get("omega_next"),
+                             gains=update.get("gains", {}), z0=update.get("z0"), law_state=update.get("law_state"),
+                             metrics=self.metrics, signals=self.signals)
+
+    def in_flight(self) -> tuple[int, int | str | None, int]:
+        """``(progress token, label of the FMU trial in flight or None, its length)`` for the watchdog."""
+        h = self.header
+        started, finished = int(h[_STARTED]), int(h[_FINISHED])
+        if started == finished:
+            return started + finished, None, 0
+        label: int | str = int(h[_LABEL])
+        if h[_TEXT] >= 0:
+            label = bytes(self.text[: int(h[_TEXT])]).decode("utf-8", "replace")
+        return started + finished, label, int(h[_LENGTH])
+
+    def copy(self, k: int) -> tuple[dict, dict]:
+        metrics = {name: np.array(column[:k]) for name, column in self.metrics.items() if name != "phase"}
+        metrics["phase"] = np.asarray(self.metrics["phase"][:k], dtype=str)
+        return metrics, {name: np.array(rows[:k]) for name, rows in self.signals.items()}
+
+
+# -- the worker's side -------------------------------------------------------------------------------------
+class _Published:
+    """The plant, publishing each of its trials in the shared header (and NaN in the progress array)."""
+
+    def __init__(self, plant, region: _Region, progress: np.ndarray | None) -> None:
+        self._plant, self._header, self._text, self._progress = plant, region.header, region.text, progress
+
+    def trial(self, u, tau=None, k: int | str = 0):
+        n, h = len(u), self._header
+        if self._progress is not None and n <= self._progress.size:
+            self._progress[:n] = np.nan
+        h[_LENGTH] = n
+        if isinstance(k, str):
+            label = k.encode()[:_LABEL_BYTES]
+            self._text[: len(label)] = np.frombuffer(label, dtype=np.uint8)
+            h[_TEXT] = len(label)
+        else:
+            h[_LABEL], h[_TEXT] = k, -1
+        h[_STARTED] += 1
+        try:
+            return self._plant.trial(u, tau, k)
+        finally:
+            h[_FINISHED] += 1
+
+    def __getattr__(self, name: str):
+        return getattr(self._plant, name)
+
+
+class _Updates:
+    """What the campaign loop takes for a checkpoint, in the worker: its state goes to the master."""
+
+    def __init__(self, send, header: np.ndarray, interval_s: float | None, fmu_sha256: str | None,
+                 folder: str) -> None:
+        self._send, self._header, self._interval = send, header, interval_s
+        self._fmu, self._folder = fmu_sha256, folder
+        self._last = time.monotonic()
+
+    def check_fmu(self, sha256: str) -> None:
+        from pathlib import Path
+
+        check_fmu(Path(self._folder), self._fmu, sha256)
+
+    def start(self, scenario, keep_signals, info, identification) -> None:
+        self._send({"kind": "identified", "info": info, "identification": identification})
+
+    def due(self, k: int) -> bool:
+        self._header[_DONE] = k
+        return self._interval is not None and time.monotonic() - self._last >= self._interval
+
+    def save(self, state: CampaignState, wall: float) -> None:
+        self._header[_DONE] = state.k
+        if self._interval is None:
+            return
+        self._send({"kind": "state", "k": state.k, "u": state.u, "v_prev": state.v_prev,
+                    "omega_next": state.omega_next, "gains": state.gains, "z0": state.z0,
+                    "law_state": state.law_state, "wall": wall})
+        self._last = time.monotonic()
+
+
+def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None, send) -> dict:
+    """Run a campaign job in the worker process (called by :func:`cosim.fmi.worker.serve`)."""
+    scenario: Scenario = job["scenario"]
+    keep = job["keep_signals"]
+    buffer[:: mmap.PAGESIZE].sum()  # map the shared pages now, not one page fault at a time in the trial loop
+    region = _Region(buffer, scenario.trials, scenario.horizon, keep)
+    resumed = job["state"]
+    if resumed is None:
+        state = region.state(0, {"u": np.zeros(scenario.horizon)})
+    else:
+        state = region.state(resumed["k"], resumed)
+    updates = _Updates(send, region.header, job["interval_s"], job["fmu_sha256"], job["folder"])
+    start = time.perf_counter() - (resumed or {}).get("wall", 0.0)
+    try:
+        result = campaign_on(_Published(plant, region, progress), scenario, job["identification"], state,
+                             resumed is not None, False, keep, updates, start)
+    except CampaignFailed as exc:
+        exc.payload = {"manifest": exc.result.manifest, "trials_run": exc.result.summary["trials_run"]}
+        raise
+    return {"manifest": result.manifest, "trials_run": result.summary["trials_run"]}
+
+
+# -- the master's side -------------------------------------------------------------------------------------
+def run_isolated(scenario: Scenario, identification: Identification | None, state: CampaignState | None,
+                 progress: bool, keep_signals: bool, checkpoint: Checkpoint | None,
+                 worker: WorkerPlant | None = None) -> CampaignResult:
+    """Run a campaign in a worker process; see :func:`cosim.campaign.run_campaign`.
+
+    ``worker``: an open worker of this scenario's plant to run it in (the benchmark runs many campaigns in
+    one); by default a worker is started for the campaign and ended after it.
+    """
+    n, trials = scenario.horizon, scenario.trials
+    start = time.perf_counter()
+    region: _Region | None = None
+    known: dict = {"info": None, "identification": identification, "update": None}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=trials, initial=state.k if state else 0, desc=scenario.name, unit="trial",
+                   leave=False, file=__import__("sys").stderr)
+
+    def setup(buffer: np.ndarray) -> None:
+        nonlocal region
+        region = _Region(buffer, trials, n, keep_signals)
+        region.header[:] = 0
+        region.fill(state or _fresh_state(scenario, keep_signals))
+
+    def watch():
+        if bar is not None:
+            bar.update(int(region.header[_DONE]) - bar.n)
+        return region.in_flight()
+
+    def on_update(update: dict) -> None:
+        if update["kind"] == "identified":
+            known["info"], known["identification"] = update["info"], update["identification"]
+            if checkpoint is not None and state is None:
+                checkpoint.start(scenario, keep_signals, update["info"], update["identification"])
+        else:
+            known["update"] = update
+            if checkpoint is not None:
+                checkpoint.save(region.state(update["k"], update), update["wall"])
+
+    resumed = None
+    if state is not None:
+        resumed = {"k": state.k, "u": state.u, "v_prev": state.v_prev, "omega_next": state.omega_next,
+                   "gains": state.gains, "z0": state.z0, "law_state": state.law_state, "wall": state.wall_s}
+    job = {"n": n, "scenario": scenario, "keep_signals": keep_signals, "state": resumed,
+           "identification": identification, "interval_s": None if checkpoint is None else checkpoint.interval_s,
+           "fmu_sha256": None if checkpoint is None or state is None else checkpoint.fmu_sha256,
+           "folder": str(checkpoint.folder) if checkpoint is not None else ""}
+    try:
+        with contextlib.nullcontext(worker) if worker is not None else WorkerPlant(scenario, capacity=max(1024, n)) \
+                as worker:
+            try:
+                value = worker.run_job(job, _Region.bytes(trials, n, keep_signals), setup, on_update, watch)
+            except PlantError as exc:
+                raise _failed(scenario, worker, region, known, exc, keep_signals, start) from None
+            reference_t = reference(scenario, worker)
+    except PlantError as exc:
+        if isinstance(exc, CampaignFailed):
+            raise
+        # the worker could not open the FMU: no trials
+        from cosim.campaign import _failed_early
+
+        raise _failed_early(scenario, exc, "opening the plant", keep_signals, start) from None
+    finally:
+        if bar is not None:
+            bar.close()
+    k = value["trials_run"]
+    metrics, signals = region.copy(k)
+    return CampaignResult(scenario=scenario, metrics=metrics,
+                          signals={**signals, "y_d": reference_t[0], "t": reference_t[1]} if keep_signals else None,
+                          manifest=value["manifest"], identification=known["identification"])
+
+
+def _failed(scenario: Scenario, worker: WorkerPlant, region: _Region, known: dict, exc: PlantError,
+            keep_signals: bool, start: float) -> CampaignFailed:
+    """The campaign's finished trials after its worker failed: from the shared rows and the last update."""
+    payload = getattr(exc, "payload", None)
+    if payload is not None:  # the FMU failed cleanly; the worker built the manifest
+        k, manifest = payload["trials_run"], payload["manifest"]
+    else:  # the worker crashed, hung or ran out of memory: what the master knows
+        k = int(region.header[_DONE])
+        stage = "identification" if known["identification"] is None else "campaign"
+        update = known["update"] or {}
+        state = region.state(k, update)
+        state.gains = update.get("gains") or {}
+        manifest = _result(scenario, known["info"], known["identification"], state, None, None, keep_signals,
+                           time.perf_counter() - start, None, _failure_record(exc, stage), trials_done=k).manifest
+    metrics, signals = region.copy(k)
+    reference_t = reference(scenario, worker) if k or keep_signals else None
+    result = CampaignResult(scenario=scenario, metrics=metrics,
+                            signals={**signals, "y_d": reference_t[0], "t": reference_t[1]} if keep_signals else None,
+                            manifest=manifest, identification=known["identification"])
+    return CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause)
