@@ -8,9 +8,11 @@ On the bundled injection plant (FMI 2.0) it measures
    calls per sample through the FMU's function pointers and no status check, the floor for this FMU);
 2. **whole campaigns** for every N of ``sizes`` and every law of ``laws`` (P law, and SMC with the
    disturbance observer; ``trials`` trials, metrics only, the gains of ``smcilc bench``), each in a
-   fresh Python process so that its peak resident memory (``ru_maxrss``) is its own: wall time of
-   ``run_campaign`` (opening the FMU, identification, every trial and update), peak memory, and
-   the fitted log-log exponent of wall time against N;
+   fresh Python process, as ``smcilc run`` runs them (the campaign loop in the worker process that
+   hosts the FMU, :mod:`cosim.isolation`): wall time of ``run_campaign`` (starting the worker, opening
+   the FMU, identification, every trial and update), peak memory (the peak resident set of the master
+   plus that of its worker, ``ru_maxrss``: an upper bound of their sum), and the fitted log-log exponent
+   of wall time against N;
 3. the **target campaign**: ``target_trials`` trials with the observer at N = ``target_n``, once as is
    and once with BLAS single-threaded (``OPENBLAS_NUM_THREADS=1`` etc. in the child's environment):
    on a loaded machine the BLAS worker threads woken by the vector products compete for the cores.
@@ -95,8 +97,8 @@ def _scenario_text(cfg: ScaleConfig, n: int, law: str, trials: int) -> str:
             '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + _LAW_TOML[law])
 
 
-def _peak_rss_mb() -> float:
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def _peak_rss_mb(who: int = resource.RUSAGE_SELF) -> float:
+    peak = resource.getrusage(who).ru_maxrss
     return peak / 2**20 if sys.platform == "darwin" else peak / 2**10  # bytes on macOS, KiB on Linux
 
 
@@ -111,8 +113,10 @@ def campaign_child(scenario_path: str) -> dict:
     result = run_campaign(scenario, keep_signals=False)
     wall = time.perf_counter() - start
     ident, plant = result.manifest["identification"], result.manifest["plant"]
-    return {"N": scenario.horizon, "trials": scenario.trials, "wall_s": wall, "peak_rss_mb": _peak_rss_mb(),
-            "rss_before_mb": before, "trials_run": result.summary["trials_run"],
+    master, worker = _peak_rss_mb(), _peak_rss_mb(resource.RUSAGE_CHILDREN)
+    return {"N": scenario.horizon, "trials": scenario.trials, "wall_s": wall, "peak_rss_mb": master + worker,
+            "peak_rss_master_mb": master, "peak_rss_worker_mb": worker, "rss_before_mb": before,
+            "trials_run": result.summary["trials_run"],
             "initial_rms": result.summary["initial_rms"], "final_rms": result.summary["final_rms"],
             "structure": ident["structure"], "H_bytes": ident["H_bytes"], "identification_trials": ident["trials"],
             "trial_loop": plant["trial_loop"], "fmu_trials": result.manifest["fmu_trials"]}
