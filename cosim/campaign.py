@@ -286,7 +286,8 @@ def _fresh_state(scenario: Scenario, keep_signals: bool) -> CampaignState:
 
 
 def _failure_record(exc: PlantError, stage: str) -> dict:
-    return {"stage": stage, "trial": exc.trial, "sample": exc.sample, "cause": exc.cause, "message": str(exc)}
+    return {"stage": stage, "trial": exc.trial, "sample": exc.sample, "cause": exc.cause or "plant error",
+            "message": str(exc)}
 
 
 def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = None,

@@ -348,8 +348,15 @@ def _engine_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (naming the option) instead of the whole usage block."""
+
+    def error(self, message: str):
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="smcilc", description=(
+    parser = _Parser(prog="smcilc", description=(
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
         "co-simulated trial by trial through fmpy, with CasADi gain verification."),
         epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -15,6 +15,7 @@ from cosim.fmi.worker import WorkerPlant
 from cosim.scenario import Scenario, ScenarioError
 from fmus.build import sha256_file
 
+MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")
 LINEAR_PHASES = ("sliding", "linear")
 
@@ -27,6 +28,11 @@ def check_verifiable(scenario: Scenario, path: Path) -> None:
     if scenario.trials < 2:
         raise ScenarioError(f"{path}: key 'trials': verify needs at least 2 trials (the co-simulated e1 is "
                             f"compared with the prediction), found {scenario.trials}")
+    gains = (("law.gamma", scenario.law.gamma), ("observer.l", scenario.observer.l if scenario.observer else None))
+    for key, value in gains:
+        if isinstance(value, float) and abs(value) > MAX_VERIFIABLE_GAIN:
+            raise ScenarioError(f"{path}: key '{key}': {value:g} is beyond +-{MAX_VERIFIABLE_GAIN:g}, where the "
+                                "certificate's float64 arithmetic (squares of gain x H x error) overflows")
 
 
 def design_law(scenario: Scenario, gains: dict) -> str | None:

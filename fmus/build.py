@@ -154,16 +154,21 @@ def _sidecar(path: Path) -> Path:
 
 
 def read_built(path: Path) -> BuiltFmu | None:
-    """The record of a built FMU, or None if it is missing, stale or unreadable."""
+    """The record of a built FMU, or None if it is missing, stale, unreadable or not about this file.
+
+    The sidecar is trusted only about the file beside it: its ``path`` must be that very file (inside the
+    cache folder) and the file's sha256 must match the one it records; otherwise the FMU is rebuilt.
+    """
     side = _sidecar(path)
     if not (path.exists() and side.exists()):
         return None
     try:
         data = json.loads(side.read_text(encoding="utf-8"))
         record = BuiltFmu(**{**data, "problems": tuple(data["problems"])})
-    except (OSError, ValueError, TypeError, KeyError):
+        same_file = Path(record.path).resolve() == Path(path).resolve()
+    except (OSError, ValueError, TypeError, KeyError, RuntimeError):
         return None
-    return record if record.sha256 == sha256_file(path) else None
+    return record if same_file and record.sha256 == sha256_file(path) else None
 
 
 def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, force: bool = False,

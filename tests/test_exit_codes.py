@@ -33,7 +33,7 @@ def test_bad_cli_arguments_exit_2(capsys):
                  ["run", "gantry_nominal_p", "--trials", "many"], ["frobnicate"]):
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert "usage:" in err and "Traceback" not in err
+        assert err.count("\n") == 1 and "--help" in err and "Traceback" not in err
     assert main(["run", "x", "--trials", "0"]) == 2
     assert "--trials: expected an integer >= 1, found 0" in capsys.readouterr().err
 

@@ -474,6 +474,7 @@ class WorkerPlant:
         """
         deadline = time.monotonic() + timeout
         token = None
+        self._watch = watch
         try:
             while True:
                 if watch is not None:
@@ -510,6 +511,9 @@ class WorkerPlant:
             raise
 
     def _where(self, k: int | str, n: int | None) -> tuple[str, int | None]:
+        if self._watch is not None:  # a job: the trial in flight now, as the worker last published it
+            _, label, length = self._watch()
+            k, n = (label, length) if label is not None else (k, n)
         if n is None:  # not a trial: k names what the worker was doing
             return f"while {k}", None
         sample = None
