@@ -300,9 +300,11 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     ----------
     scenario : Scenario
     plant : FmuInstance or WorkerPlant, optional
-        An already opened plant (reused across campaigns); opened and closed here otherwise: in a
-        worker process (:class:`~cosim.fmi.worker.WorkerPlant`, with the scenario's trial timeout and
-        memory limit) unless ``in_process``.
+        An already opened plant (reused across campaigns): the campaign runs in this process on an
+        :class:`~cosim.fmi.instance.FmuInstance`, and inside the worker of a
+        :class:`~cosim.fmi.worker.WorkerPlant`.  Without one, a worker process is started for the
+        campaign (with the scenario's trial timeout and memory limit; :mod:`cosim.isolation`) unless
+        ``in_process``.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
     progress : bool
@@ -328,10 +330,10 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     state = None
     if resume:
         state, identification = checkpoint.load(scenario, keep_signals, scenario.trials, scenario.horizon)
-    if plant is None and not in_process:
+    if (plant is None and not in_process) or isinstance(plant, WorkerPlant):
         from cosim.isolation import run_isolated
 
-        return run_isolated(scenario, identification, state, progress, keep_signals, checkpoint)
+        return run_isolated(scenario, identification, state, progress, keep_signals, checkpoint, plant)
     with contextlib.ExitStack() as stack:
         start = time.perf_counter()
         try:
