@@ -17,7 +17,10 @@ On the bundled injection plant (FMI 2.0) it measures
    and once with BLAS single-threaded (``OPENBLAS_NUM_THREADS=1`` etc. in the child's environment):
    on a loaded machine the BLAS worker threads woken by the vector products compete for the cores.
 
-It ends with the three lines ``scale exponent time: X`` (the larger of the laws' exponents),
+The exponent is fitted twice, on the whole campaign and on its trial loop alone
+(``manifest["trials_wall_s"]``: without worker start-up and identification, which are constant in N
+and would flatten the fit).  It ends with the three lines ``scale exponent time: X`` (the largest of
+the laws' exponents, both fits),
 ``peak memory at N=<target_n>: Y MB`` (the largest peak of the campaigns at that N; MB = 2^20 bytes)
 and ``ratio runner/native per step at N=<step_n>: Z`` (runner with the native loop over the bare
 C loop).
@@ -116,7 +119,7 @@ def campaign_child(scenario_path: str) -> dict:
     master, worker = _peak_rss_mb(), _peak_rss_mb(resource.RUSAGE_CHILDREN)
     return {"N": scenario.horizon, "trials": scenario.trials, "wall_s": wall, "peak_rss_mb": master + worker,
             "peak_rss_master_mb": master, "peak_rss_worker_mb": worker, "rss_before_mb": before,
-            "trials_run": result.summary["trials_run"],
+            "trials_run": result.summary["trials_run"], "loop_s": result.manifest["trials_wall_s"],
             "initial_rms": result.summary["initial_rms"], "final_rms": result.summary["final_rms"],
             "structure": ident["structure"], "H_bytes": ident["H_bytes"], "identification_trials": ident["trials"],
             "trial_loop": plant["trial_loop"], "fmu_trials": result.manifest["fmu_trials"]}
@@ -170,8 +173,10 @@ def _step_costs(cfg: ScaleConfig, path: str, out) -> dict:
 
 def _print_campaigns(rows: list[dict], title: str, out) -> None:
     print(f"\n== {title} ==", file=out)
-    print(_table(["law", "N", "trials", "wall", "peak memory", "H held", "ident. trials", "loop", "RMS first -> last"],
-                 [[r["law"], str(r["N"]), str(r["trials_run"]), f"{r['wall_s']:.2f} s", f"{r['peak_rss_mb']:.0f} MB",
+    print(_table(["law", "N", "trials", "wall", "trial loop", "peak memory", "H held", "ident. trials", "loop",
+                  "RMS first -> last"],
+                 [[r["law"], str(r["N"]), str(r["trials_run"]), f"{r['wall_s']:.2f} s", f"{r['loop_s']:.3f} s",
+                   f"{r['peak_rss_mb']:.0f} MB",
                    f"{r['structure']} {r['H_bytes'] / 2**20:.2f} MB", str(r["identification_trials"]),
                    r["trial_loop"], f"{r['initial_rms']:.3g} -> {r['final_rms']:.3g}"] for r in rows]), file=out)
 
@@ -212,19 +217,22 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         target_1t = _campaign(cfg, Path(tmp), cfg.target_n, "smc_observer", cfg.target_trials, single_thread=True)
         _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
                                               f"N = {cfg.target_n}", out)
-    exponents = {law: _slope([r["N"] for r in rows if r["law"] == law], [r["wall_s"] for r in rows if r["law"] == law])
-                 for law in cfg.laws}
+    def fit(key: str, sizes) -> dict[str, float]:
+        return {law: _slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
+                                          for n in sizes]) for law in cfg.laws}
+
     top = sorted(cfg.sizes)[-2:]
-    local = {law: _slope(top, [next(r["wall_s"] for r in rows if r["law"] == law and r["N"] == n) for n in top])
-             for law in cfg.laws}
-    print("fitted exponent of wall time vs N: " + ", ".join(f"{law} {e:.2f}" for law, e in exponents.items())
-          + f"; between N={top[0]} and {top[1]} only: " + ", ".join(f"{law} {e:.2f}" for law, e in local.items()),
-          file=out)
-    exponent = max(exponents.values())
+    exponents, loop_exponents = fit("wall_s", cfg.sizes), fit("loop_s", cfg.sizes)
+    local = fit("wall_s", top)
+    print("fitted exponent vs N, whole campaign: " + ", ".join(f"{law} {e:.2f}" for law, e in exponents.items())
+          + "; trial loop alone: " + ", ".join(f"{law} {e:.2f}" for law, e in loop_exponents.items())
+          + f"; whole campaign between N={top[0]} and {top[1]} only: "
+          + ", ".join(f"{law} {e:.2f}" for law, e in local.items()), file=out)
+    exponent = max(*exponents.values(), *loop_exponents.values())
     peak = max(r["peak_rss_mb"] for r in [*rows, target] if r["N"] == cfg.target_n)
     ratio = report["steps"]["ratios"]["runner_native/bare_c"]
     report.update(campaigns=rows, target=target, target_single_thread_blas=target_1t, exponents=exponents,
-                  local_exponents=local,
+                  loop_exponents=loop_exponents, local_exponents=local,
                   scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
                   wall_s=time.perf_counter() - start)
 

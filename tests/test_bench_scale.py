@@ -19,7 +19,7 @@ def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
     report = run_scale(out=out, config=TINY)
     text = out.getvalue()
     for title in ("Per-step cost at N = 300", "Whole campaigns, 2 trials each", "Target campaign: 3 trials",
-                  "fitted exponent of wall time vs N", "Targets"):
+                  "fitted exponent vs N, whole campaign", "trial loop alone", "Targets"):
         assert title in text
     assert set(report["steps"]["median_s"]) == set(STEP_VARIANTS)
     rows = report["campaigns"]
