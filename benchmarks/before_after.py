@@ -3,13 +3,15 @@
 Usage (from a clone of the repository, with its ``.venv``)::
 
     d=$(mktemp -d) && git archive <before-commit> | tar -x -C $d
-    .venv/bin/python benchmarks/before_after.py --before $d --after . [--rounds 5]
+    .venv/bin/python benchmarks/before_after.py --before $d --after . [--rounds 5] [--in-process]
 
 Every bundled scenario named in ``SCENARIOS`` runs as ``smcilc run --metrics-only`` would run it
 (open the FMU, identify H, every trial and update) in a fresh process whose ``PYTHONPATH`` is one of
 the two trees; the trees alternate round by round so that machine noise hits both alike.  The wall
 time of ``run_campaign`` is measured inside the child (interpreter start and imports excluded).  The
-table shows the median over rounds and the ratio after/before.
+table shows the median over rounds and the ratio after/before.  ``--in-process`` opens the FMU in
+the child itself in a tree whose ``run_campaign`` takes ``in_process`` (otherwise, since issue 10, it
+starts a worker process per campaign); a tree without that option always runs in-process.
 """
 
 from __future__ import annotations
@@ -28,13 +30,14 @@ SCENARIOS = ("gantry_nominal_smc", "gantry_disturbed_smc_boundary", "gantry_nomi
              "injection_disturbed_norm_optimal", "injection_disturbed_p")
 
 CHILD = """
-import json, sys, time
+import inspect, json, sys, time
 from cosim.campaign import run_campaign
 from cosim.scenario import bundled_scenarios, load_scenario
 scenario = load_scenario(bundled_scenarios()[sys.argv[1]])
-run_campaign(scenario.replace(trials=2), keep_signals=False)  # warm: FMU cache, native library, imports
+kw = {"in_process": True} if sys.argv[2] == "1" and "in_process" in inspect.signature(run_campaign).parameters else {}
+run_campaign(scenario.replace(trials=2), keep_signals=False, **kw)  # warm: FMU cache, native library, imports
 start = time.perf_counter()
-result = run_campaign(scenario, keep_signals=False)
+result = run_campaign(scenario, keep_signals=False, **kw)
 wall = time.perf_counter() - start
 import cosim
 print(json.dumps({"wall_s": wall, "trials": result.summary["trials_run"], "tree": cosim.__file__,
@@ -42,9 +45,10 @@ print(json.dumps({"wall_s": wall, "trials": result.summary["trials_run"], "tree"
 """
 
 
-def _run(tree: Path, name: str) -> dict:
+def _run(tree: Path, name: str, in_process: bool) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    proc = subprocess.run([sys.executable, "-c", CHILD, name], capture_output=True, text=True, env=env,
+    proc = subprocess.run([sys.executable, "-c", CHILD, name, "1" if in_process else "0"], capture_output=True,
+                          text=True, env=env,
                           cwd=tree)
     if proc.returncode != 0:
         raise RuntimeError(f"{tree}: {name} failed:\n{proc.stderr.strip()}")
@@ -59,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--before", type=Path, required=True, help="source tree of the old version")
     parser.add_argument("--after", type=Path, required=True, help="source tree of the new version")
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per scenario (default 5)")
+    parser.add_argument("--in-process", action="store_true", help="open the FMU in the measured process (no worker)")
     args = parser.parse_args(argv)
     trees = {"before": args.before.resolve(), "after": args.after.resolve()}
     rows = []
@@ -67,13 +72,14 @@ def main(argv: list[str] | None = None) -> int:
         results: dict[str, dict] = {}
         for r in range(args.rounds):
             for label in (("before", "after") if r % 2 == 0 else ("after", "before")):
-                results[label] = _run(trees[label], name)
+                results[label] = _run(trees[label], name, args.in_process)
                 walls[label].append(results[label]["wall_s"])
         med = {label: float(np.median(w)) for label, w in walls.items()}
         same = np.isclose(results["before"]["final_rms"], results["after"]["final_rms"], rtol=1e-9)
         rows.append((name, results["after"]["trials"], med["before"], med["after"], med["after"] / med["before"],
                      same))
-    print(f"median wall time of run_campaign over {args.rounds} alternating rounds "
+    print(f"median wall time of run_campaign{' (in process)' if args.in_process else ''} over {args.rounds} "
+          "alternating rounds "
           f"(before: {trees['before']}, after: {trees['after']})")
     print(f"{'scenario':<36} {'trials':>6} {'before':>10} {'after':>10} {'after/before':>12}  final RMS equal")
     for name, trials, before, after, ratio, same in rows:
