@@ -11,12 +11,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 from optim.check import Check, status_of
 from optim.powers import TransientGrowth
 from optim.structured import ConvolutionPowers, ToeplitzLinearOperator, growth_upper_bound, norm_bounds, symbol_peak
-from optim.theorem_checks import MONOTONE, THEOREM1, GainInterval, _diagonal_margin, theorem1_interval
+from optim.theorem_checks import (
+    MONOTONE,
+    THEOREM1,
+    GainInterval,
+    _diagonal_margin,
+    below_one_interval,
+    theorem1_interval,
+)
 
 __all__ = ["check_monotone_structured", "check_theorem1_structured", "powers_of", "symbol_norm_interval",
            "transient_growth_structured"]
@@ -106,18 +112,7 @@ def symbol_norm_interval(H: ToeplitzLinearOperator) -> GainInterval:
     top = float(np.max(np.abs(G)))
     if top == 0.0:
         return GainInterval(0.0, 0.0)
-
-    def f(g: float) -> float:
-        return float(np.max(np.abs(1.0 - g * G))) + abs(g) * lip - 1.0
-
-    bound = 2.5 / top
-    res = minimize_scalar(f, bounds=(-bound, bound), method="bounded", options={"xatol": 1e-12 * bound})
-    gmin, fmin = float(res.x), float(res.fun)
-    if not fmin < -1e-13 or gmin == 0.0:
-        return GainInterval(0.0, 0.0)
-    if gmin > 0:
-        return GainInterval(0.0, float(brentq(f, gmin, bound, xtol=1e-14 * bound)))
-    return GainInterval(float(brentq(f, -bound, gmin, xtol=1e-14 * bound)), 0.0)
+    return below_one_interval(lambda g: float(np.max(np.abs(1.0 - g * G))) + abs(g) * lip, 2.5 / top)
 
 
 def check_monotone_structured(H: ToeplitzLinearOperator, gamma: float, uncertainty: float = 0.0) -> Check:

@@ -29,6 +29,7 @@ __all__ = [
     "MONOTONE",
     "THEOREM1",
     "GainInterval",
+    "below_one_interval",
     "causal_part",
     "causality_deviation",
     "check_frequency_domain",
@@ -271,11 +272,19 @@ def norm_interval(H: ArrayLike) -> GainInterval:
     nH = float(norm2(Hm))
     if nH == 0.0:
         return GainInterval(0.0, 0.0)
+    return below_one_interval(lambda g: float(norm2(eye - g * Hm)), 2.5 / nH)
+
+
+def below_one_interval(norm: Any, bound: float) -> GainInterval:
+    """Where a convex ``norm(gamma)`` with ``norm(0) = 1`` is below 1, searched in ``|gamma| < bound``.
+
+    The set is an open interval with one endpoint at 0, or empty: the minimum is located first
+    (bounded scalar search, plus two points next to 0), then the other endpoint by ``brentq``.
+    """
 
     def f(g: float) -> float:
-        return float(norm2(eye - g * Hm)) - 1.0
+        return norm(g) - 1.0
 
-    bound = 2.5 / nH
     res = minimize_scalar(f, bounds=(-bound, bound), method="bounded", options={"xatol": 1e-6 * bound})
     gmin, fmin = float(res.x), float(res.fun)
     for g in (1e-6 * bound, -1e-6 * bound):  # minima near 0
