@@ -98,7 +98,9 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),
         identification={"superposition_rel_error": ident.superposition_error,
                         "prediction_rel_error": ident.prediction_error,
-                        "repeatability_max_abs": ident.repeatability, "amplitude": ident.amplitude},
+                        "repeatability_max_abs": ident.repeatability, "amplitude": ident.amplitude,
+                        **({"shifted_impulse_rel_error": max(ident.toeplitz_error, ident.causality_error)}
+                           if ident.structure == "toeplitz" else {})},
         scenario=scenario.name,
         hashes={"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)},
     )

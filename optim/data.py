@@ -9,8 +9,10 @@ Identification uncertainty
 --------------------------
 ``uncertainty`` is one relative number ``delta`` bounding how wrong the identified ``H`` may
 be: the largest of the superposition error, the prediction error (both relative, from the
-identification's extra trials) and ``2 * repeatability / (amplitude * max|H|)`` (an impulse
-column is the difference of two trials, each off by the repeatability).  Verdicts whose
+identification's extra trials), ``2 * repeatability / (amplitude * max|H|)`` (an impulse
+column is the difference of two trials, each off by the repeatability) and, for an ``H``
+identified as Toeplitz from one impulse, the error of the impulse shifted to ``N // 2``
+(relative to ``max|H|``: how far the plant is from time invariance).  Verdicts whose
 margin does not exceed what ``delta`` can change are reported as undecided.
 """
 
@@ -34,7 +36,8 @@ from optim.structured import as_lifted, is_structured, lifted_max_abs
 __all__ = ["ARRAY_FIELDS", "VerificationData", "array_sha256", "inputs_digest"]
 
 ARRAY_FIELDS = ("H", "e0", "K", "z0", "e", "u", "theta", "theta_hat")
-_IDENT_KEYS = ("superposition_rel_error", "prediction_rel_error", "repeatability_max_abs", "amplitude")
+_IDENT_KEYS = ("superposition_rel_error", "prediction_rel_error", "repeatability_max_abs", "amplitude",
+               "shifted_impulse_rel_error")
 
 
 def array_sha256(a: Any) -> str:
@@ -121,7 +124,8 @@ class VerificationData:
         SMC: its first sliding trial; ``None`` if never).
     identification : dict
         ``superposition_rel_error``, ``prediction_rel_error``, ``repeatability_max_abs``,
-        ``amplitude`` of the identification (empty: uncertainty not known, taken as 0 and said so).
+        ``amplitude`` and (Toeplitz H) ``shifted_impulse_rel_error`` of the identification (empty:
+        uncertainty not known, taken as 0 and said so).
     scenario : str
         Scenario name.
     hashes : dict
@@ -210,7 +214,7 @@ class VerificationData:
         amp = ident.get("amplitude", 1.0)
         scale = lifted_max_abs(self.H) or 1.0
         return float(max(ident.get("superposition_rel_error", 0.0), ident.get("prediction_rel_error", 0.0),
-                         2.0 * rep / (amp * scale)))
+                         ident.get("shifted_impulse_rel_error", 0.0), 2.0 * rep / (amp * scale)))
 
     @property
     def structured(self) -> bool:

@@ -182,7 +182,11 @@ def test_verify_uses_markov_parameters_above_the_dense_limit(tmp_path):
     result = run_campaign(scenario)
     kwargs, _ = verification_data(result, bundled_scenarios()["injection_nominal_p"])
     assert kwargs["H"].shape == (n,)
+    assert kwargs["identification"]["shifted_impulse_rel_error"] < 1e-12  # the shifted impulse, into delta
     data = VerificationData(**kwargs)
+    shifted = VerificationData(**{**kwargs, "identification": {**kwargs["identification"],
+                                                                "shifted_impulse_rel_error": 0.25}})
+    assert shifted.uncertainty == 0.25 and data.uncertainty < 1e-9
     certificate = verify(data)
     html = render_report(certificate, data)
     assert "bound from the Markov parameters" in html
