@@ -59,11 +59,14 @@ def test_worker_trials_are_bit_identical_to_in_process():
     assert not _alive(pid)
 
 
-def test_campaign_isolated_equals_in_process():
-    s = load_scenario(SCENARIOS["gantry_disturbed_smc"]).replace(trials=8)
+@pytest.mark.parametrize("name", ["gantry_disturbed_smc", "stage_norm_optimal"])  # Toeplitz H; dense H and BLAS
+def test_campaign_isolated_equals_in_process(name):
+    s = load_scenario(SCENARIOS[name]).replace(trials=6)
     a, b = run_campaign(s), run_campaign(s, in_process=True)
     for key in ("u", "y", "theta", "theta_hat"):
         assert np.array_equal(a.signals[key], b.signals[key], equal_nan=True)
+    for key in ("rms", "delta_v"):
+        assert np.array_equal(a.metrics[key], b.metrics[key], equal_nan=True)
 
 
 def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):

@@ -314,8 +314,8 @@ class WorkerPlant:
         try:
             os.ftruncate(self._memory, max(3 * capacity, 1) * 8)
             self._arrays = _Arrays(self._memory, capacity)
+            # the master's environment (BLAS threads included: a campaign in the worker gives the same bits)
             env = {**os.environ, "TMPDIR": self._tmp, "SMCILC_FMU_DIR": str(default_fmu_dir().resolve()),
-                   "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                    "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]),
                                                   *filter(None, [os.environ.get("PYTHONPATH")])])}
             self._proc = subprocess.Popen(
