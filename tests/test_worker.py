@@ -59,14 +59,24 @@ def test_worker_trials_are_bit_identical_to_in_process():
     assert not _alive(pid)
 
 
-@pytest.mark.parametrize("name", ["gantry_disturbed_smc", "stage_norm_optimal"])  # Toeplitz H; dense H and BLAS
-def test_campaign_isolated_equals_in_process(name):
-    s = load_scenario(SCENARIOS[name]).replace(trials=6)
+def test_campaign_isolated_equals_in_process():
+    s = load_scenario(SCENARIOS["gantry_disturbed_smc"]).replace(trials=6)
     a, b = run_campaign(s), run_campaign(s, in_process=True)
     for key in ("u", "y", "theta", "theta_hat"):
         assert np.array_equal(a.signals[key], b.signals[key], equal_nan=True)
     for key in ("rms", "delta_v"):
         assert np.array_equal(a.metrics[key], b.metrics[key], equal_nan=True)
+
+
+def test_isolated_bits_do_not_depend_on_blas_threads(tmp_path):
+    """A dense H and a Cholesky factor: BLAS's thread count changes the last bits, so the worker fixes it to 1."""
+    outs = {}
+    for name, threads, extra in (("two", "2", []), ("one", "1", []), ("local", "1", ["--in-process"])):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+        subprocess.run([sys.executable, "-m", "cosim.cli", "run", "stage_norm_optimal", "--trials", "6", "--quiet",
+                        "--out", str(tmp_path / name), *extra], env=env, check=True, capture_output=True)
+        outs[name] = [(tmp_path / name / f).read_bytes() for f in ("metrics.csv", "signals.npz")]
+    assert outs["two"] == outs["one"] == outs["local"]
 
 
 def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):

@@ -66,6 +66,7 @@ if TYPE_CHECKING:
 
 __all__ = ["WorkerError", "WorkerPlant", "open_plant"]
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 POLL_S = 0.05  # how often the master looks at a running worker's memory and liveness
 SPIN_S = 100e-6  # how long the worker polls for the next message before it sleeps
 START_TIMEOUT_S = 60.0  # Python start-up and imports of the worker, before the FMU is opened
@@ -314,8 +315,10 @@ class WorkerPlant:
         try:
             os.ftruncate(self._memory, max(3 * capacity, 1) * 8)
             self._arrays = _Arrays(self._memory, capacity)
-            # the master's environment (BLAS threads included: a campaign in the worker gives the same bits)
+            # BLAS single-threaded: the bits of a dense-H campaign depend on BLAS's thread count, so the worker
+            # fixes it -- the same bits on any machine, under Dask (which sets 1 in its processes), resumed or not
             env = {**os.environ, "TMPDIR": self._tmp, "SMCILC_FMU_DIR": str(default_fmu_dir().resolve()),
+                   **dict.fromkeys(BLAS_THREAD_VARIABLES, "1"),
                    "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]),
                                                   *filter(None, [os.environ.get("PYTHONPATH")])])}
             self._proc = subprocess.Popen(
