@@ -41,7 +41,8 @@ def _files(out: Path) -> dict[str, bytes]:
     return {name: (out / name).read_bytes() for name in ("metrics.csv", "signals.npz")}
 
 
-@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("law", [pytest.param(law, marks=pytest.mark.nightly) if law in ("armstrong", "smc_boundary")
+                                 else law for law in LAWS])  # every law's state: test_law_state_restores_...
 def test_plant_failure_writes_finished_trials_and_resume_gives_identical_files(tmp_path, faulty_fmu, law, capsys):
     """The FMU returns an error status in a campaign trial; a fresh worker on --resume does not hit it again."""
     clean, faulty = tmp_path / "clean.toml", tmp_path / "faulty.toml"
