@@ -8,6 +8,8 @@ Measured side by side, in interleaved rounds (machine noise hits every variant a
    ``OMP_NUM_THREADS=1`` etc.), and on a local cluster of ``--workers`` processes (cluster start-up included).
    Parallel efficiency = T_serial / (workers x T_workers), against the one-BLAS-thread serial run (like for
    like) and against the default one.
+   Also the workers' busy fraction: the sum of the case times over (workers x the run's wall time), which
+   shows what the engine itself loses (start-up, imports, scheduling, imbalance) even on a loaded machine.
 2. **Per-case engine overhead**: ``--tiny`` cases that do almost nothing (one trial of 5 samples on
    ``injection_molding``) in this process, serially and on one worker: (T_1 worker - T_serial) / cases is what
    the engine adds to each case (submission, pickling, scheduling, result transfer); and the time of one
@@ -55,8 +57,9 @@ def _timed_map(engine: Engine, cases: list[Case]) -> float:
 SINGLE_BLAS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> float:
-    """Wall time of ``smcilc regress SUITE [--workers N]`` in a fresh process (empty baseline, temp folder)."""
+def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tuple[float, float]:
+    """Wall time of ``smcilc regress SUITE [--workers N]`` in a fresh process (empty baseline, temp folder),
+    and the busy fraction of its workers: the sum of the case times over (workers x the run's wall time)."""
     env = {**os.environ, **(SINGLE_BLAS if single_blas else {})}
     with tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
         command = [sys.executable, "-m", "cosim.cli", "regress", suite, "--out", f"{tmp}/out",
@@ -64,9 +67,11 @@ def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> fl
         start = time.perf_counter()
         proc = subprocess.run(command, env=env, capture_output=True, text=True)
         wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
-    return wall
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
+        timing = json.loads(Path(tmp, "out", "timing.json").read_text(encoding="utf-8"))
+    busy = sum(c["wall_time_s"] for c in timing["cases"].values()) / (max(workers, 1) * timing["wall_time_s"])
+    return wall, busy
 
 
 def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60, warm: bool = True) -> dict:
@@ -77,11 +82,13 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
     cases = len(load_suite(resolve_suite(suite)).cases)
     if warm:
         cli_wall_time(suite)
-    serial, serial1, parallel = [], [], []
+    serial, serial1, parallel, busy = [], [], [], []
     for _ in range(rounds):
-        serial.append(cli_wall_time(suite))
-        serial1.append(cli_wall_time(suite, single_blas=True))
-        parallel.append(cli_wall_time(suite, workers))
+        serial.append(cli_wall_time(suite)[0])
+        serial1.append(cli_wall_time(suite, single_blas=True)[0])
+        wall, fraction = cli_wall_time(suite, workers)
+        parallel.append(wall)
+        busy.append(fraction)
     t0, t1, tp = (statistics.median(x) for x in (serial, serial1, parallel))
     small = tiny_cases(tiny)
     tiny_serial, tiny_worker, restart = [], [], []
@@ -102,6 +109,7 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
         "serial_s": serial, "serial_single_blas_s": serial1, "parallel_s": parallel,
         "serial_median_s": t0, "serial_single_blas_median_s": t1, "parallel_median_s": tp,
         "speedup": t1 / tp, "efficiency": t1 / (workers * tp), "efficiency_vs_default_blas": t0 / (workers * tp),
+        "workers_busy": busy, "workers_busy_median": statistics.median(busy),
         "tiny_cases": tiny, "tiny_serial_per_case_s": ts / tiny, "tiny_worker_per_case_s": tw / tiny,
         "overhead_per_case_s": (tw - ts) / tiny, "worker_restart_s": statistics.median(restart),
     }
@@ -123,6 +131,8 @@ def report(r: dict) -> str:
         f"  speed-up (vs 1 BLAS thread)   {r['speedup']:8.2f}",
         f"  parallel efficiency           {100 * r['efficiency']:7.1f} %   (goal >= 80 %; vs default BLAS "
         f"{100 * r['efficiency_vs_default_blas']:.1f} %)",
+        f"  workers busy (case time / ({r['workers']} x wall))  {100 * r['workers_busy_median']:5.1f} %   "
+        "(independent of other load on the machine)",
         f"per-case engine overhead ({r['tiny_cases']} tiny cases):",
         f"  serial per case               {ms * r['tiny_serial_per_case_s']:8.2f} ms",
         f"  1 worker per case             {ms * r['tiny_worker_per_case_s']:8.2f} ms",
