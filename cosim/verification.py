@@ -15,7 +15,11 @@ from cosim.fmi.worker import WorkerPlant
 from cosim.scenario import Scenario, ScenarioError
 from fmus.build import sha256_file
 
+MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")
+DENSE_CERTIFICATE_MAX_N = 500
+"""Up to this N a Toeplitz H is certified as a dense matrix (exact norms and matrix powers); above it
+from its Markov parameters (``optim.structured``: O(N) data, bounds where the dense checks are exact)."""
 LINEAR_PHASES = ("sliding", "linear")
 
 
@@ -27,6 +31,11 @@ def check_verifiable(scenario: Scenario, path: Path) -> None:
     if scenario.trials < 2:
         raise ScenarioError(f"{path}: key 'trials': verify needs at least 2 trials (the co-simulated e1 is "
                             f"compared with the prediction), found {scenario.trials}")
+    gains = (("law.gamma", scenario.law.gamma), ("observer.l", scenario.observer.l if scenario.observer else None))
+    for key, value in gains:
+        if isinstance(value, float) and abs(value) > MAX_VERIFIABLE_GAIN:
+            raise ScenarioError(f"{path}: key '{key}': {value:g} is beyond +-{MAX_VERIFIABLE_GAIN:g}, where the "
+                                "certificate's float64 arithmetic (squares of gain x H x error) overflows")
 
 
 def design_law(scenario: Scenario, gains: dict) -> str | None:
@@ -80,8 +89,10 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     ident = result.identification
     theta, theta_note = _theta(result)
     observer = result.manifest["law"]["observer"]
+    structured = ident.structure == "toeplitz" and ident.H.n > DENSE_CERTIFICATE_MAX_N
     kwargs = dict(
-        H=ident.H.toarray(), e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
+        H=ident.H.markov if structured else ident.H.toarray(),
+        e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
         design_law=design_law(scenario, gains), e=sig["e"], u=sig["u"], theta=theta,
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),
