@@ -46,6 +46,7 @@ from fmus.spec import read_toml
 
 SUITE_DIR = Path(__file__).resolve().parents[1] / "suites"
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
+RESOURCE_LIMITS = ("trial_timeout", "memory_limit")  # [plant] keys left out of the fingerprint
 _SUITE_KEYS = {"name", "description", "baseline", "tolerances", "case"}
 _CASE_KEYS = {"scenario", "name", "set", "verify", "converge_to", "certificate", "max_final_rms", "tolerances"}
 
@@ -102,14 +103,17 @@ class Suite:
 def scenario_fingerprint(scenario: Scenario) -> dict:
     """The resolved scenario as it decides a campaign, independent of the machine.
 
-    Every key after defaults, without ``path``, ``name`` and ``description``; keys whose value is None
-    are left out (so an optional key added to the format later does not change old fingerprints); a
+    Every key after defaults, without ``path``, ``name``, ``description`` and the resource limits
+    ``plant.trial_timeout`` and ``plant.memory_limit`` (they stop a campaign, never change its numbers); keys
+    whose value is None are left out (so an optional key added to the format later does not change old fingerprints); a
     user FMU by its file name (the FMU is the plant under test, compared through the results, and its
     sha256 is recorded in the sidecar); CSV inputs by file name and sha256.
     """
     data = scenario.to_dict()
     for key in ("path", "name", "description"):
         data.pop(key, None)
+    for key in RESOURCE_LIMITS:
+        data["plant"].pop(key, None)
     if data["plant"].get("fmu"):
         data["plant"]["fmu"] = Path(data["plant"]["fmu"]).name
     for section in ("reference", "disturbance"):
