@@ -24,9 +24,19 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.errors import InputError
 from cosim.fmi.plant import FmuPlant
-from cosim.ilc.gains import armstrong_direction, design_gains, p_direction, paper_closed_form, smc_direction
-from cosim.ilc.identify import Identification, identify
+from cosim.ilc.gains import (
+    WELL_POSED_MAX_COS2,
+    GainSafety,
+    armstrong_direction,
+    design_gains,
+    gain_safety,
+    p_direction,
+    paper_closed_form,
+    smc_direction,
+)
+from cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
 from cosim.ilc.lifted import rms
 from cosim.ilc.observer import DisturbanceObserver
@@ -80,14 +90,14 @@ def open_plant(scenario: Scenario) -> FmuPlant:
                     step_size=cfg.step_size, start_values=cfg.start_values)
 
 
-def reference(scenario: Scenario, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
-    """The reference y_d(1..N) and its sample times t = t0 + (1..N) h."""
+def reference(scenario: Scenario, plant: FmuPlant, degree: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The reference y_d(d..N-1+d) and its sample times t = t0 + (d..N-1+d) h (``d = 1``: ``1..N``)."""
     n, ref = scenario.horizon, scenario.reference
-    t = plant.start_time + plant.step_size * np.arange(1, n + 1)
+    t = plant.start_time + plant.step_size * np.arange(degree, n + degree)
     if ref.kind == "paper_gantry":
-        y_d = gantry_reference(n)
+        y_d = gantry_reference(n, start=degree)
     elif ref.kind == "paper_injection":
-        y_d = injection_reference(n)
+        y_d = injection_reference(n, start=degree)
     elif ref.kind == "expression":
         y_d = np.broadcast_to(expression_reference(ref.expression, t), (n,)).astype(float)
     else:
@@ -108,35 +118,80 @@ def _observer_z0(scenario: Scenario, gains: np.ndarray, e0: np.ndarray) -> np.nd
     return np.asarray(z0, dtype=float)
 
 
-def _direction(law_cfg):
-    if law_cfg.kind == "armstrong":
+def _direction(law_cfg, rule: str):
+    """The update direction a gain is designed for: the law's own, or the proposed SMC law's."""
+    if law_cfg.kind == "norm_optimal":
+        return None
+    if rule != "proposed" and law_cfg.kind == "armstrong":
         return armstrong_direction(law_cfg.alpha)
+    if rule != "proposed" and law_cfg.kind == "p":
+        return p_direction()
     if law_cfg.kind == "smc" and law_cfg.switching == "boundary_layer":
         # per sample, as the law acts on trial 0: reaching term outside the layer, linear inside
         reaching, rho = smc_direction(law_cfg.alpha), law_cfg.rho
         return lambda e: np.where(np.abs(e) >= rho, reaching(e), e)
-    if law_cfg.kind in ("smc", "p"):
-        # P-ILC uses the proposed law's gamma* (the paper: "the same selection of gain parameter")
-        return smc_direction(law_cfg.alpha) if law_cfg.alpha is not None else p_direction()
-    return None
+    return smc_direction(law_cfg.alpha)  # the proposed law, as it acts on trial 0 (reaching)
+
+
+_GAMMA_RULE = {
+    "auto": "predicted-RMS optimum (Theorem 3) for this law's own direction",
+    "proposed": "the proposed SMC law's gamma* (the paper's P-ILC convention k1 = gamma_opt)",
+    "explicit": "given in the scenario",
+}
+
+
+def _refuse_unsafe(scenario: Scenario, safety: GainSafety, two_gain: bool) -> None:
+    """Raise an InputError for an unsafe designed gain unless ``allow_unsafe_gains`` (one line, the safe interval)."""
+    if safety.safe or scenario.law.allow_unsafe_gains:
+        return
+    fix = "or set allow_unsafe_gains = true in [law] to run it anyway"
+    if not safety.well_posed:
+        raise InputError(
+            f"{scenario.path}: key 'observer.l': the two-gain design (gamma, l) is ill-posed: cos^2(H f(e0), "
+            f"H theta_hat0) = {safety.cos2:.6g} > {WELL_POSED_MAX_COS2} (condition number {safety.condition:.3g}), "
+            f"so gamma* = {safety.gamma:.6g} and l* swing with small changes of the data "
+            f"(rho(I - gamma H) = {safety.rho:.4g}); give l a number, or gamma a number in the safe interval "
+            f"{safety.interval_text()}, {fix}")
+    raise InputError(
+        f"{scenario.path}: key 'law.gamma': the designed gain gamma = {safety.gamma:.6g} gives rho(I - gamma H) = "
+        f"{safety.rho:.4g} >= 1, so learning diverges (Theorem 1); safe interval {safety.interval_text()}; "
+        f"give gamma a number inside it{', or l a number' if two_gain else ''}, {fix}")
 
 
 def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
-    """Resolve ``auto`` gains from trial-0 data by minimising the predicted trial-1 RMS (Theorem 3).
+    """Resolve ``auto``/``proposed`` gains from trial-0 data (Theorem 3) and check that they are safe.
 
-    Returns a dict with ``gamma``, ``l`` and a record of how they were obtained.
+    ``auto`` minimises the predicted trial-1 RMS for the law's own direction, ``proposed`` for the
+    proposed SMC law's.  Returns a dict with ``gamma``, ``l``, a record of how they were obtained and,
+    for the gamma-laws, ``safety`` (:class:`~cosim.ilc.gains.GainSafety`).
+
+    Raises
+    ------
+    InputError
+        If a designed gain gives ``rho(I - gamma H) >= 1`` or a two-gain design is ill-posed
+        (``cos^2 > WELL_POSED_MAX_COS2``), unless the scenario sets ``allow_unsafe_gains = true``.
+        A gain given as a number is run as given (``safety`` records whether it is safe).
     """
     law, obs = scenario.law, scenario.observer
-    gamma_auto = law.gamma == "auto"
+    source = law.gamma if law.gamma in ("auto", "proposed") else "explicit"
+    gamma_auto = source != "explicit"
     l_auto = obs is not None and obs.l == "auto"
     th = theta_hat0 if theta_hat0 is not None and np.any(theta_hat0) else None
-    record: dict = {"gamma_source": "auto" if gamma_auto else "explicit",
+    record: dict = {"gamma_source": source if law.kind != "norm_optimal" else "no gamma",
                     "l_source": ("auto" if l_auto else "explicit") if obs else "no observer"}
+    if law.kind != "norm_optimal":
+        record["gamma_rule"] = _GAMMA_RULE[source]
     gamma = None if law.kind == "norm_optimal" else (None if gamma_auto else float(law.gamma))
     comp = 0.0 if obs is None else (None if l_auto else float(obs.l))
-    direction = _direction(law)
+    direction = _direction(law, source)
+    two_gain = None
     if gamma_auto and (comp is None or th is None):
-        d = design_gains(H, e0, direction, th if comp is None else None)
+        if comp is None and th is not None:
+            two_gain = (H @ direction(e0), H @ th)  # m and b of the normal equations
+        try:
+            d = design_gains(H, e0, direction, th if comp is None else None)
+        except ValueError as exc:  # exactly singular: nothing to run, even when unsafe gains are allowed
+            raise InputError(f"{scenario.path}: key '{'observer.l' if two_gain else 'law.gamma'}': {exc}") from None
         record["design"] = d.to_dict()
         gamma = d.gamma
         if comp is None:
@@ -171,6 +226,11 @@ def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.nda
             gamma = values.get("gamma", gamma)
             comp = values.get("l", comp)
             record["design"] = {"method": "least squares over " + ", ".join(names), **values}
+    if gamma is not None:  # a designed gain must be safe; a given one is run as given and its safety recorded
+        safety = gain_safety(H, gamma, two_gain)
+        if gamma_auto:
+            _refuse_unsafe(scenario, safety, two_gain is not None)
+        record["safety"] = {**safety.to_dict(), "run_unsafe": not safety.safe}
     return {"gamma": gamma, "l": comp, **record}
 
 
@@ -203,6 +263,24 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
+def identify_plant(scenario: Scenario, plant: FmuPlant) -> Identification:
+    """Identify the scenario's plant (relative degree, H, checks) at its amplitude, seed and solver tolerance.
+
+    Raises
+    ------
+    InputError
+        Naming the output and the input when the output does not respond to the input.
+    """
+    cfg = scenario.plant
+    try:
+        return identify(plant, scenario.horizon, cfg.identification_amplitude, seed=scenario.seed,
+                        tolerance=plant.info().tolerance)
+    except NoResponseError as exc:
+        raise InputError(f"{scenario.path}: key 'plant.output': output {cfg.output!r} does not respond to input "
+                         f"{cfg.input!r}: {exc}; choose an output that depends on this input (or a longer "
+                         "horizon)") from None
+
+
 def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identification: Identification | None = None,
                  progress: bool = False, keep_signals: bool = True) -> CampaignResult:
     """Run one scenario on its FMU.
@@ -225,11 +303,13 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:
-            identification = identify(plant, n, scenario.plant.identification_amplitude, seed=scenario.seed)
+            identification = identify_plant(scenario, plant)
         H = identification.H
-        y_d, t = reference(scenario, plant)
+        y_d, t = reference(scenario, plant, identification.relative_degree)
+        fmu, plant = plant, AlignedPlant(plant, identification.relative_degree)  # u(t) -> y(t + d)
         dist = scenario.disturbance
-        disturbance = Disturbance(dist.kind, n, seed=dist.seed, csv_path=dist.csv, csv_column=dist.column)
+        disturbance = Disturbance(dist.kind, plant.run_length(n), seed=dist.seed, csv_path=dist.csv,
+                                  csv_column=dist.column)
         has_observer = scenario.observer is not None
         obs_gains = None if not has_observer else np.broadcast_to(
             np.asarray(scenario.observer.gains, dtype=float), (n,)).copy()
@@ -307,7 +387,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
         }
         manifest = {
             "scenario": scenario.to_dict(), "law": law.parameters(), "gains": gains,
-            "plant": asdict(plant.info()), "identification": identification.summary(),
+            "plant": asdict(fmu.info()), "identification": identification.summary(),
             "probe_trials": "u = 0 probe per trial under the same disturbance draw (true theta_k)"
             if has_observer else None,
             "seed": scenario.seed, "versions": _versions(), "wall_time_s": wall,

@@ -27,9 +27,11 @@ Format (every key is documented in the README, section "Scenario format")::
 
     [law]
     kind = "smc"                        # p | armstrong | smc | norm_optimal
-    alpha = 0.5                         # 0 < alpha < 1 (smc, armstrong; p uses it to design gamma)
+    alpha = 0.5                         # 0 < alpha < 1 (smc, armstrong; p with gamma = "proposed")
     switching = "lyapunov"              # smc: lyapunov | boundary_layer (needs rho)
-    gamma = "auto"                      # number, or auto (Theorem 3 from trial 0)
+    gamma = "auto"                      # number, auto (Theorem 3 for this law's own direction, from trial 0)
+                                        # or proposed (p, armstrong: the proposed SMC law's gamma*)
+    # allow_unsafe_gains = false        # run a gain with rho(I - gamma H) >= 1 or an ill-posed design
     # rho = 0.01; q_weight = 1.0; r_weight = 1e-6 (norm_optimal)
 
     [observer]                          # omit the table for no observer
@@ -53,6 +55,7 @@ DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
+GAMMA_RULES = ("auto", "proposed")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
@@ -61,7 +64,7 @@ _KEYS = {
               "identification_amplitude"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
-    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight"},
+    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
     "observer": {"gains", "z0", "l"},
 }
 
@@ -108,6 +111,7 @@ class LawConfig:
     gamma: float | str | None
     q_weight: float | None
     r_weight: float | None
+    allow_unsafe_gains: bool = False
 
 
 @dataclass(frozen=True)
@@ -248,11 +252,26 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
 
 def _law(r: _Reader, t: dict) -> LawConfig:
     kind = r.choice(t, "kind", LAW_KINDS, "law")
-    needs_alpha = kind in ("p", "armstrong", "smc")
-    alpha = r.number(t, "alpha", "law", low=0.0, high=1.0, required=needs_alpha and t.get("gamma", "auto") == "auto"
-                     or kind in ("armstrong", "smc"))
-    switching = rho = q = rr = None
-    gamma = r.number(t, "gamma", "law", default="auto", auto=True) if needs_alpha else None
+    has_gamma = kind in ("p", "armstrong", "smc")
+    switching = rho = q = rr = gamma = None
+    if has_gamma:
+        gamma = t.get("gamma", "auto")
+        if gamma == "proposed" and kind == "smc":
+            raise r.fail("law.gamma", "\"proposed\" takes the proposed (smc) law's gamma* for another law; "
+                                      "for kind = \"smc\" that is gamma = \"auto\"")
+        if isinstance(gamma, str) and gamma not in GAMMA_RULES:
+            raise r.fail("law.gamma", f"expected a finite number, \"auto\" or \"proposed\", found {gamma!r}")
+        if gamma != "proposed":
+            gamma = r.number(t, "gamma", "law", default="auto", auto=True)
+    needs_alpha = kind in ("armstrong", "smc") or gamma == "proposed"
+    if kind == "p" and "alpha" in t and not needs_alpha:
+        raise r.fail("law.alpha", "not used by law kind 'p' unless gamma = \"proposed\" (the proposed law's "
+                                  "gamma*, the paper's k1 = gamma_opt); with gamma = \"auto\" P-ILC designs its own "
+                                  "gain")
+    alpha = r.number(t, "alpha", "law", low=0.0, high=1.0, required=needs_alpha)
+    allow_unsafe = t.get("allow_unsafe_gains", False)
+    if not isinstance(allow_unsafe, bool):
+        raise r.fail("law.allow_unsafe_gains", f"expected true or false, found {allow_unsafe!r}")
     if kind == "smc":
         switching = r.choice(t, "switching", SWITCHING, "law", "lyapunov")
         if switching == "boundary_layer":
@@ -262,12 +281,13 @@ def _law(r: _Reader, t: dict) -> LawConfig:
     if kind == "norm_optimal":
         q = r.number(t, "q_weight", "law", low=0.0, default=1.0)
         rr = r.number(t, "r_weight", "law", low=0.0, required=True)
-    for key, ok in (("switching", kind == "smc"), ("rho", kind == "smc"), ("gamma", needs_alpha),
+    for key, ok in (("switching", kind == "smc"), ("rho", kind == "smc"), ("gamma", has_gamma),
                     ("q_weight", kind == "norm_optimal"), ("r_weight", kind == "norm_optimal"),
-                    ("alpha", needs_alpha)):
+                    ("alpha", has_gamma), ("allow_unsafe_gains", has_gamma)):
         if key in t and not ok:
             raise r.fail(f"law.{key}", f"not used by law kind {kind!r}")
-    return LawConfig(kind=kind, alpha=alpha, switching=switching, rho=rho, gamma=gamma, q_weight=q, r_weight=rr)
+    return LawConfig(kind=kind, alpha=alpha, switching=switching, rho=rho, gamma=gamma, q_weight=q, r_weight=rr,
+                     allow_unsafe_gains=allow_unsafe)
 
 
 def _vector_or_scalar(r: _Reader, value, key: str, horizon: int, check) -> float | tuple[float, ...]:

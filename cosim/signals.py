@@ -1,7 +1,8 @@
 """Reference trajectories and trial disturbances (pure, seeded functions).
 
-Indexing: a reference ``y_d`` is indexed like the output, samples ``t = 1..N``; a
-disturbance ``tau`` is indexed like the input, samples ``t = 0..N-1``. ``t`` counts
+Indexing: a reference ``y_d`` is indexed like the output, samples ``t = 1..N`` (``d..N-1+d``
+for a plant of relative degree ``d``); a disturbance ``tau`` is indexed like the input,
+samples ``t = 0..N-1`` (plus ``d - 1`` past the horizon for ``d >= 2``). ``t`` counts
 samples (the paper's examples use the sample index as time).
 
 Randomness: trial ``k`` of a campaign with seed ``s`` draws from
@@ -37,19 +38,19 @@ __all__ = [
 # --------------------------------------------------------------------------- references
 
 
-def gantry_reference(N: int = 11) -> np.ndarray:
-    """Gantry X-axis reference ``y_d(t) = 0.06 sin(2t - pi/3)`` at ``t = 1..N``."""
-    t = np.arange(1, N + 1, dtype=float)
+def gantry_reference(N: int = 11, start: int = 1) -> np.ndarray:
+    """Gantry X-axis reference ``y_d(t) = 0.06 sin(2t - pi/3)`` at ``t = start..start+N-1`` (``1..N``)."""
+    t = np.arange(start, start + N, dtype=float)
     return 0.06 * np.sin(2.0 * t - np.pi / 3.0)
 
 
-def injection_reference(N: int = 200) -> np.ndarray:
-    """Injection-moulding nozzle-pressure reference at ``t = 1..N``.
+def injection_reference(N: int = 200, start: int = 1) -> np.ndarray:
+    """Injection-moulding nozzle-pressure reference at ``t = start..start+N-1`` (``1..N``).
 
     ``200`` for ``t <= 100``, ``200 + 5 (t - 100)`` for ``100 < t <= 120`` and ``300``
     for ``t > 120`` (the paper defines it up to ``t = 200``).
     """
-    t = np.arange(1, N + 1, dtype=float)
+    t = np.arange(start, start + N, dtype=float)
     return np.where(t <= 100, 200.0, np.where(t <= 120, 200.0 + 5.0 * (t - 100.0), 300.0))
 
 

@@ -32,12 +32,30 @@ def summary_table(results: Iterable) -> str:
 
 
 def run_summary(result) -> str:
-    """What ``smcilc run`` prints under the table: the plant, wall time and identified assumptions."""
+    """What ``smcilc run`` prints under the table: the plant, wall time, identified assumptions and gain safety."""
     info, ident = result.manifest["plant"], result.manifest["identification"]
-    degree = "relative degree one" if ident["relative_degree_one"] else "ZERO: Assumption 3 fails"
-    repeat = "yes" if ident["repeatable"] else "NO (Assumption 1 fails)"
-    linear = "linear" if ident["linear"] else "nonlinear"
-    return (f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
-            f"wall time {result.manifest['wall_time_s']:.2f} s\n"
-            f"assumptions (identified from {ident['trials']} FMU trials): C Bu = {ident['h0_CBu']:.4g} ({degree}), "
-            f"repeatable trials: {repeat}, superposition error {ident['superposition_rel_error']:.2g} ({linear})")
+    d = ident["relative_degree"]
+    degree = {0: "direct feedthrough: e(t) updates u(t)", 1: "e(t+1) updates u(t), as in the paper"}.get(
+        d, f"delay: e(t+{d}) updates u(t)")
+    repeat = "yes" if ident["repeatable"] else f"to {ident['repeatability_max_abs']:.2g} (Assumption 1 fails)"
+    if ident["linear"]:
+        linear = f"linear to the noise floor {ident['noise_floor']:.2g}"
+    else:
+        linear = (f"NONLINEAR (threshold {ident['superposition_threshold']:.2g}): H is a "
+                  f"{ident['lifted_model']}")
+    lines = [f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
+             f"wall time {result.manifest['wall_time_s']:.2f} s",
+             f"assumptions (identified from {ident['trials']} FMU trials): relative degree {d} ({degree}), "
+             f"first Markov parameter {ident['first_markov']:.4g}, repeatable trials: {repeat}, "
+             f"superposition error {ident['superposition_rel_error']:.2g} ({linear})"]
+    safety = result.manifest["gains"].get("safety")
+    if safety is not None:
+        verdict = "safe" if safety["safe"] else "UNSAFE" + (
+            ", run because allow_unsafe_gains = true" if result.manifest["gains"]["gamma_source"] != "explicit"
+            else ", run as given")
+        lo_hi = safety["interval"]
+        interval = "none" if lo_hi is None else f"{lo_hi[0]:.4g} .. {lo_hi[1]:.4g}"
+        lines.append(f"gain: rho(I - gamma H) = {safety['rho']:.4g} (safe gamma interval {interval})"
+                     + ("" if safety["cos2"] is None else f", two-gain design cos^2 = {safety['cos2']:.6g}")
+                     + f": {verdict}")
+    return "\n".join(lines)

@@ -6,7 +6,10 @@ version-independent ``plant_core.h``, the FMI wrapper ``fmi2_plant.c`` or
 ``fmi3_plant.c``, the standard FMI headers, and for FMI 3.0
 ``sources/buildDescription.xml``.  Value references are fixed: 0 ``u``,
 1 ``tau``, 2 ``y``, then the states ``x[i]``, the initial states ``x0[i]``, the
-physical parameters and (declared in FMI 3.0 only) ``time``.
+physical parameters and (declared in FMI 3.0 only) ``time``.  A plant with
+direct feedthrough (``D`` or ``Dtau`` non-zero) declares in ModelStructure the
+inputs its output depends on directly; without it the sources are the same
+as before feedthrough existed.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ def _spec_payload(spec: PlantSpec) -> dict:
         "time_unit": spec.time_unit, "state_names": list(spec.state_names), "units": spec.units,
         "descriptions": spec.descriptions, "description": spec.description, "source": spec.source,
         "A": arr(spec.A), "Bu": arr(spec.Bu), "Btau": arr(spec.Btau), "C": arr(spec.C),
-        "x0": arr(spec.x0), "substeps": spec.substeps, "rhs_source": spec.rhs_source,
+        "x0": arr(spec.x0), "D": spec.D, "Dtau": spec.Dtau, "substeps": spec.substeps, "rhs_source": spec.rhs_source,
         "parameters": [[p.name, p.value, p.unit, p.description] for p in spec.parameters],
     }
 
@@ -78,6 +81,8 @@ def model_header(spec: PlantSpec, token: str) -> str:
         f"static const double C_ROW[NX] = {_c_vector(spec.C)};",
         f"static const double X0_START[NX] = {_c_vector(spec.x0)};",
     ]
+    if spec.has_feedthrough:
+        lines += ["#define PLANT_FEEDTHROUGH 1", f"#define D_U {spec.D!r}", f"#define D_TAU {spec.Dtau!r}"]
     if spec.is_discrete:
         rows = ", ".join(_c_vector(row) for row in spec.A)
         lines += [
@@ -137,6 +142,21 @@ def _unit_definitions(spec: PlantSpec) -> str:
     return f"  <UnitDefinitions>\n{body}\n  </UnitDefinitions>\n"
 
 
+def _direct_inputs(spec: PlantSpec) -> list[int]:
+    """Value references of the inputs (0 ``u``, 1 ``tau``) that ``y`` depends on directly."""
+    return [vr for vr, gain in ((0, spec.D), (1, spec.Dtau)) if gain != 0.0]
+
+
+def _output_dependencies(spec: PlantSpec, fmi_version: int) -> str:
+    """The ``dependencies`` attributes of the output in ModelStructure (none without feedthrough)."""
+    direct = _direct_inputs(spec)
+    if not direct:
+        return ""
+    refs = [vr + 1 for vr in direct] if fmi_version == 2 else direct  # FMI 2: 1-based indices
+    return (f" dependencies=\"{' '.join(map(str, refs))}\" "
+            f"dependenciesKind=\"{' '.join('dependent' for _ in refs)}\"")
+
+
 def model_description(spec: PlantSpec, fmi_version: int, token: str) -> str:
     """The ``modelDescription.xml`` text for a spec and FMI version."""
     head = (f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description)} "
@@ -155,7 +175,8 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str) -> str:
             "canNotUseMemoryManagementFunctions=\"true\">\n"
             f"{sources}\n  </CoSimulation>\n{units}  {step}\n"
             f"  <ModelVariables>\n{variables}\n  </ModelVariables>\n"
-            "  <ModelStructure>\n    <Outputs>\n      <Unknown index=\"3\"/>\n    </Outputs>\n"
+            f"  <ModelStructure>\n    <Outputs>\n      <Unknown index=\"3\"{_output_dependencies(spec, 2)}/>\n"
+            "    </Outputs>\n"
             "    <InitialUnknowns>\n      <Unknown index=\"3\"/>\n    </InitialUnknowns>\n  </ModelStructure>\n"
             "</fmiModelDescription>\n"
         )
@@ -167,7 +188,8 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str) -> str:
         "hasEventMode=\"false\" providesIntermediateUpdate=\"false\"/>\n"
         f"{units}  {step}\n"
         f"  <ModelVariables>\n{variables}\n  </ModelVariables>\n"
-        "  <ModelStructure>\n    <Output valueReference=\"2\"/>\n    <InitialUnknown valueReference=\"2\"/>\n"
+        f"  <ModelStructure>\n    <Output valueReference=\"2\"{_output_dependencies(spec, 3)}/>\n"
+        "    <InitialUnknown valueReference=\"2\"/>\n"
         "  </ModelStructure>\n</fmiModelDescription>\n"
     )
 

@@ -3,8 +3,10 @@
 A spec holds everything needed to generate an FMU: the kind of plant, its
 sample time, the matrices (A, Bu, Btau, C, x0 for a discrete-time linear
 plant; C, x0, a C right-hand side and parameters for a continuous-time
-nonlinear one), variable units and descriptions, and where the model comes
-from.  See ``fmus/specs/*.toml`` for the bundled plants.
+nonlinear one), the optional direct feedthrough ``y = C x + D u + Dtau tau``
+(scalars ``D`` and ``Dtau`` in ``[matrices]``, both kinds, default 0), variable
+units and descriptions, and where the model comes from.  See
+``fmus/specs/*.toml`` for the bundled plants.
 """
 
 from __future__ import annotations
@@ -54,6 +56,9 @@ class PlantSpec:
         ILC sample time (FMU communication step).
     C, x0 : ndarray
         Output row and initial state (length ``nx``).
+    D, Dtau : float
+        Direct feedthrough of ``u`` and ``tau`` to ``y`` (``y = C x + D u + Dtau tau``); 0 for the
+        bundled plants, whose generated sources do not depend on them then.
     A, Bu, Btau : ndarray or None
         Discrete-time matrices (linear plants only).
     rhs_source : str or None
@@ -72,6 +77,8 @@ class PlantSpec:
     descriptions: dict[str, str]
     C: np.ndarray
     x0: np.ndarray
+    D: float = 0.0
+    Dtau: float = 0.0
     A: np.ndarray | None = None
     Bu: np.ndarray | None = None
     Btau: np.ndarray | None = None
@@ -83,6 +90,11 @@ class PlantSpec:
     def nx(self) -> int:
         """Number of states."""
         return int(self.C.size)
+
+    @property
+    def has_feedthrough(self) -> bool:
+        """True when ``y`` depends on ``u`` or ``tau`` at the same instant (``D`` or ``Dtau`` non-zero)."""
+        return self.D != 0.0 or self.Dtau != 0.0
 
     @property
     def is_discrete(self) -> bool:
@@ -110,6 +122,14 @@ def _array(path: Path, data: dict, key: str, ndim: int) -> np.ndarray:
     if not np.all(np.isfinite(value)):
         raise _fail(path, key, "contains non-finite entries (nan or inf)")
     return value
+
+
+def _scalar(path: Path, data: dict, key: str) -> float:
+    """An optional finite number in ``[matrices]`` (default 0)."""
+    value = data.get("matrices", {}).get(key, 0.0)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _fail(path, f"matrices.{key}", f"expected a finite number (a SISO feedthrough gain), found {value!r}")
+    return float(value)
 
 
 def _string(path: Path, data: dict, key: str, default: str | None = None) -> str:
@@ -188,6 +208,7 @@ def load_spec(path: str | Path) -> PlantSpec:
         time_unit=_string(path, data, "time_unit", "s"), state_names=tuple(states),
         units={v: str(units.get(v, "1")) for v in VARIABLES},
         descriptions={v: str(descriptions.get(v, "")) for v in VARIABLES}, C=C, x0=x0,
+        D=_scalar(path, data, "D"), Dtau=_scalar(path, data, "Dtau"),
     )
     if kind == "discrete_linear":
         A = _array(path, data, "matrices.A", 2)

@@ -59,7 +59,7 @@ def test_identified_H_equals_analytic(fmu_paths, specs, name):
         ident = identify(plant, n)
     H = lifted(spec, n)[0]
     assert np.max(np.abs(ident.H - H)) <= 1e-10 * np.max(np.abs(H))
-    assert ident.relative_degree_one and ident.repeatable and ident.linear
+    assert ident.relative_degree == 1 and ident.repeatable and ident.linear
     assert ident.h0 == pytest.approx(float(spec.C @ spec.Bu), rel=1e-10)
     assert ident.causality_error == 0.0 and ident.toeplitz_error < 1e-10
 
@@ -67,8 +67,9 @@ def test_identified_H_equals_analytic(fmu_paths, specs, name):
 def test_identification_reports_the_nonlinear_plant(fmu_paths):
     with FmuPlant(fmu_paths["positioning_stage", 3]) as plant:
         ident = identify(plant, 50, amplitude=0.5)
-    assert ident.relative_degree_one and ident.repeatable
+    assert ident.relative_degree == 1 and ident.repeatable
     assert not ident.linear and ident.superposition_error > 1e-6  # Coulomb friction breaks superposition
+    assert ident.summary()["lifted_model"].startswith("local linearisation")
 
 
 def test_first_smc_update_matches_hand_computation(tmp_path):

@@ -2,7 +2,9 @@
 
 :class:`FmuPlant` opens an FMI 2.0 or 3.0 co-simulation FMU once, instantiates
 it once, and runs trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls
-doStep(h) at t0 + t*h and reads ``y(t+1)``.  Each trial restarts the FMU from
+doStep(h) at t0 + t*h and reads ``y(t+1)`` (``sample="end"``), or reads ``y(t)``
+after setting the inputs and before doStep (``sample="start"``, for an output
+with direct feedthrough).  Each trial restarts the FMU from
 the state after initialisation: by a state snapshot (get/set FMU state) when
 the FMU declares it can, else by reset plus re-initialisation, else by
 re-instantiation.  The hot loop calls the FMU's C functions directly with
@@ -35,6 +37,7 @@ from cosim.fmi.archive import FmuError, check_archive
 from fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+SAMPLES = ("end", "start")
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
@@ -86,6 +89,8 @@ class FmuInfo:
     restart_method: str
     can_get_set_state: bool
     restart_fallbacks: tuple[str, ...] = ()
+    tolerance: float | None = None
+    """Relative tolerance of the FMU's own solver (DefaultExperiment tolerance), if it declares one."""
 
 
 class _TrialBuffers:
@@ -399,7 +404,7 @@ class FmuPlant:
             ) from None
 
     def trial(
-        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0
+        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0, sample: str = "end"
     ) -> np.ndarray:
         """Run one trial from the initial state.
 
@@ -411,12 +416,18 @@ class FmuPlant:
             Disturbance tau(0..N-1); zeros when omitted.
         k : int
             Trial number, used in error messages.
+        sample : {"end", "start"}
+            When the output of step t is read: ``"end"`` after its doStep, giving y(t+1) (the paper's
+            convention); ``"start"`` after setting u(t), tau(t) and before the doStep, giving y(t) --
+            what an output with direct feedthrough from u needs.
 
         Returns
         -------
         ndarray, shape (N,)
-            Output y(1..N).
+            Output y(1..N) (``sample="end"``) or y(0..N-1) (``sample="start"``).
         """
+        if sample not in SAMPLES:
+            raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.ascontiguousarray(u, dtype=float)
         n = u.size
         if tau is None:
@@ -438,7 +449,7 @@ class FmuPlant:
         if len(self.input_vrs) > 1:
             buffers.inputs[:, 1] = tau
         if n:
-            self._run(buffers, k)
+            self._run(buffers, k, sample == "start")
         y = buffers.outputs.copy()
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
@@ -447,8 +458,11 @@ class FmuPlant:
             )
         return y
 
-    def _run(self, buffers: _TrialBuffers, k: int) -> None:
-        """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
+    def _run(self, buffers: _TrialBuffers, k: int, at_start: bool = False) -> None:
+        """Step the FMU through one trial; inputs and outputs live in ``buffers``.
+
+        The output cell of step t is read after its doStep, or before it when ``at_start``.
+        """
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
         in_vr, out_vr = self._in_vr, self._out_vr
@@ -459,23 +473,33 @@ class FmuPlant:
                 status = set_(comp, in_vr, n_in, row, n_in)
                 if status:
                     fail(status, "set inputs", k, t)
+                if at_start:
+                    status = get(comp, out_vr, one, out, one)
+                    if status:
+                        fail(status, "get output", k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
                     fail(status, "doStep", k, t)
-                status = get(comp, out_vr, one, out, one)
-                if status:
-                    fail(status, "get output", k, t)
+                if not at_start:
+                    status = get(comp, out_vr, one, out, one)
+                    if status:
+                        fail(status, "get output", k, t)
         else:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row)
                 if status:
                     fail(status, "set inputs", k, t)
+                if at_start:
+                    status = get(comp, out_vr, one, out)
+                    if status:
+                        fail(status, "get output", k, t)
                 status = do_step(comp, time_t, h, flag)
                 if status:
                     fail(status, "doStep", k, t)
-                status = get(comp, out_vr, one, out)
-                if status:
-                    fail(status, "get output", k, t)
+                if not at_start:
+                    status = get(comp, out_vr, one, out)
+                    if status:
+                        fail(status, "get output", k, t)
 
     def _fail(self, status: int, what: str, k: int, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
@@ -499,6 +523,8 @@ class FmuPlant:
             restart_method=self.restart_method,
             can_get_set_state=self.can_get_set_state,
             restart_fallbacks=tuple(self.restart_fallbacks),
+            tolerance=float(md.defaultExperiment.tolerance)
+            if md.defaultExperiment and md.defaultExperiment.tolerance else None,
         )
 
     def close(self) -> None:

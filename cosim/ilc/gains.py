@@ -25,15 +25,19 @@ from numpy.typing import ArrayLike
 __all__ = [
     "Direction",
     "GainDesign",
+    "GainSafety",
     "alpha_for_gamma",
     "armstrong_direction",
     "check_alpha",
     "design_gains",
+    "gain_safety",
+    "learning_eigenvalues",
     "p_direction",
     "paper_closed_form",
     "predicted_error",
     "sig",
     "smc_direction",
+    "theorem1_interval",
     "two_gain_conditioning",
 ]
 
@@ -62,6 +66,107 @@ def two_gain_conditioning(m: ArrayLike, b: ArrayLike) -> tuple[float, float]:
         return math.inf, 1.0
     cos = min(1.0, abs(float(mv @ bv)) / (nm * nb))
     return (math.inf if cos == 1.0 else (1.0 + cos) / (1.0 - cos)), cos * cos
+
+
+def learning_eigenvalues(H: ArrayLike) -> np.ndarray:
+    """Eigenvalues of the lifted matrix ``H``: its diagonal when ``H`` is lower triangular (exactly)."""
+    h = np.asarray(H, dtype=float)
+    if h.ndim != 2 or h.shape[0] != h.shape[1]:
+        raise ValueError(f"H must be a square matrix, got shape {h.shape}")
+    return np.diag(h).astype(complex) if not np.any(np.triu(h, 1)) else np.linalg.eigvals(h)
+
+
+def theorem1_interval(eigenvalues: ArrayLike) -> tuple[float, float] | None:
+    """The open interval of ``gamma`` with ``rho(I - gamma H) < 1``, from the eigenvalues of ``H``.
+
+    ``|1 - gamma lambda| < 1`` holds for ``0 < gamma < 2 Re(lambda) / |lambda|^2`` when
+    ``Re(lambda) > 0`` and for ``2 Re(lambda) / |lambda|^2 < gamma < 0`` when ``Re(lambda) < 0``;
+    the interval is the intersection over all eigenvalues, None when it is empty (eigenvalues on
+    both sides of, or on, the imaginary axis).  It contains the dead-beat gain (``rho = 0``), which
+    converges in one trial although Theorem 1 as printed (``0 < rho``) excludes it.
+    """
+    lam = np.asarray(eigenvalues, dtype=complex)
+    re, mag2 = lam.real, np.abs(lam) ** 2
+    if lam.size == 0 or np.any(re == 0.0):
+        return None
+    ends = 2.0 * re / mag2
+    if np.all(re > 0.0):
+        return 0.0, float(np.min(ends))
+    if np.all(re < 0.0):
+        return float(np.max(ends)), 0.0
+    return None
+
+
+@dataclass(frozen=True)
+class GainSafety:
+    """Is a learning gain safe to run: Theorem 1's spectral radius and the design's conditioning.
+
+    Attributes
+    ----------
+    gamma : float
+        The gain checked.
+    rho : float
+        ``rho(I - gamma H)``; learning converges for ``rho < 1`` (``rho = 0`` is dead-beat).
+    interval : tuple of float or None
+        The open interval of gains with ``rho < 1`` (:func:`theorem1_interval`), None if empty.
+    cos2, condition : float or None
+        ``cos^2(m, b)`` and the condition number of a two-gain design (:func:`two_gain_conditioning`);
+        None for a one-gain design.
+    """
+
+    gamma: float
+    rho: float
+    interval: tuple[float, float] | None
+    cos2: float | None = None
+    condition: float | None = None
+
+    @property
+    def converges(self) -> bool:
+        """``rho(I - gamma H) < 1`` (Theorem 1, dead-beat included)."""
+        return self.rho < 1.0
+
+    @property
+    def well_posed(self) -> bool:
+        """A one-gain design, or a two-gain design with ``cos^2 <= WELL_POSED_MAX_COS2``."""
+        return self.cos2 is None or self.cos2 <= WELL_POSED_MAX_COS2
+
+    @property
+    def safe(self) -> bool:
+        """Converges and is well posed."""
+        return self.converges and self.well_posed
+
+    def interval_text(self) -> str:
+        """The safe interval as ``lo < gamma < hi`` (or why there is none)."""
+        if self.interval is None:
+            return "no gamma gives rho(I - gamma H) < 1 (eigenvalues of H on both sides of the imaginary axis)"
+        lo, hi = self.interval
+        return f"{lo:.6g} < gamma < {hi:.6g}"
+
+    def to_dict(self) -> dict:
+        """JSON-able record (with the verdicts)."""
+        return {**asdict(self), "interval": None if self.interval is None else list(self.interval),
+                "converges": self.converges, "well_posed": self.well_posed, "safe": self.safe,
+                "well_posed_max_cos2": WELL_POSED_MAX_COS2}
+
+
+def gain_safety(H: ArrayLike, gamma: float, two_gain: tuple[ArrayLike, ArrayLike] | None = None) -> GainSafety:
+    """Check a gain: ``rho(I - gamma H)``, the safe interval and, for a two-gain design, its conditioning.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, N)
+        Lifted plant matrix.
+    gamma : float
+        Learning gain.
+    two_gain : tuple of array_like, optional
+        ``(m, b) = (H f(e0), H theta_hat0)`` of a two-gain design.
+    """
+    lam = learning_eigenvalues(H)
+    rho = float(np.max(np.abs(1.0 - float(gamma) * lam))) if lam.size else 0.0
+    cond = cos2 = None
+    if two_gain is not None:
+        cond, cos2 = two_gain_conditioning(*two_gain)
+    return GainSafety(gamma=float(gamma), rho=rho, interval=theorem1_interval(lam), cos2=cos2, condition=cond)
 
 
 def check_alpha(alpha: float) -> float:

@@ -3,7 +3,9 @@
  * Included once by fmi2_plant.c or fmi3_plant.c.  The generated header
  * "model.h" defines the dimensions, the value references and either the
  * matrices of a discrete-time linear plant (PLANT_DISCRETE) or the right-hand
- * side of a continuous-time plant integrated by fixed-step RK4.
+ * side of a continuous-time plant integrated by fixed-step RK4.  With
+ * PLANT_FEEDTHROUGH the output also depends on the inputs at the same instant,
+ * y = C x + D_U u + D_TAU tau, so it changes when an input is set.
  *
  * Value references: 0 u, 1 tau, 2 y, 3.. states x, then x0, then parameters,
  * then time (VR_TIME).
@@ -72,6 +74,9 @@ static double plant_output(const PlantData *d) {
     double y = 0.0;
     int i;
     for (i = 0; i < NX; i++) y += C_ROW[i] * d->x[i];
+#ifdef PLANT_FEEDTHROUGH
+    y += D_U * d->u + D_TAU * d->tau;
+#endif
     return y;
 }
 
