@@ -1,11 +1,15 @@
-"""Shared fixtures: the bundled plant FMUs, built once per test session."""
+"""Shared fixtures: the bundled plant FMUs and the test plants, built once per test session."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
 from fmus.build import build_fmu
-from fmus.spec import bundled_specs
+from fmus.spec import bundled_specs, load_spec
+
+TEST_PLANT_DIR = Path(__file__).parent / "data" / "plants"
 
 
 @pytest.fixture(scope="session")
@@ -28,3 +32,16 @@ def specs():
 def fmu_paths(fmu_dir, specs):
     """Path of each built FMU, keyed by (plant name, FMI version)."""
     return {(name, v): build_fmu(spec, v, fmu_dir).path for name, spec in specs.items() for v in (2, 3)}
+
+
+@pytest.fixture(scope="session")
+def test_specs():
+    """The test plant specs of ``tests/data/plants`` (not bundled: feedthrough, delay, no response), by name."""
+    return {p.stem: load_spec(p) for p in sorted(TEST_PLANT_DIR.glob("*.toml"))}
+
+
+@pytest.fixture(scope="session")
+def test_fmu_paths(tmp_path_factory, test_specs):
+    """Path of each test plant's FMU, keyed by (plant name, FMI version)."""
+    out = tmp_path_factory.mktemp("test_plants")
+    return {(name, v): build_fmu(spec, v, out).path for name, spec in test_specs.items() for v in (2, 3)}
