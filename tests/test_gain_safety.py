@@ -34,10 +34,10 @@ def brute_force_interval(H, grid):
     lifted_matrix([2.0, 0.7, -0.3, 0.1]),                        # triangular: (0, 2 / 2)
     np.diag([0.5, 4.0, 1.0]),                                     # triangular, spread diagonal: (0, 0.5)
     -lifted_matrix([1.25, 3.0, 1.0]),                             # negative gain: (-1.6, 0)
-    np.array([[1.0, -2.0], [2.0, 1.0]]),                          # complex pair 1 +- 2i: (0, 2/5)
+    np.array([[1.0, -2.0], [2.0, 1.0]]),                          # not causal, complex pair 1 +- 2i: (0, 2/5)
 ])
 def test_theorem1_interval_matches_dense_eigenvalues(H):
-    lo, hi = theorem1_interval(learning_eigenvalues(H))
+    lo, hi = theorem1_interval(np.linalg.eigvals(H))
     grid = np.linspace(-3.0, 3.0, 6001)
     inside = brute_force_interval(H, grid)
     assert inside.min() >= lo - 1e-12 and inside.max() <= hi + 1e-12  # grid points on an end: rounding
@@ -49,6 +49,14 @@ def test_no_interval_when_eigenvalues_straddle_the_imaginary_axis():
     assert brute_force_interval(np.diag([1.0, -1.0]), np.linspace(-3, 3, 601)).size == 0
     safety = gain_safety(np.diag([1.0, -1.0]), 0.5)
     assert not safety.converges and "no gamma" in safety.interval_text()
+
+
+def test_a_causal_lifted_matrix_has_its_diagonal_as_eigenvalues_whatever_noise_lies_above_it():
+    H = lifted_matrix([1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125])
+    noisy = H + 1e-9 * np.triu(np.random.default_rng(1).standard_normal(H.shape), 1)
+    assert np.array_equal(learning_eigenvalues(noisy), np.ones(6))
+    assert np.max(np.abs(np.linalg.eigvals(np.eye(6) - noisy))) > 1e-3  # dense eigenvalues: off by 1e6 x noise
+    assert gain_safety(noisy, 1.0).rho == 0.0
 
 
 def test_dead_beat_gain_is_safe_and_the_boundary_is_not():

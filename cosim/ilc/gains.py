@@ -69,11 +69,17 @@ def two_gain_conditioning(m: ArrayLike, b: ArrayLike) -> tuple[float, float]:
 
 
 def learning_eigenvalues(H: ArrayLike) -> np.ndarray:
-    """Eigenvalues of the lifted matrix ``H``: its diagonal when ``H`` is lower triangular (exactly)."""
+    """Eigenvalues of a causal lifted matrix ``H``: its diagonal.
+
+    A lifted matrix identified from trials is causal: ``H[i, j]`` for ``j > i`` is an output read before
+    ``u(j)`` was applied, so whatever stands there is identification noise, and the eigenvalues of a lower
+    triangular matrix are its diagonal.  (Dense eigenvalues of a noisy, nearly nilpotent ``H`` would be
+    wrong by orders of magnitude, and cost O(N^3).)
+    """
     h = np.asarray(H, dtype=float)
     if h.ndim != 2 or h.shape[0] != h.shape[1]:
         raise ValueError(f"H must be a square matrix, got shape {h.shape}")
-    return np.diag(h).astype(complex) if not np.any(np.triu(h, 1)) else np.linalg.eigvals(h)
+    return np.diag(h).astype(complex)
 
 
 def theorem1_interval(eigenvalues: ArrayLike) -> tuple[float, float] | None:
@@ -155,7 +161,7 @@ def gain_safety(H: ArrayLike, gamma: float, two_gain: tuple[ArrayLike, ArrayLike
     Parameters
     ----------
     H : array_like, shape (N, N)
-        Lifted plant matrix.
+        Causal lifted plant matrix (:func:`learning_eigenvalues`).
     gamma : float
         Learning gain.
     two_gain : tuple of array_like, optional
