@@ -38,7 +38,7 @@ from cosim.ilc.gains import (
 )
 from cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import rms
+from cosim.ilc.lifted import LiftedOperator, rms
 from cosim.ilc.observer import DisturbanceObserver
 from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
@@ -63,7 +63,7 @@ class CampaignResult:
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
-        The lifted model identified from the FMU (H is kept in memory, not written to disk).
+        The lifted model identified from the FMU (its operator H is kept in memory, not written to disk).
     """
 
     scenario: Scenario
@@ -99,13 +99,16 @@ def reference(scenario: Scenario, plant: FmuPlant, degree: int = 1) -> tuple[np.
     elif ref.kind == "paper_injection":
         y_d = injection_reference(n, start=degree)
     elif ref.kind == "expression":
-        y_d = np.broadcast_to(expression_reference(ref.expression, t), (n,)).astype(float)
+        try:
+            y_d = expression_reference(ref.expression, t)
+        except InputError as exc:
+            raise InputError(f"{scenario.path}: key 'reference.expression': {exc}") from None
     else:
         y_d = csv_column(ref.csv, ref.column)
         if y_d.size != n:
-            raise ValueError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
+            raise InputError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
     if not np.all(np.isfinite(y_d)):
-        raise ValueError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
+        raise InputError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
     return np.asarray(y_d, dtype=float), t
 
 
@@ -158,7 +161,7 @@ def _refuse_unsafe(scenario: Scenario, safety: GainSafety, two_gain: bool) -> No
         f"give gamma a number inside it{', or l a number' if two_gain else ''}, {fix}")
 
 
-def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
+def design(scenario: Scenario, H: LiftedOperator, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
     """Resolve ``auto``/``proposed`` gains from trial-0 data (Theorem 3) and check that they are safe.
 
     ``auto`` minimises the predicted trial-1 RMS for the law's own direction, ``proposed`` for the
@@ -234,7 +237,7 @@ def design(scenario: Scenario, H: np.ndarray, e0: np.ndarray, theta_hat0: np.nda
     return {"gamma": gamma, "l": comp, **record}
 
 
-def build_law(scenario: Scenario, H: np.ndarray, gamma: float | None, comp: float,
+def build_law(scenario: Scenario, H: LiftedOperator, gamma: float | None, comp: float,
               observer: DisturbanceObserver | None) -> IlcLaw:
     """Construct the scenario's law with resolved gains."""
     law = scenario.law
@@ -274,7 +277,7 @@ def identify_plant(scenario: Scenario, plant: FmuPlant) -> Identification:
     cfg = scenario.plant
     try:
         return identify(plant, scenario.horizon, cfg.identification_amplitude, seed=scenario.seed,
-                        tolerance=plant.info().tolerance)
+                        structure=cfg.lifted_model, tolerance=plant.info().tolerance)
     except NoResponseError as exc:
         raise InputError(f"{scenario.path}: key 'plant.output': output {cfg.output!r} does not respond to input "
                          f"{cfg.input!r}: {exc}; choose an output that depends on this input (or a longer "

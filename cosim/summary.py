@@ -42,9 +42,10 @@ def run_summary(result) -> str:
         linear = f"linear to the noise floor {ident['noise_floor']:.2g}"
     else:
         linear = (f"NONLINEAR (threshold {ident['superposition_threshold']:.2g}): H is a "
-                  f"{ident['lifted_model']}")
-    lines = [f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}); "
-             f"wall time {result.manifest['wall_time_s']:.2f} s",
+                  f"{ident['H_label']}")
+    loop = info.get("trial_loop", "ctypes") + (f" ({info['trial_loop_note']})" if info.get("trial_loop_note") else "")
+    lines = [f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}, "
+             f"trial loop {loop}); wall time {result.manifest['wall_time_s']:.2f} s",
              f"assumptions (identified from {ident['trials']} FMU trials): relative degree {d} ({degree}), "
              f"first Markov parameter {ident['first_markov']:.4g}, repeatable trials: {repeat}, "
              f"superposition error {ident['superposition_rel_error']:.2g} ({linear})"]

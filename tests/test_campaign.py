@@ -69,7 +69,7 @@ def test_identification_reports_the_nonlinear_plant(fmu_paths):
         ident = identify(plant, 50, amplitude=0.5)
     assert ident.relative_degree == 1 and ident.repeatable
     assert not ident.linear and ident.superposition_error > 1e-6  # Coulomb friction breaks superposition
-    assert ident.summary()["lifted_model"].startswith("local linearisation")
+    assert ident.summary()["H_label"].startswith("local linearisation")
 
 
 def test_first_smc_update_matches_hand_computation(tmp_path):

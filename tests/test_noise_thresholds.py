@@ -48,7 +48,7 @@ def test_noise_floor_takes_the_largest_source():
 
 def test_linear_plant_under_a_variable_step_solver_is_linear_at_its_tolerance():
     with_tol = identify(OdePlant(spring), 20, tolerance=1e-6)
-    assert with_tol.linear and with_tol.summary()["lifted_model"] == "linear"
+    assert with_tol.linear and with_tol.summary()["H_label"] == "linear"
     assert with_tol.superposition_error > 1e-9  # a fixed 1e-9 threshold calls this plant nonlinear
     # told nothing about the solver, the floor is the rounding of exact arithmetic: the solver error shows
     without = identify(OdePlant(spring), 20)
@@ -59,7 +59,7 @@ def test_linear_plant_under_a_variable_step_solver_is_linear_at_its_tolerance():
 def test_nonlinear_plant_stays_nonlinear_at_the_solver_tolerance():
     ident = identify(OdePlant(friction), 20, tolerance=1e-6)
     assert not ident.linear and ident.superposition_error > 100 * ident.superposition_threshold
-    assert ident.summary()["lifted_model"].startswith("local linearisation")
+    assert ident.summary()["H_label"].startswith("local linearisation")
 
 
 def test_measurement_noise_raises_the_floor_to_the_repeatability():

@@ -7,8 +7,11 @@ after setting the inputs and before doStep (``sample="start"``, for an output
 with direct feedthrough).  Each trial restarts the FMU from
 the state after initialisation: by a state snapshot (get/set FMU state) when
 the FMU declares it can, else by reset plus re-initialisation, else by
-re-instantiation.  The hot loop calls the FMU's C functions directly with
-preallocated ctypes arrays and checks every returned status.
+re-instantiation.  A trial runs in the native trial loop (:mod:`cosim.fmi.native`:
+one C call steps the whole trial through the FMU's own function pointers) when it can
+be compiled, else in a ctypes loop calling the same C functions with preallocated
+ctypes arrays; both check every returned status, pass identical arguments and report
+a failure with the same message.
 """
 
 from __future__ import annotations
@@ -16,9 +19,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import math
+import os
 import shutil
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +36,9 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi3 import FMU3Slave
 
-from cosim.fmi.archive import FmuError, check_archive
+from cosim.errors import trial_name
+from cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
+from cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
 from fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
@@ -89,12 +94,14 @@ class FmuInfo:
     restart_method: str
     can_get_set_state: bool
     restart_fallbacks: tuple[str, ...] = ()
+    trial_loop: str = "ctypes"
+    trial_loop_note: str = ""
     tolerance: float | None = None
     """Relative tolerance of the FMU's own solver (DefaultExperiment tolerance), if it declares one."""
 
 
 class _TrialBuffers:
-    """Preallocated ctypes memory for trials of ``n`` samples.
+    """Preallocated memory for trials of ``n`` samples, shared by both trial loops.
 
     Attributes
     ----------
@@ -104,23 +111,33 @@ class _TrialBuffers:
         NumPy view of the input rows passed to set-input, row t = (u(t), tau(t)).
     outputs : ndarray, shape (n,)
         NumPy view of the output cells filled by get-output, y(1..n).
+    times : ndarray, shape (n,)
+        Communication points ``t0 + t h`` of the doStep calls.
     steps : list of tuple
-        ``(t, c_double(t0 + t h), input row t, output cell t)`` for t = 0..n-1.
+        For the ctypes loop (built on first use): ``(t, c_double(times[t]), input row t, output cell t)``.
     """
 
     def __init__(self, n: int, n_in: int, t0: float, h: float) -> None:
-        self.n = n
-        row_type, cell_type = ctypes.c_double * n_in, ctypes.c_double * 1
+        self.n, self.n_in = n, n_in
         self._in = (ctypes.c_double * max(n * n_in, 1))()
         self._out = (ctypes.c_double * max(n, 1))()
         self.inputs = np.frombuffer(self._in, dtype=np.float64)[: n * n_in].reshape(n, n_in)
         self.outputs = np.frombuffer(self._out, dtype=np.float64)[:n]
-        row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
-        self.steps = [
-            (t, ctypes.c_double(t0 + t * h), row_type.from_buffer(self._in, t * row_bytes),
-             cell_type.from_buffer(self._out, t * cell_bytes))
-            for t in range(n)
-        ]
+        self.times = np.ascontiguousarray(t0 + np.arange(n) * h, dtype=np.float64)
+        self.pointers = (ctypes.addressof(self._in), self.times.ctypes.data, ctypes.addressof(self._out))
+        self._steps: list | None = None
+
+    @property
+    def steps(self) -> list:
+        if self._steps is None:
+            row_type, cell_type = ctypes.c_double * self.n_in, ctypes.c_double * 1
+            row_bytes, cell_bytes = ctypes.sizeof(row_type), ctypes.sizeof(cell_type)
+            self._steps = [
+                (t, ctypes.c_double(time_t), row_type.from_buffer(self._in, t * row_bytes),
+                 cell_type.from_buffer(self._out, t * cell_bytes))
+                for t, time_t in enumerate(self.times.tolist())
+            ]
+        return self._steps
 
 
 class FmuPlant:
@@ -140,11 +157,17 @@ class FmuPlant:
     restart : str, optional
         Force a restart method (``"snapshot"``, ``"reset"``, ``"reinstantiate"``);
         by default the best one the FMU supports.
+    trial_loop : {"auto", "native", "ctypes"}, optional
+        Which loop runs a trial; default ``$SMCILC_TRIAL_LOOP`` or ``"auto"`` (native when it can
+        be compiled, else ctypes). :attr:`trial_loop` tells which one runs.
 
     Raises
     ------
+    FmuInputError
+        If the file is not a usable co-simulation FMU (archive, model description, binary) or a
+        variable is missing (bad input, exit 2).
     FmuError
-        If the file is not a usable co-simulation FMU or a variable is missing.
+        If instantiation or initialisation fails (the plant failed, exit 3).
     """
 
     def __init__(
@@ -157,15 +180,28 @@ class FmuPlant:
         start_values: dict[str, float] | None = None,
         restart: str | None = None,
         start_time: float = 0.0,
+        trial_loop: str | None = None,
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
-            raise FmuError(f"{self.path}: FMU file not found")
-        check_archive(self.path)
+            raise FmuInputError(f"{self.path}: FMU file not found")
         self._tmp = tempfile.mkdtemp(prefix="smcilc-fmu-")
         self._fmu = None
         self._snapshot = None
         self.log: list[str] = []
+        self.trial_loop, self.trial_loop_note = "ctypes", ""
+        requested = trial_loop_choice(trial_loop)
+        self._native = None
+        if requested != "ctypes":
+            self._native, why = native_library()
+            if self._native is None:
+                if requested == "native":
+                    raise FmuError(f"trial_loop 'native' requested, but the native loop is unavailable: {why}")
+                self.trial_loop_note = f"native loop unavailable ({why}); ctypes loop used"
+            else:
+                self.trial_loop = "native"
+        else:
+            self.trial_loop_note = "ctypes loop requested"
         try:
             self._open(
                 input,
@@ -184,24 +220,24 @@ class FmuPlant:
     def _open(
         self, input, disturbance, output, step_size, start_values, restart, start_time
     ) -> None:
-        with zipfile.ZipFile(self.path) as zf:
-            zf.extractall(self._tmp)
+        extract_archive(self.path, self._tmp)
         try:
             md = read_model_description(self._tmp, validate=False)
         except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken description
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: cannot read modelDescription.xml: {exc}"
             ) from None
         if md.coSimulation is None:
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: not a co-simulation FMU (only Model Exchange is declared)"
             )
         if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: FMI version {md.fmiVersion} is not supported (need 2.0 or 3.0)"
             )
         self.model_description = md
         self.fmi3 = md.fmiVersion.startswith("3.")
+        self._library = binary_path(self._tmp, md.coSimulation.modelIdentifier, self.fmi3, self.path)
         variables = {v.name: v for v in md.modelVariables}
 
         def vr_of(name: str, causality: str) -> int:
@@ -210,11 +246,11 @@ class FmuPlant:
                 candidates = sorted(
                     v.name for v in md.modelVariables if v.causality == causality
                 )
-                raise FmuError(
+                raise FmuInputError(
                     f"{self.path}: no variable {name!r}; {causality} variables: {', '.join(candidates) or 'none'}"
                 )
             if var.type not in ("Real", "Float64"):
-                raise FmuError(
+                raise FmuInputError(
                     f"{self.path}: variable {name!r} has type {var.type}, expected a real"
                 )
             return var.valueReference
@@ -231,7 +267,7 @@ class FmuPlant:
             step_size if step_size is not None else (default_step or math.nan)
         )
         if not (self.step_size > 0):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: no step size given and the FMU declares no DefaultExperiment stepSize"
             )
         self.start_time = float(start_time)
@@ -241,11 +277,11 @@ class FmuPlant:
         if restart is None:
             restart = "snapshot" if self.can_get_set_state else "reset"
         if restart not in RESTART_METHODS:
-            raise FmuError(
+            raise FmuInputError(
                 f"restart method must be one of {', '.join(RESTART_METHODS)}, got {restart!r}"
             )
         if restart == "snapshot" and not self.can_get_set_state:
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: restart 'snapshot' requested, but the FMU cannot get/set its state"
             )
         self.restart_method = restart
@@ -277,17 +313,23 @@ class FmuPlant:
             unzipDirectory=self._tmp,
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName="smcilc",
+            libraryPath=self._library,
         )
+        cwd = os.getcwd()  # fmpy changes into the binary's folder and does not change back if loading fails
+        try:
+            fmu = FMU3Slave(guid=md.guid, **common) if self.fmi3 else FMU2Slave(guid=md.guid, **common)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception when the library does not load
+            raise FmuInputError(f"{self.path}: cannot load the binary {self._library}: {exc}") from None
+        finally:
+            os.chdir(cwd)
         try:
             if self.fmi3:
-                fmu = FMU3Slave(guid=md.guid, **common)
                 fmu.instantiate(
                     logMessage=lambda env, status, category, message: self._log(
                         status, message
                     )
                 )
             else:
-                fmu = FMU2Slave(guid=md.guid, **common)
                 self._callbacks = _fmi2_callbacks(id(self), self._log)
                 fmu.instantiate(callbacks=self._callbacks)
         except FmuError:
@@ -349,6 +391,14 @@ class FmuPlant:
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
         self._buffers: _TrialBuffers | None = None
+        if self._native is not None:
+            self._native_trial = getattr(self._native, "smcilc_trial_fmi3" if self.fmi3 else "smcilc_trial_fmi2")
+            self._native_args = (self._component.value, *(ctypes.cast(f, ctypes.c_void_p).value
+                                                          for f in (self._set, self._do_step, self._get)),
+                                 ctypes.addressof(self._in_vr), n_in, ctypes.addressof(self._out_vr), 1)
+            self._fail_sample, self._fail_call = ctypes.c_size_t(), ctypes.c_int()
+            self._trial_k = 0
+            self._warn = WARNING_CALLBACK(self._native_warning)
 
     def _trial_buffers(self, n: int) -> _TrialBuffers:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
@@ -404,7 +454,7 @@ class FmuPlant:
             ) from None
 
     def trial(
-        self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0, sample: str = "end"
+        self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0, sample: str = "end"
     ) -> np.ndarray:
         """Run one trial from the initial state.
 
@@ -414,12 +464,12 @@ class FmuPlant:
             Input u(0..N-1).
         tau : array_like, shape (N,), optional
             Disturbance tau(0..N-1); zeros when omitted.
-        k : int
-            Trial number, used in error messages.
+        k : int or str
+            Trial number, or a label such as ``"identification trial 3 of 16"``, used in error messages.
         sample : {"end", "start"}
             When the output of step t is read: ``"end"`` after its doStep, giving y(t+1) (the paper's
             convention); ``"start"`` after setting u(t), tau(t) and before the doStep, giving y(t) --
-            what an output with direct feedthrough from u needs.
+            what an output with direct feedthrough from u needs (always run in the ctypes loop).
 
         Returns
         -------
@@ -438,7 +488,7 @@ class FmuPlant:
                 f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}"
             )
         if len(self.input_vrs) == 1 and np.any(tau != 0):
-            raise FmuError(
+            raise FmuInputError(
                 f"{self.path}: the FMU has no disturbance input, but tau is non-zero"
             )
         if self._needs_restart:
@@ -454,15 +504,37 @@ class FmuPlant:
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(
-                f"{self.path}: trial {k}: output is not finite at sample t={bad[0] + 1} (y={y[bad[0]]})"
+                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output {'y(t)' if sample == 'start' else 'y(t+1)'} "
+                f"is not finite ({y[bad[0]]})",
+                trial=k, sample=int(bad[0]), cause="non-finite",
             )
         return y
 
-    def _run(self, buffers: _TrialBuffers, k: int, at_start: bool = False) -> None:
+    def _run(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``.
 
-        The output cell of step t is read after its doStep, or before it when ``at_start``.
+        The output cell of step t is read after its doStep, or before it when ``at_start`` (ctypes loop only).
         """
+        if self.trial_loop == "native" and not at_start:
+            self._run_native(buffers, k)
+        else:
+            self._run_ctypes(buffers, k, at_start)
+
+    def _run_native(self, buffers: _TrialBuffers, k: int | str) -> None:
+        """One C call runs the trial; it stops at the first failing status and says where."""
+        self._trial_k = k
+        inputs, times, outputs = buffers.pointers
+        status = self._native_trial(*self._native_args, inputs, times, self._h, self._no_rollback.value, outputs,
+                                    buffers.n, self._warn, ctypes.byref(self._fail_sample),
+                                    ctypes.byref(self._fail_call))
+        if status:
+            self._fail(status, CALLS[self._fail_call.value], k, int(self._fail_sample.value))
+
+    def _native_warning(self, call: int, t: int) -> None:
+        self._fail(1, CALLS[call], self._trial_k, t)
+
+    def _run_ctypes(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
+        """The fallback loop: three ctypes calls per sample, every status checked."""
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
         in_vr, out_vr = self._in_vr, self._out_vr
@@ -472,42 +544,43 @@ class FmuPlant:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row, n_in)
                 if status:
-                    fail(status, "set inputs", k, t)
+                    fail(status, CALLS[0], k, t)
                 if at_start:
                     status = get(comp, out_vr, one, out, one)
                     if status:
-                        fail(status, "get output", k, t)
+                        fail(status, CALLS[2], k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
-                    fail(status, "doStep", k, t)
+                    fail(status, CALLS[1], k, t)
                 if not at_start:
                     status = get(comp, out_vr, one, out, one)
                     if status:
-                        fail(status, "get output", k, t)
+                        fail(status, CALLS[2], k, t)
         else:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row)
                 if status:
-                    fail(status, "set inputs", k, t)
+                    fail(status, CALLS[0], k, t)
                 if at_start:
                     status = get(comp, out_vr, one, out)
                     if status:
-                        fail(status, "get output", k, t)
+                        fail(status, CALLS[2], k, t)
                 status = do_step(comp, time_t, h, flag)
                 if status:
-                    fail(status, "doStep", k, t)
+                    fail(status, CALLS[1], k, t)
                 if not at_start:
                     status = get(comp, out_vr, one, out)
                     if status:
-                        fail(status, "get output", k, t)
+                        fail(status, CALLS[2], k, t)
 
-    def _fail(self, status: int, what: str, k: int, t: int) -> None:
+    def _fail(self, status: int, what: str, k: int | str, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         if status == 1:  # a warning is not a failure: record it and go on
-            self._log(status, f"{what} returned Warning at trial {k}, sample {t}")
+            self._log(status, f"{what} returned Warning at {trial_name(k)}, sample {t}")
             return
         raise FmuError(
-            f"{self.path}: trial {k}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}"
+            f"{self.path}: {trial_name(k)}, sample t={t}: {what} returned {name}; FMU log: {self._log_tail()}",
+            trial=k, sample=t, cause="status",
         )
 
     # -- bookkeeping ---------------------------------------------------------------------------------------
@@ -523,6 +596,8 @@ class FmuPlant:
             restart_method=self.restart_method,
             can_get_set_state=self.can_get_set_state,
             restart_fallbacks=tuple(self.restart_fallbacks),
+            trial_loop=self.trial_loop,
+            trial_loop_note=self.trial_loop_note,
             tolerance=float(md.defaultExperiment.tolerance)
             if md.defaultExperiment and md.defaultExperiment.tolerance else None,
         )

@@ -22,6 +22,8 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike
 
+from cosim.ilc.lifted import LiftedOperator, as_lifted_operator
+
 __all__ = [
     "Direction",
     "GainDesign",
@@ -68,7 +70,7 @@ def two_gain_conditioning(m: ArrayLike, b: ArrayLike) -> tuple[float, float]:
     return (math.inf if cos == 1.0 else (1.0 + cos) / (1.0 - cos)), cos * cos
 
 
-def learning_eigenvalues(H: ArrayLike) -> np.ndarray:
+def learning_eigenvalues(H: LiftedOperator | ArrayLike) -> np.ndarray:
     """Eigenvalues of a causal lifted matrix ``H``: its diagonal.
 
     A lifted matrix identified from trials is causal: ``H[i, j]`` for ``j > i`` is an output read before
@@ -76,10 +78,7 @@ def learning_eigenvalues(H: ArrayLike) -> np.ndarray:
     triangular matrix are its diagonal.  (Dense eigenvalues of a noisy, nearly nilpotent ``H`` would be
     wrong by orders of magnitude, and cost O(N^3).)
     """
-    h = np.asarray(H, dtype=float)
-    if h.ndim != 2 or h.shape[0] != h.shape[1]:
-        raise ValueError(f"H must be a square matrix, got shape {h.shape}")
-    return np.diag(h).astype(complex)
+    return as_lifted_operator(H).diagonal().astype(complex)
 
 
 def theorem1_interval(eigenvalues: ArrayLike) -> tuple[float, float] | None:
@@ -155,12 +154,13 @@ class GainSafety:
                 "well_posed_max_cos2": WELL_POSED_MAX_COS2}
 
 
-def gain_safety(H: ArrayLike, gamma: float, two_gain: tuple[ArrayLike, ArrayLike] | None = None) -> GainSafety:
+def gain_safety(H: LiftedOperator | ArrayLike, gamma: float,
+                two_gain: tuple[ArrayLike, ArrayLike] | None = None) -> GainSafety:
     """Check a gain: ``rho(I - gamma H)``, the safe interval and, for a two-gain design, its conditioning.
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
+    H : LiftedOperator or array_like, shape (N, N)
         Causal lifted plant matrix (:func:`learning_eigenvalues`).
     gamma : float
         Learning gain.
@@ -262,8 +262,8 @@ class GainDesign:
         return asdict(self)
 
 
-def _lifted(H: ArrayLike, e0: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    h = np.asarray(H, dtype=float)
+def _lifted(H: LiftedOperator | ArrayLike, e0: ArrayLike) -> tuple[LiftedOperator, np.ndarray]:
+    h = as_lifted_operator(H)
     e = np.asarray(e0, dtype=float)
     if e.ndim != 1 or h.shape != (e.size, e.size):
         raise ValueError(f"H must be square matching e0: got H shape {h.shape}, e0 shape {e.shape}")
@@ -284,7 +284,7 @@ def _rms(v: np.ndarray) -> float:
 
 
 def predicted_error(
-    H: ArrayLike,
+    H: LiftedOperator | ArrayLike,
     e0: ArrayLike,
     direction: Direction,
     theta_hat0: ArrayLike | None,
@@ -295,7 +295,7 @@ def predicted_error(
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
+    H : LiftedOperator or array_like, shape (N, N)
         Lifted plant matrix.
     e0 : array_like, shape (N,)
         Error of trial 0.
@@ -320,7 +320,7 @@ def predicted_error(
 
 
 def design_gains(
-    H: ArrayLike,
+    H: LiftedOperator | ArrayLike,
     e0: ArrayLike,
     direction: Direction,
     theta_hat0: ArrayLike | None = None,
@@ -334,7 +334,7 @@ def design_gains(
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
+    H : LiftedOperator or array_like, shape (N, N)
         Lifted plant matrix.
     e0 : array_like, shape (N,)
         Error of trial 0.
@@ -382,7 +382,8 @@ def design_gains(
     return GainDesign(gamma, comp, _rms(e1), _rms(e), "two-gain")
 
 
-def paper_closed_form(H: ArrayLike, e0: ArrayLike, direction: Direction, theta_hat0: ArrayLike) -> tuple[float, float]:
+def paper_closed_form(H: LiftedOperator | ArrayLike, e0: ArrayLike, direction: Direction,
+                      theta_hat0: ArrayLike) -> tuple[float, float]:
     """Gains of paper eq. (32) evaluated exactly as printed.
 
     ``a = -H f(e0)``, ``b = H theta_hat0``, ``c = e0 + theta_hat0`` (``e0_hat = e0``),
@@ -425,7 +426,7 @@ def paper_closed_form(H: ArrayLike, e0: ArrayLike, direction: Direction, theta_h
 
 
 def alpha_for_gamma(
-    H: ArrayLike,
+    H: LiftedOperator | ArrayLike,
     e0: ArrayLike,
     target_gamma: float,
     direction_factory: Callable[[float], Direction],

@@ -9,12 +9,23 @@ plant's noise floor gives the relative degree ``d`` (``g_0`` is the feedthrough 
 ``u(t, k)`` and ``H[i, j] = g_(d+i-j)`` has the non-zero ``g_d`` on its diagonal.  The
 paper's case is ``d = 1`` (``y_k = [y(1), ..., y(N)]``, ``H[0, 0] = C Bu``).
 
-Impulse trials with zero disturbance then give the free response ``omega`` (u = 0) and
-each column ``H[:, j] = (y(amplitude e_j) - omega) / amplitude``.  Four further trials
-check Assumption 1 (trial-to-trial repeatability) and how linear the plant is
-(superposition and the prediction ``H u + omega`` of a random input).  Every threshold
-scales with the measured noise floor (:func:`noise_floor`): the repeatability, the
-solver tolerance and the rounding of the outputs.
+In that alignment, a trial with u = 0 and zero disturbance gives the free response
+``omega``; an impulse of size ``amplitude`` at sample 0 gives the Markov parameters
+``h = (y(amplitude e_0) - omega) / amplitude``.  Further trials check the model:
+
+- an impulse shifted to sample ``N // 2`` must give ``h`` delayed (time invariance,
+  causality);
+- two identical random trials (Assumption 1, repeatability), superposition of two
+  random inputs, and the prediction ``H u + omega`` of a random input (linearity).
+
+A plant that passes (linear and time invariant) gets the structured
+:class:`~cosim.ilc.lifted.ToeplitzOperator` from these ``3 + 7`` trials.  Any other plant
+gets a dense H from ``N`` impulse trials (``3 + N + 5`` trials in all), column
+``H[:, j] = (y(amplitude e_j) - omega) / amplitude``, refused with an
+:class:`~cosim.errors.InputError` above the dense-memory ceiling
+(:func:`cosim.ilc.lifted.check_dense_memory`).  Every threshold scales with the measured
+noise floor (:func:`noise_floor`): the repeatability, the solver tolerance and the rounding
+of the outputs.
 """
 
 from __future__ import annotations
@@ -26,7 +37,10 @@ from typing import Protocol
 import numpy as np
 
 from cosim.errors import InputError
-from cosim.ilc.lifted import lifted_matrix
+from cosim.ilc.lifted import DenseOperator, LiftedOperator, ToeplitzOperator, as_lifted_operator, check_dense_memory
+
+STRUCTURES = ("auto", "toeplitz", "dense")
+"""``lifted_model`` choices: auto (Toeplitz when the plant is linear and time invariant), or forced."""
 
 ROUNDING = 1e4 * float(np.finfo(float).eps)
 """Rounding floor of a trial's output relative to its size (a few thousand ulps: N-step recursions)."""
@@ -34,14 +48,21 @@ SOLVER_ERROR_FACTOR = 10.0
 """Global error of an FMU's variable-step solver taken as this multiple of its relative tolerance."""
 SAFETY = 2.0
 """Margin of every threshold over the worst-case effect of the noise floor."""
+PROBE_TRIALS = 3
+"""Trials of the relative-degree probe (free response twice, one impulse)."""
 
 
 class TrialPlant(Protocol):
     """What identification and campaigns need of a plant: one trial from the initial state."""
 
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0, sample: str = "end") -> np.ndarray:
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0,
+              sample: str = "end") -> np.ndarray:
         """Apply ``u(0..N-1)`` (and ``tau``) from the initial state; return ``y(1..N)`` (``sample="end"``,
-        read after each step) or ``y(0..N-1)`` (``sample="start"``, read after the inputs are set)."""
+        read after each step) or ``y(0..N-1)`` (``sample="start"``, read after the inputs are set).
+
+        ``k`` names the trial in error messages: a campaign trial number, or a label such as
+        ``"identification trial 3 of 16"``.
+        """
         ...
 
 
@@ -74,15 +95,12 @@ class RelativeDegree:
         ``SAFETY * 2 eps / amplitude``: the largest ``|g_i|`` the noise floor can explain.
     noise : float
         Noise floor ``eps`` of the probe trials.
-    trials : int
-        FMU trials used (3).
     """
 
     degree: int | None
     markov: np.ndarray
     threshold: float
     noise: float
-    trials: int = 3
 
     @property
     def largest_below(self) -> float:
@@ -92,7 +110,8 @@ class RelativeDegree:
 
 
 def probe_relative_degree(plant: TrialPlant, n_samples: int, amplitude: float = 1.0,
-                          tolerance: float | None = None) -> RelativeDegree:
+                          tolerance: float | None = None, labels: tuple[str, str, str] | None = None
+                          ) -> RelativeDegree:
     """Relative degree ``d`` from an impulse at ``t = 0``, read at the start of each step.
 
     Three trials of ``N + 1`` samples (free response twice, impulse once) give the Markov
@@ -109,13 +128,16 @@ def probe_relative_degree(plant: TrialPlant, n_samples: int, amplitude: float = 
         Impulse size.
     tolerance : float, optional
         Relative tolerance of the plant's solver, if it integrates with one.
+    labels : tuple of str, optional
+        Names of the three trials in error messages.
     """
     zeros = np.zeros(n_samples + 1)
     impulse = zeros.copy()
     impulse[0] = amplitude
-    omega = plant.trial(zeros, zeros, k=-1, sample="start")
-    omega_again = plant.trial(zeros, zeros, k=-1, sample="start")
-    y = plant.trial(impulse, zeros, k=-1, sample="start")
+    names = labels or ("relative-degree probe 1 of 3", "relative-degree probe 2 of 3", "relative-degree probe 3 of 3")
+    omega = plant.trial(zeros, zeros, k=names[0], sample="start")
+    omega_again = plant.trial(zeros, zeros, k=names[1], sample="start")
+    y = plant.trial(impulse, zeros, k=names[2], sample="start")
     scale = float(max(np.max(np.abs(omega)), np.max(np.abs(y))))
     eps = noise_floor(float(np.max(np.abs(omega - omega_again))), tolerance, scale)
     markov = (y - omega) / amplitude
@@ -151,7 +173,7 @@ class AlignedPlant:
         a disturbance ``tau`` covers all of them."""
         return n_samples + self.lag
 
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
         """Run ``u(0..N-1)`` (``tau`` of :meth:`run_length` samples, zeros when None); return ``y(d..N-1+d)``."""
         u = np.asarray(u, dtype=float)
         if tau is not None and np.asarray(tau).shape != (self.run_length(u.size),):
@@ -170,9 +192,10 @@ class Identification:
 
     Attributes
     ----------
-    H : ndarray, shape (N, N)
-        Identified lifted matrix ``y_k = H u_k + omega`` in the alignment of ``relative_degree``
-        (lower triangular for a causal plant).
+    H : LiftedOperator
+        Identified lifted matrix ``y_k = H u_k + omega`` in the alignment of ``relative_degree``:
+        a :class:`~cosim.ilc.lifted.ToeplitzOperator` (first column only) or a
+        :class:`~cosim.ilc.lifted.DenseOperator`; ``H @ v`` applies it.
     free_response : ndarray, shape (N,)
         Output ``y(d..N-1+d)`` with u = 0 and tau = 0 (``H0 x0`` for a linear plant).
     amplitude : float
@@ -187,12 +210,20 @@ class Identification:
     prediction_error : float
         ``||y(u) - (H u + omega)|| / ||y(u) - omega||`` for a random input.
     causality_error : float
-        Largest entry above the diagonal of H relative to ``max |H|``.
+        Largest response before its impulse, relative to ``max |H|``: above the diagonal of a
+        dense H, before sample ``shift`` of the shifted impulse for a Toeplitz one.
     toeplitz_error : float
-        Largest deviation of H from the Toeplitz matrix of its first column,
-        relative to ``max |H|`` (time invariance).
+        Time invariance, relative to ``max |H|``: the largest deviation of a dense H from the
+        Toeplitz matrix of its first column, or of the shifted impulse's response from ``h``
+        delayed.
     trials : int
         FMU trials used.
+    structure : str
+        ``"toeplitz"`` or ``"dense"``, the kind of ``H`` (set from ``H``; a dense array is wrapped).
+    structure_reason : str
+        Why that structure was chosen.
+    shift : int
+        Sample of the shifted impulse (0 when N = 1).
     relative_degree : int
         ``d``: ``e(t + d)`` is aligned with ``u(t)``.
     noise_floor : float
@@ -200,15 +231,16 @@ class Identification:
     solver_tolerance : float or None
         Relative tolerance of the plant's solver used for the noise floor.
     superposition_threshold, prediction_threshold : float
-        Largest relative errors the noise floor explains (``SAFETY`` times the worst case);
-        the plant is linear when both errors stay below them.
+        Largest relative errors the noise floor explains (``SAFETY`` times the worst case).
+    causality_threshold, toeplitz_threshold : float
+        The same for ``causality_error`` and ``toeplitz_error``.
     markov_below_degree : float
         Largest ``|g_i|``, ``i < d``, of the relative-degree probe (judged noise).
     markov_threshold : float
         Significance threshold on ``|g_i|`` of the probe.
     """
 
-    H: np.ndarray
+    H: LiftedOperator
     free_response: np.ndarray
     amplitude: float
     h0: float
@@ -218,13 +250,22 @@ class Identification:
     causality_error: float
     toeplitz_error: float
     trials: int
+    structure: str = "dense"
+    structure_reason: str = ""
+    shift: int = 0
     relative_degree: int = 1
     noise_floor: float = 0.0
     solver_tolerance: float | None = None
     superposition_threshold: float = 0.0
     prediction_threshold: float = 0.0
+    causality_threshold: float = 0.0
+    toeplitz_threshold: float = 0.0
     markov_below_degree: float = 0.0
     markov_threshold: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "H", as_lifted_operator(self.H))  # a dense array given by a caller is wrapped
+        object.__setattr__(self, "structure", self.H.kind)
 
     @property
     def repeatable(self) -> bool:
@@ -237,21 +278,28 @@ class Identification:
         return (self.superposition_error <= self.superposition_threshold
                 and self.prediction_error <= self.prediction_threshold)
 
+    @property
+    def time_invariant(self) -> bool:
+        """True when shifted impulses give shifted responses (and nothing before them) to within the noise floor."""
+        return self.toeplitz_error <= self.toeplitz_threshold and self.causality_error <= self.causality_threshold
+
     def summary(self) -> dict:
         """JSON-able checks (without the matrices); the keys are documented in the README."""
         d = self.relative_degree
         return {
-            "N": int(self.H.shape[0]), "amplitude": self.amplitude, "relative_degree": d,
-            "alignment": f"u(t) -> y(t+{d}): y_k = [y({d}), ..., y(N-1+{d})]",
+            "N": int(self.H.n), "structure": self.structure, "structure_reason": self.structure_reason,
+            "H_bytes": int(self.H.nbytes), "shift_sample": self.shift, "amplitude": self.amplitude,
+            "relative_degree": d, "alignment": f"u(t) -> y(t+{d}): y_k = [y({d}), ..., y(N-1+{d})]",
             "first_markov": self.h0, "markov_below_degree_max_abs": self.markov_below_degree,
             "markov_threshold": self.markov_threshold, "noise_floor": self.noise_floor,
             "solver_tolerance": self.solver_tolerance, "repeatability_max_abs": self.repeatability,
             "repeatable": self.repeatable, "superposition_rel_error": self.superposition_error,
             "superposition_threshold": self.superposition_threshold,
             "prediction_rel_error": self.prediction_error, "prediction_threshold": self.prediction_threshold,
-            "causality_rel_error": self.causality_error, "toeplitz_rel_error": self.toeplitz_error,
-            "linear": self.linear,
-            "lifted_model": "linear" if self.linear else (
+            "causality_rel_error": self.causality_error, "causality_threshold": self.causality_threshold,
+            "toeplitz_rel_error": self.toeplitz_error, "toeplitz_threshold": self.toeplitz_threshold,
+            "linear": self.linear, "time_invariant": self.time_invariant,
+            "H_label": "linear" if self.linear else (
                 f"local linearisation: impulse responses of amplitude {self.amplitude:g} around u = 0"),
             "trials": self.trials,
         }
@@ -263,14 +311,14 @@ def _rel(num: np.ndarray, den: np.ndarray) -> float:
 
 
 def _rel_bound(bound: float, den: np.ndarray) -> float:
-    """A per-sample bound as a relative error of the same 2-norm as :func:`_rel`."""
+    """A per-sample bound as a relative error of the same 2-norm as :func:`_rel`, times ``SAFETY``."""
     d = float(np.linalg.norm(den))
     return SAFETY * bound * math.sqrt(den.size) / d if d > 0 else math.inf
 
 
 def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: int = 0,
-             tolerance: float | None = None) -> Identification:
-    """Identify the relative degree, ``H`` and the free response of an FMU from ``N + 8`` trials.
+             structure: str = "auto", tolerance: float | None = None) -> Identification:
+    """Identify the relative degree, ``H`` and the free response of an FMU (10 trials if LTI, else ``N + 8``).
 
     Parameters
     ----------
@@ -283,6 +331,10 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
         (for a nonlinear plant H is the response to impulses of this size).
     seed : int
         Seed of the random test inputs.
+    structure : {"auto", "toeplitz", "dense"}
+        ``"auto"``: Toeplitz when the plant is linear and time invariant, dense otherwise;
+        ``"toeplitz"`` keeps the first impulse response whatever the checks say (an LTI
+        approximation; the checks are still recorded); ``"dense"`` always identifies every column.
     tolerance : float, optional
         Relative tolerance of the plant's solver (raises the noise floor).
 
@@ -290,52 +342,109 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
     ------
     NoResponseError
         If the output does not respond to the input within ``N + 1`` samples.
+    InputError
+        If a dense H is needed and exceeds the dense-memory ceiling (before any impulse trial
+        beyond the first two is run).
     """
     if n_samples < 1:
         raise ValueError(f"trial length must be >= 1, got {n_samples}")
     if not amplitude > 0:
         raise ValueError(f"identification amplitude must be > 0, got {amplitude}")
-    probe = probe_relative_degree(plant, n_samples, amplitude, tolerance)
+    if structure not in STRUCTURES:
+        raise ValueError(f"lifted model structure must be one of {', '.join(STRUCTURES)}, got {structure!r}")
+    if structure == "dense":
+        check_dense_memory(n_samples, "lifted_model = 'dense'")
+    n = n_samples
+    shift = n // 2
+    dense_trials, lti_trials = PROBE_TRIALS + n + 5, PROBE_TRIALS + (7 if shift else 6)
+    plan = {"done": 0, "total": dense_trials if structure == "dense" else lti_trials}
+
+    def label() -> str:
+        plan["done"] += 1
+        return f"identification trial {plan['done']} of {plan['total']}"
+
+    probe = probe_relative_degree(plant, n, amplitude, tolerance, labels=(label(), label(), label()))
     if probe.degree is None:
         raise NoResponseError(
             f"the output does not respond to the input within the trial: after an impulse of {amplitude:g} at t = 0 "
-            f"the largest change of y(0..{n_samples}) is {probe.largest_below * amplitude:.3g}, within the noise "
+            f"the largest change of y(0..{n}) is {probe.largest_below * amplitude:.3g}, within the noise "
             f"floor ({probe.threshold * amplitude:.3g})")
     aligned = AlignedPlant(plant, probe.degree)
-    zeros = np.zeros(aligned.run_length(n_samples))
-    omega = aligned.trial(np.zeros(n_samples), zeros, k=-1)
-    H = np.empty((n_samples, n_samples))
-    impulse = np.zeros(n_samples)
-    scale = float(np.max(np.abs(omega)))
-    for j in range(n_samples):
+    zeros_run = np.zeros(aligned.run_length(n))
+
+    def run(u: np.ndarray) -> np.ndarray:
+        return aligned.trial(u, zeros_run, k=label())
+
+    zeros = np.zeros(n)
+    omega = run(zeros)
+
+    def impulse_response(j: int) -> np.ndarray:
+        impulse = np.zeros(n)
         impulse[j] = amplitude
-        y = aligned.trial(impulse, zeros, k=-1)
-        scale = max(scale, float(np.max(np.abs(y))))
-        H[:, j] = (y - omega) / amplitude
-        impulse[j] = 0.0
+        y = run(impulse)
+        scale[0] = max(scale[0], float(np.max(np.abs(y))))
+        return (y - omega) / amplitude
+
+    scale = [float(np.max(np.abs(omega)))]  # largest |y| of the trials, for the noise floor
+    h = impulse_response(0)
+    shifted = impulse_response(shift) if shift else h
     rng = np.random.default_rng(seed)
-    u1, u2 = amplitude * rng.standard_normal((2, n_samples))
-    y1 = aligned.trial(u1, zeros, k=-1)
-    y1_again = aligned.trial(u1, zeros, k=-1)
-    y2 = aligned.trial(u2, zeros, k=-1)
-    y12 = aligned.trial(u1 + u2, zeros, k=-1)
-    scale = max(scale, *(float(np.max(np.abs(v))) for v in (y1, y2, y12)))
+    u1, u2 = amplitude * rng.standard_normal((2, n))
+    y1 = run(u1)
+    y1_again = run(u1)
+    y2 = run(u2)
+    y12 = run(u1 + u2)
     repeatability = float(np.max(np.abs(y1 - y1_again)))
-    eps = max(noise_floor(repeatability, tolerance, scale), probe.noise)
-    h_scale = float(np.max(np.abs(H))) or 1.0
-    toeplitz = lifted_matrix(H[:, 0])
+    y_max = max(scale[0], *(float(np.max(np.abs(v))) for v in (y1, y2, y12)))
+    eps = max(noise_floor(repeatability, tolerance, y_max), probe.noise)
+    superposition = _rel(y12 - y1 - y2 + omega, y12 - omega)
+    superposition_threshold = _rel_bound(4.0 * eps, y12 - omega)  # four trials, each off by at most eps
+    h_max = float(np.max(np.abs(np.concatenate([h, shifted])))) or 1.0
+    causality = float(np.max(np.abs(shifted[:shift]), initial=0.0)) / h_max
+    toeplitz = float(np.max(np.abs(shifted[shift:] - h[: n - shift]))) / h_max
+    # an impulse response is off by 2 eps / amplitude (two trials), a difference of two by twice that
+    causality_threshold, toeplitz_threshold = (SAFETY * c * eps / (amplitude * h_max) for c in (2.0, 4.0))
+    lti = (superposition <= superposition_threshold and causality <= causality_threshold
+           and toeplitz <= toeplitz_threshold)
+    if structure == "toeplitz" or (structure == "auto" and lti):
+        H: LiftedOperator = ToeplitzOperator(h)
+        trials = lti_trials
+        reason = ("linear and time invariant: Markov parameters from one impulse" if lti else
+                  "lifted_model = 'toeplitz' (forced): the first impulse response as an LTI approximation")
+    else:
+        failed = "linearity" if superposition > superposition_threshold else "time-invariance"
+        checks = (f"superposition error {superposition:.2g}, shifted-impulse error {toeplitz:.2g}, "
+                  f"response before the impulse {causality:.2g}")
+        reason = ("lifted_model = 'dense'" if structure == "dense" else
+                  f"{failed} test failed ({checks}): every column from an impulse")
+        check_dense_memory(n, f"the plant failed the {failed} test ({checks}), so H",
+                           remedy="set [plant] lifted_model = \"toeplitz\" to use its impulse response as an "
+                           "LTI approximation")
+        plan["total"] = dense_trials
+        columns = np.empty((n, n))
+        columns[:, 0] = h
+        columns[:, shift] = shifted
+        for j in range(1, n):
+            if j != shift:
+                columns[:, j] = impulse_response(j)
+        H = DenseOperator(columns, copy=False)
+        h_max = H.max_abs() or 1.0
+        causality = toeplitz = 0.0
+        for j in range(1, n):  # column by column: no second N x N temporary
+            causality = max(causality, float(np.max(np.abs(columns[:j, j]))))
+            toeplitz = max(toeplitz, float(np.max(np.abs(columns[j:, j] - h[: n - j]))))
+        causality, toeplitz = causality / h_max, toeplitz / h_max
+        eps = max(eps, noise_floor(repeatability, tolerance, scale[0]))
+        causality_threshold, toeplitz_threshold = (SAFETY * c * eps / (amplitude * h_max) for c in (2.0, 4.0))
+        trials = dense_trials
     return Identification(
-        H=H, free_response=omega, amplitude=float(amplitude), h0=float(H[0, 0]),
-        repeatability=repeatability,
-        superposition_error=_rel(y12 - y1 - y2 + omega, y12 - omega),
-        prediction_error=_rel(y1 - (H @ u1 + omega), y1 - omega),
-        causality_error=float(np.max(np.abs(np.triu(H, 1)))) / h_scale,
-        toeplitz_error=float(np.max(np.abs(H - toeplitz))) / h_scale,
-        trials=n_samples + 5 + probe.trials, relative_degree=probe.degree, noise_floor=eps,
-        solver_tolerance=tolerance,
-        # four trials, each off by at most eps per sample
-        superposition_threshold=_rel_bound(4.0 * eps, y12 - omega),
+        H=H, free_response=omega, amplitude=float(amplitude), h0=float(h[0]), repeatability=repeatability,
+        superposition_error=superposition, prediction_error=_rel(y1 - (H @ u1 + omega), y1 - omega),
+        causality_error=causality, toeplitz_error=toeplitz, trials=trials, structure_reason=reason, shift=shift,
+        relative_degree=probe.degree, noise_floor=eps, solver_tolerance=tolerance,
+        superposition_threshold=superposition_threshold,
         # y1 and omega off by eps, and each column of H by 2 eps / amplitude times |u1_j|
         prediction_threshold=_rel_bound(2.0 * eps * (1.0 + float(np.sum(np.abs(u1))) / amplitude), y1 - omega),
+        causality_threshold=causality_threshold, toeplitz_threshold=toeplitz_threshold,
         markov_below_degree=probe.largest_below, markov_threshold=probe.threshold,
     )
