@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import InputError
+from cosim.fmi.instance import FmuInstance
 from cosim.fmi.plant import FmuPlant
 from cosim.ilc.gains import (
     WELL_POSED_MAX_COS2,
@@ -38,9 +39,9 @@ from cosim.ilc.gains import (
 )
 from cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import LiftedOperator, rms
+from cosim.ilc.lifted import LiftedOperator, energy, rms
 from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import Scenario
+from cosim.scenario import Scenario, ScenarioError
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 from fmus.atomic import atomic_path, write_text_atomic
 
@@ -77,20 +78,38 @@ class CampaignResult:
         return self.manifest["summary"]
 
 
-def open_plant(scenario: Scenario) -> FmuPlant:
-    """Open the scenario's FMU (building a bundled plant first if needed)."""
+def open_plant(scenario: Scenario) -> FmuInstance:
+    """Open the scenario's FMU (building a bundled plant first if needed): the ONE place a plant is made.
+
+    ``plant.kind = "auto"`` takes co-simulation when the FMU declares it and model exchange otherwise.
+    A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError` naming the scenario file and key.
+    """
+    from cosim.fmi.description import read_description
+    from cosim.fmi.me import MePlant
+    from cosim.fmi.variables import VariableError
+
     cfg = scenario.plant
     if cfg.bundled is not None:
         from fmus.build import ensure_bundled_fmu
 
-        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi).path
+        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs").path
     else:
         path = cfg.fmu
-    return FmuPlant(path, input=cfg.input, disturbance=cfg.disturbance, output=cfg.output,
-                    step_size=cfg.step_size, start_values=cfg.start_values)
+    kind = cfg.kind
+    if kind == "auto":
+        kind = "cs" if "cs" in read_description(path).kinds else "me"
+    common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
+                  start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
+                  probe_amplitude=cfg.identification_amplitude)
+    try:
+        if kind == "me":
+            return MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)
+        return FmuPlant(path, **common)
+    except VariableError as exc:
+        raise ScenarioError(f"{scenario.path}: {exc}") from None
 
 
-def reference(scenario: Scenario, plant: FmuPlant, degree: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The reference y_d(d..N-1+d) and its sample times t = t0 + (d..N-1+d) h (``d = 1``: ``1..N``)."""
     n, ref = scenario.horizon, scenario.reference
     t = plant.start_time + plant.step_size * np.arange(degree, n + degree)
@@ -266,7 +285,7 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def identify_plant(scenario: Scenario, plant: FmuPlant) -> Identification:
+def identify_plant(scenario: Scenario, plant: FmuInstance) -> Identification:
     """Identify the scenario's plant (relative degree, H, checks) at its amplitude, seed and solver tolerance.
 
     Raises
@@ -274,24 +293,24 @@ def identify_plant(scenario: Scenario, plant: FmuPlant) -> Identification:
     InputError
         Naming the output and the input when the output does not respond to the input.
     """
-    cfg = scenario.plant
+    cfg, info = scenario.plant, plant.info()
     try:
         return identify(plant, scenario.horizon, cfg.identification_amplitude, seed=scenario.seed,
-                        structure=cfg.lifted_model, tolerance=plant.info().tolerance)
+                        structure=cfg.lifted_model, tolerance=info.tolerance, declared_feedthrough=info.feedthrough)
     except NoResponseError as exc:
-        raise InputError(f"{scenario.path}: key 'plant.output': output {cfg.output!r} does not respond to input "
-                         f"{cfg.input!r}: {exc}; choose an output that depends on this input (or a longer "
+        raise InputError(f"{scenario.path}: key 'plant.output': output {info.output!r} does not respond to input "
+                         f"{info.input!r}: {exc}; choose an output that depends on this input (or a longer "
                          "horizon)") from None
 
 
-def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identification: Identification | None = None,
+def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identification: Identification | None = None,
                  progress: bool = False, keep_signals: bool = True) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuPlant, optional
+    plant : FmuInstance, optional
         An already opened FMU (reused across campaigns); opened and closed here otherwise.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
@@ -349,7 +368,7 @@ def run_campaign(scenario: Scenario, plant: FmuPlant | None = None, identificati
                 gains = design(scenario, H, e, theta_hat0)
                 law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
             update = law.update(e)
-            v = float(e @ e)
+            v = energy(e)
             if v_prev is not None:
                 metrics["delta_v"][k - 1] = v - v_prev  # dV(k-1) = ||e_k||^2 - ||e_{k-1}||^2
             v_prev = v

@@ -13,7 +13,13 @@ Format (every key is documented in the README, section "Scenario format")::
     fmi = 2                             # ... built for FMI 2 or 3
     # fmu = "my_plant.fmu"              # ... or a user FMU (path relative to this file)
     # input = "u"; disturbance = "tau"; output = "y"; step_size = 0.01
-    # start_values = { "x0[1]" = 60.0 } # parameters set before initialisation
+    #   (disturbance: default "tau" for bundled plants, none for a user FMU; "" = none;
+    #    FMI 3 array elements as "u[1]", 1-based, row-major)
+    # allow_local_output = false        # true: the output may be a local variable
+    # start_values = { "x0[1]" = 60.0 } # start values of any type; arrays as nested lists
+    # kind = "auto"                     # auto (co-simulation when the FMU has it) | cs | me
+    # solver = "cvode"; tolerance = 1e-8; max_step = 0.01   (model exchange integration)
+    # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
     # identification_amplitude = 1.0
     # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
 
@@ -43,13 +49,16 @@ Format (every key is documented in the README, section "Scenario format")::
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from cosim.errors import InputError
 from cosim.ilc.identify import STRUCTURES
-from fmus.spec import bundled_spec_paths, read_toml
+from fmus.generate import kinds_of
+from fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
@@ -58,12 +67,16 @@ LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
 GAMMA_RULES = ("auto", "proposed")
+PLANT_KINDS = ("auto", "cs", "me")
+SOLVERS = ("cvode", "bdf", "radau", "lsoda")
+RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
          "observer"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude", "lifted_model"},
+              "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
+              "allow_local_output"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
@@ -77,6 +90,13 @@ class ScenarioError(InputError):
 
 @dataclass(frozen=True)
 class PlantConfig:
+    """The ``[plant]`` table: which FMU, which variables, how to run it (see the module docstring).
+
+    ``kind`` is ``"auto"`` (co-simulation when the FMU declares it, else model exchange), ``"cs"`` or
+    ``"me"``; ``solver``/``tolerance``/``max_step`` apply to model exchange (None: the defaults of
+    :class:`cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
+    """
+
     bundled: str | None
     fmi: int
     fmu: str | None
@@ -87,6 +107,12 @@ class PlantConfig:
     start_values: dict
     identification_amplitude: float
     lifted_model: str = "auto"
+    kind: str = "auto"
+    solver: str | None = None
+    tolerance: float | None = None
+    max_step: float | None = None
+    restart: str | None = None
+    allow_local_output: bool = False
 
 
 @dataclass(frozen=True)
@@ -238,20 +264,46 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     if has_fmu and "fmi" in t:
         raise r.fail("plant.fmi", "only for bundled plants; a user FMU declares its own FMI version")
     start_values = t.get("start_values", {})
-    if not isinstance(start_values, dict) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in start_values.values()):
-        raise r.fail("plant.start_values", f"expected a table of numbers by variable name, found {start_values!r}")
-    disturbance = t.get("disturbance", "tau")
-    if disturbance is not None and (not isinstance(disturbance, str) or not disturbance):
+    if not isinstance(start_values, dict):
+        raise r.fail("plant.start_values", f"expected a table of start values by variable name, found {start_values!r}")
+    for name, value in start_values.items():
+        if not _start_value_ok(value):
+            raise r.fail(f'plant.start_values."{name}"', "expected a number, boolean, string or (nested) list of "
+                                                         f"them, found {value!r}")
+    disturbance = t.get("disturbance", "tau" if bundled is not None else "")
+    if not isinstance(disturbance, str):
         raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
+    kind = r.choice(t, "kind", PLANT_KINDS, "plant", "auto")
+    if bundled is not None and kind == "me" and "me" not in kinds_of(load_spec(bundled_spec_paths()[bundled])):
+        raise r.fail("plant.kind", f"bundled plant {bundled!r} has no model exchange variant (only continuous "
+                                   "plants do: positioning_stage); use kind = \"cs\"")
+    solver = r.choice(t, "solver", SOLVERS, "plant", "cvode") if "solver" in t else None
+    restart = r.choice(t, "restart", RESTART_METHODS, "plant") if "restart" in t else None
+    local = t.get("allow_local_output", False)
+    if not isinstance(local, bool):
+        raise r.fail("plant.allow_local_output", f"expected true or false, found {local!r}")
+    if kind == "cs":
+        for key in ("solver", "tolerance", "max_step"):
+            if key in t:
+                raise r.fail(f"plant.{key}", 'only for model exchange (kind = "me" or "auto" on an ME-only FMU)')
     return PlantConfig(
         bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else None,
         input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
-        start_values={k: float(v) for k, v in start_values.items()},
+        start_values=dict(start_values),
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
         lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
+        kind=kind, solver=solver, tolerance=r.number(t, "tolerance", "plant", low=0.0, high=1.0),
+        max_step=r.number(t, "max_step", "plant", low=0.0), restart=restart, allow_local_output=local,
     )
+
+
+def _start_value_ok(value) -> bool:
+    if isinstance(value, list):
+        return all(_start_value_ok(v) for v in value)
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return isinstance(value, (bool, int, str))
 
 
 def _law(r: _Reader, t: dict) -> LawConfig:
@@ -323,8 +375,60 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
     return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+def apply_overrides(data: dict, overrides: Mapping[str, object], origin: str) -> dict:
+    """A copy of raw scenario data with dotted keys replaced, before validation.
+
+    Keys are ``KEY`` (top level, e.g. ``seed``), ``SECTION.KEY`` (e.g. ``law.gamma``; a missing section
+    is created) or ``SECTION.KEY.NAME`` inside a table-valued key (e.g. ``plant.start_values.x0[1]``).
+
+    Parameters
+    ----------
+    data : dict
+        Parsed scenario TOML.
+    overrides : mapping
+        Dotted key -> value (a TOML value: number, string, bool, list or table).
+    origin : str
+        Where the overrides come from (e.g. ``--set`` or the suite file and case), named in errors.
+
+    Raises
+    ------
+    ScenarioError
+        For a key the scenario format does not have.
+    """
+    out = copy.deepcopy(data)
+    tables = sorted(k for k in _KEYS if k)
+    for key, value in overrides.items():
+        section, _, rest = key.partition(".")
+        if not rest:
+            if key not in _KEYS[""] or key in tables:
+                scalars = sorted(_KEYS[""] - set(tables))
+                raise ScenarioError(f"{origin}: key '{key}': not a scenario key; expected one of "
+                                    f"{', '.join(scalars)} or SECTION.KEY with SECTION in {', '.join(tables)}")
+            out[key] = value
+            continue
+        if section not in tables:
+            raise ScenarioError(f"{origin}: key '{key}': unknown section '{section}'; expected one of "
+                                f"{', '.join(tables)}")
+        name, _, sub = rest.partition(".")
+        if name not in _KEYS[section]:
+            raise ScenarioError(f"{origin}: key '{key}': unknown key '{name}' in [{section}]; allowed: "
+                                f"{', '.join(sorted(_KEYS[section]))}")
+        table = out.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{origin}: key '{key}': [{section}] is not a table in the scenario")
+        if sub:
+            inner = table.setdefault(name, {})
+            if not isinstance(inner, dict):
+                raise ScenarioError(f"{origin}: key '{key}': '{section}.{name}' is not a table")
+            inner[sub] = value
+        else:
+            table[name] = value
+    return out
+
+
+def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = None,
+                  origin: str = "override") -> Scenario:
+    """Read and validate a scenario file, optionally with some keys replaced (see :func:`apply_overrides`).
 
     Raises
     ------
@@ -334,6 +438,8 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path).resolve()
     r = _Reader(path)
     data = read_toml(path, "scenario", ScenarioError)
+    if overrides:
+        data = apply_overrides(data, overrides, origin)
     r.known(data, "")
     horizon = r.integer(data, "horizon", "", 1)
     seed = r.integer(data, "seed", "", 0, default=0)

@@ -49,6 +49,8 @@ def run_summary(result) -> str:
              f"assumptions (identified from {ident['trials']} FMU trials): relative degree {d} ({degree}), "
              f"first Markov parameter {ident['first_markov']:.4g}, repeatable trials: {repeat}, "
              f"superposition error {ident['superposition_rel_error']:.2g} ({linear})"]
+    if ident.get("feedthrough_note"):
+        lines.append(f"WARNING: {ident['feedthrough_note']}")
     safety = result.manifest["gains"].get("safety")
     if safety is not None:
         verdict = "safe" if safety["safe"] else "UNSAFE" + (

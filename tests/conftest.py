@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from fmus.build import build_fmu
+from fmus.generate import kinds_of
 from fmus.spec import bundled_specs, load_spec
 
 TEST_PLANT_DIR = Path(__file__).parent / "data" / "plants"
@@ -14,11 +15,12 @@ TEST_PLANT_DIR = Path(__file__).parent / "data" / "plants"
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
-    """A folder with all bundled plants built for FMI 2.0 and 3.0."""
+    """A folder with all bundled plants built for FMI 2.0 and 3.0 (and the model exchange variants)."""
     out = tmp_path_factory.mktemp("fmus")
     for spec in bundled_specs():
         for version in (2, 3):
-            build_fmu(spec, version, out)
+            for kind in kinds_of(spec):
+                build_fmu(spec, version, out, kind=kind)
     return out
 
 
@@ -32,6 +34,49 @@ def specs():
 def fmu_paths(fmu_dir, specs):
     """Path of each built FMU, keyed by (plant name, FMI version)."""
     return {(name, v): build_fmu(spec, v, fmu_dir).path for name, spec in specs.items() for v in (2, 3)}
+
+
+@pytest.fixture(scope="session")
+def me_fmu_paths(fmu_dir, specs):
+    """Path of each model exchange variant, keyed by (plant name, FMI version)."""
+    return {(name, v): build_fmu(spec, v, fmu_dir, kind="me").path for name, spec in specs.items()
+            if "me" in kinds_of(spec) for v in (2, 3)}
+
+
+FMU_SOURCES = Path(__file__).parent / "fmu_sources"
+
+
+@pytest.fixture(scope="session")
+def third_party_fmus(tmp_path_factory):
+    """FMUs made by third-party exporters from tests/fmu_sources, built once per session.
+
+    pythonfmu (FMI 2.0 co-simulation, no state get/set): ``Heater``, ``HeaterOnce`` (the same, declaring
+    canBeInstantiatedOnlyOncePerProcess), ``DriftyHeater`` (reset keeps the state), ``DriftyOnce``;
+    pythonfmu3 (FMI 3.0): ``Tank3`` (co-simulation, array input/output), ``SwitchedLag`` (model exchange
+    with a time and a state event), ``BothKinds`` (co-simulation and model exchange).
+    """
+    from pythonfmu.builder import FmuBuilder as Builder2
+    from pythonfmu3.builder import FmuBuilder as Builder3
+
+    out = tmp_path_factory.mktemp("third_party")
+    plan = {"Heater": (Builder2, "Heater", {}), "HeaterOnce": (Builder2, "Heater", {"only": True}),
+            "DriftyHeater": (Builder2, "DriftyHeater", {}), "DriftyOnce": (Builder2, "DriftyHeater", {"only": True}),
+            "Tank3": (Builder3, "Tank3", {}), "SwitchedLag": (Builder3, "SwitchedLag", {}),
+            "BothKinds": (Builder3, "BothKinds", {})}
+    paths = {}
+    for name, (builder, source, opts) in plan.items():
+        options = {"canBeInstantiatedOnlyOncePerProcess": "true"} if opts.get("only") else {}
+        paths[name] = str(builder.build_FMU(FMU_SOURCES / f"{source}.py", dest=out / f"{name}.fmu", **options))
+    return paths
+
+
+@pytest.fixture(scope="session")
+def array_fmu(tmp_path_factory):
+    """The project-generated FMI 3 array plant (fmus/array_plant.py): u[2], y[2], structural nx = 2."""
+    from fmus.array_plant import build_array_fmu
+
+    return str(build_array_fmu(tmp_path_factory.mktemp("array"), A=[[0.6, 0.2], [0.0, 0.5]],
+                               B=[[1.0, 0.5], [0.3, 0.0]], C=[[1.0, 0.0], [0.0, 1.0]], x0=[0.0, 0.0]))
 
 
 @pytest.fixture(scope="session")

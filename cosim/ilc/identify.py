@@ -238,6 +238,12 @@ class Identification:
         Largest ``|g_i|``, ``i < d``, of the relative-degree probe (judged noise).
     markov_threshold : float
         Significance threshold on ``|g_i|`` of the probe.
+    declared_feedthrough : bool or None
+        What the FMU's ModelStructure declares: the output depends directly on the input (True), not
+        (False), or nothing declared (None).
+    feedthrough_note : str
+        Empty when the declaration agrees with the measured relative degree (or is absent), else what
+        differs; the measured ``d`` is used.
     """
 
     H: LiftedOperator
@@ -262,6 +268,8 @@ class Identification:
     toeplitz_threshold: float = 0.0
     markov_below_degree: float = 0.0
     markov_threshold: float = 0.0
+    declared_feedthrough: bool | None = None
+    feedthrough_note: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "H", as_lifted_operator(self.H))  # a dense array given by a caller is wrapped
@@ -291,7 +299,8 @@ class Identification:
             "H_bytes": int(self.H.nbytes), "shift_sample": self.shift, "amplitude": self.amplitude,
             "relative_degree": d, "alignment": f"u(t) -> y(t+{d}): y_k = [y({d}), ..., y(N-1+{d})]",
             "first_markov": self.h0, "markov_below_degree_max_abs": self.markov_below_degree,
-            "markov_threshold": self.markov_threshold, "noise_floor": self.noise_floor,
+            "markov_threshold": self.markov_threshold, "declared_feedthrough": self.declared_feedthrough,
+            "feedthrough_note": self.feedthrough_note, "noise_floor": self.noise_floor,
             "solver_tolerance": self.solver_tolerance, "repeatability_max_abs": self.repeatability,
             "repeatable": self.repeatable, "superposition_rel_error": self.superposition_error,
             "superposition_threshold": self.superposition_threshold,
@@ -316,8 +325,22 @@ def _rel_bound(bound: float, den: np.ndarray) -> float:
     return SAFETY * bound * math.sqrt(den.size) / d if d > 0 else math.inf
 
 
+def _feedthrough_note(declared: bool | None, probe: RelativeDegree) -> str:
+    """What differs between a ModelStructure declaration and the measured relative degree ('' if nothing)."""
+    g0, threshold = float(probe.markov[0]), probe.threshold
+    if declared is True and probe.degree != 0:
+        return (f"ModelStructure declares that the output depends directly on the input, but y(t) did not move with "
+                f"u(t) beyond the noise (|g_0| = {abs(g0):.3g} <= {threshold:.3g}): relative degree "
+                f"{probe.degree} measured and used")
+    if declared is False and probe.degree == 0:
+        return (f"ModelStructure declares no direct dependency of the output on the input, but y(t) moved with u(t) "
+                f"(g_0 = {g0:.3g} > {threshold:.3g}): relative degree 0 measured and used")
+    return ""
+
+
 def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: int = 0,
-             structure: str = "auto", tolerance: float | None = None) -> Identification:
+             structure: str = "auto", tolerance: float | None = None,
+             declared_feedthrough: bool | None = None) -> Identification:
     """Identify the relative degree, ``H`` and the free response of an FMU (10 trials if LTI, else ``N + 8``).
 
     Parameters
@@ -337,6 +360,8 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
         approximation; the checks are still recorded); ``"dense"`` always identifies every column.
     tolerance : float, optional
         Relative tolerance of the plant's solver (raises the noise floor).
+    declared_feedthrough : bool, optional
+        The ModelStructure's declaration (``FmuInfo.feedthrough``), checked against the measured degree.
 
     Raises
     ------
@@ -447,4 +472,5 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
         prediction_threshold=_rel_bound(2.0 * eps * (1.0 + float(np.sum(np.abs(u1))) / amplitude), y1 - omega),
         causality_threshold=causality_threshold, toeplitz_threshold=toeplitz_threshold,
         markov_below_degree=probe.largest_below, markov_threshold=probe.threshold,
+        declared_feedthrough=declared_feedthrough, feedthrough_note=_feedthrough_note(declared_feedthrough, probe),
     )
