@@ -83,7 +83,7 @@ expression = "{expression}"
 """
 
 SMC = 'kind = "smc"\nalpha = 0.5\ngamma = "auto"'
-P = 'kind = "p"\nalpha = 0.5\ngamma = "auto"'
+P = 'kind = "p"\nalpha = 0.5\ngamma = "proposed"'
 
 
 def build_test_plants(root: Path) -> dict[str, Path]:
