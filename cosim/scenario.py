@@ -45,6 +45,9 @@ Format (every key is documented in the README, section "Scenario format")::
     gains = 0.2                         # k_i, scalar or list of N, |1 - k_i| < 1
     z0 = "zero"                         # zero | k_e0 (theta_hat_0 = 0) | list of N
     l = "auto"                          # number, or auto (Theorem 3)
+
+    [verify]                            # optional: what `smcilc verify` requires for exit 0
+    require = ["optimal", "converges", "well_posed", "cosim_consistent"]   # the default
 """
 
 from __future__ import annotations
@@ -67,13 +70,16 @@ LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
 GAMMA_RULES = ("auto", "proposed")
+VERIFY_ANSWERS = ("optimal", "converges", "monotone", "well_posed", "cosim_consistent", "paper_conditions")
+"""The certificate's answers (``optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
+VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consistent")
 PLANT_KINDS = ("auto", "cs", "me")
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
-         "observer"},
+         "observer", "verify"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
               "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
               "allow_local_output"},
@@ -81,6 +87,7 @@ _KEYS = {
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
     "observer": {"gains", "z0", "l"},
+    "verify": {"require"},
 }
 
 
@@ -151,6 +158,13 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class VerifyConfig:
+    """``[verify]``: the answers ``smcilc verify`` requires to be ``yes`` for exit status 0."""
+
+    require: tuple[str, ...] = VERIFY_DEFAULT_REQUIRE
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; paths inside are absolute."""
 
@@ -165,6 +179,7 @@ class Scenario:
     disturbance: DisturbanceConfig
     law: LawConfig
     observer: ObserverConfig | None
+    verify: VerifyConfig = VerifyConfig()
 
     def to_dict(self) -> dict:
         """The resolved scenario as plain JSON-able data."""
@@ -375,6 +390,18 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
     return ObserverConfig(gains=gains, z0=z0, l=r.number(t, "l", "observer", default="auto", auto=True))
 
 
+def _verify(r: _Reader, t: dict | None) -> VerifyConfig:
+    if t is None or "require" not in t:
+        return VerifyConfig()
+    req = t["require"]
+    if not isinstance(req, list) or not all(isinstance(x, str) for x in req):
+        raise r.fail("verify.require", f"expected a list of answer names, found {req!r}")
+    bad = [x for x in req if x not in VERIFY_ANSWERS]
+    if bad:
+        raise r.fail("verify.require", f"unknown answer {bad[0]!r}; allowed: {', '.join(VERIFY_ANSWERS)}")
+    return VerifyConfig(require=tuple(req))
+
+
 def apply_overrides(data: dict, overrides: Mapping[str, object], origin: str) -> dict:
     """A copy of raw scenario data with dotted keys replaced, before validation.
 
@@ -463,6 +490,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
         plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
         law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        verify=_verify(r, r.table(data, "verify", required=False)),
     )
 
 
