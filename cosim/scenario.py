@@ -335,7 +335,7 @@ def _law(r: _Reader, t: dict) -> LawConfig:
         if gamma != "proposed":
             gamma = r.number(t, "gamma", "law", default="auto", auto=True)
     needs_alpha = kind in ("armstrong", "smc") or gamma == "proposed"
-    if kind == "p" and "alpha" in t and not needs_alpha:
+    if kind == "p" and "alpha" in t and gamma == "auto":  # before gamma = "proposed" existed it meant the SMC gain
         raise r.fail("law.alpha", "not used by law kind 'p' unless gamma = \"proposed\" (the proposed law's "
                                   "gamma*, the paper's k1 = gamma_opt); with gamma = \"auto\" P-ILC designs its own "
                                   "gain")

@@ -139,12 +139,13 @@ def test_feedthrough_and_delayed_plants_learn(tmp_path, test_fmu_paths, name, ve
 def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
     path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], SMC_AUTO, 2, name="delay_two_smc")
     out = tmp_path / "verification"
-    assert main(["verify", str(path), "--out", str(out), "--quiet"]) in (0, 1)
+    assert main(["verify", str(path), "--out", str(out), "--quiet"]) == 0
     certificate = json.loads((out / "certificate.json").read_text())
-    checks = {c["name"]: c for c in certificate["checks"]}
-    radius = next(c for name, c in checks.items() if name.startswith("spectral radius"))
-    assert radius["values"]["h0"] == pytest.approx(1.0, rel=1e-12)  # C A Bu on the diagonal, not C Bu = 0
-    assert radius["passed"] and checks["gains used equal the predicted-RMS optimum"]["passed"]
+    answers = certificate["answers"]
+    assert answers["optimal"]["answer"] == answers["converges"]["answer"] == "yes"
+    theorem1 = next(c for c in certificate["checks"] if c["name"].startswith("Theorem 1"))
+    assert theorem1["values"]["interval"] == pytest.approx([0.0, 2.0], abs=1e-12)  # C A Bu = 1 on the diagonal
+    assert theorem1["values"]["dead_beat_gain"] == pytest.approx([1.0], rel=1e-12)  # not C Bu = 0
 
 
 def test_an_output_that_does_not_respond_to_the_input_is_refused(tmp_path, test_fmu_paths, capsys):
@@ -159,3 +160,15 @@ def test_an_output_that_does_not_respond_to_the_input_is_refused(tmp_path, test_
     short = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], P_AUTO, 2, horizon=1, name="short")
     with pytest.raises(InputError, match="longer horizon"):
         run_campaign(load_scenario(short))
+
+
+@pytest.mark.parametrize(("name", "version"), [("static_gain", 2), ("feedthrough_lag", 3), ("delay_two", 3)])
+def test_a_scenario_written_by_init_learns_and_verifies(tmp_path, test_fmu_paths, name, version):
+    scenario = tmp_path / f"{name}.toml"
+    assert main(["init", str(test_fmu_paths[name, version]), "--input", "u", "--output", "y", "--disturbance", "tau",
+                 "--out", str(scenario)]) == 0
+    assert main(["run", str(scenario), "--out", str(tmp_path / "run"), "--quiet", "--metrics-only"]) == 0
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["identification"]["relative_degree"] == (2 if name == "delay_two" else 0)
+    assert manifest["summary"]["final_rms"] <= 1e-6 * manifest["summary"]["initial_rms"]
+    assert main(["verify", str(scenario), "--out", str(tmp_path / "verification"), "--quiet"]) == 0
