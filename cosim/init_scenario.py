@@ -131,6 +131,7 @@ def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
     from cosim.campaign import design, identify_plant, reference
     from cosim.scenario import load_scenario
 
+    out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".toml", delete=False) as fh:
         fh.write(text.replace("{trials}", "1", 1))
     try:
