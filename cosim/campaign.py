@@ -26,7 +26,7 @@ import numpy as np
 
 from cosim.errors import InputError
 from cosim.fmi.instance import FmuInstance
-from cosim.fmi.plant import FmuPlant
+from cosim.fmi.worker import WorkerPlant, open_plant
 from cosim.ilc.gains import (
     WELL_POSED_MAX_COS2,
     GainSafety,
@@ -41,7 +41,7 @@ from cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, id
 from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
 from cosim.ilc.lifted import LiftedOperator, energy, rms
 from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import Scenario, ScenarioError
+from cosim.scenario import Scenario
 from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 from fmus.atomic import atomic_path, write_text_atomic
 
@@ -78,37 +78,6 @@ class CampaignResult:
     @property
     def summary(self) -> dict:
         return self.manifest["summary"]
-
-
-def open_plant(scenario: Scenario) -> FmuInstance:
-    """Open the scenario's FMU (building a bundled plant first if needed): the ONE place a plant is made.
-
-    ``plant.kind = "auto"`` takes co-simulation when the FMU declares it and model exchange otherwise.
-    A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError` naming the scenario file and key.
-    """
-    from cosim.fmi.description import read_description
-    from cosim.fmi.me import MePlant
-    from cosim.fmi.variables import VariableError
-
-    cfg = scenario.plant
-    if cfg.bundled is not None:
-        from fmus.build import ensure_bundled_fmu
-
-        path = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs").path
-    else:
-        path = cfg.fmu
-    kind = cfg.kind
-    if kind == "auto":
-        kind = "cs" if "cs" in read_description(path).kinds else "me"
-    common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
-                  start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
-                  probe_amplitude=cfg.identification_amplitude)
-    try:
-        if kind == "me":
-            return MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)
-        return FmuPlant(path, **common)
-    except VariableError as exc:
-        raise ScenarioError(f"{scenario.path}: {exc}") from None
 
 
 def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -287,7 +256,7 @@ def _first_below(values: np.ndarray, threshold: float) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def identify_plant(scenario: Scenario, plant: FmuInstance) -> Identification:
+def identify_plant(scenario: Scenario, plant: FmuInstance | WorkerPlant) -> Identification:
     """Identify the scenario's plant (relative degree, H, checks) at its amplitude, seed and solver tolerance.
 
     Raises
@@ -305,25 +274,31 @@ def identify_plant(scenario: Scenario, plant: FmuInstance) -> Identification:
                          "horizon)") from None
 
 
-def run_campaign(scenario: Scenario, plant: FmuInstance | None = None, identification: Identification | None = None,
-                 progress: bool = False, keep_signals: bool = True) -> CampaignResult:
+def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = None,
+                 identification: Identification | None = None, progress: bool = False, keep_signals: bool = True,
+                 in_process: bool = False) -> CampaignResult:
     """Run one scenario on its FMU.
 
     Parameters
     ----------
     scenario : Scenario
-    plant : FmuInstance, optional
-        An already opened FMU (reused across campaigns); opened and closed here otherwise.
+    plant : FmuInstance or WorkerPlant, optional
+        An already opened plant (reused across campaigns); opened and closed here otherwise: in a
+        worker process (:class:`~cosim.fmi.worker.WorkerPlant`, with the scenario's trial timeout and
+        memory limit) unless ``in_process``.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
     progress : bool
         Show a progress bar on stderr.
     keep_signals : bool
         Keep the per-trial signals (memory O(N K)); False keeps only the metrics.
+    in_process : bool
+        Open the FMU in this process (for debugging and the benchmark floor: no timeout, memory limit
+        or protection against a crashing FMU).
     """
     with contextlib.ExitStack() as stack:
         if plant is None:
-            plant = stack.enter_context(open_plant(scenario))
+            plant = stack.enter_context(open_plant(scenario) if in_process else WorkerPlant(scenario))
         start = time.perf_counter()
         n, trials = scenario.horizon, scenario.trials
         if identification is None:

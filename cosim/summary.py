@@ -33,6 +33,8 @@ def summary_table(results: Iterable) -> str:
 
 def run_summary(result) -> str:
     """What ``smcilc run`` prints under the table: the plant, wall time, identified assumptions and gain safety."""
+    from cosim.ilc.lifted import format_bytes  # scipy: not needed by the CLI's other commands
+
     info, ident = result.manifest["plant"], result.manifest["identification"]
     d = ident["relative_degree"]
     degree = {0: "direct feedthrough: e(t) updates u(t)", 1: "e(t+1) updates u(t), as in the paper"}.get(
@@ -48,7 +50,9 @@ def run_summary(result) -> str:
              f"trial loop {loop}); wall time {result.manifest['wall_time_s']:.2f} s",
              f"assumptions (identified from {ident['trials']} FMU trials): relative degree {d} ({degree}), "
              f"first Markov parameter {ident['first_markov']:.4g}, repeatable trials: {repeat}, "
-             f"superposition error {ident['superposition_rel_error']:.2g} ({linear})"]
+             f"superposition error {ident['superposition_rel_error']:.2g} ({linear})",
+             f"lifted model: {ident['structure']} H of {format_bytes(ident['H_bytes'])} ({ident['structure_reason']}); "
+             f"prediction error {ident['prediction_rel_error']:.2g}"]
     if ident.get("feedthrough_note"):
         lines.append(f"WARNING: {ident['feedthrough_note']}")
     safety = result.manifest["gains"].get("safety")
