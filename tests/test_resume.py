@@ -46,7 +46,7 @@ def test_plant_failure_writes_finished_trials_and_resume_gives_identical_files(t
     """The FMU returns an error status in a campaign trial; a fresh worker on --resume does not hit it again."""
     clean, faulty = tmp_path / "clean.toml", tmp_path / "faulty.toml"
     clean.write_text(scenario_text(faulty_fmu, "none", trials=8, law=LAWS[law]))
-    faulty.write_text(scenario_text(faulty_fmu, "error", after=14, trials=8, law=LAWS[law]))
+    faulty.write_text(scenario_text(faulty_fmu, "error", after=17, trials=8, law=LAWS[law]))  # 10 identification trials
     assert main(["run", str(clean), "--out", str(tmp_path / "a"), "--quiet", "--in-process"]) == 0
     out = tmp_path / "b"
     assert main(["run", str(faulty), "--out", str(out), "--quiet"]) == 3
