@@ -62,9 +62,9 @@ class CampaignResult:
         One entry per column of ``metrics.csv`` (length K each).
     signals : dict of ndarray or None
         ``u, y, e, tau, theta_hat, theta, omega`` of shape (K, N) (``omega_k`` is the u = 0
-        probe output, measured with an observer; ``nan`` where not measured; ``tau`` has
-        ``N + d - 1`` columns for a relative degree ``d >= 2``), ``y_d`` and ``t`` (the output
-        instants) of shape (N,); None when the campaign kept only the metrics.
+        probe output, measured with an observer; ``nan`` where not measured; ``tau`` holds the N
+        input samples, a plant of relative degree ``d >= 2`` also ran ``d - 1`` more of the same draw),
+        ``y_d`` and ``t`` (the output instants) of shape (N,); None when the campaign kept only the metrics.
     manifest : dict
         Resolved scenario, gains, plant, identification, versions, timings.
     identification : Identification or None
@@ -462,8 +462,6 @@ def _run_trials(scenario: Scenario, plant, info, identification: Identification,
     has_observer = scenario.observer is not None
     obs_gains = _observer_gains(scenario)
     metrics, sig, phases = state.metrics, state.signals, state.metrics["phase"]
-    if sig["tau"].shape[1] != plant.run_length(n):  # a fresh state: the disturbance covers every sample run
-        sig["tau"] = np.full((sig["tau"].shape[0], plant.run_length(n)), np.nan)
     u, v_prev, omega_next, gains, z0 = state.u, state.v_prev, state.omega_next, state.gains, state.z0
     law = None if state.law_state is None else _law_from_state(scenario, H, state)
     diverged_at = None
@@ -527,7 +525,7 @@ def _run_trials(scenario: Scenario, plant, info, identification: Identification,
                 theta = omega_k - omega_next
                 metrics["observer_rms_error"][k] = rms(theta - update.theta_hat)
             if keep_signals:
-                sig["u"][k], sig["y"][k], sig["e"][k], sig["tau"][k] = u, y, e, tau
+                sig["u"][k], sig["y"][k], sig["e"][k], sig["tau"][k] = u, y, e, tau[:n]  # d >= 2: d - 1 more run
                 if has_observer:
                     sig["theta_hat"][k], sig["theta"][k], sig["omega"][k] = update.theta_hat, theta, omega_k
             u = u + update.du

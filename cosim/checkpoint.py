@@ -177,7 +177,6 @@ class Checkpoint:
                "v_prev": state.v_prev, "gains": state.gains, "law_state": scalars,
                "law_arrays": sorted(arrays), "has_law": state.law_state is not None,
                "phase": list(state.metrics["phase"][:k]), "signals": sorted(state.signals),
-               "signal_widths": {name: int(rows.shape[1]) for name, rows in state.signals.items()},
                "signal_rows": k, "wall_s": wall_s}
         write_text_atomic(self.folder / "state.json", json.dumps(doc, default=_json_value) + "\n")
         self._last = time.monotonic()
@@ -215,11 +214,10 @@ class Checkpoint:
             metrics["phase"] = list(doc["phase"]) + [None] * (trials - k)
             signals = {}
             for name in doc["signals"]:
-                width = int(doc.get("signal_widths", {}).get(name, n))  # tau: N + d - 1 for a relative degree d >= 2
-                rows = np.full((trials, width) if keep_signals else (0, width), np.nan)
+                rows = np.full((trials, n) if keep_signals else (0, n), np.nan)
                 if keep_signals and k:
-                    data = np.fromfile(self.folder / f"{name}.f64", dtype=np.float64, count=k * width)
-                    rows[:k] = data.reshape(k, width)
+                    data = np.fromfile(self.folder / f"{name}.f64", dtype=np.float64, count=k * n)
+                    rows[:k] = data.reshape(k, n)
                 signals[name] = rows
             law_state = None
             if doc["has_law"]:

@@ -261,7 +261,7 @@ def run_isolated(scenario: Scenario, identification: Identification | None, stat
                 value = worker.run_job(job, _Region.bytes(trials, n, keep_signals), setup, on_update, watch)
             except PlantError as exc:
                 raise _failed(scenario, worker, region, known, exc, keep_signals, start) from None
-            reference_t = reference(scenario, worker)
+            reference_t = reference(scenario, worker, known["identification"].relative_degree)
     except PlantError as exc:
         if isinstance(exc, CampaignFailed):
             raise
@@ -294,7 +294,8 @@ def _failed(scenario: Scenario, worker: WorkerPlant, region: _Region, known: dic
         manifest = _result(scenario, known["info"], known["identification"], state, None, None, keep_signals,
                            time.perf_counter() - start, None, _failure_record(exc, stage), trials_done=k).manifest
     metrics, signals = region.copy(k)
-    reference_t = reference(scenario, worker) if k or keep_signals else None
+    ident = known["identification"]
+    reference_t = reference(scenario, worker, ident.relative_degree if ident else 1) if k or keep_signals else None
     result = CampaignResult(scenario=scenario, metrics=metrics,
                             signals={**signals, "y_d": reference_t[0], "t": reference_t[1]} if keep_signals else None,
                             manifest=manifest, identification=known["identification"])

@@ -14,6 +14,7 @@ from cosim.campaign import CampaignResult
 from cosim.fmi.worker import WorkerPlant
 from cosim.ilc.identify import AlignedPlant
 from cosim.scenario import Scenario, ScenarioError
+from cosim.signals import Disturbance
 from fmus.build import sha256_file
 
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")
@@ -61,9 +62,11 @@ def _theta(result: CampaignResult) -> tuple[np.ndarray, str]:
     if scenario.disturbance.kind == "none":
         return np.zeros((trials, n)), "no disturbance: omega_k is the same free response on every trial"
     theta = np.full((trials, n), np.nan)
+    dist = scenario.disturbance
     with WorkerPlant(scenario) as fmu:
         plant, zeros = AlignedPlant(fmu, result.identification.relative_degree), np.zeros(n)  # as the campaign ran
-        theta[0] = plant.trial(zeros, sig["tau"][0], 0) - plant.trial(zeros, sig["tau"][1], 1)
+        draws = Disturbance(dist.kind, plant.run_length(n), seed=dist.seed, csv_path=dist.csv, csv_column=dist.column)
+        theta[0] = plant.trial(zeros, draws.trial(0), 0) - plant.trial(zeros, draws.trial(1), 1)  # the campaign's tau
     return theta, "measured for trial 0 by two u = 0 probe trials (verify), unknown for later trials"
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim.campaign import _fresh_state, run_campaign
+from cosim.campaign import run_campaign
 from cosim.cli import main
 from cosim.errors import InputError
 from cosim.fmi.plant import FmuPlant
@@ -174,22 +174,19 @@ def test_a_scenario_written_by_init_learns_and_verifies(tmp_path, test_fmu_paths
     assert main(["verify", str(scenario), "--out", str(tmp_path / "verification"), "--quiet"]) == 0
 
 
-def test_checkpoint_keeps_the_wider_disturbance_of_a_delayed_plant(tmp_path, test_fmu_paths):
-    """Relative degree 2: tau covers N + 1 samples; a checkpoint saves and restores those rows whole."""
-    from cosim.checkpoint import Checkpoint
 
-    path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], P_AUTO, 4, horizon=8, name="delayed")
+def test_a_delayed_plant_sees_its_disturbance_past_the_horizon(tmp_path, test_fmu_paths, test_specs):
+    """d = 2: trial k runs N + 1 samples of the seeded draw; signals keep its N input samples."""
+    from cosim.signals import Disturbance
+
+    path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], P_AUTO, 3, horizon=8, name="delayed")
     text = path.read_text().replace("[reference]", 'disturbance = "tau"\n[reference]')
     path.write_text(text + '[disturbance]\nkind = "paper_example2"\nseed = 3\n')
-    scenario = load_scenario(path)
-    result = run_campaign(scenario, in_process=True)
-    tau = result.signals["tau"]
-    assert tau.shape == (4, 9) and np.all(np.isfinite(tau))
-    checkpoint = Checkpoint(tmp_path / "checkpoint")
-    checkpoint.start(scenario, True, result.manifest["plant"]["sha256"], result.identification)
-    state = _fresh_state(scenario, True)
-    state.k, state.signals = 2, {**{k: v.copy() for k, v in state.signals.items()}, "tau": tau.copy()}
-    checkpoint.save(state, 1.0)
-    loaded, ident = Checkpoint(tmp_path / "checkpoint").load(scenario, True, 4, 8)
-    np.testing.assert_array_equal(loaded.signals["tau"][:2], tau[:2])
-    assert loaded.signals["tau"].shape == (4, 9) and ident.relative_degree == 2
+    result = run_campaign(load_scenario(path))  # in the worker process
+    draws = Disturbance("paper_example2", 9, seed=3)
+    spec = test_specs["delay_two"]
+    for k in range(3):
+        tau = draws.trial(k)
+        np.testing.assert_array_equal(result.signals["tau"][k], tau[:8])
+        y_ref, _ = simulate(spec, np.append(result.signals["u"][k], [0.0, 0.0]), np.append(tau, 0.0))
+        np.testing.assert_allclose(result.signals["y"][k], y_ref[2:10], rtol=1e-12, atol=1e-14)
