@@ -60,7 +60,7 @@ class Kit:
 
     def fault(self, fault: str, **kwargs) -> list[str]:
         """A campaign whose FMU misbehaves; by default in doStep at sample 2 of campaign trial 1."""
-        kwargs.setdefault("after", 10)  # 2 restart-check probes, 7 identification trials, trial 0: then trial 1
+        kwargs.setdefault("after", 13)  # 2 restart-check probes, 10 identification trials, trial 0: then trial 1
         return ["run", str(self.scenario(self.fmu(), fault, **kwargs))]
 
     def instantiate_fault(self, code: int) -> list[str]:
@@ -178,7 +178,7 @@ CASES = [
     Case("closes_all_files", lambda k: k.fault("close_fds"), 3, ("ended the worker process",)),
     Case("writes_garbage", lambda k: k.fault("garbage"), 3, ("not a message",)),
     Case("crash_in_identification", lambda k: k.fault("segfault", after=4), 3,
-         ("SIGSEGV", "identification trial 3 of 7")),
+         ("SIGSEGV", "identification trial 3 of 10")),
     Case("error_in_initialisation", lambda k: k.fault("error", step=-1, after=0), 3, ("initialisation failed",)),
     Case("hang_in_initialisation", lambda k: k.fault("hang", step=-1, after=0, extra_plant="trial_timeout = 1"), 3,
          ("trial timeout of 1 s while opening the FMU",)),
@@ -243,7 +243,7 @@ CASES = [
          ("--trials: expected an integer >= 1, found 0",)),
     Case("tiny_memory_option", lambda k: ["run", str(bundled_scenarios()["gantry_nominal_p"]), "--memory-limit", "1"],
          2, ("--memory-limit: expected at least 64 MB",)),
-    Case("verify_huge_gamma", lambda k: ["verify", k.gantry('gamma = "auto"', 'gamma = 1e300')[1]], 2,
+    Case("verify_huge_gamma", lambda k: ["verify", k.gantry('gamma = "proposed"', 'gamma = 1e300')[1]], 2,
          ("'law.gamma': 1e+300 is beyond",)),
 ]
 # runs that must succeed although the FMU is noisy: a faulty FMU never makes smcilc exit 0, a noisy one does
