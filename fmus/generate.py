@@ -9,7 +9,10 @@ provides), the standard FMI headers, and for FMI 3.0
 1 ``tau``, 2 ``y``, then the states ``x[i]``, the initial states ``x0[i]``, the
 physical parameters, (declared in FMI 3.0 only) ``time``, and in the model
 exchange variant of a continuous plant (``kind="me"``: the importer integrates
-the right-hand side itself) the derivatives ``der(x[i])``.
+the right-hand side itself) the derivatives ``der(x[i])``.  A plant with direct
+feedthrough (``D`` or ``Dtau`` non-zero) declares in ModelStructure the inputs
+its output depends on directly; without it the sources are the same as before
+feedthrough existed.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ def _spec_payload(spec: PlantSpec) -> dict:
         "time_unit": spec.time_unit, "state_names": list(spec.state_names), "units": spec.units,
         "descriptions": spec.descriptions, "description": spec.description, "source": spec.source,
         "A": arr(spec.A), "Bu": arr(spec.Bu), "Btau": arr(spec.Btau), "C": arr(spec.C),
-        "x0": arr(spec.x0), "substeps": spec.substeps, "rhs_source": spec.rhs_source,
+        "x0": arr(spec.x0), "D": spec.D, "Dtau": spec.Dtau, "substeps": spec.substeps, "rhs_source": spec.rhs_source,
         "parameters": [[p.name, p.value, p.unit, p.description] for p in spec.parameters],
     }
 
@@ -95,6 +98,8 @@ def model_header(spec: PlantSpec, token: str, kind: str = "cs") -> str:
         f"static const double C_ROW[NX] = {_c_vector(spec.C)};",
         f"static const double X0_START[NX] = {_c_vector(spec.x0)};",
     ]
+    if spec.has_feedthrough:
+        lines += ["#define PLANT_FEEDTHROUGH 1", f"#define D_U {spec.D!r}", f"#define D_TAU {spec.Dtau!r}"]
     if spec.is_discrete:
         rows = ", ".join(_c_vector(row) for row in spec.A)
         lines += [
@@ -163,6 +168,22 @@ def _unit_definitions(spec: PlantSpec) -> str:
     return f"  <UnitDefinitions>\n{body}\n  </UnitDefinitions>\n"
 
 
+def _output_dependencies(spec: PlantSpec, fmi_version: int, kind: str) -> str:
+    """The ``dependencies`` attributes of the output in ModelStructure (none without feedthrough).
+
+    With ``D`` or ``Dtau`` non-zero the output lists the inputs it depends on directly (and, for model
+    exchange, the continuous states it is computed from).
+    """
+    direct = [vr for vr, gain in ((0, spec.D), (1, spec.Dtau)) if gain != 0.0]  # value references of u, tau
+    if not direct:
+        return ""
+    if kind == "me":
+        direct += list(range(3, 3 + spec.nx))  # x[i]
+    refs = [vr + 1 for vr in direct] if fmi_version == 2 else direct  # FMI 2: 1-based indices
+    return (f" dependencies=\"{' '.join(map(str, refs))}\" "
+            f"dependenciesKind=\"{' '.join('dependent' for _ in refs)}\"")
+
+
 def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str = "cs") -> str:
     """The ``modelDescription.xml`` text for a spec, FMI version and kind."""
     head = (f"modelName={quoteattr(spec.name)} description={quoteattr(spec.description)} "
@@ -172,6 +193,7 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
     variables = "\n".join(_variables(spec, fmi_version, kind))
     units = _unit_definitions(spec)
     nx, me = spec.nx, kind == "me"
+    deps = _output_dependencies(spec, fmi_version, kind)
     if fmi_version == 2:
         sources = f"      <SourceFiles>\n        <File name=\"{wrapper_name(2)}\"/>\n      </SourceFiles>"
         if me:
@@ -179,7 +201,7 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
                          "canSerializeFMUstate=\"false\" canNotUseMemoryManagementFunctions=\"true\">\n"
                          f"{sources}\n  </ModelExchange>\n")
             der = range(2 * nx + len(spec.parameters) + 4, 3 * nx + len(spec.parameters) + 4)  # FMI 2 indices
-            structure = ("    <Outputs>\n      <Unknown index=\"3\"/>\n    </Outputs>\n    <Derivatives>\n"
+            structure = (f"    <Outputs>\n      <Unknown index=\"3\"{deps}/>\n    </Outputs>\n    <Derivatives>\n"
                          + "".join(f"      <Unknown index=\"{i}\"/>\n" for i in der) + "    </Derivatives>\n"
                          "    <InitialUnknowns>\n      <Unknown index=\"3\"/>\n"
                          + "".join(f"      <Unknown index=\"{i}\"/>\n" for i in (*range(4, 4 + nx), *der))
@@ -189,7 +211,7 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
                          "canHandleVariableCommunicationStepSize=\"true\" canGetAndSetFMUstate=\"true\" "
                          "canSerializeFMUstate=\"false\" "
                          f"canNotUseMemoryManagementFunctions=\"true\">\n{sources}\n  </CoSimulation>\n")
-            structure = ("    <Outputs>\n      <Unknown index=\"3\"/>\n    </Outputs>\n"
+            structure = (f"    <Outputs>\n      <Unknown index=\"3\"{deps}/>\n    </Outputs>\n"
                          "    <InitialUnknowns>\n      <Unknown index=\"3\"/>\n    </InitialUnknowns>\n")
         return (
             "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
@@ -203,7 +225,7 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
         interface = (f"  <ModelExchange modelIdentifier=\"{spec.name}\" canGetAndSetFMUState=\"true\" "
                      "canSerializeFMUState=\"false\"/>\n")
         der = range(2 * nx + len(spec.parameters) + 4, 3 * nx + len(spec.parameters) + 4)  # value references
-        structure = ("    <Output valueReference=\"2\"/>\n"
+        structure = (f"    <Output valueReference=\"2\"{deps}/>\n"
                      + "".join(f"    <ContinuousStateDerivative valueReference=\"{vr}\"/>\n" for vr in der)
                      + "    <InitialUnknown valueReference=\"2\"/>\n"
                      + "".join(f"    <InitialUnknown valueReference=\"{vr}\"/>\n" for vr in (*range(3, 3 + nx), *der)))
@@ -212,7 +234,7 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
                      "canGetAndSetFMUState=\"true\" canSerializeFMUState=\"false\" "
                      "canReturnEarlyAfterIntermediateUpdate=\"false\" hasEventMode=\"false\" "
                      "providesIntermediateUpdate=\"false\"/>\n")
-        structure = "    <Output valueReference=\"2\"/>\n    <InitialUnknown valueReference=\"2\"/>\n"
+        structure = f"    <Output valueReference=\"2\"{deps}/>\n    <InitialUnknown valueReference=\"2\"/>\n"
     return (
         "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
         f"<fmiModelDescription fmiVersion=\"3.0\" {head} instantiationToken=\"{token}\">\n"

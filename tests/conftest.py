@@ -1,4 +1,4 @@
-"""Shared fixtures: the bundled plant FMUs, built once per test session."""
+"""Shared fixtures: the bundled plant FMUs and the test plants, built once per test session."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import pytest
 
 from fmus.build import build_fmu
 from fmus.generate import kinds_of
-from fmus.spec import bundled_specs
+from fmus.spec import bundled_specs, load_spec
+
+TEST_PLANT_DIR = Path(__file__).parent / "data" / "plants"
 
 
 @pytest.fixture(scope="session")
@@ -75,6 +77,19 @@ def array_fmu(tmp_path_factory):
 
     return str(build_array_fmu(tmp_path_factory.mktemp("array"), A=[[0.6, 0.2], [0.0, 0.5]],
                                B=[[1.0, 0.5], [0.3, 0.0]], C=[[1.0, 0.0], [0.0, 1.0]], x0=[0.0, 0.0]))
+
+
+@pytest.fixture(scope="session")
+def test_specs():
+    """The test plant specs of ``tests/data/plants`` (not bundled: feedthrough, delay, no response), by name."""
+    return {p.stem: load_spec(p) for p in sorted(TEST_PLANT_DIR.glob("*.toml"))}
+
+
+@pytest.fixture(scope="session")
+def test_fmu_paths(tmp_path_factory, test_specs):
+    """Path of each test plant's FMU, keyed by (plant name, FMI version)."""
+    out = tmp_path_factory.mktemp("test_plants")
+    return {(name, v): build_fmu(spec, v, out).path for name, spec in test_specs.items() for v in (2, 3)}
 
 
 @pytest.fixture(scope="session")

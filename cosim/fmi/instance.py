@@ -47,6 +47,8 @@ from cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
 from fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+SAMPLES = ("end", "start")
+"""When a trial reads the output of each step: at its end (y(t+1)) or at its start, after the inputs (y(t))."""
 IO_TYPES = ("Real", "Float64")
 KIND_NAMES = {"cs": "co-simulation", "me": "model exchange"}
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
@@ -415,11 +417,12 @@ class FmuInstance:
         self._needs_restart = True
 
     # -- trials --------------------------------------------------------------------------------------------
-    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
-        """One trial from the current state: y(1..N) for u(0..N-1), tau(0..N-1)."""
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
+        """One trial from the current state: y(1..N) (y(0..N-1) ``at_start``) for u(0..N-1), tau(0..N-1)."""
         raise NotImplementedError
 
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0,
+              sample: str = "end") -> np.ndarray:
         """Run one trial from the initial state.
 
         Parameters
@@ -430,12 +433,18 @@ class FmuInstance:
             Disturbance tau(0..N-1); zeros when omitted.
         k : int or str
             Trial number, or a label such as ``"identification trial 3 of 16"``, used in error messages.
+        sample : {"end", "start"}
+            When the output of step t is read: ``"end"`` at the end of the step, giving y(t+1) (the
+            paper's convention); ``"start"`` after setting u(t), tau(t), before the step, giving y(t) --
+            what an output with direct feedthrough from u needs.
 
         Returns
         -------
         ndarray, shape (N,)
-            Output y(1..N).
+            Output y(1..N) (``sample="end"``) or y(0..N-1) (``sample="start"``).
         """
+        if sample not in SAMPLES:
+            raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.ascontiguousarray(u, dtype=float)
         n = u.size
         tau = np.zeros(n) if tau is None else np.ascontiguousarray(tau, dtype=float)
@@ -449,11 +458,12 @@ class FmuInstance:
         if self._needs_restart:
             self.restart()
         self._needs_restart = True
-        y = self._simulate(u, tau, k)
+        y = self._simulate(u, tau, k, sample == "start")
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(
-                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output y(t+1) is not finite ({y[bad[0]]})",
+                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output {'y(t)' if sample == 'start' else 'y(t+1)'} "
+                f"is not finite ({y[bad[0]]})",
                 trial=k, sample=int(bad[0]), cause="non-finite",
             )
         return y

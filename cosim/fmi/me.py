@@ -14,7 +14,7 @@
    by bisection on the dense output to 1e-12 relative) and handling *step events*
    (``completedIntegratorStep`` asks for event mode); each event runs the event iteration
    (``newDiscreteStates`` / ``updateDiscreteStates`` until no new discrete states are needed);
-3. y(t+1) is read.
+3. y(t+1) is read (``sample="start"``: y(t) is read after step 1 instead, for a direct feedthrough).
 
 Solvers (``[plant] solver``): ``"cvode"`` -- SUNDIALS CVode (BDF, Newton with a dense Jacobian) as
 shipped in fmpy (``fmpy.sundials``), with a stop time at each sample and event so it never
@@ -131,16 +131,16 @@ class MePlant(FmuInstance):
             return self._fmu.getFloat64([port.value_reference], nValues=port.size)[port.index]
         return self._fmu.getReal([port.value_reference])[0]
 
-    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         try:
-            return self._integrate(u, tau, k)
+            return self._integrate(u, tau, k, at_start)
         except FmuError:
             raise
         except Exception as exc:  # noqa: BLE001 - fmpy/CVode report FMI and solver errors as exceptions
             raise FmuError(f"{self.path}: {trial_name(k)}: {exc}; FMU log: {self._log_tail()}", trial=k,
                            cause="status") from None
 
-    def _integrate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
+    def _integrate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         fmu, n = self._fmu, u.size
         t0, h = self.start_time, self.step_size
         y = np.empty(n)
@@ -156,6 +156,8 @@ class MePlant(FmuInstance):
             self._set_inputs(row)
             next_event = self._event_iteration()
             fmu.enterContinuousTimeMode()
+            if at_start:  # y(t) with u(t) applied: the instant a direct feedthrough acts
+                y[t] = self._get_output()
             stepper.reset(time)
             t_end = t0 + (t + 1) * h
             while not _close(time, t_end):
@@ -171,7 +173,8 @@ class MePlant(FmuInstance):
                 if state_event or time_event or step_event:
                     next_event = self._event(time)
                     stepper.reset(time)
-            y[t] = self._get_output()
+            if not at_start:
+                y[t] = self._get_output()
         return y
 
     def _info_extra(self) -> dict:

@@ -2,13 +2,14 @@
 
 :class:`FmuPlant` opens an FMI 2.0 or 3.0 co-simulation FMU once, instantiates it once, and runs
 trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls doStep(h) at t0 + t*h and reads
-``y(t+1)``.  Opening, start values and the (checked) restart between trials are
-:class:`cosim.fmi.instance.FmuInstance`'s.  A trial runs in the native trial loop
-(:mod:`cosim.fmi.native`: one C call steps the whole trial through the FMU's own function pointers)
-when it can be compiled, else in a ctypes loop calling the same C functions with preallocated ctypes
-arrays; both check every returned status, pass identical arguments and report a failure with the same
-message.  An FMI 3 array input or output is exchanged whole each sample (the other elements keep their
-start values); such FMUs run in the ctypes loop.
+``y(t+1)`` (``sample="end"``), or reads ``y(t)`` after setting the inputs and before the doStep
+(``sample="start"``, for an output with direct feedthrough; always in the ctypes loop).  Opening,
+start values and the (checked) restart between trials are :class:`cosim.fmi.instance.FmuInstance`'s.
+A trial runs in the native trial loop (:mod:`cosim.fmi.native`: one C call steps the whole trial
+through the FMU's own function pointers) when it can be compiled, else in a ctypes loop calling the
+same C functions with preallocated ctypes arrays; both check every returned status, pass identical
+arguments and report a failure with the same message.  An FMI 3 array input or output is exchanged
+whole each sample (the other elements keep their start values); such FMUs run in the ctypes loop.
 """
 
 from __future__ import annotations
@@ -204,21 +205,24 @@ class FmuPlant(FmuInstance):
                                                     self.step_size, out=out)
         return buffers
 
-    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str) -> np.ndarray:
+    def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         buffers = self._trial_buffers(u.size)
         buffers.inputs[:, self._u_col] = u
         if self._tau_col is not None:
             buffers.inputs[:, self._tau_col] = tau
         if u.size:
-            self._run(buffers, k)
+            self._run(buffers, k, at_start)
         return buffers.outputs[:, self.output_port.index].copy()
 
-    def _run(self, buffers: _TrialBuffers, k: int | str) -> None:
-        """Step the FMU through one trial; inputs and outputs live in ``buffers``."""
-        if self.trial_loop == "native":
+    def _run(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
+        """Step the FMU through one trial; inputs and outputs live in ``buffers``.
+
+        The output row of step t is read after its doStep, or before it when ``at_start`` (ctypes loop only).
+        """
+        if self.trial_loop == "native" and not at_start:
             self._run_native(buffers, k)
         else:
-            self._run_ctypes(buffers, k)
+            self._run_ctypes(buffers, k, at_start)
 
     def _run_native(self, buffers: _TrialBuffers, k: int | str) -> None:
         """One C call runs the trial; it stops at the first failing status and says where."""
@@ -233,7 +237,7 @@ class FmuPlant(FmuInstance):
     def _native_warning(self, call: int, t: int) -> None:
         self._fail(1, CALLS[call], self._trial_k, t)
 
-    def _run_ctypes(self, buffers: _TrialBuffers, k: int | str) -> None:
+    def _run_ctypes(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
         """The fallback loop: three ctypes calls per sample, every status checked."""
         comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
@@ -246,23 +250,33 @@ class FmuPlant(FmuInstance):
                 status = set_(comp, in_vr, n_in, row, n_values)
                 if status:
                     fail(status, CALLS[0], k, t)
+                if at_start:
+                    status = get(comp, out_vr, one, out, n_out)
+                    if status:
+                        fail(status, CALLS[2], k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
                     fail(status, CALLS[1], k, t)
-                status = get(comp, out_vr, one, out, n_out)
-                if status:
-                    fail(status, CALLS[2], k, t)
+                if not at_start:
+                    status = get(comp, out_vr, one, out, n_out)
+                    if status:
+                        fail(status, CALLS[2], k, t)
         else:
             for t, time_t, row, out in buffers.steps:
                 status = set_(comp, in_vr, n_in, row)
                 if status:
                     fail(status, CALLS[0], k, t)
+                if at_start:
+                    status = get(comp, out_vr, one, out)
+                    if status:
+                        fail(status, CALLS[2], k, t)
                 status = do_step(comp, time_t, h, flag)
                 if status:
                     fail(status, CALLS[1], k, t)
-                status = get(comp, out_vr, one, out)
-                if status:
-                    fail(status, CALLS[2], k, t)
+                if not at_start:
+                    status = get(comp, out_vr, one, out)
+                    if status:
+                        fail(status, CALLS[2], k, t)
 
     def _fail(self, status: int, what: str, k: int | str, t: int) -> None:
         name = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
@@ -275,4 +289,6 @@ class FmuPlant(FmuInstance):
         )
 
     def _info_extra(self) -> dict:
-        return {"trial_loop": self.trial_loop, "trial_loop_note": self.trial_loop_note}
+        # the FMU's own solver runs at its DefaultExperiment tolerance (none is passed at setup)
+        return {"trial_loop": self.trial_loop, "trial_loop_note": self.trial_loop_note,
+                "tolerance": self.description.default_experiment["tolerance"]}

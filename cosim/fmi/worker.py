@@ -57,7 +57,7 @@ import numpy as np
 
 from cosim.errors import InputError, PlantError, trial_name
 from cosim.fmi.archive import FmuError, FmuInputError
-from cosim.fmi.instance import FmuInstance
+from cosim.fmi.instance import SAMPLES, FmuInstance
 from cosim.fmi.native import native_library, trial_loop_choice
 from cosim.fmi.plant import FmuPlant
 
@@ -74,7 +74,7 @@ CLOSE_TIMEOUT_S = 5.0
 _HEADER = struct.Struct("<cI")
 MAX_MESSAGE_BYTES = 64 << 20
 _FROM_WORKER = frozenset((b"S", b"V", b"K", b"E", b"U"))
-_TRIAL = struct.Struct("<I?")
+_TRIAL = struct.Struct("<I??")  # samples, tau given, output read at the start of each step
 _RSS = struct.Struct("<q")
 _WORKER_PREFIX = "smcilc-worker-"
 
@@ -351,8 +351,11 @@ class WorkerPlant:
         self.pid: int = self._proc.pid
 
     # -- plant interface ---------------------------------------------------------------------------------
-    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
-        """Run one trial in the worker; see :meth:`cosim.fmi.plant.FmuPlant.trial`."""
+    def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0,
+              sample: str = "end") -> np.ndarray:
+        """Run one trial in the worker; see :meth:`cosim.fmi.instance.FmuInstance.trial`."""
+        if sample not in SAMPLES:
+            raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.asarray(u, dtype=float)
         n = u.size
         if n > self._arrays.capacity:
@@ -363,7 +366,7 @@ class WorkerPlant:
             arrays.tau[:n] = tau
         arrays.y[:n] = np.nan
         self._check_alive()
-        _send(self._sock, b"T", _TRIAL.pack(n, tau is not None) + _label(k))
+        _send(self._sock, b"T", _TRIAL.pack(n, tau is not None, sample == "start") + _label(k))
         kind, payload = self._reply(self.trial_timeout, k, n)
         if kind != b"K":
             self._fail("protocol", f"the worker answered a trial with message {kind!r}", k, n)
@@ -671,8 +674,9 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
             break
         try:
             if kind == b"T":
-                n, has_tau = _TRIAL.unpack_from(payload)
-                y = plant.trial(arrays.u[:n], arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]))
+                n, has_tau, at_start = _TRIAL.unpack_from(payload)
+                y = plant.trial(arrays.u[:n], arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]),
+                                sample="start" if at_start else "end")
                 arrays.y[:n] = y
                 _send(sock, b"K", _RSS.pack(resident()))
             elif kind == b"R":
