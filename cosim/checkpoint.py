@@ -7,9 +7,10 @@ the campaign is interrupted (Ctrl-C, SIGKILL) or its plant fails, so that ``--re
     Format version, the scenario key (:func:`scenario_key`), the FMU's sha256, the trials done ``k``, the
     gains and how they were designed, the scalars of the law's state (its latched phase...), ``V`` of the
     last trial, the phases so far and the wall time so far.  Written last: the commit point.
-``state.npz``
-    ``u_k``, the observer's ``z_0`` and the scalars' array companions (``z_k``...), the probe output
-    ``omega_k`` of the next trial, and the metrics of trials ``0..k-1``.
+``state-<k>.npz``
+    Named by ``state.json``, so the commit point never pairs with the arrays of another save: ``u_k``, the
+    observer's ``z_0`` and the scalars' array companions (``z_k``...), the probe output ``omega_k`` of the next
+    trial, and the metrics of trials ``0..k-1``.
 ``identification.npz``
     The lifted model identified from the FMU (written once), so a resumed campaign does not identify again.
 ``<signal>.f64``
@@ -168,17 +169,21 @@ class Checkpoint:
         scalars, arrays = _split(state.law_state)
         numeric = {f"metric.{c}": v[:k] for c, v in state.metrics.items() if c != "phase"}
         optional = {"omega_next": state.omega_next, "z0": state.z0}
-        with atomic_path(self.folder / "state.npz") as tmp, open(tmp, "wb") as fh:
+        arrays_name = f"state-{k}.npz"
+        with atomic_path(self.folder / arrays_name) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, u=state.u, **numeric, **{f"law.{n}": v for n, v in arrays.items()},
                      **{n: v for n, v in optional.items() if v is not None})
             fh.flush()
             os.fsync(fh.fileno())
-        doc = {"format": FORMAT, "scenario_key": self._key, "fmu_sha256": self._fmu, "k": k,
+        doc = {"format": FORMAT, "scenario_key": self._key, "fmu_sha256": self._fmu, "k": k, "arrays": arrays_name,
                "v_prev": state.v_prev, "gains": state.gains, "law_state": scalars,
                "law_arrays": sorted(arrays), "has_law": state.law_state is not None,
                "phase": list(state.metrics["phase"][:k]), "signals": sorted(state.signals),
                "signal_rows": k, "wall_s": wall_s}
         write_text_atomic(self.folder / "state.json", json.dumps(doc, default=_json_value) + "\n")
+        for old in self.folder.glob("state-*.npz"):  # only after the commit point names the new one
+            if old.name != arrays_name:
+                old.unlink(missing_ok=True)
         self._last = time.monotonic()
 
     def load(self, scenario: Scenario, keep_signals: bool, trials: int, n: int) -> tuple[CampaignState, Identification]:
@@ -202,7 +207,9 @@ class Checkpoint:
                     f"{path}: the checkpoint is of another campaign (scenario, its CSV files or --metrics-only "
                     "differ); run without --resume to start afresh")
             k = int(doc["k"])
-            with np.load(self.folder / "state.npz", allow_pickle=False) as z:
+            if Path(doc["arrays"]).name != doc["arrays"]:
+                raise ValueError(f"arrays file {doc['arrays']!r} is not a plain file name")
+            with np.load(self.folder / doc["arrays"], allow_pickle=False) as z:
                 arrays = {name: z[name] for name in z.files}
             metrics = {}
             for name, values in arrays.items():

@@ -190,3 +190,40 @@ def test_changed_limits_do_not_block_a_resume(tmp_path, faulty_fmu):
     clean.write_text(scenario_text(faulty_fmu, "none", trials=6))
     assert main(["run", str(clean), "--out", str(tmp_path / "ref"), "--quiet", "--in-process"]) == 0
     assert _files(out) == _files(tmp_path / "ref")
+
+
+def test_a_save_cut_off_before_its_commit_point_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
+    """Killed between the arrays and ``state.json`` of a save: the checkpoint is still the previous save, whole."""
+    import types
+
+    from cosim import checkpoint as cp
+    from cosim.ilc.identify import identify
+    from cosim.scenario import bundled_scenarios, load_scenario
+
+    class Static:  # y = 2 u, enough to give the checkpoint an identification to store
+        def trial(self, u, tau=None, k=0):
+            return 2.0 * np.asarray(u, dtype=float)
+
+    n, trials = 4, 6
+    scenario = load_scenario(bundled_scenarios()["gantry_nominal_p"])
+
+    def state(k: int) -> cp.CampaignState:
+        metrics = {"iteration": np.arange(trials), "rms": np.arange(trials) + 0.5, "phase": ["linear"] * trials}
+        return cp.CampaignState(k=k, u=np.full(n, float(k)), v_prev=float(k), omega_next=None, gains={},
+                                z0=None, law_state=None, metrics=metrics, signals={})
+
+    ck = cp.Checkpoint(tmp_path / "checkpoint")
+    ck.start(scenario, False, types.SimpleNamespace(sha256="0" * 64), identify(Static(), n))
+    ck.save(state(2), 1.0)
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cp, "write_text_atomic", killed)
+    with pytest.raises(KeyboardInterrupt):
+        ck.save(state(4), 2.0)
+    monkeypatch.undo()
+    loaded, _ = cp.Checkpoint(tmp_path / "checkpoint").load(scenario, False, trials, n)
+    assert loaded.k == 2 and loaded.u.tolist() == [2.0] * n
+    np.testing.assert_array_equal(loaded.metrics["rms"][:2], [0.5, 1.5])
+    assert np.isnan(loaded.metrics["rms"][2:]).all()
