@@ -128,8 +128,7 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
 
 def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
     """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
-    from cosim.campaign import design, reference
-    from cosim.ilc.identify import identify
+    from cosim.campaign import design, identify_plant, reference
     from cosim.scenario import load_scenario
 
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -139,10 +138,13 @@ def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
         scenario = load_scenario(fh.name)
     finally:
         os.unlink(fh.name)
-    ident = identify(plant, scenario.horizon, scenario.plant.identification_amplitude, seed=scenario.seed)
-    y_d, _ = reference(scenario, plant)
+    ident = identify_plant(scenario, plant)
+    y_d, _ = reference(scenario, plant, ident.relative_degree)
     e = y_d - ident.free_response
-    gamma = design(scenario, ident.H, e, None)["gamma"]
+    try:
+        gamma = design(scenario, ident.H, e, None)["gamma"]
+    except InputError as exc:  # the designed gain is unsafe on this plant: say so, the user edits [law]
+        return MAX_TRIALS, f"trials = {MAX_TRIALS}: {str(exc).replace(fh.name + ': ', '')}"
     rms0 = float(np.sqrt(np.mean(e**2)))
     for k in range(MAX_TRIALS):
         rms = float(np.sqrt(np.mean(e**2)))
@@ -197,8 +199,8 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         "",
         "[law]",
         "kind = \"p\"                           # p | armstrong | smc | norm_optimal",
-        "gamma = \"auto\"                       # a number, or auto: minimise the predicted trial-1 RMS (Theorem 3)",
-        "alpha = 0.5                          # used by gamma = \"auto\" (and by smc / armstrong)",
+        "gamma = \"auto\"                       # a number, or auto: P-ILC's own predicted-RMS optimum (Theorem 3)",
+        "# alpha = 0.5                        # smc, armstrong; p with gamma = \"proposed\" (the SMC law's gamma*)",
         "",
         "# [observer]                         # a disturbance observer (Theorem 3's second gain l)",
         "# gains = 0.2",

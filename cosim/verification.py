@@ -12,7 +12,9 @@ import numpy as np
 
 from cosim.campaign import CampaignResult
 from cosim.fmi.worker import WorkerPlant
+from cosim.ilc.identify import AlignedPlant
 from cosim.scenario import Scenario, ScenarioError
+from cosim.signals import Disturbance
 from fmus.build import sha256_file
 
 MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
@@ -41,15 +43,14 @@ def check_verifiable(scenario: Scenario, path: Path) -> None:
 def design_law(scenario: Scenario, gains: dict) -> str | None:
     """The law whose predicted error the campaign's gains minimise (``None``: explicit gains).
 
-    Mirrors :func:`cosim.campaign.design`: P-ILC with ``alpha`` takes the proposed (smc) law's
-    gamma* (the paper: "the same selection of gain parameter"), without ``alpha`` its own.
+    Mirrors :func:`cosim.campaign.design`: ``gamma = "auto"`` designs each law for its own direction,
+    ``gamma = "proposed"`` takes the proposed (smc) law's gamma* (the paper's P-ILC convention: "the same
+    selection of gain parameter").
     """
-    if gains.get("gamma_source") != "auto":
-        return None
-    law = scenario.law
-    if law.kind == "p":
-        return "smc" if law.alpha is not None else "p"
-    return law.kind
+    source = gains.get("gamma_source")
+    if source == "proposed":
+        return "smc"
+    return scenario.law.kind if source == "auto" else None
 
 
 def linear_from(phases: np.ndarray) -> int | None:
@@ -70,9 +71,11 @@ def _theta(result: CampaignResult) -> tuple[np.ndarray, str]:
     if scenario.disturbance.kind == "none":
         return np.zeros((trials, n)), "no disturbance: omega_k is the same free response on every trial"
     theta = np.full((trials, n), np.nan)
-    with WorkerPlant(scenario) as plant:
-        zeros = np.zeros(n)
-        theta[0] = plant.trial(zeros, sig["tau"][0], 0) - plant.trial(zeros, sig["tau"][1], 1)
+    dist = scenario.disturbance
+    with WorkerPlant(scenario) as fmu:
+        plant, zeros = AlignedPlant(fmu, result.identification.relative_degree), np.zeros(n)  # as the campaign ran
+        draws = Disturbance(dist.kind, plant.run_length(n), seed=dist.seed, csv_path=dist.csv, csv_column=dist.column)
+        theta[0] = plant.trial(zeros, draws.trial(0), 0) - plant.trial(zeros, draws.trial(1), 1)  # the campaign's tau
     return theta, "measured for trial 0 by two u = 0 probe trials (verify), unknown for later trials"
 
 
