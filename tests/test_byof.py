@@ -265,3 +265,14 @@ def test_both_kinds_prefers_co_simulation_unless_asked(third_party_fmus, tmp_pat
     np.testing.assert_allclose(y_cs, 1 - (1 - 0.2) ** np.arange(1, 11), rtol=1e-12)  # the FMU's explicit Euler
     np.testing.assert_allclose(y_me, 1 - np.exp(-t / 0.5), rtol=1e-6)  # integrated: the exact solution
     assert isinstance(plant, FmuInstance)
+
+
+@pytest.mark.parametrize(("name", "version"), [("feedthrough_lag", 2), ("static_gain", 3), ("delay_two", 3)])
+def test_feedthrough_and_delayed_plants_learn_and_verify_from_init(test_fmu_paths, tmp_path, name, version):
+    """The project's feedthrough (d = 0) and delay-2 (d = 2) plants, from `smcilc init` as written."""
+    scenario = _init(test_fmu_paths[name, version], tmp_path, name, "u", "y", "tau")
+    manifest = _run(scenario, tmp_path / name)
+    summary = manifest["summary"]
+    assert summary["diverged_at"] is None and summary["final_rms"] <= 1e-6 * summary["initial_rms"]
+    assert manifest["plant"]["feedthrough"] is (None if name == "delay_two" else True)  # ModelStructure
+    assert main(["verify", str(scenario), "--out", str(tmp_path / name / "verification"), "--quiet"]) == 0
