@@ -201,7 +201,7 @@ def test_a_save_cut_off_before_its_commit_point_leaves_the_previous_checkpoint(t
     from cosim.scenario import bundled_scenarios, load_scenario
 
     class Static:  # y = 2 u, enough to give the checkpoint an identification to store
-        def trial(self, u, tau=None, k=0):
+        def trial(self, u, tau=None, k=0, sample="end"):  # the plant interface since 9b
             return 2.0 * np.asarray(u, dtype=float)
 
     n, trials = 4, 6
