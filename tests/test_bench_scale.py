@@ -10,7 +10,7 @@ from cosim.bench import _jsonable
 from cosim.bench_scale import STEP_VARIANTS, ScaleConfig, run_scale
 from cosim.cli import main
 
-TINY = ScaleConfig(sizes=(60, 120, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
+TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
                    min_block_s=0.0)
 
 

@@ -78,17 +78,20 @@ def test_native_and_ctypes_loops_give_identical_outputs(fmu_paths, name, version
         for k in range(3):  # restarts in between
             a, b = native.trial(u * (k + 1), tau, k), ctypes_loop.trial(u * (k + 1), tau, k)
             assert a.tobytes() == b.tobytes()
+            a, b = (p.trial(u, tau, k, sample="start") for p in (native, ctypes_loop))  # outputs before doStep
+            assert a.tobytes() == b.tobytes()
         np.testing.assert_array_equal(native.trial(u[:5]), ctypes_loop.trial(u[:5]))  # another horizon
         assert native.info().trial_loop == "native" and ctypes_loop.info().trial_loop == "ctypes"
 
 
+@pytest.mark.parametrize("at", ["end", "start"])
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize(("sample", "value", "expected"), [
     (5, 777.0, r"trial 3, sample t=5: set inputs returned Discard; FMU log: .*test fault: u = 777 refused"),
     (7, 5000.0, r"trial 3, sample t=7: doStep returned Error; FMU log: .*test fault: doStep with u = 5000"),
     (3, 555.0, r"trial 3, sample t=3: get output returned Error; FMU log: .*cannot read y after u = 555"),
 ])
-def test_native_and_ctypes_loops_report_the_same_failure(faulty_fmus, version, sample, value, expected):
+def test_native_and_ctypes_loops_report_the_same_failure(faulty_fmus, version, sample, value, expected, at):
     u = np.linspace(0.0, 1.0, 20)
     u[sample] = value
     u[1] = -2000.0  # a warning at sample 1 first: logged, the trial goes on
@@ -97,7 +100,7 @@ def test_native_and_ctypes_loops_report_the_same_failure(faulty_fmus, version, s
         with FmuPlant(faulty_fmus[version], trial_loop=loop) as plant:
             assert plant.trial_loop == loop
             with pytest.raises(FmuError) as err:
-                plant.trial(u, k=3)
+                plant.trial(u, k=3, sample=at)
             after = plant.trial(np.ones(20), k=4)  # the next trial restarts from the initial state
             reports[loop] = (str(err.value), list(plant.log), after.tobytes())
     message = reports["native"][0]

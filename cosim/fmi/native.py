@@ -30,9 +30,9 @@ CALLS = ("set inputs", "doStep", "get output")
 
 WARNING_CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_size_t)
 
-_COMMON = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
-                                   ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_int,
-                                   ctypes.c_void_p, ctypes.c_size_t]
+_HEAD = [ctypes.c_void_p] * 4 + [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
+                                 ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_int]
+_TAIL = [ctypes.c_void_p, ctypes.c_size_t]  # outputs, n
 
 
 def trial_loop_choice(requested: str | None = None) -> str:
@@ -79,11 +79,12 @@ def _load(path: str) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(target))
     for name in ("smcilc_trial_fmi2", "smcilc_trial_fmi3"):
         fn = getattr(lib, name)
-        fn.argtypes = [*_COMMON, WARNING_CALLBACK, ctypes.POINTER(ctypes.c_size_t), ctypes.POINTER(ctypes.c_int)]
+        fn.argtypes = [*_HEAD, ctypes.c_int, *_TAIL, WARNING_CALLBACK, ctypes.POINTER(ctypes.c_size_t),
+                       ctypes.POINTER(ctypes.c_int)]  # the int after no_rollback: at_start
         fn.restype = ctypes.c_int
     for name in ("smcilc_bare_fmi2", "smcilc_bare_fmi3"):
         fn = getattr(lib, name)
-        fn.argtypes = list(_COMMON)
+        fn.argtypes = [*_HEAD, *_TAIL]
         fn.restype = None
     return lib
 

@@ -1,7 +1,8 @@
 /* native_loop.c -- whole co-simulation trials through the function pointers of an FMU that fmpy loaded.
  *
  * smcilc_trial_fmi2 / smcilc_trial_fmi3: for t = 0..n-1 set the inputs (row t of `inputs`, n_in values),
- * doStep(times[t], h) and get the outputs (row t of `outputs`, n_out values), checking every status.
+ * doStep(times[t], h) and get the outputs (row t of `outputs`, n_out values), checking every status; with
+ * `at_start` the outputs of step t are read before its doStep (the sample at the start of the step).
  * A Warning is reported through `warn(call, t)` and the trial goes on; any other non-OK status stops
  * the trial: the function returns it and stores the sample in *fail_sample and the call in *fail_call
  * (0 set inputs, 1 doStep, 2 get outputs).  Returns 0 when every call returned OK (or Warning).
@@ -48,7 +49,7 @@ static int stop_at(int status, int call, size_t t, warning_callback warn, size_t
 SMCILC_EXPORT int smcilc_trial_fmi2(void *instance, void *set_fn, void *step_fn, void *get_fn,
                                     const vr_t *in_vr, size_t n_in, const vr_t *out_vr, size_t n_out,
                                     const double *inputs, const double *times, double h, int no_rollback,
-                                    double *outputs, size_t n, warning_callback warn,
+                                    int at_start, double *outputs, size_t n, warning_callback warn,
                                     size_t *fail_sample, int *fail_call) {
     fmi2_set_real set = (fmi2_set_real)set_fn;
     fmi2_do_step step = (fmi2_do_step)step_fn;
@@ -58,10 +59,16 @@ SMCILC_EXPORT int smcilc_trial_fmi2(void *instance, void *set_fn, void *step_fn,
     for (t = 0; t < n; t++) {
         status = set(instance, in_vr, n_in, inputs + t * n_in);
         if (stop_at(status, CALL_SET, t, warn, fail_sample, fail_call)) return status;
+        if (at_start) {
+            status = get(instance, out_vr, n_out, outputs + t * n_out);
+            if (stop_at(status, CALL_GET, t, warn, fail_sample, fail_call)) return status;
+        }
         status = step(instance, times[t], h, no_rollback);
         if (stop_at(status, CALL_STEP, t, warn, fail_sample, fail_call)) return status;
-        status = get(instance, out_vr, n_out, outputs + t * n_out);
-        if (stop_at(status, CALL_GET, t, warn, fail_sample, fail_call)) return status;
+        if (!at_start) {
+            status = get(instance, out_vr, n_out, outputs + t * n_out);
+            if (stop_at(status, CALL_GET, t, warn, fail_sample, fail_call)) return status;
+        }
     }
     return STATUS_OK;
 }
@@ -69,7 +76,7 @@ SMCILC_EXPORT int smcilc_trial_fmi2(void *instance, void *set_fn, void *step_fn,
 SMCILC_EXPORT int smcilc_trial_fmi3(void *instance, void *set_fn, void *step_fn, void *get_fn,
                                     const vr_t *in_vr, size_t n_in, const vr_t *out_vr, size_t n_out,
                                     const double *inputs, const double *times, double h, int no_rollback,
-                                    double *outputs, size_t n, warning_callback warn,
+                                    int at_start, double *outputs, size_t n, warning_callback warn,
                                     size_t *fail_sample, int *fail_call) {
     fmi3_set_float64 set = (fmi3_set_float64)set_fn;
     fmi3_do_step step = (fmi3_do_step)step_fn;
@@ -81,10 +88,16 @@ SMCILC_EXPORT int smcilc_trial_fmi3(void *instance, void *set_fn, void *step_fn,
     for (t = 0; t < n; t++) {
         status = set(instance, in_vr, n_in, inputs + t * n_in, n_in);
         if (stop_at(status, CALL_SET, t, warn, fail_sample, fail_call)) return status;
+        if (at_start) {
+            status = get(instance, out_vr, n_out, outputs + t * n_out, n_out);
+            if (stop_at(status, CALL_GET, t, warn, fail_sample, fail_call)) return status;
+        }
         status = step(instance, times[t], h, no_rollback != 0, &event, &terminate, &early, &last);
         if (stop_at(status, CALL_STEP, t, warn, fail_sample, fail_call)) return status;
-        status = get(instance, out_vr, n_out, outputs + t * n_out, n_out);
-        if (stop_at(status, CALL_GET, t, warn, fail_sample, fail_call)) return status;
+        if (!at_start) {
+            status = get(instance, out_vr, n_out, outputs + t * n_out, n_out);
+            if (stop_at(status, CALL_GET, t, warn, fail_sample, fail_call)) return status;
+        }
     }
     return STATUS_OK;
 }

@@ -217,19 +217,19 @@ class FmuPlant(FmuInstance):
     def _run(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``.
 
-        The output row of step t is read after its doStep, or before it when ``at_start`` (ctypes loop only).
+        The output row of step t is read after its doStep, or before it when ``at_start``.
         """
-        if self.trial_loop == "native" and not at_start:
-            self._run_native(buffers, k)
+        if self.trial_loop == "native":
+            self._run_native(buffers, k, at_start)
         else:
             self._run_ctypes(buffers, k, at_start)
 
-    def _run_native(self, buffers: _TrialBuffers, k: int | str) -> None:
+    def _run_native(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
         """One C call runs the trial; it stops at the first failing status and says where."""
         self._trial_k = k
         inputs, times, outputs = buffers.pointers
-        status = self._native_trial(*self._native_args, inputs, times, self._h, self._no_rollback.value, outputs,
-                                    buffers.n, self._warn, ctypes.byref(self._fail_sample),
+        status = self._native_trial(*self._native_args, inputs, times, self._h, self._no_rollback.value,
+                                    int(at_start), outputs, buffers.n, self._warn, ctypes.byref(self._fail_sample),
                                     ctypes.byref(self._fail_call))
         if status:
             self._fail(status, CALLS[self._fail_call.value], k, int(self._fail_sample.value))
