@@ -64,10 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--after", type=Path, required=True, help="source tree of the new version")
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per scenario (default 5)")
     parser.add_argument("--in-process", action="store_true", help="open the FMU in the measured process (no worker)")
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), metavar="NAME",
+                        help="bundled scenarios (default: %(default)s)")
     args = parser.parse_args(argv)
     trees = {"before": args.before.resolve(), "after": args.after.resolve()}
     rows = []
-    for name in SCENARIOS:
+    for name in args.scenarios:
         walls: dict[str, list[float]] = {"before": [], "after": []}
         results: dict[str, dict] = {}
         for r in range(args.rounds):
