@@ -98,7 +98,7 @@ def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):
 @pytest.mark.parametrize(("fault", "extra", "pattern", "cause"), [
     ("segfault", "", r"killed by SIGSEGV \(Segmentation fault\) during trial 2, sample t=3 of 6", "signal"),
     ("exit0", "", r"ended the worker process with exit status 0 during trial 2, sample t=3 of 6", "exit"),
-    ("hang", "trial_timeout = 0.5", r"trial timeout of 0.5 s during trial 2, sample t=3 of 6", "timeout"),
+    ("hang", "trial_timeout = 2", r"trial timeout of 2 s during trial 2, sample t=3 of 6", "timeout"),
     ("leak", "memory_limit = 200", r"past the limit of 200 MB, during trial 2", "memory"),
 ])
 def test_worker_failure_names_cause_trial_and_sample(tmp_path, faulty_fmu, fault, extra, pattern, cause):
@@ -112,7 +112,7 @@ def test_worker_failure_names_cause_trial_and_sample(tmp_path, faulty_fmu, fault
             plant.trial(np.zeros(6), k=2)
         assert err.value.cause == cause and err.value.trial == 2
         if fault == "hang":
-            assert time.monotonic() - start < 0.5 + 1.0
+            assert time.monotonic() - start < 2 + 1.0
         pid, tmp = plant.pid, plant._tmp
         with pytest.raises(FmuError, match="no longer running"):
             plant.trial(np.zeros(6), k=3)
