@@ -19,7 +19,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import ArrayLike
 
 from cosim.ilc.lifted import LiftedOperator, as_lifted_operator
@@ -479,5 +478,7 @@ def alpha_for_gamma(
             break
         w = values[i + 1]
         if np.isfinite(v) and np.isfinite(w) and v * w < 0.0:
+            import scipy.optimize
+
             roots.append(float(scipy.optimize.brentq(g, a, grid[i + 1], xtol=1e-12)))
     return sorted(roots)

@@ -12,12 +12,10 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.fft
-import scipy.linalg
 from numpy.typing import ArrayLike
-from scipy.sparse.linalg import LinearOperator, cg
 
 from cosim.ilc.gains import (
     Direction,
@@ -28,6 +26,9 @@ from cosim.ilc.gains import (
 )
 from cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator, energy
 from cosim.ilc.observer import DisturbanceObserver
+
+if TYPE_CHECKING:
+    from scipy.sparse.linalg import LinearOperator
 
 __all__ = [
     "ArmstrongIlc",
@@ -344,6 +345,9 @@ def _circulant_preconditioner(markov: np.ndarray, q: float, r: float) -> LinearO
     (the central diagonals) it stays a good approximation when ``h`` does not decay (an integrating
     plant): measured on the positioning stage at N = 20000, 14 CG iterations instead of more than 3000.
     """
+    import scipy.fft
+    from scipy.sparse.linalg import LinearOperator
+
     n = markov.size
     c = (n - np.arange(n)) / n * markov
     weight = 1.0 / (q * np.abs(scipy.fft.rfft(c)) ** 2 + r)
@@ -411,6 +415,10 @@ class NormOptimalIlc(IlcLaw):
         self.solver = solver if solver != "auto" else ("cholesky" if h.n <= CHOLESKY_MAX_N else "cg")
         self.cg_iterations: list[int] = []
         self._H = h
+        import scipy.linalg  # here, not at the top: most campaigns never load scipy (see cosim.ilc.lifted)
+        from scipy.sparse.linalg import LinearOperator, cg
+
+        self._cg, self._cho_solve = cg, scipy.linalg.cho_solve
         if self.solver == "cholesky":
             dense = h.toarray()
             self._gain_rhs = self.q_weight * dense.T
@@ -431,14 +439,14 @@ class NormOptimalIlc(IlcLaw):
         if e.shape != (self.n,):
             raise ValueError(f"e must have length {self.n}, got {e.shape}")
         if self.solver == "cholesky":
-            return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
+            return self._cho_solve(self._factor, self._gain_rhs @ e), "linear"
         rhs = self.q_weight * self._H.rmatvec(e)
         count = [0]
 
         def tick(_x) -> None:
             count[0] += 1
 
-        du, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
+        du, info = self._cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
                       callback=tick)
         if info != 0:
             residual = float(np.linalg.norm(self._normal.matvec(du) - rhs) / max(np.linalg.norm(rhs), 1e-300))

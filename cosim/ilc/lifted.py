@@ -21,14 +21,18 @@ from __future__ import annotations
 
 import math
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.fft
-import scipy.linalg
 from numpy.typing import ArrayLike
-from scipy.sparse.linalg import LinearOperator
 
 from cosim.errors import InputError
+
+if TYPE_CHECKING:
+    from scipy.sparse.linalg import LinearOperator
+
+# scipy is imported where it is used: a short campaign (direct convolution) never loads it, which keeps the
+# start of the FMU's worker process short (measured in benchmarks/README.md, "Worker start")
 
 __all__ = [
     "DENSE_LIMIT_BYTES",
@@ -118,6 +122,8 @@ def lifted_matrix(markov: ArrayLike) -> np.ndarray:
     h = np.asarray(markov, dtype=float)
     if h.ndim != 1:
         raise ValueError(f"markov must be one-dimensional, got shape {h.shape}")
+    import scipy.linalg
+
     return scipy.linalg.toeplitz(h, np.zeros_like(h))
 
 
@@ -226,6 +232,8 @@ class LiftedOperator:
 
     def aslinearoperator(self) -> LinearOperator:
         """A :class:`scipy.sparse.linalg.LinearOperator` with the same products (for scipy solvers)."""
+        from scipy.sparse.linalg import LinearOperator
+
         return LinearOperator(self.shape, matvec=self._matvec, rmatvec=self._rmatvec, dtype=float)
 
     def summary(self) -> dict:
@@ -285,6 +293,9 @@ class ToeplitzOperator(LiftedOperator):
         self._fft_len = 0
         self._h_hat = None
         if self.n > DIRECT_CONVOLUTION_MAX_N:
+            import scipy.fft
+
+            self._fft = scipy.fft
             self._fft_len = scipy.fft.next_fast_len(2 * self.n - 1, real=True)
             self._h_hat = scipy.fft.rfft(h, self._fft_len)
         self.nbytes = h.nbytes + (0 if self._h_hat is None else self._h_hat.nbytes)
@@ -292,12 +303,14 @@ class ToeplitzOperator(LiftedOperator):
     def _matvec(self, v: np.ndarray) -> np.ndarray:
         if self._h_hat is None:
             return np.convolve(self.markov, v)[: self.n]
-        return scipy.fft.irfft(self._h_hat * scipy.fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
+        fft = self._fft
+        return fft.irfft(self._h_hat * fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
 
     def _rmatvec(self, v: np.ndarray) -> np.ndarray:
         if self._h_hat is None:
             return np.convolve(self.markov, v[::-1])[: self.n][::-1].copy()
-        return scipy.fft.irfft(np.conj(self._h_hat) * scipy.fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
+        fft = self._fft
+        return fft.irfft(np.conj(self._h_hat) * fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
 
     def diagonal(self) -> np.ndarray:
         return np.full(self.n, self.markov[0])
