@@ -177,3 +177,28 @@ def test_worker_starts_from_a_daemonic_process():
     proc.join(timeout=30)
     s = load_scenario(SCENARIOS["gantry_nominal_p"]).replace(trials=3)
     assert rms == run_campaign(s, in_process=True).metrics["rms"].tolist()
+
+
+WORKER_START_WITHOUT_SCIPY = """
+import sys
+import cosim.fmi.worker, cosim.fmi.me, cosim.isolation, cosim.scenario  # what the worker imports to serve a job
+from cosim.campaign import run_campaign
+from cosim.scenario import bundled_scenarios, load_scenario
+run_campaign(load_scenario(bundled_scenarios()[sys.argv[1]]).replace(trials=3), keep_signals=False, in_process=True)
+print(sorted(m for m in sys.modules if m == "scipy" or m.startswith("scipy.")))
+"""
+
+
+@pytest.mark.parametrize("name", ["gantry_nominal_smc", "injection_disturbed_p"])
+def test_a_short_campaign_never_loads_scipy(name):
+    # scipy's import (~0.3 s) was most of a worker's start, paid by every campaign; only long trials (FFT),
+    # norm-optimal ILC and the paper's readings need it (benchmarks/README.md, "Worker start")
+    proc = subprocess.run([sys.executable, "-c", WORKER_START_WITHOUT_SCIPY, name], capture_output=True, text=True,
+                          timeout=120, check=True)
+    assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout
+
+
+def test_the_scipy_check_sees_a_campaign_that_loads_scipy():
+    proc = subprocess.run([sys.executable, "-c", WORKER_START_WITHOUT_SCIPY, "gantry_nominal_norm_optimal"],
+                          capture_output=True, text=True, timeout=120, check=True)
+    assert "scipy.linalg" in proc.stdout.strip().splitlines()[-1]

@@ -416,9 +416,8 @@ class NormOptimalIlc(IlcLaw):
         self.cg_iterations: list[int] = []
         self._H = h
         import scipy.linalg  # here, not at the top: most campaigns never load scipy (see cosim.ilc.lifted)
-        from scipy.sparse.linalg import LinearOperator, cg
+        from scipy.sparse.linalg import LinearOperator
 
-        self._cg, self._cho_solve = cg, scipy.linalg.cho_solve
         if self.solver == "cholesky":
             dense = h.toarray()
             self._gain_rhs = self.q_weight * dense.T
@@ -439,14 +438,18 @@ class NormOptimalIlc(IlcLaw):
         if e.shape != (self.n,):
             raise ValueError(f"e must have length {self.n}, got {e.shape}")
         if self.solver == "cholesky":
-            return self._cho_solve(self._factor, self._gain_rhs @ e), "linear"
+            import scipy.linalg
+
+            return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
         rhs = self.q_weight * self._H.rmatvec(e)
         count = [0]
 
         def tick(_x) -> None:
             count[0] += 1
 
-        du, info = self._cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
+        from scipy.sparse.linalg import cg
+
+        du, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
                       callback=tick)
         if info != 0:
             residual = float(np.linalg.norm(self._normal.matvec(du) - rhs) / max(np.linalg.norm(rhs), 1e-300))

@@ -295,7 +295,6 @@ class ToeplitzOperator(LiftedOperator):
         if self.n > DIRECT_CONVOLUTION_MAX_N:
             import scipy.fft
 
-            self._fft = scipy.fft
             self._fft_len = scipy.fft.next_fast_len(2 * self.n - 1, real=True)
             self._h_hat = scipy.fft.rfft(h, self._fft_len)
         self.nbytes = h.nbytes + (0 if self._h_hat is None else self._h_hat.nbytes)
@@ -303,13 +302,15 @@ class ToeplitzOperator(LiftedOperator):
     def _matvec(self, v: np.ndarray) -> np.ndarray:
         if self._h_hat is None:
             return np.convolve(self.markov, v)[: self.n]
-        fft = self._fft
+        import scipy.fft as fft
+
         return fft.irfft(self._h_hat * fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
 
     def _rmatvec(self, v: np.ndarray) -> np.ndarray:
         if self._h_hat is None:
             return np.convolve(self.markov, v[::-1])[: self.n][::-1].copy()
-        fft = self._fft
+        import scipy.fft as fft
+
         return fft.irfft(np.conj(self._h_hat) * fft.rfft(v, self._fft_len), self._fft_len)[: self.n]
 
     def diagonal(self) -> np.ndarray:
