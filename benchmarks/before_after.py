@@ -12,6 +12,8 @@ time of ``run_campaign`` is measured inside the child (interpreter start and imp
 table shows the median over rounds and the ratio after/before.  ``--in-process`` opens the FMU in
 the child itself in a tree whose ``run_campaign`` takes ``in_process`` (otherwise, since issue 10, it
 starts a worker process per campaign); a tree without that option always runs in-process.
+``--command`` instead times the whole command a user types, ``python -m cosim.cli run NAME --metrics-only
+--quiet`` (interpreter start, imports, worker, writing the result set), from outside the process.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,12 +62,28 @@ def _run(tree: Path, name: str, in_process: bool) -> dict:
     return record
 
 
+def _run_command(tree: Path, name: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", name, "--metrics-only", "--quiet", "--out",
+                               out], capture_output=True, text=True, env=env, cwd=tree)
+        wall = time.perf_counter() - start
+        if proc.returncode != 0:
+            raise RuntimeError(f"{tree}: smcilc run {name} failed:\n{proc.stderr.strip()}")
+        manifest = json.loads((Path(out) / "manifest.json").read_text())
+    summary = manifest.get("summary", manifest)
+    return {"wall_s": wall, "trials": summary.get("trials_run"), "final_rms": summary.get("final_rms")}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--before", type=Path, required=True, help="source tree of the old version")
     parser.add_argument("--after", type=Path, required=True, help="source tree of the new version")
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per scenario (default 5)")
     parser.add_argument("--in-process", action="store_true", help="open the FMU in the measured process (no worker)")
+    parser.add_argument("--command", action="store_true",
+                        help="time the whole smcilc run command from outside (start-up and writing included)")
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), metavar="NAME",
                         help="bundled scenarios (default: %(default)s)")
     args = parser.parse_args(argv)
@@ -74,13 +94,15 @@ def main(argv: list[str] | None = None) -> int:
         results: dict[str, dict] = {}
         for r in range(args.rounds):
             for label in (("before", "after") if r % 2 == 0 else ("after", "before")):
-                results[label] = _run(trees[label], name, args.in_process)
+                results[label] = (_run_command(trees[label], name) if args.command
+                                  else _run(trees[label], name, args.in_process))
                 walls[label].append(results[label]["wall_s"])
         med = {label: float(np.median(w)) for label, w in walls.items()}
         same = np.isclose(results["before"]["final_rms"], results["after"]["final_rms"], rtol=1e-9)
         rows.append((name, results["after"]["trials"], med["before"], med["after"], med["after"] / med["before"],
                      same))
-    print(f"median wall time of run_campaign{' (in process)' if args.in_process else ''} over {args.rounds} "
+    what = "smcilc run (whole command)" if args.command else "run_campaign" + (" (in process)" * args.in_process)
+    print(f"median wall time of {what} over {args.rounds} "
           "alternating rounds "
           f"(before: {trees['before']}, after: {trees['after']})")
     print(f"{'scenario':<36} {'trials':>6} {'before':>10} {'after':>10} {'after/before':>12}  final RMS equal")
