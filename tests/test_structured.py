@@ -190,8 +190,12 @@ def _compare(a, b, rtol: float) -> None:
     assert a.summary["trials_run"] == b.summary["trials_run"]
     assert a.summary["diverged_at"] == b.summary["diverged_at"]
     np.testing.assert_array_equal(a.metrics["phase"], b.metrics["phase"])
+    # atol on the scale of the campaign: once a P campaign has learned to 1e-5 of its initial RMS, the two paths'
+    # last-bit differences in u reach the FMU's rounding floor of y (~1e-16 absolute) and no longer shrink with e
     for key in ("rms", "max_abs_error", "observer_rms_error"):
-        np.testing.assert_allclose(a.metrics[key], b.metrics[key], rtol=rtol, atol=0, equal_nan=True, err_msg=key)
+        scale = float(np.nanmax(b.metrics[key], initial=0.0))
+        np.testing.assert_allclose(a.metrics[key], b.metrics[key], rtol=rtol, atol=rtol * scale, equal_nan=True,
+                                   err_msg=key)
     # dV(k) = ||e_k+1||^2 - ||e_k||^2 cancels: compared on the scale of ||e||^2
     energy = a.scenario.horizon * float(np.max(b.metrics["rms"])) ** 2
     np.testing.assert_allclose(a.metrics["delta_v"], b.metrics["delta_v"], rtol=0, atol=rtol * energy, equal_nan=True)
