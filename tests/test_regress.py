@@ -261,5 +261,7 @@ def test_engine_benchmark_runs_and_reports_every_number(tmp_path, plants):
     assert result["cases"] == 1 and len(result["serial_s"]) == len(result["parallel_s"]) == 1
     expected = result["serial_single_blas_median_s"] / result["parallel_median_s"]
     assert result["efficiency"] == pytest.approx(expected, rel=1e-12)
+    assert result["side_by_side_slowdown_median"] > 0
     text = report(result)
-    assert "parallel efficiency" in text and text.splitlines()[-1].startswith("parallel efficiency on 1 workers")
+    assert "parallel efficiency" in text and "side-by-side slowdown" in text
+    assert text.splitlines()[-1].startswith("parallel efficiency on 1 workers")

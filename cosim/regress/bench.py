@@ -9,7 +9,11 @@ Measured side by side, in interleaved rounds (machine noise hits every variant a
    Parallel efficiency = T_serial / (workers x T_workers), against the one-BLAS-thread serial run (like for
    like) and against the default one.
    Also the workers' busy fraction: the sum of the case times over (workers x the run's wall time), which
-   shows what the engine itself loses (start-up, imports, scheduling, imbalance) even on a loaded machine.
+   shows what the engine itself loses (start-up, imports, scheduling, imbalance) even on a loaded machine,
+   and the side-by-side slowdown: the sum of the case times on the workers over that of the one-BLAS-thread
+   serial run, i.e. how much slower a case runs beside the others (the machine's contention: other load,
+   shared caches and memory bandwidth, a host that gives two busy vCPUs less than twice one).  Efficiency is
+   about busy fraction / slowdown.
 2. **Per-case engine overhead**: ``--tiny`` cases that do almost nothing (one trial of 5 samples on
    ``injection_molding``) in this process, serially and on one worker: (T_1 worker - T_serial) / cases is what
    the engine adds to each case (submission, pickling, scheduling, result transfer); and the time of one
@@ -57,9 +61,10 @@ def _timed_map(engine: Engine, cases: list[Case]) -> float:
 SINGLE_BLAS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tuple[float, float]:
+def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tuple[float, float, float]:
     """Wall time of ``smcilc regress SUITE [--workers N]`` in a fresh process (empty baseline, temp folder),
-    and the busy fraction of its workers: the sum of the case times over (workers x the run's wall time)."""
+    the busy fraction of its workers (the sum of the case times over (workers x the run's wall time)) and the
+    sum of the case times."""
     env = {**os.environ, **(SINGLE_BLAS if single_blas else {})}
     with tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
         command = [sys.executable, "-m", "cosim.cli", "regress", suite, "--out", f"{tmp}/out",
@@ -70,8 +75,8 @@ def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tu
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
         timing = json.loads(Path(tmp, "out", "timing.json").read_text(encoding="utf-8"))
-    busy = sum(c["wall_time_s"] for c in timing["cases"].values()) / (max(workers, 1) * timing["wall_time_s"])
-    return wall, busy
+    case_time = sum(c["wall_time_s"] for c in timing["cases"].values())
+    return wall, case_time / (max(workers, 1) * timing["wall_time_s"]), case_time
 
 
 def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60, warm: bool = True) -> dict:
@@ -82,13 +87,15 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
     cases = len(load_suite(resolve_suite(suite)).cases)
     if warm:
         cli_wall_time(suite)
-    serial, serial1, parallel, busy = [], [], [], []
+    serial, serial1, parallel, busy, slowdown = [], [], [], [], []
     for _ in range(rounds):
         serial.append(cli_wall_time(suite)[0])
-        serial1.append(cli_wall_time(suite, single_blas=True)[0])
-        wall, fraction = cli_wall_time(suite, workers)
+        wall, _, alone = cli_wall_time(suite, single_blas=True)
+        serial1.append(wall)
+        wall, fraction, beside = cli_wall_time(suite, workers)
         parallel.append(wall)
         busy.append(fraction)
+        slowdown.append(beside / alone)
     t0, t1, tp = (statistics.median(x) for x in (serial, serial1, parallel))
     small = tiny_cases(tiny)
     tiny_serial, tiny_worker, restart = [], [], []
@@ -110,6 +117,7 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
         "serial_median_s": t0, "serial_single_blas_median_s": t1, "parallel_median_s": tp,
         "speedup": t1 / tp, "efficiency": t1 / (workers * tp), "efficiency_vs_default_blas": t0 / (workers * tp),
         "workers_busy": busy, "workers_busy_median": statistics.median(busy),
+        "side_by_side_slowdown": slowdown, "side_by_side_slowdown_median": statistics.median(slowdown),
         "tiny_cases": tiny, "tiny_serial_per_case_s": ts / tiny, "tiny_worker_per_case_s": tw / tiny,
         "overhead_per_case_s": (tw - ts) / tiny, "worker_restart_s": statistics.median(restart),
     }
@@ -133,6 +141,8 @@ def report(r: dict) -> str:
         f"{100 * r['efficiency_vs_default_blas']:.1f} %)",
         f"  workers busy (case time / ({r['workers']} x wall))  {100 * r['workers_busy_median']:5.1f} %   "
         "(independent of other load on the machine)",
+        f"  side-by-side slowdown         {r['side_by_side_slowdown_median']:8.2f}   (case time on the workers / "
+        "serially: the machine's contention)",
         f"per-case engine overhead ({r['tiny_cases']} tiny cases):",
         f"  serial per case               {ms * r['tiny_serial_per_case_s']:8.2f} ms",
         f"  1 worker per case             {ms * r['tiny_worker_per_case_s']:8.2f} ms",
