@@ -71,9 +71,8 @@ def _run_command(tree: Path, name: str) -> dict:
         wall = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(f"{tree}: smcilc run {name} failed:\n{proc.stderr.strip()}")
-        manifest = json.loads((Path(out) / "manifest.json").read_text())
-    summary = manifest.get("summary", manifest)
-    return {"wall_s": wall, "trials": summary.get("trials_run"), "final_rms": summary.get("final_rms")}
+        summary = json.loads((Path(out) / "manifest.json").read_text())["summary"]
+    return {"wall_s": wall, "trials": summary["trials_run"], "final_rms": summary["final_rms"]}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -185,6 +185,12 @@ def test_lifted_model_key_is_validated(tmp_path):
 
 
 # -- everything on the operator -----------------------------------------------------------------------------
+def _assert_close_on_scale(x, y, rtol: float, key: str) -> None:
+    """x equals y within rtol, and within rtol x the largest |y| absolutely (NaN where both are NaN)."""
+    scale = float(np.nanmax(np.abs(y), initial=0.0))
+    np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * scale, equal_nan=True, err_msg=key)
+
+
 def _compare(a, b, rtol: float) -> None:
     """Two campaigns agree: every metric and signal within rtol (atol = rtol x the array's largest value)."""
     assert a.summary["trials_run"] == b.summary["trials_run"]
@@ -193,16 +199,12 @@ def _compare(a, b, rtol: float) -> None:
     # atol on the scale of the campaign: once a P campaign has learned to 1e-5 of its initial RMS, the two paths'
     # last-bit differences in u reach the FMU's rounding floor of y (~1e-16 absolute) and no longer shrink with e
     for key in ("rms", "max_abs_error", "observer_rms_error"):
-        scale = float(np.nanmax(b.metrics[key], initial=0.0))
-        np.testing.assert_allclose(a.metrics[key], b.metrics[key], rtol=rtol, atol=rtol * scale, equal_nan=True,
-                                   err_msg=key)
+        _assert_close_on_scale(a.metrics[key], b.metrics[key], rtol, key)
     # dV(k) = ||e_k+1||^2 - ||e_k||^2 cancels: compared on the scale of ||e||^2
     energy = a.scenario.horizon * float(np.max(b.metrics["rms"])) ** 2
     np.testing.assert_allclose(a.metrics["delta_v"], b.metrics["delta_v"], rtol=0, atol=rtol * energy, equal_nan=True)
     for key in ("u", "y", "e", "theta_hat", "theta"):
-        x, y = a.signals[key], b.signals[key]
-        scale = float(np.nanmax(np.abs(y), initial=0.0))
-        np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * scale, equal_nan=True, err_msg=key)
+        _assert_close_on_scale(a.signals[key], b.signals[key], rtol, key)
     for key in ("gamma", "l"):
         ga, gb = a.manifest["gains"][key], b.manifest["gains"][key]
         assert (ga is None) == (gb is None) and (ga is None or abs(ga - gb) <= rtol * abs(gb)), key
