@@ -12,7 +12,7 @@ time of ``run_campaign`` is measured inside the child (interpreter start and imp
 table shows the median over rounds and the ratio after/before.  ``--in-process`` opens the FMU in
 the child itself in a tree whose ``run_campaign`` takes ``in_process`` (otherwise, since issue 10, it
 starts a worker process per campaign); a tree without that option always runs in-process.
-``--command`` instead times the whole command a user types, ``python -m cosim.cli run NAME --metrics-only
+``--command`` instead times the whole command a user types, ``python -m smcilc.cosim.cli run NAME --metrics-only
 --quiet`` (interpreter start, imports, worker, writing the result set), from outside the process.
 """
 
@@ -35,16 +35,16 @@ SCENARIOS = ("gantry_nominal_smc", "gantry_disturbed_smc_boundary", "gantry_nomi
 
 CHILD = """
 import inspect, json, sys, time
-from cosim.campaign import run_campaign
-from cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 scenario = load_scenario(bundled_scenarios()[sys.argv[1]])
 kw = {"in_process": True} if sys.argv[2] == "1" and "in_process" in inspect.signature(run_campaign).parameters else {}
 run_campaign(scenario.replace(trials=2), keep_signals=False, **kw)  # warm: FMU cache, native library, imports
 start = time.perf_counter()
 result = run_campaign(scenario, keep_signals=False, **kw)
 wall = time.perf_counter() - start
-import cosim
-print(json.dumps({"wall_s": wall, "trials": result.summary["trials_run"], "tree": cosim.__file__,
+import smcilc.cosim
+print(json.dumps({"wall_s": wall, "trials": result.summary["trials_run"], "tree": smcilc.cosim.__file__,
                   "final_rms": result.summary["final_rms"]}))
 """
 
@@ -66,8 +66,8 @@ def _run_command(tree: Path, name: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", name, "--metrics-only", "--quiet", "--out",
-                               out], capture_output=True, text=True, env=env, cwd=tree)
+        proc = subprocess.run([sys.executable, "-m", "smcilc", "run", name, "--metrics-only", "--quiet",
+                               "--out", out], capture_output=True, text=True, env=env, cwd=tree)
         wall = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(f"{tree}: smcilc run {name} failed:\n{proc.stderr.strip()}")

@@ -9,7 +9,7 @@ alike, the cost of one trial of N samples for
     checks -- the floor for any Python master;
 (a') ``raw_argtypes``: the same loop through fmpy's ``dll.fmi2SetReal`` etc.,
     whose argtypes convert every argument on every call;
-(b) ``runner``: :meth:`cosim.fmi.plant.FmuPlant.trial` (status checks, restart,
+(b) ``runner``: :meth:`smcilc.cosim.fmi.plant.FmuPlant.trial` (status checks, restart,
     non-finite check included) with its native trial loop, and ``runner_ctypes``, the same
     with the ctypes loop (the runner before the native loop);
 (b') ``bare_c``: a C loop over the same FMU functions without status checks, the floor
@@ -25,7 +25,7 @@ trials (fitted log-log slopes), the cost of one ILC update of each law versus
 N, and the peak memory of a campaign with and without kept signals.
 
 The last printed line is ``ratio runner/raw per step at N=2000: <ratio>``.  ``--scale`` runs
-:func:`cosim.bench_scale.run_scale` instead (long trials, N up to 10^5).
+:func:`smcilc.cosim.bench_scale.run_scale` instead (long trials, N up to 10^5).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmi.floor import BareCLoop, RawLoop, simulate_fmu_trial
+from smcilc.cosim.fmi.floor import BareCLoop, RawLoop, simulate_fmu_trial
 
 __all__ = ["BenchConfig", "FULL", "QUICK", "main", "run_bench"]
 
@@ -143,7 +143,7 @@ class _LiftedPlant:
     """
 
     def __init__(self, spec, n: int) -> None:
-        from cosim.ilc.lifted import ToeplitzOperator, free_response_matrix, markov_parameters
+        from smcilc.cosim.ilc.lifted import ToeplitzOperator, free_response_matrix, markov_parameters
 
         self.spec = spec
         self.H = ToeplitzOperator(markov_parameters(spec.A, spec.Bu, spec.C, n))
@@ -159,8 +159,8 @@ class _LiftedPlant:
         return y
 
     def info(self):
-        """A :class:`~cosim.fmi.plant.FmuInfo` describing the numpy model."""
-        from cosim.fmi.plant import FmuInfo
+        """A :class:`~smcilc.cosim.fmi.plant.FmuInfo` describing the numpy model."""
+        from smcilc.cosim.fmi.plant import FmuInfo
 
         return FmuInfo(path="(lifted model)", sha256="", fmi_version="-", model_name=self.spec.name,
                        step_size=self.step_size, restart_method="none", can_get_set_state=False)
@@ -324,8 +324,8 @@ def _write_scenarios(folder: Path, cfg: BenchConfig, n: int, trials: int, laws=L
 
 
 def _identification(lifted: _LiftedPlant):
-    """An :class:`~cosim.ilc.identify.Identification` from the spec (no FMU identification trials)."""
-    from cosim.ilc.identify import Identification
+    """An :class:`~smcilc.cosim.ilc.identify.Identification` from the spec (no FMU identification trials)."""
+    from smcilc.cosim.ilc.identify import Identification
 
     return Identification(H=lifted.H, free_response=lifted.omega0, amplitude=1.0, h0=float(lifted.H.markov[0]),
                           repeatability=0.0, superposition_error=0.0, prediction_error=0.0, causality_error=0.0,
@@ -333,8 +333,8 @@ def _identification(lifted: _LiftedPlant):
 
 
 def _campaign(scenario_path: Path, plant, ident, keep_signals: bool = True) -> dict:
-    from cosim.campaign import run_campaign
-    from cosim.scenario import load_scenario
+    from smcilc.cosim.campaign import run_campaign
+    from smcilc.cosim.scenario import load_scenario
 
     timed = _TimedPlant(plant)
     start = time.perf_counter()
@@ -409,9 +409,9 @@ def _scaling(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
 
 def _update_laws(spec, n: int):
     """Fresh instances of every law for horizon ``n`` (norm-optimal construction timed separately)."""
-    from cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
-    from cosim.ilc.lifted import ToeplitzOperator, markov_parameters
-    from cosim.ilc.observer import DisturbanceObserver
+    from smcilc.cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
+    from smcilc.cosim.ilc.lifted import ToeplitzOperator, markov_parameters
+    from smcilc.cosim.ilc.observer import DisturbanceObserver
 
     laws = {"p": lambda: PIlc(0.5), "armstrong": lambda: ArmstrongIlc(0.5, 0.5),
             "smc": lambda: SmcIlc(0.5, 0.5, switching="lyapunov")}
@@ -491,14 +491,14 @@ def _memory(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
 def _isolation(cfg: BenchConfig, spec, folder: Path, out) -> dict:
     """What isolating the FMU in a worker process costs per trial, for both mechanisms, side by side.
 
-    (a) The plant behind a per-trial channel (:class:`~cosim.fmi.worker.WorkerPlant`): one round trip per
-    FMU trial.  (b) The whole campaign in the worker, results in shared memory (:mod:`cosim.isolation`, the
+    (a) The plant behind a per-trial channel (:class:`~smcilc.cosim.fmi.worker.WorkerPlant`): one round trip per
+    FMU trial.  (b) The whole campaign in the worker, results in shared memory (:mod:`smcilc.cosim.isolation`, the
     mechanism ``smcilc run`` uses): compared by the time of the trial loop of equal campaigns.
     """
-    from cosim.campaign import run_campaign
-    from cosim.fmi.worker import WorkerPlant, open_plant
-    from cosim.isolation import run_isolated
-    from cosim.scenario import load_scenario
+    from smcilc.cosim.campaign import run_campaign
+    from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
+    from smcilc.cosim.isolation import run_isolated
+    from smcilc.cosim.scenario import load_scenario
 
     starts = []
     for _ in range(3):
@@ -565,9 +565,9 @@ def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = 
         Every measured number (JSON-able), including
         ``ratio_runner_raw_per_step_n2000``.
     """
-    from cosim.fmi.plant import FmuPlant
-    from fmus.build import ensure_bundled_fmu
-    from fmus.spec import bundled_spec_paths, load_spec
+    from smcilc.cosim.fmi.plant import FmuPlant
+    from smcilc.fmus.build import ensure_bundled_fmu
+    from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
     cfg = config or (QUICK if quick else FULL)
     start = time.perf_counter()
@@ -646,7 +646,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
     args = parser.parse_args(argv)
     if args.scale:
-        from cosim.bench_scale import run_scale
+        from smcilc.cosim.bench_scale import run_scale
 
         report = run_scale()
     else:

@@ -3,13 +3,13 @@
 On the bundled injection plant (FMI 2.0) it measures
 
 1. **per-step cost**, side by side in interleaved rounds at N = ``step_n``: the runner
-   (:meth:`FmuPlant.trial <cosim.fmi.plant.FmuPlant.trial>`) with its native trial loop, the
-   runner with the ctypes loop, and the bare C loop (:class:`~cosim.fmi.floor.BareCLoop`: three
+   (:meth:`FmuPlant.trial <smcilc.cosim.fmi.plant.FmuPlant.trial>`) with its native trial loop, the
+   runner with the ctypes loop, and the bare C loop (:class:`~smcilc.cosim.fmi.floor.BareCLoop`: three
    calls per sample through the FMU's function pointers and no status check, the floor for this FMU);
 2. **whole campaigns** for every N of ``sizes`` and every law of ``laws`` (P law, and SMC with the
    disturbance observer; ``trials`` trials, metrics only, the gains of ``smcilc bench``), each in a
    fresh Python process, as ``smcilc run`` runs them (the campaign loop in the worker process that
-   hosts the FMU, :mod:`cosim.isolation`): wall time of ``run_campaign`` (starting the worker, opening
+   hosts the FMU, :mod:`smcilc.cosim.isolation`): wall time of ``run_campaign`` (starting the worker, opening
    the FMU, identification, every trial and update), peak memory (the peak resident set of the master
    plus that of its worker, ``ru_maxrss``: an upper bound of their sum), and the fitted log-log exponent
    of wall time against N;
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.bench import _LAW_TOML, _fmt_time, _reps_for, _slope, _table, _timed
+from smcilc.cosim.bench import _LAW_TOML, _fmt_time, _reps_for, _slope, _table, _timed
 
 __all__ = ["SCALE", "ScaleConfig", "run_scale"]
 
@@ -64,7 +64,7 @@ class ScaleConfig:
     trials : int
         Trials of each campaign of the table.
     laws : tuple of str
-        Laws of the table (keys of ``cosim.bench._LAW_TOML``).
+        Laws of the table (keys of ``smcilc.cosim.bench._LAW_TOML``).
     target_n, target_trials : int
         The target campaign (SMC with observer).
     step_n : int
@@ -107,8 +107,8 @@ def _peak_rss_mb(who: int = resource.RUSAGE_SELF) -> float:
 
 def campaign_child(scenario_path: str) -> dict:
     """Run one campaign (metrics only) in this process and return its cost; used by the child process."""
-    from cosim.campaign import run_campaign
-    from cosim.scenario import load_scenario
+    from smcilc.cosim.campaign import run_campaign
+    from smcilc.cosim.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
     before = _peak_rss_mb()
@@ -129,7 +129,7 @@ def _campaign(cfg: ScaleConfig, folder: Path, n: int, law: str, trials: int, sin
     path = folder / f"scale_{law}_{n}_{trials}.toml"
     path.write_text(_scenario_text(cfg, n, law, trials), encoding="utf-8")
     env = {**os.environ, **(SINGLE_THREAD_ENV if single_thread else {})}
-    proc = subprocess.run([sys.executable, "-m", "cosim.bench_scale", str(path)], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "smcilc.cosim.bench_scale", str(path)], capture_output=True, text=True,
                           env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"bench --scale: campaign {law} at N={n} failed:\n{proc.stderr.strip()}")
@@ -138,8 +138,8 @@ def _campaign(cfg: ScaleConfig, folder: Path, n: int, law: str, trials: int, sin
 
 
 def _step_costs(cfg: ScaleConfig, path: str, out) -> dict:
-    from cosim.fmi.floor import BareCLoop
-    from cosim.fmi.plant import FmuPlant
+    from smcilc.cosim.fmi.floor import BareCLoop
+    from smcilc.cosim.fmi.plant import FmuPlant
 
     n = cfg.step_n
     rng = np.random.default_rng(0)
@@ -199,7 +199,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     """
     import platform
 
-    from fmus.build import ensure_bundled_fmu
+    from smcilc.fmus.build import ensure_bundled_fmu
 
     cfg = config or SCALE
     start = time.perf_counter()
@@ -254,6 +254,6 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     return report
 
 
-if __name__ == "__main__":  # the child process of one campaign: python -m cosim.bench_scale SCENARIO
+if __name__ == "__main__":  # the child process of one campaign: python -m smcilc.cosim.bench_scale SCENARIO
     print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                       for k, v in campaign_child(sys.argv[1]).items()}))

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.checkpoint import CampaignState, Checkpoint
-from cosim.errors import InputError, PlantError
-from cosim.fmi.instance import FmuInstance
-from cosim.fmi.worker import WorkerPlant, open_plant
-from cosim.ilc.gains import (
+from smcilc.cosim.checkpoint import CampaignState, Checkpoint
+from smcilc.cosim.errors import InputError, PlantError
+from smcilc.cosim.fmi.instance import FmuInstance
+from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
+from smcilc.cosim.ilc.gains import (
     WELL_POSED_MAX_COS2,
     GainSafety,
     armstrong_direction,
@@ -39,13 +39,13 @@ from cosim.ilc.gains import (
     paper_closed_form,
     smc_direction,
 )
-from cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
-from cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import LiftedOperator, energy, rms
-from cosim.ilc.observer import DisturbanceObserver
-from cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
-from cosim.scenario import Scenario
-from cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
+from smcilc.cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
+from smcilc.cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
+from smcilc.cosim.ilc.lifted import LiftedOperator, energy, rms
+from smcilc.cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
+from smcilc.cosim.scenario import Scenario
+from smcilc.cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 
 METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
 DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_0)
@@ -158,7 +158,7 @@ def design(scenario: Scenario, H: LiftedOperator, e0: np.ndarray, theta_hat0: np
 
     ``auto`` minimises the predicted trial-1 RMS for the law's own direction, ``proposed`` for the
     proposed SMC law's.  Returns a dict with ``gamma``, ``l``, a record of how they were obtained and,
-    for the gamma-laws, ``safety`` (:class:`~cosim.ilc.gains.GainSafety`).
+    for the gamma-laws, ``safety`` (:class:`~smcilc.cosim.ilc.gains.GainSafety`).
 
     Raises
     ------
@@ -277,7 +277,7 @@ _SIGNALS = ("u", "y", "e", "tau", "theta_hat", "theta", "omega")
 
 def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     """Bytes a campaign will hold in memory, by part (an estimate, checked before the campaign starts)."""
-    from cosim.ilc.laws import CHOLESKY_MAX_N
+    from smcilc.cosim.ilc.laws import CHOLESKY_MAX_N
 
     n, k = float(scenario.horizon), float(scenario.trials)
     parts = {"metrics (6 x trials x 8 B)": 6 * k * 8}
@@ -310,7 +310,7 @@ def check_memory(scenario: Scenario, keep_signals: bool) -> None:
     InputError
         Naming the scenario, the estimate by part and the memory available.
     """
-    from cosim.ilc.lifted import format_bytes
+    from smcilc.cosim.ilc.lifted import format_bytes
 
     parts = memory_estimate(scenario, keep_signals)
     need, have = sum(parts.values()), available_memory()
@@ -379,9 +379,9 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     scenario : Scenario
     plant : FmuInstance or WorkerPlant, optional
         An already opened plant (reused across campaigns): the campaign runs in this process on an
-        :class:`~cosim.fmi.instance.FmuInstance`, and inside the worker of a
-        :class:`~cosim.fmi.worker.WorkerPlant`.  Without one, a worker process is started for the
-        campaign (with the scenario's trial timeout and memory limit; :mod:`cosim.isolation`) unless
+        :class:`~smcilc.cosim.fmi.instance.FmuInstance`, and inside the worker of a
+        :class:`~smcilc.cosim.fmi.worker.WorkerPlant`.  Without one, a worker process is started for the
+        campaign (with the scenario's trial timeout and memory limit; :mod:`smcilc.cosim.isolation`) unless
         ``in_process``.
     identification : Identification, optional
         A previous identification of the same plant and horizon.
@@ -409,7 +409,7 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     if resume:
         state, identification = checkpoint.load(scenario, keep_signals, scenario.trials, scenario.horizon)
     if (plant is None and not in_process) or isinstance(plant, WorkerPlant):
-        from cosim.isolation import run_isolated
+        from smcilc.cosim.isolation import run_isolated
 
         return run_isolated(scenario, identification, state, progress, keep_signals, checkpoint, plant)
     with contextlib.ExitStack() as stack:
@@ -436,7 +436,7 @@ def campaign_on(plant, scenario: Scenario, identification: Identification | None
     """Identify the open ``plant`` (unless ``identification`` is given), then run the trials of ``state``.
 
     The one campaign loop, whether it runs in this process or in the worker process that hosts the
-    FMU (:mod:`cosim.isolation`); ``checkpoint`` is a :class:`~cosim.checkpoint.Checkpoint` or what the
+    FMU (:mod:`smcilc.cosim.isolation`); ``checkpoint`` is a :class:`~smcilc.cosim.checkpoint.Checkpoint` or what the
     worker uses to send its state to the master.
     """
     info = plant.info()
@@ -646,7 +646,7 @@ def write_results(result: CampaignResult, out: str | Path | ResultSet) -> Path:
     """Write a campaign's result set: metrics.csv, signals.npz (when kept), then manifest.json listing both.
 
     ``out`` is a folder (locked while it is written, and cleared of a previous run's files first), or the
-    :class:`~cosim.result_set.ResultSet` the campaign already holds.  Each file is written to a temporary
+    :class:`~smcilc.cosim.result_set.ResultSet` the campaign already holds.  Each file is written to a temporary
     name and renamed, and the manifest comes last, so a crash never leaves a set that looks complete.
     """
     if isinstance(out, ResultSet):

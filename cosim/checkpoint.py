@@ -17,7 +17,7 @@ the campaign is interrupted (Ctrl-C, SIGKILL) or its plant fails, so that ``--re
     Per-trial signal rows (float64, N per row), appended; rows beyond ``k`` are cut off on resume.
 
 There is no random-number state to keep: trial ``k`` draws its disturbance from
-``default_rng([seed, k])`` (:func:`cosim.signals.trial_rng`), whatever ran before it.  Resuming refuses a
+``default_rng([seed, k])`` (:func:`smcilc.cosim.signals.trial_rng`), whatever ran before it.  Resuming refuses a
 checkpoint of another scenario (any key but the worker's limits ``trial_timeout`` and ``memory_limit``), of
 another ``--metrics-only`` choice, or of an FMU with another sha256.  Arrays are stored as ``.npy``/raw
 float64, never pickled.
@@ -36,12 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
-from cosim.ilc.identify import Identification
-from cosim.ilc.lifted import DenseOperator, ToeplitzOperator
-from cosim.scenario import Scenario
-from fmus.atomic import atomic_path, write_text_atomic
-from fmus.build import sha256_file
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.ilc.identify import Identification
+from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator
+from smcilc.cosim.scenario import Scenario
+from smcilc.fmus.atomic import atomic_path, write_text_atomic
+from smcilc.fmus.build import sha256_file
 
 FORMAT = 1
 DEFAULT_INTERVAL_S = 3.0
@@ -88,7 +88,7 @@ class CampaignState:
     z0 : ndarray or None
         The observer's initial state.
     law_state : dict or None
-        :meth:`cosim.ilc.laws.IlcLaw.state` (None before trial 0).
+        :meth:`smcilc.cosim.ilc.laws.IlcLaw.state` (None before trial 0).
     metrics : dict of ndarray
         Metric columns, length K (valid for trials ``< k``); ``phase`` is a list of length ``k``.
     signals : dict of ndarray

@@ -16,8 +16,8 @@ import time
 import traceback
 from pathlib import Path
 
-from cosim.checkpoint import DEFAULT_INTERVAL_S
-from cosim.errors import (
+from smcilc.cosim.checkpoint import DEFAULT_INTERVAL_S
+from smcilc.cosim.errors import (
     EXIT_CHECK_FAILED,
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -27,11 +27,11 @@ from cosim.errors import (
     InputError,
     PlantError,
 )
-from cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
-from cosim.summary import format_table
-from fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
-from fmus.generate import FMI_VERSIONS, kinds_of
-from fmus.spec import SpecError, bundled_specs
+from smcilc.cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
+from smcilc.cosim.summary import format_table
+from smcilc.fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
+from smcilc.fmus.generate import FMI_VERSIONS, kinds_of
+from smcilc.fmus.spec import SpecError, bundled_specs
 
 EXIT_STATUS = f"""exit status:
   {EXIT_OK:<4} success
@@ -111,10 +111,10 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from cosim.campaign import CampaignFailed, check_memory, memory_estimate, run_campaign, write_results
-    from cosim.result_set import ResultSet
-    from cosim.scenario import folder_name, load_scenario, resolve_scenario
-    from cosim.summary import run_summary, summary_table
+    from smcilc.cosim.campaign import CampaignFailed, check_memory, memory_estimate, run_campaign, write_results
+    from smcilc.cosim.result_set import ResultSet
+    from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
+    from smcilc.cosim.summary import run_summary, summary_table
 
     scenario = load_scenario(resolve_scenario(args.scenario))
     if args.trials is not None:
@@ -153,13 +153,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from cosim.paper.reproduce import run_reproduction, write_summary
-    from cosim.summary import summary_table
+    from smcilc.cosim.paper.reproduce import run_reproduction, write_summary
+    from smcilc.cosim.summary import summary_table
 
     out = Path(args.out)
     start = time.perf_counter()
     rep = run_reproduction(out, progress=not args.quiet)
-    from reports.paper_figures import render_paper_figures
+    from smcilc.reports.paper_figures import render_paper_figures
 
     figures = render_paper_figures(out)
     summary = write_summary(rep, figures)
@@ -200,11 +200,11 @@ def cmd_verify(args: argparse.Namespace) -> int:
         return _recheck(args)
     if not args.scenario:
         raise InputError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
-    from cosim.campaign import run_campaign
-    from cosim.scenario import folder_name, load_scenario, resolve_scenario
-    from cosim.verification import check_verifiable, verification_data
-    from optim import VerificationData, verify
-    from reports.verification_report import render_report, write_report
+    from smcilc.cosim.campaign import run_campaign
+    from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
+    from smcilc.cosim.verification import check_verifiable, verification_data
+    from smcilc.optim import VerificationData, verify
+    from smcilc.reports.verification_report import render_report, write_report
 
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
@@ -231,7 +231,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _recheck(args: argparse.Namespace) -> int:
-    from optim import recheck
+    from smcilc.optim import recheck
 
     if args.scenario:
         raise InputError("give either a scenario or --recheck CERTIFICATE, not both")
@@ -259,7 +259,7 @@ def _recheck(args: argparse.Namespace) -> int:
 def cmd_inspect(args: argparse.Namespace) -> int:
     import json
 
-    from cosim.fmi.inspect import format_inspection, inspect_fmu
+    from smcilc.cosim.fmi.inspect import format_inspection, inspect_fmu
 
     info = inspect_fmu(args.fmu)
     print(json.dumps(info, indent=2) if args.json else format_inspection(info))
@@ -267,8 +267,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_init(args: argparse.Namespace) -> int:
-    from cosim.init_scenario import initial_scenario
-    from fmus.atomic import write_text_atomic
+    from smcilc.cosim.init_scenario import initial_scenario
+    from smcilc.fmus.atomic import write_text_atomic
 
     out = Path(args.out)
     if out.exists() and not args.force:
@@ -286,7 +286,7 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 
 def _engine_config(args: argparse.Namespace):
-    from cosim.regress.engine import EngineConfig
+    from smcilc.cosim.regress.engine import EngineConfig
 
     return EngineConfig(workers=args.workers or 0, scheduler=args.scheduler, retries=args.retries,
                         recycle_after=args.recycle_after, progress=not args.quiet)
@@ -294,10 +294,10 @@ def _engine_config(args: argparse.Namespace):
 
 def cmd_regress(args: argparse.Namespace) -> int:
     # reports (matplotlib) are imported here: the suite runner itself never plots
-    from cosim.regress.run import run_suite, summary_table
-    from cosim.regress.suite import load_suite, resolve_suite
-    from reports.regress_html import write_regress_html
-    from reports.regress_junit import write_junit
+    from smcilc.cosim.regress.run import run_suite, summary_table
+    from smcilc.cosim.regress.suite import load_suite, resolve_suite
+    from smcilc.reports.regress_html import write_regress_html
+    from smcilc.reports.regress_junit import write_junit
 
     suite = load_suite(resolve_suite(args.suite))
     out = Path(args.out) if args.out else Path("results") / "regress" / suite.name
@@ -315,9 +315,9 @@ def cmd_regress(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from cosim.regress.sweep import run_sweep, sweep_table
-    from cosim.scenario import load_scenario, resolve_scenario
-    from reports.sweep_figures import write_sweep_figures
+    from smcilc.cosim.regress.sweep import run_sweep, sweep_table
+    from smcilc.cosim.scenario import load_scenario, resolve_scenario
+    from smcilc.reports.sweep_figures import write_sweep_figures
 
     path = resolve_scenario(args.scenario)
     name = load_scenario(path).name
@@ -331,14 +331,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from cosim.bench import main as bench_main
+    from smcilc.cosim.bench import main as bench_main
 
     return bench_main((["--quick"] if args.quick else []) + (["--scale"] if args.scale else [])
                       + (["--json", args.json] if args.json else []))
 
 
 def _engine_arguments(parser: argparse.ArgumentParser) -> None:
-    from cosim.regress.engine import RECYCLE_AFTER, RETRIES
+    from smcilc.cosim.regress.engine import RECYCLE_AFTER, RETRIES
 
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N",

@@ -6,7 +6,7 @@
   non-finite output, a crash, an exit, a timeout, memory.  Exit code 3.
 
 Raise a subclass of one of them with a one-line message that names the file, key or variable, what was
-expected and what was found.  :func:`cosim.cli.main` maps them to the exit codes below; anything else
+expected and what was found.  :func:`smcilc.cosim.cli.main` maps them to the exit codes below; anything else
 is an internal error (exit 4).
 """
 

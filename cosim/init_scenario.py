@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
-from cosim.fmi.description import read_description
-from cosim.fmi.variables import resolve_io
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.fmi.description import read_description
+from smcilc.cosim.fmi.variables import resolve_io
 
 DEFAULT_HORIZON = 50
 MAX_HORIZON = 200
@@ -71,11 +71,11 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
 
     Raises
     ------
-    cosim.errors.InputError
+    smcilc.cosim.errors.InputError
         For a wrong variable choice (naming the key and listing the valid choices) or an unusable FMU.
     """
-    from cosim.fmi.me import MePlant
-    from cosim.fmi.plant import FmuPlant
+    from smcilc.cosim.fmi.me import MePlant
+    from smcilc.cosim.fmi.plant import FmuPlant
 
     fmu, out = Path(fmu).resolve(), Path(out).resolve()
     desc = read_description(fmu)
@@ -128,8 +128,8 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
 
 def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
     """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
-    from cosim.campaign import design, identify_plant, reference
-    from cosim.scenario import load_scenario
+    from smcilc.cosim.campaign import design, identify_plant, reference
+    from smcilc.cosim.scenario import load_scenario
 
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".toml", delete=False) as fh:

@@ -2,11 +2,11 @@
 
 Chosen by measurement (``smcilc bench``, section "Isolation"): with the native trial loop a trial of
 N = 200 samples takes ~15 us, so a round trip to a worker per trial (the plant behind a per-trial
-channel, :class:`cosim.fmi.worker.WorkerPlant`) would cost several times the trial itself; running the
+channel, :class:`smcilc.cosim.fmi.worker.WorkerPlant`) would cost several times the trial itself; running the
 whole campaign loop next to the FMU and sharing its results costs almost nothing per trial.
 
-The master (:func:`run_isolated`) starts a :class:`~cosim.fmi.worker.WorkerPlant` and sends it the job; the
-worker (:func:`serve_job`) runs :func:`cosim.campaign.campaign_on` -- the same loop as in-process -- on
+The master (:func:`run_isolated`) starts a :class:`~smcilc.cosim.fmi.worker.WorkerPlant` and sends it the job; the
+worker (:func:`serve_job`) runs :func:`smcilc.cosim.campaign.campaign_on` -- the same loop as in-process -- on
 arrays that live in shared memory: the metrics, the phases and the signal rows.  So whatever happens to
 the worker, the master holds every finished trial.  Between trials the worker publishes, also in shared
 memory, how many trials are done and which FMU trial is in flight (its label and length), which is how the
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from cosim.campaign import (
+from smcilc.cosim.campaign import (
     _SIGNALS,
     METRIC_COLUMNS,
     CampaignFailed,
@@ -33,13 +33,13 @@ from cosim.campaign import (
     campaign_on,
     reference,
 )
-from cosim.checkpoint import CampaignState, Checkpoint, check_fmu
-from cosim.errors import PlantError
-from cosim.fmi.worker import WorkerPlant
-from cosim.ilc.identify import Identification
-from cosim.scenario import Scenario
+from smcilc.cosim.checkpoint import CampaignState, Checkpoint, check_fmu
+from smcilc.cosim.errors import PlantError
+from smcilc.cosim.fmi.worker import WorkerPlant
+from smcilc.cosim.ilc.identify import Identification
+from smcilc.cosim.scenario import Scenario
 
-PHASES = ("reaching", "sliding", "mixed", "linear")  # the phases the laws report (cosim.ilc.laws.Update)
+PHASES = ("reaching", "sliding", "mixed", "linear")  # the phases the laws report (smcilc.cosim.ilc.laws.Update)
 _NUMERIC = tuple(c for c in METRIC_COLUMNS if c not in ("iteration", "phase"))
 # header: FMU trials started, finished; campaign trials done; length and integer label of the trial in
 # flight; length of a text label (-1: the label is the integer); then the text label's bytes
@@ -184,7 +184,7 @@ class _Updates:
 
 
 def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None, send) -> dict:
-    """Run a campaign job in the worker process (called by :func:`cosim.fmi.worker.serve`)."""
+    """Run a campaign job in the worker process (called by :func:`smcilc.cosim.fmi.worker.serve`)."""
     scenario: Scenario = job["scenario"]
     keep = job["keep_signals"]
     buffer[:: mmap.PAGESIZE].sum()  # map the shared pages now, not one page fault at a time in the trial loop
@@ -209,7 +209,7 @@ def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None,
 def run_isolated(scenario: Scenario, identification: Identification | None, state: CampaignState | None,
                  progress: bool, keep_signals: bool, checkpoint: Checkpoint | None,
                  worker: WorkerPlant | None = None) -> CampaignResult:
-    """Run a campaign in a worker process; see :func:`cosim.campaign.run_campaign`.
+    """Run a campaign in a worker process; see :func:`smcilc.cosim.campaign.run_campaign`.
 
     ``worker``: an open worker of this scenario's plant to run it in (the benchmark runs many campaigns in
     one); by default a worker is started for the campaign and ended after it.
@@ -266,7 +266,7 @@ def run_isolated(scenario: Scenario, identification: Identification | None, stat
         if isinstance(exc, CampaignFailed):
             raise
         # the worker could not open the FMU: no trials
-        from cosim.campaign import _failed_early
+        from smcilc.cosim.campaign import _failed_early
 
         raise _failed_early(scenario, exc, "opening the plant", keep_signals, start) from None
     finally:

@@ -10,7 +10,7 @@
   never a complete-looking mix): the files its manifest lists, the result files smcilc writes, temporary
   ``.partial`` files and, unless resuming, its checkpoint.  Files smcilc did not write are left alone;
 - results are written file by file (each atomically) and **completed by ``manifest.json``, written last**,
-  which lists every file with its size and sha256; readers (:func:`reports.results.load_campaign`)
+  which lists every file with its size and sha256; readers (:func:`smcilc.reports.results.load_campaign`)
   refuse a folder without it or with a file that does not match.  ``"status"`` is ``"completed"``, or
   ``"failed"`` with a ``failed_at`` record (trial, sample, cause) when the plant failed: the finished trials
   are written either way.
@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.checkpoint import Checkpoint
-from cosim.errors import InputError
-from fmus.atomic import atomic_path
-from fmus.build import sha256_file
+from smcilc.cosim.checkpoint import Checkpoint
+from smcilc.cosim.errors import InputError
+from smcilc.fmus.atomic import atomic_path
+from smcilc.fmus.build import sha256_file
 
 METRICS_FILE = "metrics.csv"
 SIGNALS_FILE = "signals.npz"
@@ -176,7 +176,7 @@ class ResultSet:
         """Refuse a campaign whose files need more than the free disk space of the folder."""
         free = shutil.disk_usage(self.path).free
         if nbytes > free:
-            from cosim.ilc.lifted import format_bytes
+            from smcilc.cosim.ilc.lifted import format_bytes
 
             raise OutputError(f"{self.path}: {what} need up to {format_bytes(nbytes)} on disk, but only "
                               f"{format_bytes(free)} is free; use --metrics-only, fewer trials or another --out")

@@ -61,10 +61,10 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from cosim.errors import InputError
-from cosim.ilc.identify import STRUCTURES
-from fmus.generate import kinds_of
-from fmus.spec import bundled_spec_paths, load_spec, read_toml
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.ilc.identify import STRUCTURES
+from smcilc.fmus.generate import kinds_of
+from smcilc.fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
@@ -74,7 +74,7 @@ SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
 GAMMA_RULES = ("auto", "proposed")
 VERIFY_ANSWERS = ("optimal", "converges", "monotone", "well_posed", "cosim_consistent", "paper_conditions")
-"""The certificate's answers (``optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
+"""The certificate's answers (``smcilc.optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
 VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consistent")
 PLANT_KINDS = ("auto", "cs", "me")
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
@@ -109,9 +109,9 @@ class PlantConfig:
 
     ``kind`` is ``"auto"`` (co-simulation when the FMU declares it, else model exchange), ``"cs"`` or
     ``"me"``; ``solver``/``tolerance``/``max_step`` apply to model exchange (None: the defaults of
-    :class:`cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
+    :class:`smcilc.cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
     ``trial_timeout`` and ``memory_limit`` bound the worker process that hosts the FMU.  Frozen and
-    picklable: the worker process (:mod:`cosim.fmi.worker`) builds its plant from it.
+    picklable: the worker process (:mod:`smcilc.cosim.fmi.worker`) builds its plant from it.
     """
 
     bundled: str | None

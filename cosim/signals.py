@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
+from smcilc.cosim.errors import InputError
 
 __all__ = [
     "DISTURBANCE_KINDS",

@@ -33,7 +33,7 @@ def summary_table(results: Iterable) -> str:
 
 def run_summary(result) -> str:
     """What ``smcilc run`` prints under the table: the plant, wall time, identified assumptions and gain safety."""
-    from cosim.ilc.lifted import format_bytes  # scipy: not needed by the CLI's other commands
+    from smcilc.cosim.ilc.lifted import format_bytes  # scipy: not needed by the CLI's other commands
 
     info, ident = result.manifest["plant"], result.manifest["identification"]
     d = ident["relative_degree"]

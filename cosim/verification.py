@@ -1,7 +1,7 @@
 """What a gain verification needs from a co-simulated campaign, as plain arrays.
 
 ``cosim`` does not import CasADi or ``optim``: :func:`verification_data` returns the keyword
-arguments of :class:`optim.VerificationData`, which the CLI hands to :func:`optim.verify`.
+arguments of :class:`optim.VerificationData`, which the CLI hands to :func:`smcilc.optim.verify`.
 """
 
 from __future__ import annotations
@@ -10,18 +10,18 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.campaign import CampaignResult
-from cosim.fmi.worker import WorkerPlant
-from cosim.ilc.identify import AlignedPlant
-from cosim.scenario import Scenario, ScenarioError
-from cosim.signals import Disturbance
-from fmus.build import sha256_file
+from smcilc.cosim.campaign import CampaignResult
+from smcilc.cosim.fmi.worker import WorkerPlant
+from smcilc.cosim.ilc.identify import AlignedPlant
+from smcilc.cosim.scenario import Scenario, ScenarioError
+from smcilc.cosim.signals import Disturbance
+from smcilc.fmus.build import sha256_file
 
 MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")
 DENSE_CERTIFICATE_MAX_N = 500
 """Up to this N a Toeplitz H is certified as a dense matrix (exact norms and matrix powers); above it
-from its Markov parameters (``optim.structured``: O(N) data, bounds where the dense checks are exact)."""
+from its Markov parameters (``smcilc.optim.structured``: O(N) data, bounds where the dense checks are exact)."""
 LINEAR_PHASES = ("sliding", "linear")
 
 
@@ -43,7 +43,7 @@ def check_verifiable(scenario: Scenario, path: Path) -> None:
 def design_law(scenario: Scenario, gains: dict) -> str | None:
     """The law whose predicted error the campaign's gains minimise (``None``: explicit gains).
 
-    Mirrors :func:`cosim.campaign.design`: ``gamma = "auto"`` designs each law for its own direction,
+    Mirrors :func:`smcilc.cosim.campaign.design`: ``gamma = "auto"`` designs each law for its own direction,
     ``gamma = "proposed"`` takes the proposed (smc) law's gamma* (the paper's P-ILC convention: "the same
     selection of gain parameter").
     """

@@ -23,9 +23,9 @@ import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
-from fmus.atomic import atomic_path
-from fmus.build import BuildError, _zip_dir, compile_shared_library
-from fmus.generate import FMI_HEADER_DIR, TEMPLATE_DIR
+from smcilc.fmus.atomic import atomic_path
+from smcilc.fmus.build import BuildError, _zip_dir, compile_shared_library
+from smcilc.fmus.generate import FMI_HEADER_DIR, TEMPLATE_DIR
 
 NAME = "array_plant"
 WRAPPER = "fmi3_array_plant.c"

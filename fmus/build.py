@@ -1,7 +1,7 @@
 """Build plant FMUs: spec -> source FMU -> compiled binary FMU -> validated.
 
 Built FMUs are cached by the SHA-256 build key of spec, templates and FMI
-headers (see :func:`fmus.generate.build_key`): ``DIR/<name>-fmi<v>-<key12>.fmu``
+headers (see :func:`smcilc.fmus.generate.build_key`): ``DIR/<name>-fmi<v>-<key12>.fmu``
 (``<name>-me-fmi<v>-...`` for the model exchange variant of a continuous plant)
 with a sidecar ``.json`` that records the validation.  An unchanged plant is
 never rebuilt.  ``DIR`` defaults to ``$SMCILC_FMU_DIR`` or
@@ -25,9 +25,9 @@ import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
-from fmus.atomic import atomic_path, write_text_atomic
-from fmus.generate import FMI_VERSIONS, build_key, check_kind, wrapper_name, write_source_fmu
-from fmus.spec import PlantSpec, bundled_spec_paths, load_spec
+from smcilc.fmus.atomic import atomic_path, write_text_atomic
+from smcilc.fmus.generate import FMI_VERSIONS, build_key, check_kind, wrapper_name, write_source_fmu
+from smcilc.fmus.spec import PlantSpec, bundled_spec_paths, load_spec
 
 
 class BuildError(RuntimeError):

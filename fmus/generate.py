@@ -26,7 +26,7 @@ from xml.sax.saxutils import quoteattr
 
 import fmpy
 
-from fmus.spec import PlantSpec
+from smcilc.fmus.spec import PlantSpec
 
 TEMPLATE_DIR = Path(__file__).parent / "templates"
 FMI_HEADER_DIR = Path(fmpy.__file__).parent / "c-code"

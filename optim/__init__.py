@@ -4,13 +4,13 @@
 matplotlib or ``cosim``.
 """
 
-from optim.answers import ANSWERS, DEFAULT_REQUIRED
-from optim.certificate import Certificate, Recheck, recheck, verify
-from optim.check import Check
-from optim.data import VerificationData, array_sha256
-from optim.gain_checks import WELL_POSED_MAX_COS2, ClosedFormGains, closed_form_gains, two_gain_conditioning
-from optim.problem import PredictedRmsProblem, ProblemSolution
-from optim.theorem_checks import GainInterval
+from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED
+from smcilc.optim.certificate import Certificate, Recheck, recheck, verify
+from smcilc.optim.check import Check
+from smcilc.optim.data import VerificationData, array_sha256
+from smcilc.optim.gain_checks import WELL_POSED_MAX_COS2, ClosedFormGains, closed_form_gains, two_gain_conditioning
+from smcilc.optim.problem import PredictedRmsProblem, ProblemSolution
+from smcilc.optim.theorem_checks import GainInterval
 
 __all__ = [
     "ANSWERS",

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from optim.check import FAIL, PASS, Check
-from optim.theorem_checks import MONOTONE, THEOREM1
+from smcilc.optim.check import FAIL, PASS, Check
+from smcilc.optim.theorem_checks import MONOTONE, THEOREM1
 
 __all__ = ["ANSWERS", "DEFAULT_REQUIRED", "NA", "NO", "UNDECIDED", "YES", "decide", "validate_required"]
 

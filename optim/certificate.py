@@ -4,12 +4,12 @@ Files (:meth:`Certificate.save`)
 --------------------------------
 ``certificate.json``
     ``format_version`` (2), ``passed`` (every required answer is ``yes``), ``required``,
-    ``answers`` (:mod:`optim.answers`, plus ``transient_growth``), ``margins``, ``cosim``
+    ``answers`` (:mod:`smcilc.optim.answers`, plus ``transient_growth``), ``margins``, ``cosim``
     (the co-simulated RMS trend), ``inputs`` (every scalar input, the SHA-256 and shape of
     every array, ``inputs_sha256`` over both, library versions) and ``checks``.
     Non-finite floats are the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON).
 ``arrays.npz``
-    The arrays the checks were computed from (:data:`optim.data.ARRAY_FIELDS`), no pickles.
+    The arrays the checks were computed from (:data:`smcilc.optim.data.ARRAY_FIELDS`), no pickles.
 
 :func:`recheck` reads both, verifies every hash, recomputes every check without the FMU
 and reports any status or answer it does not reproduce.  SHA-256 detects an edited array or
@@ -27,15 +27,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from fmus.atomic import write_text_atomic
-from optim import cosim_checks, gain_checks, observer_checks, theorem_checks
-from optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, validate_required
-from optim.check import Check, from_jsonable, not_applicable, to_jsonable
-from optim.data import VerificationData, array_sha256, inputs_digest
-from optim.powers import MatrixPowers, TransientGrowth, transient_growth
-from optim.problem import PredictedRmsProblem
-from optim.structured import predicted_rms_problem
-from optim.structured_checks import (
+from smcilc.fmus.atomic import write_text_atomic
+from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
+from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, validate_required
+from smcilc.optim.check import Check, from_jsonable, not_applicable, to_jsonable
+from smcilc.optim.data import VerificationData, array_sha256, inputs_digest
+from smcilc.optim.powers import MatrixPowers, TransientGrowth, transient_growth
+from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.structured import predicted_rms_problem
+from smcilc.optim.structured_checks import (
     check_monotone_structured,
     check_theorem1_structured,
     powers_of,
@@ -66,7 +66,7 @@ class Certificate:
         Identification uncertainty and the largest multiplicative uncertainties that keep the
         verdicts.
     cosim : dict or None
-        Co-simulated RMS trend (:func:`optim.cosim_checks.cosim_outcome`).
+        Co-simulated RMS trend (:func:`smcilc.optim.cosim_checks.cosim_outcome`).
     """
 
     inputs: dict[str, Any]
@@ -166,9 +166,9 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
     Parameters
     ----------
     data : VerificationData
-        Arrays and settings (:mod:`optim.data`).
+        Arrays and settings (:mod:`smcilc.optim.data`).
     require : sequence of str
-        Answers that must be ``yes`` for the certificate to pass (:data:`optim.answers.ANSWERS`).
+        Answers that must be ``yes`` for the certificate to pass (:data:`smcilc.optim.answers.ANSWERS`).
 
     Returns
     -------
@@ -195,7 +195,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
         why = "the Armstrong-type law has no linear phase gamma e, which Theorem 1 and (19) are about."
         thm1 = not_applicable(theorem_checks.THEOREM1, "(17)", "converges", why)
         checks += [thm1, not_applicable(theorem_checks.MONOTONE, "(19)", "monotone", why)]
-    elif data.structured:  # Markov parameters: O(N) data only (optim.structured)
+    elif data.structured:  # Markov parameters: O(N) data only (smcilc.optim.structured)
         cpowers = powers_of(data.H, data.gamma)
         thm1 = check_theorem1_structured(data.H, data.gamma, delta, cpowers)
         diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]

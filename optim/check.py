@@ -104,7 +104,7 @@ class Check:
     equation : str
         Paper equation number(s), e.g. ``"(32)"``.
     answer : str or None
-        The answer (:data:`optim.answers.ANSWERS`) this check helps decide; ``None`` for a
+        The answer (:data:`smcilc.optim.answers.ANSWERS`) this check helps decide; ``None`` for a
         finding about the paper as printed that decides no answer.
     status : {"pass", "fail", "not_applicable"}
         Outcome; ``not_applicable`` when the check's subject is absent (e.g. no observer).

@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from optim.check import Check, not_applicable, status_of
-from optim.powers import TransientGrowth
-from optim.structured import is_structured, lifted_abs
+from smcilc.optim.check import Check, not_applicable, status_of
+from smcilc.optim.powers import TransientGrowth
+from smcilc.optim.structured import is_structured, lifted_abs
 
 __all__ = ["check_lifted_model", "check_outcome", "check_prediction", "cosim_outcome", "model_tolerance"]
 

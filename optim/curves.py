@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from optim.powers import norm2
-from optim.problem import PredictedRmsProblem, validate_lifted_matrix
-from optim.structured import ConvolutionPowers, is_structured
+from smcilc.optim.powers import norm2
+from smcilc.optim.problem import PredictedRmsProblem, validate_lifted_matrix
+from smcilc.optim.structured import ConvolutionPowers, is_structured
 
 __all__ = ["Curves", "JGrid", "delta_v_curve", "j_grid", "power_norms", "spectral_curves"]
 
@@ -118,7 +118,7 @@ def power_norms(H: ArrayLike, gamma: float, trials: int) -> Curves:
     -------
     Curves
         ``x`` = k.  For ``H`` given by its Markov parameters the values are the upper bounds of
-        :class:`optim.structured.ConvolutionPowers`, at every ``k`` up to 64 and on a log-spaced
+        :class:`smcilc.optim.structured.ConvolutionPowers`, at every ``k`` up to 64 and on a log-spaced
         set of ``k`` beyond.
     """
     if is_structured(H):

@@ -1,6 +1,6 @@
 """What a certificate is computed from: plain arrays and scalars, hashed and saved beside it.
 
-:class:`VerificationData` holds every input of :func:`optim.verify`.  The arrays are saved
+:class:`VerificationData` holds every input of :func:`smcilc.optim.verify`.  The arrays are saved
 to ``arrays.npz`` beside ``certificate.json`` (:meth:`VerificationData.save_arrays`) with
 the SHA-256 of each array in the certificate, so ``smcilc verify --recheck`` recomputes every
 check without the FMU and detects an edited array.
@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fmus.atomic import atomic_path
-from optim.check import to_jsonable
-from optim.problem import LAWS, as_gain_vector
-from optim.structured import as_lifted, is_structured, lifted_max_abs
+from smcilc.fmus.atomic import atomic_path
+from smcilc.optim.check import to_jsonable
+from smcilc.optim.problem import LAWS, as_gain_vector
+from smcilc.optim.structured import as_lifted, is_structured, lifted_max_abs
 
 __all__ = ["ARRAY_FIELDS", "VerificationData", "array_sha256", "inputs_digest"]
 
@@ -90,8 +90,8 @@ class VerificationData:
     H : numpy.ndarray or ToeplitzLinearOperator
         Identified lifted matrix ``(N, N)`` (lower-triangular for a causal plant), or the Markov
         parameters ``(N,)`` of a lower-triangular Toeplitz ``H`` (an LTI plant): then ``H`` becomes a
-        :class:`optim.structured.ToeplitzLinearOperator`, ``arrays.npz`` holds the ``N`` parameters and
-        every check runs on O(N) data (:mod:`optim.structured`).
+        :class:`smcilc.optim.structured.ToeplitzLinearOperator`, ``arrays.npz`` holds the ``N`` parameters and
+        every check runs on O(N) data (:mod:`smcilc.optim.structured`).
     e0 : numpy.ndarray
         Trial-0 error ``e(1..N, 0)``.
     law : {"smc", "armstrong", "p"}

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from optim.check import Check, not_applicable, rel_diff, status_of
-from optim.problem import PredictedRmsProblem, ProblemSolution
-from optim.structured import is_structured
+from smcilc.optim.check import Check, not_applicable, rel_diff, status_of
+from smcilc.optim.problem import PredictedRmsProblem, ProblemSolution
+from smcilc.optim.structured import is_structured
 
 __all__ = [
     "WELL_POSED_MAX_COS2",
@@ -34,7 +34,7 @@ __all__ = [
 WELL_POSED_MAX_COS2 = 0.999
 """A two-gain design is well posed when ``cos^2(a, b) <= WELL_POSED_MAX_COS2``; beyond it the two
 directions are nearly collinear and ``(gamma*, l*)`` swing under a small change of the data.  The
-same value and rule as ``cosim.ilc.gains.WELL_POSED_MAX_COS2`` (which ``gamma = "auto"`` uses);
+same value and rule as ``smcilc.cosim.ilc.gains.WELL_POSED_MAX_COS2`` (which ``gamma = "auto"`` uses);
 ``optim`` may not import ``cosim``, and a test keeps the two equal."""
 
 _RTOL_GAINS = 1e-6
@@ -191,7 +191,7 @@ def check_optimum(closed: ClosedFormGains, solution: ProblemSolution, problem: P
     """The closed form (32) (numpy ``a, b, c``, law's sign of ``l``) against CasADi/ipopt's minimiser.
 
     Independent: the closed form is algebra on vectors; ipopt minimises the predicted error
-    CasADi states from the law's own update (:mod:`optim.problem`).  A slip in either (the
+    CasADi states from the law's own update (:mod:`smcilc.optim.problem`).  A slip in either (the
     printed sign of ``l``, a wrong direction, an unconverged solve) makes them differ.
 
     Parameters
@@ -236,7 +236,7 @@ def check_gains_used(solution: ProblemSolution, problem: PredictedRmsProblem, ga
                      design_law: str | None, rtol: float = _RTOL_GAINS) -> Check:
     """The gains the campaign used against CasADi/ipopt's minimiser of the design law's predicted error.
 
-    The campaign designs its gains with numpy's normal equations (``cosim.ilc.gains``);
+    The campaign designs its gains with numpy's normal equations (``smcilc.cosim.ilc.gains``);
     the comparison is with ipopt on the symbolic problem.
 
     Parameters
@@ -280,7 +280,7 @@ def check_gains_used(solution: ProblemSolution, problem: PredictedRmsProblem, ga
 def check_well_posed(closed: ClosedFormGains) -> Check:
     """Design well-posed: ``cos^2(a, b) <= 0.999`` (two gains) or ``a = -H s != 0`` (one gain).
 
-    The shared rule of ``cosim.ilc.gains`` (:data:`WELL_POSED_MAX_COS2`): beyond it the 2x2
+    The shared rule of ``smcilc.cosim.ilc.gains`` (:data:`WELL_POSED_MAX_COS2`): beyond it the 2x2
     normal equations (39) are so ill-conditioned that ``(gamma*, l*)`` swing under a small
     change of the data (Pi = 0 exactly when ``a`` and ``b`` are parallel, not only when
     ``a = b`` as (40) says).

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from optim.check import Check, not_applicable, status_of
+from smcilc.optim.check import Check, not_applicable, status_of
 
 __all__ = ["Lemma1Ratios", "check_observer_gains", "check_observer_recursion", "lemma1_ratios"]
 
@@ -67,7 +67,7 @@ def check_observer_recursion(theta: ArrayLike | None, theta_hat: ArrayLike | Non
         Observer gains.
     model_tolerance : numpy.ndarray, optional
         Per-trial allowance on the lifted-model error (``|e_(k+1) - (e_k - H du_k + theta_k)|``,
-        from the identification uncertainty, :func:`optim.cosim_checks.model_tolerance`); the
+        from the identification uncertainty, :func:`smcilc.optim.cosim_checks.model_tolerance`); the
         recursion is allowed ``max k_i`` times that, plus ``1e-9`` of the data's scale.
 
     Returns

@@ -5,7 +5,7 @@ Computed by repeated squaring with a running log-scale (``A^(2^j) = M_j exp(s_j)
 that are not powers of two are products of the stored squares (binary powering).
 
 Nothing here reads the diagonal of ``A``: for a lower-triangular ``A`` the results are
-tied to it only through the rigorous relations used by :func:`optim.theorem_checks.check_theorem1`,
+tied to it only through the rigorous relations used by :func:`smcilc.optim.theorem_checks.check_theorem1`,
 ``rho(A)^k <= ||A^k||_2 <= sum_(j<N) C(k, j) rho^(k-j) ||L||_2^j`` (``L`` the strictly lower
 part), which fail when ``A`` is not triangular.
 """
@@ -206,7 +206,7 @@ class TransientGrowth:
         largest value seen).
     upper_bound : bool
         True when ``factor`` bounds the norms from above instead of evaluating them (a structured
-        ``H`` at large N, :mod:`optim.structured`).
+        ``H`` at large N, :mod:`smcilc.optim.structured`).
     """
 
     factor: float

@@ -17,7 +17,7 @@ trial-0 error ``e0`` and, with an observer, its gains ``K`` and initial state
 * the objective ``J = ||e1_hat||^2 / N`` (predicted mean square; the RMS is ``sqrt(J)``).
 
 :meth:`PredictedRmsProblem.solve` minimises ``J`` with ipopt.  The problem is **not** built
-from the paper's vectors ``a, b, c`` of (32): :mod:`optim.gain_checks` evaluates those with
+from the paper's vectors ``a, b, c`` of (32): :mod:`smcilc.optim.gain_checks` evaluates those with
 numpy and compares the closed form with this optimum.
 
 Index convention: ``e0[i]`` is ``e(i+1, 0)`` (lifted outputs are ``y(1..N)``), and it drives
@@ -60,7 +60,7 @@ def validate_lifted_matrix(H: ArrayLike) -> NDArray[np.float64]:
     """Return ``H`` as a float array after checking it is square and finite.
 
     ``H`` need not be exactly lower-triangular: the checks measure how far it is
-    from causal (:mod:`optim.theorem_checks`) instead of assuming it.
+    from causal (:mod:`smcilc.optim.theorem_checks`) instead of assuming it.
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """Certificates at large N: ``H`` given by its Markov parameters, never formed as a matrix.
 
 For a linear time-invariant plant the lifted ``H`` is the lower-triangular Toeplitz matrix of its
-Markov parameters ``h`` (its first column).  :class:`optim.data.VerificationData` takes ``H`` as the
+Markov parameters ``h`` (its first column).  :class:`smcilc.optim.data.VerificationData` takes ``H`` as the
 1-D array ``h`` and every check then works on O(N) data:
 
 * products ``H v``, ``H' v``, ``|H| v`` by convolution (:class:`ToeplitzLinearOperator`; computed here
@@ -34,7 +34,7 @@ import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.linalg import LinearOperator, svds
 
-from optim.problem import PredictedRmsProblem
+from smcilc.optim.problem import PredictedRmsProblem
 
 __all__ = ["ConvolutionPowers", "StructuredPredictedRmsProblem", "ToeplitzLinearOperator", "as_lifted",
            "growth_upper_bound", "is_structured", "lifted_abs", "lifted_diagonal", "lifted_max_abs", "norm_bounds",
@@ -86,8 +86,8 @@ class ToeplitzLinearOperator(LinearOperator):
 
 def as_lifted(H: Any) -> Any:
     """``H`` for the checks: a 1-D array (Markov parameters) becomes a :class:`ToeplitzLinearOperator`, a matrix
-    is validated (:func:`optim.problem.validate_lifted_matrix`)."""
-    from optim.problem import validate_lifted_matrix
+    is validated (:func:`smcilc.optim.problem.validate_lifted_matrix`)."""
+    from smcilc.optim.problem import validate_lifted_matrix
 
     if is_structured(H):
         return H
@@ -266,10 +266,10 @@ def _normalised_l1(p: NDArray[np.float64], scale: float) -> tuple[NDArray[np.flo
 def growth_upper_bound(powers: ConvolutionPowers, diverges: bool) -> tuple[float, int | None, int | None, bool, bool]:
     """``(factor, trial, contracting_power, exact, lower_bound)`` of the transient growth, bounded above by ``b``.
 
-    The same search as :func:`optim.powers.transient_growth` (every ``k`` up to 64, then the powers
+    The same search as :func:`smcilc.optim.powers.transient_growth` (every ``k`` up to 64, then the powers
     of two refined by golden-section search), on the upper bound ``b(p_k)`` instead of the norm.
     """
-    from optim.powers import _golden_max
+    from smcilc.optim.powers import _golden_max
 
     K, examined = powers.first_contracting_power()
     if diverges and K is None:
@@ -295,9 +295,9 @@ def growth_upper_bound(powers: ConvolutionPowers, diverges: bool) -> tuple[float
 class StructuredPredictedRmsProblem(PredictedRmsProblem):
     """The predicted-RMS problem of Theorem 3 with CasADi on O(N) vectors.
 
-    Same interface as :class:`optim.problem.PredictedRmsProblem`; ``H`` is a
+    Same interface as :class:`smcilc.optim.problem.PredictedRmsProblem`; ``H`` is a
     :class:`ToeplitzLinearOperator`.  The law's update is evaluated on ``e0`` with numpy
-    (its coefficient ``s`` of ``gamma``, :func:`optim.gain_checks.law_coefficient`), ``m = H s`` and
+    (its coefficient ``s`` of ``gamma``, :func:`smcilc.optim.gain_checks.law_coefficient`), ``m = H s`` and
     ``b = H theta_hat0`` by convolution, and CasADi states ``du = gamma s + l theta_hat(e)`` and
     ``e1_hat = e + theta_hat(e) - gamma m - l b``, evaluated at ``e = e0`` like the dense problem.
     """
@@ -310,7 +310,7 @@ class StructuredPredictedRmsProblem(PredictedRmsProblem):
         self._build()
 
     def _build(self) -> None:
-        from optim.gain_checks import law_coefficient
+        from smcilc.optim.gain_checks import law_coefficient
 
         n = self.N
         shape = law_coefficient(self.e0, self.law, self.alpha, self.rho, self.mode)

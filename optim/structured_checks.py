@@ -1,9 +1,9 @@
 """Theorem 1, monotone convergence (19) and the transient growth for ``H`` given by its Markov parameters.
 
-The large-N counterparts of :func:`optim.theorem_checks.check_theorem1`,
-:func:`optim.theorem_checks.check_monotone` and :func:`optim.powers.transient_growth` (same check
+The large-N counterparts of :func:`smcilc.optim.theorem_checks.check_theorem1`,
+:func:`smcilc.optim.theorem_checks.check_monotone` and :func:`smcilc.optim.powers.transient_growth` (same check
 names and answers, so the certificate's answers are decided the same way); the method is in
-:mod:`optim.structured`.  Nothing here forms an N x N matrix.
+:mod:`smcilc.optim.structured`.  Nothing here forms an N x N matrix.
 """
 
 from __future__ import annotations
@@ -12,10 +12,16 @@ import math
 
 import numpy as np
 
-from optim.check import Check, status_of
-from optim.powers import TransientGrowth
-from optim.structured import ConvolutionPowers, ToeplitzLinearOperator, growth_upper_bound, norm_bounds, symbol_peak
-from optim.theorem_checks import (
+from smcilc.optim.check import Check, status_of
+from smcilc.optim.powers import TransientGrowth
+from smcilc.optim.structured import (
+    ConvolutionPowers,
+    ToeplitzLinearOperator,
+    growth_upper_bound,
+    norm_bounds,
+    symbol_peak,
+)
+from smcilc.optim.theorem_checks import (
     MONOTONE,
     THEOREM1,
     GainInterval,
@@ -119,7 +125,7 @@ def check_monotone_structured(H: ToeplitzLinearOperator, gamma: float, uncertain
     """Monotone convergence (19) from the Markov parameters: ``||I - gamma H||_2 < 1``.
 
     The norm is bracketed by a sparse singular-value solve (a lower bound) and the frequency-domain
-    bound (an upper bound, :func:`optim.structured.norm_bounds`); the verdict is decided when both
+    bound (an upper bound, :func:`smcilc.optim.structured.norm_bounds`); the verdict is decided when both
     lie on the same side of 1 by more than ``gamma ||H||_2 delta`` (``||H||_2`` bounded by its symbol).
     """
     nb = norm_bounds(H, gamma)

@@ -1,7 +1,7 @@
 """Convergence: Theorem 1 (17), monotone convergence (19), the frequency-domain test and Theorem 2 (31).
 
 Each check states its verdict together with a margin and the identification uncertainty
-``delta`` (:attr:`optim.data.VerificationData.uncertainty`): a verdict whose margin does not
+``delta`` (:attr:`smcilc.optim.data.VerificationData.uncertainty`): a verdict whose margin does not
 exceed what ``delta`` can change is marked undecided.
 
 Uncertainty model for the margins: the true plant is ``G (1 + Delta)`` with a causal LTI
@@ -20,10 +20,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq, minimize_scalar
 
-from optim.check import FAIL, PASS, Check, status_of
-from optim.powers import MatrixPowers, log_triangular_power_bound, norm2
-from optim.problem import PredictedRmsProblem, validate_lifted_matrix
-from optim.structured import is_structured, lifted_diagonal
+from smcilc.optim.check import FAIL, PASS, Check, status_of
+from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound, norm2
+from smcilc.optim.problem import PredictedRmsProblem, validate_lifted_matrix
+from smcilc.optim.structured import is_structured, lifted_diagonal
 
 __all__ = [
     "MONOTONE",
@@ -76,7 +76,7 @@ class GainInterval:
         return bool(self.lo < g < self.hi and all(g != x for x in self.excluded))
 
     def to_list(self) -> list[Any]:
-        """Return ``[lo, hi]`` (JSON-able after :func:`optim.check.to_jsonable`)."""
+        """Return ``[lo, hi]`` (JSON-able after :func:`smcilc.optim.check.to_jsonable`)."""
         return [self.lo, self.hi]
 
 
@@ -150,10 +150,10 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
 
     * the diagonal: ``rho_D = max_i |1 - gamma d_i|`` (exact for a lower-triangular ``H``);
     * the powers: the first ``K = 2^j`` with ``||(I - gamma H)^K||_2 < 1``, found by
-      normalised squaring (:class:`optim.powers.MatrixPowers`) without reading the diagonal.
+      normalised squaring (:class:`smcilc.optim.powers.MatrixPowers`) without reading the diagonal.
 
     For a lower-triangular matrix they are tied by ``rho_D^K <= ||A^K|| <= B_K`` (``B_K`` of
-    :func:`optim.powers.log_triangular_power_bound`): a contracting power must exist by the
+    :func:`smcilc.optim.powers.log_triangular_power_bound`): a contracting power must exist by the
     first ``K`` with ``B_K < 1`` when ``rho_D < 1``, and none may exist when ``rho_D >= 1``.  A
     matrix that is not triangular (a non-causal identification, a shifted or mis-read
     diagonal) breaks these relations and the check fails, although the diagonal alone
@@ -466,7 +466,7 @@ def delta_v_interval(problem: PredictedRmsProblem, l: float | None) -> tuple[Gai
     """Exact set of ``gamma`` with ``dV(0) = ||e1_hat||^2 - ||e0||^2 < 0`` for fixed ``l``.
 
     The quadratic's coefficients come from CasADi
-    (:meth:`optim.problem.PredictedRmsProblem.delta_v_coefficients`); the roots use the
+    (:meth:`smcilc.optim.problem.PredictedRmsProblem.delta_v_coefficients`); the roots use the
     cancellation-free formula.
 
     Parameters

@@ -1,6 +1,6 @@
 """Figures of ILC campaigns (paper section 4, Figs. 1-10).
 
-Every function takes :class:`~reports.results.CampaignData` objects and returns a
+Every function takes :class:`~smcilc.reports.results.CampaignData` objects and returns a
 :class:`matplotlib.figure.Figure` with an Agg canvas attached. No pyplot state is used,
 so the functions are safe in worker processes and headless CI; nothing is shown.
 
@@ -29,8 +29,8 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from fmus.atomic import atomic_path
-from reports.results import CampaignData
+from smcilc.fmus.atomic import atomic_path
+from smcilc.reports.results import CampaignData
 
 __all__ = [
     "LAW_COLORS",
@@ -123,7 +123,7 @@ def rms_figure(
     Figure
         One axes; one line per campaign, plus hollow markers (a scatter collection,
         not a line) at every reaching-to-sliding switch,
-        see :meth:`~reports.results.CampaignData.phase_switches`. The legend lists the
+        see :meth:`~smcilc.reports.results.CampaignData.phase_switches`. The legend lists the
         campaigns in order, then the switch marker.
 
     Raises
@@ -306,7 +306,7 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     """Write a figure as PNG, atomically.
 
     The image goes to a temporary file beside ``path`` that then replaces it
-    (:func:`fmus.atomic.atomic_path`), so readers never see a partial file.
+    (:func:`smcilc.fmus.atomic.atomic_path`), so readers never see a partial file.
 
     Parameters
     ----------

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from reports.campaign_figures import observer_figure, output_figure, rms_figure, save_figure
-from reports.results import load_campaign
+from smcilc.reports.campaign_figures import observer_figure, output_figure, rms_figure, save_figure
+from smcilc.reports.results import load_campaign
 
 FIG10_X0 = (-60, -30, 0, 30, 60)
 

@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from reports.campaign_figures import save_figure
+from smcilc.reports.campaign_figures import save_figure
 
 __all__ = ["MAX_BANDS", "figure_against", "figure_rms_bands", "write_sweep_figures"]
 

@@ -38,14 +38,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
-from fmus.atomic import write_text_atomic
-from optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
-from optim.certificate import problem_for
-from optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
-from optim.gain_checks import closed_form_gains, law_coefficient
-from optim.observer_checks import lemma1_ratios
-from optim.structured import is_structured, lifted_diagonal
-from optim.theorem_checks import (
+from smcilc.fmus.atomic import write_text_atomic
+from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
+from smcilc.optim.certificate import problem_for
+from smcilc.optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
+from smcilc.optim.gain_checks import closed_form_gains, law_coefficient
+from smcilc.optim.observer_checks import lemma1_ratios
+from smcilc.optim.structured import is_structured, lifted_diagonal
+from smcilc.optim.theorem_checks import (
     MONOTONE,
     GainInterval,
     delta_v_interval,
@@ -634,7 +634,7 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
     Parameters
     ----------
     certificate : Certificate
-        Output of :func:`optim.verify` (or :meth:`optim.Certificate.from_json`).
+        Output of :func:`smcilc.optim.verify` (or :meth:`optim.Certificate.from_json`).
     data : VerificationData
         The data the certificate was computed from (checked by digest).
     title : str, optional
@@ -788,7 +788,7 @@ def write_report(path: str | os.PathLike[str], html: str) -> Path:
     """Write an HTML report atomically.
 
     The text goes to a temporary file in the destination folder, which then replaces
-    ``path`` (:func:`fmus.atomic.write_text_atomic`); readers never see a partial report.
+    ``path`` (:func:`smcilc.fmus.atomic.write_text_atomic`); readers never see a partial report.
 
     Parameters
     ----------

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from fmus.build import build_fmu
-from fmus.generate import kinds_of
-from fmus.spec import bundled_specs, load_spec
+from smcilc.fmus.build import build_fmu
+from smcilc.fmus.generate import kinds_of
+from smcilc.fmus.spec import bundled_specs, load_spec
 
 TEST_PLANT_DIR = Path(__file__).parent / "data" / "plants"
 
@@ -73,7 +73,7 @@ def third_party_fmus(tmp_path_factory):
 @pytest.fixture(scope="session")
 def array_fmu(tmp_path_factory):
     """The project-generated FMI 3 array plant (fmus/array_plant.py): u[2], y[2], structural nx = 2."""
-    from fmus.array_plant import build_array_fmu
+    from smcilc.fmus.array_plant import build_array_fmu
 
     return str(build_array_fmu(tmp_path_factory.mktemp("array"), A=[[0.6, 0.2], [0.0, 0.5]],
                                B=[[1.0, 0.5], [0.3, 0.0]], C=[[1.0, 0.0], [0.0, 1.0]], x0=[0.0, 0.0]))

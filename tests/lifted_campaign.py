@@ -1,17 +1,17 @@
 """A campaign on the lifted model in numpy, for tests of the certificate without an FMU.
 
 The plant is ``y_k = H_plant u_k + omega_k``; the law, observer and gain design are the
-project's own (``cosim.ilc``), run with ``H_model`` (the identified H, possibly wrong).
+project's own (``smcilc.cosim.ilc``), run with ``H_model`` (the identified H, possibly wrong).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cosim.ilc.gains import design_gains, p_direction, smc_direction
-from cosim.ilc.laws import PIlc, SmcIlc
-from cosim.ilc.observer import DisturbanceObserver
-from cosim.verification import linear_from
+from smcilc.cosim.ilc.gains import design_gains, p_direction, smc_direction
+from smcilc.cosim.ilc.laws import PIlc, SmcIlc
+from smcilc.cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.verification import linear_from
 
 # paper eq. (42): gantry robot X-axis
 GANTRY_A = np.array([

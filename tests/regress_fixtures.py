@@ -6,8 +6,8 @@ import shutil
 import textwrap
 from pathlib import Path
 
-from fmus.build import build_fmu
-from fmus.spec import load_spec
+from smcilc.fmus.build import build_fmu
+from smcilc.fmus.spec import load_spec
 
 LINEAR_SPEC = """
 name = "testplant"

@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from cosim.bench import LAWS, VARIANTS, BenchConfig, _jsonable, run_bench
+from smcilc.cosim.bench import LAWS, VARIANTS, BenchConfig, _jsonable, run_bench
 
 TINY = BenchConfig(sizes=(11, 40), rounds=2, min_block_s=0.0, simulate_max_n=11, simulate_rounds=1, lifted_max_n=40,
                    campaign_n=12, campaign_trials=4, scaling_n=(11, 200, 300), scaling_n_trials=2,

@@ -6,9 +6,9 @@ import io
 import json
 import re
 
-from cosim.bench import _jsonable
-from cosim.bench_scale import STEP_VARIANTS, ScaleConfig, run_scale
-from cosim.cli import main
+from smcilc.cosim.bench import _jsonable
+from smcilc.cosim.bench_scale import STEP_VARIANTS, ScaleConfig, run_scale
+from smcilc.cosim.cli import main
 
 TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
                    min_block_s=0.0)

@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.cli import main
-from cosim.fmi.instance import FmuInstance
-from cosim.fmi.me import MePlant
-from cosim.fmi.plant import FmuError, FmuPlant
-from cosim.fmi.variables import VariableError
+from smcilc.cosim.cli import main
+from smcilc.cosim.fmi.instance import FmuInstance
+from smcilc.cosim.fmi.me import MePlant
+from smcilc.cosim.fmi.plant import FmuError, FmuPlant
+from smcilc.cosim.fmi.variables import VariableError
 
 # (FMU, input, output, disturbance) as a new user would pass them to `smcilc init`
 LEARNS = {
@@ -168,7 +168,7 @@ def test_wrong_choice_in_a_scenario_exits_2_naming_file_and_key(third_party_fmus
 
 
 def test_disturbance_defaults_to_none_for_a_foreign_fmu(third_party_fmus, tmp_path):
-    from cosim.scenario import load_scenario
+    from smcilc.cosim.scenario import load_scenario
 
     scenario = _init(third_party_fmus["Heater"], tmp_path, "heater", "power", "temperature")
     text = scenario.read_text().replace('disturbance = ""', "")
@@ -245,8 +245,8 @@ def test_inspect_of_a_file_that_is_not_an_fmu_exits_2(tmp_path, capsys):
 
 
 def test_both_kinds_prefers_co_simulation_unless_asked(third_party_fmus, tmp_path):
-    from cosim.campaign import open_plant
-    from cosim.scenario import load_scenario
+    from smcilc.cosim.campaign import open_plant
+    from smcilc.cosim.scenario import load_scenario
 
     scenario = _init(third_party_fmus["BothKinds"], tmp_path, "both", "u", "x")
     assert 'kind = "cs"' in scenario.read_text()

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from cosim.cli import main
-from cosim.fmi.description import read_description
-from cosim.fmi.plant import FmuError, FmuPlant
-from cosim.fmi.variables import VariableError, start_settings
+from smcilc.cosim.cli import main
+from smcilc.cosim.fmi.description import read_description
+from smcilc.cosim.fmi.plant import FmuError, FmuPlant
+from smcilc.cosim.fmi.variables import VariableError, start_settings
 
 A3 = np.array([[0.5, 0.1, 0.0], [0.0, 0.6, 0.2], [0.1, 0.0, 0.7]])
 B3 = np.array([[1.0, 0.3], [0.0, 0.5], [0.2, 0.0]])

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from cosim.campaign import open_plant, run_campaign
-from cosim.cli import main
-from cosim.fmi.description import DescriptionError
-from cosim.fmi.me import MePlant
-from cosim.fmi.plant import FmuPlant
-from cosim.fmi.variables import VariableError
-from cosim.scenario import ScenarioError, load_scenario
+from smcilc.cosim.campaign import open_plant, run_campaign
+from smcilc.cosim.cli import main
+from smcilc.cosim.fmi.description import DescriptionError
+from smcilc.cosim.fmi.me import MePlant
+from smcilc.cosim.fmi.plant import FmuPlant
+from smcilc.cosim.fmi.variables import VariableError
+from smcilc.cosim.scenario import ScenarioError, load_scenario
 
 STAGE = "positioning_stage"
 

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.campaign import METRIC_COLUMNS, run_campaign, write_results
-from cosim.cli import main
-from cosim.fmi.plant import FmuPlant
-from cosim.ilc.gains import smc_direction
-from cosim.ilc.identify import identify
-from cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
-from cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
-from cosim.signals import Disturbance
+from smcilc.cosim.campaign import METRIC_COLUMNS, run_campaign, write_results
+from smcilc.cosim.cli import main
+from smcilc.cosim.fmi.plant import FmuPlant
+from smcilc.cosim.ilc.gains import smc_direction
+from smcilc.cosim.ilc.identify import identify
+from smcilc.cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
+from smcilc.cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
+from smcilc.cosim.signals import Disturbance
 
 SCENARIOS = bundled_scenarios()
 
@@ -79,7 +79,7 @@ def test_first_smc_update_matches_hand_computation(tmp_path):
     hand = gamma * np.tanh(np.abs(e0) ** (1 - alpha)) * np.abs(e0) ** alpha * np.sign(e0)
     np.testing.assert_allclose(u1, hand, rtol=1e-13, atol=0)
     # gamma* of the nominal one-gain design, computed here from the analytic H
-    from fmus.spec import bundled_spec_paths, load_spec
+    from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
     H = lifted(load_spec(bundled_spec_paths()["gantry_x"]), 11)[0]
     m = H @ smc_direction(alpha)(e0)
@@ -214,7 +214,7 @@ def test_every_bundled_scenario_loads():
 
 
 def test_console_script_runs_as_subprocess(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "gantry_nominal_p", "--trials", "3",
+    out = subprocess.run([sys.executable, "-m", "smcilc", "run", "gantry_nominal_p", "--trials", "3",
                           "--out", str(tmp_path), "--quiet"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "manifest.json").exists()

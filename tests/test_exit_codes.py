@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
-from cosim import cli
-from cosim.cli import EXIT_STATUS, main
-from cosim.errors import PlantError
+from smcilc.cosim import cli
+from smcilc.cosim.cli import EXIT_STATUS, main
+from smcilc.cosim.errors import PlantError
 
 
 def _scenario(tmp_path, plant_lines: str, name: str = "s.toml"):
@@ -20,7 +20,7 @@ def _scenario(tmp_path, plant_lines: str, name: str = "s.toml"):
 
 
 def test_help_documents_every_exit_status():
-    out = subprocess.run([sys.executable, "-m", "cosim.cli", "--help"], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-m", "smcilc", "--help"], capture_output=True, text=True, check=True)
     for code, words in ((0, "success"), (1, "check failed"), (2, "bad input"), (3, "plant failed"),
                         (4, "internal error"), (130, "interrupted")):
         line = next(line for line in out.stdout.splitlines() if line.strip().startswith(f"{code} "))

@@ -15,10 +15,10 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
-from cosim.cli import main
-from cosim.fmi.plant import FmuError, FmuPlant
-from fmus.build import build_fmu, read_built
-from fmus.spec import SpecError, load_spec
+from smcilc.cosim.cli import main
+from smcilc.cosim.fmi.plant import FmuError, FmuPlant
+from smcilc.fmus.build import build_fmu, read_built
+from smcilc.fmus.spec import SpecError, load_spec
 
 LINEAR = ("gantry_x", "injection_molding")
 VERSIONS = (2, 3)
@@ -221,7 +221,7 @@ def test_cli_build_reports_bad_spec_without_traceback(tmp_path, capsys):
 
 
 def test_console_script_help_lists_subcommands():
-    out = subprocess.run([sys.executable, "-m", "cosim.cli", "--help"], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-m", "smcilc", "--help"], capture_output=True, text=True, check=True)
     for command in ("fmus", "run", "reproduce", "verify", "bench"):
         assert command in out.stdout
 

@@ -7,19 +7,19 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cosim.campaign import design, run_campaign
-from cosim.cli import main
-from cosim.errors import InputError
-from cosim.ilc.gains import (
+from smcilc.cosim.campaign import design, run_campaign
+from smcilc.cosim.cli import main
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.ilc.gains import (
     WELL_POSED_MAX_COS2,
     gain_safety,
     learning_eigenvalues,
     smc_direction,
     theorem1_interval,
 )
-from cosim.ilc.lifted import lifted_matrix, markov_parameters
-from cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
-from cosim.summary import run_summary
+from smcilc.cosim.ilc.lifted import lifted_matrix, markov_parameters
+from smcilc.cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
+from smcilc.cosim.summary import run_summary
 
 SCENARIOS = bundled_scenarios()
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosim.ilc.gains import (
+from smcilc.cosim.ilc.gains import (
     GainDesign,
     alpha_for_gamma,
     armstrong_direction,
@@ -169,7 +169,7 @@ def test_gain_design_is_frozen():
 
 
 def test_two_gain_conditioning_matches_the_normalised_gram_matrix():
-    from cosim.ilc.gains import WELL_POSED_MAX_COS2, two_gain_conditioning
+    from smcilc.cosim.ilc.gains import WELL_POSED_MAX_COS2, two_gain_conditioning
 
     rng = np.random.default_rng(3)
     m = rng.standard_normal(20)

@@ -23,10 +23,10 @@ import fmpy
 import pytest
 from hostile import FAULTS, compile_faulty, faulty_entries, pack_fmu, scenario_text
 
-from cosim.cli import main
-from cosim.fmi.archive import MAX_ARCHIVE_ENTRIES
-from cosim.result_set import ResultSet
-from cosim.scenario import bundled_scenarios
+from smcilc.cosim.cli import main
+from smcilc.cosim.fmi.archive import MAX_ARCHIVE_ENTRIES
+from smcilc.cosim.result_set import ResultSet
+from smcilc.cosim.scenario import bundled_scenarios
 
 GANTRY = bundled_scenarios()["gantry_nominal_p"].read_text()
 BINARY = f"binaries/{fmpy.platform}/faulty{fmpy.sharedLibraryExtension}"
@@ -323,7 +323,7 @@ def test_a_second_run_into_the_same_out_is_refused(sandbox, capsys):
 
 
 def test_the_fmu_cache_trusts_only_the_file_beside_its_record(tmp_path, specs):
-    from fmus.build import build_fmu, read_built
+    from smcilc.fmus.build import build_fmu, read_built
 
     record = build_fmu(specs["gantry_x"], 2, tmp_path)
     path = Path(record.path)

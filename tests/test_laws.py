@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
+from smcilc.cosim.ilc.observer import DisturbanceObserver
 
 H3 = np.array([[1.0, 0.0, 0.0], [0.5, 1.0, 0.0], [0.25, 0.5, 1.0]])
 TOL = {"rtol": 1e-12, "atol": 1e-12}

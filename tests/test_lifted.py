@@ -1,9 +1,9 @@
-"""Tests of cosim.ilc.lifted against direct time-domain simulation."""
+"""Tests of smcilc.cosim.ilc.lifted against direct time-domain simulation."""
 
 import numpy as np
 import pytest
 
-from cosim.ilc.lifted import (
+from smcilc.cosim.ilc.lifted import (
     free_response_matrix,
     lifted_matrix,
     markov_parameters,

@@ -9,15 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.campaign import run_campaign
-from cosim.fmi.archive import FmuError
-from cosim.fmi.native import library_path, native_library, trial_loop_choice
-from cosim.fmi.plant import FmuPlant
-from cosim.scenario import bundled_scenarios, load_scenario
-from cosim.summary import run_summary
-from fmus.build import compile_binary
-from fmus.generate import wrapper_name, write_source_fmu
-from fmus.spec import bundled_spec_paths, load_spec
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.fmi.archive import FmuError
+from smcilc.cosim.fmi.native import library_path, native_library, trial_loop_choice
+from smcilc.cosim.fmi.plant import FmuPlant
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.summary import run_summary
+from smcilc.fmus.build import compile_binary
+from smcilc.fmus.generate import wrapper_name, write_source_fmu
+from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
 # Faults patched into the bundled injection plant, triggered by the value of u at a sample.
 _FAULTS = {

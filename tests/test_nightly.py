@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cosim.campaign import run_campaign
-from cosim.paper.reproduce import run_reproduction
-from cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.paper.reproduce import run_reproduction
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
 pytestmark = pytest.mark.nightly
 SCENARIOS = bundled_scenarios()

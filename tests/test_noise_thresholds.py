@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cosim.ilc.identify import ROUNDING, SOLVER_ERROR_FACTOR, identify, noise_floor
+from smcilc.cosim.ilc.identify import ROUNDING, SOLVER_ERROR_FACTOR, identify, noise_floor
 
 
 class OdePlant:

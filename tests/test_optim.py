@@ -11,15 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, toeplitz_lower
 
-import cosim.ilc.gains as cosim_gains
-from cosim.scenario import VERIFY_ANSWERS, VERIFY_DEFAULT_REQUIRE
-from optim import ANSWERS, DEFAULT_REQUIRED, Certificate, VerificationData, recheck, verify
-from optim.check import Check, from_jsonable
-from optim.curves import j_grid, power_norms
-from optim.gain_checks import WELL_POSED_MAX_COS2, closed_form_gains, law_coefficient, two_gain_conditioning
-from optim.powers import MatrixPowers, log_triangular_power_bound, transient_growth
-from optim.problem import PredictedRmsProblem
-from optim.theorem_checks import delta_v_interval, markov_symbol, norm_interval, theorem1_interval
+import smcilc.cosim.ilc.gains as cosim_gains
+from smcilc.cosim.scenario import VERIFY_ANSWERS, VERIFY_DEFAULT_REQUIRE
+from smcilc.optim import ANSWERS, DEFAULT_REQUIRED, Certificate, VerificationData, recheck, verify
+from smcilc.optim.check import Check, from_jsonable
+from smcilc.optim.curves import j_grid, power_norms
+from smcilc.optim.gain_checks import WELL_POSED_MAX_COS2, closed_form_gains, law_coefficient, two_gain_conditioning
+from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound, transient_growth
+from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.theorem_checks import delta_v_interval, markov_symbol, norm_interval, theorem1_interval
 
 
 def random_problem(seed: int, n: int, off_scale: float = 0.5, h0: float | None = None):

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, toeplitz_lower
 
-from optim import VerificationData, gain_checks, verify
-from optim.certificate import Certificate
+from smcilc.optim import VerificationData, gain_checks, verify
+from smcilc.optim.certificate import Certificate
 
 NORMAL_H = toeplitz_lower([1.0, 0.2, 0.04, 0.008, 0.0016, 0.0, 0.0, 0.0])  # ||I - gamma H|| < 1 for small gamma
 Y_D = np.sin(np.linspace(0.3, 2.5, 8))

@@ -12,7 +12,7 @@ import pytest
 from distributed import LocalCluster
 from regress_fixtures import P, build_test_plants, write_scenario, write_suite
 
-from cosim.cli import main
+from smcilc.cosim.cli import main
 
 SUITE = """
     name = "demo"
@@ -240,11 +240,11 @@ def test_workers_and_scheduler_exclude_each_other(tmp_path, capsys):
 
 
 def test_bundled_suites_load():
-    from cosim.regress.suite import bundled_suites, load_suite
+    from smcilc.cosim.regress.suite import bundled_suites, load_suite
 
     suites = {name: load_suite(path) for name, path in bundled_suites().items()}
     assert {"nightly", "paper"} <= set(suites)
-    from cosim.scenario import bundled_scenarios
+    from smcilc.cosim.scenario import bundled_scenarios
 
     nightly = suites["nightly"]
     pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
@@ -254,7 +254,7 @@ def test_bundled_suites_load():
 
 @pytest.mark.nightly  # four fresh smcilc processes and two clusters: long for the default suite
 def test_engine_benchmark_runs_and_reports_every_number(tmp_path, plants):
-    from cosim.regress.bench import report, run_bench
+    from smcilc.cosim.regress.bench import report, run_bench
 
     suite = write_suite(tmp_path / "suite", '[[case]]\nscenario = "injection_nominal_p"\nset = { trials = 2 }\n')
     result = run_bench(str(suite), workers=1, rounds=1, tiny=2, warm=False)

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cosim.regress.baseline import BaselineError, CaseData, read_case, write_case
-from cosim.regress.compare import (
+from smcilc.cosim.regress.baseline import BaselineError, CaseData, read_case, write_case
+from smcilc.cosim.regress.compare import (
     Expectations,
     Tolerances,
     check_expectations,
@@ -20,7 +20,7 @@ from cosim.regress.compare import (
     compare_trials,
     judge,
 )
-from cosim.regress.run import exit_status
+from smcilc.cosim.regress.run import exit_status
 
 TOL = Tolerances()
 CURVE = 0.5 * 0.6 ** np.arange(60)  # converges to 1e-14 of the initial RMS: far below the floor at the end
@@ -189,8 +189,8 @@ def test_malformed_case_folder_names_the_file(tmp_path, file, text, needle):
 
 
 def test_fingerprint_ignores_resource_limits_but_not_campaign_keys():
-    from cosim.regress.suite import scenario_fingerprint
-    from cosim.scenario import bundled_scenarios, load_scenario
+    from smcilc.cosim.regress.suite import scenario_fingerprint
+    from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
     path = bundled_scenarios()["injection_nominal_p"]
     base = scenario_fingerprint(load_scenario(path))

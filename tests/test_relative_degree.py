@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim.campaign import run_campaign
-from cosim.cli import main
-from cosim.errors import InputError
-from cosim.fmi.plant import FmuPlant
-from cosim.ilc.identify import AlignedPlant, identify
-from cosim.ilc.lifted import lifted_matrix, markov_parameters
-from cosim.scenario import load_scenario
-from cosim.summary import run_summary
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.cli import main
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.fmi.plant import FmuPlant
+from smcilc.cosim.ilc.identify import AlignedPlant, identify
+from smcilc.cosim.ilc.lifted import lifted_matrix, markov_parameters
+from smcilc.cosim.scenario import load_scenario
+from smcilc.cosim.summary import run_summary
 
 
 def simulate(spec, u, tau):
@@ -177,7 +177,7 @@ def test_a_scenario_written_by_init_learns_and_verifies(tmp_path, test_fmu_paths
 
 def test_a_delayed_plant_sees_its_disturbance_past_the_horizon(tmp_path, test_fmu_paths, test_specs):
     """d = 2: trial k runs N + 1 samples of the seeded draw; signals keep its N input samples."""
-    from cosim.signals import Disturbance
+    from smcilc.cosim.signals import Disturbance
 
     path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], P_AUTO, 3, horizon=8, name="delayed")
     text = path.read_text().replace("[reference]", 'disturbance = "tau"\n[reference]')

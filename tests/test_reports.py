@@ -1,4 +1,4 @@
-"""Campaign result loading (reports.results) and campaign figures (reports.campaign_figures)."""
+"""Campaign result loading (smcilc.reports.results) and campaign figures (smcilc.reports.campaign_figures)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-import reports.results
-from reports.campaign_figures import (
+import smcilc.reports.results
+from smcilc.reports.campaign_figures import (
     LAW_COLORS,
     campaign_colors,
     observer_figure,
@@ -21,7 +21,7 @@ from reports.campaign_figures import (
     rms_figure,
     save_figure,
 )
-from reports.results import METRIC_COLUMNS, CampaignData, ResultError, load_campaign
+from smcilc.reports.results import METRIC_COLUMNS, CampaignData, ResultError, load_campaign
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 HEADER = ",".join(METRIC_COLUMNS)
@@ -193,7 +193,7 @@ def test_bad_values_are_reported(campaign_dir: Path) -> None:
 
 
 def test_reports_modules_import_neither_fmpy_nor_casadi() -> None:
-    package = Path(reports.results.__file__).parent
+    package = Path(smcilc.reports.results.__file__).parent
     for module in ("results.py", "campaign_figures.py"):
         tree = ast.parse((package / module).read_text(encoding="utf-8"))
         imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}

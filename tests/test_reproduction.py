@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from lifted_campaign import gantry_H
 
-from cosim.campaign import run_campaign
-from cosim.paper.readings import (
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.paper.readings import (
     REACHING,
     TrialZero,
     alpha_intervals,
@@ -18,9 +18,9 @@ from cosim.paper.readings import (
     reference_on,
     scan_example,
 )
-from cosim.paper.reproduce import FASTER_MARGIN, compare_lower, run_reproduction, write_summary
-from cosim.scenario import bundled_scenarios, load_scenario
-from cosim.signals import Disturbance, gantry_reference, injection_reference
+from smcilc.cosim.paper.reproduce import FASTER_MARGIN, compare_lower, run_reproduction, write_summary
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.signals import Disturbance, gantry_reference, injection_reference
 
 
 def test_printed_value_tolerance_is_half_the_last_digit():
@@ -98,7 +98,7 @@ def test_signals_hold_tau_omega_and_theta():
 
 def test_reproduce_writes_figures_readings_and_both_upsilon_readings(tmp_path):
     rep = run_reproduction(tmp_path, trials_scale=0.04, readings=("gantry",))
-    from reports.paper_figures import render_paper_figures
+    from smcilc.reports.paper_figures import render_paper_figures
 
     figures = render_paper_figures(tmp_path)
     summary = write_summary(rep, figures).read_text()

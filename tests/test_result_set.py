@@ -8,12 +8,12 @@ import zipfile
 import numpy as np
 import pytest
 
-from cosim.campaign import check_memory
-from cosim.cli import main
-from cosim.errors import InputError
-from cosim.result_set import ResultSet, write_npz
-from cosim.scenario import bundled_scenarios, folder_name, load_scenario
-from reports.results import ResultError, load_campaign
+from smcilc.cosim.campaign import check_memory
+from smcilc.cosim.cli import main
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.result_set import ResultSet, write_npz
+from smcilc.cosim.scenario import bundled_scenarios, folder_name, load_scenario
+from smcilc.reports.results import ResultError, load_campaign
 
 SCENARIO = str(bundled_scenarios()["gantry_nominal_p"])
 

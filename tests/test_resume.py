@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from hostile import scenario_text
 
-from cosim.cli import main
-from cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
-from cosim.ilc.lifted import lifted_matrix
-from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import LAW_KINDS
+from smcilc.cosim.cli import main
+from smcilc.cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
+from smcilc.cosim.ilc.lifted import lifted_matrix
+from smcilc.cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.scenario import LAW_KINDS
 
 LAWS = {
     "p": 'kind = "p"\ngamma = 0.5',
@@ -103,7 +103,7 @@ def test_a_law_state_that_is_not_declared_is_caught():
 
 
 def _cli(*args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", *args], **kwargs)
+    return subprocess.Popen([sys.executable, "-m", "smcilc", "run", *args], **kwargs)
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
@@ -196,9 +196,9 @@ def test_a_save_cut_off_before_its_commit_point_leaves_the_previous_checkpoint(t
     """Killed between the arrays and ``state.json`` of a save: the checkpoint is still the previous save, whole."""
     import types
 
-    from cosim import checkpoint as cp
-    from cosim.ilc.identify import identify
-    from cosim.scenario import bundled_scenarios, load_scenario
+    from smcilc.cosim import checkpoint as cp
+    from smcilc.cosim.ilc.identify import identify
+    from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
     class Static:  # y = 2 u, enough to give the checkpoint an identification to store
         def trial(self, u, tau=None, k=0, sample="end"):  # the plant interface since 9b

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim.signals import (
+from smcilc.cosim.signals import (
     Disturbance,
     csv_column,
     expression_reference,

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.campaign import open_plant, run_campaign
-from cosim.cli import main
-from cosim.errors import InputError
-from cosim.fmi.plant import FmuPlant
-from cosim.ilc.gains import WELL_POSED_MAX_COS2, design_gains, smc_direction, two_gain_conditioning
-from cosim.ilc.identify import identify
-from cosim.ilc.laws import NormOptimalIlc
-from cosim.ilc.lifted import (
+from smcilc.cosim.campaign import open_plant, run_campaign
+from smcilc.cosim.cli import main
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.fmi.plant import FmuPlant
+from smcilc.cosim.ilc.gains import WELL_POSED_MAX_COS2, design_gains, smc_direction, two_gain_conditioning
+from smcilc.cosim.ilc.identify import identify
+from smcilc.cosim.ilc.laws import NormOptimalIlc
+from smcilc.cosim.ilc.lifted import (
     BLAS_DOT_MAX_N,
     DIRECT_CONVOLUTION_MAX_N,
     DenseOperator,
@@ -26,10 +26,10 @@ from cosim.ilc.lifted import (
     lifted_matrix,
     markov_parameters,
 )
-from cosim.ilc.observer import DisturbanceObserver
-from cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
-from fmus.build import build_fmu
-from fmus.spec import load_spec
+from smcilc.cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
+from smcilc.fmus.build import build_fmu
+from smcilc.fmus.spec import load_spec
 
 DATA = Path(__file__).parent / "data"
 LINEAR_PLANTS = ("gantry_x", "injection_molding")
@@ -268,7 +268,7 @@ def test_norm_optimal_cg_matches_cholesky_and_reports_failure(monkeypatch):
     assert 0 < cg.cg_iterations[0] < 100 and cg.parameters()["solver"] == "cg"
     assert NormOptimalIlc(T, 1.0, 1e-6).solver == "cholesky"  # auto: N <= CHOLESKY_MAX_N
     dense_cg = NormOptimalIlc(DenseOperator(lifted_matrix(h)), 1.0, 1e-6, solver="cg")  # no preconditioner
-    monkeypatch.setattr("cosim.ilc.laws.CG_MAXITER", 2)
+    monkeypatch.setattr("smcilc.cosim.ilc.laws.CG_MAXITER", 2)
     with pytest.raises(RuntimeError, match="conjugate gradients did not reach relative residual"):
         dense_cg.update(e)
     with pytest.raises(ValueError, match="solver must be one of"):

@@ -1,4 +1,4 @@
-"""Certificates from Markov parameters (optim.structured): agree with the dense certificate, stay O(N)."""
+"""Certificates from Markov parameters (smcilc.optim.structured): agree with the dense certificate, stay O(N)."""
 
 from __future__ import annotations
 
@@ -8,21 +8,21 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from cosim.campaign import run_campaign
-from cosim.scenario import bundled_scenarios, load_scenario
-from cosim.verification import DENSE_CERTIFICATE_MAX_N, verification_data
-from optim import VerificationData, recheck, verify
-from optim.powers import norm2
-from optim.problem import PredictedRmsProblem
-from optim.structured import StructuredPredictedRmsProblem, ToeplitzLinearOperator, norm_bounds
-from optim.structured_checks import (
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.verification import DENSE_CERTIFICATE_MAX_N, verification_data
+from smcilc.optim import VerificationData, recheck, verify
+from smcilc.optim.powers import norm2
+from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.structured import StructuredPredictedRmsProblem, ToeplitzLinearOperator, norm_bounds
+from smcilc.optim.structured_checks import (
     check_monotone_structured,
     check_theorem1_structured,
     powers_of,
     symbol_norm_interval,
 )
-from optim.theorem_checks import norm_interval
-from reports.verification_report import render_report
+from smcilc.optim.theorem_checks import norm_interval
+from smcilc.reports.verification_report import render_report
 
 
 def _lifted(h: np.ndarray) -> np.ndarray:

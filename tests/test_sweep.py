@@ -7,11 +7,11 @@ import csv
 import numpy as np
 import pytest
 
-from cosim.campaign import run_campaign
-from cosim.cli import main
-from cosim.errors import InputError
-from cosim.regress.sweep import parse_set, sweep_points
-from cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.cli import main
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.regress.sweep import parse_set, sweep_points
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
 
 @pytest.mark.parametrize(("option", "key", "values"), [

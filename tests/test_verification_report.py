@@ -1,4 +1,4 @@
-"""Tests of the HTML verification report (reports.verification_report)."""
+"""Tests of the HTML verification report (smcilc.reports.verification_report)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, toeplitz_lower
 from matplotlib.figure import Figure
 
-from optim import Certificate, PredictedRmsProblem, VerificationData, closed_form_gains, verify
-from optim.gain_checks import law_coefficient
-from reports.verification_report import (
+from smcilc.optim import Certificate, PredictedRmsProblem, VerificationData, closed_form_gains, verify
+from smcilc.optim.gain_checks import law_coefficient
+from smcilc.reports.verification_report import (
     figure_delta_v,
     figure_lemma1,
     figure_objective,

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from cosim.cli import main
-from cosim.scenario import bundled_scenarios
+from smcilc.cosim.cli import main
+from smcilc.cosim.scenario import bundled_scenarios
 
 GANTRY = bundled_scenarios()["gantry_nominal_smc"].read_text()
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from hostile import scenario_text
 
-from cosim.campaign import run_campaign
-from cosim.fmi.archive import FmuError, FmuInputError
-from cosim.fmi.worker import WorkerPlant, open_plant
-from cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.fmi.archive import FmuError, FmuInputError
+from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
 SCENARIOS = bundled_scenarios()
 
@@ -73,7 +73,7 @@ def test_isolated_bits_do_not_depend_on_blas_threads(tmp_path):
     outs = {}
     for name, threads, extra in (("two", "2", []), ("one", "1", []), ("local", "1", ["--in-process"])):
         env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
-        subprocess.run([sys.executable, "-m", "cosim.cli", "run", "stage_norm_optimal", "--trials", "6", "--quiet",
+        subprocess.run([sys.executable, "-m", "smcilc", "run", "stage_norm_optimal", "--trials", "6", "--quiet",
                         "--out", str(tmp_path / name), *extra], env=env, check=True, capture_output=True)
         outs[name] = [(tmp_path / name / f).read_bytes() for f in ("metrics.csv", "signals.npz")]
     assert outs["two"] == outs["one"] == outs["local"]
@@ -123,7 +123,7 @@ def _start_hanging_run(tmp_path, faulty_fmu, **kwargs) -> tuple[subprocess.Popen
     """``smcilc run`` on an FMU that hangs (sleeping) in its first doStep; returns it once the worker sleeps."""
     path = tmp_path / "hang.toml"
     path.write_text(scenario_text(faulty_fmu, "hang", step=1, after=0, extra_plant="trial_timeout = 600"))
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(path), "--out", str(tmp_path / "out"),
+    proc = subprocess.Popen([sys.executable, "-m", "smcilc", "run", str(path), "--out", str(tmp_path / "out"),
                              "--quiet"], cwd=tmp_path, **kwargs)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -181,9 +181,10 @@ def test_worker_starts_from_a_daemonic_process():
 
 WORKER_START_WITHOUT_SCIPY = """
 import sys
-import cosim.fmi.worker, cosim.fmi.me, cosim.isolation, cosim.scenario  # what the worker imports to serve a job
-from cosim.campaign import run_campaign
-from cosim.scenario import bundled_scenarios, load_scenario
+# what the worker imports to serve a job
+import smcilc.cosim.fmi.worker, smcilc.cosim.fmi.me, smcilc.cosim.isolation, smcilc.cosim.scenario
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 run_campaign(load_scenario(bundled_scenarios()[sys.argv[1]]).replace(trials=3), keep_signals=False, in_process=True)
 print(sorted(m for m in sys.modules if m == "scipy" or m.startswith("scipy.")))
 """

@@ -16,7 +16,7 @@ import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
 
-from cosim.errors import InputError, PlantError
+from smcilc.cosim.errors import InputError, PlantError
 
 MAX_ARCHIVE_BYTES = 2 << 30  # total uncompressed size
 MAX_ARCHIVE_ENTRIES = 20_000

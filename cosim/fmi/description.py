@@ -24,7 +24,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from cosim.fmi.archive import FmuInputError
+from smcilc.cosim.fmi.archive import FmuInputError
 
 REAL_TYPES = ("Real", "Float64", "Float32")
 CAPABILITY_FLAGS = (
@@ -80,7 +80,7 @@ class Variable:
 
 @dataclass(frozen=True)
 class FmuDescription:
-    """Everything :mod:`cosim.fmi` needs to know about an FMU before loading its binary.
+    """Everything :mod:`smcilc.cosim.fmi` needs to know about an FMU before loading its binary.
 
     Attributes
     ----------

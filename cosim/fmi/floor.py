@@ -1,7 +1,7 @@
 """The benchmark's reference loops over an open FMU: the ctypes call floor, the bare C loop, ``simulate_fmu``.
 
 Used by ``smcilc bench`` only; :class:`RawLoop` and :class:`BareCLoop` reach into the
-fmpy instance of an :class:`~cosim.fmi.plant.FmuPlant`, so they live beside the adapter.
+fmpy instance of an :class:`~smcilc.cosim.fmi.plant.FmuPlant`, so they live beside the adapter.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 
 
 class RawLoop:
-    """Trials through bare ctypes calls on an open :class:`~cosim.fmi.plant.FmuPlant`; no status is checked.
+    """Trials through bare ctypes calls on an open :class:`~smcilc.cosim.fmi.plant.FmuPlant`; no status is checked.
 
     Parameters
     ----------
@@ -135,7 +135,7 @@ class RawLoop:
         return np.array(y)
 
     def info(self):
-        """The wrapped plant's :class:`~cosim.fmi.plant.FmuInfo`."""
+        """The wrapped plant's :class:`~smcilc.cosim.fmi.plant.FmuInfo`."""
         return self.plant.info()
 
 
@@ -182,7 +182,7 @@ class BareCLoop:
         return outputs.copy()
 
     def info(self):
-        """The wrapped plant's :class:`~cosim.fmi.plant.FmuInfo`."""
+        """The wrapped plant's :class:`~smcilc.cosim.fmi.plant.FmuInfo`."""
         return self.plant.info()
 
 

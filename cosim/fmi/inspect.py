@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.fmi.archive import check_archive
-from cosim.fmi.description import CAPABILITY_FLAGS, read_description
+from smcilc.cosim.fmi.archive import check_archive
+from smcilc.cosim.fmi.description import CAPABILITY_FLAGS, read_description
 
 _KIND = {"cs": "co-simulation", "me": "model exchange"}
 
@@ -64,7 +64,7 @@ def _cell(value) -> str:
 
 def format_inspection(info: dict) -> str:
     """A terminal report of :func:`inspect_fmu`'s data."""
-    from cosim.summary import format_table
+    from smcilc.cosim.summary import format_table
 
     lines = [f"{info['path']}",
              f"  model        {info['model_name']}" + (f" -- {info['description']}" if info["description"] else ""),

@@ -1,8 +1,8 @@
 """What every plant FMU shares, co-simulation or model exchange: opening, start values, restart.
 
 :class:`FmuInstance` extracts the archive once, reads the model description once
-(:mod:`cosim.fmi.description`), checks the scenario's variable choices and start values against it
-(:mod:`cosim.fmi.variables`), instantiates the FMU once and initialises it: FMI 3 structural
+(:mod:`smcilc.cosim.fmi.description`), checks the scenario's variable choices and start values against it
+(:mod:`smcilc.cosim.fmi.variables`), instantiates the FMU once and initialises it: FMI 3 structural
 parameters in configuration mode, the other start values before initialisation.
 
 Each trial starts from the state right after initialisation.  The restart method is the best the
@@ -14,7 +14,7 @@ the initial state (a reset that keeps the state, a snapshot that misses part of 
 method is tried.  :attr:`restart_method`, :attr:`restart_reason` and :attr:`restart_fallbacks` record
 what was chosen and why.
 
-Subclasses (:class:`cosim.fmi.plant.FmuPlant` for co-simulation, :class:`cosim.fmi.me.MePlant` for
+Subclasses (:class:`smcilc.cosim.fmi.plant.FmuPlant` for co-simulation, :class:`smcilc.cosim.fmi.me.MePlant` for
 model exchange) provide the FMU class of their kind and :meth:`FmuInstance._simulate`, one trial from
 the current state.  The master sees only ``trial(u, tau, k) -> y``, :meth:`FmuInstance.info`,
 ``start_time``, ``step_size`` and :meth:`FmuInstance.close`.
@@ -40,11 +40,11 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from cosim.errors import trial_name
-from cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
-from cosim.fmi.description import DescriptionError, FmuDescription, read_description
-from cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
-from fmus.build import sha256_file
+from smcilc.cosim.errors import trial_name
+from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
+from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
+from smcilc.cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
+from smcilc.fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 SAMPLES = ("end", "start")

@@ -1,9 +1,9 @@
 """Model-exchange plant adapter: the FMU integrated between samples by a well-kept ODE solver.
 
-:class:`MePlant` offers the master the same interface as :class:`cosim.fmi.plant.FmuPlant`
+:class:`MePlant` offers the master the same interface as :class:`smcilc.cosim.fmi.plant.FmuPlant`
 (``trial(u, tau, k) -> y``, ``info()``, ``start_time``, ``step_size``, ``close()``) for an FMI 2.0 or
 3.0 *model exchange* FMU.  Opening, start values and the checked restart are
-:class:`cosim.fmi.instance.FmuInstance`'s.  Per trial, for each sample t = 0..N-1:
+:class:`smcilc.cosim.fmi.instance.FmuInstance`'s.  Per trial, for each sample t = 0..N-1:
 
 1. at t0 + t h the inputs u(t), tau(t) are set in event mode (an input event: the FMU may update its
    discrete states), then the FMU goes back to continuous-time mode and the solver is re-initialised
@@ -34,10 +34,10 @@ import numpy as np
 from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model
 
-from cosim.errors import trial_name
-from cosim.fmi.archive import FmuError
-from cosim.fmi.instance import FmuInstance, port_row, start_row
-from cosim.fmi.variables import VariableError
+from smcilc.cosim.errors import trial_name
+from smcilc.cosim.fmi.archive import FmuError
+from smcilc.cosim.fmi.instance import FmuInstance, port_row, start_row
+from smcilc.cosim.fmi.variables import VariableError
 
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
 DEFAULT_TOLERANCE = 1e-8
@@ -62,7 +62,7 @@ class MePlant(FmuInstance):
     ----------
     path, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
     probe_amplitude
-        As for :class:`cosim.fmi.instance.FmuInstance`.
+        As for :class:`smcilc.cosim.fmi.instance.FmuInstance`.
     solver : {"cvode", "bdf", "radau", "lsoda"}, optional
         The integrator (default ``"cvode"``).
     tolerance : float, optional

@@ -1,7 +1,7 @@
 """The native trial loop: ``native_loop.c`` compiled once, cached by hash, loaded with ctypes.
 
-The library is built with the toolchain of the bundled FMUs (:func:`fmus.build.compile_shared_library`:
-``$CC`` or ``cc`` with :data:`fmus.build.C_FLAGS`) into ``<FMU cache>/native/`` under a name holding the
+The library is built with the toolchain of the bundled FMUs (:func:`smcilc.fmus.build.compile_shared_library`:
+``$CC`` or ``cc`` with :data:`smcilc.fmus.build.C_FLAGS`) into ``<FMU cache>/native/`` under a name holding the
 SHA-256 of the C source, the flags, the compiler's version line and the platform, so an unchanged
 toolchain never recompiles and a changed one never loads a stale library.  Without a working compiler
 :func:`native_library` returns None and the reason, and the adapter keeps its ctypes loop.
@@ -20,8 +20,8 @@ import platform
 import tempfile
 from pathlib import Path
 
-from fmus.atomic import atomic_path
-from fmus.build import C_FLAGS, BuildError, c_compiler, compile_shared_library, compiler_version, default_fmu_dir
+from smcilc.fmus.atomic import atomic_path
+from smcilc.fmus.build import C_FLAGS, BuildError, c_compiler, compile_shared_library, compiler_version, default_fmu_dir
 
 SOURCE = Path(__file__).with_name("native_loop.c")
 TRIAL_LOOPS = ("auto", "native", "ctypes")

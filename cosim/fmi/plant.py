@@ -4,8 +4,8 @@
 trials: for t = 0..N-1 it sets ``u(t)`` and ``tau(t)``, calls doStep(h) at t0 + t*h and reads
 ``y(t+1)`` (``sample="end"``), or reads ``y(t)`` after setting the inputs and before the doStep
 (``sample="start"``, for an output with direct feedthrough; always in the ctypes loop).  Opening,
-start values and the (checked) restart between trials are :class:`cosim.fmi.instance.FmuInstance`'s.
-A trial runs in the native trial loop (:mod:`cosim.fmi.native`: one C call steps the whole trial
+start values and the (checked) restart between trials are :class:`smcilc.cosim.fmi.instance.FmuInstance`'s.
+A trial runs in the native trial loop (:mod:`smcilc.cosim.fmi.native`: one C call steps the whole trial
 through the FMU's own function pointers) when it can be compiled, else in a ctypes loop calling the
 same C functions with preallocated ctypes arrays; both check every returned status, pass identical
 arguments and report a failure with the same message.  An FMI 3 array input or output is exchanged
@@ -20,10 +20,10 @@ import numpy as np
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
-from cosim.errors import trial_name
-from cosim.fmi.archive import FmuError
-from cosim.fmi.instance import RESTART_METHODS, FmuInfo, FmuInstance, port_row, start_row
-from cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
+from smcilc.cosim.errors import trial_name
+from smcilc.cosim.fmi.archive import FmuError
+from smcilc.cosim.fmi.instance import RESTART_METHODS, FmuInfo, FmuInstance, port_row, start_row
+from smcilc.cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
 
 __all__ = ["RESTART_METHODS", "FmuError", "FmuInfo", "FmuPlant"]
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
@@ -80,7 +80,7 @@ class _TrialBuffers:
 class FmuPlant(FmuInstance):
     """A co-simulation FMU stepped trial by trial.
 
-    Parameters are those of :class:`cosim.fmi.instance.FmuInstance` (the FMU file, the variables, step
+    Parameters are those of :class:`smcilc.cosim.fmi.instance.FmuInstance` (the FMU file, the variables, step
     size, start values, restart method, start time), and:
 
     trial_loop : {"auto", "native", "ctypes"}, optional
@@ -89,7 +89,7 @@ class FmuPlant(FmuInstance):
 
     Raises
     ------
-    cosim.fmi.archive.FmuInputError
+    smcilc.cosim.fmi.archive.FmuInputError
         If the file is not a usable co-simulation FMU (archive, model description, binary) or a
         variable choice is wrong (bad input, exit 2).
     FmuError
@@ -182,7 +182,7 @@ class FmuPlant(FmuInstance):
 
         ``memory`` is a float64 array (e.g. in shared memory): a process watching it sees how far a
         running trial got, so the worker that hosts the FMU can report the sample reached when the FMU
-        crashes or hangs (:mod:`cosim.fmi.worker`).  Trials longer than ``memory`` use private memory.
+        crashes or hangs (:mod:`smcilc.cosim.fmi.worker`).  Trials longer than ``memory`` use private memory.
 
         Returns
         -------

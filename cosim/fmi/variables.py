@@ -1,6 +1,6 @@
 """The scenario's variable choices and start values, checked against the model description.
 
-Every check raises :class:`VariableError` (an :class:`~cosim.errors.InputError`, exit 2) whose message
+Every check raises :class:`VariableError` (an :class:`~smcilc.cosim.errors.InputError`, exit 2) whose message
 names the scenario key (``plant.input``, ``plant.start_values."A"``, ...), what was expected, what was
 found and the valid choices.
 
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmi.archive import FmuInputError
-from cosim.fmi.description import FmuDescription, Variable, split_element
+from smcilc.cosim.fmi.archive import FmuInputError
+from smcilc.cosim.fmi.description import FmuDescription, Variable, split_element
 
 _INT_RANGES = {
     "Int8": (-(2**7), 2**7 - 1), "UInt8": (0, 2**8 - 1), "Int16": (-(2**15), 2**15 - 1), "UInt16": (0, 2**16 - 1),

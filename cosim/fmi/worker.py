@@ -2,12 +2,12 @@
 
 An FMU is foreign native code: a segfault, ``abort()``, ``exit(n)``, a hang or a leak inside it must
 end a worker, never the process that writes results and decides the exit status.  The FMU runs in a
-child process, ``python -m cosim.fmi.worker``, that builds its plant with :func:`open_plant` -- the one
+child process, ``python -m smcilc.cosim.fmi.worker``, that builds its plant with :func:`open_plant` -- the one
 place a plant is constructed from a scenario's ``[plant]`` table -- and :class:`WorkerPlant` is the
 master's handle on it.  The worker serves two kinds of requests:
 
 - a **job** (:meth:`WorkerPlant.run_job`): a whole campaign runs in the worker next to the FMU, its results
-  in shared memory (:mod:`cosim.isolation`; what ``smcilc run`` uses, chosen by measurement: it costs a few
+  in shared memory (:mod:`smcilc.cosim.isolation`; what ``smcilc run`` uses, chosen by measurement: it costs a few
   per cent per trial, where a round trip per trial costs several times a native-loop trial);
 - **trials** one at a time: :class:`WorkerPlant` is then a proxy with the plant interface (``trial``,
   ``info``, ``start_time``, ``step_size``, ``close``; any other attribute of the plant is forwarded), for
@@ -21,7 +21,7 @@ crashed or hung trial reached.
 Limits, enforced by the master: a trial must finish within ``trial_timeout`` seconds (so must opening the
 FMU and every other call), and the worker's private resident memory (checked after each proxied trial and
 every 50 ms) must stay under ``memory_limit`` MB; otherwise the worker is killed and the failure is a
-:class:`~cosim.fmi.archive.FmuError` naming the cause, the trial, the sample reached and the tail of the
+:class:`~smcilc.cosim.fmi.archive.FmuError` naming the cause, the trial, the sample reached and the tail of the
 FMU's log.  Ctrl-C in the master kills the worker at once.
 
 The worker is started with :class:`subprocess.Popen`, never with :mod:`multiprocessing`, so it can be
@@ -55,14 +55,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cosim.errors import InputError, PlantError, trial_name
-from cosim.fmi.archive import FmuError, FmuInputError
-from cosim.fmi.instance import SAMPLES, FmuInstance
-from cosim.fmi.native import native_library, trial_loop_choice
-from cosim.fmi.plant import FmuPlant
+from smcilc.cosim.errors import InputError, PlantError, trial_name
+from smcilc.cosim.fmi.archive import FmuError, FmuInputError
+from smcilc.cosim.fmi.instance import SAMPLES, FmuInstance
+from smcilc.cosim.fmi.native import native_library, trial_loop_choice
+from smcilc.cosim.fmi.plant import FmuPlant
 
 if TYPE_CHECKING:
-    from cosim.scenario import Scenario
+    from smcilc.cosim.scenario import Scenario
 
 __all__ = ["WorkerError", "WorkerPlant", "open_plant"]
 
@@ -84,18 +84,18 @@ def open_plant(scenario: Scenario) -> FmuInstance:
 
     Uses the scenario's ``[plant]`` table (and its path, for messages).  The worker process calls it,
     and so does ``--in-process``.  ``plant.kind = "auto"`` takes co-simulation when the FMU declares it
-    and model exchange otherwise.  A wrong variable choice raises a :class:`~cosim.scenario.ScenarioError`
+    and model exchange otherwise.  A wrong variable choice raises a :class:`~smcilc.cosim.scenario.ScenarioError`
     naming the scenario file and key; a bundled plant's cached FMU must match the sha256 of its build record.
     """
-    from cosim.fmi.description import read_description
-    from cosim.fmi.me import MePlant
-    from cosim.fmi.variables import VariableError
-    from cosim.scenario import ScenarioError
+    from smcilc.cosim.fmi.description import read_description
+    from smcilc.cosim.fmi.me import MePlant
+    from smcilc.cosim.fmi.variables import VariableError
+    from smcilc.cosim.scenario import ScenarioError
 
     cfg = scenario.plant
     record = None
     if cfg.bundled is not None:
-        from fmus.build import ensure_bundled_fmu
+        from smcilc.fmus.build import ensure_bundled_fmu
 
         record = ensure_bundled_fmu(cfg.bundled, cfg.fmi, kind="me" if cfg.kind == "me" else "cs")
         path = record.path
@@ -265,6 +265,19 @@ def _remove_stale_worker_dirs() -> None:
             continue
 
 
+def _same_code_path() -> dict[str, str]:
+    """``PYTHONPATH`` that makes the worker import the smcilc this process runs (empty: it already does).
+
+    A package folder named ``smcilc`` (a wheel, or a tree put on ``PYTHONPATH``) is found through its parent;
+    an editable install maps the name to its checkout by the finder in site-packages, which the worker
+    (same interpreter, same environment, started in its own folder) uses as well.
+    """
+    package = Path(__file__).absolute().parents[2]
+    if package.name != "smcilc":
+        return {}
+    return {"PYTHONPATH": os.pathsep.join([str(package.parent), *filter(None, [os.environ.get("PYTHONPATH")])])}
+
+
 def _cleanup(proc: subprocess.Popen | None, tmp: str) -> None:
     if proc is not None and proc.poll() is None:
         with contextlib.suppress(OSError):
@@ -301,12 +314,12 @@ class WorkerPlant:
         # compile (or find) what is cached -- a bundled FMU, the native trial loop -- here, so that the
         # worker only opens the FMU within its trial timeout
         if config.bundled is not None:
-            from fmus.build import ensure_bundled_fmu
+            from smcilc.fmus.build import ensure_bundled_fmu
 
             ensure_bundled_fmu(config.bundled, config.fmi, kind="me" if config.kind == "me" else "cs")
         if trial_loop_choice() != "ctypes":
             native_library()
-        from fmus.build import default_fmu_dir
+        from smcilc.fmus.build import default_fmu_dir
 
         _remove_stale_worker_dirs()
         self._tmp = tempfile.mkdtemp(prefix=f"{_WORKER_PREFIX}{os.getpid()}-")
@@ -318,11 +331,10 @@ class WorkerPlant:
             # BLAS single-threaded: the bits of a dense-H campaign depend on BLAS's thread count, so the worker
             # fixes it -- the same bits on any machine, under Dask (which sets 1 in its processes), resumed or not
             env = {**os.environ, "TMPDIR": self._tmp, "SMCILC_FMU_DIR": str(default_fmu_dir().resolve()),
-                   **dict.fromkeys(BLAS_THREAD_VARIABLES, "1"),
-                   "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]),
-                                                  *filter(None, [os.environ.get("PYTHONPATH")])])}
+                   **dict.fromkeys(BLAS_THREAD_VARIABLES, "1"), **_same_code_path()}
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "cosim.fmi.worker", str(child.fileno()), str(self._memory), str(capacity)],
+                [sys.executable, "-m", "smcilc.cosim.fmi.worker", str(child.fileno()), str(self._memory),
+                 str(capacity)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                 pass_fds=(child.fileno(), self._memory), env=env, cwd=self._tmp, start_new_session=True)
         except BaseException:
@@ -353,7 +365,7 @@ class WorkerPlant:
     # -- plant interface ---------------------------------------------------------------------------------
     def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0,
               sample: str = "end") -> np.ndarray:
-        """Run one trial in the worker; see :meth:`cosim.fmi.instance.FmuInstance.trial`."""
+        """Run one trial in the worker; see :meth:`smcilc.cosim.fmi.instance.FmuInstance.trial`."""
         if sample not in SAMPLES:
             raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.asarray(u, dtype=float)
@@ -377,7 +389,7 @@ class WorkerPlant:
         return arrays.y[:n].copy()
 
     def info(self):
-        """The plant's :class:`~cosim.fmi.plant.FmuInfo` (restart method and fallbacks as of now)."""
+        """The plant's :class:`~smcilc.cosim.fmi.plant.FmuInfo` (restart method and fallbacks as of now)."""
         return self._call("info")
 
     def __getattr__(self, name: str):
@@ -431,7 +443,7 @@ class WorkerPlant:
         self._arrays = _Arrays(self._memory, capacity)
 
     def run_job(self, job: dict, region_bytes: int, setup, on_update, watch):
-        """Run a job (:mod:`cosim.isolation`: a whole campaign) in the worker, next to the FMU.
+        """Run a job (:mod:`smcilc.cosim.isolation`: a whole campaign) in the worker, next to the FMU.
 
         The worker gets ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares
         them here first (``region``: a uint8 array), ``on_update(obj)`` receives each update the job
@@ -645,8 +657,8 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
     resident = _Resident()
     # import (and load) everything opening a plant needs before saying "started": the trial timeout that
     # covers opening is then the FMU's alone
-    import cosim.fmi.me  # noqa: F401
-    import cosim.scenario  # noqa: F401
+    import smcilc.cosim.fmi.me  # noqa: F401
+    import smcilc.cosim.scenario  # noqa: F401
 
     if trial_loop_choice() != "ctypes":
         native_library()
@@ -692,7 +704,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 name, args, kwargs = pickle.loads(payload)
                 _send(sock, b"V", pickle.dumps(getattr(plant, name)(*args, **kwargs)))
             elif kind == b"M":
-                from cosim.isolation import serve_job
+                from smcilc.cosim.isolation import serve_job
 
                 job = pickle.loads(payload)
                 arrays = _Arrays(memory_fd, capacity, job["region_bytes"])

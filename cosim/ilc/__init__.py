@@ -1,5 +1,5 @@
 """ILC algorithms on arrays: lifted model, identification, laws, observer, gain design.
 
 Nothing here imports fmpy; a plant is anything with the ``trial`` method of
-:class:`cosim.ilc.identify.TrialPlant`.
+:class:`smcilc.cosim.ilc.identify.TrialPlant`.
 """

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cosim.ilc.lifted import LiftedOperator, as_lifted_operator
+from smcilc.cosim.ilc.lifted import LiftedOperator, as_lifted_operator
 
 __all__ = [
     "Direction",

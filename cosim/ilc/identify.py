@@ -19,11 +19,11 @@ In that alignment, a trial with u = 0 and zero disturbance gives the free respon
   random inputs, and the prediction ``H u + omega`` of a random input (linearity).
 
 A plant that passes (linear and time invariant) gets the structured
-:class:`~cosim.ilc.lifted.ToeplitzOperator` from these ``3 + 7`` trials.  Any other plant
+:class:`~smcilc.cosim.ilc.lifted.ToeplitzOperator` from these ``3 + 7`` trials.  Any other plant
 gets a dense H from ``N`` impulse trials (``3 + N + 5`` trials in all), column
 ``H[:, j] = (y(amplitude e_j) - omega) / amplitude``, refused with an
-:class:`~cosim.errors.InputError` above the dense-memory ceiling
-(:func:`cosim.ilc.lifted.check_dense_memory`).  Every threshold scales with the measured
+:class:`~smcilc.cosim.errors.InputError` above the dense-memory ceiling
+(:func:`smcilc.cosim.ilc.lifted.check_dense_memory`).  Every threshold scales with the measured
 noise floor (:func:`noise_floor`): the repeatability, the solver tolerance and the rounding
 of the outputs.
 """
@@ -36,8 +36,14 @@ from typing import Protocol
 
 import numpy as np
 
-from cosim.errors import InputError
-from cosim.ilc.lifted import DenseOperator, LiftedOperator, ToeplitzOperator, as_lifted_operator, check_dense_memory
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.ilc.lifted import (
+    DenseOperator,
+    LiftedOperator,
+    ToeplitzOperator,
+    as_lifted_operator,
+    check_dense_memory,
+)
 
 STRUCTURES = ("auto", "toeplitz", "dense")
 """``lifted_model`` choices: auto (Toeplitz when the plant is linear and time invariant), or forced."""
@@ -194,8 +200,8 @@ class Identification:
     ----------
     H : LiftedOperator
         Identified lifted matrix ``y_k = H u_k + omega`` in the alignment of ``relative_degree``:
-        a :class:`~cosim.ilc.lifted.ToeplitzOperator` (first column only) or a
-        :class:`~cosim.ilc.lifted.DenseOperator`; ``H @ v`` applies it.
+        a :class:`~smcilc.cosim.ilc.lifted.ToeplitzOperator` (first column only) or a
+        :class:`~smcilc.cosim.ilc.lifted.DenseOperator`; ``H @ v`` applies it.
     free_response : ndarray, shape (N,)
         Output ``y(d..N-1+d)`` with u = 0 and tau = 0 (``H0 x0`` for a linear plant).
     amplitude : float
@@ -346,7 +352,7 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float = 1.0, seed: in
     Parameters
     ----------
     plant : TrialPlant
-        The plant, e.g. an FMU opened by :class:`cosim.fmi.plant.FmuPlant`.
+        The plant, e.g. an FMU opened by :class:`smcilc.cosim.fmi.plant.FmuPlant`.
     n_samples : int
         Trial length N.
     amplitude : float

@@ -2,7 +2,7 @@
 
 Every law implements :class:`IlcLaw`: :meth:`IlcLaw.update` is called once per trial
 ``k`` with ``e_k = y_d - y_k`` and returns an :class:`Update` holding ``du_k``.
-A law may carry a :class:`~cosim.ilc.observer.DisturbanceObserver` and a compensation gain
+A law may carry a :class:`~smcilc.cosim.ilc.observer.DisturbanceObserver` and a compensation gain
 ``l``; then ``theta_hat_k = observer.estimate(e_k)``, ``du_k += l theta_hat_k`` and
 ``observer.advance(du_k)`` (paper eqs. (9), (14)-(16)).
 """
@@ -17,15 +17,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cosim.ilc.gains import (
+from smcilc.cosim.ilc.gains import (
     Direction,
     armstrong_direction,
     check_alpha,
     p_direction,
     smc_direction,
 )
-from cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator, energy
-from cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator, energy
+from smcilc.cosim.ilc.observer import DisturbanceObserver
 
 if TYPE_CHECKING:
     from scipy.sparse.linalg import LinearOperator
@@ -415,7 +415,7 @@ class NormOptimalIlc(IlcLaw):
         self.solver = solver if solver != "auto" else ("cholesky" if h.n <= CHOLESKY_MAX_N else "cg")
         self.cg_iterations: list[int] = []
         self._H = h
-        import scipy.linalg  # here, not at the top: most campaigns never load scipy (see cosim.ilc.lifted)
+        import scipy.linalg  # here, not at the top: most campaigns never load scipy (see smcilc.cosim.ilc.lifted)
         from scipy.sparse.linalg import LinearOperator
 
         if self.solver == "cholesky":

@@ -13,7 +13,7 @@ first column (O(N) memory; ``H v`` and ``H^T v`` by convolution, FFT-based in
 O(N log N) for long trials) and is what a linear time-invariant plant gets;
 :class:`DenseOperator` keeps the N x N matrix, for time-varying or nonlinear plants,
 up to :func:`dense_limit_bytes` (``DENSE_LIMIT_BYTES`` by default, or
-``$SMCILC_DENSE_MAX_MB``), beyond which an :class:`~cosim.errors.InputError` names N
+``$SMCILC_DENSE_MAX_MB``), beyond which an :class:`~smcilc.cosim.errors.InputError` names N
 and the memory needed.
 """
 
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cosim.errors import InputError
+from smcilc.cosim.errors import InputError
 
 if TYPE_CHECKING:
     from scipy.sparse.linalg import LinearOperator

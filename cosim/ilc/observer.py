@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cosim.ilc.lifted import LiftedOperator, as_lifted_operator
+from smcilc.cosim.ilc.lifted import LiftedOperator, as_lifted_operator
 
 __all__ = ["DisturbanceObserver"]
 

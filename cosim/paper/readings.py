@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.optimize
 
-from cosim.ilc.gains import design_gains, sig
-from cosim.signals import Disturbance, expression_reference
+from smcilc.cosim.ilc.gains import design_gains, sig
+from smcilc.cosim.signals import Disturbance, expression_reference
 
 # the paper's formulas, as expressions of the sample time t
 REFERENCES = {

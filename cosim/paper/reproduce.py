@@ -7,11 +7,11 @@ with and without the disturbance observer; Example 2's disturbed campaigns run
 under both readings of its upsilon (redrawn every trial, fixed per campaign).
 Every campaign is written as a normal result folder (``DIR/campaigns/NAME``);
 :func:`write_summary` writes ``summary.md`` with the paper's printed gains beside
-ours, the table of readings (:mod:`cosim.paper.readings`) that reproduce each
+ours, the table of readings (:mod:`smcilc.cosim.paper.readings`) that reproduce each
 printed gain with alpha as an interval, and each qualitative claim of the paper
 judged reproduced, not reproduced or a tie (comparisons need a relative margin of
 :data:`FASTER_MARGIN`) with its numbers.  Figures are drawn from the result
-folders by :mod:`reports.paper_figures`.
+folders by :mod:`smcilc.reports.paper_figures`.
 """
 
 from __future__ import annotations
@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.campaign import CampaignResult, run_campaign, write_results
-from cosim.fmi.worker import WorkerPlant
-from cosim.ilc.gains import alpha_for_gamma, paper_closed_form, smc_direction
-from cosim.ilc.identify import identify
-from cosim.paper.readings import HORIZONS, ReadingRow, format_intervals, scan_example, trial_zero
-from cosim.scenario import Scenario, bundled_scenarios, load_scenario
-from fmus.atomic import write_text_atomic
+from smcilc.cosim.campaign import CampaignResult, run_campaign, write_results
+from smcilc.cosim.fmi.worker import WorkerPlant
+from smcilc.cosim.ilc.gains import alpha_for_gamma, paper_closed_form, smc_direction
+from smcilc.cosim.ilc.identify import identify
+from smcilc.cosim.paper.readings import HORIZONS, ReadingRow, format_intervals, scan_example, trial_zero
+from smcilc.cosim.scenario import Scenario, bundled_scenarios, load_scenario
+from smcilc.fmus.atomic import write_text_atomic
 
 # Gains printed in the paper (section 4); the paper does not state alpha.
 PAPER_GAINS = {

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
-from fmus.atomic import write_text_atomic
+from smcilc.cosim.errors import InputError
+from smcilc.fmus.atomic import write_text_atomic
 
 FORMAT_VERSION = 1
 RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE = "rms.csv", "input.csv", "record.json", "sidecar.json"

@@ -1,4 +1,4 @@
-"""Benchmark of the regression engine: ``python -m cosim.regress.bench [--rounds R] [--json PATH]``.
+"""Benchmark of the regression engine: ``python -m smcilc.cosim.regress.bench [--rounds R] [--json PATH]``.
 
 Measured side by side, in interleaved rounds (machine noise hits every variant alike):
 
@@ -33,11 +33,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.regress.case import run_case
-from cosim.regress.compare import Expectations, Tolerances
-from cosim.regress.engine import Engine, EngineConfig
-from cosim.regress.suite import Case, load_suite, resolve_suite
-from cosim.scenario import bundled_scenarios, load_scenario
+from smcilc.cosim.regress.case import run_case
+from smcilc.cosim.regress.compare import Expectations, Tolerances
+from smcilc.cosim.regress.engine import Engine, EngineConfig
+from smcilc.cosim.regress.suite import Case, load_suite, resolve_suite
+from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
 
 def tiny_cases(count: int) -> list[Case]:
@@ -67,7 +67,7 @@ def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tu
     sum of the case times."""
     env = {**os.environ, **(SINGLE_BLAS if single_blas else {})}
     with tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
-        command = [sys.executable, "-m", "cosim.cli", "regress", suite, "--out", f"{tmp}/out",
+        command = [sys.executable, "-m", "smcilc", "regress", suite, "--out", f"{tmp}/out",
                    "--baseline", f"{tmp}/baseline", "--quiet"] + (["--workers", str(workers)] if workers else [])
         start = time.perf_counter()
         proc = subprocess.run(command, env=env, capture_output=True, text=True)
@@ -154,7 +154,7 @@ def report(r: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line of the benchmark; returns 0."""
-    parser = argparse.ArgumentParser(prog="python -m cosim.regress.bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m smcilc.cosim.regress.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--suite", default="nightly", help="suite name or file (default nightly)")
     parser.add_argument("--workers", type=int, default=2, help="local cluster size (default 2)")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds (default 2)")

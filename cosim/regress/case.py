@@ -4,7 +4,7 @@ This is the task the engine fans out (serially or on Dask workers).  It never ra
 or bad plant input: the case becomes an error record (``kind`` input, plant, build or internal, and a
 one-line message) and the other cases go on.
 
-Verification composes the campaign with :func:`optim.verify` exactly as ``smcilc verify`` does; this
+Verification composes the campaign with :func:`smcilc.optim.verify` exactly as ``smcilc verify`` does; this
 module is therefore, beside the CLI, the one place in ``cosim`` allowed to import ``optim`` (lazily, only
 when a case verifies; see the import rules in the README).
 """
@@ -14,13 +14,13 @@ from __future__ import annotations
 import traceback
 from pathlib import Path
 
-from cosim.campaign import CampaignResult, run_campaign
-from cosim.errors import InputError, PlantError
-from cosim.regress.baseline import CaseData
-from cosim.regress.suite import Case, scenario_fingerprint
-from cosim.scenario import Scenario
-from fmus.build import BuildError
-from fmus.spec import SpecError
+from smcilc.cosim.campaign import CampaignResult, run_campaign
+from smcilc.cosim.errors import InputError, PlantError
+from smcilc.cosim.regress.baseline import CaseData
+from smcilc.cosim.regress.suite import Case, scenario_fingerprint
+from smcilc.cosim.scenario import Scenario
+from smcilc.fmus.build import BuildError
+from smcilc.fmus.spec import SpecError
 
 SUMMARY_KEYS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trials_to_1pct", "trials_run",
                 "diverged_at")
@@ -28,8 +28,8 @@ SUMMARY_KEYS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trial
 
 def certificate_record(result: CampaignResult) -> dict:
     """Verify a campaign's gains (as ``smcilc verify``): the verdict, the answers and every check's status by name."""
-    from cosim.verification import verification_data
-    from optim import VerificationData, verify
+    from smcilc.cosim.verification import verification_data
+    from smcilc.optim import VerificationData, verify
 
     kwargs, _ = verification_data(result, Path(result.scenario.path))
     certificate = verify(VerificationData(**kwargs), result.scenario.verify.require)

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from cosim.regress.baseline import CaseData
+from smcilc.cosim.regress.baseline import CaseData
 
 CERTIFICATE_EXPECTATIONS = ("pass", "fail", "any")
 VERDICTS = ("pass", "fail", "error", "new", "stale", "missing")

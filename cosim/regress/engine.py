@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from cosim.errors import InputError
+from smcilc.cosim.errors import InputError
 
 RECYCLE_AFTER = 100
 RETRIES = 1

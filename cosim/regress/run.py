@@ -8,7 +8,7 @@ Files written into ``--out`` (README, section "Regression suites"):
     (baseline folders of cases the suite no longer has).  It holds no dates or wall times: serial and
     distributed runs of the same suite write the same bytes.
 ``cases/<case>/``
-    Each case's results, in the baseline format (:mod:`cosim.regress.baseline`).
+    Each case's results, in the baseline format (:mod:`smcilc.cosim.regress.baseline`).
 ``timing.json``
     Engine, start time, wall time of the run and of every case, the worker that ran it, workers recycled.
 ``history.jsonl``
@@ -31,13 +31,21 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cosim.regress.baseline import BaselineError, CaseData, baseline_cases, clean_json, dumps, read_case, write_case
-from cosim.regress.case import error_data, run_case, scenario_record
-from cosim.regress.compare import Verdict, judge
-from cosim.regress.engine import Engine, EngineConfig, TaskResult
-from cosim.regress.suite import Case, Suite, SuiteError
-from cosim.summary import format_table
-from fmus.atomic import write_text_atomic
+from smcilc.cosim.regress.baseline import (
+    BaselineError,
+    CaseData,
+    baseline_cases,
+    clean_json,
+    dumps,
+    read_case,
+    write_case,
+)
+from smcilc.cosim.regress.case import error_data, run_case, scenario_record
+from smcilc.cosim.regress.compare import Verdict, judge
+from smcilc.cosim.regress.engine import Engine, EngineConfig, TaskResult
+from smcilc.cosim.regress.suite import Case, Suite, SuiteError
+from smcilc.cosim.summary import format_table
+from smcilc.fmus.atomic import write_text_atomic
 
 REGRESS_FILE, TIMING_FILE, HISTORY_FILE, CASES_DIR = "regress.json", "timing.json", "history.jsonl", "cases"
 FORMAT_VERSION = 1

@@ -6,7 +6,7 @@ Format (README, section "Regression suites")::
     description = "..."
     baseline = "baselines/nightly"      # optional, relative to this file; default: baselines/<name> beside it
 
-    [tolerances]                        # suite defaults (see cosim.regress.compare.Tolerances)
+    [tolerances]                        # suite defaults (see smcilc.cosim.regress.compare.Tolerances)
     rms_rtol = 0.02                     # RMS tube half-width, log space (a factor 1.02)
     rms_floor = 1e-9                    # tube floor relative to the baseline's initial RMS
     rms_atol = 0.0                      # absolute tube floor (output unit)
@@ -37,12 +37,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.errors import InputError
-from cosim.regress.compare import CERTIFICATE_EXPECTATIONS, Expectations, Tolerances
-from cosim.scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
-from cosim.verification import check_verifiable
-from fmus.build import sha256_file
-from fmus.spec import read_toml
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.regress.compare import CERTIFICATE_EXPECTATIONS, Expectations, Tolerances
+from smcilc.cosim.scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
+from smcilc.cosim.verification import check_verifiable
+from smcilc.fmus.build import sha256_file
+from smcilc.fmus.spec import read_toml
 
 SUITE_DIR = Path(__file__).resolve().parents[1] / "suites"
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")

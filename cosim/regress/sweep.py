@@ -36,15 +36,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import InputError
-from cosim.regress.baseline import CaseData, dumps
-from cosim.regress.case import run_scenario
-from cosim.regress.engine import Engine, EngineConfig
-from cosim.regress.suite import scenario_fingerprint
-from cosim.scenario import Scenario, ScenarioError, load_scenario
-from cosim.summary import format_table
-from cosim.verification import check_verifiable
-from fmus.atomic import write_text_atomic
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.regress.baseline import CaseData, dumps
+from smcilc.cosim.regress.case import run_scenario
+from smcilc.cosim.regress.engine import Engine, EngineConfig
+from smcilc.cosim.regress.suite import scenario_fingerprint
+from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
+from smcilc.cosim.summary import format_table
+from smcilc.cosim.verification import check_verifiable
+from smcilc.fmus.atomic import write_text_atomic
 
 if sys.version_info >= (3, 11):
     import tomllib
