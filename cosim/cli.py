@@ -285,6 +285,14 @@ def cmd_init(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from smcilc.cosim.export import export
+
+    done = export(args.result_dir, args.format, trial=args.trial, out=args.out, fmi_version=args.fmi)
+    print("\n".join(done.lines))
+    return 0
+
+
 def _engine_config(args: argparse.Namespace):
     from smcilc.cosim.regress.engine import EngineConfig
 
@@ -454,6 +462,19 @@ def build_parser() -> argparse.ArgumentParser:
     ini.add_argument("--out", default="scenario.toml", help="scenario file to write (default: scenario.toml)")
     ini.add_argument("--force", action="store_true", help="overwrite an existing file")
     ini.set_defaults(func=cmd_init)
+
+    exp = sub.add_parser("export", help="export a campaign's learned input: Modelica table, .mat, CSV or an FMU",
+                         description="Write the learned input of one trial (default: the last) of a result folder "
+                                     "with its time axis t0 + t h and the plant's sample time, held between samples "
+                                     "(zero-order hold): modelica = CombiTimeTable text file (and the Modelica line "
+                                     "that loads it), mat = MATLAB v4 file CombiTimeTable reads, csv = time and value "
+                                     "columns, fmu = a feedforward FMU (co-simulation) whose output plays it.")
+    exp.add_argument("result_dir", metavar="RESULT_DIR", help="a result folder written by smcilc run --out")
+    exp.add_argument("--format", required=True, choices=["modelica", "mat", "csv", "fmu"], help="what to write")
+    exp.add_argument("--trial", type=int, metavar="K", help="the trial whose input is exported (default: the last)")
+    exp.add_argument("--out", metavar="FILE", help="file to write (default: RESULT_DIR/feedforward.txt|.mat|.csv|.fmu)")
+    exp.add_argument("--fmi", type=int, choices=[2, 3], help="FMI version of the FMU (default: the plant's)")
+    exp.set_defaults(func=cmd_export)
 
     reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
                          description="Run every case of a suite (campaign, and verification where asked), compare "

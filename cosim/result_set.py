@@ -8,7 +8,8 @@
   estimated before it starts;
 - what a previous run left there is removed first (its manifest before anything else, so the folder is
   never a complete-looking mix): the files its manifest lists, the result files smcilc writes, temporary
-  ``.partial`` files and, unless resuming, its checkpoint.  Files smcilc did not write are left alone;
+  ``.partial`` files, what ``smcilc export`` wrote there by default (``feedforward.*``) and, unless resuming,
+  its checkpoint.  Files smcilc did not write are left alone;
 - results are written file by file (each atomically) and **completed by ``manifest.json``, written last**,
   which lists every file with its size and sha256; readers (:func:`smcilc.reports.results.load_campaign`)
   refuse a folder without it or with a file that does not match.  ``"status"`` is ``"completed"``, or
@@ -42,6 +43,8 @@ METRICS_FILE = "metrics.csv"
 SIGNALS_FILE = "signals.npz"
 MANIFEST_FILE = "manifest.json"
 RESULT_FILES = (METRICS_FILE, SIGNALS_FILE, MANIFEST_FILE)
+EXPORT_STEM = "feedforward"  # `smcilc export` writes DIR/feedforward.<ext> by default
+EXPORT_FILES = tuple(f"{EXPORT_STEM}{ext}" for ext in (".txt", ".mat", ".csv", ".fmu"))
 LOCK_FILE = ".smcilc.lock"
 CHECKPOINT_DIR = "checkpoint"
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -188,7 +191,7 @@ class ResultSet:
         with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
             listed = list(json.loads(manifest.read_text(encoding="utf-8")).get("files", {}))
         manifest.unlink(missing_ok=True)
-        for name in {*listed, *RESULT_FILES}:
+        for name in {*listed, *RESULT_FILES, *EXPORT_FILES}:  # an export of the old run is stale
             target = self.path / name
             if "/" not in name and "\\" not in name and name not in ("", ".", "..") and target.is_file():
                 target.unlink()

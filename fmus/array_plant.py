@@ -19,17 +19,14 @@ import tempfile
 import uuid
 from pathlib import Path
 
-import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
-from smcilc.fmus.atomic import atomic_path
-from smcilc.fmus.build import BuildError, _zip_dir, compile_shared_library
-from smcilc.fmus.generate import FMI_HEADER_DIR, TEMPLATE_DIR
+from smcilc.fmus.build import package_fmu
+from smcilc.fmus.generate import TEMPLATE_DIR, build_description, copy_fmi_headers
 
 NAME = "array_plant"
 WRAPPER = "fmi3_array_plant.c"
-_HEADERS = ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
 
 
 def _c_array(values) -> str:
@@ -149,23 +146,8 @@ def build_array_fmu(out_dir: str | Path, A, B, C, x0=None, sample_time: float = 
                                                encoding="utf-8")
         for name in (WRAPPER, "fmi3_unsupported.h"):
             shutil.copyfile(TEMPLATE_DIR / name, sources / name)
-        for name in _HEADERS:
-            shutil.copyfile(FMI_HEADER_DIR / name, sources / name)
-        (sources / "buildDescription.xml").write_text(
-            '<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
-            f'  <BuildConfiguration modelIdentifier="{NAME}">\n    <SourceFileSet language="C99">\n'
-            f'      <SourceFile name="{WRAPPER}"/>\n    </SourceFileSet>\n  </BuildConfiguration>\n'
-            "</fmiBuildDescription>\n", encoding="utf-8")
-        suffix = {"darwin": ".dylib", "windows": ".dll"}.get(fmpy.system, ".so")
-        target = source / "binaries" / fmpy.platform_tuple / (NAME + suffix)
-        target.parent.mkdir(parents=True)
-        compile_shared_library([sources / WRAPPER], target, (sources,), what=f"{NAME} (FMI 3)")
-        staged = Path(tmp) / out.name
-        _zip_dir(source, staged)
-        problems = validate_fmu(str(staged))
-        if problems:
-            raise BuildError(f"{NAME} did not validate:\n  " + "\n  ".join(problems))
+        copy_fmi_headers(3, sources)
+        (sources / "buildDescription.xml").write_text(build_description(NAME, WRAPPER), encoding="utf-8")
         out.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(out) as partial:
-            shutil.copyfile(staged, partial)
+        package_fmu(source, NAME, 3, out, lambda staged: list(validate_fmu(str(staged))), wrapper=WRAPPER)
     return out

@@ -18,6 +18,7 @@ import shutil
 import subprocess
 import tempfile
 import zipfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -107,18 +108,18 @@ def compile_shared_library(sources: list[Path], target: Path, include_dirs: tupl
         raise BuildError(f"compiling {what or target.name} failed:\n{' '.join(command)}\n{result.stderr}")
 
 
-def compile_binary(source_dir: Path, spec: PlantSpec, fmi_version: int) -> Path:
-    """Compile the sources of a source FMU into ``binaries/<platform>/<name>.so``."""
+def compile_binary(source_dir: Path, model_identifier: str, fmi_version: int, wrapper: str | None = None) -> Path:
+    """Compile the C wrapper of a source FMU (default ``fmi<v>_plant.c``) into ``binaries/<platform>/``."""
     suffix = {"darwin": ".dylib", "windows": ".dll"}.get(fmpy.system, ".so")
-    target = source_dir / "binaries" / _binary_dir(fmi_version) / (spec.name + suffix)
+    target = source_dir / "binaries" / _binary_dir(fmi_version) / (model_identifier + suffix)
     target.parent.mkdir(parents=True)
     sources = source_dir / "sources"
-    compile_shared_library([sources / wrapper_name(fmi_version)], target, (sources,),
-                           what=f"{spec.name} (FMI {fmi_version})")
+    compile_shared_library([sources / (wrapper or wrapper_name(fmi_version))], target, (sources,),
+                           what=f"{model_identifier} (FMI {fmi_version})")
     return target
 
 
-def _zip_dir(directory: Path, archive: Path) -> None:
+def zip_dir(directory: Path, archive: Path) -> None:
     """Zip with fixed timestamps so that the same inputs give the same sha256."""
     with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
         for path in sorted(directory.rglob("*")):
@@ -127,6 +128,29 @@ def _zip_dir(directory: Path, archive: Path) -> None:
                 info.compress_type = zipfile.ZIP_DEFLATED
                 info.external_attr = 0o644 << 16
                 zf.writestr(info, path.read_bytes())
+
+
+def package_fmu(source_dir: Path, model_identifier: str, fmi_version: int, target: Path,
+                check: Callable[[Path], list[str]], wrapper: str | None = None) -> Path:
+    """Compile a source FMU, zip it, validate the archive with ``check`` and move it to ``target`` atomically.
+
+    The one way this project turns a source FMU into a binary FMU (bundled plants, the array plant, the
+    feedforward FMU of ``smcilc export``).
+
+    Raises
+    ------
+    BuildError
+        If compiling fails or ``check`` reports problems (nothing is written to ``target`` then).
+    """
+    compile_binary(source_dir, model_identifier, fmi_version, wrapper)
+    staged = source_dir.parent / f".{target.name}.staged"
+    zip_dir(source_dir, staged)
+    problems = check(staged)
+    if problems:
+        raise BuildError(f"{model_identifier} (FMI {fmi_version}) did not validate:\n  " + "\n  ".join(problems))
+    with atomic_path(target) as partial:
+        shutil.copyfile(staged, partial)
+    return target
 
 
 def validate(path: Path, spec: PlantSpec) -> list[str]:
@@ -193,14 +217,7 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"smcilc-{spec.name}-") as tmp:
         source = write_source_fmu(spec, fmi_version, Path(tmp) / "fmu", kind)
-        compile_binary(source, spec, fmi_version)
-        staged = Path(tmp) / path.name
-        _zip_dir(source, staged)
-        problems = validate(staged, spec)
-        if problems:
-            raise BuildError(f"{spec.name} (FMI {fmi_version}) did not validate:\n  " + "\n  ".join(problems))
-        with atomic_path(path) as partial:
-            shutil.copyfile(staged, partial)
+        package_fmu(source, spec.name, fmi_version, path, lambda staged: validate(staged, spec))
     record = BuiltFmu(name=spec.name, fmi_version=fmi_version, nx=spec.nx, sample_time=spec.sample_time,
                       build_key=build_key(spec, fmi_version, kind), sha256=sha256_file(path), path=str(path),
                       validated=True, problems=(), kind=kind)

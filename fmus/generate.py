@@ -75,11 +75,22 @@ def build_key(spec: PlantSpec, fmi_version: int, kind: str = "cs") -> str:
     digest.update(f"smcilc-fmu fmi{fmi_version}{'' if kind == 'cs' else ' ' + kind}\n".encode())
     digest.update(Path(__file__).read_bytes())
     digest.update(json.dumps(_spec_payload(spec), sort_keys=True).encode())
-    for path in sorted(TEMPLATE_DIR.iterdir()):
-        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    for name in template_files(fmi_version):
+        digest.update(name.encode() + b"\0" + (TEMPLATE_DIR / name).read_bytes())
     for name in _HEADERS[fmi_version]:
         digest.update((FMI_HEADER_DIR / name).read_bytes())
     return digest.hexdigest()
+
+
+def template_files(fmi_version: int) -> tuple[str, ...]:
+    """The templates a plant source FMU of an FMI version is made of (copied into ``sources/``)."""
+    return ("plant_core.h", wrapper_name(fmi_version), *(("fmi3_unsupported.h",) if fmi_version == 3 else ()))
+
+
+def copy_fmi_headers(fmi_version: int, sources: Path) -> None:
+    """Copy the standard FMI headers of an FMI version (as shipped with fmpy) into ``sources``."""
+    for name in _HEADERS[fmi_version]:
+        shutil.copyfile(FMI_HEADER_DIR / name, sources / name)
 
 
 def _c_vector(values) -> str:
@@ -244,13 +255,13 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
     )
 
 
-def build_description(spec: PlantSpec) -> str:
-    """``sources/buildDescription.xml`` for FMI 3.0 source FMUs."""
+def build_description(model_identifier: str, wrapper: str | None = None) -> str:
+    """``sources/buildDescription.xml`` for FMI 3.0 source FMUs (the wrapper: ``fmi3_plant.c`` by default)."""
     return (
         "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<fmiBuildDescription fmiVersion=\"3.0\">\n"
-        f"  <BuildConfiguration modelIdentifier=\"{spec.name}\">\n"
+        f"  <BuildConfiguration modelIdentifier=\"{model_identifier}\">\n"
         "    <SourceFileSet language=\"C99\">\n"
-        f"      <SourceFile name=\"{wrapper_name(3)}\"/>\n"
+        f"      <SourceFile name=\"{wrapper or wrapper_name(3)}\"/>\n"
         "    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n"
     )
 
@@ -270,10 +281,9 @@ def write_source_fmu(spec: PlantSpec, fmi_version: int, directory: Path, kind: s
     (directory / "modelDescription.xml").write_text(model_description(spec, fmi_version, token, kind),
                                                     encoding="utf-8")
     (sources / "model.h").write_text(model_header(spec, token, kind), encoding="utf-8")
-    for name in ("plant_core.h", wrapper_name(fmi_version), *(("fmi3_unsupported.h",) if fmi_version == 3 else ())):
+    for name in template_files(fmi_version):
         shutil.copyfile(TEMPLATE_DIR / name, sources / name)
-    for name in _HEADERS[fmi_version]:
-        shutil.copyfile(FMI_HEADER_DIR / name, sources / name)
+    copy_fmi_headers(fmi_version, sources)
     if fmi_version == 3:
-        (sources / "buildDescription.xml").write_text(build_description(spec), encoding="utf-8")
+        (sources / "buildDescription.xml").write_text(build_description(spec.name), encoding="utf-8")
     return directory

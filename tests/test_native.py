@@ -57,7 +57,7 @@ def faulty_fmus(tmp_path_factory) -> dict[int, Path]:
         source = write_source_fmu(spec, version, folder / "src")
         wrapper = source / "sources" / wrapper_name(version)
         wrapper.write_text(_patch(wrapper.read_text(encoding="utf-8"), version), encoding="utf-8")
-        compile_binary(source, spec, version)
+        compile_binary(source, spec.name, version)
         path = folder / "faulty.fmu"
         with zipfile.ZipFile(path, "w") as zf:
             for file in sorted(source.rglob("*")):

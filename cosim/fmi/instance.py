@@ -117,6 +117,8 @@ class FmuInfo:
         The declared dependencies of the output variable (None: undeclared = depends on everything).
     solver, tolerance, max_step
         Model exchange only: the integrator, its relative tolerance and largest step.
+    start_time : float
+        ``t0``: trial samples are taken at ``t0 + t h``.
     """
 
     path: str
@@ -140,6 +142,7 @@ class FmuInfo:
     solver: str | None = None
     tolerance: float | None = None
     max_step: float | None = None
+    start_time: float = 0.0
 
 
 class FmuInstance:
@@ -482,7 +485,8 @@ class FmuInstance:
             restart_fallbacks=tuple(self.restart_fallbacks), kind=self.kind, restart_reason=self.restart_reason,
             input=self.input_port.name, disturbance=self.disturbance_port.name if self.disturbance_port else None,
             output=out.name, feedthrough=desc.feedthrough(out.name, self.input_port.name) if deps is not None else None,
-            output_dependencies=deps, generation_tool=desc.generation_tool, **self._info_extra(),
+            output_dependencies=deps, generation_tool=desc.generation_tool, start_time=self.start_time,
+            **self._info_extra(),
         )
 
     def close(self) -> None:

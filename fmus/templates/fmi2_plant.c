@@ -38,7 +38,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                               fmi2Boolean loggingOn) {
     Instance *c;
-    (void)fmuResourceLocation; (void)visible;
+    (void)visible;
     if (!functions || !instanceName) return NULL;
 #ifdef MODEL_EXCHANGE
     const fmi2Type expected = fmi2ModelExchange;
@@ -62,12 +62,19 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->cb = *functions;
     c->logging_on = loggingOn;
     plant_defaults(&c->d);
+    if (plant_open(&c->d, fmuResourceLocation, log_fmi2, c) != CORE_OK) {
+        plant_close(&c->d);
+        free(c->name);
+        free(c);
+        return NULL;
+    }
     return c;
 }
 
 void fmi2FreeInstance(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (!inst) return;
+    plant_close(&inst->d);
     free(inst->name);
     free(inst);
 }

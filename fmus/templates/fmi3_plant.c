@@ -35,8 +35,8 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean loggingOn, size_t nCa
     return fmi3OK;
 }
 
-static Instance *new_instance(fmi3String token, fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
-                              fmi3LogMessageCallback logMessage) {
+static Instance *new_instance(fmi3String token, fmi3String resourcePath, fmi3Boolean loggingOn,
+                              fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage) {
     Instance *c;
     if (!token || strcmp(token, MODEL_TOKEN) != 0) {
         if (logMessage) logMessage(env, fmi3Error, "logStatusError", "wrong instantiation token");
@@ -48,6 +48,11 @@ static Instance *new_instance(fmi3String token, fmi3Boolean loggingOn, fmi3Insta
     c->log_message = logMessage;
     c->logging_on = loggingOn;
     plant_defaults(&c->d);
+    if (plant_open(&c->d, resourcePath, log_fmi3, c) != CORE_OK) {
+        plant_close(&c->d);
+        free(c);
+        return NULL;
+    }
     return c;
 }
 
@@ -55,11 +60,11 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String to
                                           fmi3String resourcePath, fmi3Boolean visible,
                                           fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
                                           fmi3LogMessageCallback logMessage) {
-    (void)instanceName; (void)resourcePath; (void)visible;
+    (void)instanceName; (void)visible;
 #ifdef MODEL_EXCHANGE
-    return new_instance(token, loggingOn, env, logMessage);
+    return new_instance(token, resourcePath, loggingOn, env, logMessage);
 #else
-    (void)token; (void)loggingOn;
+    (void)token; (void)resourcePath; (void)loggingOn;
     if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Model Exchange is not supported");
     return NULL;
 #endif
@@ -74,11 +79,11 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
                                          fmi3InstanceEnvironment env,
                                          fmi3LogMessageCallback logMessage,
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
-    (void)instanceName; (void)resourcePath; (void)visible; (void)earlyReturnAllowed;
+    (void)instanceName; (void)visible; (void)earlyReturnAllowed;
     (void)requiredIntermediateVariables; (void)nRequiredIntermediateVariables;
     (void)intermediateUpdate;
 #ifdef MODEL_EXCHANGE
-    (void)token; (void)loggingOn; (void)eventModeUsed;
+    (void)token; (void)resourcePath; (void)loggingOn; (void)eventModeUsed;
     if (logMessage) logMessage(env, fmi3Error, "logStatusError", "Co-Simulation is not supported");
     return NULL;
 #else
@@ -88,11 +93,15 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
                        "fmi3InstantiateCoSimulation: event mode requested (not supported)");
         return NULL;
     }
-    return new_instance(token, loggingOn, env, logMessage);
+    return new_instance(token, resourcePath, loggingOn, env, logMessage);
 #endif
 }
 
-void fmi3FreeInstance(fmi3Instance c) { free(c); }
+void fmi3FreeInstance(fmi3Instance c) {
+    if (!c) return;
+    plant_close(&((Instance *)c)->d);
+    free(c);
+}
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean toleranceDefined,
                                        fmi3Float64 tolerance, fmi3Float64 startTime,

@@ -65,6 +65,14 @@ static void plant_defaults(PlantData *d) {
     d->mode = MODE_INSTANTIATED;
 }
 
+/* Resources: a plant needs none (the feedforward core, feedforward_core.h, loads its table here). */
+static int plant_open(PlantData *d, const char *resources, core_logger log, void *instance) {
+    (void)d; (void)resources; (void)log; (void)instance;
+    return CORE_OK;
+}
+
+static void plant_close(PlantData *d) { (void)d; }
+
 static void plant_start(PlantData *d, double start_time) {
     memcpy(d->x, d->x0, sizeof d->x);
     d->start_time = start_time;
