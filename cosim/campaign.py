@@ -95,6 +95,10 @@ def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[
             y_d = expression_reference(ref.expression, t)
         except InputError as exc:
             raise InputError(f"{scenario.path}: key 'reference.expression': {exc}") from None
+    elif ref.kind == "result":
+        from smcilc.cosim.result_file import result_reference
+
+        y_d = result_reference(ref.file, ref.variable, t, plant.start_time, plant.step_size, ref.resample, ref.window)
     else:
         y_d = csv_column(ref.csv, ref.column)
         if y_d.size != n:

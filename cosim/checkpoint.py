@@ -56,12 +56,12 @@ def scenario_key(scenario: Scenario, keep_signals: bool) -> str:
     """SHA-256 of everything that determines a campaign's results.
 
     The resolved scenario (without its file location and the worker's limits), the ``--metrics-only``
-    choice and the content of every CSV file it reads.
+    choice and the content of every file it reads (:meth:`~smcilc.cosim.scenario.Scenario.input_files`).
     """
     data = scenario.to_dict()
     data.pop("path", None)
     data["plant"] = {k: v for k, v in data["plant"].items() if k not in LIMIT_KEYS}
-    files = [p for p in (scenario.reference.csv, scenario.disturbance.csv) if p]
+    files = list(scenario.input_files().values())
     digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode())
     digest.update(f"keep_signals={keep_signals}".encode())
     for path in files:

@@ -22,13 +22,18 @@ Format (every key is documented in the README, section "Scenario format")::
     # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
     # identification_amplitude = 1.0
     # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
+    # parameters = "set.ssv"            # an SSP parameter set: its values become start values; or "system.ssp":
+    #                                   #   the plant FMU and its parameter bindings from an SSP package
+    # component = "plant"               # (.ssp) the FMU component, if the package has several
     # trial_timeout = 60.0              # seconds one FMU call (a trial, opening) may take
     # memory_limit = 2048               # MB resident for the worker process hosting the FMU
 
     [reference]
-    kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv
+    kind = "paper_gantry"               # paper_gantry | paper_injection | expression | csv | result
     # expression = "0.06*sin(2*t - pi/3)"   (t = sample times of y(1..N))
     # csv = "ref.csv"; column = "y_d"
+    # file = "sim.mat"; variable = "plant.y"; resample = "hold"   (result: Dymola/OpenModelica .mat or a CSV
+    # window = [2.0, 7.0]                  with a time column; hold | linear; the window's start is t0)
 
     [disturbance]
     kind = "none"                       # none | paper_example1 | paper_example2 | paper_example2_fixed_upsilon | csv
@@ -67,7 +72,7 @@ from smcilc.fmus.generate import kinds_of
 from smcilc.fmus.spec import bundled_spec_paths, load_spec, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
-REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
+REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv", "result")
 DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "paper_example2_fixed_upsilon", "csv")
 LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
@@ -79,14 +84,16 @@ VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consisten
 PLANT_KINDS = ("auto", "cs", "me")
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+INPUT_FILE_KEYS = (("plant", "parameters"), ("reference", "csv"), ("reference", "file"), ("disturbance", "csv"))
+"""(section, key) of every scenario key naming a file the campaign reads (see :meth:`Scenario.input_files`)."""
 
 _KEYS = {
     "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
          "observer", "verify"},
     "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
               "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
-              "allow_local_output", "trial_timeout", "memory_limit"},
-    "reference": {"kind", "expression", "csv", "column"},
+              "allow_local_output", "trial_timeout", "memory_limit", "parameters", "component"},
+    "reference": {"kind", "expression", "csv", "column", "file", "variable", "window", "resample"},
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
     "observer": {"gains", "z0", "l"},
@@ -110,7 +117,9 @@ class PlantConfig:
     ``kind`` is ``"auto"`` (co-simulation when the FMU declares it, else model exchange), ``"cs"`` or
     ``"me"``; ``solver``/``tolerance``/``max_step`` apply to model exchange (None: the defaults of
     :class:`smcilc.cosim.fmi.me.MePlant`); ``restart`` None means the best method, checked by a repeat trial.
-    ``trial_timeout`` and ``memory_limit`` bound the worker process that hosts the FMU.  Frozen and
+    ``trial_timeout`` and ``memory_limit`` bound the worker process that hosts the FMU.  ``parameters`` is an
+    SSP parameter set (``.ssv``, or an ``.ssp`` package whose ``component`` is the plant: ``fmu`` is then the
+    package's FMU, extracted to the FMU cache), applied as start values (:mod:`smcilc.cosim.fmi.ssp`).  Frozen and
     picklable: the worker process (:mod:`smcilc.cosim.fmi.worker`) builds its plant from it.
     """
 
@@ -132,14 +141,23 @@ class PlantConfig:
     allow_local_output: bool = False
     trial_timeout: float = DEFAULT_TRIAL_TIMEOUT
     memory_limit: float = DEFAULT_MEMORY_LIMIT
+    parameters: str | None = None
+    component: str | None = None
 
 
 @dataclass(frozen=True)
 class ReferenceConfig:
+    """The ``[reference]`` table; ``kind = "result"``: ``variable`` of the result ``file`` (``.mat`` or ``.csv``),
+    resampled by ``resample`` (hold | linear), the ``window`` (start, end) of result time mapped onto the trial."""
+
     kind: str
     expression: str | None = None
     csv: str | None = None
     column: str | None = None
+    file: str | None = None
+    variable: str | None = None
+    window: tuple[float, float] | None = None
+    resample: str | None = None
 
 
 @dataclass(frozen=True)
@@ -196,6 +214,15 @@ class Scenario:
     def to_dict(self) -> dict:
         """The resolved scenario as plain JSON-able data."""
         return asdict(self)
+
+    def input_files(self) -> dict[str, str]:
+        """The files whose content decides the campaign, by scenario key (``"reference.csv"``, ...).
+
+        Every campaign identity (checkpoints, regression fingerprints) hashes their content, not their path.
+        """
+        data = self.to_dict()
+        return {f"{section}.{key}": data[section][key] for section, key in INPUT_FILE_KEYS
+                if data.get(section) and data[section].get(key)}
 
     def replace(self, **changes) -> Scenario:
         """A copy with top-level fields or whole sections replaced."""
@@ -276,11 +303,40 @@ class _Reader:
         return str(path)
 
 
+def _parameter_set(r: _Reader, t: dict, bundled: str | None, has_fmu: bool) -> tuple[str | None, ...]:
+    """``[plant] parameters`` (and ``component``): the file, the component and, for a package, its FMU extracted."""
+    from smcilc.cosim.fmi.archive import FmuInputError
+    from smcilc.cosim.fmi.ssp import extract_fmu, read_parameter_set
+    from smcilc.fmus.build import default_fmu_dir
+
+    if "parameters" not in t:
+        if "component" in t:
+            raise r.fail("plant.component", "only with parameters = \"<package>.ssp\"")
+        return None, None, None
+    path = r.file(t, "parameters", "plant")
+    package = Path(path).suffix.lower() == ".ssp"
+    if Path(path).suffix.lower() not in (".ssv", ".ssp"):
+        raise r.fail("plant.parameters", f"expected an SSP parameter set (.ssv) or package (.ssp), found {path}")
+    if not package and "component" in t:
+        raise r.fail("plant.component", "only with parameters = \"<package>.ssp\"")
+    if package and (bundled is not None or has_fmu):
+        raise r.fail("plant.parameters", "an .ssp package brings the plant FMU: give no 'bundled' or 'fmu' with it")
+    component = r.string(t, "component", "plant")
+    try:
+        parameter_set = read_parameter_set(path, component)
+        fmu = str(extract_fmu(parameter_set, default_fmu_dir() / "ssp")) if package else None
+    except FmuInputError as exc:  # a damaged package or parameter set, one that is not SSP
+        raise ScenarioError(f"{r.path}: key 'plant.parameters': {exc}") from None
+    return path, parameter_set.component, fmu
+
+
 def _plant(r: _Reader, t: dict) -> PlantConfig:
     bundled = r.string(t, "bundled", "plant")
     has_fmu = "fmu" in t
-    if (bundled is None) == (not has_fmu):
-        raise r.fail("plant", "give exactly one of 'bundled' (a plant name) or 'fmu' (a path)")
+    parameters, component, package_fmu = _parameter_set(r, t, bundled, has_fmu)
+    if (bundled is None) == (not has_fmu) and package_fmu is None:
+        raise r.fail("plant", "give exactly one of 'bundled' (a plant name), 'fmu' (a path) or 'parameters' "
+                              "(an .ssp package holding the FMU)")
     if bundled is not None:
         names = tuple(bundled_spec_paths())
         if bundled not in names:
@@ -288,7 +344,7 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     fmi = t.get("fmi", 2)
     if fmi not in (2, 3):
         raise r.fail("plant.fmi", f"expected 2 or 3, found {fmi!r}")
-    if has_fmu and "fmi" in t:
+    if bundled is None and "fmi" in t:
         raise r.fail("plant.fmi", "only for bundled plants; a user FMU declares its own FMI version")
     start_values = t.get("start_values", {})
     if not isinstance(start_values, dict):
@@ -314,7 +370,7 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
             if key in t:
                 raise r.fail(f"plant.{key}", 'only for model exchange (kind = "me" or "auto" on an ME-only FMU)')
     return PlantConfig(
-        bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else None,
+        bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else package_fmu,
         input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values=dict(start_values),
@@ -325,7 +381,32 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         trial_timeout=r.number(t, "trial_timeout", "plant", low=0.0, default=DEFAULT_TRIAL_TIMEOUT),
         memory_limit=r.number(t, "memory_limit", "plant", low=MIN_MEMORY_LIMIT, open_low=False,
                               default=DEFAULT_MEMORY_LIMIT),
+        parameters=parameters, component=component,
     )
+
+
+def _result_reference(r: _Reader, t: dict) -> dict:
+    """``kind = "result"``: file, variable, resample, optional window; the file is read and the window checked."""
+    from smcilc.cosim.result_file import RESAMPLING, ResultFileError, check_window, read_trajectory
+
+    path = r.file(t, "file", "reference")
+    variable = r.string(t, "variable", "reference", required=True)
+    if "resample" not in t:
+        raise r.fail("reference.resample", f"missing; expected one of {', '.join(RESAMPLING)} (how the result is "
+                                           "sampled at the trial's instants)")
+    method = r.choice(t, "resample", RESAMPLING, "reference")
+    window = t.get("window")
+    if window is not None:
+        ok = (isinstance(window, list) and len(window) == 2
+              and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in window))
+        if not ok or not window[0] < window[1]:
+            raise r.fail("reference.window", f"expected [start, end] with start < end (result time), found {window!r}")
+        window = (float(window[0]), float(window[1]))
+    try:
+        check_window(read_trajectory(path, variable), window, 1e-9 * (window[1] - window[0]) if window else 0.0)
+    except ResultFileError as exc:
+        raise ScenarioError(f"{r.path}: key 'reference.file': {exc}") from None
+    return {"file": path, "variable": variable, "window": window, "resample": method}
 
 
 def _start_value_ok(value) -> bool:
@@ -492,7 +573,11 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         expression=r.string(reference, "expression", "reference", required=True) if ref_kind == "expression" else None,
         csv=r.file(reference, "csv", "reference") if ref_kind == "csv" else None,
         column=r.string(reference, "column", "reference", required=True) if ref_kind == "csv" else None,
+        **(_result_reference(r, reference) if ref_kind == "result" else {}),
     )
+    for key in sorted({"file", "variable", "window", "resample"} & set(reference)):
+        if ref_kind != "result":
+            raise r.fail(f"reference.{key}", f"only for kind = \"result\", not {ref_kind!r}")
     dist = r.table(data, "disturbance", required=False) or {"kind": "none"}
     dist_kind = r.choice(dist, "kind", DISTURBANCE_KINDS, "disturbance")
     disturbance = DisturbanceConfig(

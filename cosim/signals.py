@@ -29,6 +29,7 @@ __all__ = [
     "DISTURBANCE_KINDS",
     "Disturbance",
     "csv_column",
+    "csv_table",
     "expression_reference",
     "gantry_reference",
     "injection_reference",
@@ -234,6 +235,17 @@ def _read_csv_table(path: str | Path) -> tuple[list[str], np.ndarray]:
                 raise InputError(f"{p}, line {line}, {_column(header, j)}: value is not finite ({value})")
             data[i, j] = value
     return header, data
+
+
+def csv_table(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """A headed numeric CSV file: (column names, array of shape (rows, columns)); every value a finite number.
+
+    Raises
+    ------
+    InputError
+        As :func:`csv_column` (missing file, not UTF-8, a field that is not a finite number, ragged rows).
+    """
+    return _read_csv_table(path)
 
 
 def csv_column(path: str | Path, column: str) -> np.ndarray:

@@ -44,8 +44,8 @@ def _entry_problem(name: str) -> str | None:
     return None
 
 
-def check_archive(path: str | Path) -> list[zipfile.ZipInfo]:
-    """Refuse archives that are not FMUs or could exhaust the disk when extracted.
+def check_archive(path: str | Path, required: str = "modelDescription.xml", what: str = "FMU") -> list[zipfile.ZipInfo]:
+    """Refuse archives that are not FMUs (``what``, holding ``required``) or could exhaust the disk when extracted.
 
     Returns
     -------
@@ -61,7 +61,7 @@ def check_archive(path: str | Path) -> list[zipfile.ZipInfo]:
         with zipfile.ZipFile(path) as zf:
             infos = zf.infolist()
     except (OSError, zipfile.BadZipFile, zipfile.LargeZipFile, ValueError) as exc:
-        raise FmuInputError(f"{path}: not a readable FMU (zip) archive: {exc}") from None
+        raise FmuInputError(f"{path}: not a readable {what} (zip) archive: {exc}") from None
     if len(infos) > MAX_ARCHIVE_ENTRIES:
         raise FmuInputError(f"{path}: archive has {len(infos)} entries, more than the limit {MAX_ARCHIVE_ENTRIES}")
     total = sum(i.file_size for i in infos)
@@ -83,8 +83,8 @@ def check_archive(path: str | Path) -> list[zipfile.ZipInfo]:
                 f"{path}: archive entry {name!r} expands {info.compress_size} bytes to {info.file_size} "
                 f"(ratio {info.file_size / max(info.compress_size, 1):.0f}, limit {MAX_COMPRESSION_RATIO}): "
                 "refused as a zip bomb")
-    if "modelDescription.xml" not in seen:
-        raise FmuInputError(f"{path}: archive has no modelDescription.xml, so it is not an FMU")
+    if required not in seen:
+        raise FmuInputError(f"{path}: archive has no {required}, so it is not an {what}")
     return infos
 
 

@@ -43,6 +43,7 @@ from fmpy.fmi2 import (
 from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
+from smcilc.cosim.fmi.ssp import ParameterSet, parameter_values
 from smcilc.cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
 from smcilc.fmus.build import sha256_file
 
@@ -119,6 +120,9 @@ class FmuInfo:
         Model exchange only: the integrator, its relative tolerance and largest step.
     start_time : float
         ``t0``: trial samples are taken at ``t0 + t h``.
+    parameters : dict or None
+        The SSP parameter set applied (:meth:`smcilc.cosim.fmi.ssp.ParameterSet.record`: file, sha256,
+        component, the names applied and those ``start_values`` overrode), None without one.
     """
 
     path: str
@@ -143,6 +147,7 @@ class FmuInfo:
     tolerance: float | None = None
     max_step: float | None = None
     start_time: float = 0.0
+    parameters: dict | None = None
 
 
 class FmuInstance:
@@ -169,6 +174,9 @@ class FmuInstance:
         Accept a local variable as the output.
     probe_amplitude : float
         Size of the step input of the restart check.
+    parameters : ParameterSet, optional
+        An SSP parameter set (:mod:`smcilc.cosim.fmi.ssp`), checked against the model description; its
+        values are start values (``start_values`` win for a name in both).
 
     Raises
     ------
@@ -182,7 +190,8 @@ class FmuInstance:
 
     def __init__(self, path: str | Path, input: str = "u", disturbance: str | None = "tau", output: str = "y",
                  step_size: float | None = None, start_values: dict | None = None, restart: str | None = None,
-                 start_time: float = 0.0, allow_local_output: bool = False, probe_amplitude: float = 1.0) -> None:
+                 start_time: float = 0.0, allow_local_output: bool = False, probe_amplitude: float = 1.0,
+                 parameters: ParameterSet | None = None) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise FmuInputError(f"{self.path}: FMU file not found")
@@ -192,14 +201,14 @@ class FmuInstance:
         self.log: list[str] = []
         try:
             self._open(input, disturbance, output, step_size, dict(start_values or {}), restart, start_time,
-                       allow_local_output, probe_amplitude)
+                       allow_local_output, probe_amplitude, parameters)
         except BaseException:
             self.close()
             raise
 
     # -- opening -----------------------------------------------------------------------------------------
     def _open(self, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
-              probe_amplitude) -> None:
+              probe_amplitude, parameters) -> None:
         extract_archive(self.path, self._tmp)
         desc = dataclasses.replace(read_description(self._tmp), path=str(self.path), _by_name={})
         if self.kind not in desc.kinds:
@@ -211,6 +220,11 @@ class FmuInstance:
         self.model_description = desc  # the name the benchmark and older callers use
         self.fmi3 = desc.fmi3
         self._library = binary_path(self._tmp, desc.model_identifiers[self.kind], self.fmi3, self.path)
+        self.parameter_record = None
+        if parameters is not None:
+            from_file = parameter_values(desc, parameters)
+            self.parameter_record = parameters.record(sorted(from_file), sorted(set(from_file) & set(start_values)))
+            start_values = {**from_file, **start_values}
         self.settings = start_settings(desc, start_values)
         structural = self.settings.structural
         self.input_port = resolve_io(desc, input, "input", "plant.input", structural)
@@ -486,7 +500,7 @@ class FmuInstance:
             input=self.input_port.name, disturbance=self.disturbance_port.name if self.disturbance_port else None,
             output=out.name, feedthrough=desc.feedthrough(out.name, self.input_port.name) if deps is not None else None,
             output_dependencies=deps, generation_tool=desc.generation_tool, start_time=self.start_time,
-            **self._info_extra(),
+            parameters=self.parameter_record, **self._info_extra(),
         )
 
     def close(self) -> None:

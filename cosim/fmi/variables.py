@@ -70,8 +70,10 @@ def _choices(names: list[str]) -> str:
 
 
 def _fail(desc: FmuDescription, key: str, message: str, choices: list[str] | None = None) -> VariableError:
+    """``key 'plant.x': <message> in plant.fmu``; a ``key`` containing ``": "`` (a file and an entry) is used as is."""
     tail = "" if choices is None else f"; valid choices: {_choices(choices)}"
-    return VariableError(f"key '{key}': {message} in {Path(desc.path).name}{tail}")
+    where = key if ": " in key else f"key '{key}'"
+    return VariableError(f"{where}: {message} in {Path(desc.path).name}{tail}")
 
 
 def _lookup(desc: FmuDescription, name: str, key: str, choices: list[str], values: dict | None = None
@@ -126,6 +128,19 @@ def resolve_io(desc: FmuDescription, name: str, role: str, key: str, values: dic
 
 
 # -- start values --------------------------------------------------------------------------------------------
+def scalar_value(var: Variable, value, where: str, desc: FmuDescription,
+                 error: type[VariableError] = VariableError):
+    """``value`` as set for the scalar ``var``: type, integer range, enumeration item (by name or value) checked.
+
+    ``where`` names the entry in messages: a scenario key (``plant.start_values."k"``) or a file and an entry
+    (``set.ssv: parameter 'k'``); failures raise ``error``.
+    """
+    try:
+        return _scalar(var, value, where, desc)
+    except VariableError as exc:
+        raise error(str(exc)) from None
+
+
 def _scalar(var: Variable, value, where: str, desc: FmuDescription):
     kind = var.type
     if kind in ("Real", "Float64", "Float32"):
@@ -205,7 +220,7 @@ def start_settings(desc: FmuDescription, start_values: dict) -> StartSettings:
         For an unknown, unsettable or wrongly typed/shaped entry; names the key and lists the settable
         variables.
     """
-    settable = [v.name for v in desc.variables if _is_settable(v)]
+    settable = [v.name for v in desc.variables if is_settable(v)]
     structural: dict = {}
     entries = []
     for name in start_values:
@@ -213,7 +228,7 @@ def start_settings(desc: FmuDescription, start_values: dict) -> StartSettings:
         var = desc.variable(name)
         if var is None:
             raise _fail(desc, where, f"no variable {name!r}", settable)
-        if not _is_settable(var):
+        if not is_settable(var):
             raise _fail(desc, where, f"{name!r} ({var.causality}, {var.variability}"
                                      f"{', initial ' + var.initial if var.initial else ''}) cannot be set", settable)
         entries.append((name, var))
@@ -230,7 +245,9 @@ def start_settings(desc: FmuDescription, start_values: dict) -> StartSettings:
     return StartSettings(configuration=tuple(configuration), instantiated=tuple(instantiated), structural=structural)
 
 
-def _is_settable(var: Variable) -> bool:
+def is_settable(var: Variable) -> bool:
+    """Can a start value be set: not a constant or clock; an input or (structural) parameter not calculated, or
+    a variable with initial exact/approx."""
     if var.variability == "constant" or var.type == "Clock":
         return False
     if var.causality in SETTABLE_CAUSALITIES:

@@ -104,9 +104,14 @@ def open_plant(scenario: Scenario) -> FmuInstance:
     kind = cfg.kind
     if kind == "auto":
         kind = "cs" if "cs" in read_description(path).kinds else "me"
+    parameters = None
+    if cfg.parameters is not None:
+        from smcilc.cosim.fmi.ssp import read_parameter_set
+
+        parameters = read_parameter_set(cfg.parameters, cfg.component)
     common = dict(input=cfg.input, disturbance=cfg.disturbance, output=cfg.output, step_size=cfg.step_size,
                   start_values=cfg.start_values, restart=cfg.restart, allow_local_output=cfg.allow_local_output,
-                  probe_amplitude=cfg.identification_amplitude)
+                  probe_amplitude=cfg.identification_amplitude, parameters=parameters)
     try:
         if kind == "me":
             plant = MePlant(path, solver=cfg.solver, tolerance=cfg.tolerance, max_step=cfg.max_step, **common)

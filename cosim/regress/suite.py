@@ -107,7 +107,8 @@ def scenario_fingerprint(scenario: Scenario) -> dict:
     ``plant.trial_timeout`` and ``plant.memory_limit`` (they stop a campaign, never change its numbers); keys
     whose value is None are left out (so an optional key added to the format later does not change old fingerprints); a
     user FMU by its file name (the FMU is the plant under test, compared through the results, and its
-    sha256 is recorded in the sidecar); CSV inputs by file name and sha256.
+    sha256 is recorded in the sidecar); the files it reads (CSV inputs, parameter sets, result files:
+    :meth:`~smcilc.cosim.scenario.Scenario.input_files`) by file name and sha256.
     """
     data = scenario.to_dict()
     for key in ("path", "name", "description"):
@@ -116,10 +117,9 @@ def scenario_fingerprint(scenario: Scenario) -> dict:
         data["plant"].pop(key, None)
     if data["plant"].get("fmu"):
         data["plant"]["fmu"] = Path(data["plant"]["fmu"]).name
-    for section in ("reference", "disturbance"):
-        if data[section].get("csv"):
-            path = Path(data[section]["csv"])
-            data[section]["csv"] = {"file": path.name, "sha256": sha256_file(path)}
+    for key, name in scenario.input_files().items():
+        section, field = key.split(".")
+        data[section][field] = {"file": Path(name).name, "sha256": sha256_file(name)}
 
     def drop_none(obj):
         if isinstance(obj, dict):
