@@ -7,6 +7,9 @@ column.  Expected references are computed here from the functions the files were
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.io
@@ -136,3 +139,25 @@ def test_bad_result_references_exit_2_with_one_line(tmp_path, capsys):
                     'kind = "paper_injection"\nvariable = "y"\n[law]\nkind = "p"\n')
     assert main(["run", str(path), "--in-process"]) == 2
     assert "key 'reference.variable': only for kind = \"result\"" in capsys.readouterr().err
+
+
+def test_readme_worked_example_runs(tmp_path, monkeypatch, capsys):
+    """The README's worked example of "Back into the Modelica tool chain", with the files it names."""
+    from test_ssp import real, ssv
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Back into the Modelica tool chain", 1)[1].split("**Worked example.**", 1)[1]
+    (tmp_path / "loop.toml").write_text(re.search(r"```toml\n(.*?)```", section, re.S).group(1))
+    commands = [line.split("  #", 1)[0].split()[1:] for line in re.search(r"```sh\n(.*?)```", section, re.S)
+                .group(1).splitlines() if line.startswith("smcilc")]
+    fine = np.arange(0.0, 40.25, 0.25)
+    dymola_mat(tmp_path / "sim.mat", fine, {"plant.p": f(fine)})
+    (tmp_path / "start.ssv").write_text(ssv(real("x0[1]", 60.0)))
+    monkeypatch.chdir(tmp_path)
+    assert [c[0] for c in commands] == ["run", "export", "export"]
+    assert main([*commands[0], "--in-process", "--quiet"]) == 0
+    assert main(commands[1]) == 0 and "Modelica: Modelica.Blocks.Sources.CombiTimeTable" in capsys.readouterr().out
+    assert (tmp_path / "results" / "loop" / "feedforward.txt").read_text().startswith("#1\n")
+    with np.load(tmp_path / "results" / "loop" / "signals.npz") as sig:
+        np.testing.assert_allclose(sig["y_d"], f(5.0 + np.arange(1.0, 31.0)), rtol=1e-13, atol=0)
+        assert np.sqrt(np.mean(sig["e"][-1] ** 2)) == pytest.approx(4.46, abs=0.005)  # the number the README gives
