@@ -25,7 +25,6 @@ plant received.
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 from dataclasses import dataclass
@@ -36,6 +35,7 @@ import numpy as np
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE
 from smcilc.fmus.atomic import atomic_path
+from smcilc.fmus.build import sha256_file
 from smcilc.fmus.feedforward import FeedforwardTable, build_feedforward_fmu, identifier, table_text
 
 FORMATS = {"modelica": ".txt", "mat": ".mat", "csv": ".csv", "fmu": ".fmu"}
@@ -85,7 +85,7 @@ class LearnedInput:
 
     def table(self) -> FeedforwardTable:
         """The table every format writes: named after the input, provenance as comments."""
-        name = identifier(self.inputs[0]) if len(self.inputs) == 1 else "u"
+        name = identifier(self.inputs[0])
         comments = (
             f"smcilc export: learned input of trial {self.trial} (of {self.trials}) of scenario {self.scenario}",
             f"plant {self.fmu} (sha256 {self.fmu_sha256[:16]}), input {', '.join(self.inputs)}; "
@@ -96,14 +96,6 @@ class LearnedInput:
         return FeedforwardTable(name=name, time=self.time, values=self.values,
                                 columns=tuple(identifier(i) for i in self.inputs), sample_time=self.sample_time,
                                 comments=comments)
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _manifest(folder: Path) -> dict:
@@ -148,7 +140,7 @@ def learned_input(folder: str | Path, trial: int | None = None) -> LearnedInput:
     if listed is None:
         raise InputError(f"{folder}: the campaign kept no signals ({SIGNALS_FILE}; it ran with --metrics-only): "
                          "nothing to export")
-    if not signals_path.is_file() or _sha256(signals_path) != listed.get("sha256"):
+    if not signals_path.is_file() or sha256_file(signals_path) != listed.get("sha256"):
         raise InputError(f"{signals_path}: missing or changed since the campaign wrote it (sha256 differs from "
                          f"{MANIFEST_FILE})")
     try:
@@ -168,8 +160,8 @@ def learned_input(folder: str | Path, trial: int | None = None) -> LearnedInput:
     n = t.size
     # t0: recorded since start_time is in the manifest; older results: from the output instants t0 + (d..) h
     t0 = float(plant.get("start_time", t[0] - degree * h))
-    values = u[k] if u.ndim == 3 else u[k][:, None]
-    inputs = plant["input"] if isinstance(plant.get("input"), list) else [_field(manifest, mpath, "plant", "input")]
+    values = u[k][:, None]  # one column per input: a multi-input campaign adds columns, nothing else changes
+    inputs = [_field(manifest, mpath, "plant", "input")]
     return LearnedInput(
         trial=k, trials=trials, time=t0 + h * np.arange(n), values=values, inputs=tuple(inputs), sample_time=h,
         relative_degree=degree, rms=float(np.sqrt(np.mean(e[k] ** 2))),

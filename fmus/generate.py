@@ -2,7 +2,7 @@
 
 The source FMU is a directory with ``modelDescription.xml`` and ``sources/``:
 the generated ``model.h`` (dimensions, matrices or right-hand side), the
-version-independent ``plant_core.h``, the FMI wrapper ``fmi2_plant.c`` or
+version-independent ``plant_core.h`` (with ``core_log.h``), the FMI wrapper ``fmi2_plant.c`` or
 ``fmi3_plant.c`` (with ``fmi3_unsupported.h``, the FMI 3 functions no plant here
 provides), the standard FMI headers, and for FMI 3.0
 ``sources/buildDescription.xml``.  Value references are fixed: 0 ``u``,
@@ -84,7 +84,8 @@ def build_key(spec: PlantSpec, fmi_version: int, kind: str = "cs") -> str:
 
 def template_files(fmi_version: int) -> tuple[str, ...]:
     """The templates a plant source FMU of an FMI version is made of (copied into ``sources/``)."""
-    return ("plant_core.h", wrapper_name(fmi_version), *(("fmi3_unsupported.h",) if fmi_version == 3 else ()))
+    return ("plant_core.h", "core_log.h", wrapper_name(fmi_version),
+            *(("fmi3_unsupported.h",) if fmi_version == 3 else ()))
 
 
 def copy_fmi_headers(fmi_version: int, sources: Path) -> None:

@@ -26,7 +26,7 @@ from smcilc.cosim.cli import main
 from smcilc.cosim.export import export
 from smcilc.cosim.result_set import ResultSet
 from smcilc.cosim.scenario import bundled_scenarios, load_scenario
-from smcilc.fmus.feedforward import FeedforwardTable, validate_feedforward
+from smcilc.fmus.feedforward import FeedforwardTable, build_feedforward_fmu, validate_feedforward
 
 ROUND_TRIP_ATOL = 1e-9  # issue 24: the round trip reproduces the last trial's output to 1e-9
 
@@ -187,6 +187,18 @@ def test_validation_refuses_an_fmu_that_does_not_play_its_table(feedforward_fmus
             dst.writestr(item, data[: len(data) // 2] if item.filename.endswith("feedforward.txt") else data)
     problems = validate_feedforward(broken, good)
     assert len(problems) == 1 and "simulation failed" in problems[0]
+
+
+def test_a_table_of_two_inputs_is_an_fmu_of_two_outputs(tmp_path):
+    """The layout a multi-input export will use: one column per input, one FMU output per column."""
+    time = 0.5 + 0.1 * np.arange(7)
+    values = np.column_stack([np.sin(np.arange(7.0)), -np.arange(7.0) / 3])
+    table = FeedforwardTable("u", time, values, ("u_1_", "u_2_"), 0.1)
+    path = build_feedforward_fmu(table, 3, tmp_path / "two.fmu")  # validated: both outputs play bit for bit
+    md = read_model_description(str(path))
+    assert [v.name for v in md.modelVariables if v.causality == "output"] == ["u_1_", "u_2_"]
+    assert "double u(7, 3)" in zipfile.ZipFile(path).read("resources/feedforward.txt").decode()
+    assert validate_feedforward(path, FeedforwardTable("u", time, values[:, ::-1], ("u_1_", "u_2_"), 0.1))
 
 
 def test_bad_export_requests_exit_2_with_one_line(campaigns, tmp_path, capsys):

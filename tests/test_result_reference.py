@@ -16,8 +16,10 @@ import scipy.io
 
 from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
+from smcilc.cosim.regress.suite import scenario_fingerprint
 from smcilc.cosim.result_file import Trajectory, read_trajectory, resample
 from smcilc.cosim.scenario import load_scenario
+from smcilc.fmus.build import sha256_file
 
 
 def _chars(rows: list[str], by_column: bool) -> np.ndarray:
@@ -98,6 +100,8 @@ def test_campaigns_track_a_reference_from_a_result_file(tmp_path):
         np.testing.assert_allclose(result.signals["y_d"], expected, rtol=1e-13, atol=0, err_msg=name)
         assert result.signals["e"][0] == pytest.approx(expected - result.signals["y"][0], abs=1e-12)
     assert not np.allclose(cases["hold"][1], f(t))  # hold and linear differ here: the choice is honoured
+    fingerprint = scenario_fingerprint(load_scenario(tmp_path / "hold.toml"))
+    assert fingerprint["reference"]["file"] == {"file": "sim.csv", "sha256": sha256_file(tmp_path / "sim.csv")}
 
 
 def test_bad_result_references_exit_2_with_one_line(tmp_path, capsys):

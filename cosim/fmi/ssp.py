@@ -38,6 +38,7 @@ from smcilc.cosim.fmi.archive import FmuInputError, check_archive
 from smcilc.cosim.fmi.description import FmuDescription
 from smcilc.cosim.fmi.variables import is_settable, scalar_value
 from smcilc.fmus.atomic import atomic_path
+from smcilc.fmus.build import sha256_file
 
 MAX_XML_BYTES = 64 << 20
 SSD_FILE = "SystemStructure.ssd"
@@ -186,14 +187,6 @@ def _check_size(size: int, where: str) -> None:
         raise ParameterSetError(f"{where}: {size} bytes, more than the limit {MAX_XML_BYTES} for an SSP XML file")
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def read_ssv(path: str | Path) -> ParameterSet:
     """Read a parameter values file.
 
@@ -297,7 +290,7 @@ def read_ssp(path: str | Path, component: str | None = None) -> ParameterSet:
             raise ParameterSetError(f"{where}: component '{component}': its FMU {member!r} is not in the package")
         parameters = (_bindings(system, archive, infos, where, component)
                       + _bindings(element, archive, infos, where, None))
-    return ParameterSet(path=str(path), sha256=_sha256(path), parameters=tuple(parameters), component=component,
+    return ParameterSet(path=str(path), sha256=sha256_file(path), parameters=tuple(parameters), component=component,
                         fmu_member=member)
 
 
@@ -316,7 +309,7 @@ def extract_fmu(parameter_set: ParameterSet, folder: str | Path) -> Path:
             raise ParameterSetError(f"{parameter_set.path}: corrupt package entry {info.filename!r} ({exc})") from None
     digest = hashlib.sha256(data).hexdigest()
     target = Path(folder) / f"{digest[:16]}-{PurePosixPath(info.filename).name}"
-    if not (target.is_file() and _sha256(target) == digest):
+    if not (target.is_file() and sha256_file(target) == digest):
         with atomic_path(target) as tmp:
             tmp.write_bytes(data)
     return target

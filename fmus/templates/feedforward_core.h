@@ -29,9 +29,9 @@
 #define TIME_TOL (1e-9 * SAMPLE_TIME)
 #define MAX_PATH_CHARS 4096
 #define MAX_TABLE_BYTES ((long)N_ROWS * N_COLS * 40L + 65536L)
+#define CORE_LOG_CHARS (MAX_PATH_CHARS + 256)
+#include "core_log.h"
 
-enum { MODE_INSTANTIATED, MODE_INITIALIZATION, MODE_STEP, MODE_TERMINATED };
-enum { CORE_OK = 0, CORE_WARNING = 1, CORE_ERROR = 3 };
 
 typedef struct {
     double *table; /* N_ROWS x N_COLS, row-major, read once per instance; plant_close frees it */
@@ -42,18 +42,6 @@ typedef struct {
     long long n_steps;
     int mode;
 } PlantData;
-
-typedef void (*core_logger)(void *instance, int status, const char *message);
-
-static void core_log(core_logger log, void *instance, int status, const char *fmt, ...) {
-    char buffer[MAX_PATH_CHARS + 256];
-    va_list args;
-    if (!log) return;
-    va_start(args, fmt);
-    vsnprintf(buffer, sizeof buffer, fmt, args);
-    va_end(args);
-    log(instance, status, buffer);
-}
 
 static void plant_defaults(PlantData *d) {
     double *table = d->table; /* the table outlives a reset */

@@ -18,6 +18,7 @@
 #include <string.h>
 
 #include "model.h"
+#include "core_log.h"
 
 #define VR_U 0
 #define VR_TAU 1
@@ -29,8 +30,6 @@
 #define VR_DER (VR_TIME + 1)
 #define N_VR (VR_DER + NX)
 
-enum { MODE_INSTANTIATED, MODE_INITIALIZATION, MODE_STEP, MODE_TERMINATED };
-enum { CORE_OK = 0, CORE_WARNING = 1, CORE_ERROR = 3 };
 
 typedef struct {
     double x[NX];
@@ -42,18 +41,6 @@ typedef struct {
     long long n_steps;
     int mode;
 } PlantData;
-
-typedef void (*core_logger)(void *instance, int status, const char *message);
-
-static void core_log(core_logger log, void *instance, int status, const char *fmt, ...) {
-    char buffer[512];
-    va_list args;
-    if (!log) return;
-    va_start(args, fmt);
-    vsnprintf(buffer, sizeof buffer, fmt, args);
-    va_end(args);
-    log(instance, status, buffer);
-}
 
 static void plant_defaults(PlantData *d) {
     int i;
