@@ -128,7 +128,8 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
 
 def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
     """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
-    from smcilc.cosim.campaign import design, identify_plant, reference
+    from smcilc.cosim.campaign import identify_plant, reference
+    from smcilc.cosim.law_design import design
     from smcilc.cosim.scenario import load_scenario
 
     out.parent.mkdir(parents=True, exist_ok=True)

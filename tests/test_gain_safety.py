@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from smcilc.cosim.campaign import design, run_campaign
+from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.gains import (
@@ -18,6 +18,7 @@ from smcilc.cosim.ilc.gains import (
     theorem1_interval,
 )
 from smcilc.cosim.ilc.lifted import lifted_matrix, markov_parameters
+from smcilc.cosim.law_design import design
 from smcilc.cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
 from smcilc.cosim.summary import run_summary
 
