@@ -497,7 +497,6 @@ def _isolation(cfg: BenchConfig, spec, folder: Path, out) -> dict:
     """
     from smcilc.cosim.campaign import run_campaign
     from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
-    from smcilc.cosim.isolation import run_isolated
     from smcilc.cosim.scenario import load_scenario
 
     starts = []
@@ -525,7 +524,7 @@ def _isolation(cfg: BenchConfig, spec, folder: Path, out) -> dict:
                 runs = (("campaign_in_process",
                          lambda s=scenario, i=ident: run_campaign(s, plant=local, identification=i)),
                         ("campaign_worker",
-                         lambda s=scenario, i=ident: run_isolated(s, i, None, False, True, None, remote)))
+                         lambda s=scenario, i=ident: run_campaign(s, plant=remote, identification=i)))
                 for name, run in (runs if r % 2 == 0 else runs[::-1]):
                     result = run()
                     samples[name].append(result.manifest["trials_wall_s"] / result.summary["trials_run"])

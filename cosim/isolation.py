@@ -5,39 +5,49 @@ N = 200 samples takes ~15 us, so a round trip to a worker per trial (the plant b
 channel, :class:`smcilc.cosim.fmi.worker.WorkerPlant`) would cost several times the trial itself; running the
 whole campaign loop next to the FMU and sharing its results costs almost nothing per trial.
 
-The master (:func:`run_isolated`) starts a :class:`~smcilc.cosim.fmi.worker.WorkerPlant` and sends it the job; the
-worker (:func:`serve_job`) runs :func:`smcilc.cosim.campaign.campaign_on` -- the same loop as in-process -- on
-arrays that live in shared memory: the metrics, the phases and the signal rows.  So whatever happens to
-the worker, the master holds every finished trial.  Between trials the worker publishes, also in shared
-memory, how many trials are done and which FMU trial is in flight (its label and length), which is how the
-master enforces the trial timeout and names the trial and sample a crash reached.  Every few seconds the
-worker sends its state between two trials (u, the law's state, ...), and the master writes the checkpoint.
+The master (:func:`run_isolated`) starts a :class:`~smcilc.cosim.fmi.worker.WorkerPlant` and sends it a job
+whose handler is :func:`serve_job` (the worker resolves it by its import path: the FMU adapter imports nothing
+of the campaign).  In the worker, :func:`serve_job` runs :func:`smcilc.cosim.trial_loop.run_on_plant` -- the
+same loop as in-process -- on arrays that live in shared memory: the metrics, the phases and the signal rows.
+So whatever happens to the worker, the master holds every finished trial.  Between trials the worker
+publishes, also in shared memory, how many trials are done and which FMU trial is in flight (its label and
+length), which is how the master enforces the trial timeout and names the trial and sample a crash reached.
+Every few seconds the worker sends its state between two trials (u, the law's state, ...), and the master
+writes the checkpoint.
+
+The job (a dict, pickled by the worker channel): ``scenario``, ``keep_signals``, ``identification`` (or
+None), ``versions``, ``state`` (None, or the scalars and ``u`` of a resumed state, its rows being in the
+shared memory already), ``interval_s`` (None: no checkpoint), ``fmu_sha256`` (of a resumed checkpoint) and
+``folder`` (the checkpoint's, for messages).  The updates it sends: ``{"kind": "identified", "info",
+"identification"}`` once, then ``{"kind": "state", "k", "u", ..., "wall"}``; its value, and the payload of a
+:class:`~smcilc.cosim.campaign_context.CampaignFailed`: ``{"manifest", "trials_run"}``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import mmap
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from smcilc.cosim.campaign import (
-    _SIGNALS,
+from smcilc.cosim.campaign_context import (
     METRIC_COLUMNS,
+    OPENING,
+    SIGNALS,
+    CampaignContext,
     CampaignFailed,
     CampaignResult,
-    _failure_record,
-    _fresh_state,
-    _result,
-    campaign_on,
-    reference,
 )
-from smcilc.cosim.checkpoint import CampaignState, Checkpoint, check_fmu
+from smcilc.cosim.checkpoint import CampaignState, check_fmu
 from smcilc.cosim.errors import PlantError
 from smcilc.cosim.fmi.worker import WorkerPlant
-from smcilc.cosim.ilc.identify import Identification
 from smcilc.cosim.scenario import Scenario
+from smcilc.cosim.trial_loop import reference, run_on_plant
+
+__all__ = ["PHASES", "PhaseColumn", "run_isolated", "serve_job"]
 
 PHASES = ("reaching", "sliding", "mixed", "linear")  # the phases the laws report (smcilc.cosim.ilc.laws.Update)
 _NUMERIC = tuple(c for c in METRIC_COLUMNS if c not in ("iteration", "phase"))
@@ -82,12 +92,12 @@ class _Region:
         start += -(-trials // 8)
         rows = trials if keep_signals else 0
         self.signals = {name: floats[start + i * rows * n: start + (i + 1) * rows * n].reshape(rows, n)
-                        for i, name in enumerate(_SIGNALS)}
+                        for i, name in enumerate(SIGNALS)}
 
     @staticmethod
     def bytes(trials: int, n: int, keep_signals: bool) -> int:
         words = _HEADER_WORDS + _LABEL_BYTES // 8 + len(_NUMERIC) * trials + -(-trials // 8)
-        return 8 * (words + (len(_SIGNALS) * trials * n if keep_signals else 0))
+        return 8 * (words + (len(SIGNALS) * trials * n if keep_signals else 0))
 
     def fill(self, state: CampaignState) -> None:
         """Start from ``state``: the rows of its finished trials, NaN after them."""
@@ -105,7 +115,7 @@ class _Region:
         update = update or {}
         return CampaignState(k=k, u=update.get("u"), v_prev=update.get("v_prev"), omega_next=update.get("omega_next"),
                              gains=update.get("gains", {}), z0=update.get("z0"), law_state=update.get("law_state"),
-                             metrics=self.metrics, signals=self.signals)
+                             metrics=self.metrics, signals=self.signals, wall_s=update.get("wall", 0.0))
 
     def in_flight(self) -> tuple[int, int | str | None, int]:
         """``(progress token, label of the FMU trial in flight or None, its length)`` for the watchdog."""
@@ -162,8 +172,6 @@ class _Updates:
         self._last = time.monotonic()
 
     def check_fmu(self, sha256: str) -> None:
-        from pathlib import Path
-
         check_fmu(Path(self._folder), self._fmu, sha256)
 
     def start(self, scenario, keep_signals, info, identification) -> None:
@@ -177,28 +185,28 @@ class _Updates:
         self._header[_DONE] = state.k
         if self._interval is None:
             return
-        self._send({"kind": "state", "k": state.k, "u": state.u, "v_prev": state.v_prev,
-                    "omega_next": state.omega_next, "gains": state.gains, "z0": state.z0,
-                    "law_state": state.law_state, "wall": wall})
+        self._send({"kind": "state", **_scalars(state, wall)})
         self._last = time.monotonic()
 
 
 def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None, send) -> dict:
-    """Run a campaign job in the worker process (called by :func:`smcilc.cosim.fmi.worker.serve`)."""
+    """Run a campaign job in the worker process: the handler :func:`run_isolated` names (see the module docstring).
+
+    Called by :func:`smcilc.cosim.fmi.worker.serve` with the open ``plant``, the ``job``, the shared ``buffer``
+    (uint8, laid out by the master), the shared output array the plant writes sample by sample (``progress``,
+    or None) and ``send`` (one update to the master).
+    """
     scenario: Scenario = job["scenario"]
     keep = job["keep_signals"]
     buffer[:: mmap.PAGESIZE].sum()  # map the shared pages now, not one page fault at a time in the trial loop
     region = _Region(buffer, scenario.trials, scenario.horizon, keep)
     resumed = job["state"]
-    if resumed is None:
-        state = region.state(0, {"u": np.zeros(scenario.horizon)})
-    else:
-        state = region.state(resumed["k"], resumed)
+    state = region.state(*((0, {"u": np.zeros(scenario.horizon)}) if resumed is None else (resumed["k"], resumed)))
     updates = _Updates(send, region.header, job["interval_s"], job["fmu_sha256"], job["folder"])
-    start = time.perf_counter() - (resumed or {}).get("wall", 0.0)
+    ctx = CampaignContext(scenario=scenario, state=state, keep_signals=keep, checkpoint=updates,
+                          resumed=resumed is not None, versions=job["versions"], identification=job["identification"])
     try:
-        result = campaign_on(_Published(plant, region, progress), scenario, job["identification"], state,
-                             resumed is not None, False, keep, updates, start)
+        result = run_on_plant(_Published(plant, region, progress), ctx)
     except CampaignFailed as exc:
         exc.payload = {"manifest": exc.result.manifest, "trials_run": exc.result.summary["trials_run"]}
         raise
@@ -206,30 +214,28 @@ def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None,
 
 
 # -- the master's side -------------------------------------------------------------------------------------
-def run_isolated(scenario: Scenario, identification: Identification | None, state: CampaignState | None,
-                 progress: bool, keep_signals: bool, checkpoint: Checkpoint | None,
-                 worker: WorkerPlant | None = None) -> CampaignResult:
+def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> CampaignResult:
     """Run a campaign in a worker process; see :func:`smcilc.cosim.campaign.run_campaign`.
 
     ``worker``: an open worker of this scenario's plant to run it in (the benchmark runs many campaigns in
-    one); by default a worker is started for the campaign and ended after it.
+    one); by default a worker is started for the campaign and ended after it.  Fills in ``ctx.info`` and
+    ``ctx.identification`` as the worker reports them, and ``ctx.reference``.
     """
+    scenario, checkpoint, keep_signals = ctx.scenario, ctx.checkpoint, ctx.keep_signals
     n, trials = scenario.horizon, scenario.trials
-    start = time.perf_counter()
     region: _Region | None = None
-    known: dict = {"info": None, "identification": identification, "update": None}
+    last_update: dict = {}
     bar = None
-    if progress:
+    if ctx.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=trials, initial=state.k if state else 0, desc=scenario.name, unit="trial",
-                   leave=False, file=__import__("sys").stderr)
+        bar = tqdm(total=trials, initial=ctx.state.k, desc=scenario.name, unit="trial", leave=False, file=sys.stderr)
 
     def setup(buffer: np.ndarray) -> None:
         nonlocal region
         region = _Region(buffer, trials, n, keep_signals)
         region.header[:] = 0
-        region.fill(state or _fresh_state(scenario, keep_signals))
+        region.fill(ctx.state)
 
     def watch():
         if bar is not None:
@@ -238,65 +244,65 @@ def run_isolated(scenario: Scenario, identification: Identification | None, stat
 
     def on_update(update: dict) -> None:
         if update["kind"] == "identified":
-            known["info"], known["identification"] = update["info"], update["identification"]
-            if checkpoint is not None and state is None:
-                checkpoint.start(scenario, keep_signals, update["info"], update["identification"])
+            ctx.info, ctx.identification = update["info"], update["identification"]
+            if checkpoint is not None and not ctx.resumed:
+                checkpoint.start(scenario, keep_signals, ctx.info, ctx.identification)
         else:
-            known["update"] = update
+            last_update.update(update)
             if checkpoint is not None:
                 checkpoint.save(region.state(update["k"], update), update["wall"])
 
-    resumed = None
-    if state is not None:
-        resumed = {"k": state.k, "u": state.u, "v_prev": state.v_prev, "omega_next": state.omega_next,
-                   "gains": state.gains, "z0": state.z0, "law_state": state.law_state, "wall": state.wall_s}
-    job = {"n": n, "scenario": scenario, "keep_signals": keep_signals, "state": resumed,
-           "identification": identification, "interval_s": None if checkpoint is None else checkpoint.interval_s,
-           "fmu_sha256": None if checkpoint is None or state is None else checkpoint.fmu_sha256,
+    job = {"scenario": scenario, "keep_signals": keep_signals, "identification": ctx.identification,
+           "versions": ctx.versions, "state": _scalars(ctx.state) if ctx.resumed else None,
+           "interval_s": None if checkpoint is None else checkpoint.interval_s,
+           "fmu_sha256": checkpoint.fmu_sha256 if checkpoint is not None and ctx.resumed else None,
            "folder": str(checkpoint.folder) if checkpoint is not None else ""}
     try:
         with contextlib.nullcontext(worker) if worker is not None else WorkerPlant(scenario, capacity=max(1024, n)) \
                 as worker:
             try:
-                value = worker.run_job(job, _Region.bytes(trials, n, keep_signals), setup, on_update, watch)
+                value = worker.run_job(serve_job, job, samples=n, region_bytes=_Region.bytes(trials, n, keep_signals),
+                                       setup=setup, on_update=on_update, watch=watch)
             except PlantError as exc:
-                raise _failed(scenario, worker, region, known, exc, keep_signals, start) from None
-            reference_t = reference(scenario, worker, known["identification"].relative_degree)
+                raise _failed(ctx, worker, region, last_update, exc) from None
+            return _collected(ctx, worker, region, value["trials_run"], value["manifest"])
     except PlantError as exc:
         if isinstance(exc, CampaignFailed):
             raise
-        # the worker could not open the FMU: no trials
-        from smcilc.cosim.campaign import _failed_early
-
-        raise _failed_early(scenario, exc, "opening the plant", keep_signals, start) from None
+        raise ctx.failure(exc, OPENING) from None  # the worker could not open the FMU: no trials
     finally:
         if bar is not None:
             bar.close()
-    k = value["trials_run"]
+
+
+def _scalars(state: CampaignState, wall_s: float | None = None) -> dict:
+    """A state without its metric and signal rows (which are in shared memory), as the job and updates carry it."""
+    return {"k": state.k, "u": state.u, "v_prev": state.v_prev, "omega_next": state.omega_next, "gains": state.gains,
+            "z0": state.z0, "law_state": state.law_state, "wall": state.wall_s if wall_s is None else wall_s}
+
+
+def _collected(ctx: CampaignContext, worker: WorkerPlant, region: _Region, k: int, manifest: dict) -> CampaignResult:
+    """The result of trials ``0 .. k-1`` in the master: the shared rows copied, the reference computed here."""
     metrics, signals = region.copy(k)
-    return CampaignResult(scenario=scenario, metrics=metrics,
-                          signals={**signals, "y_d": reference_t[0], "t": reference_t[1]} if keep_signals else None,
-                          manifest=value["manifest"], identification=known["identification"])
+    if ctx.keep_signals:
+        ident = ctx.identification
+        ctx.reference = reference(ctx.scenario, worker, ident.relative_degree if ident else 1)
+        signals = {**signals, "y_d": ctx.reference[0], "t": ctx.reference[1]}
+    return CampaignResult(scenario=ctx.scenario, metrics=metrics, signals=signals if ctx.keep_signals else None,
+                          manifest=manifest, identification=ctx.identification)
 
 
-def _failed(scenario: Scenario, worker: WorkerPlant, region: _Region, known: dict, exc: PlantError,
-            keep_signals: bool, start: float) -> CampaignFailed:
+def _failed(ctx: CampaignContext, worker: WorkerPlant, region: _Region, last_update: dict,
+            exc: PlantError) -> CampaignFailed:
     """The campaign's finished trials after its worker failed: from the shared rows and the last update."""
     payload = getattr(exc, "payload", None)
     if payload is not None:  # the FMU failed cleanly; the worker built the manifest
         k, manifest = payload["trials_run"], payload["manifest"]
     else:  # the worker crashed, hung or ran out of memory: what the master knows
         k = int(region.header[_DONE])
-        stage = "identification" if known["identification"] is None else "campaign"
-        update = known["update"] or {}
-        state = region.state(k, update)
-        state.gains = update.get("gains") or {}
-        manifest = _result(scenario, known["info"], known["identification"], state, None, None, keep_signals,
-                           time.perf_counter() - start, None, _failure_record(exc, stage), trials_done=k).manifest
-    metrics, signals = region.copy(k)
-    ident = known["identification"]
-    reference_t = reference(scenario, worker, ident.relative_degree if ident else 1) if k or keep_signals else None
-    result = CampaignResult(scenario=scenario, metrics=metrics,
-                            signals={**signals, "y_d": reference_t[0], "t": reference_t[1]} if keep_signals else None,
-                            manifest=manifest, identification=known["identification"])
-    return CampaignFailed(str(exc), result, trial=exc.trial, sample=exc.sample, cause=exc.cause)
+        state = region.state(k, last_update)
+        state.gains = last_update.get("gains") or {}
+        stage = "identification" if ctx.identification is None else "campaign"
+        manifest = ctx.failure(exc, stage, state).result.manifest
+    return CampaignFailed(str(exc), _collected(ctx, worker, region, k, manifest), trial=exc.trial, sample=exc.sample,
+                          cause=exc.cause)

@@ -59,6 +59,36 @@ def test_worker_trials_are_bit_identical_to_in_process():
     assert not _alive(pid)
 
 
+def test_a_job_runs_the_handler_its_caller_names_without_the_campaign(monkeypatch):
+    """The worker imports a job's handler by its path: here one of the tests, so no campaign module loads."""
+    from worker_jobs import trials_into_region
+
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    scenario = load_scenario(SCENARIOS["gantry_nominal_smc"])
+    inputs = np.random.default_rng(5).standard_normal((3, 11))
+    region, updates = [], []
+    with WorkerPlant(scenario, capacity=4) as remote, open_plant(scenario) as local:
+        value = remote.run_job(trials_into_region, {"inputs": inputs}, samples=11, region_bytes=inputs.nbytes,
+                               setup=lambda r: (r.fill(255), region.append(r)), on_update=updates.append,
+                               watch=lambda: (0, None, 0))
+        outputs = region[0].view(np.float64).reshape(3, 11).copy()
+        expected = np.array([local.trial(u, None, k) for k, u in enumerate(inputs)])
+        for handler in (lambda *args: None, _nested_handler(), remote.trial):  # not importable by a path
+            with pytest.raises(ValueError, match="module-level function"):
+                remote.run_job(handler, {}, samples=1, region_bytes=0, setup=print, on_update=print, watch=print)
+        assert np.array_equal(remote.trial(inputs[0]), expected[0])  # a refused job sent nothing
+    assert value == {"trials": 3, "campaign_modules_loaded": []}
+    assert updates == [{"trial": 0}, {"trial": 1}, {"trial": 2}]
+    assert np.array_equal(outputs, expected)
+
+
+def _nested_handler():
+    def handler(plant, job, region, progress, send):
+        return None
+
+    return handler
+
+
 def test_campaign_isolated_equals_in_process():
     s = load_scenario(SCENARIOS["gantry_disturbed_smc"]).replace(trials=6)
     a, b = run_campaign(s), run_campaign(s, in_process=True)

@@ -6,12 +6,24 @@ child process, ``python -m smcilc.cosim.fmi.worker``, that builds its plant with
 place a plant is constructed from a scenario's ``[plant]`` table -- and :class:`WorkerPlant` is the
 master's handle on it.  The worker serves two kinds of requests:
 
-- a **job** (:meth:`WorkerPlant.run_job`): a whole campaign runs in the worker next to the FMU, its results
-  in shared memory (:mod:`smcilc.cosim.isolation`; what ``smcilc run`` uses, chosen by measurement: it costs a few
-  per cent per trial, where a round trip per trial costs several times a native-loop trial);
+- a **job** (:meth:`WorkerPlant.run_job`): work of a layer above this one that runs in the worker next to
+  the FMU, its results in shared memory -- a whole campaign (:mod:`smcilc.cosim.isolation`; what ``smcilc
+  run`` uses, chosen by measurement: it costs a few per cent per trial, where a round trip per trial costs
+  several times a native-loop trial);
 - **trials** one at a time: :class:`WorkerPlant` is then a proxy with the plant interface (``trial``,
   ``info``, ``start_time``, ``step_size``, ``close``; any other attribute of the plant is forwarded), for
   a plant shared by many campaigns (the paper reproduction) and for tests.
+
+Jobs.  This package knows nothing of campaigns: the layer that runs a job registers its handler by
+passing it to :meth:`WorkerPlant.run_job` -- a module-level function ``handler(plant, job, region,
+progress, send) -> value``.  The master sends the handler's import path ``"package.module:function"``
+(:func:`handler_path`), the job (any picklable value, opaque here) and the size of the job's shared
+region; the worker imports the handler when the job arrives (:func:`resolve_handler`) and calls it with
+the open plant, the job, the region (a uint8 array over shared memory, which the master laid out before
+sending the job), the shared output array the plant writes sample by sample (or None) and ``send(obj)``,
+which passes one update to the master's ``on_update``.  The handler's return value goes back to the
+master as the job's value; an exception it raises is re-raised in the master like any other failure in
+the worker (a :class:`~smcilc.cosim.errors.PlantError` with its ``payload`` attribute, if it has one).
 
 Channel: a Unix socket pair carries small framed messages; the trial arrays ``u``, ``tau`` and ``y`` (and a
 job's results) live in shared memory (an anonymous ``memfd``).  The plant writes ``y`` into the shared
@@ -36,6 +48,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import importlib
 import mmap
 import os
 import pickle
@@ -50,6 +63,7 @@ import tempfile
 import threading
 import time
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -64,7 +78,7 @@ from smcilc.cosim.fmi.plant import FmuPlant
 if TYPE_CHECKING:
     from smcilc.cosim.scenario import Scenario
 
-__all__ = ["WorkerError", "WorkerPlant", "open_plant"]
+__all__ = ["WorkerError", "WorkerPlant", "handler_path", "open_plant", "resolve_handler"]
 
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 POLL_S = 0.05  # how often the master looks at a running worker's memory and liveness
@@ -123,6 +137,33 @@ def open_plant(scenario: Scenario) -> FmuInstance:
 
 class WorkerError(RuntimeError):
     """The worker process broke its protocol or raised something unexpected (an internal error, exit 4)."""
+
+
+def handler_path(handler: Callable) -> str:
+    """The import path ``"package.module:function"`` by which the worker finds a job handler.
+
+    Raises
+    ------
+    ValueError
+        If ``handler`` is not a module-level function that its path leads back to (a lambda, a closure,
+        a method, a function of ``__main__``).
+    """
+    module, name = getattr(handler, "__module__", None), getattr(handler, "__qualname__", "")
+    path = f"{module}:{name}"
+    try:
+        found = module not in (None, "__main__") and "." not in name and resolve_handler(path) is handler
+    except (ImportError, AttributeError):
+        found = False
+    if not found:
+        raise ValueError(f"job handler {path}: the worker imports a job handler by its path, so it must be "
+                         "a module-level function of an importable module")
+    return path
+
+
+def resolve_handler(path: str) -> Callable:
+    """The job handler of an import path ``"package.module:function"`` (:func:`handler_path`), imported now."""
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 # -- framing -----------------------------------------------------------------------------------------------
@@ -442,22 +483,30 @@ class WorkerPlant:
         self._progress = self._value(self.trial_timeout, "resizing the shared trial arrays")
         self._arrays = _Arrays(self._memory, capacity)
 
-    def run_job(self, job: dict, region_bytes: int, setup, on_update, watch):
-        """Run a job (:mod:`smcilc.cosim.isolation`: a whole campaign) in the worker, next to the FMU.
+    def run_job(self, handler: Callable, job, *, samples: int, region_bytes: int, setup: Callable,
+                on_update: Callable, watch: Callable):
+        """Run ``handler(plant, job, region, progress, send)`` in the worker, next to the FMU (see the module
+        docstring; :mod:`smcilc.cosim.isolation` runs a whole campaign so).
 
-        The worker gets ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares
-        them here first (``region``: a uint8 array), ``on_update(obj)`` receives each update the job
-        sends, and ``watch()`` reports the trial in flight (see :meth:`_reply`).  Returns the job's value.
+        ``samples`` is the longest trial the job runs (the shared trial arrays grow to it).  The worker gets
+        ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
+        (``region``: a uint8 array), ``on_update(obj)`` receives each update the job sends, and ``watch()``
+        reports the trial in flight (see :meth:`_reply`).  Returns the job's value.
+
+        Raises
+        ------
+        ValueError
+            If ``handler`` is not a module-level function (the worker could not import it by its path).
         """
-        n = int(job.get("n", 0))
-        if n > self._arrays.capacity:
-            self._grow(n)
+        path = handler_path(handler)
+        if samples > self._arrays.capacity:
+            self._grow(samples)
         capacity = self._arrays.capacity
         os.ftruncate(self._memory, max(3 * capacity, 1) * 8 + region_bytes)
         self._arrays = _Arrays(self._memory, capacity, region_bytes)
         setup(self._arrays.region)
         self._check_alive()
-        _send(self._sock, b"M", pickle.dumps({**job, "region_bytes": region_bytes}))
+        _send(self._sock, b"M", pickle.dumps({"handler": path, "job": job, "region_bytes": region_bytes}))
         while True:
             kind, payload = self._reply(self.trial_timeout, "running the campaign", None, watch=watch)
             if kind == b"V":
@@ -704,14 +753,13 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 name, args, kwargs = pickle.loads(payload)
                 _send(sock, b"V", pickle.dumps(getattr(plant, name)(*args, **kwargs)))
             elif kind == b"M":
-                from smcilc.cosim.isolation import serve_job
-
-                job = pickle.loads(payload)
-                arrays = _Arrays(memory_fd, capacity, job["region_bytes"])
+                request = pickle.loads(payload)
+                handler = resolve_handler(request["handler"])
+                arrays = _Arrays(memory_fd, capacity, request["region_bytes"])
                 if progress:
                     progress = plant.write_outputs_to(arrays.y)
-                value = serve_job(plant, job, arrays.region, arrays.y if progress else None,
-                                  lambda update: _send(sock, b"U", pickle.dumps(update)))
+                value = handler(plant, request["job"], arrays.region, arrays.y if progress else None,
+                                lambda update: _send(sock, b"U", pickle.dumps(update)))
                 _send(sock, b"V", pickle.dumps(value))
             elif kind == b"Q":
                 plant.close()
