@@ -18,6 +18,7 @@ import numpy as np
 
 from smcilc.cosim.checkpoint import CampaignState
 from smcilc.cosim.errors import PlantError
+from smcilc.cosim.fmi.instance import FmuInfo
 from smcilc.cosim.ilc.identify import Identification
 from smcilc.cosim.scenario import Scenario
 
@@ -120,7 +121,7 @@ class CampaignContext:
         The :func:`time.perf_counter` reading at which the campaign's wall time was zero: when the context
         was made, less ``state.wall_s`` (a resumed campaign's wall time includes its earlier runs).
     info : FmuInfo or None
-        The open plant's description (:meth:`smcilc.cosim.fmi.plant.FmuPlant.info`), once it is open.
+        The open plant's description (:meth:`smcilc.cosim.fmi.instance.FmuInstance.info`), once it is open.
     identification : Identification or None
         Given (a shared plant, a checkpoint), or identified from the plant before trial 0.
     reference : tuple of ndarray or None
@@ -135,7 +136,7 @@ class CampaignContext:
     resumed: bool = False
     versions: dict = field(default_factory=dict)
     started: float = field(init=False)
-    info: object | None = None
+    info: FmuInfo | None = None
     identification: Identification | None = None
     reference: tuple[np.ndarray, np.ndarray] | None = None
 

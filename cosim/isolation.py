@@ -200,8 +200,9 @@ def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None,
     keep = job["keep_signals"]
     buffer[:: mmap.PAGESIZE].sum()  # map the shared pages now, not one page fault at a time in the trial loop
     region = _Region(buffer, scenario.trials, scenario.horizon, keep)
-    resumed = job["state"]
-    state = region.state(*((0, {"u": np.zeros(scenario.horizon)}) if resumed is None else (resumed["k"], resumed)))
+    resumed = job["state"]  # None: a fresh campaign, u_0 = 0
+    start = resumed or {"k": 0, "u": np.zeros(scenario.horizon)}
+    state = region.state(start["k"], start)
     updates = _Updates(send, region.header, job["interval_s"], job["fmu_sha256"], job["folder"])
     ctx = CampaignContext(scenario=scenario, state=state, keep_signals=keep, checkpoint=updates,
                           resumed=resumed is not None, versions=job["versions"], identification=job["identification"])
@@ -283,13 +284,14 @@ def _scalars(state: CampaignState, wall_s: float | None = None) -> dict:
 
 def _collected(ctx: CampaignContext, worker: WorkerPlant, region: _Region, k: int, manifest: dict) -> CampaignResult:
     """The result of trials ``0 .. k-1`` in the master: the shared rows copied, the reference computed here."""
-    metrics, signals = region.copy(k)
+    metrics, rows = region.copy(k)
+    signals = None
     if ctx.keep_signals:
         ident = ctx.identification
-        ctx.reference = reference(ctx.scenario, worker, ident.relative_degree if ident else 1)
-        signals = {**signals, "y_d": ctx.reference[0], "t": ctx.reference[1]}
-    return CampaignResult(scenario=ctx.scenario, metrics=metrics, signals=signals if ctx.keep_signals else None,
-                          manifest=manifest, identification=ctx.identification)
+        ctx.reference = y_d, t = reference(ctx.scenario, worker, ident.relative_degree if ident else 1)
+        signals = {**rows, "y_d": y_d, "t": t}
+    return CampaignResult(scenario=ctx.scenario, metrics=metrics, signals=signals, manifest=manifest,
+                          identification=ctx.identification)
 
 
 def _failed(ctx: CampaignContext, worker: WorkerPlant, region: _Region, last_update: dict,

@@ -73,7 +73,9 @@ def test_a_job_runs_the_handler_its_caller_names_without_the_campaign(monkeypatc
                                watch=lambda: (0, None, 0))
         outputs = region[0].view(np.float64).reshape(3, 11).copy()
         expected = np.array([local.trial(u, None, k) for k, u in enumerate(inputs)])
-        for handler in (lambda *args: None, _nested_handler(), remote.trial):  # not importable by a path
+        orphan = _nested_handler()
+        orphan.__module__, orphan.__qualname__ = "smcilc_no_such_module", "handler"
+        for handler in (lambda *args: None, _nested_handler(), remote.trial, orphan):  # not importable by a path
             with pytest.raises(ValueError, match="module-level function"):
                 remote.run_job(handler, {}, samples=1, region_bytes=0, setup=print, on_update=print, watch=print)
         assert np.array_equal(remote.trial(inputs[0]), expected[0])  # a refused job sent nothing
