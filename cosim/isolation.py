@@ -263,7 +263,7 @@ def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> Cam
                 as worker:
             try:
                 value = worker.run_job(serve_job, job, samples=n, region_bytes=_Region.bytes(trials, n, keep_signals),
-                                       setup=setup, on_update=on_update, watch=watch)
+                                       setup=setup, on_update=on_update, watch=watch, what="running the campaign")
             except PlantError as exc:
                 raise _failed(ctx, worker, region, last_update, exc) from None
             return _collected(ctx, worker, region, value["trials_run"], value["manifest"])

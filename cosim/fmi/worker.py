@@ -484,14 +484,15 @@ class WorkerPlant:
         self._arrays = _Arrays(self._memory, capacity)
 
     def run_job(self, handler: Callable, job, *, samples: int, region_bytes: int, setup: Callable,
-                on_update: Callable, watch: Callable):
+                on_update: Callable, watch: Callable, what: str = "running the job"):
         """Run ``handler(plant, job, region, progress, send)`` in the worker, next to the FMU (see the module
         docstring; :mod:`smcilc.cosim.isolation` runs a whole campaign so).
 
         ``samples`` is the longest trial the job runs (the shared trial arrays grow to it).  The worker gets
         ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
         (``region``: a uint8 array), ``on_update(obj)`` receives each update the job sends, and ``watch()``
-        reports the trial in flight (see :meth:`_reply`).  Returns the job's value.
+        reports the trial in flight (see :meth:`_reply`); ``what`` names the job in a failure between its
+        trials.  Returns the job's value.
 
         Raises
         ------
@@ -508,7 +509,7 @@ class WorkerPlant:
         self._check_alive()
         _send(self._sock, b"M", pickle.dumps({"handler": path, "job": job, "region_bytes": region_bytes}))
         while True:
-            kind, payload = self._reply(self.trial_timeout, "running the campaign", None, watch=watch)
+            kind, payload = self._reply(self.trial_timeout, what, None, watch=watch)
             if kind == b"V":
                 return pickle.loads(payload)
             if kind != b"U":
