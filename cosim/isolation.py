@@ -10,8 +10,9 @@ whose handler is :func:`serve_job` (the worker resolves it by its import path: t
 of the campaign).  In the worker, :func:`serve_job` runs :func:`smcilc.cosim.trial_loop.run_on_plant` -- the
 same loop as in-process -- on arrays that live in shared memory: the metrics, the phases and the signal rows.
 So whatever happens to the worker, the master holds every finished trial.  Between trials the worker
-publishes, also in shared memory, how many trials are done and which FMU trial is in flight (its label and
-length), which is how the master enforces the trial timeout and names the trial and sample a crash reached.
+publishes, also in shared memory, how many trials are done (the progress bar); the worker layer publishes
+which FMU trial is in flight, which is how the master enforces the trial timeout on each trial (identification
+and probe trials alike) and names the trial and sample a crash reached.
 Every few seconds the worker sends its state between two trials (u, the law's state, ...), and the master
 writes the checkpoint.
 
@@ -51,10 +52,9 @@ __all__ = ["PHASES", "PhaseColumn", "run_isolated", "serve_job"]
 
 PHASES = ("reaching", "sliding", "mixed", "linear")  # the phases the laws report (smcilc.cosim.ilc.laws.Update)
 _NUMERIC = tuple(c for c in METRIC_COLUMNS if c not in ("iteration", "phase"))
-# header: FMU trials started, finished; campaign trials done; length and integer label of the trial in
-# flight; length of a text label (-1: the label is the integer); then the text label's bytes
-_STARTED, _FINISHED, _DONE, _LENGTH, _LABEL, _TEXT = range(6)
-_HEADER_WORDS, _LABEL_BYTES = 8, 120
+# header: campaign trials done (the progress bar); the FMU trial in flight is the worker layer's to publish
+_DONE = 0
+_HEADER_WORDS = 1
 
 
 class PhaseColumn:
@@ -82,8 +82,7 @@ class _Region:
     def __init__(self, buffer: np.ndarray, trials: int, n: int, keep_signals: bool) -> None:
         words = buffer[: self.bytes(trials, n, keep_signals)].view(np.int64)
         self.header = words[:_HEADER_WORDS]
-        self.text = buffer[8 * _HEADER_WORDS: 8 * _HEADER_WORDS + _LABEL_BYTES]
-        start = (8 * _HEADER_WORDS + _LABEL_BYTES) // 8
+        start = _HEADER_WORDS
         floats = buffer.view(np.float64)
         self.metrics = {name: floats[start + i * trials: start + (i + 1) * trials] for i, name in enumerate(_NUMERIC)}
         self.metrics["iteration"] = np.arange(trials)
@@ -96,7 +95,7 @@ class _Region:
 
     @staticmethod
     def bytes(trials: int, n: int, keep_signals: bool) -> int:
-        words = _HEADER_WORDS + _LABEL_BYTES // 8 + len(_NUMERIC) * trials + -(-trials // 8)
+        words = _HEADER_WORDS + len(_NUMERIC) * trials + -(-trials // 8)
         return 8 * (words + (len(SIGNALS) * trials * n if keep_signals else 0))
 
     def fill(self, state: CampaignState) -> None:
@@ -117,17 +116,6 @@ class _Region:
                              gains=update.get("gains", {}), z0=update.get("z0"), law_state=update.get("law_state"),
                              metrics=self.metrics, signals=self.signals, wall_s=update.get("wall", 0.0))
 
-    def in_flight(self) -> tuple[int, int | str | None, int]:
-        """``(progress token, label of the FMU trial in flight or None, its length)`` for the watchdog."""
-        h = self.header
-        started, finished = int(h[_STARTED]), int(h[_FINISHED])
-        if started == finished:
-            return started + finished, None, 0
-        label: int | str = int(h[_LABEL])
-        if h[_TEXT] >= 0:
-            label = bytes(self.text[: int(h[_TEXT])]).decode("utf-8", "replace")
-        return started + finished, label, int(h[_LENGTH])
-
     def copy(self, k: int) -> tuple[dict, dict]:
         metrics = {name: np.array(column[:k]) for name, column in self.metrics.items() if name != "phase"}
         metrics["phase"] = np.asarray(self.metrics["phase"][:k], dtype=str)
@@ -135,33 +123,6 @@ class _Region:
 
 
 # -- the worker's side -------------------------------------------------------------------------------------
-class _Published:
-    """The plant, publishing each of its trials in the shared header (and NaN in the progress array)."""
-
-    def __init__(self, plant, region: _Region, progress: np.ndarray | None) -> None:
-        self._plant, self._header, self._text, self._progress = plant, region.header, region.text, progress
-
-    def trial(self, u, tau=None, k: int | str = 0, sample: str = "end"):
-        n, h = len(u), self._header
-        if self._progress is not None and n <= self._progress.size:
-            self._progress[:n] = np.nan
-        h[_LENGTH] = n
-        if isinstance(k, str):
-            label = k.encode()[:_LABEL_BYTES]
-            self._text[: len(label)] = np.frombuffer(label, dtype=np.uint8)
-            h[_TEXT] = len(label)
-        else:
-            h[_LABEL], h[_TEXT] = k, -1
-        h[_STARTED] += 1
-        try:
-            return self._plant.trial(u, tau, k, sample=sample)
-        finally:
-            h[_FINISHED] += 1
-
-    def __getattr__(self, name: str):
-        return getattr(self._plant, name)
-
-
 class _Updates:
     """What the campaign loop takes for a checkpoint, in the worker: its state goes to the master."""
 
@@ -207,7 +168,7 @@ def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None,
     ctx = CampaignContext(scenario=scenario, state=state, keep_signals=keep, checkpoint=updates,
                           resumed=resumed is not None, versions=job["versions"], identification=job["identification"])
     try:
-        result = run_on_plant(_Published(plant, region, progress), ctx)
+        result = run_on_plant(plant, ctx)
     except CampaignFailed as exc:
         exc.payload = {"manifest": exc.result.manifest, "trials_run": exc.result.summary["trials_run"]}
         raise
@@ -238,10 +199,9 @@ def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> Cam
         region.header[:] = 0
         region.fill(ctx.state)
 
-    def watch():
+    def poll() -> None:
         if bar is not None:
             bar.update(int(region.header[_DONE]) - bar.n)
-        return region.in_flight()
 
     def on_update(update: dict) -> None:
         if update["kind"] == "identified":
@@ -263,7 +223,7 @@ def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> Cam
                 as worker:
             try:
                 value = worker.run_job(serve_job, job, samples=n, region_bytes=_Region.bytes(trials, n, keep_signals),
-                                       setup=setup, on_update=on_update, watch=watch, what="running the campaign")
+                                       setup=setup, on_update=on_update, poll=poll, what="running the campaign")
             except PlantError as exc:
                 raise _failed(ctx, worker, region, last_update, exc) from None
             return _collected(ctx, worker, region, value["trials_run"], value["manifest"])

@@ -69,15 +69,14 @@ def test_a_job_runs_the_handler_its_caller_names_without_the_campaign(monkeypatc
     region, updates = [], []
     with WorkerPlant(scenario, capacity=4) as remote, open_plant(scenario) as local:
         value = remote.run_job(trials_into_region, {"inputs": inputs}, samples=11, region_bytes=inputs.nbytes,
-                               setup=lambda r: (r.fill(255), region.append(r)), on_update=updates.append,
-                               watch=lambda: (0, None, 0))
+                               setup=lambda r: (r.fill(255), region.append(r)), on_update=updates.append)
         outputs = region[0].view(np.float64).reshape(3, 11).copy()
         expected = np.array([local.trial(u, None, k) for k, u in enumerate(inputs)])
         orphan = _nested_handler()
         orphan.__module__, orphan.__qualname__ = "smcilc_no_such_module", "handler"
         for handler in (lambda *args: None, _nested_handler(), remote.trial, orphan):  # not importable by a path
             with pytest.raises(ValueError, match="module-level function"):
-                remote.run_job(handler, {}, samples=1, region_bytes=0, setup=print, on_update=print, watch=print)
+                remote.run_job(handler, {}, samples=1, region_bytes=0, setup=print, on_update=print)
         assert np.array_equal(remote.trial(inputs[0]), expected[0])  # a refused job sent nothing
     assert value == {"trials": 3, "campaign_modules_loaded": []}
     assert updates == [{"trial": 0}, {"trial": 1}, {"trial": 2}]

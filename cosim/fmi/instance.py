@@ -29,6 +29,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,6 +188,10 @@ class FmuInstance:
     """
 
     kind = "cs"
+    on_trial: Callable[[int | str | None, int], None] | None = None
+    """Told of every FMU trial as it starts (its label and length) and of the end of each :meth:`trial` call
+    (label None): the worker process publishes them so that its master times each trial -- the restart
+    check's probe trials included -- against the trial timeout, and names it."""
 
     def __init__(self, path: str | Path, input: str = "u", disturbance: str | None = "tau", output: str = "y",
                  step_size: float | None = None, start_values: dict | None = None, restart: str | None = None,
@@ -414,11 +419,17 @@ class FmuInstance:
         """
         self._restart_checked = True
         probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
-        first = self._simulate(probe, zeros, k)
+        probes = 1
+        label = f"restart-check trial 1 (before {trial_name(k)})"
+        self._announce(label, n)
+        first = self._simulate(probe, zeros, label)
         tolerance = 1e-12 * float(np.max(np.abs(first)))
         while True:
+            probes += 1
+            label = f"restart-check trial {probes} (before {trial_name(k)})"
+            self._announce(label, n)
             self.restart()
-            again = self._simulate(probe, zeros, k)
+            again = self._simulate(probe, zeros, label)
             diff = float(np.max(np.abs(again - first)))
             if diff <= tolerance:
                 self.restart_reason += f"; checked: a repeat trial after restart by {self.restart_method} " \
@@ -434,6 +445,10 @@ class FmuInstance:
         self._needs_restart = True
 
     # -- trials --------------------------------------------------------------------------------------------
+    def _announce(self, label: int | str | None, n: int) -> None:
+        if self.on_trial is not None:
+            self.on_trial(label, n)
+
     def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         """One trial from the current state: y(1..N) (y(0..N-1) ``at_start``) for u(0..N-1), tau(0..N-1)."""
         raise NotImplementedError
@@ -470,12 +485,17 @@ class FmuInstance:
         if self.disturbance_port is None and np.any(tau != 0):
             raise FmuInputError(f"{self.path}: the FMU has no disturbance input (plant.disturbance), but the "
                                 "scenario's disturbance is non-zero")
-        if not self._restart_checked and n and not self._needs_restart:
-            self._check_restart(n, k)
-        if self._needs_restart:
-            self.restart()
-        self._needs_restart = True
-        y = self._simulate(u, tau, k, sample == "start")
+        self._announce(k, n)
+        try:
+            if not self._restart_checked and n and not self._needs_restart:
+                self._check_restart(n, k)
+                self._announce(k, n)
+            if self._needs_restart:
+                self.restart()
+            self._needs_restart = True
+            y = self._simulate(u, tau, k, sample == "start")
+        finally:
+            self._announce(None, 0)
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(

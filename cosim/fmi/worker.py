@@ -30,11 +30,14 @@ job's results) live in shared memory (an anonymous ``memfd``).  The plant writes
 memory sample by sample (:meth:`FmuPlant.write_outputs_to`), which is how the master knows the sample a
 crashed or hung trial reached.
 
-Limits, enforced by the master: a trial must finish within ``trial_timeout`` seconds (so must opening the
-FMU and every other call), and the worker's private resident memory (checked after each proxied trial and
-every 50 ms) must stay under ``memory_limit`` MB; otherwise the worker is killed and the failure is a
+Limits, enforced by the master: each FMU trial must finish within ``trial_timeout`` seconds -- every one the
+plant runs, whoever asks for it: a campaign trial, an identification or probe trial, each of the restart
+check's probe trials; the plant publishes each as it starts (:class:`_InFlight`, in the shared mapping), so
+the master times and names them one by one -- and so must opening the FMU and every other call.  The
+worker's private resident memory (checked after each proxied trial and every 50 ms) must stay under
+``memory_limit`` MB.  Otherwise the worker is killed and the failure is a
 :class:`~smcilc.cosim.fmi.archive.FmuError` naming the cause, the trial, the sample reached and the tail of the
-FMU's log.  Ctrl-C in the master kills the worker at once.
+FMU's log.  Ctrl-C (or SIGTERM, SIGHUP: :mod:`smcilc.cosim.cli`) in the master kills the worker at once.
 
 The worker is started with :class:`subprocess.Popen`, never with :mod:`multiprocessing`, so it can be
 started from a daemonic process such as a Dask worker ("daemonic processes are not allowed to have
@@ -234,16 +237,73 @@ def _unlabel(data: bytes) -> int | str:
     return data[1:].decode() if data[:1] == b"s" else int(data[1:])
 
 
+class _InFlight:
+    """The FMU trial in flight, in the header of the shared mapping: the worker publishes it (the plant's
+    :attr:`~smcilc.cosim.fmi.instance.FmuInstance.on_trial`), the master reads it to time and name each trial.
+
+    Words: a token that changes at every publication (written last), the integer label, the kind of label
+    (0: no trial in flight -- the zeroed mapping's state --, -1: the integer, else 1 + the text's length), the
+    trial's length; then the text.
+    """
+
+    WORDS, TEXT = 4, 120
+    BYTES = 8 * WORDS + TEXT
+    _IDLE, _INTEGER = 0, -1
+
+    def __init__(self, shared: mmap.mmap, progress: np.ndarray | None = None) -> None:
+        self.words = np.frombuffer(shared, dtype=np.int64, count=self.WORDS)
+        self.text = np.frombuffer(shared, dtype=np.uint8, count=self.TEXT, offset=8 * self.WORDS)
+        self.progress = progress  # the worker's: the output array the plant writes sample by sample, or None
+
+    def __call__(self, label: int | str | None, n: int) -> None:
+        """Publish the trial ``label`` of ``n`` samples as started (None: the plant's trial call ended)."""
+        w = self.words
+        if label is None:
+            w[2] = self._IDLE
+        elif isinstance(label, str):
+            data = label.encode()[: self.TEXT]
+            self.text[: len(data)] = np.frombuffer(data, dtype=np.uint8)
+            w[2] = 1 + len(data)
+        else:
+            w[1], w[2] = int(label), self._INTEGER
+        w[3] = n
+        if label is not None and self.progress is not None and n <= self.progress.size:
+            self.progress[:n] = np.nan  # the master finds the sample reached as the first NaN
+        w[0] += 1
+
+    def read(self) -> tuple[int, int | str | None, int]:
+        """``(token, label of the trial in flight or None, its length)``, as the worker last published them."""
+        while True:
+            token = int(self.words[0])
+            kind, length = int(self.words[2]), int(self.words[3])
+            label: int | str | None
+            if kind == self._IDLE:
+                label = None
+            elif kind == self._INTEGER:
+                label = int(self.words[1])
+            else:
+                label = bytes(self.text[: min(kind - 1, self.TEXT)]).decode("utf-8", "replace")
+            if int(self.words[0]) == token:  # not changed while read
+                return token, label, length
+
+
 class _Arrays:
-    """``u``, ``tau`` and ``y`` of ``capacity`` samples each, then ``extra`` bytes for a job, in one shared
-    mapping of a file descriptor."""
+    """The trial in flight (:class:`_InFlight`), ``u``, ``tau`` and ``y`` of ``capacity`` samples each, then
+    ``extra`` bytes for a job, in one shared mapping of a file descriptor."""
 
     def __init__(self, fd: int, capacity: int, extra: int = 0) -> None:
         self.capacity = capacity
-        self.map = mmap.mmap(fd, max(3 * capacity, 1) * 8 + extra)
-        flat = np.frombuffer(self.map, dtype=np.float64, count=3 * capacity)
+        self.map = mmap.mmap(fd, self.size(capacity, extra))
+        self.flight = _InFlight(self.map)
+        flat = np.frombuffer(self.map, dtype=np.float64, count=3 * capacity, offset=_InFlight.BYTES)
         self.u, self.tau, self.y = flat[:capacity], flat[capacity:2 * capacity], flat[2 * capacity:3 * capacity]
-        self.region = np.frombuffer(self.map, dtype=np.uint8, count=extra, offset=max(3 * capacity, 1) * 8)
+        self.region = np.frombuffer(self.map, dtype=np.uint8, count=extra,
+                                    offset=self.size(capacity) if extra else 0)
+
+    @staticmethod
+    def size(capacity: int, extra: int = 0) -> int:
+        """Bytes of the mapping."""
+        return _InFlight.BYTES + max(3 * capacity, 1) * 8 + extra
 
 
 def _memory_fd() -> int:
@@ -372,7 +432,7 @@ class WorkerPlant:
         self._sock, child = socket.socketpair()
         self._memory = _memory_fd()
         try:
-            os.ftruncate(self._memory, max(3 * capacity, 1) * 8)
+            os.ftruncate(self._memory, _Arrays.size(capacity))
             self._arrays = _Arrays(self._memory, capacity)
             # BLAS single-threaded: the bits of a dense-H campaign depend on BLAS's thread count, so the worker
             # fixes it -- the same bits on any machine, under Dask (which sets 1 in its processes), resumed or not
@@ -482,22 +542,23 @@ class WorkerPlant:
 
     def _grow(self, n: int) -> None:
         capacity = max(n, 2 * self._arrays.capacity)
-        os.ftruncate(self._memory, 3 * capacity * 8)
+        os.ftruncate(self._memory, _Arrays.size(capacity))
         self._check_alive()
         _send(self._sock, b"R", struct.pack("<Q", capacity))
         self._progress = self._value(self.trial_timeout, "resizing the shared trial arrays")
         self._arrays = _Arrays(self._memory, capacity)
 
     def run_job(self, handler: Callable, job, *, samples: int, region_bytes: int, setup: Callable,
-                on_update: Callable, watch: Callable, what: str = "running the job"):
+                on_update: Callable, poll: Callable | None = None, what: str = "running the job"):
         """Run ``handler(plant, job, region, progress, send)`` in the worker, next to the FMU (see the module
         docstring; :mod:`smcilc.cosim.isolation` runs a whole campaign so).
 
         ``samples`` is the longest trial the job runs (the shared trial arrays grow to it).  The worker gets
         ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
-        (``region``: a uint8 array), ``on_update(obj)`` receives each update the job sends, and ``watch()``
-        reports the trial in flight (see :meth:`_reply`); ``what`` names the job in a failure between its
-        trials.  Returns the job's value.
+        (``region``: a uint8 array), ``on_update(obj)`` receives each update the job sends, and ``poll()``, if
+        given, is called every :data:`POLL_S` while the job runs (a progress bar).  Each FMU trial of the job
+        must finish within the trial timeout (its time between trials is not limited); ``what`` names the job
+        in a failure between its trials.  Returns the job's value.
 
         Raises
         ------
@@ -508,13 +569,13 @@ class WorkerPlant:
         if samples > self._arrays.capacity:
             self._grow(samples)
         capacity = self._arrays.capacity
-        os.ftruncate(self._memory, max(3 * capacity, 1) * 8 + region_bytes)
+        os.ftruncate(self._memory, _Arrays.size(capacity, region_bytes))
         self._arrays = _Arrays(self._memory, capacity, region_bytes)
         setup(self._arrays.region)
         self._check_alive()
         _send(self._sock, b"M", pickle.dumps({"handler": path, "job": job, "region_bytes": region_bytes}))
         while True:
-            kind, payload = self._reply(self.trial_timeout, what, None, watch=watch)
+            kind, payload = self._reply(self.trial_timeout, what, None, job=True, poll=poll)
             if kind == b"V":
                 return pickle.loads(payload)
             if kind != b"U":
@@ -539,22 +600,23 @@ class WorkerPlant:
         except Exception:  # noqa: BLE001 - a garbled channel (something in the worker wrote to it)
             self._fail("protocol", "the worker sent an unreadable message", what, None)
 
-    def _reply(self, timeout: float, k: int | str, n: int | None, watch=None) -> tuple[bytes, bytes]:
+    def _reply(self, timeout: float, k: int | str, n: int | None, job: bool = False,
+               poll: Callable | None = None) -> tuple[bytes, bytes]:
         """Wait for the worker's next message, enforcing the time and memory limits; re-raise its errors.
 
-        ``watch``, for a job, is called every poll and returns ``(token, label, n)``: the deadline restarts
-        whenever ``token`` changes, and only runs while a trial is in flight (``label`` not None).
+        Every FMU trial the worker publishes (:class:`_InFlight`; the restart check's probes too) gets
+        ``timeout`` of its own, and a failure names it.  Outside a trial the deadline runs from the request
+        or the last trial's end, except in a ``job``, whose own work between trials is not limited.
         """
         deadline = time.monotonic() + timeout
         token = None
-        self._watch = watch
         try:
             while True:
-                if watch is not None:
-                    now_token, label, length = watch()
-                    if now_token != token or label is None:
-                        token, deadline = now_token, time.monotonic() + timeout
-                    k, n = (label, length) if label is not None else (k, n)
+                if poll is not None:
+                    poll()
+                now_token, label, length = self._arrays.flight.read()
+                if now_token != token or (job and label is None):
+                    token, deadline = now_token, time.monotonic() + timeout
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     self._fail("timeout", f"no answer within the trial timeout of {timeout:g} s", k, n)
@@ -584,9 +646,8 @@ class WorkerPlant:
             raise
 
     def _where(self, k: int | str, n: int | None) -> tuple[str, int | None]:
-        if self._watch is not None:  # a job: the trial in flight now, as the worker last published it
-            _, label, length = self._watch()
-            k, n = (label, length) if label is not None else (k, n)
+        _, label, length = self._arrays.flight.read()  # the trial in flight now, as the worker last published it
+        k, n = (label, length) if label is not None else (k, n)
         if n is None:  # not a trial: k names what the worker was doing
             return f"while {k}", None
         sample = None
@@ -732,6 +793,13 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
             os.write(1, (str(line) + "\n").encode("utf-8", "replace"))
         plant.log = _TeeLog(plant.log)
     progress = hasattr(plant, "write_outputs_to") and plant.write_outputs_to(arrays.y)
+
+    def publish(arrays: _Arrays) -> None:  # every FMU trial of the plant goes into the shared header
+        arrays.flight.progress = arrays.y if progress else None
+        if hasattr(plant, "on_trial"):
+            plant.on_trial = arrays.flight
+
+    publish(arrays)
     _send(sock, b"V", pickle.dumps({"start_time": plant.start_time, "step_size": plant.step_size,
                                     "progress": progress}))
     while True:
@@ -751,6 +819,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 arrays = _Arrays(memory_fd, capacity)
                 if progress:
                     progress = plant.write_outputs_to(arrays.y)
+                publish(arrays)
                 _send(sock, b"V", pickle.dumps(progress))
             elif kind == b"A":
                 value = getattr(plant, payload.decode())
@@ -764,6 +833,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 arrays = _Arrays(memory_fd, capacity, request["region_bytes"])
                 if progress:
                     progress = plant.write_outputs_to(arrays.y)
+                publish(arrays)
                 value = handler(plant, request["job"], arrays.region, arrays.y if progress else None,
                                 lambda update: _send(sock, b"U", pickle.dumps(update)))
                 _send(sock, b"V", pickle.dumps(value))
