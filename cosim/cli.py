@@ -2,15 +2,17 @@
 
 Every subcommand returns an exit status (:data:`EXIT_STATUS`, shown by ``smcilc --help``): 0 success,
 1 a failed verification or regression check, 2 bad input, 3 the plant failed, 4 internal error,
-130 interrupted.  :func:`main` maps exceptions to them and prints one line, never a traceback
-(except the traceback of an internal error with ``--debug``).  Subcommands that need CasADi or
-matplotlib import them lazily, so the ILC master itself stays free of both.
+130 / 143 / 129 stopped by SIGINT (Ctrl-C) / SIGTERM / SIGHUP.  :func:`main` maps exceptions to them and
+prints one line, never a traceback (except the traceback of an internal error with ``--debug``).
+Subcommands that need CasADi or matplotlib import them lazily, so the ILC master itself stays free of both.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import signal
 import sys
 import time
 import traceback
@@ -19,15 +21,18 @@ from pathlib import Path
 from smcilc.cosim.checkpoint import DEFAULT_INTERVAL_S
 from smcilc.cosim.errors import (
     EXIT_CHECK_FAILED,
+    EXIT_HANGUP,
     EXIT_INPUT,
     EXIT_INTERNAL,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_PLANT,
+    EXIT_TERMINATED,
     InputError,
     PlantError,
 )
 from smcilc.cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
+from smcilc.cosim.stop_signals import StopSignals, stop_on_signals
 from smcilc.cosim.summary import format_table
 from smcilc.fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from smcilc.fmus.generate import FMI_VERSIONS, kinds_of
@@ -39,7 +44,9 @@ EXIT_STATUS = f"""exit status:
   {EXIT_INPUT:<4} bad input: scenario, command line, FMU archive or model description, output folder
   {EXIT_PLANT:<4} the plant failed: FMI error status, non-finite output, crash, exit, timeout, memory limit
   {EXIT_INTERNAL:<4} internal error: please report it (--debug shows the traceback)
-  {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C)"""
+  {EXIT_INTERRUPTED:<4} interrupted by Ctrl-C (SIGINT); the checkpoint of `run` stands: continue with --resume
+  {EXIT_TERMINATED:<4} stopped by SIGTERM, handled like Ctrl-C
+  {EXIT_HANGUP:<4} stopped by SIGHUP (the terminal closed), handled like Ctrl-C"""
 
 
 def positive_int(text: str) -> int:
@@ -530,8 +537,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status (see :data:`EXIT_STATUS`).
 
     Bad input prints one line naming the file, key or variable (2); a plant failure one line naming
-    the cause, trial and sample (3); Ctrl-C one line (130); anything else is an internal error (4),
-    with its traceback only under ``--debug``.
+    the cause, trial and sample (3); Ctrl-C, SIGTERM and SIGHUP one line each (130, 143, 129; all handled
+    like Ctrl-C: :mod:`smcilc.cosim.stop_signals`); anything else is an internal error (4), with its
+    traceback only under ``--debug``.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
@@ -539,11 +547,26 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args([a for a in argv if a != "--debug"])
     except SystemExit as exc:  # --help (0) or a usage error (2, already printed by argparse)
         return exc.code if isinstance(exc.code, int) else EXIT_INPUT
+    with stop_on_signals() as stop:
+        try:
+            return _run(args, debug, stop)
+        except KeyboardInterrupt:  # a signal just as the command ended
+            return stop.exit_status
+
+
+def _say(line: str) -> None:
+    """One line on stderr (which may be gone: SIGHUP after the terminal closed)."""
+    with contextlib.suppress(OSError, ValueError):
+        print(line, file=sys.stderr)
+
+
+def _run(args: argparse.Namespace, debug: bool, stop: StopSignals) -> int:
     try:
         return args.func(args)
     except KeyboardInterrupt as exc:
-        print(f"smcilc: interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        by = "" if stop.received in (None, signal.SIGINT) else f" by {stop.name}"
+        _say(f"smcilc: interrupted{by}{': ' + str(exc) if str(exc) else ''}")
+        return stop.exit_status
     except (InputError, SpecError, BuildError) as exc:
         print(f"smcilc: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

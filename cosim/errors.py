@@ -18,6 +18,8 @@ EXIT_INPUT = 2  # InputError: scenario, command line, archive, model description
 EXIT_PLANT = 3  # PlantError: error status, non-finite output, crash, exit, timeout, memory
 EXIT_INTERNAL = 4  # a bug: "internal error, please report" (traceback only with --debug)
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + 15), handled like Ctrl-C
+EXIT_HANGUP = 129  # SIGHUP (128 + 1), handled like Ctrl-C
 
 
 class InputError(ValueError):
