@@ -39,8 +39,8 @@ from smcilc.cosim.scenario import Scenario
 from smcilc.cosim.trial_loop import identify_plant, reference, run_on_plant
 
 # the campaign's public names, wherever they are defined
-__all__ = ["METRIC_COLUMNS", "CampaignFailed", "CampaignResult", "check_memory", "identify_plant", "memory_estimate",
-           "metrics_csv", "open_plant", "reference", "result_files", "run_campaign", "write_results"]
+__all__ = ["METRIC_COLUMNS", "CampaignFailed", "CampaignResult", "check_memory", "disk_estimate", "identify_plant",
+           "memory_estimate", "metrics_csv", "open_plant", "reference", "result_files", "run_campaign", "write_results"]
 
 
 def _versions() -> dict:
@@ -67,6 +67,26 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     parts["lifted model H (" + ("N^2" if dense else "Toeplitz, a few N") + " x 8 B)"] = (n * n if dense else 8 * n) * 8
     if scenario.law.kind == "norm_optimal" and n <= CHOLESKY_MAX_N:
         parts["norm-optimal factorisation (3 N^2 x 8 B)"] = 3 * n * n * 8
+    return parts
+
+
+def disk_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
+    """Bytes a campaign will write to its ``--out`` folder at most, by file (checked before it starts).
+
+    Its checkpoint (signal rows, two states while one replaces the other, the identification) and its result
+    set (``signals.npz`` when kept, ``metrics.csv``, ``manifest.json``), all on disk together just before the
+    set is committed, when the previous set is still there too.
+    """
+    n, k = float(scenario.horizon), float(scenario.trials)
+    rows = len(SIGNALS) * k * n * 8 if keep_signals else 0.0
+    dense = scenario.plant.lifted_model == "dense"
+    parts = {"checkpoint signal rows": rows,
+             "checkpoint states": 2 * ((8 * n + 6 * k) * 8 + 16 * k + 8192),
+             "checkpoint identification": ((n * n if dense else 8 * n) + 8 * n) * 8 + 8192,
+             "metrics.csv": 160 * k + 128,
+             "manifest.json": 65536 + 32 * n}
+    if keep_signals:
+        parts[SIGNALS_FILE] = 1.001 * (rows + 2 * n * 8) + 300 * (len(SIGNALS) + 2) + 1024  # as npz_bytes bounds
     return parts
 
 
@@ -200,11 +220,13 @@ def result_files(result: CampaignResult) -> tuple[dict, dict]:
 def write_results(result: CampaignResult, out: str | Path | ResultSet) -> Path:
     """Write a campaign's result set: metrics.csv, signals.npz (when kept), then manifest.json listing both.
 
-    ``out`` is a folder (locked while it is written, and cleared of a previous run's files first), or the
-    :class:`~smcilc.cosim.result_set.ResultSet` the campaign already holds.  Each file is written to a temporary
-    name and renamed, and the manifest comes last, so a crash never leaves a set that looks complete.
+    ``out`` is a folder (locked while it is written; a previous run's set there is replaced, nothing else), or
+    the :class:`~smcilc.cosim.result_set.ResultSet` the campaign already holds.  The files are written to
+    temporary names, then renamed into place, and the manifest comes last, so a crash never leaves a set that
+    looks complete.
     """
+    files, manifest = result_files(result)
     if isinstance(out, ResultSet):
-        return out.write(*result_files(result))
-    with ResultSet(out) as result_set:
-        return result_set.write(*result_files(result))
+        return out.write(files, manifest)
+    with ResultSet(out, names=files) as result_set:
+        return result_set.write(files, manifest)

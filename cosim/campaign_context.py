@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from smcilc.cosim.checkpoint import CampaignState
+from smcilc.cosim.checkpoint import SIGNALS, CampaignState
 from smcilc.cosim.errors import PlantError
 from smcilc.cosim.fmi.instance import FmuInfo
 from smcilc.cosim.ilc.identify import Identification
@@ -26,8 +26,6 @@ __all__ = ["METRIC_COLUMNS", "OPENING", "SIGNALS", "CampaignContext", "CampaignF
            "CheckpointSink", "fresh_state"]
 
 METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
-# per trial, N samples each (kept unless --metrics-only)
-SIGNALS = ("u", "y", "e", "tau", "theta_hat", "theta", "omega")
 OPENING = "opening the plant"  # the stage of a failure before the plant is open
 
 

@@ -25,11 +25,13 @@ float64, never pickled.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
-import shutil
+import re
+import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +48,11 @@ from smcilc.fmus.build import sha256_file
 FORMAT = 1
 DEFAULT_INTERVAL_S = 3.0
 LIMIT_KEYS = ("trial_timeout", "memory_limit")  # may change between a run and its resumption
+SIGNALS = ("u", "y", "e", "tau", "theta_hat", "theta", "omega")  # per trial, N samples each (unless --metrics-only)
+# the names a checkpoint folder holds (and their temporary .NAME.XXXXXXXX.partial while written): nothing else
+# in it is smcilc's, and nothing else is ever removed
+_OWN_NAME = re.compile(rf"(state\.json|state-\d+\.npz|identification\.npz|({'|'.join(SIGNALS)})\.f64)")
+_PARTIAL = re.compile(r"\.(state\.json|state-\d+\.npz|identification\.npz)\.[A-Za-z0-9_]{8}\.partial")
 
 
 class CheckpointError(InputError):
@@ -143,8 +150,8 @@ class Checkpoint:
 
     def start(self, scenario: Scenario, keep_signals: bool, info, identification: Identification) -> None:
         """Begin a fresh checkpoint of a campaign on the FMU ``info`` describes (the identification is written now)."""
-        shutil.rmtree(self.folder, ignore_errors=True)
-        self.folder.mkdir(parents=True)
+        self.remove()
+        self.folder.mkdir(parents=True, exist_ok=True)
         self._key, self._fmu, self._rows = scenario_key(scenario, keep_signals), info.sha256, 0
         _write_identification(self.folder / "identification.npz", identification)
 
@@ -250,9 +257,54 @@ class Checkpoint:
         """Refuse to resume on an FMU other than the checkpoint's."""
         check_fmu(self.folder, self._fmu, sha256)
 
-    def remove(self) -> None:
-        """Delete the checkpoint (the campaign completed)."""
-        shutil.rmtree(self.folder, ignore_errors=True)
+    def _entries(self) -> list[os.DirEntry] | None:
+        """The folder's entries (None: no folder, or not a real one)."""
+        try:
+            if not stat.S_ISDIR(os.lstat(self.folder).st_mode):
+                return None
+            with os.scandir(self.folder) as it:
+                return list(it)
+        except OSError:
+            return None
+
+    def bytes(self) -> int:
+        """Bytes the checkpoint's own files hold on disk now."""
+        return sum(e.stat(follow_symlinks=False).st_size for e in self._entries() or () if _own(e))
+
+    def foreign(self) -> str:
+        """What in the checkpoint's place smcilc did not write ("" when nothing: no folder, or a checkpoint's)."""
+        if not os.path.lexists(self.folder):
+            return ""
+        entries = self._entries()
+        if entries is None:
+            return "a file (not a checkpoint folder)"
+        others = sorted(e.name for e in entries if not _own(e))
+        if not others:
+            return ""
+        return ", ".join(repr(n) for n in others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
+
+    def remove(self, force: bool = False) -> None:
+        """Delete the checkpoint's own files, then its folder if that leaves it empty (the campaign completed).
+
+        Nothing else is touched, except with ``force`` a file or link that takes the checkpoint folder's name.
+        """
+        entries = self._entries()
+        if entries is None:
+            if force and os.path.lexists(self.folder):
+                self.folder.unlink()
+            return
+        for entry in entries:
+            if _own(entry):
+                with contextlib.suppress(OSError):
+                    os.unlink(entry.path)
+        with contextlib.suppress(OSError):
+            self.folder.rmdir()
+
+
+def _own(entry: os.DirEntry) -> bool:
+    """A checkpoint's own file: one of its names (:data:`_OWN_NAME`), a regular file, not a link."""
+    return (bool(_OWN_NAME.fullmatch(entry.name) or _PARTIAL.fullmatch(entry.name))
+            and entry.is_file(follow_symlinks=False))
 
 
 def check_fmu(folder: Path, expected: str | None, sha256: str) -> None:

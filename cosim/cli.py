@@ -118,8 +118,8 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from smcilc.cosim.campaign import CampaignFailed, check_memory, memory_estimate, run_campaign, write_results
-    from smcilc.cosim.result_set import ResultSet
+    from smcilc.cosim.campaign import CampaignFailed, check_memory, disk_estimate, run_campaign, write_results
+    from smcilc.cosim.result_set import ResultSet, run_files
     from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
     from smcilc.cosim.summary import run_summary, summary_table
 
@@ -133,10 +133,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name)
     keep = not args.metrics_only
     check_memory(scenario, keep)  # before anything is written
-    with ResultSet(out, resume=args.resume, checkpoint_interval_s=args.checkpoint_every) as result_set:
-        if keep:
-            signals = next(b for what, b in memory_estimate(scenario, keep).items() if what.startswith("signals"))
-            result_set.check_space(signals, "the signals of this campaign (signals.npz and its checkpoint)")
+    with ResultSet(out, resume=args.resume, checkpoint_interval_s=args.checkpoint_every, names=run_files(keep),
+                   force=args.force) as result_set:
+        result_set.check_space(sum(disk_estimate(scenario, keep).values()) - result_set.checkpoint.bytes(),
+                               "the files of this campaign (checkpoint, signals.npz, metrics.csv, manifest.json)")
         try:
             result = run_campaign(scenario, progress=not args.quiet, keep_signals=keep, in_process=args.in_process,
                                   checkpoint=result_set.checkpoint, resume=args.resume)
@@ -208,22 +208,24 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if not args.scenario:
         raise InputError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
     from smcilc.cosim.campaign import run_campaign
+    from smcilc.cosim.result_set import ResultSet
     from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
-    from smcilc.cosim.verification import check_verifiable, verification_data
+    from smcilc.cosim.verification import CERTIFICATE_FILE, check_verifiable, verification_data, verification_files
     from smcilc.optim import VerificationData, verify
-    from smcilc.reports.verification_report import render_report, write_report
+    from smcilc.reports.verification_report import render_report
 
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
     check_verifiable(scenario, path)
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
-    result = run_campaign(scenario, progress=not args.quiet)
-    kwargs, theta_note = verification_data(result, path)
-    data = VerificationData(**kwargs)
-    certificate = verify(data, scenario.verify.require)
-    html = render_report(certificate, data, title=f"Gain verification: {scenario.name}", theta_note=theta_note)
-    cert_path = certificate.save(out, data)
-    write_report(out / "report.html", html)
+    with ResultSet(out, command="verify", force=args.force) as result_set:
+        result = run_campaign(scenario, progress=not args.quiet)
+        kwargs, theta_note = verification_data(result, path)
+        data = VerificationData(**kwargs)
+        certificate = verify(data, scenario.verify.require)
+        html = render_report(certificate, data, title=f"Gain verification: {scenario.name}", theta_note=theta_note)
+        result_set.write(*verification_files(certificate, data, html))
+    cert_path = out / CERTIFICATE_FILE
     rows = [[c.name, c.equation, c.status + ("" if c.decided else " (undecided)"), c.detail]
             for c in certificate.checks]
     print(format_table(["check", "eq.", "status", "detail"], rows))
@@ -416,6 +418,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "that was fixed); the final files equal those of an uninterrupted run")
     run.add_argument("--checkpoint-every", type=positive_float, metavar="SECONDS", default=DEFAULT_INTERVAL_S,
                      help=f"least time between two checkpoints (default: {DEFAULT_INTERVAL_S:g})")
+    run.add_argument("--force", action="store_true",
+                     help="overwrite files in --out that the new result set must write but no smcilc manifest "
+                          "lists (the user's metrics.csv, a checkpoint/ folder...), and replace the set of "
+                          "another command (verify) there as a whole")
     run.add_argument("--in-process", action="store_true",
                      help="run the FMU in this process (debugging, benchmark floor): no isolation, "
                           "timeout or memory limit")
@@ -443,6 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                                "(sha256 verified); exit 0 only if every status "
                                                                "and answer is reproduced")
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
+    ver.add_argument("--force", action="store_true",
+                     help="overwrite files in --out that the verification writes but no smcilc manifest lists, "
+                          "and replace the set of another command (run) there as a whole")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
-from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE
+from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE, record_export
 from smcilc.fmus.atomic import atomic_path
 from smcilc.fmus.build import sha256_file
 from smcilc.fmus.feedforward import FeedforwardTable, build_feedforward_fmu, identifier, table_text
@@ -207,7 +207,8 @@ class Export:
 
 
 def default_output(folder: str | Path, fmt: str) -> Path:
-    """``RESULT_DIR/feedforward.<ext>`` (removed with the result set when a new run reuses the folder)."""
+    """``RESULT_DIR/feedforward.<ext>`` (recorded in the manifest's ``exports``, so removed with the result set
+    when a new run reuses the folder)."""
     return Path(folder) / f"{EXPORT_STEM}{FORMATS[fmt]}"
 
 
@@ -252,6 +253,7 @@ def export(folder: str | Path, fmt: str, trial: int | None = None, out: str | Pa
     else:
         version = fmi_version or learned.fmi_version
         build_feedforward_fmu(table, version, path, description=" ".join(table.comments[:2]))
+    record_export(folder, path, format=fmt, trial=learned.trial)
     n = learned.time.size
     lines = [f"wrote {path}: input {', '.join(learned.inputs)} of trial {learned.trial} (of {learned.trials}, RMS "
              f"{learned.rms:.4g}) of {learned.scenario}: {n} samples from t = {learned.time[0]:g} every "

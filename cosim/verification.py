@@ -13,6 +13,7 @@ import numpy as np
 from smcilc.cosim.campaign import CampaignResult
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.identify import AlignedPlant
+from smcilc.cosim.result_set import VERIFY_FILES
 from smcilc.cosim.scenario import Scenario, ScenarioError
 from smcilc.cosim.signals import Disturbance
 from smcilc.fmus.build import sha256_file
@@ -23,6 +24,7 @@ DENSE_CERTIFICATE_MAX_N = 500
 """Up to this N a Toeplitz H is certified as a dense matrix (exact norms and matrix powers); above it
 from its Markov parameters (``smcilc.optim.structured``: O(N) data, bounds where the dense checks are exact)."""
 LINEAR_PHASES = ("sliding", "linear")
+CERTIFICATE_FILE, ARRAYS_FILE, REPORT_FILE = VERIFY_FILES
 
 
 def check_verifiable(scenario: Scenario, path: Path) -> None:
@@ -111,3 +113,22 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
         kwargs.update(K=np.asarray(observer["gains"], dtype=float), z0=np.asarray(observer["z0"], dtype=float),
                       l=gains["l"], theta_hat=sig["theta_hat"])
     return kwargs, theta_note
+
+
+def verification_files(certificate, data, html: str) -> tuple[dict, dict]:
+    """The files of a verification's result set and its manifest, for
+    :meth:`~smcilc.cosim.result_set.ResultSet.write` (a ``verify`` set).
+
+    ``certificate.json`` (``certificate.to_json()``), ``arrays.npz`` (``data.arrays()``, what ``verify --recheck``
+    recomputes it from) and ``report.html``.
+
+    Raises
+    ------
+    ValueError
+        If ``data`` is not what the certificate was computed from.
+    """
+    if data.digest() != certificate.inputs["inputs_sha256"]:
+        raise ValueError("the data differ from the certificate's inputs")
+    files = {CERTIFICATE_FILE: (certificate.to_json() + "\n").encode(), ARRAYS_FILE: data.arrays(),
+             REPORT_FILE: html.encode()}
+    return files, {"status": "completed", "passed": bool(certificate.passed)}

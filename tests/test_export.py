@@ -227,10 +227,19 @@ def test_bad_export_requests_exit_2_with_one_line(campaigns, tmp_path, capsys):
     assert not (copy / "feedforward.txt").exists()
 
 
-def test_a_new_run_removes_the_old_exports(tmp_path):
-    (tmp_path / "feedforward.txt").write_text("#1\n")
-    (tmp_path / "feedforward.fmu").write_bytes(b"PK")
-    (tmp_path / "mine.txt").write_text("kept")
-    with ResultSet(tmp_path):
-        pass
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt"]
+def test_a_new_set_removes_the_exports_recorded_in_the_manifest_only(campaigns, tmp_path):
+    folder = tmp_path / "set"
+    shutil.copytree(campaigns["injection-fmi2"][0], folder)
+    assert main(["export", str(folder), "--format", "csv"]) == 0
+    recorded = json.loads((folder / "manifest.json").read_text())["exports"]
+    assert list(recorded) == ["feedforward.csv"] and recorded["feedforward.csv"]["trial"] == 3
+    (folder / "feedforward.txt").write_text("#1\nmine, not an export\n")  # a look-alike no manifest lists
+    (folder / "mine.txt").write_text("kept")
+    result = run_campaign(load_scenario(bundled_scenarios()["injection_nominal_p"], {"trials": 2}), in_process=True)
+    write_results(result, folder)
+    assert sorted(p.name for p in folder.iterdir()) == ["feedforward.txt", "manifest.json", "metrics.csv", "mine.txt",
+                                                        "signals.npz"]
+    assert (folder / "feedforward.txt").read_text() == "#1\nmine, not an export\n"
+    assert "exports" not in json.loads((folder / "manifest.json").read_text())
+    with ResultSet(folder):  # a folder of one set only: locked, nothing of it touched before a commit
+        assert (folder / "metrics.csv").exists()

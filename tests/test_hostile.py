@@ -319,7 +319,7 @@ def test_a_second_run_into_the_same_out_is_refused(sandbox, capsys):
     work, _, _ = sandbox
     with ResultSet(work / "out"):
         assert main(["run", str(bundled_scenarios()["gantry_nominal_p"]), "--out", str(work / "out"), "--quiet"]) == 2
-    assert "in use by another smcilc run" in capsys.readouterr().err
+    assert "in use by another smcilc command" in capsys.readouterr().err
 
 
 def test_the_fmu_cache_trusts_only_the_file_beside_its_record(tmp_path, specs):

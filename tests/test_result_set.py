@@ -23,7 +23,7 @@ def test_a_second_run_into_a_locked_folder_is_refused(tmp_path, capsys):
     with ResultSet(out):
         assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err
-        assert "in use by another smcilc run" in err and str(out) in err
+        assert "in use by another smcilc command (pid " in err and str(out) in err
     assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 0  # released
     assert not (out / ".smcilc.lock").exists()
 
@@ -38,17 +38,19 @@ def test_unwritable_output_is_refused_before_the_first_trial(tmp_path, capsys):
     assert blocker.read_text() == "not a folder"
 
 
-def test_stale_files_of_a_previous_run_are_removed_and_others_kept(tmp_path):
+def test_only_the_previous_sets_own_files_are_removed(tmp_path):
     out = tmp_path / "out"
     assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet"]) == 0
-    (out / "extra.csv").write_text("written by an older run")
+    (out / "extra.csv").write_text("written by someone else")
     manifest = json.loads((out / "manifest.json").read_text())
-    manifest["files"]["extra.csv"] = {"bytes": 0, "sha256": ""}
+    manifest["files"]["extra.csv"] = {"bytes": 0, "sha256": ""}  # listed, but not what the manifest records
     (out / "manifest.json").write_text(json.dumps(manifest))
     (out / "notes.txt").write_text("mine")
-    (out / ".metrics.csv.abc.partial").write_text("left by a crash")
+    (out / ".metrics.csv.abc12345.partial").write_text("left by a killed run")
+    (out / ".notes.txt.abc12345.partial").write_text("not a partial of the set")
     assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--metrics-only"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "metrics.csv", "notes.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [".notes.txt.abc12345.partial", "extra.csv", "manifest.json",
+                                                     "metrics.csv", "notes.txt"]  # the old signals.npz went
     assert list(json.loads((out / "manifest.json").read_text())["files"]) == ["metrics.csv"]
 
 

@@ -40,7 +40,7 @@ def test_gantry_nominal_converges_not_monotone_and_exits_0(tmp_path, capsys):
     assert d["cosim"]["trials"] == 60 and d["cosim"]["diverged_at"] is None
     assert len(d["inputs"]["hashes"]["fmu_sha256"]) == 64 and "K" not in d["inputs"]["arrays"]
     assert {c["status"] for c in d["checks"]} <= {"pass", "fail", "not_applicable"}
-    assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "report.html"]
+    assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "manifest.json", "report.html"]
     # recheck reproduces it without the FMU; an edited array and an edited status are caught
     assert main(["verify", "--recheck", str(out / "certificate.json")]) == 0
     assert "every status and answer reproduced" in capsys.readouterr().out
