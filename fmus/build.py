@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 import zipfile
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import fmpy
@@ -180,8 +180,10 @@ def _sidecar(path: Path) -> Path:
 def read_built(path: Path) -> BuiltFmu | None:
     """The record of a built FMU, or None if it is missing, stale, unreadable or not about this file.
 
-    The sidecar is trusted only about the file beside it: its ``path`` must be that very file (inside the
-    cache folder) and the file's sha256 must match the one it records; otherwise the FMU is rebuilt.
+    The sidecar is trusted only about the file beside it: its ``path`` must name that very file -- where it
+    was built, or the same file name in a cache folder copied or mounted elsewhere (the record returned then
+    names the file found) -- and the file's sha256 must match the one it records; otherwise the FMU is rebuilt.
+    Nothing is written: a complete cache is used as it is, read-only or not.
     """
     side = _sidecar(path)
     if not (path.exists() and side.exists()):
@@ -189,10 +191,25 @@ def read_built(path: Path) -> BuiltFmu | None:
     try:
         data = json.loads(side.read_text(encoding="utf-8"))
         record = BuiltFmu(**{**data, "problems": tuple(data["problems"])})
-        same_file = Path(record.path).resolve() == Path(path).resolve()
+        same_file = Path(record.path).resolve() == Path(path).resolve() or Path(record.path).name == path.name
     except (OSError, ValueError, TypeError, KeyError, RuntimeError):
         return None
-    return record if same_file and record.sha256 == sha256_file(path) else None
+    if not same_file or record.sha256 != sha256_file(path):
+        return None
+    return record if record.path == str(path) else replace(record, path=str(path))
+
+
+def _check_writable(out_dir: Path, what: str) -> None:
+    """Refuse, in one line naming the folder, to build into an FMU cache that cannot be written."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".smcilc-probe.", suffix=".partial", dir=out_dir)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise BuildError(f"{out_dir}: the FMU cache is not writable ({exc.strerror}) and holds no up-to-date {what}; "
+                         "build it into a writable cache: set SMCILC_FMU_DIR to a writable folder (or `smcilc fmus "
+                         "build --out DIR` where you can write)") from None
 
 
 def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, force: bool = False,
@@ -214,7 +231,7 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
     cached = None if force else read_built(path)
     if cached is not None and cached.validated:
         return cached
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _check_writable(out_dir, f"{spec.name} FMU (FMI {fmi_version}.0, {kind.upper()})")
     with tempfile.TemporaryDirectory(prefix=f"smcilc-{spec.name}-") as tmp:
         source = write_source_fmu(spec, fmi_version, Path(tmp) / "fmu", kind)
         package_fmu(source, spec.name, fmi_version, path, lambda staged: validate(staged, spec))

@@ -44,6 +44,7 @@ from smcilc.cosim.regress.case import error_data, run_case, scenario_record
 from smcilc.cosim.regress.compare import Verdict, judge
 from smcilc.cosim.regress.engine import Engine, EngineConfig, TaskResult
 from smcilc.cosim.regress.suite import Case, Suite, SuiteError
+from smcilc.cosim.result_set import refuse_other_sets
 from smcilc.cosim.summary import format_table
 from smcilc.fmus.atomic import write_text_atomic
 
@@ -211,6 +212,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         Before anything runs, for a bad selection or an unreadable baseline.
     """
     out = Path(out)
+    refuse_other_sets(out, "regress")  # never mixed into a run's, a verification's or a sweep's set
     engine = engine or EngineConfig()
     base_dir = Path(baseline).resolve() if baseline is not None else suite.baseline
     cases = [dataclasses.replace(c, in_process=in_process) for c in select_cases(suite, patterns)]

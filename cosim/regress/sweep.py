@@ -41,6 +41,7 @@ from smcilc.cosim.regress.baseline import CaseData, dumps
 from smcilc.cosim.regress.case import run_scenario
 from smcilc.cosim.regress.engine import Engine, EngineConfig
 from smcilc.cosim.regress.suite import scenario_fingerprint
+from smcilc.cosim.result_set import refuse_other_sets
 from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.verification import check_verifiable
@@ -231,6 +232,7 @@ def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: Eng
     ``in_process`` opens each FMU in the process running its point (debugging) instead of a worker of its own.
     """
     path, out, engine = Path(path), Path(out), engine or EngineConfig()
+    refuse_other_sets(out, "sweep")  # never mixed into a run's, a verification's or a regression's set
     keys, points = sweep_points(path, options, verify)
     points = [dataclasses.replace(p, in_process=in_process) for p in points]
     start = time.perf_counter()
