@@ -28,7 +28,7 @@ from smcilc.cosim.campaign_context import (
     CampaignResult,
     fresh_state,
 )
-from smcilc.cosim.checkpoint import Checkpoint
+from smcilc.cosim.checkpoint import Checkpoint, CheckpointError
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
@@ -36,7 +36,7 @@ from smcilc.cosim.ilc.identify import Identification
 from smcilc.cosim.isolation import run_isolated
 from smcilc.cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
 from smcilc.cosim.scenario import Scenario
-from smcilc.cosim.trial_loop import identify_plant, reference, run_on_plant
+from smcilc.cosim.trial_loop import identify_plant, law_from_state, reference, run_on_plant
 
 # the campaign's public names, wherever they are defined
 __all__ = ["METRIC_COLUMNS", "CampaignFailed", "CampaignResult", "check_memory", "disk_estimate", "identify_plant",
@@ -161,6 +161,12 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
     state = None
     if resume:
         state, identification = checkpoint.load(scenario, keep_signals, scenario.trials, scenario.horizon)
+        if state.law_state is not None:  # the law restores here, before the plant is opened: else bad input
+            try:
+                law_from_state(scenario, identification.H, state)
+            except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
+                raise CheckpointError(f"{checkpoint.folder}: the law's state does not fit this campaign "
+                                      f"({type(exc).__name__}: {exc}); run without --resume to start afresh") from None
     ctx = CampaignContext(scenario=scenario, state=state or fresh_state(scenario, keep_signals),
                           keep_signals=keep_signals, progress=progress, checkpoint=checkpoint,
                           resumed=state is not None, versions=_versions(), identification=identification)

@@ -33,6 +33,8 @@ import os
 import re
 import stat
 import time
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -194,58 +196,91 @@ class Checkpoint:
         self._last = time.monotonic()
 
     def load(self, scenario: Scenario, keep_signals: bool, trials: int, n: int) -> tuple[CampaignState, Identification]:
-        """Read the checkpoint of this campaign.
+        """Read the checkpoint of this campaign, checked to fit it (trials done, array shapes, signal rows).
 
         Raises
         ------
         CheckpointError
-            If there is none, it is unreadable, or it belongs to another scenario or ``--metrics-only`` choice.
+            If there is none, it is unreadable (truncated, edited, of another format), it belongs to another
+            scenario or ``--metrics-only`` choice, or its contents do not fit the campaign.
         """
         path = self.folder / "state.json"
         if not path.is_file():
             raise CheckpointError(f"{self.folder.parent}: no checkpoint to resume (nothing interrupted here)")
+        foreign = self.foreign()
+        if foreign:
+            raise CheckpointError(f"{self.folder}: holds {foreign}, which smcilc did not write: not a checkpoint")
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(doc, dict):
+                raise CheckpointError(f"{path}: not a checkpoint (a JSON {type(doc).__name__}, not an object)")
             key = scenario_key(scenario, keep_signals)
             if doc.get("format") != FORMAT:
                 raise CheckpointError(f"{path}: checkpoint format {doc.get('format')!r}, this smcilc reads {FORMAT}")
-            if doc["scenario_key"] != key:
+            if doc.get("scenario_key") != key:
                 raise CheckpointError(
                     f"{path}: the checkpoint is of another campaign (scenario, its CSV files or --metrics-only "
                     "differ); run without --resume to start afresh")
-            k = int(doc["k"])
-            if Path(doc["arrays"]).name != doc["arrays"]:
-                raise ValueError(f"arrays file {doc['arrays']!r} is not a plain file name")
-            with np.load(self.folder / doc["arrays"], allow_pickle=False) as z:
-                arrays = {name: z[name] for name in z.files}
+            k = doc["k"]
+            _expect(path, "k", k, isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= trials,
+                    f"an integer 0..{trials} (the trials of this campaign)")
+            name = doc["arrays"]
+            _expect(path, "arrays", name, isinstance(name, str) and re.fullmatch(r"state-\d+\.npz", name) is not None,
+                    "a file name state-<k>.npz beside it")
+            arrays = _read_npz(self.folder / name)
             metrics = {}
-            for name, values in arrays.items():
-                if name.startswith("metric."):
-                    column = np.full(trials, np.nan)
-                    column[:k] = values
-                    metrics[name[len("metric."):]] = column
+            for column, values in arrays.items():
+                if column.startswith("metric."):
+                    _shape(self.folder / name, column, values, (k,))
+                    full = np.full(trials, np.nan)
+                    full[:k] = values
+                    metrics[column[len("metric."):]] = full
             metrics["iteration"] = np.arange(trials)
-            metrics["phase"] = list(doc["phase"]) + [None] * (trials - k)
+            phases = doc["phase"]
+            _expect(path, "phase", f"{type(phases).__name__} of {len(phases) if isinstance(phases, list) else '?'}",
+                    isinstance(phases, list) and len(phases) == k and all(isinstance(p, str) for p in phases),
+                    f"a list of {k} phase names")
+            metrics["phase"] = list(phases) + [None] * (trials - k)
+            names = doc["signals"]
+            _expect(path, "signals", names, isinstance(names, list) and set(names) <= set(SIGNALS),
+                    f"a list of signal names ({', '.join(SIGNALS)})")
             signals = {}
-            for name in doc["signals"]:
+            for signal in names:
                 rows = np.full((trials, n) if keep_signals else (0, n), np.nan)
                 if keep_signals and k:
-                    data = np.fromfile(self.folder / f"{name}.f64", dtype=np.float64, count=k * n)
-                    rows[:k] = data.reshape(k, n)
-                signals[name] = rows
+                    journal = self.folder / f"{signal}.f64"
+                    have = journal.stat().st_size // 8 if journal.is_file() else 0
+                    if have < k * n:
+                        raise CheckpointError(f"{journal}: holds {have // n} signal rows of {n} samples, the "
+                                              f"checkpoint needs {k} (truncated?); run without --resume to start "
+                                              "afresh")
+                    rows[:k] = np.fromfile(journal, dtype=np.float64, count=k * n).reshape(k, n)
+                signals[signal] = rows
+            _shape(self.folder / name, "u", arrays.get("u"), (n,))
+            for optional in ("omega_next", "z0"):
+                if optional in arrays:
+                    _shape(self.folder / name, optional, arrays[optional], (n,))
             law_state = None
             if doc["has_law"]:
-                law_state = {**doc["law_state"], **{name: arrays[f"law.{name}"] for name in doc["law_arrays"]}}
-            identification = _read_identification(self.folder / "identification.npz")
+                _expect(path, "gains", doc["gains"], isinstance(doc["gains"], dict)
+                        and {"gamma", "l"} <= set(doc["gains"]), "the gains gamma and l")
+                _expect(path, "law_state", doc["law_state"], isinstance(doc["law_state"], dict), "an object")
+                law_state = {**doc["law_state"], **{a: arrays[f"law.{a}"] for a in doc["law_arrays"]}}
+            identification = _read_identification(self.folder / "identification.npz", n)
+            v_prev, wall_s = doc["v_prev"], float(doc["wall_s"])
+            _expect(path, "v_prev", v_prev, v_prev is None or (isinstance(v_prev, (int, float))
+                                                                and not isinstance(v_prev, bool)), "a number or null")
         except CheckpointError:
             raise
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise CheckpointError(f"{self.folder}: checkpoint unreadable ({type(exc).__name__}: {exc}); run without "
-                                  "--resume to start afresh") from None
-        self._key, self._fmu, self._rows = key, doc["fmu_sha256"], k
-        state = CampaignState(k=k, u=arrays["u"], v_prev=doc["v_prev"], omega_next=arrays.get("omega_next"),
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError, EOFError, zipfile.BadZipFile,
+                zlib.error) as exc:
+            what = f"{type(exc).__name__}: {exc}" if not isinstance(exc, KeyError) else f"no {exc.args[0]!r}"
+            raise CheckpointError(f"{self.folder}: checkpoint unreadable ({what}); run without --resume to start "
+                                  "afresh") from None
+        self._key, self._fmu, self._rows = key, doc.get("fmu_sha256"), k
+        state = CampaignState(k=k, u=arrays["u"], v_prev=v_prev, omega_next=arrays.get("omega_next"),
                               gains=doc["gains"], z0=arrays.get("z0"), law_state=law_state, metrics=metrics,
-                              signals=signals, wall_s=float(doc["wall_s"]))
+                              signals=signals, wall_s=wall_s)
         return state, identification
 
     @property
@@ -332,10 +367,35 @@ def _write_identification(path: Path, ident: Identification) -> None:
                  **{k: v for k, v in fields.items() if isinstance(v, np.ndarray)})
 
 
-def _read_identification(path: Path) -> Identification:
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` the checkpoint wrote (read now, so a truncated file fails here)."""
     with np.load(path, allow_pickle=False) as z:
-        kind = str(z["H_kind"])
-        H = ToeplitzOperator(z["H"]) if kind == "toeplitz" else DenseOperator(z["H"])
-        arrays = {name: z[name] for name in z.files if name not in ("H", "H_kind", "scalars")}
-        scalars = json.loads(str(z["scalars"]))
+        return {name: z[name] for name in z.files}
+
+
+def _expect(path: Path, key: str, found, ok: bool, expected: str) -> None:
+    if not ok:
+        text = repr(found)
+        raise CheckpointError(f"{path}: key {key!r}: expected {expected}, found {text[:60]}"
+                              f"{'...' if len(text) > 60 else ''}; run without --resume to start afresh")
+
+
+def _shape(path: Path, name: str, array, shape: tuple[int, ...]) -> None:
+    if array is None:
+        raise CheckpointError(f"{path}: no array {name!r}; run without --resume to start afresh")
+    if array.shape != shape or array.dtype.kind not in "fiu":
+        raise CheckpointError(f"{path}: array {name!r} is {array.dtype} of shape {array.shape}, this campaign needs "
+                              f"numbers of shape {shape} (a checkpoint of another campaign?); run without --resume")
+
+
+def _read_identification(path: Path, n: int) -> Identification:
+    z = _read_npz(path)
+    kind = str(z["H_kind"])
+    _shape(path, "H", z["H"], (n,) if kind == "toeplitz" else (n, n))
+    H = ToeplitzOperator(z["H"]) if kind == "toeplitz" else DenseOperator(z["H"])
+    arrays = {name: a for name, a in z.items() if name not in ("H", "H_kind", "scalars")}
+    _shape(path, "free_response", arrays.get("free_response"), (n,))
+    scalars = json.loads(str(z["scalars"]))
+    if not isinstance(scalars, dict):
+        raise CheckpointError(f"{path}: 'scalars' is not an object; run without --resume to start afresh")
     return Identification(H=H, **arrays, **scalars)

@@ -30,7 +30,7 @@ from smcilc.cosim.law_design import build_law, design, observer_z0
 from smcilc.cosim.scenario import Scenario
 from smcilc.cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 
-__all__ = ["DIVERGED", "identify_plant", "reference", "run_on_plant"]
+__all__ = ["DIVERGED", "identify_plant", "law_from_state", "reference", "run_on_plant"]
 
 DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_0)
 
@@ -120,7 +120,7 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
     obs_gains = _observer_gains(scenario)
     metrics, sig, phases = state.metrics, state.signals, state.metrics["phase"]
     u, v_prev, omega_next, gains, z0 = state.u, state.v_prev, state.omega_next, state.gains, state.z0
-    law = None if state.law_state is None else _law_from_state(scenario, H, state)
+    law = None if state.law_state is None else law_from_state(scenario, H, state)
     diverged_at = None
     trials_run = trials
     bar = None
@@ -215,8 +215,14 @@ def _observer_gains(scenario: Scenario) -> np.ndarray | None:
     return np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (scenario.horizon,)).copy()
 
 
-def _law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) -> IlcLaw:
-    """The law of a checkpointed campaign: built from its gains, then its trial-to-trial state restored."""
+def law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) -> IlcLaw:
+    """The law of a checkpointed campaign: built from its gains, then its trial-to-trial state restored.
+
+    Raises
+    ------
+    ValueError, KeyError, TypeError
+        If the state does not fit the scenario's law (a checkpoint edited, or of another campaign).
+    """
     observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
     law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
     law.restore(state.law_state)
