@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -278,6 +280,18 @@ class Recheck:
         return not self.problems and not self.differences
 
 
+def _arrays_path(cert_path: Path, name) -> Path:
+    """The arrays file a certificate names: a plain file name in the certificate's own folder, nothing else."""
+    if not isinstance(name, str) or name in ("", ".", "..") or Path(name).name != name or "\\" in name:
+        raise ValueError(f"{cert_path}: 'inputs.arrays_file' {name!r} is not a plain file name; --recheck reads the "
+                         "arrays only from the certificate's own folder")
+    path = cert_path.parent / name
+    if path.is_symlink():
+        raise ValueError(f"{path}: is a symbolic link; --recheck reads the arrays only from a file in the "
+                         "certificate's own folder")
+    return path
+
+
 def recheck(path: str | Path) -> Recheck:
     """Recompute a saved certificate from the arrays beside it.
 
@@ -298,14 +312,21 @@ def recheck(path: str | Path) -> Recheck:
     cert_path = Path(path)
     try:
         text = cert_path.read_text(encoding="utf-8")
-        stored, stored_passed = Certificate.from_json(text), json.loads(text).get("passed")
-    except (OSError, json.JSONDecodeError) as exc:
+        doc = json.loads(text)
+        if not isinstance(doc, dict):
+            raise ValueError(f"a JSON {type(doc).__name__}, not a certificate object")
+        stored, stored_passed = Certificate.from_json(text), doc.get("passed")
+        records = stored.inputs.get("arrays", {}) if isinstance(stored.inputs, dict) else None
+        if not isinstance(records, dict) or not all(isinstance(r, dict) and isinstance(r.get("sha256"), str)
+                                                    for r in records.values()):
+            raise ValueError("its 'inputs' section is not a table of scalars and array records")
+    except (OSError, ValueError, TypeError, AttributeError) as exc:  # JSONDecodeError, UnicodeDecodeError: ValueError
         raise ValueError(f"{cert_path}: cannot read the certificate: {exc}") from None
     inp = stored.inputs
-    arrays_path = cert_path.parent / inp.get("arrays_file", ARRAYS_FILE)
+    arrays_path = _arrays_path(cert_path, inp.get("arrays_file", ARRAYS_FILE))
     try:
         arrays = VerificationData.load_arrays(arrays_path)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise ValueError(f"{arrays_path}: cannot read the certificate's arrays: {exc}") from None
     records = inp.get("arrays", {})
     problems = [f"{arrays_path}: array {name!r} is missing" for name in records if name not in arrays]
@@ -319,7 +340,10 @@ def recheck(path: str | Path) -> Recheck:
         problems.append(f"{cert_path}: the inputs were edited (inputs_sha256 differs)")
     if problems:
         return Recheck(stored, None, problems, [])
-    data = VerificationData.from_saved(scalars, arrays)
+    try:
+        data = VerificationData.from_saved(scalars, arrays)
+    except (TypeError, ValueError) as exc:  # intact hashes over inputs that are not verification data
+        raise ValueError(f"{cert_path}: the certificate's inputs are not verification data: {exc}") from None
     again = verify(data, stored.required)
     differences = []
     old = {c.name: c for c in stored.checks}

@@ -2,9 +2,10 @@
 
 An FMU is a zip file from someone else.  Before extraction the archive is checked for its entry count,
 declared total size, per-entry compression ratio (a zip bomb expands 1000-fold), entry names that
-would land outside the extraction folder, and encrypted or duplicate entries; extraction then streams
-each entry and enforces the limits on the bytes actually written (declared sizes can lie).  After
-extraction, :func:`binary_path` checks that the model identifier is a plain file name and that the
+would land outside the extraction folder, encrypted or duplicate entries, and entries of every odd kind
+(symbolic links, devices, FIFOs, sockets, folders with data, entries under a file, empty or '.' path parts);
+extraction then streams each entry and enforces the limits on the bytes actually written (declared sizes
+can lie).  After extraction, :func:`binary_path` checks that the model identifier is a plain file name and that the
 shared library it names lies inside the extracted folder.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
@@ -34,13 +36,27 @@ class FmuInputError(InputError):
     """The FMU file is unusable: a bad archive, model description, binary or variable choice (exit 2)."""
 
 
-def _entry_problem(name: str) -> str | None:
+_KINDS = {stat.S_IFLNK: "a symbolic link", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
+          stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket"}
+
+
+def _entry_problem(info: zipfile.ZipInfo) -> str | None:
+    name = info.filename
     if "\x00" in name or "\\" in name or ":" in name:
         return "has a backslash, colon or NUL in its name"
     if name.startswith("/"):
         return "is an absolute path"
     if ".." in PurePosixPath(name).parts:
         return "points outside the FMU ('..')"
+    if any(part in ("", ".") for part in name.rstrip("/").split("/")):
+        return "has an empty or '.' component in its path"
+    kind = stat.S_IFMT(info.external_attr >> 16)
+    if kind in _KINDS:
+        return f"is {_KINDS[kind]}, not a file or folder"
+    if kind not in (0, stat.S_IFREG, stat.S_IFDIR):
+        return f"has an unknown file type (mode {info.external_attr >> 16:o})"
+    if info.is_dir() and info.file_size:
+        return f"is a folder, but holds {info.file_size} bytes of data"
     return None
 
 
@@ -68,11 +84,16 @@ def check_archive(path: str | Path, required: str = "modelDescription.xml", what
     if total > MAX_ARCHIVE_BYTES:
         raise FmuInputError(f"{path}: archive unpacks to {total} bytes, more than the limit {MAX_ARCHIVE_BYTES}")
     seen: set[str] = set()
+    files = {i.filename for i in infos if not i.is_dir()}
     for info in infos:
         name = info.filename
-        problem = _entry_problem(name)
+        problem = _entry_problem(info)
         if problem:
             raise FmuInputError(f"{path}: archive entry {name!r} {problem}")
+        parents = [str(parent) for parent in PurePosixPath(name).parents if str(parent) != "."]
+        inside = next((parent for parent in parents if parent in files), None)
+        if inside is not None:
+            raise FmuInputError(f"{path}: archive entry {name!r} lies under entry {inside!r}, which is a file")
         if name.rstrip("/") in seen:
             raise FmuInputError(f"{path}: archive entry {name!r} appears twice")
         seen.add(name.rstrip("/"))
@@ -105,12 +126,12 @@ def extract_archive(path: str | Path, dest: str | Path) -> None:
             target = (root / info.filename).resolve()
             if root not in target.parents and target != root:
                 raise FmuInputError(f"{path}: archive entry {info.filename!r} points outside the FMU")
-            if info.is_dir():
-                target.mkdir(parents=True, exist_ok=True)
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
             size = 0
             try:
+                if info.is_dir():
+                    target.mkdir(parents=True, exist_ok=True)
+                    continue
+                target.parent.mkdir(parents=True, exist_ok=True)
                 with zf.open(info) as src, open(target, "wb") as dst:
                     while block := src.read(_CHUNK):
                         size += len(block)
@@ -124,6 +145,9 @@ def extract_archive(path: str | Path, dest: str | Path) -> None:
                 if isinstance(exc, FmuInputError):
                     raise
                 raise FmuInputError(f"{path}: corrupt archive: entry {info.filename!r}: {exc}") from None
+            except OSError as exc:  # an entry the file system refuses (a name too long...)
+                raise FmuInputError(f"{path}: archive entry {info.filename!r} cannot be extracted "
+                                    f"({exc.strerror or exc})") from None
 
 
 def binary_path(unzipdir: str | Path, model_identifier: str, fmi3: bool, fmu: str | Path) -> str:
