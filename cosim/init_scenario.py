@@ -90,12 +90,12 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
     notes = []
     de = desc.default_experiment
     step = de["step_size"]
-    if not step:
+    if not (step and 0 < step < math.inf):  # none declared, or nan, negative, infinite: not usable
         span = (de["stop_time"] or 0.0) - (de["start_time"] or 0.0)
         step = span / DEFAULT_HORIZON if span > 0 else 0.01
         notes.append(f"the FMU declares no DefaultExperiment stepSize: step_size = {_g(step)} was chosen here")
     horizon = DEFAULT_HORIZON
-    if de["stop_time"] and de["step_size"]:
+    if de["stop_time"] and step == de["step_size"]:
         horizon = int(round((de["stop_time"] - (de["start_time"] or 0.0)) / de["step_size"]))
         horizon = min(max(horizon, 10), MAX_HORIZON)
     t0 = float(de["start_time"] or 0.0)

@@ -17,10 +17,12 @@ so feedthrough is then *possible* but not known (``None``).
 
 from __future__ import annotations
 
+import math
 import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.etree import ElementTree
 
 from fmpy import read_model_description
 
@@ -205,24 +207,63 @@ def _variable(v) -> Variable:
     )
 
 
-def read_description(path: str | Path) -> FmuDescription:
+_FMI3_VARIABLES = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
+                   "Boolean", "String", "Binary", "Enumeration", "Clock")
+
+
+def _layout_mismatch(path: Path) -> str:
+    """`` (fmiVersion="3.0", but ...)`` when the declared FMI version does not match how the variables are laid
+    out -- the usual reason fmpy cannot read a description -- else ""."""
+    try:
+        if path.is_dir():
+            data = (path / "modelDescription.xml").read_bytes()[: 1 << 24]
+        else:
+            with zipfile.ZipFile(path) as zf, zf.open("modelDescription.xml") as fh:
+                data = fh.read(1 << 24)
+        root = ElementTree.fromstring(data)
+    except Exception:  # noqa: BLE001 - only a hint for the message
+        return ""
+    version = root.get("fmiVersion", "?")
+    variables = root.find("ModelVariables")
+    first = next(iter(variables), None) if variables is not None else None
+    if first is None:
+        return ""
+    if version.startswith("3") and first.tag == "ScalarVariable":
+        return f' (fmiVersion="{version}", but its variables are FMI 2.0 <ScalarVariable> elements)'
+    if version.startswith("2") and first.tag in _FMI3_VARIABLES:
+        return f' (fmiVersion="{version}", but its variables are FMI 3.0 <{first.tag}> elements)'
+    return ""
+
+
+def read_description(path: str | Path, name: str | Path | None = None) -> FmuDescription:
     """Read an FMU's model description (from the ``.fmu`` archive or an extracted folder).
 
     Raises
     ------
     DescriptionError
-        If the file is not an FMU, the description is unreadable, or the FMI version is not 2.0 or 3.0.
+        If the file is not an FMU, the description is unreadable, or the FMI version is not 2.0 or 3.0;
+        the message names ``name`` (default: ``path``; the FMU file of an extracted folder).
     """
     path = Path(path)
+    label = path if name is None else name
+    try:
+        if path.is_file():
+            with zipfile.ZipFile(path) as zf:
+                zf.getinfo("modelDescription.xml")
+    except (OSError, zipfile.BadZipFile, KeyError) as exc:
+        reason = "no modelDescription.xml in it" if isinstance(exc, KeyError) else exc
+        raise DescriptionError(f"{label}: not a readable FMU: {reason}") from None
     try:
         md = read_model_description(str(path), validate=False)
-    except (OSError, zipfile.BadZipFile, KeyError) as exc:
-        raise DescriptionError(f"{path}: not a readable FMU: {exc}") from None
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise DescriptionError(f"{label}: not a readable FMU: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken description
-        raise DescriptionError(f"{path}: cannot read modelDescription.xml: {exc}") from None
+        detail = f"{type(exc).__name__}: {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise DescriptionError(f"{label}: cannot read modelDescription.xml{_layout_mismatch(path)} ({detail})") \
+            from None
     version = md.fmiVersion or "?"
     if version != "2.0" and not version.startswith("3."):
-        raise DescriptionError(f"{path}: FMI version {version} is not supported (need 2.0 or 3.0)")
+        raise DescriptionError(f"{label}: FMI version {version} is not supported (need 2.0 or 3.0)")
     kinds, identifiers, caps = [], {}, {}
     for kind, interface in (("cs", md.coSimulation), ("me", md.modelExchange)):
         if interface is not None:
@@ -230,7 +271,7 @@ def read_description(path: str | Path) -> FmuDescription:
             identifiers[kind] = interface.modelIdentifier
             caps[kind] = _capabilities(interface, kind)
     if not kinds:
-        raise DescriptionError(f"{path}: declares neither co-simulation nor model exchange")
+        raise DescriptionError(f"{label}: declares neither co-simulation nor model exchange")
     variables = tuple(_variable(v) for v in md.modelVariables)
     dependencies = {}
     for unknown in md.outputs:
@@ -238,12 +279,22 @@ def read_description(path: str | Path) -> FmuDescription:
         dependencies[unknown.variable.name] = None if deps is None else tuple(d.name for d in deps)
     de = md.defaultExperiment
 
-    def number(value):
-        return None if value in (None, "") else float(value)
+    def number(value, name: str):
+        if value in (None, ""):
+            return None
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise DescriptionError(f"{label}: DefaultExperiment {name}={value!r} is not a number") from None
+        if not math.isfinite(x) and name != "stepSize":  # a bad stepSize is reported where it is used
+            raise DescriptionError(f"{label}: DefaultExperiment {name}={value!r} is not a finite number")
+        return x
 
     default = {
-        "start_time": number(de.startTime) if de else None, "stop_time": number(de.stopTime) if de else None,
-        "step_size": number(de.stepSize) if de else None, "tolerance": number(de.tolerance) if de else None,
+        "start_time": number(de.startTime, "startTime") if de else None,
+        "stop_time": number(de.stopTime, "stopTime") if de else None,
+        "step_size": number(de.stepSize, "stepSize") if de else None,
+        "tolerance": number(de.tolerance, "tolerance") if de else None,
     }
     return FmuDescription(
         path=str(path), fmi_version=version, model_name=md.modelName, description=md.description,

@@ -45,7 +45,7 @@ from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
 from smcilc.cosim.fmi.ssp import ParameterSet, parameter_values
-from smcilc.cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
+from smcilc.cosim.fmi.variables import Port, VariableError, check_distinct, resolve_io, start_settings
 from smcilc.fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
@@ -215,7 +215,7 @@ class FmuInstance:
     def _open(self, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
               probe_amplitude, parameters) -> None:
         extract_archive(self.path, self._tmp)
-        desc = dataclasses.replace(read_description(self._tmp), path=str(self.path), _by_name={})
+        desc = dataclasses.replace(read_description(self._tmp, self.path), path=str(self.path), _by_name={})
         if self.kind not in desc.kinds:
             other = "model exchange" if self.kind == "cs" else "co-simulation"
             hint = 'set plant.kind = "me"' if self.kind == "cs" else 'set plant.kind = "cs"'
@@ -236,10 +236,9 @@ class FmuInstance:
         self.disturbance_port = None
         if disturbance:
             self.disturbance_port = resolve_io(desc, disturbance, "input", "plant.disturbance", structural)
-            if self.disturbance_port.name == self.input_port.name:
-                raise VariableError(f"key 'plant.disturbance': {disturbance!r} is the control input itself; name "
-                                    f"another input, or \"\" for none")
         self.output_port = resolve_io(desc, output, "output", "plant.output", structural, allow_local_output)
+        check_distinct({"plant.input": self.input_port, "plant.disturbance": self.disturbance_port,
+                        "plant.output": self.output_port})
         for port, key in ((self.input_port, "plant.input"), (self.disturbance_port, "plant.disturbance"),
                           (self.output_port, "plant.output")):
             if port is not None and port.variable.type not in IO_TYPES:
@@ -250,10 +249,13 @@ class FmuInstance:
             and self.disturbance_port.value_reference != self.input_port.value_reference else [])
         self.output_vr = self.output_port.value_reference
         default_step = desc.default_experiment["step_size"]
-        self.step_size = float(step_size if step_size is not None else (default_step or math.nan))
-        if not (self.step_size > 0):
-            raise DescriptionError(f"{self.path}: key 'plant.step_size': not given and the FMU declares no "
-                                   "DefaultExperiment stepSize; set plant.step_size")
+        self.step_size = float(step_size if step_size is not None else (math.nan if default_step is None
+                                                                        else default_step))
+        if not (0 < self.step_size < math.inf):
+            found = (f"the FMU's DefaultExperiment stepSize is {default_step:g}, not a positive number"
+                     if step_size is None and default_step is not None else "the FMU declares no DefaultExperiment "
+                     "stepSize" if step_size is None else f"{step_size!r} is not a positive number")
+            raise DescriptionError(f"{self.path}: key 'plant.step_size': {found}; set plant.step_size")
         self.start_time = float(start_time)
         self.probe_amplitude = float(probe_amplitude)
         caps = desc.capabilities[self.kind]

@@ -62,6 +62,36 @@ class Port:
         return self.variable.value_reference
 
 
+_ROLES = {"plant.input": "the control input", "plant.disturbance": "the disturbance", "plant.output": "the output"}
+
+
+def check_distinct(ports: dict[str, Port | None]) -> None:
+    """Refuse two roles (scenario key -> port: input, disturbance, output) on one value of the FMU.
+
+    One value is one variable element: the same name, or an alias (another name with the same type and value
+    reference: FMI 2 declares aliases so), or the same element of an array.  An output on the input's value
+    would echo the input, and a disturbance on it would overwrite the control input.
+
+    Raises
+    ------
+    VariableError
+        Naming both keys, both variables and the value reference they share.
+    """
+    seen: dict[tuple, tuple[str, Port]] = {}
+    for key, port in ports.items():
+        if port is None:
+            continue
+        value = (port.variable.type, port.value_reference, port.index)
+        if value in seen:
+            other_key, other = seen[value]
+            role = _ROLES.get(other_key, other_key)
+            what = (f"is {role} itself ('{other_key}')" if other.name == port.name else
+                    f"is an alias of {role} {other.name!r} ('{other_key}': value reference {port.value_reference})")
+            raise VariableError(f"key '{key}': {port.name!r} {what}; the input, disturbance and output must be "
+                                "distinct variables")
+        seen[value] = (key, port)
+
+
 def _choices(names: list[str]) -> str:
     if not names:
         return "none"
