@@ -29,6 +29,7 @@ from smcilc.cosim.checkpoint import CampaignState, Checkpoint
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
+from smcilc.cosim.ilc.amplitude import InputRange
 from smcilc.cosim.ilc.gains import (
     WELL_POSED_MAX_COS2,
     GainSafety,
@@ -353,19 +354,25 @@ def _failure_record(exc: PlantError, stage: str) -> dict:
 def identify_plant(scenario: Scenario, plant: FmuInstance | WorkerPlant) -> Identification:
     """Identify the scenario's plant (relative degree, H, checks) at its amplitude, seed and solver tolerance.
 
+    The amplitude is the scenario's, or chosen from the input's declared scale (``"auto"``); the solver
+    tolerance counts only for model exchange (the tool integrates; a co-simulation FMU's own solver shows in
+    the measured noise floor).
+
     Raises
     ------
     InputError
-        Naming the output and the input when the output does not respond to the input.
+        Naming the output and the input when the output does not respond to the input (or is constant), with
+        what was tried and what to try next.
     """
     cfg, info = scenario.plant, plant.info()
     try:
         return identify(plant, scenario.horizon, cfg.identification_amplitude, seed=scenario.seed,
-                        structure=cfg.lifted_model, tolerance=info.tolerance, declared_feedthrough=info.feedthrough)
+                        structure=cfg.lifted_model, tolerance=info.tolerance if info.kind == "me" else None,
+                        declared_feedthrough=info.feedthrough,
+                        input_range=InputRange.from_mapping(info.input_attributes))
     except NoResponseError as exc:
-        raise InputError(f"{scenario.path}: key 'plant.output': output {info.output!r} does not respond to input "
-                         f"{info.input!r}: {exc}; choose an output that depends on this input (or a longer "
-                         "horizon)") from None
+        raise InputError(f"{scenario.path}: key 'plant.output': output {info.output!r}, input {info.input!r}: "
+                         f"{exc}") from None
 
 
 def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = None,

@@ -20,7 +20,7 @@ Format (every key is documented in the README, section "Scenario format")::
     # kind = "auto"                     # auto (co-simulation when the FMU has it) | cs | me
     # solver = "cvode"; tolerance = 1e-8; max_step = 0.01   (model exchange integration)
     # restart = "snapshot"              # force snapshot | reset | reinstantiate (default: best, checked)
-    # identification_amplitude = 1.0
+    # identification_amplitude = "auto"  # or a number: impulse size (auto: from the input's nominal/min/max/start)
     # lifted_model = "auto"             # auto | toeplitz | dense (how H is identified and held)
     # trial_timeout = 60.0              # seconds one FMU call (a trial, opening) may take
     # memory_limit = 2048               # MB resident for the worker process hosting the FMU
@@ -122,7 +122,7 @@ class PlantConfig:
     output: str
     step_size: float | None
     start_values: dict
-    identification_amplitude: float
+    identification_amplitude: float | str
     lifted_model: str = "auto"
     kind: str = "auto"
     solver: str | None = None
@@ -318,7 +318,7 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
         output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values=dict(start_values),
-        identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default=1.0),
+        identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default="auto", auto=True),
         lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
         kind=kind, solver=solver, tolerance=r.number(t, "tolerance", "plant", low=0.0, high=1.0),
         max_step=r.number(t, "max_step", "plant", low=0.0), restart=restart, allow_local_output=local,

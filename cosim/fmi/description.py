@@ -4,7 +4,9 @@
 :class:`FmuDescription`: FMI version, kinds (co-simulation ``"cs"``, model
 exchange ``"me"``), generation tool, capability flags per kind, the default
 experiment, every variable (type, causality, variability, unit, start, array
-dimensions) and the input -> output dependencies of ``ModelStructure``.
+dimensions; for reals and integers the declared ``nominal``, ``min`` and ``max``,
+taken from the declared type when the variable does not set them) and the
+input -> output dependencies of ``ModelStructure``.
 
 Array variables (FMI 3) are addressed element by element as ``name[i]`` or
 ``name[i,j]``: 1-based indices, row-major for matrices, as FMI 2 exporters
@@ -17,6 +19,7 @@ so feedthrough is then *possible* but not known (``None``).
 
 from __future__ import annotations
 
+import math
 import re
 import zipfile
 from dataclasses import dataclass, field
@@ -55,6 +58,9 @@ class Variable:
         parameter that sizes it; empty for a scalar.
     items : tuple of (str, int)
         Enumeration items (name, value).
+    nominal, min, max : float or None
+        The declared scale and range (FMI 2 ``Real``/``Integer``, FMI 3 float and integer types), from
+        the variable or else its declared type; None when neither declares it (or it is not a number).
     """
 
     name: str
@@ -68,6 +74,9 @@ class Variable:
     description: str | None = None
     dimensions: tuple[int | str, ...] = ()
     items: tuple[tuple[str, int], ...] = ()
+    nominal: float | None = None
+    min: float | None = None
+    max: float | None = None
 
     @property
     def is_real(self) -> bool:
@@ -184,6 +193,19 @@ def _capabilities(interface, kind: str) -> dict:
     return {flag: bool(getattr(interface, flag, False)) for flag in flags}
 
 
+def _attribute(v, name: str) -> float | None:
+    """A numeric attribute of a variable, else of its declared type (None: neither declares a finite number)."""
+    for source in (v, v.declaredType):
+        text = getattr(source, name, None) if source is not None else None
+        if text not in (None, ""):
+            try:
+                value = float(text)
+            except (TypeError, ValueError):
+                return None
+            return value if math.isfinite(value) else None
+    return None
+
+
 def _variable(v) -> Variable:
     dims: list[int | str] = []
     for d in v.dimensions or ():
@@ -201,7 +223,7 @@ def _variable(v) -> Variable:
         variability=v.variability or ("continuous" if v.type in REAL_TYPES else "discrete"),
         initial=v.initial, unit=v.unit or (v.declaredType.unit if v.declaredType is not None else None),
         start=None if v.start is None else str(v.start), description=v.description, dimensions=tuple(dims),
-        items=items,
+        items=items, nominal=_attribute(v, "nominal"), min=_attribute(v, "min"), max=_attribute(v, "max"),
     )
 
 

@@ -14,6 +14,14 @@ the initial state (a reset that keeps the state, a snapshot that misses part of 
 method is tried.  :attr:`restart_method`, :attr:`restart_reason` and :attr:`restart_fallbacks` record
 what was chosen and why.
 
+The check also tests the FMU's **rollback semantics** (co-simulation): the fresh instance's trial is stepped
+with ``noSetFMUStatePriorToCurrentPoint = true``, the repeat after a snapshot restore with ``false`` (what the
+snapshot path steps with, since it rolls the state back).  Some exports stop advancing their state when the
+flag is false; the repeat then differs, a third trial restored and stepped with ``true`` tells the two
+causes apart, and trials fall back to reset or re-instantiation, stepped with ``true``.  :attr:`rollback`
+says what was found.  Equal means equal to rounding: :data:`RESTART_ULPS` units in the last place of the
+output's largest magnitude plus :data:`RESTART_VARIATION` of its variation during the probe.
+
 Subclasses (:class:`smcilc.cosim.fmi.plant.FmuPlant` for co-simulation, :class:`smcilc.cosim.fmi.me.MePlant` for
 model exchange) provide the FMU class of their kind and :meth:`FmuInstance._simulate`, one trial from
 the current state.  The master sees only ``trial(u, tau, k) -> y``, :meth:`FmuInstance.info`,
@@ -43,16 +51,19 @@ from fmpy.fmi2 import (
 from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
-from smcilc.cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
+from smcilc.cosim.fmi.variables import Port, VariableError, port_attributes, resolve_io, start_settings
+from smcilc.cosim.ilc.amplitude import AUTO, InputRange
 from smcilc.fmus.build import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
+RESTART_ULPS = 16.0
+RESTART_VARIATION = 1e-12
 SAMPLES = ("end", "start")
 """When a trial reads the output of each step: at its end (y(t+1)) or at its start, after the inputs (y(t))."""
 IO_TYPES = ("Real", "Float64")
 KIND_NAMES = {"cs": "co-simulation", "me": "model exchange"}
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-_SETTERS = {
+SETTERS = {
     2: {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger", "Boolean": "setBoolean",
         "String": "setString"},
     3: {"Float64": "setFloat64", "Float32": "setFloat32", "Int8": "setInt8", "UInt8": "setUInt8",
@@ -117,6 +128,11 @@ class FmuInfo:
         The declared dependencies of the output variable (None: undeclared = depends on everything).
     solver, tolerance, max_step
         Model exchange only: the integrator, its relative tolerance and largest step.
+    input_attributes : dict or None
+        The control input's declared ``nominal``, ``min``, ``max``, ``unit`` and its ``start``
+        (:func:`smcilc.cosim.fmi.variables.port_attributes`).
+    rollback : str
+        What the restart check found about ``noSetFMUStatePriorToCurrentPoint`` (co-simulation).
     """
 
     path: str
@@ -140,6 +156,8 @@ class FmuInfo:
     solver: str | None = None
     tolerance: float | None = None
     max_step: float | None = None
+    input_attributes: dict | None = None
+    rollback: str = ""
 
 
 class FmuInstance:
@@ -164,8 +182,9 @@ class FmuInstance:
         Start of every trial.
     allow_local_output : bool
         Accept a local variable as the output.
-    probe_amplitude : float
-        Size of the step input of the restart check.
+    probe_amplitude : float or "auto"
+        Size of the step input of the restart check; ``"auto"`` (or None): the starting identification
+        amplitude of the input's declared scale (:meth:`smcilc.cosim.ilc.amplitude.InputRange.initial`).
 
     Raises
     ------
@@ -179,7 +198,8 @@ class FmuInstance:
 
     def __init__(self, path: str | Path, input: str = "u", disturbance: str | None = "tau", output: str = "y",
                  step_size: float | None = None, start_values: dict | None = None, restart: str | None = None,
-                 start_time: float = 0.0, allow_local_output: bool = False, probe_amplitude: float = 1.0) -> None:
+                 start_time: float = 0.0, allow_local_output: bool = False,
+                 probe_amplitude: float | str | None = 1.0) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise FmuInputError(f"{self.path}: FMU file not found")
@@ -233,7 +253,10 @@ class FmuInstance:
             raise DescriptionError(f"{self.path}: key 'plant.step_size': not given and the FMU declares no "
                                    "DefaultExperiment stepSize; set plant.step_size")
         self.start_time = float(start_time)
-        self.probe_amplitude = float(probe_amplitude)
+        self.input_attributes = port_attributes(self.input_port, self.settings)
+        self.probe_amplitude = (InputRange.from_mapping(self.input_attributes).initial()[0]
+                                if probe_amplitude in (None, AUTO) else float(probe_amplitude))
+        self.rollback = ("not applicable: model exchange (no doStep)" if self.kind == "me" else "")
         caps = desc.capabilities[self.kind]
         self.can_get_set_state = caps["canGetAndSetFMUstate"]
         self.only_once = caps["canBeInstantiatedOnlyOncePerProcess"]
@@ -309,7 +332,7 @@ class FmuInstance:
     def _set_values(self, entries) -> None:
         fmu, version = self._fmu, 3 if self.fmi3 else 2
         for var, values in entries:
-            setter = getattr(fmu, _SETTERS[version][var.type])
+            setter = getattr(fmu, SETTERS[version][var.type])
             setter([var.value_reference], list(values))
 
     def _initialize(self) -> None:
@@ -390,30 +413,63 @@ class FmuInstance:
             raise FmuError(f"{self.path}: restart by {self.restart_method} failed: {exc}; "
                            f"FMU log: {self._log_tail()}") from None
 
+    def _set_no_rollback(self, value: bool) -> None:
+        """The ``noSetFMUStatePriorToCurrentPoint`` of the next doStep calls (co-simulation only)."""
+
+    def _restart_tolerance(self, first: np.ndarray) -> float:
+        """How far a repeat may differ and still be equal: rounding of the output (module docstring)."""
+        if not first.size:
+            return 0.0
+        variation = float(np.max(first) - np.min(first))
+        return RESTART_ULPS * float(np.spacing(np.max(np.abs(first)))) + RESTART_VARIATION * variation
+
     def _check_restart(self, n: int, k: int | str) -> None:
         """Run a probe trial fresh and after a restart; fall back until the repeat reproduces it.
 
-        The probe runs on behalf of the first trial ``k`` and a failure in it is reported as that trial's.
+        The fresh trial is stepped with ``noSetFMUStatePriorToCurrentPoint = true``, each repeat with the flag
+        its restart method steps with (false after a snapshot restore).  The probe runs on behalf of the first
+        trial ``k`` and a failure in it is reported as that trial's.
         """
         self._restart_checked = True
         probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
+        self._set_no_rollback(True)
         first = self._simulate(probe, zeros, k)
-        tolerance = 1e-12 * float(np.max(np.abs(first)))
+        tolerance = self._restart_tolerance(first)
         while True:
             self.restart()
+            snapshot = self.restart_method == "snapshot"
+            self._set_no_rollback(not snapshot)
             again = self._simulate(probe, zeros, k)
             diff = float(np.max(np.abs(again - first)))
             if diff <= tolerance:
                 self.restart_reason += f"; checked: a repeat trial after restart by {self.restart_method} " \
                                        f"reproduces the first (max difference {diff:.3g})"
+                if self.kind == "cs" and not self.rollback:
+                    self.rollback = ("honoured: the fresh trial stepped with noSetFMUStatePriorToCurrentPoint = true "
+                                     "equals the repeat after a snapshot restore stepped with false" if snapshot else
+                                     f"not needed: restart by {self.restart_method}, every step with "
+                                     "noSetFMUStatePriorToCurrentPoint = true")
                 break
             reason = (f"a repeat trial after restart by {self.restart_method} differs from the first by {diff:.3g}: "
                       "the restart does not restore the initial state")
+            if snapshot and self.kind == "cs":
+                self.restart()
+                self._set_no_rollback(True)
+                same_flag = float(np.max(np.abs(self._simulate(probe, zeros, k) - first)))
+                if same_flag <= tolerance:
+                    reason = (f"the FMU does not honour noSetFMUStatePriorToCurrentPoint = false: after a snapshot "
+                              f"restore a trial stepped with false differs from the fresh one (stepped with true) by "
+                              f"{diff:.3g}, stepped with true it reproduces it")
+                    self.rollback = f"NOT honoured: {reason}; trials restart without snapshots, stepped with true"
+                else:
+                    self.rollback = ("not decided: the snapshot restore itself does not reproduce the fresh trial "
+                                     f"(difference {same_flag:.3g} when stepped with true)")
             if self.restart_method == "reinstantiate" and self._auto_restart:
                 # even a fresh instance differs: the FMU itself is not repeatable (identification reports it)
                 self.restart_reason += f"; WARNING: {reason} (the FMU's trials are not repeatable)"
                 break
             self._degrade(reason)
+        self._set_no_rollback(self.restart_method != "snapshot")
         self._needs_restart = True
 
     # -- trials --------------------------------------------------------------------------------------------
@@ -469,6 +525,11 @@ class FmuInstance:
         return y
 
     # -- bookkeeping ---------------------------------------------------------------------------------------
+    @property
+    def unzip_directory(self) -> str:
+        """Where the FMU was extracted (deleted by :meth:`close`)."""
+        return self._tmp
+
     def _info_extra(self) -> dict:
         return {}
 
@@ -482,7 +543,8 @@ class FmuInstance:
             restart_fallbacks=tuple(self.restart_fallbacks), kind=self.kind, restart_reason=self.restart_reason,
             input=self.input_port.name, disturbance=self.disturbance_port.name if self.disturbance_port else None,
             output=out.name, feedthrough=desc.feedthrough(out.name, self.input_port.name) if deps is not None else None,
-            output_dependencies=deps, generation_tool=desc.generation_tool, **self._info_extra(),
+            output_dependencies=deps, generation_tool=desc.generation_tool, input_attributes=self.input_attributes,
+            rollback=self.rollback, **self._info_extra(),
         )
 
     def close(self) -> None:

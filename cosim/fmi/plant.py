@@ -177,6 +177,19 @@ class FmuPlant(FmuInstance):
             self._trial_k = 0
             self._warn = WARNING_CALLBACK(self._native_warning)
 
+    def _set_no_rollback(self, value: bool) -> None:
+        self._no_rollback.value = bool(value) if self.fmi3 else int(value)
+
+    def plain_trial(self, u: np.ndarray, tau: np.ndarray | None = None) -> np.ndarray | str:
+        """The trial stepped independently of this adapter: a fresh fmpy instance with default arguments.
+
+        See :func:`smcilc.cosim.fmi.plain.plain_trial`; returns why it cannot run instead of the output
+        when it cannot (an FMU that may be instantiated only once per process, a failing fresh instance).
+        """
+        from smcilc.cosim.fmi.plain import plain_trial
+
+        return plain_trial(self, np.asarray(u, dtype=float), None if tau is None else np.asarray(tau, dtype=float))
+
     def write_outputs_to(self, memory: np.ndarray) -> bool:
         """Let every trial write ``y(1..N)`` straight into ``memory`` as the samples are produced.
 

@@ -236,3 +236,27 @@ def _is_settable(var: Variable) -> bool:
     if var.causality in SETTABLE_CAUSALITIES:
         return var.initial != "calculated"
     return var.initial in ("exact", "approx")
+
+
+def port_attributes(port: Port, settings: StartSettings) -> dict:
+    """The declared scale of a port's element: ``name``, ``nominal``, ``min``, ``max``, ``unit`` and ``start``.
+
+    ``start`` is the scenario's start value when ``start_values`` sets the variable, else the declared start
+    (the element's, for an array); None where nothing is declared or it is not a number.
+    """
+    var = port.variable
+    start = None
+    given = [values for v, values in settings.instantiated if v.value_reference == var.value_reference]
+    if given:
+        start = given[0][port.index if len(given[0]) > port.index else 0]
+    elif var.start not in (None, ""):
+        parts = var.start.split()
+        start = parts[port.index if len(parts) > port.index else 0]
+    try:
+        start = None if start is None else float(start)
+    except (TypeError, ValueError):
+        start = None
+    if start is not None and not math.isfinite(start):
+        start = None
+    return {"name": port.name, "nominal": var.nominal, "min": var.min, "max": var.max, "unit": var.unit,
+            "start": start}
