@@ -3,8 +3,9 @@
 :func:`initial_scenario` checks the chosen variables against the model description, picks the
 kind (co-simulation when declared, else model exchange), the sample time and horizon from the
 default experiment, then runs two short probe trials on the FMU -- ``u = 0`` and a step of the
-identification amplitude -- so that the reference has a size the plant reaches: a smooth rise
-``y0 + A (1 - cos(pi (t - t0) / T)) / 2`` over the horizon T from the free response's first value
+starting identification amplitude (the input's declared nominal, else its start, else 1:
+:meth:`smcilc.cosim.ilc.amplitude.InputRange.initial`) -- so that the reference has a size the plant
+reaches: a smooth rise ``y0 + A (1 - cos(pi (t - t0) / T)) / 2`` over the horizon T from the free response's first value
 y0, with A half the step response's change over the horizon.  The law is P-type ILC with
 ``gamma = "auto"``; the number of trials is predicted: H is identified from the FMU exactly as
 ``smcilc run`` does, the gain designed by the same rule, and the lifted error recursion
@@ -99,11 +100,11 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
         horizon = int(round((de["stop_time"] - (de["start_time"] or 0.0)) / de["step_size"]))
         horizon = min(max(horizon, 10), MAX_HORIZON)
     t0 = float(de["start_time"] or 0.0)
-    amplitude = 1.0
     cls = FmuPlant if kind == "cs" else MePlant
     plant = cls(fmu, input=input, disturbance=disturbance or None, output=output, step_size=step,
-                allow_local_output=allow_local_output, start_time=t0, probe_amplitude=amplitude)
+                allow_local_output=allow_local_output, start_time=t0, probe_amplitude="auto")
     with plant:
+        amplitude = plant.probe_amplitude
         free = plant.trial(np.zeros(horizon))
         stepped = plant.trial(np.full(horizon, amplitude))
         info = plant.info()
@@ -138,7 +139,10 @@ def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
         scenario = load_scenario(fh.name)
     finally:
         os.unlink(fh.name)
-    ident = identify_plant(scenario, plant)
+    try:
+        ident = identify_plant(scenario, plant)
+    except InputError as exc:  # name the scenario being written, not its temporary copy
+        raise InputError(str(exc).replace(fh.name, str(out))) from None
     y_d, _ = reference(scenario, plant, ident.relative_degree)
     e = y_d - ident.free_response
     try:
@@ -183,7 +187,8 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         *(["allow_local_output = true"] if allow_local_output else []),
         f"step_size = {step!r}"
         + ("" if desc.default_experiment["step_size"] else "            # chosen here: the FMU declares none"),
-        f"identification_amplitude = {amplitude!r}     # size of the impulses that identify H (the operating range)",
+        "identification_amplitude = \"auto\"     # impulses that identify H: auto (from the input's nominal, range, "
+        "start and the response) or a number",
         "# start_values = { }                     # parameters before initialisation; arrays as nested lists",
         *([f"# solver = \"{info.solver}\"; tolerance = {info.tolerance!r}   (model exchange integration)"]
           if kind == "me" else []),

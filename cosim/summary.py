@@ -31,6 +31,28 @@ def summary_table(results: Iterable) -> str:
                          "diverged"], rows)
 
 
+def identification_lines(info: dict, ident: dict) -> list[str]:
+    """The run summary's lines on how the plant was identified: amplitude, noise floor, rollback, self-checks."""
+    lines = []
+    if "amplitude_source" in ident:  # identifications before issue 19 recorded neither
+        lines.append(f"identification amplitude {ident['amplitude']:g} ({ident['amplitude_source']}); "
+                     f"noise floor {ident['noise']['described']}")
+    rollback = info.get("rollback", "")
+    if rollback.startswith("not honoured: "):
+        lines.append(f"NOTE: the FMU does not honour noSetFMUStatePriorToCurrentPoint = false "
+                     f"({rollback.removeprefix('not honoured: ')}): trials restart by {info['restart_method']}, "
+                     "stepped with true")
+    if ident.get("reads", {}).get("perturb"):
+        reads = ident["reads"]
+        lines.append(f"NOTE: start-of-step reads differ from end-of-step reads by {reads['max_abs_difference']:.3g} "
+                     f"(allowed {reads['allowance']:.3g}): {reads['note']}")
+    if ident.get("feedthrough_note"):
+        lines.append(f"WARNING: {ident['feedthrough_note']}")
+    if ident.get("stepping_warning"):
+        lines.append(f"WARNING: {ident['stepping_warning']}")
+    return lines
+
+
 def run_summary(result) -> str:
     """What ``smcilc run`` prints under the table: the plant, wall time, identified assumptions and gain safety."""
     from smcilc.cosim.ilc.lifted import format_bytes  # scipy: not needed by the CLI's other commands
@@ -53,8 +75,7 @@ def run_summary(result) -> str:
              f"superposition error {ident['superposition_rel_error']:.2g} ({linear})",
              f"lifted model: {ident['structure']} H of {format_bytes(ident['H_bytes'])} ({ident['structure_reason']}); "
              f"prediction error {ident['prediction_rel_error']:.2g}"]
-    if ident.get("feedthrough_note"):
-        lines.append(f"WARNING: {ident['feedthrough_note']}")
+    lines += identification_lines(info, ident)
     safety = result.manifest["gains"].get("safety")
     if safety is not None:
         verdict = "safe" if safety["safe"] else "UNSAFE" + (

@@ -79,6 +79,13 @@ def _theta(result: CampaignResult) -> tuple[np.ndarray, str]:
     return theta, "measured for trial 0 by two u = 0 probe trials (verify), unknown for later trials"
 
 
+def stepping_mismatch(check: dict) -> dict:
+    """``{"stepping_mismatch": difference / allowance}`` while the stepping self-check differs, else ``{}``."""
+    if check.get("status") != "differs":
+        return {}
+    return {"stepping_mismatch": check["max_abs_difference"] / max(check["allowance"], float(np.finfo(float).tiny))}
+
+
 def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     """Keyword arguments of ``optim.VerificationData`` for a campaign run with signals kept.
 
@@ -103,7 +110,7 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
                         "prediction_rel_error": ident.prediction_error,
                         "repeatability_max_abs": ident.repeatability, "amplitude": ident.amplitude,
                         **({"shifted_impulse_rel_error": max(ident.toeplitz_error, ident.causality_error)}
-                           if ident.structure == "toeplitz" else {})},
+                           if ident.structure == "toeplitz" else {}), **stepping_mismatch(ident.stepping_check)},
         scenario=scenario.name,
         hashes={"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)},
     )

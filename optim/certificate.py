@@ -231,6 +231,8 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
         if growth is not None else not_applicable("co-simulation: RMS trend consistent with the convergence verdict",
                                                   "(17)", "cosim_consistent", "no convergence verdict for this law."),
     ]
+    if "stepping_mismatch" in data.identification:  # the stepping self-check's warning stands
+        checks.append(cosim_checks.check_stepping(data.identification["stepping_mismatch"]))
     answers: dict[str, Any] = {name: decide(checks, name) for name in ANSWERS}
     answers["transient_growth"] = (growth.to_dict() if growth is not None
                                    else {"factor": math.nan, "trial": None, "detail": "not applicable"})

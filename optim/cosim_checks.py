@@ -25,7 +25,8 @@ from smcilc.optim.check import Check, not_applicable, status_of
 from smcilc.optim.powers import TransientGrowth
 from smcilc.optim.structured import is_structured, lifted_abs
 
-__all__ = ["check_lifted_model", "check_outcome", "check_prediction", "cosim_outcome", "model_tolerance"]
+__all__ = ["check_lifted_model", "check_outcome", "check_prediction", "check_stepping", "cosim_outcome",
+           "model_tolerance"]
 
 _SAFETY = 10.0
 _FLOOR = 1e-10
@@ -231,4 +232,27 @@ def check_outcome(outcome: dict[str, Any] | None, converges: Check, growth: Tran
                 + ("consistent with convergence and the transient growth." if ok else
                    ("the campaign DIVERGED although Theorem 1 holds." if diverged else
                     f"the error grew {excess:.3g} x beyond the transient-growth bound."))),
+    )
+
+
+STEPPING = "co-simulation: identification's trial equals plain fmpy stepping of a fresh instance"
+
+
+def check_stepping(mismatch: float) -> Check:
+    """The stepping self-check's warning as a failed check: the plant the tool identified is not the FMU's.
+
+    Listed only while the warning stands (``stepping_mismatch`` in the identification data): then no
+    co-simulated evidence can make ``cosim_consistent`` yes, since every trial came from the same stepping.
+
+    Parameters
+    ----------
+    mismatch : float
+        Largest difference between identification's first trial and the plain fmpy trial, over its allowance.
+    """
+    return Check(
+        name=STEPPING, equation="-", answer="cosim_consistent", status=status_of(mismatch <= 1.0),
+        values={"difference_over_allowance": float(mismatch)}, tolerance=1.0,
+        detail=(f"Identification's first trial differs from a fresh instance stepped by plain fmpy by {mismatch:.3g} x "
+                "the noise allowance: the campaign's trials are not the FMU's, whatever they agree with."
+                if mismatch > 1.0 else "Identification's first trial equals plain fmpy stepping."),
     )

@@ -37,7 +37,7 @@ __all__ = ["ARRAY_FIELDS", "VerificationData", "array_sha256", "inputs_digest"]
 
 ARRAY_FIELDS = ("H", "e0", "K", "z0", "e", "u", "theta", "theta_hat")
 _IDENT_KEYS = ("superposition_rel_error", "prediction_rel_error", "repeatability_max_abs", "amplitude",
-               "shifted_impulse_rel_error")
+               "shifted_impulse_rel_error", "stepping_mismatch")
 
 
 def array_sha256(a: Any) -> str:
@@ -125,7 +125,9 @@ class VerificationData:
     identification : dict
         ``superposition_rel_error``, ``prediction_rel_error``, ``repeatability_max_abs``,
         ``amplitude`` and (Toeplitz H) ``shifted_impulse_rel_error`` of the identification (empty:
-        uncertainty not known, taken as 0 and said so).
+        uncertainty not known, taken as 0 and said so); ``stepping_mismatch`` only while the stepping
+        self-check's warning stands (identification's first trial differs from plain fmpy stepping of a fresh
+        instance: the difference over its allowance, > 1).
     scenario : str
         Scenario name.
     hashes : dict

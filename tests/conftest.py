@@ -106,3 +106,11 @@ def faulty_fmu(tmp_path_factory, faulty_library):
     from hostile import faulty_entries, pack_fmu
 
     return pack_fmu(tmp_path_factory.mktemp("faulty") / "faulty.fmu", faulty_entries(faulty_library))
+
+
+@pytest.fixture(scope="session")
+def identification_fmus(tmp_path_factory):
+    """The FMUs of the identification tests (tests/identification_fmus.py), by name."""
+    from identification_fmus import build_all
+
+    return build_all(tmp_path_factory.mktemp("identification"))

@@ -457,10 +457,10 @@ class FmuInstance:
                 self._set_no_rollback(True)
                 same_flag = float(np.max(np.abs(self._simulate(probe, zeros, k) - first)))
                 if same_flag <= tolerance:
-                    reason = (f"the FMU does not honour noSetFMUStatePriorToCurrentPoint = false: after a snapshot "
-                              f"restore a trial stepped with false differs from the fresh one (stepped with true) by "
-                              f"{diff:.3g}, stepped with true it reproduces it")
-                    self.rollback = f"NOT honoured: {reason}; trials restart without snapshots, stepped with true"
+                    evidence = (f"after a snapshot restore a trial stepped with false differs from the fresh "
+                                f"instance's (stepped with true) by {diff:.3g}; stepped with true it reproduces it")
+                    reason = f"the FMU does not honour noSetFMUStatePriorToCurrentPoint = false ({evidence})"
+                    self.rollback = f"not honoured: {evidence}"
                 else:
                     self.rollback = ("not decided: the snapshot restore itself does not reproduce the fresh trial "
                                      f"(difference {same_flag:.3g} when stepped with true)")

@@ -587,6 +587,67 @@ def _stepping_check(plant: TrialPlant, u: np.ndarray, y: np.ndarray, eps: float)
                      "arguments" if ok else "check the restart and rollback notes of the plant, or report the FMU")}
 
 
+def _adjust(s: _Session, span: InputRange, draws: np.ndarray, tried: list[float], how: str, state: tuple
+            ) -> tuple:
+    """Grow or shrink the amplitude (auto) until the response stands out of the floor and superposition holds.
+
+    A response too close to the floor (whose superposition term is known only now) grows the impulse, and so
+    does a superposition residual that grows more slowly than the response from the smaller amplitude
+    (absolute noise: quantisation, a solver's absolute tolerance); a residual growing as fast or faster (a
+    nonlinearity) shrinks it.  ``state`` and the result are ``(block, floor, sup, sup_low, threshold)`` and
+    ``how``; ``tried`` gets every amplitude run.
+    """
+    blk, floor, sup, sup_low, threshold = state
+    grown = shrunk = 0
+    cursor = blk
+    block_trials = BLOCK_TRIALS - (0 if s.n // 2 else 1) - 1  # the free response is known
+    while True:
+        standing_ok = _standing(blk, floor) * NOISE_FRACTION >= 1.0
+        if standing_ok and sup <= threshold:
+            break
+        scaling = _rel(blk.residual, blk.residual_low) if np.any(blk.residual_low) else math.inf
+        grow = not standing_ok or (scaling < SECOND_AMPLITUDE_RATIO and not shrunk)
+        if grow:
+            bigger = span.grown(blk.amplitude)
+            if bigger is None or grown >= MAX_GROWTH:
+                break
+            s.plan(block_trials)
+            candidate = _block(s, blk.aligned.degree, bigger, draws, blk.omega_raw)
+            result = (candidate, *_superposition(s, candidate))
+            tried.append(bigger)
+            grown += 1
+            better = _standing(candidate, result[1]) >= 2.0 * _standing(blk, floor) or result[2] <= result[4]
+            if not better:
+                break  # the floor grows with the response: a larger impulse does not help
+            blk, floor, sup, sup_low, threshold = result
+            cursor = blk
+            how += f"; grown to {bigger:g} (" + ("the superposition residual does not grow with the amplitude: noise"
+                                                 if standing_ok else "the response too close to the floor") + ")"
+            continue
+        if shrunk >= MAX_SHRINK or _largest(cursor.response_low) * NOISE_FRACTION < floor.value:
+            break  # the response at a tenth would stand too close to the floor
+        smaller = cursor.amplitude / SECOND_AMPLITUDE_RATIO
+        s.plan(block_trials)
+        cursor = _block(s, blk.aligned.degree, smaller, draws, blk.omega_raw)
+        result = (cursor, *_superposition(s, cursor))
+        tried.append(smaller)
+        shrunk += 1
+        if result[2] <= result[4]:
+            blk, floor, sup, sup_low, threshold = result
+            how += f"; shrunk to {smaller:g}, where the superposition test holds"
+            break
+    if shrunk and sup > threshold:
+        how += (f"; the superposition test fails down to {tried[-1]:g} too: H is a local linearisation at "
+                f"{blk.amplitude:g}")
+    return blk, floor, sup, sup_low, threshold, how
+
+
+def _standing(blk: _Block, floor: NoiseFloor) -> float:
+    """How many times the noise floor the impulse response stands above it."""
+    response = _largest(blk.impulse_raw - blk.omega_raw)
+    return response / floor.value if floor.value > 0 else math.inf
+
+
 def _markov_end(probe: RelativeDegree, blk: _Block) -> np.ndarray:
     """``g_0`` from the probe's first sample, ``g_1, g_2, ...`` from the block's end-of-step trials."""
     return np.concatenate([[probe.markov[0]], (blk.impulse_raw - blk.omega_raw) / blk.amplitude])
@@ -651,11 +712,7 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float | str = 1.0, se
     if probe.degree is None:
         raise _no_response(s, probe, span, auto, how)
     if auto:
-        a, r, eps = probe.tried[-1]
-        how = f"auto: started at {how}" + (f", grown to {a:g}" if len(probe.tried) > 1 else "")
-        how += (f"; response {r:.3g} = {r / eps:.3g} x the noise floor" if eps > 0 else f"; response {r:.3g}")
-        if r * NOISE_FRACTION < eps:
-            how += f" (less than the {1 / NOISE_FRACTION:g} x wanted: no larger impulse helped or was allowed)"
+        how = f"auto: started at {how}" + (f", grown to {probe.amplitude:g}" if len(probe.tried) > 1 else "")
     draws = np.random.default_rng(seed).standard_normal((2, n))
     tried = [t[0] for t in probe.tried]
     degree, a = probe.degree, probe.amplitude
@@ -673,23 +730,16 @@ def identify(plant: TrialPlant, n_samples: int, amplitude: float | str = 1.0, se
     floor, sup, sup_low, sup_threshold = _superposition(s, blk)
     reads = _compare_reads(probe, end_y, free_end, floor.value)
     stepping = _stepping_check(plant, end_u, end_y, floor.value)
-    cursor, cursor_floor = blk, floor
-    while auto and sup > sup_threshold and len(tried) - len(probe.tried) < MAX_SHRINK:
-        if _largest(cursor.response_low) * NOISE_FRACTION < cursor_floor.value:
-            break  # the response at a tenth would stand too close to the floor
-        smaller = cursor.amplitude / SECOND_AMPLITUDE_RATIO
-        s.plan(block_trials - 1)
-        cursor = _block(s, degree, smaller, draws, blk.omega_raw)
-        cursor_floor, trial_sup, trial_low, trial_threshold = _superposition(s, cursor)
-        tried.append(smaller)
-        if trial_sup <= trial_threshold:
-            blk, floor, sup, sup_low, sup_threshold = cursor, cursor_floor, trial_sup, trial_low, trial_threshold
-            a = smaller
-            how += f"; shrunk to {a:g}, where the superposition test holds"
-            break
-    if auto and len(tried) > len(probe.tried) and a == probe.amplitude:
-        how += (f"; the superposition test fails down to {tried[-1]:g} too: H is a local linearisation at "
-                f"{a:g}")
+    if auto:
+        blk, floor, sup, sup_low, sup_threshold, how = _adjust(s, span, draws, tried, how,
+                                                              (blk, floor, sup, sup_low, sup_threshold))
+        a = blk.amplitude
+        standing = _standing(blk, floor)
+        how += f"; response {standing * floor.value:.3g} = {standing:.3g} x the noise floor"
+        if standing * NOISE_FRACTION < 1.0:
+            how += (f" (less than the {1 / NOISE_FRACTION:g} x wanted: "
+                    + ("the declared range allows no larger impulse)" if span.grown(max(tried)) is None else
+                       "a larger impulse did not help)"))
     # the final floor decides the relative degree again, on end-of-step reads for d >= 1
     eps = floor.value
     threshold = SAFETY * 2.0 * eps / a
