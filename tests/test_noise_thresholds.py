@@ -1,7 +1,9 @@
-"""Linearity and relative-degree thresholds scale with the measured noise floor (issue 9, item 6).
+"""Linearity and relative-degree thresholds scale with the measured noise floor (issue 9, item 6; issue 19).
 
 The plants here are continuous-time ODEs integrated between samples by scipy's variable-step RK45 (zero-order
-hold on u): a linear plant then breaks superposition by the solver's error, not by a nonlinearity.
+hold on u): a linear plant then breaks superposition by the solver's error, not by a nonlinearity.  The floor is
+measured from the trials (repeatability, the superposition residual at a tenth of the amplitude, rounding of the
+output's variation), and the automatic amplitude grows or shrinks on what it measures.
 """
 
 from __future__ import annotations
@@ -10,7 +12,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from smcilc.cosim.ilc.identify import ROUNDING, SOLVER_ERROR_FACTOR, identify, noise_floor
+from smcilc.cosim.ilc.amplitude import InputRange
+from smcilc.cosim.ilc.identify import NoResponseError, identify
+from smcilc.cosim.ilc.noise import OFFSET_ULPS, ROUNDING, SOLVER_ERROR_FACTOR, NoiseFloor, rounding, solver_error
 
 
 class OdePlant:
@@ -40,20 +44,93 @@ def friction(t, x, u):
     return [x[1], u - 0.5 * x[1] - 0.3 * np.tanh(x[1] / 0.05)]
 
 
-def test_noise_floor_takes_the_largest_source():
-    assert noise_floor(0.0, None, 2.0) == 2.0 * ROUNDING
-    assert noise_floor(1e-3, 1e-6, 2.0) == 1e-3
-    assert noise_floor(0.0, 1e-6, 2.0) == pytest.approx(SOLVER_ERROR_FACTOR * 2e-6, rel=1e-15)
+class StaticPlant:
+    """``y(t + 1) = f(u(t))`` (memoryless, one sample late) plus seeded measurement noise."""
+
+    def __init__(self, f, noise=0.0):
+        self.f, self.noise, self.rng = f, noise, np.random.default_rng(1)
+
+    def trial(self, u, tau=None, k=0, sample="end"):
+        y = np.concatenate([[0.0], self.f(u[:-1])]) if sample == "start" else self.f(u)
+        return y + self.noise * self.rng.standard_normal(u.size)
 
 
-def test_linear_plant_under_a_variable_step_solver_is_linear_at_its_tolerance():
+def test_noise_floor_takes_the_largest_measured_term():
+    assert rounding(0.0, 288.15) == OFFSET_ULPS * np.spacing(288.15)  # an offset costs ulps, not 1e4 eps x 288
+    assert rounding(2.0, 1.0) == pytest.approx(2.0 * ROUNDING + OFFSET_ULPS * np.spacing(1.0), rel=1e-15)
+    assert solver_error(None, 5.0) == 0.0 and solver_error(1e-6, 5.0) == pytest.approx(SOLVER_ERROR_FACTOR * 5e-6)
+    floor = NoiseFloor(repeatability=1e-3, superposition=2e-3, rounding=1e-12, solver=0.0)
+    assert floor.value == 2e-3 and floor.source == "superposition"
+
+
+def test_linear_plant_under_a_variable_step_solver_is_linear_at_its_measured_floor():
     with_tol = identify(OdePlant(spring), 20, tolerance=1e-6)
     assert with_tol.linear and with_tol.summary()["H_label"] == "linear"
     assert with_tol.superposition_error > 1e-9  # a fixed 1e-9 threshold calls this plant nonlinear
-    # told nothing about the solver, the floor is the rounding of exact arithmetic: the solver error shows
+    # told nothing about the solver, the floor is measured: the superposition residual at a tenth of the amplitude
     without = identify(OdePlant(spring), 20)
-    assert not without.linear and without.superposition_error > without.superposition_threshold
-    assert with_tol.solver_tolerance == 1e-6 and with_tol.noise_floor > 1e5 * without.noise_floor
+    assert without.linear and without.noise["source"] == "superposition"
+    assert without.noise["superposition"] > 100 * without.noise["rounding"]
+    assert with_tol.solver_tolerance == 1e-6 and with_tol.noise_floor > without.noise_floor
+
+
+def test_a_quadratic_term_is_not_taken_for_noise():
+    """Its residual at a tenth of the amplitude is small enough to count as noise, but it grows 100 times over
+    the tenfold amplitude where noise grows at most 10 times: nonlinear."""
+    quadratic = identify(StaticPlant(lambda u: u + 1e-3 * u**2), 20)
+    assert quadratic.noise["superposition"] > 0  # counted as noise at a tenth ...
+    assert not quadratic.linear and quadratic.superposition_error > 2 * quadratic.superposition_threshold
+    assert quadratic.superposition_error == pytest.approx(10 * quadratic.superposition_error_low, rel=0.2)  # relative
+    assert identify(StaticPlant(lambda u: 1.0 * u), 20).linear
+
+
+def test_auto_amplitude_grows_until_the_response_stands_out():
+    plant = StaticPlant(lambda u: 1e-5 * u, noise=1e-7)  # an impulse of 1 moves y by 1e-5: 25 x the noise
+    ident = identify(plant, 20, "auto", input_range=InputRange(name="u"))
+    assert ident.amplitude == 100.0 and list(ident.amplitudes_tried) == [1.0, 10.0, 100.0]
+    assert 1e-5 * ident.amplitude >= 1e3 * ident.noise_floor > 1e-5 * ident.amplitude / 10  # and not at 10
+    assert ident.linear and ident.amplitude_source.startswith("auto: started at 1")
+    # the declared range caps it: the nearer bound of [-20, 200] is 20, where the response is short of 1e3 x
+    capped = identify(StaticPlant(lambda u: 1e-5 * u, noise=1e-7), 20, "auto",
+                      input_range=InputRange(name="u", min=-20.0, max=200.0))
+    assert capped.amplitude == 20.0 and "the declared range allows no larger impulse" in capped.amplitude_source
+
+
+def test_auto_amplitude_stops_growing_when_the_floor_grows_with_the_response():
+    """A solver tolerance of 1e-3 puts the floor at 1 % of any response: no amplitude gets 1000 x above it."""
+    ident = identify(OdePlant(spring), 20, "auto", tolerance=1e-3, input_range=InputRange(name="u"))
+    assert ident.amplitude == 1.0 and list(ident.amplitudes_tried) == [1.0, 10.0]
+    assert "a larger impulse did not help" in ident.amplitude_source
+
+
+def test_auto_amplitude_shrinks_where_a_smooth_nonlinearity_fades_into_the_noise():
+    saturating = StaticPlant(np.tanh, noise=1e-7)
+    assert not identify(saturating, 20, 1.0).linear
+    ident = identify(StaticPlant(np.tanh, noise=1e-7), 20, "auto", input_range=InputRange(name="u"))
+    assert ident.amplitude == pytest.approx(0.01) and ident.linear and "shrunk to 0.01" in ident.amplitude_source
+
+
+def test_an_output_is_constant_only_if_two_amplitudes_leave_it_unmoved():
+    """A dead zone of 5 hides an impulse of 1 but not one of 10: not constant; auto finds the response."""
+    dead_zone = StaticPlant(lambda u: np.sign(u) * np.maximum(np.abs(u) - 5.0, 0.0))
+    with pytest.raises(NoResponseError) as err:
+        identify(dead_zone, 20, 1.0)
+    assert not err.value.constant and "identification_amplitude = 10 (that impulse stands out" in str(err.value)
+    assert "impulses of 1 and 10 at t = 0" in str(err.value) and "within the noise floor's reach" in str(err.value)
+    assert identify(dead_zone, 20, "auto", input_range=InputRange(name="u")).amplitude == 10.0
+    with pytest.raises(NoResponseError) as err:
+        identify(StaticPlant(lambda u: 0.0 * u + 3.0), 20, 1.0)
+    assert err.value.constant and "bit-identical to the free response" in str(err.value)
+
+
+def test_refusal_names_what_was_tried_the_floor_and_the_next_step():
+    with pytest.raises(NoResponseError) as err:
+        identify(StaticPlant(lambda u: 1e-9 * u, noise=1e-6), 20, 1.0)
+    text = str(err.value)
+    for part in ("impulses of 1 and 10 at t = 0 (explicit: identification_amplitude = 1)", "move y(0..20) by at most",
+                 "from the largest difference between identical trials", "next: a larger identification_amplitude",
+                 "another output", "a longer horizon"):
+        assert part in text, text
 
 
 def test_nonlinear_plant_stays_nonlinear_at_the_solver_tolerance():

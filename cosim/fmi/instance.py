@@ -416,13 +416,6 @@ class FmuInstance:
     def _set_no_rollback(self, value: bool) -> None:
         """The ``noSetFMUStatePriorToCurrentPoint`` of the next doStep calls (co-simulation only)."""
 
-    def _restart_tolerance(self, first: np.ndarray) -> float:
-        """How far a repeat may differ and still be equal: rounding of the output (module docstring)."""
-        if not first.size:
-            return 0.0
-        variation = float(np.max(first) - np.min(first))
-        return RESTART_ULPS * float(np.spacing(np.max(np.abs(first)))) + RESTART_VARIATION * variation
-
     def _check_restart(self, n: int, k: int | str) -> None:
         """Run a probe trial fresh and after a restart; fall back until the repeat reproduces it.
 
@@ -434,7 +427,7 @@ class FmuInstance:
         probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
         self._set_no_rollback(True)
         first = self._simulate(probe, zeros, k)
-        tolerance = self._restart_tolerance(first)
+        tolerance = restart_tolerance(first)
         while True:
             self.restart()
             snapshot = self.restart_method == "snapshot"
@@ -567,6 +560,18 @@ class FmuInstance:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def restart_tolerance(first: np.ndarray) -> float:
+    """How far a repeat of the trial ``first`` may differ and still be equal: rounding of the output.
+
+    :data:`RESTART_ULPS` units in the last place of its largest magnitude plus :data:`RESTART_VARIATION` of its
+    variation -- not of its offset: a restart that leaves 1e-11 K on an output of 288 K varying by 1e-3 K differs.
+    """
+    if not first.size:
+        return 0.0
+    variation = float(np.max(first) - np.min(first))
+    return RESTART_ULPS * float(np.spacing(np.max(np.abs(first)))) + RESTART_VARIATION * variation
 
 
 def port_row(ports: list[Port]) -> tuple[list[int], list[int], dict[str, int]]:

@@ -426,6 +426,7 @@ def _probe(s: _Session, amplitude: float, auto: bool, span: InputRange) -> Relat
     free = s.run(zeros, "start")
     s.repeat(free, s.run(zeros, "start"))
     tried: list[tuple[float, float, float]] = []
+    runs: list[tuple[float, np.ndarray, NoiseFloor]] = []
     a = amplitude
     while True:
         impulse = zeros.copy()
@@ -434,15 +435,17 @@ def _probe(s: _Session, amplitude: float, auto: bool, span: InputRange) -> Relat
         response = _largest(y - free)
         floor = s.floor(response)
         tried.append((a, response, floor.value))
+        runs.append((a, y, floor))
+        if len(tried) >= 2 and response > 0 and tried[-2][1] > 0:
+            ratio, before = response / floor.value, tried[-2][1] / tried[-2][2]
+            if ratio < 2.0 * before:  # the floor grows with the response (a solver): a larger impulse does not help
+                a, y, floor = runs[-2]
+                break
         if not auto or response * NOISE_FRACTION >= floor.value or len(tried) > MAX_GROWTH:
             break
         bigger = span.grown(a)
         if bigger is None:
             break
-        if len(tried) >= 2 and response > 0 and tried[-2][1] > 0:
-            ratio, before = response / floor.value, tried[-2][1] / tried[-2][2]
-            if ratio < 2.0 * before:  # the floor grows with the response (a solver): a larger impulse does not help
-                break
         s.plan(1)
         a = bigger
     markov = (y - free) / a
@@ -470,17 +473,18 @@ def _no_response(s: _Session, probe: RelativeDegree, span: InputRange, auto: boo
         level = f" (y = {free[0]:.6g} throughout)" if np.all(free == free[0]) else ""
         return NoResponseError(
             f"the output is the same whatever the input: impulses of {amplitudes} at t = 0 leave y(0..{n}) "
-            f"bit-identical to the free response{level}; choose an output that depends on the input", constant=True)
-    best = max(tried, key=lambda t: t[1] / t[2] if t[2] > 0 else math.inf)
-    a, response, floor_value = best
+            f"bit-identical to the free response{level}; choose an output that depends on the input, or a longer "
+            f"horizon if its response starts after y({n})", constant=True)
     steps = []
     if auto:
+        a, response, floor_value = max(tried, key=lambda t: t[1] / t[2] if t[2] > 0 else math.inf)
         if span.grown(tried[-1][0]) is None:
             steps.append(f"the declared range {span.describe_range()} allows no larger impulse")
         else:
             steps.append("a larger identification_amplitude")
     else:
-        bigger = [t for t in tried if t[0] > a and t[1] > SAFETY * 2.0 * t[2]]
+        a, response, floor_value = tried[0]
+        bigger = [t for t in tried[1:] if t[0] > a and t[1] > SAFETY * 2.0 * t[2]]
         steps.append(f"identification_amplitude = {bigger[0][0]:g} (that impulse stands out of the noise)" if bigger
                      else f"a larger identification_amplitude (or \"auto\"), within the declared range "
                           f"{span.describe_range()}")
@@ -609,14 +613,15 @@ def _adjust(s: _Session, span: InputRange, draws: np.ndarray, tried: list[float]
         grow = not standing_ok or (scaling < SECOND_AMPLITUDE_RATIO and not shrunk)
         if grow:
             bigger = span.grown(blk.amplitude)
-            if bigger is None or grown >= MAX_GROWTH:
-                break
+            if bigger is None or grown >= MAX_GROWTH or (not standing_ok and bigger in tried):
+                break  # no larger impulse allowed, or the probe found it no better
             s.plan(block_trials)
             candidate = _block(s, blk.aligned.degree, bigger, draws, blk.omega_raw)
             result = (candidate, *_superposition(s, candidate))
             tried.append(bigger)
             grown += 1
-            better = _standing(candidate, result[1]) >= 2.0 * _standing(blk, floor) or result[2] <= result[4]
+            improved = _standing(candidate, result[1]) >= 2.0 * _standing(blk, floor)
+            better = improved or (standing_ok and result[2] <= result[4])
             if not better:
                 break  # the floor grows with the response: a larger impulse does not help
             blk, floor, sup, sup_low, threshold = result
