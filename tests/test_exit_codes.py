@@ -44,7 +44,7 @@ def test_plant_failure_exits_3_naming_trial_and_sample(tmp_path, capsys):
     assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 3
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
-    assert "identification trial 1 of 10, sample t=0: doStep returned Error" in err and "not the sample time" in err
+    assert "identification trial 1 of 13, sample t=0: doStep returned Error" in err and "not the sample time" in err
 
 
 def test_internal_error_exits_4_traceback_only_with_debug(monkeypatch, capsys, tmp_path):

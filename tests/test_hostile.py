@@ -60,7 +60,7 @@ class Kit:
 
     def fault(self, fault: str, **kwargs) -> list[str]:
         """A campaign whose FMU misbehaves; by default in doStep at sample 2 of campaign trial 1."""
-        kwargs.setdefault("after", 13)  # 2 restart-check probes, 10 identification trials, trial 0: then trial 1
+        kwargs.setdefault("after", 17)  # 2 restart-check probes, 13 identification trials, the stepping self-check, trial 0
         return ["run", str(self.scenario(self.fmu(), fault, **kwargs))]
 
     def instantiate_fault(self, code: int) -> list[str]:
@@ -178,7 +178,7 @@ CASES = [
     Case("closes_all_files", lambda k: k.fault("close_fds"), 3, ("ended the worker process",)),
     Case("writes_garbage", lambda k: k.fault("garbage"), 3, ("not a message",)),
     Case("crash_in_identification", lambda k: k.fault("segfault", after=4), 3,
-         ("SIGSEGV", "identification trial 3 of 10")),
+         ("SIGSEGV", "identification trial 3 of 13")),
     Case("error_in_initialisation", lambda k: k.fault("error", step=-1, after=0), 3, ("initialisation failed",)),
     Case("hang_in_initialisation", lambda k: k.fault("hang", step=-1, after=0, extra_plant="trial_timeout = 1"), 3,
          ("trial timeout of 1 s while opening the FMU",)),

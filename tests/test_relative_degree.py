@@ -150,7 +150,7 @@ def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
 
 def test_an_output_that_does_not_respond_to_the_input_is_refused(tmp_path, test_fmu_paths, capsys):
     path = scenario_file(tmp_path, test_fmu_paths["no_response", 2], P_AUTO, 3, name="no_response")
-    with pytest.raises(InputError, match="output 'y' does not respond to input 'u'"):
+    with pytest.raises(InputError, match="output 'y', input 'u': the output is the same whatever the input"):
         run_campaign(load_scenario(path))
     out = tmp_path / "never"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 2

@@ -47,7 +47,7 @@ def test_plant_failure_writes_finished_trials_and_resume_gives_identical_files(t
     """The FMU returns an error status in a campaign trial; a fresh worker on --resume does not hit it again."""
     clean, faulty = tmp_path / "clean.toml", tmp_path / "faulty.toml"
     clean.write_text(scenario_text(faulty_fmu, "none", trials=8, law=LAWS[law]))
-    faulty.write_text(scenario_text(faulty_fmu, "error", after=17, trials=8, law=LAWS[law]))  # 10 identification trials
+    faulty.write_text(scenario_text(faulty_fmu, "error", after=21, trials=8, law=LAWS[law]))  # 13 identification trials, 1 self-check
     assert main(["run", str(clean), "--out", str(tmp_path / "a"), "--quiet", "--in-process"]) == 0
     out = tmp_path / "b"
     assert main(["run", str(faulty), "--out", str(out), "--quiet"]) == 3
@@ -157,12 +157,12 @@ def test_resume_refuses_another_scenario_or_fmu(tmp_path, faulty_fmu, capsys):
     fmu = tmp_path / "plant.fmu"
     shutil.copy(faulty_fmu, fmu)
     path = tmp_path / "s.toml"
-    path.write_text(scenario_text(fmu, "error", after=14, trials=8))
+    path.write_text(scenario_text(fmu, "error", after=18, trials=8))
     out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 3
     capsys.readouterr()
     other = tmp_path / "other.toml"
-    other.write_text(scenario_text(fmu, "error", after=14, trials=9))
+    other.write_text(scenario_text(fmu, "error", after=18, trials=9))
     assert main(["run", str(other), "--out", str(out), "--quiet", "--resume"]) == 2
     assert "the checkpoint is of another campaign" in capsys.readouterr().err
     assert main(["run", str(path), "--out", str(out), "--quiet", "--resume", "--metrics-only"]) == 2
@@ -180,7 +180,7 @@ def test_resume_refuses_another_scenario_or_fmu(tmp_path, faulty_fmu, capsys):
 def test_changed_limits_do_not_block_a_resume(tmp_path, faulty_fmu):
     """A trial that timed out continues once the timeout is raised: the limits are not part of the campaign."""
     path = tmp_path / "s.toml"
-    path.write_text(scenario_text(faulty_fmu, "slow", after=14, trials=6, seconds=0.6,
+    path.write_text(scenario_text(faulty_fmu, "slow", after=18, trials=6, seconds=0.6,
                                   extra_plant="trial_timeout = 0.3"))
     out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 3

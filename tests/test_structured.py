@@ -111,12 +111,12 @@ def test_dense_memory_ceiling(monkeypatch):
 
 # -- identification -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", LINEAR_PLANTS)
-def test_lti_plant_gets_a_toeplitz_operator_from_ten_trials(fmu_paths, specs, name):
+def test_lti_plant_gets_a_toeplitz_operator_from_thirteen_trials(fmu_paths, specs, name):
     spec, n = specs[name], 300
     with FmuPlant(fmu_paths[name, 3]) as fmu:
         plant = CountingPlant(fmu)
         ident = identify(plant, n)
-    assert plant.trials == ident.trials == 10  # 3 relative-degree probes + 7
+    assert plant.trials == ident.trials == 13  # 3 relative-degree probes + 10
     assert isinstance(ident.H, ToeplitzOperator) and ident.structure == "toeplitz"
     h = markov_parameters(spec.A, spec.Bu, spec.C, n)
     np.testing.assert_allclose(ident.H.markov, h, rtol=0, atol=1e-12 * np.max(np.abs(h)))
@@ -133,7 +133,7 @@ def test_time_varying_plant_falls_back_to_dense_H(time_varying_fmu):
         plant = CountingPlant(fmu)
         ident = identify(plant, n)
         forced = identify(fmu, n, structure="toeplitz")
-    assert isinstance(ident.H, DenseOperator) and plant.trials == ident.trials == n + 8
+    assert isinstance(ident.H, DenseOperator) and plant.trials == ident.trials == n + 11
     assert ident.linear and not ident.time_invariant  # linear in u, but the shifted impulse differs
     assert ident.toeplitz_error > 0.1 and "time-invariance test failed" in ident.structure_reason
     assert ident.prediction_error < 1e-12  # the dense H predicts a random input exactly
@@ -154,7 +154,7 @@ def test_dense_fallback_beyond_the_ceiling_is_an_input_error(time_varying_fmu, m
     assert message.startswith("N = 40: the plant failed the time-invariance test (superposition error")
     assert "so H needs a dense 40 x 40 matrix of 12.5 KiB, above the ceiling of 10.2 KiB" in message
     assert 'lifted_model = "toeplitz"' in message
-    assert plant.trials == 10  # refused before the remaining N - 2 impulse trials
+    assert plant.trials == 13  # refused before the remaining N - 2 impulse trials
 
 
 def test_nonlinear_plant_stays_dense(fmu_paths):

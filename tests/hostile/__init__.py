@@ -71,9 +71,9 @@ def scenario_text(fmu: Path, fault: str = "none", step: int = 2, after: int = 0,
                   extra_plant: str = "", seconds: float = 0.0, law: str = 'kind = "p"\ngamma = 0.5') -> str:
     """A scenario running the faulty FMU; the fault fires at ``step`` the ``after + 1``-th time it is reached.
 
-    Opening runs 2 probe trials (the restart check) and identification 10 more (3 relative-degree probes, then
-    7 for a Toeplitz H of this linear plant), so ``after = 12 + k`` faults in campaign trial ``k`` (without an
-    observer).
+    Opening runs 2 probe trials (the restart check) and identification 13 more (3 relative-degree probes, then
+    10 for a Toeplitz H of this linear plant), then the stepping self-check steps a second instance once (the
+    count is process-wide), so ``after = 16 + k`` faults in campaign trial ``k`` (without an observer).
     """
     return (f"trials = {trials}\nhorizon = {horizon}\n[plant]\nfmu = \"{fmu}\"\ndisturbance = \"tau\"\n"
             f"start_values = {{ fault = {FAULTS[fault]}, fault_step = {step}, fault_after = {after}, "
