@@ -60,7 +60,7 @@ class Kit:
 
     def fault(self, fault: str, **kwargs) -> list[str]:
         """A campaign whose FMU misbehaves; by default in doStep at sample 2 of campaign trial 1."""
-        kwargs.setdefault("after", 17)  # 2 restart-check probes, 13 identification trials, the stepping self-check, trial 0
+        kwargs.setdefault("after", 17)  # 2 restart probes, 13 identification trials, the self-check, trial 0
         return ["run", str(self.scenario(self.fmu(), fault, **kwargs))]
 
     def instantiate_fault(self, code: int) -> list[str]:
