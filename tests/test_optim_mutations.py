@@ -220,3 +220,18 @@ def test_mutation_trend(nominal):
     assert status(bad, "theorem1") == "pass" and status(bad, "trend") == "fail"
     diverged = certify(NORMAL_H, sim, law="p", design_law="p", diverged_at=20)
     assert status(diverged, "trend") == "fail"
+
+
+def test_mutation_stepping(nominal):
+    """The stepping self-check's warning (identification's trial differs from plain fmpy stepping of a fresh
+    instance) fails cosim_consistent; without it the check is not listed and the sound campaign stays yes."""
+    from smcilc.optim.cosim_checks import STEPPING, check_stepping
+
+    sim, cert = nominal
+    assert STEPPING not in {c.name for c in cert.checks} and cert.answers["cosim_consistent"]["answer"] == "yes"
+    kwargs = data_kwargs(sim, NORMAL_H, law="p", design_law="p")
+    kwargs["identification"] = {**kwargs["identification"], "stepping_mismatch": 3.0}
+    warned = verify(VerificationData(**kwargs))
+    assert warned.check(STEPPING).status == "fail" and not warned.passed
+    assert warned.answers["cosim_consistent"]["answer"] == "no"
+    assert check_stepping(1.0).status == "pass" and check_stepping(1.0 + 1e-9).status == "fail"
