@@ -3,7 +3,9 @@
 - made by **pythonfmu** (FMI 2.0 co-simulation) and **pythonfmu3** (FMI 3.0) from ``tests/fmu_sources``:
   ``OffsetMap`` (a static map, offset / gain = 4.4e4, declared range), ``PressureActuator`` (FMI 3, input with a
   declared nominal of 1e4 Pa, an internal variable-step solver), ``LateLag`` (response 13 samples late),
-  ``ConstantOutput``, ``PerturbingRead`` (a read between setting the input and the step changes the trajectory);
+  ``ConstantOutput``, ``PerturbingRead`` (a read between setting the input and the step changes the trajectory)
+  and ``PerturbingReadNoFeedthrough``, the same FMU whose model description declares that the output depends on
+  no input directly (``dependencies=""``, patched into the archive as an exporter would write it);
 - ``RollbackLag2`` / ``RollbackLag3``: neither pythonfmu 0.7 nor pythonfmu3 0.3 passes
   ``noSetFMUStatePriorToCurrentPoint`` to the Python ``do_step`` (their wrappers call ``do_step(t, h)``), so
   this one is the project's generated C source of ``tests/data/rollback_lag.toml`` (FMI 2.0 and 3.0, with state
@@ -77,6 +79,21 @@ def build_all(out: Path) -> dict[str, str]:
     for name, version in PYTHON_FMUS.items():
         builder = Builder2 if version == 2 else Builder3
         paths[name] = str(builder.build_FMU(SOURCES / f"{name}.py", dest=out / f"{name}.fmu"))
+    paths["PerturbingReadNoFeedthrough"] = str(declare_no_feedthrough(Path(paths["PerturbingRead"]),
+                                                                      out / "PerturbingReadNoFeedthrough.fmu"))
     for version in (2, 3):
         paths[f"RollbackLag{version}"] = str(build_rollback_fmu(version, out))
     return paths
+
+
+def declare_no_feedthrough(fmu: Path, path: Path) -> Path:
+    """A copy of an FMI 2 ``fmu`` whose outputs declare ``dependencies=""`` (no direct dependency on an input)."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                assert text.count('<Unknown index="2"/>') == 1
+                data = text.replace('<Unknown index="2"/>', '<Unknown index="2" dependencies=""/>').encode()
+            dst.writestr(item, data)
+    return path

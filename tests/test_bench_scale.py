@@ -25,7 +25,7 @@ def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
     rows = report["campaigns"]
     assert [(r["law"], r["N"]) for r in rows] == [(law, n) for law in TINY.laws for n in TINY.sizes]
     for r in [*rows, report["target"], report["target_single_thread_blas"]]:
-        assert r["structure"] == "toeplitz" and r["identification_trials"] == 10 and r["trial_loop"] == "native"
+        assert r["structure"] == "toeplitz" and r["identification_trials"] == 13 and r["trial_loop"] == "native"
         assert r["peak_rss_mb"] >= r["rss_before_mb"] > 0 and r["trials_run"] == r["trials"]
     assert report["target"]["trials_run"] == 3 and report["target_single_thread_blas"]["single_thread_blas"]
     last = text.rstrip("\n").splitlines()[-3:]

@@ -24,7 +24,8 @@ from smcilc.fmus.spec import load_spec
 
 # FMU -> (input, output) as a new user would pass them to `smcilc init`
 LEARNS = {"OffsetMap": ("altitude", "temperature"), "PressureActuator": ("dp", "position"), "LateLag": ("u", "y"),
-          "PerturbingRead": ("torque", "speed"), "RollbackLag2": ("u", "y"), "RollbackLag3": ("u", "y")}
+          "PerturbingRead": ("torque", "speed"), "PerturbingReadNoFeedthrough": ("torque", "speed"),
+          "RollbackLag2": ("u", "y"), "RollbackLag3": ("u", "y")}
 
 
 def rollback_markov(n: int) -> np.ndarray:
@@ -70,10 +71,13 @@ def test_export_is_identified_and_learns_from_init(identification_fmus, tmp_path
     elif name == "LateLag":  # y(t+1) = 0.8 y(t) + 0.5 u(t - 12)
         assert ident["relative_degree"] == 13 and ident["alignment"].startswith("u(t) -> y(t+13)")
         np.testing.assert_allclose(H, 0.5 * 0.8 ** np.arange(H.size), rtol=1e-12)
-    elif name == "PerturbingRead":  # a read between set and doStep kicks the speed; end reads do not
+    elif name.startswith("PerturbingRead"):  # a read between set and doStep kicks the speed; end reads do not
         reads = ident["reads"]
         assert reads["perturb"] and reads["max_abs_difference"] > 1e6 * reads["allowance"]
         assert "end-of-step trials only" in reads["note"] and "start-of-step reads differ" in text
+        declared = name.endswith("NoFeedthrough")
+        assert ident["declared_feedthrough"] is (False if declared else None) and not ident["feedthrough_note"]
+        assert ("g_0 = 0 by that declaration" if declared else "g_0 from the probes' first sample") in reads["note"]
         a = math.exp(-0.5)
         assert ident["relative_degree"] == 1
         np.testing.assert_allclose(H, (1 - a) * a ** np.arange(H.size), rtol=1e-12)
@@ -82,7 +86,7 @@ def test_export_is_identified_and_learns_from_init(identification_fmus, tmp_path
         assert "noSetFMUStatePriorToCurrentPoint = false" in plant["restart_fallbacks"][0]
         assert "does not honour noSetFMUStatePriorToCurrentPoint = false" in text
         np.testing.assert_allclose(H, rollback_markov(H.size), rtol=1e-12)
-    if name != "PerturbingRead":
+    if not name.startswith("PerturbingRead"):
         assert not ident["reads"]["perturb"] and ident["reads"]["max_abs_difference"] == 0.0
 
 
@@ -156,3 +160,19 @@ def test_restart_tolerance_scales_with_the_variation_not_the_offset():
     tol = restart_tolerance(first)
     assert tol < 1e-11 < 1e-12 * 288.15  # a restart off by 1e-11 K is caught; the offset rule let it pass
     assert tol >= 16 * np.spacing(288.15) and restart_tolerance(first + 1e3) > tol
+
+
+def test_identification_through_a_worker_runs_the_rollback_and_stepping_checks(identification_fmus, tmp_path):
+    """A plant hosted by a worker process (the paper reproduction's way): the self-check is a forwarded call."""
+    from smcilc.cosim.campaign import identify_plant
+    from smcilc.cosim.fmi.worker import WorkerPlant
+
+    path = tmp_path / "rollback.toml"
+    path.write_text(f'trials = 2\nhorizon = 10\n[plant]\nfmu = "{identification_fmus["RollbackLag3"]}"\n'
+                    '[reference]\nkind = "expression"\nexpression = "t"\n[law]\nkind = "p"\ngamma = 0.5\n')
+    scenario = load_scenario(path)
+    with WorkerPlant(scenario) as worker:
+        ident = identify_plant(scenario, worker)
+        assert worker.info().restart_method == "reset" and worker.info().rollback.startswith("not honoured")
+    assert ident.stepping_check["status"] == "agrees"
+    np.testing.assert_allclose(ident.H.markov, rollback_markov(10), rtol=1e-12)

@@ -398,7 +398,7 @@ class WorkerPlant:
         self._check_alive()
         _send(self._sock, b"A", name.encode())
         value = self._value(self.trial_timeout, f"reading plant attribute {name!r}")
-        if isinstance(value, _Callable):
+        if isinstance(value, tuple) and value == _CALLABLE:
             return lambda *args, **kwargs: self._call(name, *args, **kwargs)
         return value
 
@@ -589,8 +589,9 @@ class WorkerPlant:
         return str(self.config.fmu) if self.config.bundled is None else f"bundled plant {self.config.bundled!r}"
 
 
-class _Callable:
-    """Marker: the attribute the master asked for is a method (call it through ``C`` messages)."""
+_CALLABLE = ("smcilc.cosim.fmi.worker", "callable")
+"""What the worker answers when the attribute asked for is a method (call it through ``C`` messages): a plain
+value, since the worker runs as ``__main__`` and a class of its own would not unpickle in the master."""
 
 
 # -- the worker's side -------------------------------------------------------------------------------------
@@ -699,7 +700,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 _send(sock, b"V", pickle.dumps(progress))
             elif kind == b"A":
                 value = getattr(plant, payload.decode())
-                _send(sock, b"V", pickle.dumps(_Callable() if callable(value) else value))
+                _send(sock, b"V", pickle.dumps(_CALLABLE if callable(value) else value))
             elif kind == b"C":
                 name, args, kwargs = pickle.loads(payload)
                 _send(sock, b"V", pickle.dumps(getattr(plant, name)(*args, **kwargs)))
