@@ -19,7 +19,7 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
-from smcilc.fmus.build import compile_binary
+from smcilc.fmus.build import compile_binary, zip_dir
 from smcilc.fmus.generate import write_source_fmu
 from smcilc.fmus.spec import load_spec
 
@@ -61,12 +61,9 @@ def build_rollback_fmu(version: int, out: Path) -> Path:
         assert text.count(old) == 1, f"the FMI {version} template changed: {old.strip()[:60]!r} not found once"
         text = text.replace(old, new)
     wrapper.write_text(text)
-    compile_binary(source, spec, version)
+    compile_binary(source, spec.name, version)
     path = out / f"RollbackLag{version}.fmu"
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        for file in sorted(source.rglob("*")):
-            if file.is_file():
-                zf.write(file, file.relative_to(source).as_posix())
+    zip_dir(source, path)
     return path
 
 
