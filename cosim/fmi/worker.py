@@ -243,7 +243,8 @@ class _InFlight:
 
     Words: a token that changes at every publication (written last), the integer label, the kind of label
     (0: no trial in flight -- the zeroed mapping's state --, -1: the integer, else 1 + the text's length), the
-    trial's length; then the text.
+    trial's length (negative: its outputs are not written to the progress array, so the sample reached is not
+    known); then the text.
     """
 
     WORDS, TEXT = 4, 120
@@ -255,7 +256,7 @@ class _InFlight:
         self.text = np.frombuffer(shared, dtype=np.uint8, count=self.TEXT, offset=8 * self.WORDS)
         self.progress = progress  # the worker's: the output array the plant writes sample by sample, or None
 
-    def __call__(self, label: int | str | None, n: int) -> None:
+    def __call__(self, label: int | str | None, n: int, tracked: bool = True) -> None:
         """Publish the trial ``label`` of ``n`` samples as started (None: the plant's trial call ended)."""
         w = self.words
         if label is None:
@@ -266,8 +267,8 @@ class _InFlight:
             w[2] = 1 + len(data)
         else:
             w[1], w[2] = int(label), self._INTEGER
-        w[3] = n
-        if label is not None and self.progress is not None and n <= self.progress.size:
+        w[3] = n if tracked else -n
+        if label is not None and tracked and self.progress is not None and n <= self.progress.size:
             self.progress[:n] = np.nan  # the master finds the sample reached as the first NaN
         w[0] += 1
 
@@ -504,7 +505,7 @@ class WorkerPlant:
         self._check_alive()
         _send(self._sock, b"A", name.encode())
         value = self._value(self.trial_timeout, f"reading plant attribute {name!r}")
-        if isinstance(value, _Callable):
+        if isinstance(value, tuple) and value == _CALLABLE:
             return lambda *args, **kwargs: self._call(name, *args, **kwargs)
         return value
 
@@ -647,11 +648,11 @@ class WorkerPlant:
 
     def _where(self, k: int | str, n: int | None) -> tuple[str, int | None]:
         _, label, length = self._arrays.flight.read()  # the trial in flight now, as the worker last published it
-        k, n = (label, length) if label is not None else (k, n)
+        k, n = (label, abs(length)) if label is not None else (k, n)
         if n is None:  # not a trial: k names what the worker was doing
             return f"while {k}", None
         sample = None
-        if self._progress and n:
+        if self._progress and n and not (label is not None and length < 0):
             pending = np.flatnonzero(np.isnan(self._arrays.y[:n]))
             sample = int(pending[0]) if pending.size else n - 1
         return f"during {trial_name(k)}, sample t={'?' if sample is None else sample} of {n}", sample
@@ -705,8 +706,9 @@ class WorkerPlant:
         return str(self.config.fmu) if self.config.bundled is None else f"bundled plant {self.config.bundled!r}"
 
 
-class _Callable:
-    """Marker: the attribute the master asked for is a method (call it through ``C`` messages)."""
+_CALLABLE = ("smcilc.cosim.fmi.worker", "callable")
+"""What the worker answers when the attribute asked for is a method (call it through ``C`` messages): a plain
+value, since the worker runs as ``__main__`` and a class of its own would not unpickle in the master."""
 
 
 # -- the worker's side -------------------------------------------------------------------------------------
@@ -823,7 +825,7 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 _send(sock, b"V", pickle.dumps(progress))
             elif kind == b"A":
                 value = getattr(plant, payload.decode())
-                _send(sock, b"V", pickle.dumps(_Callable() if callable(value) else value))
+                _send(sock, b"V", pickle.dumps(_CALLABLE if callable(value) else value))
             elif kind == b"C":
                 name, args, kwargs = pickle.loads(payload)
                 _send(sock, b"V", pickle.dumps(getattr(plant, name)(*args, **kwargs)))
