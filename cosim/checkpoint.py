@@ -31,6 +31,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import stat
 import time
 import zipfile
@@ -144,6 +145,7 @@ class Checkpoint:
         self._rows = 0  # signal rows already in the journal files
         self._key: str | None = None
         self._fmu: str | None = None
+        self._saved: int | None = None  # the trials of the last checkpoint written or loaded
 
     @property
     def exists(self) -> bool:
@@ -153,9 +155,13 @@ class Checkpoint:
     def start(self, scenario: Scenario, keep_signals: bool, info, identification: Identification) -> None:
         """Begin a fresh checkpoint of a campaign on the FMU ``info`` describes (the identification is written now)."""
         self.remove()
-        self.folder.mkdir(parents=True, exist_ok=True)
-        self._key, self._fmu, self._rows = scenario_key(scenario, keep_signals), info.sha256, 0
-        _write_identification(self.folder / "identification.npz", identification)
+        self._key, self._fmu, self._rows, self._saved = scenario_key(scenario, keep_signals), info.sha256, 0, None
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            with _naming(self.folder / "identification.npz"):
+                _write_identification(self.folder / "identification.npz", identification)
+        except OSError as exc:
+            raise self._write_error(exc, Path(exc.filename), None) from None
 
     def due(self, k: int) -> bool:
         """True when the last checkpoint is older than the interval (``k``: the trials done)."""
@@ -165,10 +171,30 @@ class Checkpoint:
         """Write ``state`` atomically (signal rows appended first, ``state.json`` last)."""
         if self._key is None:
             raise RuntimeError("Checkpoint.save before Checkpoint.start or load")
+        try:
+            self._save(state, wall_s)
+        except OSError as exc:
+            raise self._write_error(exc, Path(exc.filename) if exc.filename else self.folder, self._saved) from None
+        self._saved = state.k
+        self._last = time.monotonic()
+
+    def _write_error(self, exc: OSError, path: Path, saved: int | None) -> CheckpointError:
+        """One line for a failed checkpoint write: the file, why, the space left, what stands."""
+        try:
+            free = f"{shutil.disk_usage(self.folder.parent).free / 2**20:.1f} MiB free"
+        except OSError:
+            free = "free space unknown"
+        kept = (f"the checkpoint of trial {saved} stands" if saved is not None else "no checkpoint was kept")
+        return CheckpointError(f"{path}: {exc.strerror or exc} while writing the checkpoint ({free}): the previous "
+                               f"result set is intact and {kept}; free some space, then rerun"
+                               + (" with --resume" if saved is not None else ""))
+
+    def _save(self, state: CampaignState, wall_s: float) -> None:
         k = state.k
         for name, rows in state.signals.items():
             if rows.shape[0]:
-                with open(self.folder / f"{name}.f64", "r+b" if self._rows else "wb") as fh:
+                journal = self.folder / f"{name}.f64"
+                with _naming(journal), open(journal, "r+b" if self._rows else "wb") as fh:
                     fh.truncate(self._rows * rows.shape[1] * 8)
                     fh.seek(0, os.SEEK_END)
                     fh.write(np.ascontiguousarray(rows[self._rows:k]).tobytes())
@@ -179,7 +205,7 @@ class Checkpoint:
         numeric = {f"metric.{c}": v[:k] for c, v in state.metrics.items() if c != "phase"}
         optional = {"omega_next": state.omega_next, "z0": state.z0}
         arrays_name = f"state-{k}.npz"
-        with atomic_path(self.folder / arrays_name) as tmp, open(tmp, "wb") as fh:
+        with _naming(self.folder / arrays_name), atomic_path(self.folder / arrays_name) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, u=state.u, **numeric, **{f"law.{n}": v for n, v in arrays.items()},
                      **{n: v for n, v in optional.items() if v is not None})
             fh.flush()
@@ -189,11 +215,11 @@ class Checkpoint:
                "law_arrays": sorted(arrays), "has_law": state.law_state is not None,
                "phase": list(state.metrics["phase"][:k]), "signals": sorted(state.signals),
                "signal_rows": k, "wall_s": wall_s}
-        write_text_atomic(self.folder / "state.json", json.dumps(doc, default=_json_value) + "\n")
+        with _naming(self.folder / "state.json"):
+            write_text_atomic(self.folder / "state.json", json.dumps(doc, default=_json_value) + "\n")
         for old in self.folder.glob("state-*.npz"):  # only after the commit point names the new one
             if old.name != arrays_name:
                 old.unlink(missing_ok=True)
-        self._last = time.monotonic()
 
     def load(self, scenario: Scenario, keep_signals: bool, trials: int, n: int) -> tuple[CampaignState, Identification]:
         """Read the checkpoint of this campaign, checked to fit it (trials done, array shapes, signal rows).
@@ -277,7 +303,7 @@ class Checkpoint:
             what = f"{type(exc).__name__}: {exc}" if not isinstance(exc, KeyError) else f"no {exc.args[0]!r}"
             raise CheckpointError(f"{self.folder}: checkpoint unreadable ({what}); run without --resume to start "
                                   "afresh") from None
-        self._key, self._fmu, self._rows = key, doc.get("fmu_sha256"), k
+        self._key, self._fmu, self._rows, self._saved = key, doc.get("fmu_sha256"), k, k
         state = CampaignState(k=k, u=arrays["u"], v_prev=v_prev, omega_next=arrays.get("omega_next"),
                               gains=doc["gains"], z0=arrays.get("z0"), law_state=law_state, metrics=metrics,
                               signals=signals, wall_s=wall_s)
@@ -334,6 +360,17 @@ class Checkpoint:
                     os.unlink(entry.path)
         with contextlib.suppress(OSError):
             self.folder.rmdir()
+
+
+@contextlib.contextmanager
+def _naming(path: Path):
+    """Name ``path`` in an OSError that names no file (a write to an open file)."""
+    try:
+        yield
+    except OSError as exc:
+        if not exc.filename:
+            exc.filename = str(path)
+        raise
 
 
 def _own(entry: os.DirEntry) -> bool:

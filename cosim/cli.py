@@ -119,7 +119,8 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from smcilc.cosim.campaign import CampaignFailed, check_memory, disk_estimate, run_campaign, write_results
-    from smcilc.cosim.result_set import ResultSet, run_files
+    from smcilc.cosim.checkpoint import CheckpointError
+    from smcilc.cosim.result_set import OutputError, ResultSet, run_files
     from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
     from smcilc.cosim.summary import run_summary, summary_table
 
@@ -148,6 +149,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             where = "a checkpoint" if result_set.checkpoint.exists else "no checkpoint yet"
             raise KeyboardInterrupt(f"{where} in {out}; continue with --resume") from None
+        except (OutputError, CheckpointError):  # a write failed (a full disk): the last checkpoint stands
+            raise
         except BaseException:
             if not args.resume:  # bad input or a bug: nothing to resume
                 result_set.checkpoint.remove()

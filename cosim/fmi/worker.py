@@ -581,7 +581,11 @@ class WorkerPlant:
                 return pickle.loads(payload)
             if kind != b"U":
                 self._fail("protocol", f"the worker sent message {kind!r} during a job,", "running it", None)
-            on_update(pickle.loads(payload))
+            try:
+                on_update(pickle.loads(payload))
+            except BaseException:  # the job runs on and reads no message: end it with its worker
+                self._kill("the master stopped during a job")
+                raise
 
     def _check_alive(self) -> None:
         if self._dead is not None:
