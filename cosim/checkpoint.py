@@ -31,7 +31,6 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import stat
 import time
 import zipfile
@@ -43,7 +42,7 @@ import numpy as np
 
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.identify import Identification
-from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator
+from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator, format_bytes
 from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.atomic import atomic_path, write_text_atomic
 from smcilc.fmus.build import sha256_file
@@ -158,7 +157,9 @@ class Checkpoint:
         self._key, self._fmu, self._rows, self._saved = scenario_key(scenario, keep_signals), info.sha256, 0, None
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            with _naming(self.folder / "identification.npz"):
+            H = identification.H
+            nbytes = 8 * (H.markov.size if isinstance(H, ToeplitzOperator) else H.shape[0] ** 2) + 8192
+            with _naming(self.folder / "identification.npz", nbytes):
                 _write_identification(self.folder / "identification.npz", identification)
         except OSError as exc:
             raise self._write_error(exc, Path(exc.filename), None) from None
@@ -179,14 +180,16 @@ class Checkpoint:
         self._last = time.monotonic()
 
     def _write_error(self, exc: OSError, path: Path, saved: int | None) -> CheckpointError:
-        """One line for a failed checkpoint write: the file, why, the space left, what stands."""
-        try:
-            free = f"{shutil.disk_usage(self.folder.parent).free / 2**20:.1f} MiB free"
-        except OSError:
-            free = "free space unknown"
+        """One line for a failed checkpoint write: the file, why, the bytes it needs and the space left, what
+        stands (a checkpoint without a commit point is removed)."""
+        left = space_left(self.folder.parent)
+        if saved is None:
+            self.remove()
+        needs = getattr(exc, "smcilc_bytes", None)
+        size = "" if needs is None else f"it needs about {format_bytes(needs)}; "
         kept = (f"the checkpoint of trial {saved} stands" if saved is not None else "no checkpoint was kept")
-        return CheckpointError(f"{path}: {exc.strerror or exc} while writing the checkpoint ({free}): the previous "
-                               f"result set is intact and {kept}; free some space, then rerun"
+        return CheckpointError(f"{path}: {exc.strerror or exc} while writing the checkpoint ({size}{left}): the "
+                               f"previous result set is intact and {kept}; free some space, then rerun"
                                + (" with --resume" if saved is not None else ""))
 
     def _save(self, state: CampaignState, wall_s: float) -> None:
@@ -194,7 +197,8 @@ class Checkpoint:
         for name, rows in state.signals.items():
             if rows.shape[0]:
                 journal = self.folder / f"{name}.f64"
-                with _naming(journal), open(journal, "r+b" if self._rows else "wb") as fh:
+                mode = "r+b" if self._rows else "wb"
+                with _naming(journal, (k - self._rows) * rows.shape[1] * 8), open(journal, mode) as fh:
                     fh.truncate(self._rows * rows.shape[1] * 8)
                     fh.seek(0, os.SEEK_END)
                     fh.write(np.ascontiguousarray(rows[self._rows:k]).tobytes())
@@ -205,9 +209,12 @@ class Checkpoint:
         numeric = {f"metric.{c}": v[:k] for c, v in state.metrics.items() if c != "phase"}
         optional = {"omega_next": state.omega_next, "z0": state.z0}
         arrays_name = f"state-{k}.npz"
-        with _naming(self.folder / arrays_name), atomic_path(self.folder / arrays_name) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, u=state.u, **numeric, **{f"law.{n}": v for n, v in arrays.items()},
-                     **{n: v for n, v in optional.items() if v is not None})
+        saved = {"u": state.u, **numeric, **{f"law.{n}": v for n, v in arrays.items()},
+                 **{n: v for n, v in optional.items() if v is not None}}
+        nbytes = sum(np.asarray(v).nbytes for v in saved.values()) + 300 * len(saved)
+        with _naming(self.folder / arrays_name, nbytes), atomic_path(self.folder / arrays_name) as tmp, \
+                open(tmp, "wb") as fh:
+            np.savez(fh, **saved)
             fh.flush()
             os.fsync(fh.fileno())
         doc = {"format": FORMAT, "scenario_key": self._key, "fmu_sha256": self._fmu, "k": k, "arrays": arrays_name,
@@ -215,8 +222,9 @@ class Checkpoint:
                "law_arrays": sorted(arrays), "has_law": state.law_state is not None,
                "phase": list(state.metrics["phase"][:k]), "signals": sorted(state.signals),
                "signal_rows": k, "wall_s": wall_s}
-        with _naming(self.folder / "state.json"):
-            write_text_atomic(self.folder / "state.json", json.dumps(doc, default=_json_value) + "\n")
+        text = json.dumps(doc, default=_json_value) + "\n"
+        with _naming(self.folder / "state.json", len(text)):
+            write_text_atomic(self.folder / "state.json", text)
         for old in self.folder.glob("state-*.npz"):  # only after the commit point names the new one
             if old.name != arrays_name:
                 old.unlink(missing_ok=True)
@@ -363,14 +371,23 @@ class Checkpoint:
 
 
 @contextlib.contextmanager
-def _naming(path: Path):
-    """Name ``path`` in an OSError that names no file (a write to an open file)."""
+def _naming(path: Path, nbytes: float):
+    """Name the file being written (not its temporary name) and the bytes it needs in an OSError."""
     try:
         yield
     except OSError as exc:
-        if not exc.filename:
-            exc.filename = str(path)
+        exc.filename, exc.smcilc_bytes = str(path), nbytes
         raise
+
+
+def space_left(folder: Path) -> str:
+    """``"1.2 MiB free"`` on the file system of ``folder``, or that no file can be created there (no inodes)."""
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return "free space unknown"
+    free = f"{format_bytes(st.f_bavail * st.f_frsize)} free"
+    return f"{free}, but no file can be created there (no free inodes)" if st.f_files and not st.f_favail else free
 
 
 def _own(entry: os.DirEntry) -> bool:

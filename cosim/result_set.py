@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smcilc.cosim.checkpoint import Checkpoint
+from smcilc.cosim.checkpoint import Checkpoint, space_left
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.stop_signals import deferred
 from smcilc.fmus.atomic import atomic_path
@@ -511,7 +511,7 @@ class ResultSet:
             hint = "; free some space, then rerun" + (" with --resume" if self.command == "run"
                                                       and self.checkpoint.exists else "")
             raise OutputError(f"{target}: {exc.strerror or exc} while writing it (it needs about "
-                              f"{_format_bytes(size)}; {_format_bytes(free_bytes(self.path))} free): {kept}"
+                              f"{_format_bytes(size)}; {space_left(self.path)}): {kept}"
                               f"{hint if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ''}") from None
         return tmp
 
