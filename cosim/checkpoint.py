@@ -186,7 +186,7 @@ class Checkpoint:
         if saved is None:
             self.remove()
         needs = getattr(exc, "smcilc_bytes", None)
-        size = "" if needs is None else f"it needs about {format_bytes(needs)}; "
+        size = f"it needs about {format_bytes(needs)}; " if needs else ""
         kept = (f"the checkpoint of trial {saved} stands" if saved is not None else "no checkpoint was kept")
         return CheckpointError(f"{path}: {exc.strerror or exc} while writing the checkpoint ({size}{left}): the "
                                f"previous result set is intact and {kept}; free some space, then rerun"
