@@ -13,6 +13,7 @@ import dataclasses
 import io
 import json
 import os
+import stat
 import struct
 import tempfile
 import zipfile
@@ -90,7 +91,9 @@ class Kit:
         return self.gantry('kind = "paper_gantry"', f'kind = "expression"\nexpression = {json.dumps(text)}')
 
     def archive(self, mutate: Callable[[dict], dict] | None = None, raw: Callable[[bytes], bytes] | None = None,
-                **plant) -> list[str]:
+                in_process: bool = False, **plant) -> list[str]:
+        """A run of the faulty FMU's archive, changed; ``in_process`` for inputs refused before any native code
+        is loaded (the worker's way of relaying a refusal is exercised by the other cases)."""
         entries = faulty_entries(self.library)
         if mutate is not None:
             entries = mutate(entries)
@@ -98,7 +101,7 @@ class Kit:
         if raw is not None:
             fmu.write_bytes(raw(fmu.read_bytes()))
         extra = "\n".join(f'{k} = "{v}"' for k, v in plant.items())
-        return ["run", str(self.scenario(fmu, extra_plant=extra))]
+        return ["run", str(self.scenario(fmu, extra_plant=extra))] + (["--in-process"] if in_process else [])
 
 
 def _central(data: bytes, field: int, fmt: str, value: int, local_field: int | None = None) -> bytes:
@@ -155,6 +158,18 @@ def _bomb(entries: dict) -> dict:
     return {**entries, "resources/zeros.bin": bytes(24 << 20)}
 
 
+def _odd(*extra: tuple[str, int, bytes]) -> Callable[[dict], dict]:
+    """Entries added with a Unix file type and mode (``ZipInfo`` keys: :func:`hostile.pack_fmu` keeps them)."""
+    def mutate(entries: dict) -> dict:
+        added = {}
+        for name, mode, data in extra:
+            info = zipfile.ZipInfo(name)
+            info.create_system, info.external_attr = 3, mode << 16
+            added[info] = data
+        return {**entries, **added}
+    return mutate
+
+
 CASES = [
     # -- faulty FMUs compiled from C: the plant failed, exit 3 ------------------------------------------------
     Case("segfault", lambda k: k.fault("segfault"), 3, ("SIGSEGV", "trial 1, sample t=2 of 5")),
@@ -180,6 +195,8 @@ CASES = [
     Case("crash_in_identification", lambda k: k.fault("segfault", after=4), 3,
          ("SIGSEGV", "identification trial 3 of 13")),
     Case("error_in_initialisation", lambda k: k.fault("error", step=-1, after=0), 3, ("initialisation failed",)),
+    Case("hang_in_the_restart_check", lambda k: k.fault("hang", after=0, extra_plant="trial_timeout = 0.5"), 3,
+         ("trial timeout of 0.5 s during restart-check trial 1 (before identification trial 1 of 13), sample t=2",)),
     Case("hang_in_initialisation", lambda k: k.fault("hang", step=-1, after=0, extra_plant="trial_timeout = 1"), 3,
          ("trial timeout of 1 s while opening the FMU",)),
     Case("crash_in_instantiate", lambda k: k.instantiate_fault(1), 3, ("SIGSEGV", "while opening the FMU")),
@@ -211,6 +228,38 @@ CASES = [
          ("cannot load the binary",)),
     Case("only_model_exchange", lambda k: k.archive(_md("<CoSimulation", "<ModelExchange")), 2,
          ("plant.fmu",)),
+    Case("symlink_folder_then_a_file_under_it", lambda k: k.archive(_odd(("resources", stat.S_IFLNK | 0o777, b"/tmp"),
+                                                                         ("resources/evil.txt", stat.S_IFREG | 0o644,
+                                                                          b"x"))),
+         2, ("archive entry 'resources' is a symbolic link, not a file or folder",)),
+    Case("fifo_entry", lambda k: k.archive(_odd(("resources/pipe", stat.S_IFIFO | 0o644, b"")), in_process=True),
+         2,
+         ("'resources/pipe' is a FIFO",)),
+    Case("device_entry", lambda k: k.archive(_odd(("resources/tty", stat.S_IFCHR | 0o644, b"")), in_process=True),
+         2,
+         ("'resources/tty' is a character device",)),
+    Case("folder_with_data", lambda k: k.archive(_odd(("resources/", stat.S_IFDIR | 0o755, b"hidden")),
+                                                 in_process=True), 2,
+         ("'resources/' is a folder, but holds 6 bytes",)),
+    Case("entry_under_a_file", lambda k: k.archive(lambda e: _with(e, resources=b"a file", **{"resources/x.txt": b""}),
+                                                   in_process=True),
+         2, ("'resources/x.txt' lies under entry 'resources', which is a file",)),
+    Case("dot_in_entry_path", lambda k: k.archive(lambda e: _with(e, **{"resources/./x.txt": b""}), in_process=True),
+         2, ("'resources/./x.txt' has an empty or '.' component",)),
+    Case("output_aliases_the_input",
+         lambda k: k.archive(_md('name="y" valueReference="2"', 'name="y" valueReference="0"')), 2,
+         ("key 'plant.output': 'y' is an alias of the control input 'u' ('plant.input': value reference 0)",)),
+    Case("disturbance_aliases_the_input",
+         lambda k: k.archive(_md('name="tau" valueReference="1"', 'name="tau" valueReference="0"'), in_process=True),
+         2, ("key 'plant.disturbance': 'tau' is an alias of the control input 'u'", "distinct variables")),
+    Case("step_size_nan", lambda k: k.archive(_md('stepSize="1"', 'stepSize="nan"')), 2,
+         ("key 'plant.step_size': the FMU's DefaultExperiment stepSize is nan, not a positive number",)),
+    Case("step_size_negative", lambda k: k.archive(_md('stepSize="1"', 'stepSize="-0.5"'), in_process=True), 2,
+         ("DefaultExperiment stepSize is -0.5, not a positive number",)),
+    Case("fmi2_description_declaring_3",
+         lambda k: k.archive(_md('fmiVersion="2.0"', 'fmiVersion="3.0"'), in_process=True), 2,
+         ('plant.fmu: cannot read modelDescription.xml (fmiVersion="3.0", but its variables are FMI 2.0 '
+          "<ScalarVariable> elements)",)),
     Case("missing_variable", lambda k: k.archive(output="speed"), 2, ("no variable 'speed'", "plant.output")),
     Case("variable_not_an_input", lambda k: k.archive(input="y"), 2, ("'y'", "plant.input")),
     # -- scenarios and their files: bad input, exit 2 --------------------------------------------------------
