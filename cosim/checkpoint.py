@@ -262,6 +262,10 @@ class Checkpoint:
             _expect(path, "arrays", name, isinstance(name, str) and re.fullmatch(r"state-\d+\.npz", name) is not None,
                     "a file name state-<k>.npz beside it")
             arrays = _read_npz(self.folder / name)
+            _shape(self.folder / name, "u", arrays.get("u"), (n,))
+            for optional in ("omega_next", "z0"):
+                if optional in arrays:
+                    _shape(self.folder / name, optional, arrays[optional], (n,))
             metrics = {}
             for column, values in arrays.items():
                 if column.startswith("metric."):
@@ -290,10 +294,6 @@ class Checkpoint:
                                               "afresh")
                     rows[:k] = np.fromfile(journal, dtype=np.float64, count=k * n).reshape(k, n)
                 signals[signal] = rows
-            _shape(self.folder / name, "u", arrays.get("u"), (n,))
-            for optional in ("omega_next", "z0"):
-                if optional in arrays:
-                    _shape(self.folder / name, optional, arrays[optional], (n,))
             law_state = None
             if doc["has_law"]:
                 _expect(path, "gains", doc["gains"], isinstance(doc["gains"], dict)

@@ -214,14 +214,15 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from smcilc.cosim.result_set import ResultSet
     from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
     from smcilc.cosim.verification import CERTIFICATE_FILE, check_verifiable, verification_data, verification_files
-    from smcilc.optim import VerificationData, verify
-    from smcilc.reports.verification_report import render_report
 
     path = resolve_scenario(args.scenario)
     scenario = load_scenario(path)
     check_verifiable(scenario, path)
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
-    with ResultSet(out, command="verify", force=args.force) as result_set:
+    with ResultSet(out, command="verify", force=args.force) as result_set:  # refused before CasADi is loaded
+        from smcilc.optim import VerificationData, verify
+        from smcilc.reports.verification_report import render_report
+
         result = run_campaign(scenario, progress=not args.quiet)
         kwargs, theta_note = verification_data(result, path)
         data = VerificationData(**kwargs)

@@ -13,6 +13,7 @@ import dataclasses
 import io
 import json
 import os
+import shutil
 import stat
 import struct
 import tempfile
@@ -389,3 +390,271 @@ def test_the_fmu_cache_trusts_only_the_file_beside_its_record(tmp_path, specs):
     assert read_built(path) is None  # the FMU changed under its record: rebuild
     assert build_fmu(specs["gantry_x"], 2, tmp_path).sha256 == record.sha256
     os.remove(elsewhere)
+
+
+# -- the user's files: what a command finds in its folder is never lost ----------------------------------------
+GANTRY_FILE = str(bundled_scenarios()["gantry_nominal_p"])
+RUN = ["run", GANTRY_FILE, "--trials", "2", "--in-process"]  # the result set is the point, not the isolation
+SET = ("manifest.json", "metrics.csv", "signals.npz")
+
+
+@dataclasses.dataclass(frozen=True)
+class FolderCase:
+    """A folder as a command finds it: ``build(out, kit)`` fills it and returns the whole command line.
+
+    ``replaced``: the files of ``out`` the command may replace or remove (a previous smcilc set's); every other
+    file of the working folder must be there afterwards, byte for byte.
+    """
+
+    name: str
+    build: Callable
+    code: int
+    pattern: tuple[str, ...]
+    replaced: tuple[str, ...] = ()
+    after: Callable | None = None
+
+
+class FolderKit:
+    """What the folder builders use: a finished run's set and a failed run's checkpoint (session-wide)."""
+
+    def __init__(self, previous: Path, failed: Path, faulty: Path, inputs: Path) -> None:
+        self.previous, self.failed, self.faulty, self.inputs = previous, failed, faulty, inputs
+
+    def copy(self, source: Path, out: Path) -> Path:
+        shutil.copytree(source, out)
+        return out
+
+    def gantry(self, out: Path, old: str, new: str) -> list[str]:
+        path = self.inputs / "s.toml"
+        path.write_text(GANTRY.replace(old, new).replace('gamma = "proposed"', "gamma = 1000.0"))
+        return ["run", str(path), "--trials", "2", "--in-process", "--out", str(out)]
+
+    def verification(self, out: Path, manifest: bool = True) -> None:
+        out.mkdir()
+        (out / "certificate.json").write_text('{"format_version": 2, "passed": true}\n')
+        (out / "arrays.npz").write_bytes(b"PK\x05\x06" + bytes(18))
+        (out / "report.html").write_text("<html>verified</html>\n")
+        if manifest:
+            files = {n: {"bytes": (out / n).stat().st_size, "sha256": _sha256(out / n)}
+                     for n in ("certificate.json", "arrays.npz", "report.html")}
+            (out / "manifest.json").write_text(json.dumps({"command": "verify", "status": "completed",
+                                                           "files": files}))
+
+    def resume(self, out: Path, edit: Callable[[Path], None]) -> list[str]:
+        self.copy(self.failed, out)
+        edit(out / "checkpoint")
+        return ["run", str(self.faulty), "--out", str(out), "--resume"]
+
+    def recheck(self, out: Path, certificate: str, arrays: bytes | None = None) -> list[str]:
+        out.mkdir()
+        (out / "certificate.json").write_text(certificate)
+        if arrays is not None:
+            (out / "arrays.npz").write_bytes(arrays)
+        return ["verify", "--recheck", str(out / "certificate.json")]
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _state(edit: Callable[[dict], None]) -> Callable[[Path], None]:
+    def change(folder: Path) -> None:
+        doc = json.loads((folder / "state.json").read_text())
+        edit(doc)
+        (folder / "state.json").write_text(json.dumps(doc))
+    return change
+
+
+def _truncate(name: str) -> Callable[[Path], None]:
+    def change(folder: Path) -> None:
+        path = next(folder.glob(name))
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    return change
+
+
+def _users(out: Path, files: dict[str, str]) -> Path:
+    """The user's own files in ``out`` (name -> text; names may hold folders)."""
+    for name, text in files.items():
+        path = out / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return out
+
+
+def _run(out: Path, *extra: str) -> list[str]:
+    return [*RUN, "--out", str(out), *extra]
+
+
+def _forged(out: Path, k: FolderKit) -> list[str]:
+    _users(out, {"notes.txt": "mine", "sub/inner.txt": "mine too"})
+    (out.parent / "outside.txt").write_text("beside --out")
+    record = {"bytes": 4, "sha256": "0" * 64}
+    names = ("notes.txt", "sub/inner.txt", "../outside.txt", "/etc/hostname", "signals.npz", ".", "")
+    (out / "manifest.json").write_text(json.dumps({"files": dict.fromkeys(names, record)}))
+    return [*RUN, "--out", str(out)]
+
+
+def _another_campaigns_key(out: Path, k: FolderKit) -> list[str]:
+    from smcilc.cosim.checkpoint import scenario_key
+    from smcilc.cosim.scenario import load_scenario
+
+    other = k.inputs / "longer.toml"
+    other.write_text(Path(k.faulty).read_text().replace("horizon = 5", "horizon = 6"))
+    key = scenario_key(load_scenario(other), True)
+    args = k.resume(out, _state(lambda doc: doc.update(scenario_key=key)))
+    return [*args[:1], str(other), *args[2:]]
+
+
+def _verification_gone(out: Path) -> None:
+    assert not any((out / n).exists() for n in ("certificate.json", "arrays.npz", "report.html"))  # as a whole
+
+
+def _reference_from_the_set(out: Path, k: FolderKit) -> list[str]:
+    """The reference is a file of the set the run replaces (its learned input, exported as CSV): read first."""
+    k.copy(k.previous, out)
+    assert main(["export", str(out), "--format", "csv"]) == 0
+    csv = out / "feedforward.csv"
+    return k.gantry(out, 'kind = "paper_gantry"', f'kind = "csv"\ncsv = "{csv}"\ncolumn = "u"')
+
+
+def _users_reference(out: Path, k: FolderKit) -> list[str]:
+    _users(out, {"metrics.csv": "y_d\n" + "0.01\n" * 11})
+    return k.gantry(out, 'kind = "paper_gantry"', f'kind = "csv"\ncsv = "{out / "metrics.csv"}"\ncolumn = "y_d"')
+
+
+def _symlinked_result_name(out: Path, k: FolderKit) -> list[str]:
+    (k.inputs / "precious.csv").write_text("the user's\n")
+    out.mkdir()
+    (out / "metrics.csv").symlink_to(k.inputs / "precious.csv")
+    return [*RUN, "--out", str(out)]
+
+
+CERTIFICATE = {"format_version": 2, "inputs": {"arrays": {}}, "checks": [], "answers": {}, "required": ["converges"],
+               "margins": {}, "cosim": {}}
+
+FOLDER_CASES = [
+    # -- the result set deletes only its own files ----------------------------------------------------------
+    FolderCase("users_checkpoint_and_metrics",
+               lambda out, k: _run(_users(out, {"checkpoint/model.pt": "weights", "metrics.csv": "mine\n"})), 2,
+               ("out/checkpoint: holds 'model.pt', which smcilc did not write", "--force")),
+    FolderCase("users_metrics_at_a_result_name",
+               lambda out, k: _run(_users(out, {"metrics.csv": "mine\n"})), 2,
+               ("out/metrics.csv: exists and is not a file of an smcilc result set", "or pass --force")),
+    FolderCase("force_overwrites_the_names_of_the_set_only",
+               lambda out, k: _run(_users(out, {"checkpoint/model.pt": "w", "notes.txt": "n", "metrics.csv": "mine\n"}),
+                                   "--force"), 0, (), replaced=("metrics.csv",)),
+    FolderCase("symlink_at_a_result_name", _symlinked_result_name, 2, ("out/metrics.csv: exists and is not a file",)),
+    FolderCase("forged_manifest", _forged, 0, (), replaced=("manifest.json",)),
+    FolderCase("forged_manifest_on_the_users_metrics",
+               lambda out, k: _run(_users(out, {"metrics.csv": "mine\n", "manifest.json": json.dumps(
+                   {"files": {"metrics.csv": {"bytes": 5, "sha256": "0" * 64}}})})), 2,
+               ("out/metrics.csv: exists and is not a file of an smcilc result set",)),
+    FolderCase("reference_csv_of_the_previous_set", _reference_from_the_set, 0, (), replaced=(*SET, "feedforward.csv"),
+               after=lambda out: not (out / "feedforward.csv").exists() or pytest.fail("the old export stayed")),
+    FolderCase("users_reference_csv_at_a_result_name", _users_reference, 2, ("out/metrics.csv: exists and is not",)),
+    FolderCase("a_checkpoint_file", lambda out, k: _run(_users(out, {"checkpoint": "notes"})), 2,
+               ("out/checkpoint: holds a file (not a checkpoint folder)",)),
+    FolderCase("dangling_symlink_as_out",
+               lambda out, k: (out.symlink_to(out.parent / "nowhere"), [*RUN, "--out", str(out)])[1], 2,
+               ("out: the output folder is a symbolic link to", "which does not exist")),
+    # -- one command's set per folder -----------------------------------------------------------------------
+    FolderCase("run_into_a_verification", lambda out, k: (k.verification(out), [*RUN, "--out", str(out)])[1], 2,
+               ("holds the result set of `smcilc verify` (manifest.json)", "`smcilc run` does not mix",
+                "--force to replace that set as a whole")),
+    FolderCase("run_replaces_a_verification_as_a_whole",
+               lambda out, k: (k.verification(out), [*RUN, "--out", str(out), "--force"])[1], 0, (),
+               replaced=("certificate.json", "arrays.npz", "report.html", "manifest.json"),
+               after=_verification_gone),
+    FolderCase("run_into_an_old_verification",
+               lambda out, k: (k.verification(out, manifest=False), [*RUN, "--out", str(out), "--force"])[1], 2,
+               ("holds the result set of `smcilc verify` (certificate.json)", "remove that set first")),
+    FolderCase("verify_into_a_run", lambda out, k: (k.copy(k.previous, out),
+                                                    ["verify", GANTRY_FILE, "--out", str(out)])[1], 2,
+               ("holds the result set of `smcilc run` (manifest.json)", "`smcilc verify` does not mix")),
+    FolderCase("run_into_a_sweep", lambda out, k: _run(_users(out, {"sweep.json": "{}"})), 2,
+               ("holds the result set of `smcilc sweep` (sweep.json)",)),
+    FolderCase("run_into_a_regression",
+               lambda out, k: _run(_users(out, {"regress.json": "{}"})), 2,
+               ("holds the result set of `smcilc regress` (regress.json)",)),
+    # -- checkpoints: anything unreadable or unfitting is bad input, and stays where it is -----------------
+    FolderCase("truncated_checkpoint_arrays", lambda out, k: k.resume(out, _truncate("state-*.npz")), 2,
+               ("out/checkpoint: checkpoint unreadable (BadZipFile",)),
+    FolderCase("truncated_identification", lambda out, k: k.resume(out, _truncate("identification.npz")), 2,
+               ("out/checkpoint: checkpoint unreadable",)),
+    FolderCase("truncated_signal_journal", lambda out, k: k.resume(out, _truncate("u.f64")), 2,
+               ("out/checkpoint/u.f64: holds", "truncated?")),
+    FolderCase("checkpoint_not_an_object",
+               lambda out, k: k.resume(out, lambda f: (f / "state.json").write_text("[1, 2]")), 2,
+               ("state.json: not a checkpoint (a JSON list",)),
+    FolderCase("checkpoint_of_another_campaign_key_edited", _another_campaigns_key, 2,
+               ("array 'u' is float64 of shape (5,), this campaign needs numbers of shape (6,)",)),
+    FolderCase("checkpoint_arrays_outside", lambda out, k: k.resume(out, _state(
+        lambda doc: doc.update(arrays="../../elsewhere.npz"))), 2, ("state.json: key 'arrays': expected a file name",)),
+    FolderCase("checkpoint_past_the_last_trial", lambda out, k: k.resume(out, _state(lambda doc: doc.update(k=99))), 2,
+               ("state.json: key 'k': expected an integer 0..6",)),
+    FolderCase("foreign_file_in_the_checkpoint",
+               lambda out, k: k.resume(out, lambda f: (f / "model.pt").write_text("w")), 2,
+               ("out/checkpoint: holds 'model.pt', which smcilc did not write",)),
+    # -- verify --recheck: only the certificate's own folder, any unreadable file is bad input -------------
+    FolderCase("certificate_a_json_list", lambda out, k: k.recheck(out, "[1, 2]"), 2,
+               ("certificate.json: cannot read the certificate: a JSON list, not a certificate object",)),
+    FolderCase("certificate_null", lambda out, k: k.recheck(out, "null"), 2,
+               ("a JSON NoneType, not a certificate object",)),
+    FolderCase("arrays_outside_the_certificates_folder", lambda out, k: k.recheck(out, json.dumps(
+        {**CERTIFICATE, "inputs": {"arrays": {}, "arrays_file": "../../../etc/passwd"}})), 2,
+               ("'inputs.arrays_file' '../../../etc/passwd' is not a plain file name",)),
+    FolderCase("truncated_arrays", lambda out, k: k.recheck(out, json.dumps(CERTIFICATE), b"PK\x03\x04trunc"), 2,
+               ("out/arrays.npz: cannot read the certificate's arrays",)),
+]
+
+
+@pytest.fixture(scope="session")
+def user_file_kit(tmp_path_factory, faulty_fmu):
+    """A finished run's set (11 trials) and a failed run's checkpoint, made once."""
+    folder = tmp_path_factory.mktemp("user-files")
+    previous = folder / "previous"
+    assert main([*RUN[:2], "--trials", "11", "--in-process", "--out", str(previous), "--quiet"]) == 0
+    faulty = folder / "faulty.toml"
+    faulty.write_text(scenario_text(faulty_fmu, "error", after=18, trials=6))
+    failed = folder / "failed"
+    assert main(["run", str(faulty), "--out", str(failed), "--quiet"]) == 3
+    assert (failed / "checkpoint" / "state.json").exists()
+    return previous, failed, faulty
+
+
+def _contents(folder: Path) -> dict[str, bytes | str]:
+    out = {}
+    for p in folder.rglob("*"):
+        if p.is_symlink():
+            out[str(p.relative_to(folder))] = f"link -> {os.readlink(p)}"
+        elif p.is_file():
+            out[str(p.relative_to(folder))] = p.read_bytes()
+    return out
+
+
+@pytest.mark.parametrize("case", FOLDER_CASES, ids=lambda c: c.name)
+def test_the_users_files_are_kept(case, sandbox, user_file_kit, capsys):
+    work, tmp, inputs = sandbox
+    out = work / "out"
+    argv = case.build(out, FolderKit(*user_file_kit, inputs))
+    before = {**_contents(work), **{f"inputs/{k}": v for k, v in _contents(inputs).items()}}
+    code = main([*argv, "--quiet"] if argv[0] == "run" or "--recheck" not in argv else argv)
+    err = capsys.readouterr().err
+    assert code == case.code, err
+    if case.code:
+        assert err.startswith("smcilc") and err.count("\n") == 1 and "Traceback" not in err, err
+        for words in case.pattern:
+            assert words in err, (words, err)
+    after = {**_contents(work), **{f"inputs/{k}": v for k, v in _contents(inputs).items()}}
+    kept = {name: data for name, data in before.items() if name not in {f"out/{r}" for r in case.replaced}}
+    assert {name: after.get(name) for name in kept} == kept, "a file the user had changed or went"
+    if case.code == 0 and argv[0] == "run":
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["status"] == "completed" and set(manifest["files"]) == {"metrics.csv", "signals.npz"}
+    assert list(tmp.iterdir()) == [], "temporary files left behind"
+    if out.is_dir():
+        assert not [p.name for p in out.rglob(".*")], "temporary files left in --out"
+    if case.after is not None:
+        case.after(out)
