@@ -76,12 +76,24 @@ def stop_on_signals() -> Iterator[StopSignals]:
 
 @contextlib.contextmanager
 def deferred() -> Iterator[None]:
-    """Hold SIGINT, SIGTERM and SIGHUP back during the block (a commit); one that arrived is delivered after."""
+    """Hold SIGINT, SIGTERM and SIGHUP back during the block (a commit); one that arrived is delivered after.
+
+    The handlers are swapped for one that only records (blocking the signals would not do: the process has
+    other threads, any of which the kernel may hand a signal to), then restored and the signals raised again.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_EXIT))
+    arrived: list[int] = []
+    previous = {}
+    for sig in STOP_EXIT:
+        handler = signal.getsignal(sig)
+        if handler is not None and handler is not signal.SIG_IGN:  # None: a handler not set from Python
+            previous[sig] = signal.signal(sig, lambda signum, frame: arrived.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for signum in dict.fromkeys(arrived):
+            signal.raise_signal(signum)

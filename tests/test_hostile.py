@@ -14,14 +14,19 @@ import io
 import json
 import os
 import shutil
+import signal
 import stat
 import struct
+import subprocess
+import sys
 import tempfile
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
 import fmpy
+import numpy as np
 import pytest
 from hostile import FAULTS, compile_faulty, faulty_entries, pack_fmu, scenario_text
 
@@ -196,8 +201,6 @@ CASES = [
     Case("crash_in_identification", lambda k: k.fault("segfault", after=4), 3,
          ("SIGSEGV", "identification trial 3 of 13")),
     Case("error_in_initialisation", lambda k: k.fault("error", step=-1, after=0), 3, ("initialisation failed",)),
-    Case("hang_in_the_restart_check", lambda k: k.fault("hang", after=0, extra_plant="trial_timeout = 0.5"), 3,
-         ("trial timeout of 0.5 s during restart-check trial 1 (before identification trial 1 of 13), sample t=2",)),
     Case("hang_in_initialisation", lambda k: k.fault("hang", step=-1, after=0, extra_plant="trial_timeout = 1"), 3,
          ("trial timeout of 1 s while opening the FMU",)),
     Case("crash_in_instantiate", lambda k: k.instantiate_fault(1), 3, ("SIGSEGV", "while opening the FMU")),
@@ -253,7 +256,7 @@ CASES = [
     Case("disturbance_aliases_the_input",
          lambda k: k.archive(_md('name="tau" valueReference="1"', 'name="tau" valueReference="0"'), in_process=True),
          2, ("key 'plant.disturbance': 'tau' is an alias of the control input 'u'", "distinct variables")),
-    Case("step_size_nan", lambda k: k.archive(_md('stepSize="1"', 'stepSize="nan"')), 2,
+    Case("step_size_nan", lambda k: k.archive(_md('stepSize="1"', 'stepSize="nan"'), in_process=True), 2,
          ("key 'plant.step_size': the FMU's DefaultExperiment stepSize is nan, not a positive number",)),
     Case("step_size_negative", lambda k: k.archive(_md('stepSize="1"', 'stepSize="-0.5"'), in_process=True), 2,
          ("DefaultExperiment stepSize is -0.5, not a positive number",)),
@@ -658,3 +661,180 @@ def test_the_users_files_are_kept(case, sandbox, user_file_kit, capsys):
         assert not [p.name for p in out.rglob(".*")], "temporary files left in --out"
     if case.after is not None:
         case.after(out)
+
+
+def test_the_lock_is_on_the_folder_itself(sandbox, capsys):
+    """No lock file that removing could defeat: the folder is locked on an open descriptor."""
+    work, _, _ = sandbox
+    out = work / "out"
+    with ResultSet(out):
+        assert list(out.iterdir()) == []  # nothing to delete that would let a second run in
+        assert main([*RUN, "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"{out}: the output folder is in use by another smcilc command (pid {os.getpid()})" in err
+    assert main([*RUN, "--out", str(out), "--quiet"]) == 0  # released with the descriptor
+
+
+# -- the process boundary: signals, a full disk, a read-only cache, the trial timeout ------------------------
+def _smcilc(*args: str, env: dict | None = None, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "smcilc", *args], env={**os.environ, **(env or {})}, **kwargs)
+
+
+def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, faulty_fmu):
+    """Each kills the worker, leaves the checkpoint, prints one line and exits 128 + its number; no temporary
+    folder stays behind.  Both campaigns run side by side (the FMU sleeps 2 ms a trial, the ctypes loop)."""
+    from smcilc.cosim.checkpoint import Checkpoint
+    from smcilc.cosim.scenario import load_scenario
+
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(scenario_text(faulty_fmu, "slow", step=1, after=0, trials=400, seconds=0.002))
+    runs = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        out, private = tmp_path / sig.name, tmp_path / f"tmp-{sig.name}"
+        private.mkdir()
+        env = {"TMPDIR": str(private), "PYTHONUNBUFFERED": "1", "SMCILC_TRIAL_LOOP": "ctypes"}
+        runs[sig] = (_smcilc("run", str(scenario), "--out", str(out), "--quiet", "--checkpoint-every", "0.05",
+                             env=env, stderr=subprocess.PIPE, text=True), out, private)
+    for sig, (proc, out, _) in runs.items():
+        deadline = time.monotonic() + 60
+        while not (out / "checkpoint" / "state.json").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1]
+            time.sleep(0.01)
+        proc.send_signal(sig)
+    for sig, (proc, out, private) in runs.items():
+        err = proc.communicate(timeout=30)[1]
+        assert proc.returncode == 128 + sig == {signal.SIGTERM: 143, signal.SIGHUP: 129}[sig], err
+        assert err == f"smcilc: interrupted by {sig.name}: a checkpoint in {out}; continue with --resume\n"
+        assert list(private.iterdir()) == [], "the worker's temporary folder stayed"
+        assert (out / "checkpoint" / "state.json").exists() and not (out / "manifest.json").exists()
+        state, _ = Checkpoint(out / "checkpoint").load(load_scenario(scenario), True, 400, 5)  # resumable
+        assert 0 <= state.k < 400
+
+
+def test_an_ignored_hangup_stays_ignored_and_a_commit_holds_the_signals_back():
+    from smcilc.cosim.stop_signals import deferred, stop_on_signals
+
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as nohup starts a command
+    terminate = signal.getsignal(signal.SIGTERM)
+    try:
+        reached = False
+        with stop_on_signals() as stop:
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)
+            with pytest.raises(KeyboardInterrupt):
+                with deferred():
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(0.05)
+                    reached = True  # not interrupted within the commit
+                time.sleep(0.05)
+            assert (reached, stop.received, stop.exit_status) == (True, signal.SIGTERM, 143)
+        assert signal.getsignal(signal.SIGTERM) is terminate  # restored
+    finally:
+        signal.signal(signal.SIGHUP, previous)
+
+
+def _namespace(*flags: str) -> list[str]:
+    """``unshare`` in a user namespace (to mount a small file system, or to be an unprivileged user)."""
+    command = ["unshare", "--user", *flags]
+    try:
+        ok = subprocess.run([*command, "true"], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        ok = False
+    if not ok:
+        pytest.skip("needs user namespaces (unshare --user) for a real small disk or an unprivileged user")
+    return command
+
+
+ENOSPC_SCRIPT = r"""
+set -u
+mount -t tmpfs -o size=1m,nr_inodes=200 tmpfs "$DISK"
+run() { "$PYTHON" -m smcilc run gantry_nominal_p --out "$DISK/out" --quiet --in-process "$@" \
+        > /dev/null 2>> "$DISK/../err.$N"; }
+N=foreseen; run --trials 3000; echo "foreseen=$?"; ls -A "$DISK"
+N=first; run --trials 3; echo "first=$?"
+(cd "$DISK/out" && sha256sum manifest.json metrics.csv signals.npz) > "$DISK/../before.sha"
+i=0; while touch "$DISK/fill$i" 2>/dev/null; do i=$((i+1)); done
+for FREE in 12; do
+  for k in $(seq 1 $FREE); do rm -f "$DISK/fill$((i - k))"; done; i=$((i - FREE))
+  N=free$FREE; run --trials 3; echo "free$FREE=$?"
+  (cd "$DISK/out" && sha256sum --quiet -c "$DISK/../before.sha") && echo "intact$FREE"
+  echo "left$FREE=$(find "$DISK/out" -name '.*' | wc -l)"
+done
+"""
+
+
+def test_a_full_disk_is_foreseen_or_named_and_the_previous_set_stays(tmp_path):
+    """On a real 1 MiB file system (tmpfs in a user namespace): a campaign too large for it is refused before it
+    starts; a disk that runs out of room while a run writes (here: of inodes) gives one line naming the file,
+    and the previous set stays intact byte for byte, with no temporary file.  (Every write of the checkpoint
+    and the set goes through the same two handlers: ``Checkpoint._write_error`` and ``ResultSet._stage``.)"""
+    command = _namespace("--map-root-user", "--mount")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    done = subprocess.run([*command, "sh", "-c", ENOSPC_SCRIPT], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "DISK": str(disk), "PYTHON": sys.executable})
+    report = dict(line.split("=", 1) for line in done.stdout.split() if "=" in line)
+    errors = {name: (tmp_path / f"err.{name}").read_text() for name in ("foreseen", "free12")}
+    assert report["foreseen"] == "2" and "intact12" in done.stdout, (done, errors)
+    assert errors["foreseen"].count("\n") == 1 and "need up to" in errors["foreseen"], errors
+    assert "but only 1.0 MiB is free" in errors["foreseen"]
+    assert report["first"] == "0" and (tmp_path / "err.first").read_text() == ""
+    err = errors["free12"]  # 12 files may still be made: the checkpoint's, then not the new set's
+    assert report["free12"] == "2" and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{disk}/out/" in err and "No space left on device" in err and "the previous result set is intact" in err
+    assert "checkpoint" in err and report["left12"] == "0", "temporary files left"
+
+
+def test_a_read_only_cache_is_used_as_it_is():
+    """A complete cache, copied elsewhere and made read-only, is used without writing (as an unprivileged user);
+    an FMU missing from it is one line naming the folder that must be writable."""
+    from smcilc.fmus.build import ensure_bundled_fmu
+
+    prefix = [] if os.geteuid() else _namespace()  # root writes anywhere: be nobody
+    top = Path(tempfile.mkdtemp(prefix="smcilc-ro-", dir="/tmp"))  # reachable by that user
+    try:
+        cache, out = top / "cache", top / "out"
+        cache.mkdir()
+        out.mkdir()
+        built = Path(ensure_bundled_fmu("gantry_x", 2).path)  # in the session's cache
+        for source in (built, built.with_suffix(".json")):
+            shutil.copy2(source, cache / source.name)
+        for path in (*cache.iterdir(), cache):
+            path.chmod(0o555 if path.is_dir() else 0o444)
+        for folder in (top, out):
+            folder.chmod(0o777)
+        env = {**os.environ, "SMCILC_FMU_DIR": str(cache)}
+        runs = [subprocess.run([*prefix, sys.executable, "-m", "smcilc", "run", name, "--trials", "2", "--quiet",
+                                "--in-process", "--out", str(out / name)], capture_output=True, text=True, env=env,
+                               timeout=120)
+                for name in ("gantry_nominal_p", "injection_nominal_p")]
+        assert runs[0].returncode == 0 and (out / "gantry_nominal_p" / "manifest.json").exists(), runs[0].stderr
+        err = runs[1].stderr
+        assert runs[1].returncode == 2 and err.count("\n") == 1, err
+        assert f"{cache}: the FMU cache is not writable" in err and "injection_molding" in err
+        assert "SMCILC_FMU_DIR" in err and sorted(p.name for p in cache.iterdir()) == [built.name,
+                                                                                   built.with_suffix(".json").name]
+    finally:
+        for path in (top, *top.rglob("*")):
+            if path.is_dir():
+                path.chmod(0o755)
+        shutil.rmtree(top)
+
+
+def test_each_trial_of_the_restart_check_has_the_whole_trial_timeout(tmp_path, faulty_fmu, monkeypatch):
+    """The first trial of a job runs the restart check's two probe trials first: three trials of 0.2 s each
+    within a trial timeout of 0.5 s pass, each timed on its own (they used to share one deadline)."""
+    from worker_jobs import trials_into_region
+
+    from smcilc.cosim.fmi.worker import WorkerPlant
+    from smcilc.cosim.scenario import load_scenario
+
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    path = tmp_path / "slow.toml"
+    path.write_text(scenario_text(faulty_fmu, "slow", step=1, after=0, seconds=0.2, extra_plant="trial_timeout = 0.5"))
+    inputs = np.ones((1, 3))
+    start = time.monotonic()
+    with WorkerPlant(load_scenario(path)) as plant:
+        value = plant.run_job(trials_into_region, {"inputs": inputs}, samples=3, region_bytes=inputs.nbytes,
+                              setup=lambda region: None, on_update=lambda update: None)
+    assert value["trials"] == 1 and time.monotonic() - start > 0.6  # longer than one trial timeout in all
