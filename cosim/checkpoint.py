@@ -16,6 +16,12 @@ the campaign is interrupted (Ctrl-C, SIGKILL) or its plant fails, so that ``--re
 ``<signal>.f64``
     Per-trial signal rows (float64, N per row), appended; rows beyond ``k`` are cut off on resume.
 
+Nothing else is smcilc's in the folder, and nothing else is ever removed from it (:meth:`Checkpoint.remove`);
+a folder of that name holding other files is the user's (:meth:`Checkpoint.foreign`).  A checkpoint that
+cannot be read or does not fit the campaign (truncated, edited, arrays of another shape) is a
+:class:`CheckpointError` (exit 2), and so is a write that fails (a full disk): the last committed checkpoint
+stands.
+
 There is no random-number state to keep: trial ``k`` draws its disturbance from
 ``default_rng([seed, k])`` (:func:`smcilc.cosim.signals.trial_rng`), whatever ran before it.  Resuming refuses a
 checkpoint of another scenario (any key but the worker's limits ``trial_timeout`` and ``memory_limit``), of
