@@ -107,3 +107,29 @@ def test_a_campaign_larger_than_memory_is_refused_naming_the_estimate(tmp_path, 
     assert main(["run", SCENARIO, "--trials", "100000000", "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "signals (7 x trials x horizon x 8 B)" in err and "--metrics-only" in err and not out.exists()
+
+
+def test_a_file_system_that_cannot_lock_a_folder_falls_back_to_a_lock_file(tmp_path, monkeypatch):
+    """As NFS does (flock on a read-only descriptor fails with EBADF): DIR/.smcilc.lock is locked instead, a
+    second command is still refused, and the lock file goes with the command."""
+    import errno
+    import fcntl
+    import os
+    import stat
+
+    from smcilc.cosim.result_set import OutputError
+
+    flock = fcntl.flock
+
+    def nfs_flock(fd, operation):
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise OSError(errno.EBADF, os.strerror(errno.EBADF))
+        return flock(fd, operation)
+
+    monkeypatch.setattr(fcntl, "flock", nfs_flock)
+    out = tmp_path / "out"
+    with ResultSet(out):
+        assert (out / ".smcilc.lock").is_file()
+        with pytest.raises(OutputError, match="in use by another smcilc command"), ResultSet(out):
+            pass
+    assert not (out / ".smcilc.lock").exists()
