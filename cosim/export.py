@@ -27,6 +27,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,7 +148,7 @@ def learned_input(folder: str | Path, trial: int | None = None) -> LearnedInput:
     try:
         with np.load(signals_path, allow_pickle=False) as data:
             u, t, e = (np.asarray(data[name], dtype=float) for name in ("u", "t", "e"))
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise InputError(f"{signals_path}: cannot read u and t ({type(exc).__name__})") from None
     plant = _field(manifest, mpath, "plant")
     h = float(_field(manifest, mpath, "plant", "step_size"))

@@ -232,7 +232,7 @@ def test_a_new_set_removes_the_exports_recorded_in_the_manifest_only(campaigns, 
     shutil.copytree(campaigns["injection-fmi2"][0], folder)
     assert main(["export", str(folder), "--format", "csv"]) == 0
     recorded = json.loads((folder / "manifest.json").read_text())["exports"]
-    assert list(recorded) == ["feedforward.csv"] and recorded["feedforward.csv"]["trial"] == 3
+    assert recorded["feedforward.csv"]["trial"] == 3 and recorded["feedforward.csv"]["format"] == "csv"
     (folder / "feedforward.txt").write_text("#1\nmine, not an export\n")  # a look-alike no manifest lists
     (folder / "mine.txt").write_text("kept")
     result = run_campaign(load_scenario(bundled_scenarios()["injection_nominal_p"], {"trials": 2}), in_process=True)

@@ -534,6 +534,17 @@ def _symlinked_result_name(out: Path, k: FolderKit) -> list[str]:
     return [*RUN, "--out", str(out)]
 
 
+def _truncated_set(out: Path, k: FolderKit) -> list[str]:
+    """A set whose signals.npz was cut short and its manifest made to match: read, it is bad input."""
+    k.copy(k.previous, out)
+    signals = out / "signals.npz"
+    signals.write_bytes(signals.read_bytes()[:400])
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["files"]["signals.npz"] = {"bytes": 400, "sha256": _sha256(signals)}
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    return ["export", str(out), "--format", "csv"]
+
+
 CERTIFICATE = {"format_version": 2, "inputs": {"arrays": {}}, "checks": [], "answers": {}, "required": ["converges"],
                "margins": {}, "cosim": {}}
 
@@ -581,6 +592,7 @@ FOLDER_CASES = [
     FolderCase("run_into_a_regression",
                lambda out, k: _run(_users(out, {"regress.json": "{}"})), 2,
                ("holds the result set of `smcilc regress` (regress.json)",)),
+    FolderCase("export_of_a_truncated_set", _truncated_set, 2, ("out/signals.npz: cannot read u and t (BadZipFile)",)),
     # -- checkpoints: anything unreadable or unfitting is bad input, and stays where it is -----------------
     FolderCase("truncated_checkpoint_arrays", lambda out, k: k.resume(out, _truncate("state-*.npz")), 2,
                ("out/checkpoint: checkpoint unreadable (BadZipFile",)),
@@ -643,7 +655,8 @@ def test_the_users_files_are_kept(case, sandbox, user_file_kit, capsys):
     out = work / "out"
     argv = case.build(out, FolderKit(*user_file_kit, inputs))
     before = {**_contents(work), **{f"inputs/{k}": v for k, v in _contents(inputs).items()}}
-    code = main([*argv, "--quiet"] if argv[0] == "run" or "--recheck" not in argv else argv)
+    quiet = argv[0] == "run" or (argv[0] == "verify" and "--recheck" not in argv)
+    code = main([*argv, "--quiet"] if quiet else argv)
     err = capsys.readouterr().err
     assert code == case.code, err
     if case.code:
