@@ -18,8 +18,9 @@ the campaign is interrupted (Ctrl-C, SIGKILL) or its plant fails, so that ``--re
 
 There is no random-number state to keep: trial ``k`` draws its disturbance from
 ``default_rng([seed, k])`` (:func:`smcilc.cosim.signals.trial_rng`), whatever ran before it.  Resuming refuses a
-checkpoint of another scenario (any key but the worker's limits ``trial_timeout`` and ``memory_limit``), of
-another ``--metrics-only`` choice, or of an FMU with another sha256.  Arrays are stored as ``.npy``/raw
+checkpoint of another campaign (another identity, :mod:`smcilc.cosim.identity`: any key but the file's
+location, name and description and the worker's limits ``trial_timeout`` and ``memory_limit``), of another
+``--metrics-only`` choice, or of an FMU with another sha256.  Arrays are stored as ``.npy``/raw
 float64, never pickled.
 """
 
@@ -37,15 +38,14 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.identity import campaign_identity
 from smcilc.cosim.ilc.identify import Identification
 from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator
 from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.atomic import atomic_path, write_text_atomic
-from smcilc.fmus.build import sha256_file
 
-FORMAT = 1
+FORMAT = 2  # 2: the scenario key is the campaign identity (1 hashed the whole resolved scenario)
 DEFAULT_INTERVAL_S = 3.0
-LIMIT_KEYS = ("trial_timeout", "memory_limit")  # may change between a run and its resumption
 
 
 class CheckpointError(InputError):
@@ -53,19 +53,15 @@ class CheckpointError(InputError):
 
 
 def scenario_key(scenario: Scenario, keep_signals: bool) -> str:
-    """SHA-256 of everything that determines a campaign's results.
+    """SHA-256 of what a checkpoint may be resumed with: the campaign and its ``--metrics-only`` choice.
 
-    The resolved scenario (without its file location and the worker's limits), the ``--metrics-only``
-    choice and the content of every CSV file it reads.
+    The campaign is its identity (:func:`smcilc.cosim.identity.campaign_identity`: the resolved scenario
+    without file location, name and the worker's limits, CSV files by content); the choice of keeping signals
+    is added because the checkpoint's files depend on it.  The FMU is checked apart, by its sha256
+    (:func:`check_fmu`), once it is open.
     """
-    data = scenario.to_dict()
-    data.pop("path", None)
-    data["plant"] = {k: v for k, v in data["plant"].items() if k not in LIMIT_KEYS}
-    files = [p for p in (scenario.reference.csv, scenario.disturbance.csv) if p]
-    digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode())
+    digest = hashlib.sha256(campaign_identity(scenario).digest.encode())
     digest.update(f"keep_signals={keep_signals}".encode())
-    for path in files:
-        digest.update(sha256_file(path).encode())
     return digest.hexdigest()
 
 

@@ -186,14 +186,3 @@ def test_malformed_case_folder_names_the_file(tmp_path, file, text, needle):
     with pytest.raises(BaselineError, match=needle) as exc:
         read_case(tmp_path / "c")
     assert file in str(exc.value)
-
-
-def test_fingerprint_ignores_resource_limits_but_not_campaign_keys():
-    from smcilc.cosim.regress.suite import scenario_fingerprint
-    from smcilc.cosim.scenario import bundled_scenarios, load_scenario
-
-    path = bundled_scenarios()["injection_nominal_p"]
-    base = scenario_fingerprint(load_scenario(path))
-    assert scenario_fingerprint(load_scenario(path, {"plant.trial_timeout": 5.0, "plant.memory_limit": 512})) == base
-    assert scenario_fingerprint(load_scenario(path, {"law.alpha": 0.5})) != base
-    assert "path" not in base and "name" not in base

@@ -33,6 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from smcilc.cosim.identity import campaign_identity
 from smcilc.cosim.regress.case import run_case
 from smcilc.cosim.regress.compare import Expectations, Tolerances
 from smcilc.cosim.regress.engine import Engine, EngineConfig
@@ -44,8 +45,9 @@ def tiny_cases(count: int) -> list[Case]:
     """Cases that cost almost nothing: one trial of 5 samples, P-ILC with a fixed gain."""
     path = bundled_scenarios()["injection_nominal_p"]
     scenario = load_scenario(path, {"trials": 1, "horizon": 5, "law.gamma": 0.01})
+    identity = campaign_identity(scenario)
     return [Case(name=f"tiny{i}", source="injection_nominal_p", overrides={}, scenario=scenario, verify=False,
-                 tolerances=Tolerances(), expectations=Expectations(), scenario_hash="") for i in range(count)]
+                 tolerances=Tolerances(), expectations=Expectations(), identity=identity) for i in range(count)]
 
 
 def _timed_map(engine: Engine, cases: list[Case]) -> float:

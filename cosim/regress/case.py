@@ -17,7 +17,7 @@ from pathlib import Path
 from smcilc.cosim.campaign import CampaignResult, run_campaign
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.regress.baseline import CaseData
-from smcilc.cosim.regress.suite import Case, scenario_fingerprint
+from smcilc.cosim.regress.suite import Case
 from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.build import BuildError
 from smcilc.fmus.spec import SpecError
@@ -39,9 +39,10 @@ def certificate_record(result: CampaignResult) -> dict:
 
 
 def scenario_record(case: Case) -> dict:
-    """How a case's record names its scenario: source, overrides, hash and the resolved fingerprint."""
-    return {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash,
-            "resolved": scenario_fingerprint(case.scenario)}
+    """How a case's record names its scenario: source, overrides, and its identity (``hash``: the digest,
+    ``resolved``: the keys, :func:`smcilc.cosim.identity.campaign_identity`)."""
+    return {"source": case.source, "overrides": case.overrides, "hash": case.identity.digest,
+            "resolved": case.identity.keys}
 
 
 def error_data(name: str, scenario: dict, kind: str, message: str, detail: str | None = None) -> CaseData:

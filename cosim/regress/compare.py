@@ -17,7 +17,8 @@ direction of the change where one exists, so that improvements can be told from 
 ``certificate``
     The same checks with the same status each (``pass``, ``fail``, or a status the certificate names).
 ``scenario``
-    The resolved scenario key by key; a different one makes the baseline stale (not compared).
+    The campaign's identity (:func:`smcilc.cosim.identity.campaign_identity`, stored as the record's
+    ``scenario.resolved``) key by key; a different one makes the baseline stale (not compared).
 
 Expectations hold without a baseline: ``converge_to`` (RMS at or below that fraction of the initial RMS
 within the scenario's trials), ``certificate`` (``pass``, ``fail`` or ``any``) and ``max_final_rms``.
@@ -283,7 +284,7 @@ def _flatten(obj, prefix: str = "") -> dict:
 
 
 def compare_scenario(current: dict, baseline: dict) -> Comparison:
-    """The resolved scenario (fingerprint) of the case against the baseline's, key by key.
+    """The identity keys of the case (its resolved scenario) against the baseline's, key by key.
 
     A key that differs, or that the baseline has and the current scenario lacks, makes the baseline
     stale (``passed`` false).  Keys only the current scenario has were added to the scenario format after

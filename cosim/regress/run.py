@@ -136,7 +136,7 @@ def _case_entry(case: Case, data: CaseData, baseline: CaseData | None, verdict: 
     certificate = data.record.get("certificate")
     return {
         "name": case.name,
-        "scenario": {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash,
+        "scenario": {"source": case.source, "overrides": case.overrides, "hash": case.identity.digest,
                      "baseline_hash": None if baseline is None else baseline.record["scenario"].get("hash")},
         "verify": case.verify,
         "verdict": verdict.verdict,

@@ -30,23 +30,20 @@ The scenarios are loaded and validated with the suite, so a bad case is reported
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.identity import CampaignIdentity, campaign_identity
 from smcilc.cosim.regress.compare import CERTIFICATE_EXPECTATIONS, Expectations, Tolerances
 from smcilc.cosim.scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
 from smcilc.cosim.verification import check_verifiable
-from smcilc.fmus.build import sha256_file
 from smcilc.fmus.spec import read_toml
 
 SUITE_DIR = Path(__file__).resolve().parents[1] / "suites"
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
-RESOURCE_LIMITS = ("trial_timeout", "memory_limit")  # [plant] keys left out of the fingerprint
 _SUITE_KEYS = {"name", "description", "baseline", "tolerances", "case"}
 _CASE_KEYS = {"scenario", "name", "set", "verify", "converge_to", "certificate", "max_final_rms", "tolerances"}
 
@@ -72,8 +69,9 @@ class Case:
     verify : bool
     tolerances : Tolerances
     expectations : Expectations
-    scenario_hash : str
-        SHA-256 of :func:`scenario_fingerprint`.
+    identity : CampaignIdentity
+        What decides the case's results (:func:`smcilc.cosim.identity.campaign_identity`): the baseline is
+        stale when it was made from another.
     in_process : bool
         Run the FMU in the process running the case (``--in-process``, debugging), not in its own worker.
     """
@@ -85,7 +83,7 @@ class Case:
     verify: bool
     tolerances: Tolerances
     expectations: Expectations
-    scenario_hash: str
+    identity: CampaignIdentity
     in_process: bool = False
 
 
@@ -98,42 +96,6 @@ class Suite:
     description: str
     baseline: Path
     cases: tuple[Case, ...]
-
-
-def scenario_fingerprint(scenario: Scenario) -> dict:
-    """The resolved scenario as it decides a campaign, independent of the machine.
-
-    Every key after defaults, without ``path``, ``name``, ``description`` and the resource limits
-    ``plant.trial_timeout`` and ``plant.memory_limit`` (they stop a campaign, never change its numbers); keys
-    whose value is None are left out (so an optional key added to the format later does not change old fingerprints); a
-    user FMU by its file name (the FMU is the plant under test, compared through the results, and its
-    sha256 is recorded in the sidecar); CSV inputs by file name and sha256.
-    """
-    data = scenario.to_dict()
-    for key in ("path", "name", "description"):
-        data.pop(key, None)
-    for key in RESOURCE_LIMITS:
-        data["plant"].pop(key, None)
-    if data["plant"].get("fmu"):
-        data["plant"]["fmu"] = Path(data["plant"]["fmu"]).name
-    for section in ("reference", "disturbance"):
-        if data[section].get("csv"):
-            path = Path(data[section]["csv"])
-            data[section]["csv"] = {"file": path.name, "sha256": sha256_file(path)}
-
-    def drop_none(obj):
-        if isinstance(obj, dict):
-            return {k: drop_none(v) for k, v in obj.items() if v is not None}
-        if isinstance(obj, (list, tuple)):
-            return [drop_none(v) for v in obj]
-        return obj
-
-    return drop_none(data)
-
-
-def scenario_hash(fingerprint: dict) -> str:
-    """SHA-256 of a fingerprint's canonical JSON."""
-    return hashlib.sha256(json.dumps(fingerprint, sort_keys=True).encode()).hexdigest()
 
 
 def bundled_suites() -> dict[str, Path]:
@@ -240,7 +202,7 @@ def _case(r: _Reader, index: int, table, defaults: Tolerances) -> Case:
                      f"expected a fraction of the initial RMS below 1, found {expect.converge_to}")
     tol = r.tolerances(table["tolerances"], defaults, where) if "tolerances" in table else defaults
     return Case(name=name, source=table["scenario"], overrides=dict(overrides), scenario=scenario, verify=verify,
-                tolerances=tol, expectations=expect, scenario_hash=scenario_hash(scenario_fingerprint(scenario)))
+                tolerances=tol, expectations=expect, identity=campaign_identity(scenario))
 
 
 def load_suite(path: str | Path) -> Suite:

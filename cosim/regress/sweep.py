@@ -37,10 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.identity import EXCLUDED, CampaignIdentity, campaign_identity
 from smcilc.cosim.regress.baseline import CaseData, dumps
 from smcilc.cosim.regress.case import run_scenario
 from smcilc.cosim.regress.engine import Engine, EngineConfig
-from smcilc.cosim.regress.suite import scenario_fingerprint
 from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.verification import check_verifiable
@@ -63,6 +63,7 @@ class SweepPoint:
     index: int
     params: dict
     scenario: Scenario
+    identity: CampaignIdentity
     verify: bool
     in_process: bool = False
 
@@ -160,23 +161,33 @@ def sweep_points(path: Path, options: list[str], verify: bool = False) -> tuple[
     count = math.prod(len(v) for _, v in grids)
     if count > MAX_POINTS:
         raise InputError(f"--set: {count} points, more than {MAX_POINTS}; use fewer values")
-    points = []
+    points: list[SweepPoint] = []
+    seen: dict[str, SweepPoint] = {}
     for index, combo in enumerate(itertools.product(*(v for _, v in grids))):
         params = dict(zip(keys, combo, strict=True))
         try:
             scenario = load_scenario(path, params, origin="--set")
         except ScenarioError as exc:
-            shown = ", ".join(f"{k}={v!r}" for k, v in params.items())
-            raise InputError(f"{exc} (sweep point {index}: {shown})") from None
+            raise InputError(f"{exc} (sweep point {index}: {_shown(params)})") from None
         if verify:
             check_verifiable(scenario, path)
-        points.append(SweepPoint(index, params, scenario, verify))
+        point = SweepPoint(index, params, scenario, campaign_identity(scenario), verify)
+        twin = seen.setdefault(point.identity.digest, point)
+        if twin is not point:
+            raise InputError(f"--set: sweep points {twin.index} ({_shown(twin.params)}) and {index} "
+                             f"({_shown(params)}) are the same campaign (same resolved scenario; keys "
+                             f"{', '.join(EXCLUDED)} do not change results); sweep keys that do")
+        points.append(point)
     return keys, points
+
+
+def _shown(params: dict) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in params.items())
 
 
 def run_point(point: SweepPoint) -> CaseData:
     """The engine's task: one campaign (and verification) of a sweep point."""
-    record = {"params": point.params, "resolved": scenario_fingerprint(point.scenario)}
+    record = {"params": point.params, "hash": point.identity.digest, "resolved": point.identity.keys}
     return run_scenario(f"point-{point.index}", point.scenario, point.verify, record, point.in_process)
 
 
