@@ -1,27 +1,25 @@
 """smcilc: FMU-in-the-loop iterative learning control with formal gain verification.
 
-The public API (numpydoc in each function)::
+The public API (numpydoc in each function, README section "Python API")::
 
     import smcilc
 
-    scenario = smcilc.load_scenario("gantry_nominal_smc")      # a TOML file or a bundled name
-    result = smcilc.run_campaign(scenario)                     # -> CampaignResult
-    certificate = smcilc.verify(scenario, out="verification")  # -> Certificate (certificate.passed)
-    smcilc.recheck("verification/certificate.json")            # -> Recheck
+    scenario = smcilc.load_scenario("gantry_nominal_smc", {"trials": 50})   # a TOML file or a bundled name
+    result = smcilc.run_campaign(scenario)                                  # -> CampaignResult
+    certificate = smcilc.verify(result, out="verification")                 # -> Certificate (.passed)
+    smcilc.recheck("verification/certificate.json").ok                      # -> Recheck
 
-Everything else (``smcilc.cosim``, ``smcilc.optim``, ...) is internal by convention and may change between
-releases.  Names are loaded on first use, so ``import smcilc`` stays cheap (the worker process that hosts an
-FMU imports this package too).
+plus :func:`inspect_fmu`, :func:`init_scenario`, :func:`run_suite` (-> :class:`SuiteRun`), :func:`sweep`
+(-> :class:`SweepResult`), the errors :class:`InputError` (bad input) and :class:`PlantError` (the plant
+failed), ``__version__`` and :func:`code_version`.  Everything else (``smcilc.cosim``, ``smcilc.optim``, ...)
+is internal by convention and may change between releases.  Names are loaded on first use, so ``import
+smcilc`` stays cheap (the worker process that hosts an FMU imports this package too).
 """
 
 from __future__ import annotations
 
 import importlib
 from typing import TYPE_CHECKING
-
-from smcilc.cosim.version import release
-
-__version__ = release()
 
 # public name -> module that defines it
 _API = {
@@ -33,13 +31,15 @@ _API = {
     "init_scenario": "smcilc.cosim.api",
     "run_suite": "smcilc.cosim.api",
     "sweep": "smcilc.cosim.api",
-    "Scenario": "smcilc.cosim.api",
-    "CampaignResult": "smcilc.cosim.api",
-    "Certificate": "smcilc.cosim.api",
-    "Recheck": "smcilc.cosim.api",
-    "InitialScenario": "smcilc.cosim.api",
-    "SuiteRun": "smcilc.cosim.api",
-    "SweepResult": "smcilc.cosim.api",
+    "Scenario": "smcilc.cosim.scenario",
+    "CampaignResult": "smcilc.cosim.campaign",
+    "Certificate": "smcilc.optim.certificate",
+    "Recheck": "smcilc.optim.certificate",
+    "InitialScenario": "smcilc.cosim.init_scenario",
+    "SuiteRun": "smcilc.cosim.regress.run",
+    "SweepResult": "smcilc.cosim.regress.sweep",
+    "InputError": "smcilc.cosim.errors",
+    "PlantError": "smcilc.cosim.errors",
     "code_version": "smcilc.cosim.version",
 }
 
@@ -47,13 +47,6 @@ __all__ = ["__version__", *_API]
 
 if TYPE_CHECKING:
     from smcilc.cosim.api import (  # noqa: F401
-        CampaignResult,
-        Certificate,
-        InitialScenario,
-        Recheck,
-        Scenario,
-        SuiteRun,
-        SweepResult,
         init_scenario,
         inspect_fmu,
         load_scenario,
@@ -63,13 +56,27 @@ if TYPE_CHECKING:
         sweep,
         verify,
     )
+    from smcilc.cosim.campaign import CampaignResult  # noqa: F401
+    from smcilc.cosim.errors import InputError, PlantError  # noqa: F401
+    from smcilc.cosim.init_scenario import InitialScenario  # noqa: F401
+    from smcilc.cosim.regress.run import SuiteRun  # noqa: F401
+    from smcilc.cosim.regress.sweep import SweepResult  # noqa: F401
+    from smcilc.cosim.scenario import Scenario  # noqa: F401
     from smcilc.cosim.version import code_version  # noqa: F401
+    from smcilc.optim.certificate import Certificate, Recheck  # noqa: F401
+
+    __version__: str
 
 
 def __getattr__(name: str):
-    if name not in _API:
+    if name == "__version__":  # read from the distribution's metadata on first use
+        from smcilc.cosim.version import release
+
+        value = release()
+    elif name in _API:
+        value = getattr(importlib.import_module(_API[name]), name)
+    else:
         raise AttributeError(f"module 'smcilc' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_API[name]), name)
     globals()[name] = value
     return value
 

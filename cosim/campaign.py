@@ -46,6 +46,7 @@ from smcilc.cosim.ilc.observer import DisturbanceObserver
 from smcilc.cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
 from smcilc.cosim.scenario import Scenario
 from smcilc.cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
+from smcilc.cosim.version import code_version
 
 METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
 DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_0)
@@ -244,8 +245,9 @@ def build_law(scenario: Scenario, H: LiftedOperator, gamma: float | None, comp: 
 
 
 def _versions() -> dict:
-    out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for dist in ("smcilc", "fmpy", "numpy", "scipy", "casadi"):
+    """Versions of the code (``smcilc``: :func:`smcilc.cosim.version.code_version`), its libraries and Python."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform(), "smcilc": code_version()}
+    for dist in ("fmpy", "numpy", "scipy", "casadi"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

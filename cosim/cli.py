@@ -1,21 +1,23 @@
-"""Command-line interface: ``smcilc SUBCOMMAND ...``.
+"""Command-line interface: ``smcilc SUBCOMMAND ...``, a thin layer over :mod:`smcilc.cosim.api`.
 
-Every subcommand returns an exit status (:data:`EXIT_STATUS`, shown by ``smcilc --help``): 0 success,
-1 a failed verification or regression check, 2 bad input, 3 the plant failed, 4 internal error,
-130 interrupted.  :func:`main` maps exceptions to them and prints one line, never a traceback
-(except the traceback of an internal error with ``--debug``).  Subcommands that need CasADi or
-matplotlib import them lazily, so the ILC master itself stays free of both.
+A command parses its options, calls the API function of the same job (``run`` -> ``run_campaign``, ``verify``
+-> ``verify`` / ``recheck``, ``inspect``, ``init``, ``regress`` -> ``run_suite``, ``sweep``), prints, and returns
+an exit status (:data:`EXIT_STATUS`, shown by ``smcilc --help``): 0 success, 1 a failed verification or
+regression check, 2 bad input, 3 the plant failed, 4 internal error, 130 interrupted; it composes no layers
+itself.  :func:`main` maps exceptions to them and prints one line, never a traceback (except the traceback of
+an internal error with ``--debug``).  CasADi, matplotlib and Dask are imported by the API functions that need
+them, so ``smcilc fmus list`` or ``--help`` start quickly.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 import traceback
 from pathlib import Path
 
+from smcilc.cosim import api
 from smcilc.cosim.checkpoint import DEFAULT_INTERVAL_S
 from smcilc.cosim.errors import (
     EXIT_CHECK_FAILED,
@@ -111,41 +113,16 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from smcilc.cosim.campaign import CampaignFailed, check_memory, memory_estimate, run_campaign, write_results
-    from smcilc.cosim.result_set import ResultSet
-    from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
+    from smcilc.cosim.scenario import folder_name
     from smcilc.cosim.summary import run_summary, summary_table
 
-    scenario = load_scenario(resolve_scenario(args.scenario))
-    if args.trials is not None:
-        scenario = scenario.replace(trials=args.trials)
-    limits = {key: value for key, value in (("trial_timeout", args.trial_timeout),
-                                            ("memory_limit", args.memory_limit)) if value is not None}
-    if limits:
-        scenario = scenario.replace(plant=dataclasses.replace(scenario.plant, **limits))
+    overrides = {key: value for key, value in (("trials", args.trials), ("plant.trial_timeout", args.trial_timeout),
+                                               ("plant.memory_limit", args.memory_limit)) if value is not None}
+    scenario = api.load_scenario(args.scenario, overrides)
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name)
-    keep = not args.metrics_only
-    check_memory(scenario, keep)  # before anything is written
-    with ResultSet(out, resume=args.resume, checkpoint_interval_s=args.checkpoint_every) as result_set:
-        if keep:
-            signals = next(b for what, b in memory_estimate(scenario, keep).items() if what.startswith("signals"))
-            result_set.check_space(signals, "the signals of this campaign (signals.npz and its checkpoint)")
-        try:
-            result = run_campaign(scenario, progress=not args.quiet, keep_signals=keep, in_process=args.in_process,
-                                  checkpoint=result_set.checkpoint, resume=args.resume)
-        except CampaignFailed as exc:
-            write_results(exc.result, result_set)
-            done = exc.result.summary["trials_run"]
-            raise PlantError(f"{exc}; {done} finished trial(s) written to {out} (manifest status: failed); "
-                             "once the cause is fixed, continue with --resume") from None
-        except KeyboardInterrupt:
-            where = "a checkpoint" if result_set.checkpoint.exists else "no checkpoint yet"
-            raise KeyboardInterrupt(f"{where} in {out}; continue with --resume") from None
-        except BaseException:
-            if not args.resume:  # bad input or a bug: nothing to resume
-                result_set.checkpoint.remove()
-            raise
-        write_results(result, result_set)
+    result = api.run_campaign(scenario, out=out, keep_signals=not args.metrics_only, resume=args.resume,
+                              checkpoint_every=args.checkpoint_every, progress=not args.quiet,
+                              in_process=args.in_process)
     print(summary_table([result]))
     print("\n" + run_summary(result))
     print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
@@ -195,28 +172,15 @@ def _growth_line(certificate) -> str:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    # casadi and matplotlib are needed here only: imported lazily so the ILC master stays free of them
     if args.recheck:
         return _recheck(args)
     if not args.scenario:
         raise InputError("verify needs a scenario (a TOML file or bundled name), or --recheck CERTIFICATE")
-    from smcilc.cosim.campaign import run_campaign
-    from smcilc.cosim.scenario import folder_name, load_scenario, resolve_scenario
-    from smcilc.cosim.verification import check_verifiable, verification_data
-    from smcilc.optim import VerificationData, verify
-    from smcilc.reports.verification_report import render_report, write_report
+    from smcilc.cosim.scenario import folder_name
 
-    path = resolve_scenario(args.scenario)
-    scenario = load_scenario(path)
-    check_verifiable(scenario, path)
+    scenario = api.load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
-    result = run_campaign(scenario, progress=not args.quiet)
-    kwargs, theta_note = verification_data(result, path)
-    data = VerificationData(**kwargs)
-    certificate = verify(data, scenario.verify.require)
-    html = render_report(certificate, data, title=f"Gain verification: {scenario.name}", theta_note=theta_note)
-    cert_path = certificate.save(out, data)
-    write_report(out / "report.html", html)
+    certificate = api.verify(scenario, out=out, progress=not args.quiet)
     rows = [[c.name, c.equation, c.status + ("" if c.decided else " (undecided)"), c.detail]
             for c in certificate.checks]
     print(format_table(["check", "eq.", "status", "detail"], rows))
@@ -224,21 +188,17 @@ def cmd_verify(args: argparse.Namespace) -> int:
     print(format_table(["answer", "", "", "decided by"], _answer_rows(certificate)))
     print(_growth_line(certificate))
     verdict = "PASS" if certificate.passed else "FAIL (" + "; ".join(certificate.failures()) + ")"
-    print(f"\n{scenario.name}: gamma = {data.gamma:.6g}" + ("" if data.l is None else f", l = {data.l:.6g}")
+    gamma, comp = certificate.inputs["gamma"], certificate.inputs["l"]
+    print(f"\n{scenario.name}: gamma = {gamma:.6g}" + ("" if comp is None else f", l = {comp:.6g}")
           + f"; required {', '.join(certificate.required)}: {verdict}")
-    print(f"certificate: {cert_path} (arrays: {out / 'arrays.npz'})\nreport:      {out / 'report.html'}")
+    print(f"certificate: {out / 'certificate.json'} (arrays: {out / 'arrays.npz'})\nreport:      {out / 'report.html'}")
     return 0 if certificate.passed else 1
 
 
 def _recheck(args: argparse.Namespace) -> int:
-    from smcilc.optim import recheck
-
     if args.scenario:
         raise InputError("give either a scenario or --recheck CERTIFICATE, not both")
-    try:
-        r = recheck(args.recheck)
-    except ValueError as exc:  # unreadable certificate or arrays: bad input
-        raise InputError(str(exc)) from None
+    r = api.recheck(args.recheck)
     if r.problems:
         print("\n".join(f"TAMPERED: {p}" for p in r.problems))
         print(f"recheck of {args.recheck}: FAILED, the saved inputs are not the certified ones")
@@ -259,74 +219,51 @@ def _recheck(args: argparse.Namespace) -> int:
 def cmd_inspect(args: argparse.Namespace) -> int:
     import json
 
-    from smcilc.cosim.fmi.inspect import format_inspection, inspect_fmu
+    from smcilc.cosim.fmi.inspect import format_inspection
 
-    info = inspect_fmu(args.fmu)
+    info = api.inspect_fmu(args.fmu)
     print(json.dumps(info, indent=2) if args.json else format_inspection(info))
     return 0
 
 
 def cmd_init(args: argparse.Namespace) -> int:
-    from smcilc.cosim.init_scenario import initial_scenario
-    from smcilc.fmus.atomic import write_text_atomic
-
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        print(f"smcilc: error: {out} exists; choose another --out or pass --force", file=sys.stderr)
-        return 2
-    scenario = initial_scenario(args.fmu, args.input, args.output, args.disturbance or None, out, kind=args.kind,
-                                allow_local_output=args.allow_local_output)
-    write_text_atomic(out, scenario.text)
+    scenario = api.init_scenario(args.fmu, args.input, args.output, disturbance=args.disturbance or None,
+                                 out=args.out, kind=args.kind, allow_local_output=args.allow_local_output,
+                                 force=args.force)
     for note in scenario.notes:
         print(f"note: {note}")
-    print(f"wrote {out}: {scenario.kind.upper()}, step {scenario.step_size:g}, horizon {scenario.horizon}, "
+    print(f"wrote {args.out}: {scenario.kind.upper()}, step {scenario.step_size:g}, horizon {scenario.horizon}, "
           f"reference {scenario.reference}")
-    print(f"next: smcilc run {out}   (then: smcilc verify {out})")
+    print(f"next: smcilc run {args.out}   (then: smcilc verify {args.out})")
     return 0
 
 
-def _engine_config(args: argparse.Namespace):
-    from smcilc.cosim.regress.engine import EngineConfig
-
-    return EngineConfig(workers=args.workers or 0, scheduler=args.scheduler, retries=args.retries,
-                        recycle_after=args.recycle_after, progress=not args.quiet)
+def _engine_options(args: argparse.Namespace) -> dict:
+    return {"workers": args.workers or 0, "scheduler": args.scheduler, "retries": args.retries,
+            "recycle_after": args.recycle_after, "progress": not args.quiet, "in_process": args.in_process}
 
 
 def cmd_regress(args: argparse.Namespace) -> int:
-    # reports (matplotlib) are imported here: the suite runner itself never plots
-    from smcilc.cosim.regress.run import run_suite, summary_table
-    from smcilc.cosim.regress.suite import load_suite, resolve_suite
-    from smcilc.reports.regress_html import write_regress_html
-    from smcilc.reports.regress_junit import write_junit
+    from smcilc.cosim.regress.run import summary_table
 
-    suite = load_suite(resolve_suite(args.suite))
-    out = Path(args.out) if args.out else Path("results") / "regress" / suite.name
     patterns = [p.strip() for p in args.cases.split(",") if p.strip()] if args.cases else None
-    run = run_suite(suite, out, _engine_config(args), baseline=args.baseline, update_baseline=args.update_baseline,
-                    patterns=patterns, in_process=args.in_process)
-    junit = write_junit(Path(args.junit) if args.junit else out / "junit.xml", run.record, run.timing)
-    page = write_regress_html(Path(args.html) if args.html else out, run.record, run.timing, run.history, run.pairs)
+    run = api.run_suite(args.suite, out=args.out, baseline=args.baseline, update_baseline=args.update_baseline,
+                        cases=patterns, junit=args.junit, html=args.html, **_engine_options(args))
     print(summary_table(run))
     if args.update_baseline:
         written = sum(e["baseline_updated"] for e in run.record["cases"])
         print(f"baseline updated: {written} case(s) written to {run.record['baseline']}; review with git diff")
-    print(f"results: {out / 'regress.json'}\nJUnit:   {junit}\nHTML:    {page}")
+    print(f"results: {run.out / 'regress.json'}\nJUnit:   {run.junit}\nHTML:    {run.html}")
     return run.exit_status
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from smcilc.cosim.regress.sweep import run_sweep, sweep_table
-    from smcilc.cosim.scenario import load_scenario, resolve_scenario
-    from smcilc.reports.sweep_figures import write_sweep_figures
+    from smcilc.cosim.regress.sweep import sweep_table
 
-    path = resolve_scenario(args.scenario)
-    name = load_scenario(path).name
-    out = Path(args.out) if args.out else Path("results") / "sweep" / name
-    result = run_sweep(path, args.set, out, _engine_config(args), verify=args.verify, in_process=args.in_process)
-    curves = {p.index: d.rms for p, d in zip(result.points, result.data, strict=True) if d.ok}
-    figures = write_sweep_figures(out, result.rows, curves, result.keys, name) if curves else []
+    result = api.sweep(args.scenario, args.set, out=args.out, verify=args.verify, **_engine_options(args))
     print(sweep_table(result))
-    print(f"results: {out / 'sweep.csv'}, curves.csv, sweep.json" + "".join(f"\nfigure:  {f}" for f in figures))
+    print(f"results: {result.out / 'sweep.csv'}, curves.csv, sweep.json"
+          + "".join(f"\nfigure:  {f}" for f in result.figures))
     return EXIT_PLANT if result.record["errors"] else 0
 
 
@@ -354,6 +291,19 @@ def _engine_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+class _Version(argparse.Action):
+    """``--version``: the release and, from a checkout, the commit (git is asked only when the option is given)."""
+
+    def __init__(self, option_strings, dest, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from smcilc.cosim.version import describe
+
+        print(describe())
+        parser.exit(0)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error as one line (naming the option) instead of the whole usage block."""
 
@@ -366,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
         "FMU-in-the-loop iterative learning control: SMC-based ILC with a disturbance observer, "
         "co-simulated trial by trial through fmpy, with CasADi gain verification."),
         epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action=_Version, help="print the release and, from a git checkout, the commit "
+                                                          "and whether tracked files are modified")
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an internal error (may be given anywhere on the command line)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

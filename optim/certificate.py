@@ -6,7 +6,8 @@ Files (:meth:`Certificate.save`)
     ``format_version`` (2), ``passed`` (every required answer is ``yes``), ``required``,
     ``answers`` (:mod:`smcilc.optim.answers`, plus ``transient_growth``), ``margins``, ``cosim``
     (the co-simulated RMS trend), ``inputs`` (every scalar input, the SHA-256 and shape of
-    every array, ``inputs_sha256`` over both, library versions) and ``checks``.
+    every array, ``inputs_sha256`` over both, ``versions``: numpy, casadi and the code, ``smcilc``:
+    :func:`smcilc.cosim.version.code_version`) and ``checks``.
     Non-finite floats are the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON).
 ``arrays.npz``
     The arrays the checks were computed from (:data:`smcilc.optim.data.ARRAY_FIELDS`), no pickles.
@@ -27,6 +28,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from smcilc.cosim.version import code_version
 from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, validate_required
@@ -246,7 +248,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
     }
     inputs = {**data.scalars(), "N": data.N, "arrays": data.array_records(), "arrays_file": ARRAYS_FILE,
               "inputs_sha256": data.digest(),
-              "versions": {"numpy": np.__version__, "casadi": ca.__version__}}
+              "versions": {"numpy": np.__version__, "casadi": ca.__version__, "smcilc": code_version()}}
     return Certificate(inputs=inputs, checks=checks, answers=answers, required=required, margins=margins,
                        cosim=outcome)
 

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from smcilc.cosim.paper.campaigns import FIG10_X0
 from smcilc.reports.campaign_figures import observer_figure, output_figure, rms_figure, save_figure
 from smcilc.reports.results import load_campaign
-
-FIG10_X0 = (-60, -30, 0, 30, 60)
 
 
 def _last(c, k: int) -> int:
@@ -72,7 +71,7 @@ def render_paper_figures(out: str | Path) -> list[str]:
          "fig08_injection_outputs_nominal.png")
     save(_outputs(i_dist, its, "Fig. 9 - injection moulding, disturbed: outputs"),
          "fig09_injection_outputs_disturbed.png")
-    x0_runs = [load(f"injection_nominal_smc_x0_{v:+.0f}", f"x0 = {v}") for v in FIG10_X0]
+    x0_runs = [load(f"injection_nominal_smc_x0_{v:+.0f}", f"x0 = {v:.0f}") for v in FIG10_X0]
     save(rms_figure(x0_runs, "Fig. 10 - injection moulding: RMS for different initial states",
                     colors=["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e"]),
          "fig10_injection_initial_values.png")

@@ -38,6 +38,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from smcilc.cosim.version import describe
 from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
@@ -689,7 +690,8 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
          + f", predicted RMS of trial 1 = {_num(sol.rms)}"),
         ("paper closed form (32)", f"γ* = {_num(cf.gamma)}" + ("" if cf.one_gain else
                                                                f", l* = Π2/Π = {_num(cf.l_paper)} as printed")),
-        ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()))),
+        ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()) if k != "smcilc")),
+        ("code", describe(inp["versions"]["smcilc"]) if "smcilc" in inp["versions"] else "not recorded"),
     ]
     parts.append("<h2>Inputs</h2>" + _table(rows))
     hashes = [(f"array {k} {tuple(v['shape'])}", v["sha256"]) for k, v in sorted(inp["arrays"].items())]

@@ -5,7 +5,9 @@ Runs, on the gantry robot (Example 1) and the injection-moulding process
 proposed SMC-ILC against the Armstrong-type reconstruction and P-type ILC,
 with and without the disturbance observer; Example 2's disturbed campaigns run
 under both readings of its upsilon (redrawn every trial, fixed per campaign).
-Every campaign is written as a normal result folder (``DIR/campaigns/NAME``);
+The campaigns are :data:`smcilc.cosim.paper.campaigns.PAPER_CAMPAIGNS` (the bundled
+``paper`` suite is written from the same table), each with the exponent alpha
+this module derives.  Every campaign is written as a normal result folder (``DIR/campaigns/NAME``);
 :func:`write_summary` writes ``summary.md`` with the paper's printed gains beside
 ours, the table of readings (:mod:`smcilc.cosim.paper.readings`) that reproduce each
 printed gain with alpha as an interval, and each qualitative claim of the paper
@@ -28,24 +30,23 @@ from smcilc.cosim.campaign import CampaignResult, run_campaign, write_results
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.gains import alpha_for_gamma, paper_closed_form, smc_direction
 from smcilc.cosim.ilc.identify import identify
+from smcilc.cosim.paper.campaigns import (
+    EXAMPLES,
+    FIG10_X0,
+    PAPER_CAMPAIGNS,
+    PAPER_GAINS,
+    UPSILON_SUFFIX,
+    PaperCampaign,
+)
 from smcilc.cosim.paper.readings import HORIZONS, ReadingRow, format_intervals, scan_example, trial_zero
 from smcilc.cosim.scenario import Scenario, bundled_scenarios, load_scenario
 from smcilc.fmus.atomic import write_text_atomic
 
-# Gains printed in the paper (section 4); the paper does not state alpha.
-PAPER_GAINS = {
-    "gantry_nominal": {"gamma": 511.78, "l": None},
-    "gantry_disturbed": {"gamma": 198.87, "l": -1435.87},
-    "injection_nominal": {"gamma": 0.0201, "l": None},
-    "injection_disturbed": {"gamma": 0.0188, "l": -0.0027},
-}
-FIG10_X0 = (-60.0, -30.0, 0.0, 30.0, 60.0)
 FASTER_MARGIN = 0.01
 """A comparison ("faster", "tracks better", "lowers the RMS") is decided only when the two RMS values differ by
 more than this fraction of the larger; closer values are reported as a tie, not as reproduced."""
 UPSILON_READINGS = {"paper_example2": "upsilon redrawn every trial",
                     "paper_example2_fixed_upsilon": "upsilon fixed per campaign"}
-UPSILON_SUFFIX = {"paper_example2": "", "paper_example2_fixed_upsilon": "_upsilon_fixed"}
 
 
 @dataclass
@@ -75,6 +76,18 @@ def _fmt(x) -> str:
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
+def _scaled(scenario: Scenario, trials_scale: float) -> Scenario:
+    return scenario.replace(trials=max(2, int(round(scenario.trials * trials_scale))))
+
+
+def paper_scenario(campaign: PaperCampaign, trials_scale: float = 1.0) -> Scenario:
+    """The scenario of a paper campaign: its bundled scenario with its keys replaced (as the ``paper`` suite's
+    case), named after the campaign, before the reproduction sets alpha; ``trials_scale`` shortens it."""
+    s = load_scenario(bundled_scenarios()[campaign.scenario], campaign.overrides,
+                      origin=f"paper campaign {campaign.name!r}")
+    return _scaled(s.replace(name=campaign.name), trials_scale)
+
+
 def run_reproduction(out: str | Path, progress: bool = False, trials_scale: float = 1.0,
                      readings: tuple[str, ...] = ("gantry", "injection")) -> Reproduction:
     """Run every campaign of the reproduction and write them under ``out/campaigns``.
@@ -83,19 +96,17 @@ def run_reproduction(out: str | Path, progress: bool = False, trials_scale: floa
     ``readings`` lists the examples whose printed gains are scanned over every reading.
     """
     rep = Reproduction(out=Path(out))
-    files = bundled_scenarios()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=2 * 9 + 6 + len(FIG10_X0), unit="campaign", file=sys.stderr, leave=False)
+        bar = tqdm(total=len(PAPER_CAMPAIGNS), unit="campaign", file=sys.stderr, leave=False)
 
-    def load(name: str) -> Scenario:
-        s = load_scenario(files[name])
-        return s.replace(trials=max(2, int(round(s.trials * trials_scale))))
-
-    for example in ("gantry", "injection"):
-        base = {case: load(f"{example}_{case}_smc") for case in ("nominal", "disturbed")}
+    files = bundled_scenarios()
+    for example in EXAMPLES:
+        base = {case: _scaled(load_scenario(files[f"{example}_{case}_smc"]), trials_scale)
+                for case in ("nominal", "disturbed")}
+        campaigns = [c for c in PAPER_CAMPAIGNS if c.example == example]
         with WorkerPlant(base["nominal"]) as plant:
             ident = identify(plant, base["nominal"].horizon, base["nominal"].plant.identification_amplitude)
             H = ident.H
@@ -131,44 +142,25 @@ def run_reproduction(out: str | Path, progress: bool = False, trials_scale: floa
                 row["alpha"] = alpha
                 del row["e0"], row["theta_hat0"]
 
-            runs: dict[str, Scenario] = {}
-            for case in ("nominal", "disturbed"):
-                for law in ("smc", "armstrong", "p"):
-                    s = load(f"{example}_{case}_{law}")
-                    runs[f"{example}_{case}_{law}"] = _with_law(s, s.name, alpha=alpha)
-            s = load(f"{example}_disturbed_smc_no_observer")
-            runs[s.name] = _with_law(s, s.name, alpha=alpha)
-            # the paper's printed gains, as printed and with l's sign made consistent with the law
-            paper = PAPER_GAINS[f"{example}_disturbed"]
-            dist = runs[f"{example}_disturbed_smc"]
-            for suffix, sign in (("paper_gains", 1.0), ("paper_gains_l_sign_flipped", -1.0)):
-                name = f"{example}_disturbed_smc_{suffix}"
-                runs[name] = _with_law(dist, name, gamma=paper["gamma"]).replace(
-                    observer=dataclasses.replace(dist.observer, l=sign * paper["l"]))
-            if example == "injection":  # the other reading of upsilon: drawn once per campaign
-                fixed = "paper_example2_fixed_upsilon"
-                for name in [n for n in runs if n.startswith("injection_disturbed")]:
-                    s = runs[name]
-                    variant = name + UPSILON_SUFFIX[fixed]
-                    runs[variant] = s.replace(name=variant, disturbance=dataclasses.replace(s.disturbance, kind=fixed))
-            for name, scenario in runs.items():
+            runs = {c.name: _with_law(paper_scenario(c, trials_scale), c.name, alpha=alpha) for c in campaigns}
+            for c in campaigns:
+                if c.own_plant:
+                    continue  # other start values (Fig. 10's x0): run below, each on an instance of its own
                 if bar is not None:
-                    bar.set_description(name)
-                result = run_campaign(scenario, plant=plant, identification=ident)
+                    bar.set_description(c.name)
+                result = run_campaign(runs[c.name], plant=plant, identification=ident)
                 if bar is not None:
                     bar.update()
-                rep.campaigns[name] = result
-                write_results(result, rep.out / "campaigns" / name)
-        if example == "injection":  # Fig. 10: varying initial state x0 = (v, 0)
-            for v in FIG10_X0:
-                s = runs["injection_nominal_smc"]
-                name = f"injection_nominal_smc_x0_{v:+.0f}"
-                s = s.replace(name=name, plant=dataclasses.replace(s.plant, start_values={"x0[1]": v}))
-                result = run_campaign(s)
-                if bar is not None:
-                    bar.update()
-                rep.campaigns[name] = result
-                write_results(result, rep.out / "campaigns" / name)
+                rep.campaigns[c.name] = result
+                write_results(result, rep.out / "campaigns" / c.name)
+        for c in campaigns:
+            if not c.own_plant:
+                continue
+            result = run_campaign(runs[c.name])
+            if bar is not None:
+                bar.update()
+            rep.campaigns[c.name] = result
+            write_results(result, rep.out / "campaigns" / c.name)
     if bar is not None:
         bar.close()
     for row in rep.gains:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import traceback
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from smcilc.cosim.campaign import CampaignResult, run_campaign
 from smcilc.cosim.errors import InputError, PlantError
@@ -22,17 +23,35 @@ from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.build import BuildError
 from smcilc.fmus.spec import SpecError
 
+if TYPE_CHECKING:
+    from smcilc.optim import Certificate, VerificationData
+
 SUMMARY_KEYS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trials_to_1pct", "trials_run",
                 "diverged_at")
 
 
-def certificate_record(result: CampaignResult) -> dict:
-    """Verify a campaign's gains (as ``smcilc verify``): the verdict, the answers and every check's status by name."""
+def certify(result: CampaignResult) -> tuple[Certificate, VerificationData, str]:
+    """Verify a campaign's gains: the one composition of a campaign with its verification.
+
+    ``smcilc verify`` (:func:`smcilc.cosim.api.verify`) and a regression case with ``verify = true`` both
+    call it.  The campaign must have kept its signals.
+
+    Returns
+    -------
+    tuple
+        The certificate, the data it was computed from and how theta was obtained (a note for the report).
+    """
     from smcilc.cosim.verification import verification_data
     from smcilc.optim import VerificationData, verify
 
-    kwargs, _ = verification_data(result, Path(result.scenario.path))
-    certificate = verify(VerificationData(**kwargs), result.scenario.verify.require)
+    kwargs, theta_note = verification_data(result, Path(result.scenario.path))
+    data = VerificationData(**kwargs)
+    return verify(data, result.scenario.verify.require), data, theta_note
+
+
+def certificate_record(result: CampaignResult) -> dict:
+    """Verify a campaign's gains (:func:`certify`): the verdict, the answers and every check's status by name."""
+    certificate, _, _ = certify(result)
     checks = {check.name: check.status for check in certificate.checks}  # names are unique in a certificate
     answers = {name: a["answer"] for name, a in certificate.answers.items() if name != "transient_growth"}
     return {"passed": bool(certificate.passed), "answers": answers, "checks": checks}

@@ -52,7 +52,7 @@ FORMAT_VERSION = 1
 
 
 @dataclass
-class RegressRun:
+class SuiteRun:
     """Everything a regression run produced (what the reports render).
 
     Attributes
@@ -67,6 +67,10 @@ class RegressRun:
         Case name -> (current, baseline) :class:`CaseData` for cases with both (the baseline as it was
         before an update).
     out : Path
+        The result folder.
+    junit, html : Path or None
+        The JUnit XML file and the HTML summary (written by :func:`smcilc.cosim.api.run_suite`; None from
+        :func:`run_suite`, which writes neither).
     """
 
     record: dict
@@ -74,6 +78,8 @@ class RegressRun:
     history: list[dict]
     pairs: dict[str, tuple[CaseData, CaseData]] = field(default_factory=dict)
     out: Path = Path(".")
+    junit: Path | None = None
+    html: Path | None = None
 
     @property
     def exit_status(self) -> int:
@@ -186,7 +192,7 @@ def _history_entry(started: str, record: dict) -> dict:
 
 
 def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None, baseline: str | Path | None = None,
-              update_baseline: bool = False, patterns: list[str] | None = None, in_process: bool = False) -> RegressRun:
+              update_baseline: bool = False, patterns: list[str] | None = None, in_process: bool = False) -> SuiteRun:
     """Run (a selection of) a suite and compare every case with its baseline.
 
     Parameters
@@ -282,10 +288,10 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     line = _history_entry(started, record)
     with open(out / HISTORY_FILE, "a", encoding="utf-8") as fh:
         fh.write(json.dumps(clean_json(line), allow_nan=False) + "\n")
-    return RegressRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
+    return SuiteRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
 
 
-def summary_table(run: RegressRun) -> str:
+def summary_table(run: SuiteRun) -> str:
     """What ``smcilc regress`` prints: one row per case, then the counts and where the files are."""
     record, times = run.record, run.timing["cases"]
 

@@ -31,6 +31,7 @@ import itertools
 import math
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -70,13 +71,33 @@ class SweepPoint:
 
 @dataclass
 class SweepResult:
-    """The points and what each gave."""
+    """The points of a sweep and what each gave.
+
+    Attributes
+    ----------
+    keys : list of str
+        The swept scenario keys, in the order given.
+    points : list of SweepPoint
+        Every point: its parameters, scenario and identity.
+    data : list of CaseData
+        What each point gave (summary, gains, certificate verdict, RMS curve) or its error.
+    rows : list of dict
+        The rows of ``sweep.csv``.
+    record : dict
+        The content of ``sweep.json``.
+    out : Path
+        The output folder.
+    figures : list of Path
+        The figures written (by :func:`smcilc.cosim.api.sweep`; empty from :func:`run_sweep`).
+    """
 
     keys: list[str]
     points: list[SweepPoint]
     data: list[CaseData]
     rows: list[dict] = field(default_factory=list)
     record: dict = field(default_factory=dict)
+    out: Path = Path(".")
+    figures: list[Path] = field(default_factory=list)
 
     @property
     def seed_keys(self) -> list[str]:
@@ -145,19 +166,43 @@ def parse_set(option: str) -> tuple[str, list]:
     return key, [_value(v, option) for v in values.split(",")]
 
 
-def sweep_points(path: Path, options: list[str], verify: bool = False) -> tuple[list[str], list[SweepPoint]]:
-    """Every point of a sweep, each validated as a scenario.
+def parse_sets(sets: Sequence[str] | Mapping[str, object]) -> list[tuple[str, list]]:
+    """The grid of every swept key: ``--set`` options (:func:`parse_set`) or a mapping key -> values.
+
+    A mapping's value is a list of values or one value (a string is one value).
 
     Raises
     ------
     InputError
-        For a bad option, a repeated key, too many points or a value the scenario format refuses.
+        For a bad option, a repeated key or a key without values.
     """
-    grids = [parse_set(option) for option in options]
+    if isinstance(sets, Mapping):
+        grids = [(str(k), list(v) if isinstance(v, (list, tuple, range, np.ndarray)) else [v])
+                 for k, v in sets.items()]
+        empty = [k for k, v in grids if not v]
+        if empty:
+            raise InputError(f"sets: key {empty[0]!r}: no values")
+        return grids
+    grids = [parse_set(option) for option in sets]
     keys = [k for k, _ in grids]
     repeated = sorted({k for k in keys if keys.count(k) > 1})
     if repeated:
         raise InputError(f"--set {repeated[0]}: given more than once; give all its values in one --set")
+    return grids
+
+
+def sweep_points(path: Path, sets: Sequence[str] | Mapping[str, object],
+                 verify: bool = False) -> tuple[list[str], list[SweepPoint]]:
+    """Every point of a sweep, each validated as a scenario (``sets``: as :func:`parse_sets`).
+
+    Raises
+    ------
+    InputError
+        For a bad option, a repeated key, too many points, a value the scenario format refuses or two points
+        that are one campaign.
+    """
+    grids = parse_sets(sets)
+    keys = [k for k, _ in grids]
     count = math.prod(len(v) for _, v in grids)
     if count > MAX_POINTS:
         raise InputError(f"--set: {count} points, more than {MAX_POINTS}; use fewer values")
@@ -235,14 +280,15 @@ def curves_csv(points: list[SweepPoint], data: list[CaseData]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: EngineConfig | None = None,
-              verify: bool = False, in_process: bool = False) -> SweepResult:
+def run_sweep(path: str | Path, sets: Sequence[str] | Mapping[str, object], out: str | Path,
+              engine: EngineConfig | None = None, verify: bool = False, in_process: bool = False) -> SweepResult:
     """Run every point of a sweep on the engine and write ``sweep.csv``, ``curves.csv`` and ``sweep.json``.
 
-    ``in_process`` opens each FMU in the process running its point (debugging) instead of a worker of its own.
+    ``sets`` are ``--set`` options or a mapping key -> values (:func:`parse_sets`).  ``in_process`` opens each
+    FMU in the process running its point (debugging) instead of a worker of its own.
     """
     path, out, engine = Path(path), Path(out), engine or EngineConfig()
-    keys, points = sweep_points(path, options, verify)
+    keys, points = sweep_points(path, sets, verify)
     points = [dataclasses.replace(p, in_process=in_process) for p in points]
     start = time.perf_counter()
     with Engine(engine) as eng:
@@ -252,13 +298,14 @@ def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: Eng
     rows = [_row(p, d) for p, d in zip(points, data, strict=True)]
     diverged = sum(1 for r in rows if r["diverged"])
     errors = sum(1 for r in rows if r["error"])
-    record = {"scenario": str(path.resolve()), "sets": options, "keys": keys, "points": len(points),
+    shown = dict(parse_sets(sets)) if isinstance(sets, Mapping) else list(sets)
+    record = {"scenario": str(path.resolve()), "sets": shown, "keys": keys, "points": len(points),
               "diverged": diverged, "errors": errors, "verify": verify, "engine": engine.describe(),
               "wall_time_s": time.perf_counter() - start}
     write_text_atomic(out / "sweep.csv", sweep_csv(keys, rows))
     write_text_atomic(out / "curves.csv", curves_csv(points, data))
     write_text_atomic(out / "sweep.json", dumps(record))
-    return SweepResult(keys=keys, points=points, data=data, rows=rows, record=record)
+    return SweepResult(keys=keys, points=points, data=data, rows=rows, record=record, out=out)
 
 
 def sweep_table(result: SweepResult, max_rows: int = 40) -> str:
