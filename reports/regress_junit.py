@@ -13,8 +13,9 @@ new         ``<skipped>``: no baseline yet
 missing     ``<skipped>``: a baseline folder of a case the suite no longer has
 ==========  =================================================================================
 
-Each test case carries ``<properties>``: verdict, improved, scenario hash, FMU file and sha256,
-the baseline's FMU sha256, smcilc / fmpy / numpy / Python versions and platform.
+Each test case carries ``<properties>``: verdict, improved, scenario hash (the campaign's identity), FMU
+file and sha256, the baseline's FMU sha256, the code that ran (``smcilc_version``, ``smcilc_commit``,
+``smcilc_modified``), fmpy / numpy / Python versions and platform.
 """
 
 from __future__ import annotations
@@ -34,13 +35,27 @@ def _properties(parent: ET.Element, values: dict) -> None:
             ET.SubElement(props, "property", name=name, value=str(value))
 
 
+def _version_properties(versions: dict) -> dict:
+    """``<library>_version`` per library; the code (a :func:`smcilc.cosim.version.code_version` record) as
+    ``smcilc_version``, ``smcilc_commit`` and ``smcilc_modified``."""
+    out = {}
+    for name, value in versions.items():
+        if isinstance(value, dict):
+            modified = value.get("modified")
+            out.update({f"{name}_version": value.get("version"), f"{name}_commit": value.get("commit"),
+                        f"{name}_modified": None if modified is None else str(modified).lower()})
+        else:
+            out[f"{name}_version"] = value
+    return out
+
+
 def _case_properties(entry: dict) -> dict:
     fmu, versions = entry.get("fmu") or {}, entry.get("versions") or {}
     return {"verdict": entry["verdict"], "improved": str(entry["improved"]).lower(),
             "scenario": entry["scenario"]["source"], "scenario_hash": entry["scenario"]["hash"],
             "fmu": fmu.get("file"), "fmu_sha256": fmu.get("sha256"),
             "baseline_fmu_sha256": entry.get("baseline_fmu_sha256"),
-            **{f"{k}_version": v for k, v in versions.items()}, "platform": entry.get("platform"),
+            **_version_properties(versions), "platform": entry.get("platform"),
             "baseline_updated": str(entry["baseline_updated"]).lower()}
 
 

@@ -20,6 +20,7 @@ from smcilc.cosim.ilc.identify import identify
 from smcilc.cosim.ilc.lifted import free_response_matrix, lifted_matrix, markov_parameters
 from smcilc.cosim.scenario import ScenarioError, bundled_scenarios, load_scenario
 from smcilc.cosim.signals import Disturbance
+from smcilc.cosim.version import code_version
 
 SCENARIOS = bundled_scenarios()
 
@@ -150,6 +151,7 @@ def test_run_cli_writes_documented_files(tmp_path, capsys):
     for key in ("scenario", "gains", "law", "plant", "identification", "versions", "seed", "wall_time_s", "summary"):
         assert key in manifest
     assert manifest["plant"]["sha256"] and manifest["plant"]["restart_method"] == "snapshot"
+    assert manifest["versions"]["smcilc"] == code_version()  # recorded by the worker process that ran it
     assert manifest["scenario"]["law"]["alpha"] == load_scenario(SCENARIOS["injection_nominal_smc"]).law.alpha
     assert not list(out.glob(".*"))  # no temporary files left behind
 

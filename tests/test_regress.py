@@ -13,6 +13,7 @@ from distributed import LocalCluster
 from regress_fixtures import P, build_test_plants, write_scenario, write_suite
 
 from smcilc.cosim.cli import main
+from smcilc.cosim.version import code_version
 
 SUITE = """
     name = "demo"
@@ -99,6 +100,9 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert cases["bundled_injection"].find("failure") is None and cases["bundled_injection"].find("error") is None
     props = {p.get("name"): p.get("value") for p in cases["plant_smc"].find("properties")}
     assert props["fmu_sha256"] == smc["fmu"]["sha256"] and props["numpy_version"] and props["fmpy_version"]
+    code = code_version()  # the code that ran, in the JUnit properties and the case's sidecar
+    assert (props["smcilc_version"], props["smcilc_commit"]) == (code["version"], code["commit"])
+    assert json.loads((out / "cases" / "plant_smc" / "sidecar.json").read_text())["versions"]["smcilc"] == code
 
     page = (out / "index.html").read_text()
     assert all(name in page for name in found) and page.count('<figure id="plot-') == 2

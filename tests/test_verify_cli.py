@@ -8,6 +8,7 @@ import numpy as np
 
 from smcilc.cosim.cli import main
 from smcilc.cosim.scenario import bundled_scenarios
+from smcilc.cosim.version import code_version
 
 GANTRY = bundled_scenarios()["gantry_nominal_smc"].read_text()
 
@@ -39,6 +40,7 @@ def test_gantry_nominal_converges_not_monotone_and_exits_0(tmp_path, capsys):
     assert d["answers"]["transient_growth"]["trial"] == 11
     assert d["cosim"]["trials"] == 60 and d["cosim"]["diverged_at"] is None
     assert len(d["inputs"]["hashes"]["fmu_sha256"]) == 64 and "K" not in d["inputs"]["arrays"]
+    assert d["inputs"]["versions"]["smcilc"] == code_version()  # the code that made the certificate
     assert {c["status"] for c in d["checks"]} <= {"pass", "fail", "not_applicable"}
     assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "report.html"]
     # recheck reproduces it without the FMU; an edited array and an edited status are caught
