@@ -84,10 +84,15 @@ def code_version() -> dict:
         if commit:
             status = _git("status", "--porcelain", "--untracked-files=no")
             return {"version": version, "commit": commit, "modified": None if status is None else bool(status)}
+    commit, modified = release_commit(version)
+    return {"version": version, "commit": commit, "modified": modified}
+
+
+def release_commit(version: str) -> tuple[str | None, bool | None]:
+    """The commit a setuptools-scm release names and whether its tree was modified, ``(None, None)`` if it names
+    none (``"0.1.dev5+gabc1234.d20250101"`` -> ``("abc1234", True)``)."""
     match = _LOCAL.search(version)
-    if match is None:
-        return {"version": version, "commit": None, "modified": None}
-    return {"version": version, "commit": match["commit"], "modified": match["dirty"] is not None}
+    return (None, None) if match is None else (match["commit"], match["dirty"] is not None)
 
 
 def describe(version: dict | None = None) -> str:
@@ -108,7 +113,7 @@ def describe(version: dict | None = None) -> str:
         return text
     state = {True: " (tracked files modified)", False: "", None: " (modified: unknown)"}[v["modified"]]
     text += f", commit {v['commit']}{state}"
-    match = _LOCAL.search(v["version"])
-    if match and not v["commit"].startswith(match["commit"]):
-        text += f"; the release was computed at commit {match['commit']} when this checkout was installed"
+    installed, _ = release_commit(v["version"])
+    if installed and not v["commit"].startswith(installed):
+        text += f"; the release was computed at commit {installed} when this checkout was installed"
     return text
