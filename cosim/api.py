@@ -63,7 +63,7 @@ def load_scenario(scenario: PathLike, overrides: Mapping[str, Any] | None = None
     from smcilc.cosim import scenario as scenarios
 
     path = scenarios.resolve_scenario(str(scenario))
-    return scenarios.load_scenario(path, overrides, origin="overrides")
+    return scenarios.load_scenario(path, overrides, origin=f"{path}: overrides")
 
 
 def _scenario(scenario: Scenario | PathLike) -> Scenario:
