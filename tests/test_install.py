@@ -76,6 +76,7 @@ def test_it_runs_beside_user_files_named_like_its_subpackages(wheel, tmp_path):
     for name in SUBPACKAGES:
         (work / f"{name}.py").write_text(f"raise ImportError(\"the user's own {name}.py was imported\")\n")
     (work / "script.py").write_text(readme_example() + "import sys\nprint('FILE', smcilc.__file__)\n"
+                                    "print('VERSION', smcilc.__version__, smcilc.code_version())\n"
                                     f"print('SHADOWED', sorted(m for m in sys.modules if m in {SUBPACKAGES!r}))\n")
     env = {**os.environ, "PYTHONPATH": str(site)}
     # the scratch files do shadow a top-level import of those names (so the runs below would catch one)
@@ -92,7 +93,10 @@ def test_it_runs_beside_user_files_named_like_its_subpackages(wheel, tmp_path):
     (script_out, _), _ = done["script"]
     assert f"FILE {site / 'smcilc' / '__init__.py'}" in script_out and "SHADOWED []" in script_out
     assert "converges: yes | passed: True" in script_out and "bad input:" in script_out
-    assert (work / "gantry" / "manifest.json").is_file() and (work / "gantry" / "verification" / "report.html").is_file()
+    assert (work / "gantry" / "manifest.json").is_file()
+    assert (work / "gantry" / "verification" / "report.html").is_file()
+    release = wheel.name.split("-")[1]  # built without git history: the fallback release, no commit to name
+    assert f"VERSION {release} {{'version': '{release}', 'commit': None, 'modified': None}}" in script_out
     (verify_out, _), _ = done["verify"]
     assert "gantry_nominal_smc: gamma = " in verify_out and ": PASS" in verify_out
     assert (work / "v" / "certificate.json").is_file()
