@@ -56,7 +56,7 @@ def scenario_key(scenario: Scenario, keep_signals: bool) -> str:
     """SHA-256 of what a checkpoint may be resumed with: the campaign and its ``--metrics-only`` choice.
 
     The campaign is its identity (:func:`smcilc.cosim.identity.campaign_identity`: the resolved scenario
-    without file location, name and the worker's limits, CSV files by content); the choice of keeping signals
+    without file location, name and the worker's limits, the files it reads by content); the choice of keeping signals
     is added because the checkpoint's files depend on it.  The FMU is checked apart, by its sha256
     (:func:`check_fmu`), once it is open.
     """
@@ -200,8 +200,8 @@ class Checkpoint:
                 raise CheckpointError(f"{path}: checkpoint format {doc.get('format')!r}, this smcilc reads {FORMAT}")
             if doc["scenario_key"] != key:
                 raise CheckpointError(
-                    f"{path}: the checkpoint is of another campaign (scenario, its CSV files or --metrics-only "
-                    "differ); run without --resume to start afresh")
+                    f"{path}: the checkpoint is of another campaign (scenario keys, the files it reads or "
+                    "--metrics-only differ); run without --resume to start afresh")
             k = int(doc["k"])
             if Path(doc["arrays"]).name != doc["arrays"]:
                 raise ValueError(f"arrays file {doc['arrays']!r} is not a plain file name")

@@ -13,7 +13,8 @@ The identity is the resolved scenario (every key after defaults, :meth:`smcilc.c
   numbers);
 - without keys whose value is None (an optional key added to the format later leaves older identities as
   they were);
-- with every file it reads by content: a CSV reference or disturbance as ``{"file": NAME, "sha256": ...}``;
+- with every file it reads by content (:meth:`~smcilc.cosim.scenario.Scenario.input_files`: CSV references and
+  disturbances, SSP parameter sets, simulation results) as ``{"file": NAME, "sha256": ...}``;
 - with a user FMU by its file name, not its content.  The FMU is the plant under test: a regression
   compares the results of a changed export with its baseline (a content key would call that baseline stale
   and compare nothing), and the FMU's sha256 is recorded beside the identity instead (a checkpoint refuses
@@ -37,8 +38,6 @@ from smcilc.fmus.build import sha256_file
 
 EXCLUDED = ("path", "name", "description", "plant.trial_timeout", "plant.memory_limit")
 """Resolved keys that never change a campaign's results (dotted: ``SECTION.KEY``)."""
-
-_FILE_KEYS = (("reference", "csv"), ("disturbance", "csv"))
 
 
 @dataclass(frozen=True)
@@ -76,7 +75,7 @@ def campaign_identity(scenario: Scenario) -> CampaignIdentity:
     Parameters
     ----------
     scenario : Scenario
-        A validated scenario (its CSV files are read: their content is part of the identity).
+        A validated scenario (the files it reads are read: their content is part of the identity).
 
     Returns
     -------
@@ -88,9 +87,8 @@ def campaign_identity(scenario: Scenario) -> CampaignIdentity:
         (data[section] if section else data).pop(key, None)
     if data["plant"].get("fmu"):
         data["plant"]["fmu"] = Path(data["plant"]["fmu"]).name
-    for section, key in _FILE_KEYS:
-        if data[section].get(key):
-            path = Path(data[section][key])
-            data[section][key] = {"file": path.name, "sha256": sha256_file(path)}
+    for dotted, path in scenario.input_files().items():
+        section, _, key = dotted.partition(".")
+        data[section][key] = {"file": Path(path).name, "sha256": sha256_file(path)}
     keys = _drop_none(data)
     return CampaignIdentity(digest=identity_digest(keys), keys=keys)
