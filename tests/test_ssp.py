@@ -19,7 +19,7 @@ from smcilc.cosim.checkpoint import scenario_key
 from smcilc.cosim.cli import main
 from smcilc.cosim.fmi.description import read_description
 from smcilc.cosim.fmi.ssp import ParameterSet, ParameterSetError, SspParameter, parameter_values, read_parameter_set
-from smcilc.cosim.regress.suite import scenario_fingerprint, scenario_hash
+from smcilc.cosim.identity import campaign_identity
 from smcilc.cosim.scenario import ScenarioError, load_scenario
 
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
@@ -95,11 +95,11 @@ def test_ssv_values_are_start_values_and_the_manifest_records_the_file(tmp_path,
 def test_campaign_identity_includes_the_parameter_file_content(tmp_path):
     (tmp_path / "set.ssv").write_text(ssv(real("x0[1]", 60.0)))
     path = scenario(tmp_path, 'bundled = "injection_molding"\nparameters = "set.ssv"')
-    before = (scenario_key(load_scenario(path), True), scenario_hash(scenario_fingerprint(load_scenario(path))))
+    before = (scenario_key(load_scenario(path), True), campaign_identity(load_scenario(path)).digest)
     (tmp_path / "set.ssv").write_text(ssv(real("x0[1]", 61.0)))  # same file name, other content
-    after = (scenario_key(load_scenario(path), True), scenario_hash(scenario_fingerprint(load_scenario(path))))
+    after = (scenario_key(load_scenario(path), True), campaign_identity(load_scenario(path)).digest)
     assert before[0] != after[0] and before[1] != after[1]
-    assert scenario_fingerprint(load_scenario(path))["plant"]["parameters"] == {
+    assert campaign_identity(load_scenario(path)).keys["plant"]["parameters"] == {
         "file": "set.ssv", "sha256": hashlib.sha256((tmp_path / "set.ssv").read_bytes()).hexdigest()}
 
 
