@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
-from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE, record_export
+from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE, read_manifest, record_export
 from smcilc.fmus.atomic import atomic_path
 from smcilc.fmus.build import sha256_file
 from smcilc.fmus.feedforward import FeedforwardTable, build_feedforward_fmu, identifier, table_text
@@ -244,6 +244,9 @@ def export(folder: str | Path, fmt: str, trial: int | None = None, out: str | Pa
     path = Path(out) if out is not None else default_output(folder, fmt)
     if path.is_dir():
         raise InputError(f"--out {path}: is a folder; give a file name")
+    listed = (read_manifest(folder) or {}).get("files", {})
+    if path.parent.resolve() == Path(folder).resolve() and path.name in {MANIFEST_FILE, *listed}:
+        raise InputError(f"--out {path}: is a file of the result set the input comes from; give another name")
     if fmt == "modelica":
         with atomic_path(path) as tmp:
             tmp.write_text(table_text(table), encoding="utf-8")

@@ -217,6 +217,8 @@ def test_bad_export_requests_exit_2_with_one_line(campaigns, tmp_path, capsys):
         "trial": ([str(folder), "--format", "csv", "--trial", "3"], "--trial 3: the campaign in"),
         "format": ([str(folder), "--format", "xlsx"], "invalid choice: 'xlsx'"),
         "out is a folder": ([str(folder), "--format", "csv", "--out", str(tmp_path)], "is a folder"),
+        "out is a file of the set": ([str(folder), "--format", "csv", "--out", str(folder / "metrics.csv")],
+                                     "is a file of the result set the input comes from"),
     }
     np.savez(copy / "signals.npz", u=np.zeros((1, 3)))
     cases["changed signals"] = ([str(copy), "--format", "modelica"], "changed since the campaign wrote it")
