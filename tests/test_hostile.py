@@ -758,21 +758,39 @@ def _namespace(*flags: str) -> list[str]:
     return command
 
 
-ENOSPC_SCRIPT = r"""
-set -u
-mount -t tmpfs -o size=1m,nr_inodes=200 tmpfs "$DISK"
-run() { "$PYTHON" -m smcilc run gantry_nominal_p --out "$DISK/out" --quiet --in-process "$@" \
-        > /dev/null 2>> "$DISK/../err.$N"; }
-N=foreseen; run --trials 3000; echo "foreseen=$?"; ls -A "$DISK"
-N=first; run --trials 3; echo "first=$?"
-(cd "$DISK/out" && sha256sum manifest.json metrics.csv signals.npz) > "$DISK/../before.sha"
-i=0; while touch "$DISK/fill$i" 2>/dev/null; do i=$((i+1)); done
-for FREE in 12; do
-  for k in $(seq 1 $FREE); do rm -f "$DISK/fill$((i - k))"; done; i=$((i - FREE))
-  N=free$FREE; run --trials 3; echo "free$FREE=$?"
-  (cd "$DISK/out" && sha256sum --quiet -c "$DISK/../before.sha") && echo "intact$FREE"
-  echo "left$FREE=$(find "$DISK/out" -name '.*' | wc -l)"
-done
+ENOSPC_DRIVER = r"""
+import contextlib, hashlib, io, json, os, sys
+from pathlib import Path
+from smcilc.cosim.cli import main
+
+disk = Path(sys.argv[1])
+out, report = disk / "out", {}
+
+def run(name, *args):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        report[name] = main(["run", "gantry_nominal_p", "--out", str(out), "--quiet", "--in-process", *args])
+    report[name + ".err"] = err.getvalue()
+
+def digest():
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir()) if p.is_file()}
+
+run("foreseen", "--trials", "3000")
+report["foreseen.wrote"] = sorted(os.listdir(disk))
+run("first", "--trials", "3")
+before, i = digest(), 0
+while True:  # use up the file system's inodes
+    try:
+        (disk / f"fill{i}").touch()
+    except OSError:
+        break
+    i += 1
+for k in range(1, 13):  # 12 files may still be made: the checkpoint's, not then the new set's
+    (disk / f"fill{i - k}").unlink()
+run("full", "--trials", "3")
+report["intact"] = digest() == before
+report["left"] = [str(p) for p in out.rglob(".*")]
+print(json.dumps(report))
 """
 
 
@@ -784,18 +802,19 @@ def test_a_full_disk_is_foreseen_or_named_and_the_previous_set_stays(tmp_path):
     command = _namespace("--map-root-user", "--mount")
     disk = tmp_path / "disk"
     disk.mkdir()
-    done = subprocess.run([*command, "sh", "-c", ENOSPC_SCRIPT], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "DISK": str(disk), "PYTHON": sys.executable})
-    report = dict(line.split("=", 1) for line in done.stdout.split() if "=" in line)
-    errors = {name: (tmp_path / f"err.{name}").read_text() for name in ("foreseen", "free12")}
-    assert report["foreseen"] == "2" and "intact12" in done.stdout, (done, errors)
-    assert errors["foreseen"].count("\n") == 1 and "need up to" in errors["foreseen"], errors
-    assert "but only 1.0 MiB is free" in errors["foreseen"]
-    assert report["first"] == "0" and (tmp_path / "err.first").read_text() == ""
-    err = errors["free12"]  # 12 files may still be made: the checkpoint's, then not the new set's
-    assert report["free12"] == "2" and err.count("\n") == 1 and "Traceback" not in err, err
+    script = f'mount -t tmpfs -o size=1m,nr_inodes=200 tmpfs "$1" && exec "{sys.executable}" -c "$2" "$1"'
+    done = subprocess.run([*command, "sh", "-c", script, "sh", str(disk), ENOSPC_DRIVER], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.splitlines()[-1])
+    foreseen = report["foreseen.err"]
+    assert report["foreseen"] == 2 and foreseen.count("\n") == 1 and "need up to" in foreseen, report
+    assert "but only 1.0 MiB is free" in foreseen and report["foreseen.wrote"] == []  # nothing written
+    assert report["first"] == 0 and report["first.err"] == ""
+    err = report["full.err"]
+    assert report["full"] == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert f"{disk}/out/" in err and "No space left on device" in err and "the previous result set is intact" in err
-    assert "checkpoint" in err and report["left12"] == "0", "temporary files left"
+    assert "checkpoint" in err and report["intact"] and report["left"] == [], report
 
 
 def test_a_read_only_cache_is_used_as_it_is():
@@ -817,13 +836,17 @@ def test_a_read_only_cache_is_used_as_it_is():
         for folder in (top, out):
             folder.chmod(0o777)
         env = {**os.environ, "SMCILC_FMU_DIR": str(cache)}
-        runs = [subprocess.run([*prefix, sys.executable, "-m", "smcilc", "run", name, "--trials", "2", "--quiet",
-                                "--in-process", "--out", str(out / name)], capture_output=True, text=True, env=env,
-                               timeout=120)
-                for name in ("gantry_nominal_p", "injection_nominal_p")]
-        assert runs[0].returncode == 0 and (out / "gantry_nominal_p" / "manifest.json").exists(), runs[0].stderr
-        err = runs[1].stderr
-        assert runs[1].returncode == 2 and err.count("\n") == 1, err
+        driver = ("import sys; from smcilc.cosim.cli import main\n"
+                  "for name in ('gantry_nominal_p', 'injection_nominal_p'):\n"
+                  "    code = main(['run', name, '--trials', '2', '--quiet', '--in-process', '--out',\n"
+                  "                 sys.argv[1] + '/' + name])\n"
+                  "    print('=>', name, code, file=sys.stderr)\n")
+        done = subprocess.run([*prefix, sys.executable, "-c", driver, str(out)], capture_output=True, text=True,
+                              env=env, timeout=120)
+        assert "=> gantry_nominal_p 0\n" in done.stderr and (out / "gantry_nominal_p" / "manifest.json").exists(), \
+            done.stderr
+        err, _, last = done.stderr.split("=> gantry_nominal_p 0\n", 1)[1].partition("=> ")
+        assert last == "injection_nominal_p 2\n" and err.count("\n") == 1, done.stderr
         assert f"{cache}: the FMU cache is not writable" in err and "injection_molding" in err
         assert "SMCILC_FMU_DIR" in err and sorted(p.name for p in cache.iterdir()) == [built.name,
                                                                                    built.with_suffix(".json").name]
