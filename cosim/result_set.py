@@ -2,10 +2,10 @@
 
 ``smcilc run SCENARIO --out DIR`` (and ``smcilc verify``) hold ``DIR`` through a :class:`ResultSet`:
 
-- **Locked**: an exclusive ``flock`` on the folder itself, held on an open descriptor for the command's whole
-  life, so a second command into ``DIR`` is refused at once; there is no lock file that removing could
-  defeat (on a file system that cannot lock a folder, e.g. NFS, a lock file ``.smcilc.lock`` is locked
-  instead, and removed at the end).
+- **Locked** (:class:`~smcilc.cosim.folder_lock.FolderLock`): an exclusive ``flock`` on the folder itself, held
+  on an open descriptor for the command's whole life, so a second command into ``DIR`` is refused at once;
+  there is no lock file that removing could defeat (on a file system that cannot lock a folder, e.g. NFS, a
+  lock file ``.smcilc.lock`` is locked instead, and removed at the end).
 - **What is deleted -- only what smcilc wrote**.  A file of ``DIR`` is smcilc's when the previous
   ``manifest.json`` lists it (its ``files``, and the ``exports`` ``smcilc export`` recorded), it is a plain
   name directly inside ``DIR`` (a regular file, not a link) and its size and sha256 are those the manifest
@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import fcntl
 import io
 import json
 import os
@@ -54,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.checkpoint import Checkpoint, space_left
-from smcilc.cosim.errors import InputError
+from smcilc.cosim.folder_lock import FolderLock, OutputError
 from smcilc.cosim.stop_signals import deferred
 from smcilc.fmus.atomic import atomic_path
 from smcilc.fmus.build import sha256_file
@@ -66,20 +65,14 @@ RESULT_FILES = (METRICS_FILE, SIGNALS_FILE, MANIFEST_FILE)
 EXPORT_STEM = "feedforward"  # `smcilc export` writes DIR/feedforward.<ext> by default (recorded in the manifest)
 CERTIFICATE_FILE = "certificate.json"
 VERIFY_FILES = (CERTIFICATE_FILE, "arrays.npz", "report.html")
-LOCK_FILE = ".smcilc.lock"  # only where a folder cannot be locked itself
 CHECKPOINT_DIR = "checkpoint"
 # the file that marks the set of a command whose files no smcilc manifest lists
 SET_MARKERS = {CERTIFICATE_FILE: "verify", "sweep.json": "sweep", "regress.json": "regress"}
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
-_NO_FOLDER_LOCK = {errno.EBADF, errno.ENOLCK, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP}
 
 __all__ = ["CHECKPOINT_DIR", "EXPORT_STEM", "MANIFEST_FILE", "METRICS_FILE", "RESULT_FILES", "SIGNALS_FILE",
-           "VERIFY_FILES", "FolderLock", "OutputError", "ResultSet", "file_record", "free_bytes", "npz_bytes",
+           "VERIFY_FILES", "OutputError", "ResultSet", "file_record", "free_bytes", "npz_bytes",
            "owned_files", "read_manifest", "record_export", "refuse_other_sets", "run_files", "write_json", "write_npz"]
-
-
-class OutputError(InputError):
-    """The output folder cannot be used: not writable, locked, a name taken, too little space (exit 2)."""
 
 
 # -- files -------------------------------------------------------------------------------------------------
@@ -219,83 +212,6 @@ def run_files(keep_signals: bool) -> tuple[str, ...]:
 def free_bytes(folder: Path) -> int:
     """Free disk space of the file system of ``folder`` (for this user)."""
     return shutil.disk_usage(folder).free
-
-
-# -- the lock ----------------------------------------------------------------------------------------------
-class FolderLock:
-    """An exclusive ``flock`` on a folder, held on an open descriptor until :meth:`release` (a context manager).
-
-    Where the file system cannot lock a folder (NFS), ``DIR/.smcilc.lock`` is locked instead.
-
-    Raises
-    ------
-    OutputError
-        If another process holds it (naming its pid where ``/proc/locks`` tells), or it cannot be taken.
-    """
-
-    def __init__(self, folder: str | Path) -> None:
-        self.folder = Path(folder)
-        self._fd: int | None = None
-        self._file: Path | None = None
-
-    def __enter__(self) -> FolderLock:
-        self.acquire()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
-    def acquire(self) -> None:
-        try:
-            fd = os.open(self.folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-        except OSError as exc:
-            raise OutputError(f"{self.folder}: cannot open the output folder ({exc.strerror})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            os.close(fd)
-            if exc.errno in _NO_FOLDER_LOCK:
-                self._acquire_file()
-                return
-            self._refuse(exc, self.folder)
-        self._fd = fd
-
-    def _acquire_file(self) -> None:
-        lock = self.folder / LOCK_FILE
-        while True:
-            try:
-                fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as exc:
-                raise OutputError(f"{self.folder}: the output folder is not writable ({exc.strerror})") from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError as exc:
-                os.close(fd)
-                self._refuse(exc, lock)
-            try:
-                same = os.fstat(fd).st_ino == os.stat(lock).st_ino  # not a lock file its holder just removed
-            except FileNotFoundError:
-                same = False
-            if same:
-                self._fd, self._file = fd, lock
-                return
-            os.close(fd)
-
-    def _refuse(self, exc: OSError, locked: Path) -> None:
-        if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-            holder = _lock_holder(locked)
-            raise OutputError(f"{self.folder}: the output folder is in use by another smcilc command"
-                              f"{f' (pid {holder})' if holder else ''}; wait for it or choose another --out") \
-                from None
-        raise OutputError(f"{self.folder}: cannot lock the output folder ({exc.strerror})") from None
-
-    def release(self) -> None:
-        if self._fd is not None:
-            if self._file is not None:
-                with contextlib.suppress(OSError):
-                    self._file.unlink()
-            os.close(self._fd)
-            self._fd, self._file = None, None
 
 
 def record_export(folder: str | Path, path: str | Path, **details) -> bool:
@@ -558,18 +474,3 @@ def _fsync_folder(folder: Path) -> None:
             os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def _lock_holder(path: Path) -> int | None:
-    """The pid holding a ``flock`` on ``path``, from ``/proc/locks`` (Linux; None elsewhere or when not found)."""
-    try:
-        st = os.stat(path)
-        wanted = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
-        with open("/proc/locks", encoding="ascii") as fh:
-            for line in fh:
-                fields = line.split()
-                if len(fields) >= 6 and fields[1] == "FLOCK" and fields[5] == wanted:
-                    return int(fields[4])
-    except (OSError, ValueError):
-        return None
-    return None
