@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import math
 import platform
 import sys
@@ -45,7 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
+from smcilc.cosim.bench_common import LAW_TOML, fmt_time, reps_for, slope, table, timed
 from smcilc.cosim.fmi.floor import BareCLoop, RawLoop, simulate_fmu_trial
+from smcilc.cosim.io import write_json
 
 __all__ = ["BenchConfig", "FULL", "QUICK", "main", "run_bench"]
 
@@ -54,18 +55,6 @@ LAWS = ("p", "armstrong", "smc", "smc_observer", "norm_optimal")
 TARGET_RUNNER_RAW = 1.25
 TARGET_SIMULATE_RUNNER = 10.0
 TARGET_ISOLATION_OVERHEAD = 0.10  # the FMU in a worker process may cost at most 10 % more per trial
-# Explicit gains: with gamma = "auto" (Theorem 3 from trial 0) the P, Armstrong and SMC laws diverge on
-# this plant within a few trials at N >= 200 and the campaign stops early; gamma = 0.01 runs every trial.
-_LAW_TOML = {
-    "p": '[law]\nkind = "p"\ngamma = 0.01\n',
-    "armstrong": '[law]\nkind = "armstrong"\nalpha = 0.5\ngamma = 0.01\n',
-    "smc": '[law]\nkind = "smc"\nalpha = 0.5\nswitching = "lyapunov"\ngamma = 0.01\n',
-    "smc_observer": '[law]\nkind = "smc"\nalpha = 0.5\nswitching = "lyapunov"\ngamma = 0.01\n'
-    '[observer]\ngains = 0.2\nz0 = "zero"\nl = 0.01\n',
-    "norm_optimal": '[law]\nkind = "norm_optimal"\nq_weight = 1.0\nr_weight = 1e-6\n',
-}
-
-
 @dataclass(frozen=True)
 class BenchConfig:
     """Sizes and repetitions of one benchmark run.
@@ -186,50 +175,6 @@ class _TimedPlant:
         return getattr(self._plant, name)
 
 
-# -- timing helpers -----------------------------------------------------------------------------------------
-def _timed(fn: Callable[[], object], reps: int) -> float:
-    """Mean wall time of ``reps`` calls, garbage collection off (as timeit does)."""
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        start = time.perf_counter()
-        for _ in range(reps):
-            fn()
-        return (time.perf_counter() - start) / reps
-    finally:
-        if enabled:
-            gc.enable()
-
-
-def _reps_for(fn: Callable[[], object], min_block_s: float, cap: int = 10_000) -> int:
-    """Repetitions so that one timed block lasts at least ``min_block_s``."""
-    once = _timed(fn, 1)
-    return int(min(cap, max(1, math.ceil(min_block_s / max(once, 1e-9)))))
-
-
-def _slope(xs, ys) -> float:
-    """Fitted log-log slope of ``ys`` against ``xs``."""
-    if len(xs) < 2:
-        return math.nan
-    return float(np.polyfit(np.log(np.asarray(xs, float)), np.log(np.asarray(ys, float)), 1)[0])
-
-
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
-    lines = ["  ".join(str(c).rjust(w) for c, w in zip(r, widths, strict=True)) for r in [header, *rows]]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-def _fmt_time(seconds: float | None) -> str:
-    if seconds is None or not math.isfinite(seconds):
-        return "-"
-    for unit, scale in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6)):
-        if seconds >= scale:
-            return f"{seconds / scale:.3g} {unit}"
-    return f"{seconds / 1e-9:.3g} ns"
-
-
 def _fmt_ratio(value: float | None) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.3g}"
 
@@ -263,7 +208,7 @@ def _trial_costs(cfg: BenchConfig, plant, ctypes_plant, path: str, spec, out) ->
             agreement[name] = float(np.max(np.abs(y - reference)) / max(1.0, float(np.max(np.abs(reference)))))
             if (name in raws or name == "runner_ctypes") and agreement[name] != 0.0:
                 raise RuntimeError(f"bench: {name} loop disagrees with the runner at N={n}")
-        reps = {name: 1 if name == "simulate_fmu" else _reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
+        reps = {name: 1 if name == "simulate_fmu" else reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
         samples: dict[str, list[float]] = {name: [] for name in fns}
         names = list(fns)
         for r in range(cfg.rounds):
@@ -271,7 +216,7 @@ def _trial_costs(cfg: BenchConfig, plant, ctypes_plant, path: str, spec, out) ->
             for name in order:
                 if name == "simulate_fmu" and r >= (cfg.simulate_rounds if n <= 2000 else 1):
                     continue
-                samples[name].append(_timed(fns[name], reps[name]))
+                samples[name].append(timed(fns[name], reps[name]))
         med = {name: float(np.median(s)) for name, s in samples.items()}
         results[n] = {"median_s": med, "samples_s": samples, "reps": reps, "max_rel_diff_vs_runner": agreement}
         del lifted, fns
@@ -287,7 +232,7 @@ def _print_trial_costs(results: dict, cfg: BenchConfig, out) -> None:
         def per_step(name, med=med, n=n):
             return med[name] / n if name in med else None
 
-        rows.append([str(n)] + [_fmt_time(med.get(v)) for v in VARIANTS]
+        rows.append([str(n)] + [fmt_time(med.get(v)) for v in VARIANTS]
                     + [f"{per_step(v) * 1e9:.1f}" if per_step(v) else "-" for v in ("raw", "runner", "bare_c")])
         r = {
             "runner/raw": med["runner"] / med["raw"],
@@ -303,11 +248,11 @@ def _print_trial_costs(results: dict, cfg: BenchConfig, out) -> None:
     print(f"\n== Trial cost: median per trial over {cfg.rounds} interleaved rounds "
           f"(simulate_fmu: {cfg.simulate_rounds} rounds, 1 above N=2000, N <= {cfg.simulate_max_n}; "
           f"lifted: N <= {cfg.lifted_max_n}) ==", file=out)
-    print(_table(["N", *VARIANTS, "raw ns/step", "runner ns/step", "bare_c ns/step"], rows), file=out)
+    print(table(["N", *VARIANTS, "raw ns/step", "runner ns/step", "bare_c ns/step"], rows), file=out)
     print("\n== Ratios measured side by side (same rounds) ==", file=out)
     header = ["N", "runner/raw", "runner/bare_c", "runner_ctypes/runner", "runner/raw_simple", "runner/raw_argtypes",
               "simulate_fmu/runner", "runner/lifted"]
-    print(_table(header, ratio_rows), file=out)
+    print(table(header, ratio_rows), file=out)
 
 
 def _write_scenarios(folder: Path, cfg: BenchConfig, n: int, trials: int, laws=LAWS) -> dict:
@@ -316,7 +261,7 @@ def _write_scenarios(folder: Path, cfg: BenchConfig, n: int, trials: int, laws=L
         text = (f'name = "bench_{law}"\ntrials = {trials}\nhorizon = {n}\nseed = 1\n'
                 f'[plant]\nbundled = "{cfg.fmu}"\nfmi = {cfg.fmi}\n'
                 '[reference]\nkind = "paper_injection"\n'
-                '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + _LAW_TOML[law])
+                '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + LAW_TOML[law])
         path = folder / f"bench_{law}_{n}_{trials}.toml"
         path.write_text(text, encoding="utf-8")
         paths[law] = path
@@ -336,14 +281,14 @@ def _campaign(scenario_path: Path, plant, ident, keep_signals: bool = True) -> d
     from smcilc.cosim.campaign import run_campaign
     from smcilc.cosim.scenario import load_scenario
 
-    timed = _TimedPlant(plant)
+    timed_plant = _TimedPlant(plant)
     start = time.perf_counter()
-    result = run_campaign(load_scenario(scenario_path), plant=timed, identification=ident,
+    result = run_campaign(load_scenario(scenario_path), plant=timed_plant, identification=ident,
                           keep_signals=keep_signals)
     wall = time.perf_counter() - start
     trials_run = int(np.count_nonzero(np.isfinite(result.metrics["rms"])))
-    return {"wall_s": wall, "plant_s": timed.seconds, "plant_trials": timed.trials, "trials_run": trials_run,
-            "final_rms": result.summary["final_rms"]}
+    return {"wall_s": wall, "plant_s": timed_plant.seconds, "plant_trials": timed_plant.trials,
+            "trials_run": trials_run, "final_rms": result.summary["final_rms"]}
 
 
 def _campaigns(cfg: BenchConfig, plant, spec, trial_results: dict, folder: Path, out) -> list[dict]:
@@ -356,7 +301,7 @@ def _campaigns(cfg: BenchConfig, plant, spec, trial_results: dict, folder: Path,
     if per_trial_sim is None:  # N not in the trial table: time a few simulate_fmu trials here
         rng = np.random.default_rng(1)
         u, tau = rng.standard_normal((2, n))
-        per_trial_sim = float(np.median([_timed(lambda: simulate_fmu_trial(str(plant.path), plant.step_size,
+        per_trial_sim = float(np.median([timed(lambda: simulate_fmu_trial(str(plant.path), plant.step_size,
                                                                             u, tau), 1) for _ in range(3)]))
     rows, records = [], []
     for law in LAWS:
@@ -370,14 +315,14 @@ def _campaigns(cfg: BenchConfig, plant, spec, trial_results: dict, folder: Path,
         master = rec["runner"]["wall_s"] - rec["runner"]["plant_s"]
         rec["master_share"] = master / rec["runner"]["wall_s"]
         records.append(rec)
-        rows.append([law, str(fmu_trials), _fmt_time(rec["runner"]["wall_s"]), _fmt_time(rec["raw"]["wall_s"]),
-                     _fmt_time(rec["lifted"]["wall_s"]), _fmt_time(rec["simulate_fmu_estimate_s"]),
+        rows.append([law, str(fmu_trials), fmt_time(rec["runner"]["wall_s"]), fmt_time(rec["raw"]["wall_s"]),
+                     fmt_time(rec["lifted"]["wall_s"]), fmt_time(rec["simulate_fmu_estimate_s"]),
                      _fmt_ratio(rec["runner_over_raw"]), _fmt_ratio(rec["simulate_over_runner"]),
-                     _fmt_time(master / trials), f"{100 * rec['master_share']:.0f}%",
+                     fmt_time(master / trials), f"{100 * rec['master_share']:.0f}%",
                      f"{rec['runner']['final_rms']:.3g}"])
     print(f"\n== Whole campaigns: {trials} trials, N = {n} (H from the spec, no identification trials; "
           "simulate_fmu = FMU trials x its median per-trial time, an estimate) ==", file=out)
-    print(_table(["law", "FMU trials", "runner", "raw loop", "lifted", "simulate_fmu est.", "runner/raw",
+    print(table(["law", "FMU trials", "runner", "raw loop", "lifted", "simulate_fmu est.", "runner/raw",
                   "simulate_fmu/runner", "master/trial", "master share", "final rms"], rows), file=out)
     return records
 
@@ -396,12 +341,12 @@ def _scaling(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
         path = _write_scenarios(folder, cfg, cfg.scaling_trials_n, k, laws=("p",))["p"]
         vs_k.append({"N": cfg.scaling_trials_n, "trials": k, **_campaign(path, plant, ident)})
     big = [r for r in vs_n if r["N"] >= 200]
-    slope_n = _slope([r["N"] for r in big], [r["wall_s"] for r in big])
-    slope_k = _slope([r["trials"] for r in vs_k], [r["wall_s"] for r in vs_k])
+    slope_n = slope([r["N"] for r in big], [r["wall_s"] for r in big])
+    slope_k = slope([r["trials"] for r in vs_k], [r["wall_s"] for r in vs_k])
     print("\n== Campaign cost scaling (P law on the FMU, H given) ==", file=out)
-    rows = [[str(r["N"]), str(r["trials"]), _fmt_time(r["wall_s"]), _fmt_time(r["wall_s"] / r["trials"]),
+    rows = [[str(r["N"]), str(r["trials"]), fmt_time(r["wall_s"]), fmt_time(r["wall_s"] / r["trials"]),
              f"{r['wall_s'] / (r['trials'] * r['N']) * 1e9:.0f}"] for r in vs_n + vs_k]
-    print(_table(["N", "trials", "campaign", "per trial", "ns per sample"], rows), file=out)
+    print(table(["N", "trials", "campaign", "per trial", "ns per sample"], rows), file=out)
     print(f"fitted log-log slope: campaign cost ~ N^{slope_n:.2f} (N >= 200, {cfg.scaling_n_trials} trials), "
           f"~ K^{slope_k:.2f} (N = {cfg.scaling_trials_n})", file=out)
     return {"vs_N": vs_n, "vs_trials": vs_k, "slope_N": slope_n, "slope_trials": slope_k}
@@ -447,21 +392,21 @@ def _updates(cfg: BenchConfig, spec, out) -> dict:
             def step(obj=obj, e=e):
                 return obj.update(e)
 
-            reps = _reps_for(step, cfg.min_block_s / 2)
-            results[law][n] = float(np.median([_timed(step, reps) for _ in range(max(3, cfg.rounds))]))
+            reps = reps_for(step, cfg.min_block_s / 2)
+            results[law][n] = float(np.median([timed(step, reps) for _ in range(max(3, cfg.rounds))]))
         del linear, quadratic, chosen
         gc.collect()
     slopes = {}
     rows = []
     for law in LAWS:
         pts = {n: t for n, t in results[law].items() if n >= 200}
-        slopes[law] = _slope(list(pts), list(pts.values()))
-        rows.append([law] + [_fmt_time(results[law].get(n)) for n in sizes] + [f"{slopes[law]:.2f}",
-                     _fmt_time(max(setup[law].values())) if law == "norm_optimal" else "-"])
+        slopes[law] = slope(list(pts), list(pts.values()))
+        rows.append([law] + [fmt_time(results[law].get(n)) for n in sizes] + [f"{slopes[law]:.2f}",
+                     fmt_time(max(setup[law].values())) if law == "norm_optimal" else "-"])
     print("\n== ILC update cost per trial vs N (median; slope fitted on N >= 200; O(N) for p/armstrong/smc, "
           "O(N log N) with observer (Toeplitz H); norm-optimal: Cholesky factor once for N <= 1000, "
           "else matrix-free CG) ==", file=out)
-    print(_table(["law", *(f"N={n}" for n in sizes), "slope", "factorise once"], rows), file=out)
+    print(table(["law", *(f"N={n}" for n in sizes), "slope", "factorise once"], rows), file=out)
     return {"seconds": results, "setup_s": setup, "slopes": slopes}
 
 
@@ -481,7 +426,7 @@ def _memory(cfg: BenchConfig, plant, spec, folder: Path, out) -> dict:
     signals_bytes = 5 * n * k * 8
     print(f"\n== Campaign memory (SMC law, N = {n}, {k} trials, tracemalloc peak; H and the FMU allocated "
           "before) ==", file=out)
-    print(_table(["keep_signals", "peak", "5 signals x N x K x 8 B"],
+    print(table(["keep_signals", "peak", "5 signals x N x K x 8 B"],
                  [["True", f"{res[True] / 2**20:.1f} MiB", f"{signals_bytes / 2**20:.1f} MiB"],
                   ["False", f"{res[False] / 2**20:.1f} MiB", "-"]]), file=out)
     return {"N": n, "trials": k, "peak_bytes_keep_signals": res[True], "peak_bytes_metrics_only": res[False],
@@ -517,11 +462,11 @@ def _isolation(cfg: BenchConfig, spec, folder: Path, out) -> dict:
                 raise RuntimeError(f"bench: the worker's trial differs from the in-process one at N={n}")
             fns = {"in_process": lambda u=u, tau=tau: local.trial(u, tau),
                    "channel": lambda u=u, tau=tau: remote.trial(u, tau)}
-            reps = max(_reps_for(fn, cfg.min_block_s) for fn in fns.values())
+            reps = max(reps_for(fn, cfg.min_block_s) for fn in fns.values())
             samples: dict[str, list[float]] = {name: [] for name in (*fns, "campaign_in_process", "campaign_worker")}
             for r in range(cfg.isolation_rounds):
                 for name in (list(fns) if r % 2 == 0 else list(fns)[::-1]):
-                    samples[name].append(_timed(fns[name], reps))
+                    samples[name].append(timed(fns[name], reps))
                 runs = (("campaign_in_process",
                          lambda s=scenario, i=ident: run_campaign(s, plant=local, identification=i)),
                         ("campaign_worker",
@@ -533,15 +478,15 @@ def _isolation(cfg: BenchConfig, spec, folder: Path, out) -> dict:
         results[n] = {"median_s": med, "samples_s": samples, "reps": reps, "trials": cfg.campaign_trials,
                       "channel_overhead": med["channel"] / med["in_process"] - 1.0,
                       "worker_overhead": med["campaign_worker"] / med["campaign_in_process"] - 1.0}
-        rows.append([str(n), _fmt_time(med["in_process"]), _fmt_time(med["channel"]),
-                     f"{100 * results[n]['channel_overhead']:+.1f} %", _fmt_time(med["campaign_in_process"]),
-                     _fmt_time(med["campaign_worker"]), f"{100 * results[n]['worker_overhead']:+.1f} %"])
+        rows.append([str(n), fmt_time(med["in_process"]), fmt_time(med["channel"]),
+                     f"{100 * results[n]['channel_overhead']:+.1f} %", fmt_time(med["campaign_in_process"]),
+                     fmt_time(med["campaign_worker"]), f"{100 * results[n]['worker_overhead']:+.1f} %"])
     print(f"\n== Isolation (median of {cfg.isolation_rounds} interleaved rounds): (a) per-trial channel, one round "
           "trip per FMU trial; (b) the campaign in the worker, results in shared memory (used by smcilc run): "
           f"trial-loop time per campaign trial, P law, {cfg.campaign_trials} trials ==", file=out)
-    print(_table(["N", "FMU trial", "via channel", "(a) overhead", "campaign trial", "in worker",
+    print(table(["N", "FMU trial", "via channel", "(a) overhead", "campaign trial", "in worker",
                   "(b) overhead"], rows), file=out)
-    print(f"worker start (process, imports, open and check the FMU): median {_fmt_time(float(np.median(starts)))}, "
+    print(f"worker start (process, imports, open and check the FMU): median {fmt_time(float(np.median(starts)))}, "
           "once per campaign", file=out)
     return {"sizes": results, "worker_start_s": starts}
 
@@ -614,18 +559,6 @@ def run_bench(quick: bool = False, out=sys.stdout, config: BenchConfig | None = 
     return report
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def main(argv: list[str] | None = None) -> int:
     """``smcilc bench [--quick | --scale] [--json PATH]``; returns the exit status.
 
@@ -652,7 +585,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         report = run_bench(quick=args.quick)
     if args.json:
-        Path(args.json).write_text(json.dumps(_jsonable(report), indent=2) + "\n", encoding="utf-8")
+        write_json(args.json, report)
     return 0
 
 

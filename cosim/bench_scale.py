@@ -28,8 +28,6 @@ C loop).
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import resource
 import subprocess
@@ -41,7 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smcilc.cosim.bench import _LAW_TOML, _fmt_time, _reps_for, _slope, _table, _timed
+from smcilc.cosim.bench_common import LAW_TOML, fmt_time, reps_for, slope, table, timed
+from smcilc.cosim.io import dumps, loads
 
 __all__ = ["SCALE", "ScaleConfig", "run_scale"]
 
@@ -64,7 +63,7 @@ class ScaleConfig:
     trials : int
         Trials of each campaign of the table.
     laws : tuple of str
-        Laws of the table (keys of ``smcilc.cosim.bench._LAW_TOML``).
+        Laws of the table (keys of :data:`smcilc.cosim.bench_common.LAW_TOML`).
     target_n, target_trials : int
         The target campaign (SMC with observer).
     step_n : int
@@ -97,7 +96,7 @@ SCALE = ScaleConfig()
 def _scenario_text(cfg: ScaleConfig, n: int, law: str, trials: int) -> str:
     return (f'name = "scale_{law}_{n}"\ntrials = {trials}\nhorizon = {n}\nseed = 1\n'
             f'[plant]\nbundled = "{cfg.fmu}"\nfmi = {cfg.fmi}\n[reference]\nkind = "paper_injection"\n'
-            '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + _LAW_TOML[law])
+            '[disturbance]\nkind = "paper_example2"\nseed = 7\n' + LAW_TOML[law])
 
 
 def _peak_rss_mb(who: int = resource.RUSAGE_SELF) -> float:
@@ -134,7 +133,7 @@ def _campaign(cfg: ScaleConfig, folder: Path, n: int, law: str, trials: int, sin
     if proc.returncode != 0:
         raise RuntimeError(f"bench --scale: campaign {law} at N={n} failed:\n{proc.stderr.strip()}")
     label = law + (" (BLAS 1 thread)" if single_thread else "")
-    return {"law": label, "single_thread_blas": single_thread, **json.loads(proc.stdout.strip().splitlines()[-1])}
+    return {"law": label, "single_thread_blas": single_thread, **loads(proc.stdout.strip().splitlines()[-1])}
 
 
 def _step_costs(cfg: ScaleConfig, path: str, out) -> dict:
@@ -152,12 +151,12 @@ def _step_costs(cfg: ScaleConfig, path: str, out) -> dict:
         for name, y in outputs.items():
             if y.tobytes() != outputs["runner_native"].tobytes():
                 raise RuntimeError(f"bench --scale: {name} disagrees with the runner at N={n}")
-        reps = {name: _reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
+        reps = {name: reps_for(fn, cfg.min_block_s) for name, fn in fns.items()}
         samples: dict[str, list[float]] = {name: [] for name in fns}
         names = list(fns)
         for r in range(cfg.rounds):
             for name in names[r % len(names):] + names[: r % len(names)]:
-                samples[name].append(_timed(fns[name], reps[name]))
+                samples[name].append(timed(fns[name], reps[name]))
     med = {name: float(np.median(s)) for name, s in samples.items()}
     per_step = {name: t / n for name, t in med.items()}
     ratios = {"runner_native/bare_c": med["runner_native"] / med["bare_c"],
@@ -165,15 +164,15 @@ def _step_costs(cfg: ScaleConfig, path: str, out) -> dict:
               "runner_ctypes/runner_native": med["runner_ctypes"] / med["runner_native"]}
     print(f"\n== Per-step cost at N = {n}: median of {cfg.rounds} interleaved rounds (outputs bit-identical) ==",
           file=out)
-    print(_table(["variant", "per trial", "ns per step"],
-                 [[name, _fmt_time(med[name]), f"{per_step[name] * 1e9:.1f}"] for name in STEP_VARIANTS]), file=out)
+    print(table(["variant", "per trial", "ns per step"],
+                 [[name, fmt_time(med[name]), f"{per_step[name] * 1e9:.1f}"] for name in STEP_VARIANTS]), file=out)
     print("ratios: " + ", ".join(f"{k} {v:.3g}" for k, v in ratios.items()), file=out)
     return {"N": n, "median_s": med, "samples_s": samples, "reps": reps, "per_step_s": per_step, "ratios": ratios}
 
 
 def _print_campaigns(rows: list[dict], title: str, out) -> None:
     print(f"\n== {title} ==", file=out)
-    print(_table(["law", "N", "trials", "wall", "trial loop", "peak memory", "H held", "ident. trials", "loop",
+    print(table(["law", "N", "trials", "wall", "trial loop", "peak memory", "H held", "ident. trials", "loop",
                   "RMS first -> last"],
                  [[r["law"], str(r["N"]), str(r["trials_run"]), f"{r['wall_s']:.2f} s", f"{r['loop_s']:.3f} s",
                    f"{r['peak_rss_mb']:.0f} MB",
@@ -218,7 +217,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
                                               f"N = {cfg.target_n}", out)
     def fit(key: str, sizes) -> dict[str, float]:
-        return {law: _slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
+        return {law: slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
                                           for n in sizes]) for law in cfg.laws}
 
     top = sorted(cfg.sizes)[-2:]
@@ -255,5 +254,4 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
 
 
 if __name__ == "__main__":  # the child process of one campaign: python -m smcilc.cosim.bench_scale SCENARIO
-    print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                      for k, v in campaign_child(sys.argv[1]).items()}))
+    print(dumps(campaign_child(sys.argv[1]), indent=None))

@@ -13,8 +13,6 @@ measured on the co-simulation itself.
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import os
 import platform
 import sys
@@ -43,6 +41,7 @@ from smcilc.cosim.ilc.identify import AlignedPlant, Identification, NoResponseEr
 from smcilc.cosim.ilc.laws import ArmstrongIlc, IlcLaw, NormOptimalIlc, PIlc, SmcIlc
 from smcilc.cosim.ilc.lifted import LiftedOperator, energy, rms
 from smcilc.cosim.ilc.observer import DisturbanceObserver
+from smcilc.cosim.io import to_json_data
 from smcilc.cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
 from smcilc.cosim.scenario import Scenario
 from smcilc.cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
@@ -600,27 +599,6 @@ def _result(scenario: Scenario, info, identification: Identification | None, sta
                           identification=identification)
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"cannot serialise {type(obj).__name__}")
-
-
-def _clean(obj):
-    """Replace non-finite floats by None so the manifest is strict JSON."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
 def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
     """Text of ``metrics.csv`` (``nan`` where a value does not exist)."""
     lines = [",".join(METRIC_COLUMNS)]
@@ -638,7 +616,7 @@ def result_files(result: CampaignResult) -> tuple[dict, dict]:
     files: dict = {METRICS_FILE: metrics_csv(result.metrics).encode()}
     if result.signals is not None:
         files[SIGNALS_FILE] = result.signals
-    manifest = _clean(json.loads(json.dumps(result.manifest, default=_json_default)))
+    manifest = to_json_data(result.manifest)
     return files, manifest
 
 

@@ -39,11 +39,10 @@ import numpy as np
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.identify import Identification
 from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator
+from smcilc.cosim.io import CHECKPOINT_FORMAT as FORMAT
+from smcilc.cosim.io import atomic_path, dumps, loads, read_json, sha256_file, write_json
 from smcilc.cosim.scenario import Scenario
-from smcilc.fmus.atomic import atomic_path, write_text_atomic
-from smcilc.fmus.build import sha256_file
 
-FORMAT = 1
 DEFAULT_INTERVAL_S = 3.0
 LIMIT_KEYS = ("trial_timeout", "memory_limit")  # may change between a run and its resumption
 
@@ -173,14 +172,12 @@ class Checkpoint:
         with atomic_path(self.folder / arrays_name) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, u=state.u, **numeric, **{f"law.{n}": v for n, v in arrays.items()},
                      **{n: v for n, v in optional.items() if v is not None})
-            fh.flush()
-            os.fsync(fh.fileno())
         doc = {"format": FORMAT, "scenario_key": self._key, "fmu_sha256": self._fmu, "k": k, "arrays": arrays_name,
                "v_prev": state.v_prev, "gains": state.gains, "law_state": scalars,
                "law_arrays": sorted(arrays), "has_law": state.law_state is not None,
                "phase": list(state.metrics["phase"][:k]), "signals": sorted(state.signals),
                "signal_rows": k, "wall_s": wall_s}
-        write_text_atomic(self.folder / "state.json", json.dumps(doc, default=_json_value) + "\n")
+        write_json(self.folder / "state.json", doc, indent=None)
         for old in self.folder.glob("state-*.npz"):  # only after the commit point names the new one
             if old.name != arrays_name:
                 old.unlink(missing_ok=True)
@@ -198,7 +195,7 @@ class Checkpoint:
         if not path.is_file():
             raise CheckpointError(f"{self.folder.parent}: no checkpoint to resume (nothing interrupted here)")
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
+            doc = read_json(path)
             key = scenario_key(scenario, keep_signals)
             if doc.get("format") != FORMAT:
                 raise CheckpointError(f"{path}: checkpoint format {doc.get('format')!r}, this smcilc reads {FORMAT}")
@@ -262,21 +259,13 @@ def check_fmu(folder: Path, expected: str | None, sha256: str) -> None:
                               f"has {sha256[:16]}; run without --resume to start afresh")
 
 
-def _json_value(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"cannot store {type(obj).__name__} in a checkpoint")
-
-
 def _write_identification(path: Path, ident: Identification) -> None:
     fields = {f.name: getattr(ident, f.name) for f in dataclasses.fields(ident) if f.name != "H"}
     H = ident.H
     data = H.markov if isinstance(H, ToeplitzOperator) else np.asarray(H.toarray())
     scalars = {k: v for k, v in fields.items() if not isinstance(v, np.ndarray)}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, H=data, H_kind=np.array(H.kind), scalars=np.array(json.dumps(scalars, default=_json_value)),
+        np.savez(fh, H=data, H_kind=np.array(H.kind), scalars=np.array(dumps(scalars, indent=None)),
                  **{k: v for k, v in fields.items() if isinstance(v, np.ndarray)})
 
 
@@ -285,5 +274,5 @@ def _read_identification(path: Path) -> Identification:
         kind = str(z["H_kind"])
         H = ToeplitzOperator(z["H"]) if kind == "toeplitz" else DenseOperator(z["H"])
         arrays = {name: z[name] for name in z.files if name not in ("H", "H_kind", "scalars")}
-        scalars = json.loads(str(z["scalars"]))
+        scalars = loads(str(z["scalars"]))
     return Identification(H=H, **arrays, **scalars)

@@ -257,18 +257,17 @@ def _recheck(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    import json
-
     from smcilc.cosim.fmi.inspect import format_inspection, inspect_fmu
+    from smcilc.cosim.io import dumps
 
     info = inspect_fmu(args.fmu)
-    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    print(dumps(info) if args.json else format_inspection(info))
     return 0
 
 
 def cmd_init(args: argparse.Namespace) -> int:
     from smcilc.cosim.init_scenario import initial_scenario
-    from smcilc.fmus.atomic import write_text_atomic
+    from smcilc.cosim.io import write_text_atomic
 
     out = Path(args.out)
     if out.exists() and not args.force:

@@ -25,7 +25,6 @@ import contextlib
 import errno
 import fcntl
 import io
-import json
 import os
 import shutil
 import zipfile
@@ -35,8 +34,7 @@ import numpy as np
 
 from smcilc.cosim.checkpoint import Checkpoint
 from smcilc.cosim.errors import InputError
-from smcilc.fmus.atomic import atomic_path
-from smcilc.fmus.build import sha256_file
+from smcilc.cosim.io import atomic_path, read_json, sha256_file, write_json
 
 METRICS_FILE = "metrics.csv"
 SIGNALS_FILE = "signals.npz"
@@ -64,12 +62,6 @@ def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, buffer.getvalue())
-
-
-def write_json(path: str | Path, data: dict) -> None:
-    """Write ``data`` as indented JSON (atomically)."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
 
 
 def file_record(path: Path) -> dict:
@@ -186,7 +178,7 @@ class ResultSet:
         listed: list[str] = []
         manifest = self.path / MANIFEST_FILE
         with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
-            listed = list(json.loads(manifest.read_text(encoding="utf-8")).get("files", {}))
+            listed = list(read_json(manifest).get("files", {}))
         manifest.unlink(missing_ok=True)
         for name in {*listed, *RESULT_FILES}:
             target = self.path / name

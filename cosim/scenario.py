@@ -63,8 +63,9 @@ from pathlib import Path
 
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.identify import STRUCTURES
+from smcilc.cosim.io import FileFormatError, read_toml
 from smcilc.fmus.generate import kinds_of
-from smcilc.fmus.spec import bundled_spec_paths, load_spec, read_toml
+from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
@@ -479,7 +480,10 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
     """
     path = Path(path).resolve()
     r = _Reader(path)
-    data = read_toml(path, "scenario", ScenarioError)
+    try:
+        data = read_toml(path, "scenario")
+    except FileFormatError as exc:
+        raise ScenarioError(str(exc)) from None
     if overrides:
         data = apply_overrides(data, overrides, origin)
     r.known(data, "")

@@ -13,10 +13,8 @@ independent of how many trials were run before it.
 from __future__ import annotations
 
 import ast
-import csv
 import math
 import operator
-import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.io import CsvTable, FileFormatError, read_csv
 
 __all__ = [
     "DISTURBANCE_KINDS",
@@ -86,8 +85,6 @@ _ARITY = {
 _FUNCTIONS: dict[str, Callable] = {name: getattr(np, name) for name in _ARITY}
 _CONSTANTS = {"pi": np.float64(math.pi), "e": np.float64(math.e)}
 MAX_EXPRESSION_CHARS = 10_000
-MAX_CSV_BYTES = 256 << 20
-_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_ .\[\]()-]{0,63}")
 
 
 def _evaluate(node: ast.AST, t: np.ndarray) -> np.ndarray | float:
@@ -187,53 +184,17 @@ def expression_reference(expr: str, t: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------- CSV
 
 
-def _column_names(header: list[str]) -> str:
-    """The header for an error message, only if it looks like column names (never echo a file's content)."""
-    if all(_COLUMN_NAME.fullmatch(name) for name in header) and len(header) <= 50:
-        return "available columns: " + ", ".join(repr(name) for name in header)
-    return f"the header row has {len(header)} field(s) that do not look like column names"
+def _read_csv_table(path: str | Path) -> tuple[CsvTable, np.ndarray]:
+    """A headed CSV file whose every value is a finite number, and those values (rows, columns).
 
-
-def _column(header: list[str], j: int) -> str:
-    name = header[j] if j < len(header) else ""
-    return f"column {j + 1} ({name!r})" if _COLUMN_NAME.fullmatch(name) else f"column {j + 1}"
-
-
-def _read_csv_table(path: str | Path) -> tuple[list[str], np.ndarray]:
-    """Read a headed numeric CSV file: (column names, array (rows, cols)).
-
-    Errors name the file, the line and the column, never the content of a cell; every value must be a
-    finite number (a ``nan`` in a disturbance file is the file's fault, not the FMU's).
+    A ``nan`` in a disturbance file is the file's fault, not the FMU's.  Errors (:func:`smcilc.cosim.io.read_csv`:
+    file, line and column, never a cell's content) are :class:`InputError`.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: CSV file not found")
-    if p.stat().st_size > MAX_CSV_BYTES:
-        raise InputError(f"{p}: CSV file has {p.stat().st_size} bytes, more than the limit {MAX_CSV_BYTES}")
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
-            rows = [(line, row) for line, row in enumerate(csv.reader(fh), start=1)
-                    if row and any(cell.strip() for cell in row)]
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{p}: CSV file is not UTF-8 text (byte offset {exc.start})") from None
-    except (OSError, csv.Error) as exc:
-        raise InputError(f"{p}: cannot read CSV file ({type(exc).__name__})") from None
-    if not rows:
-        raise InputError(f"{p}: CSV file is empty (a header row is required)")
-    header = [name.strip() for name in rows[0][1]]
-    data = np.empty((len(rows) - 1, len(header)))
-    for i, (line, row) in enumerate(rows[1:]):
-        if len(row) != len(header):
-            raise InputError(f"{p}, line {line}: expected {len(header)} fields, found {len(row)}")
-        for j, cell in enumerate(row):
-            try:
-                value = float(cell)
-            except ValueError:
-                raise InputError(f"{p}, line {line}, {_column(header, j)}: not a number") from None
-            if not math.isfinite(value):
-                raise InputError(f"{p}, line {line}, {_column(header, j)}: value is not finite ({value})")
-            data[i, j] = value
-    return header, data
+        table = read_csv(path, what="CSV file")
+        return table, table.array()
+    except FileFormatError as exc:
+        raise InputError(str(exc)) from None
 
 
 def csv_column(path: str | Path, column: str) -> np.ndarray:
@@ -257,10 +218,11 @@ def csv_column(path: str | Path, column: str) -> np.ndarray:
         the available columns when the header looks like column names), or a value is not a
         finite number (the message names line and column).
     """
-    header, data = _read_csv_table(path)
-    if column not in header:
-        raise InputError(f"{path}: no column {column!r}; {_column_names(header)}")
-    return data[:, header.index(column)].copy()
+    table, data = _read_csv_table(path)
+    try:
+        return data[:, table.index(column)].copy()
+    except FileFormatError as exc:
+        raise InputError(str(exc)) from None
 
 
 # ----------------------------------------------------------------------- disturbances

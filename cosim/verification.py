@@ -13,9 +13,9 @@ import numpy as np
 from smcilc.cosim.campaign import CampaignResult
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.identify import AlignedPlant
+from smcilc.cosim.io import sha256_file
 from smcilc.cosim.scenario import Scenario, ScenarioError
 from smcilc.cosim.signals import Disturbance
-from smcilc.fmus.build import sha256_file
 
 MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
 VERIFIABLE_LAWS = ("smc", "p", "armstrong")

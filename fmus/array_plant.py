@@ -23,8 +23,8 @@ import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
-from smcilc.fmus.atomic import atomic_path
-from smcilc.fmus.build import BuildError, _zip_dir, compile_shared_library
+from smcilc.cosim.io import atomic_path
+from smcilc.fmus.build import BuildError, compile_shared_library, zip_dir
 from smcilc.fmus.generate import FMI_HEADER_DIR, TEMPLATE_DIR
 
 NAME = "array_plant"
@@ -161,7 +161,7 @@ def build_array_fmu(out_dir: str | Path, A, B, C, x0=None, sample_time: float = 
         target.parent.mkdir(parents=True)
         compile_shared_library([sources / WRAPPER], target, (sources,), what=f"{NAME} (FMI 3)")
         staged = Path(tmp) / out.name
-        _zip_dir(source, staged)
+        zip_dir(source, staged)
         problems = validate_fmu(str(staged))
         if problems:
             raise BuildError(f"{NAME} did not validate:\n  " + "\n  ".join(problems))

@@ -10,8 +10,6 @@ never rebuilt.  ``DIR`` defaults to ``$SMCILC_FMU_DIR`` or
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import platform
 import shutil
@@ -25,7 +23,7 @@ import fmpy
 import numpy as np
 from fmpy.validation import validate_fmu
 
-from smcilc.fmus.atomic import atomic_path, write_text_atomic
+from smcilc.cosim.io import atomic_path, loads, sha256_file, write_json
 from smcilc.fmus.generate import FMI_VERSIONS, build_key, check_kind, wrapper_name, write_source_fmu
 from smcilc.fmus.spec import PlantSpec, bundled_spec_paths, load_spec
 
@@ -63,15 +61,6 @@ def fmu_path(spec: PlantSpec, fmi_version: int, out_dir: Path, kind: str = "cs")
     """Cache path of the FMU for a spec, FMI version and kind (``"cs"`` or ``"me"``)."""
     infix = "" if kind == "cs" else f"-{kind}"
     return Path(out_dir) / f"{spec.name}{infix}-fmi{fmi_version}-{build_key(spec, fmi_version, kind)[:12]}.fmu"
-
-
-def sha256_file(path: str | Path) -> str:
-    """SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _binary_dir(fmi_version: int) -> str:
@@ -118,7 +107,7 @@ def compile_binary(source_dir: Path, spec: PlantSpec, fmi_version: int) -> Path:
     return target
 
 
-def _zip_dir(directory: Path, archive: Path) -> None:
+def zip_dir(directory: Path, archive: Path) -> None:
     """Zip with fixed timestamps so that the same inputs give the same sha256."""
     with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
         for path in sorted(directory.rglob("*")):
@@ -163,7 +152,7 @@ def read_built(path: Path) -> BuiltFmu | None:
     if not (path.exists() and side.exists()):
         return None
     try:
-        data = json.loads(side.read_text(encoding="utf-8"))
+        data = loads(side.read_text(encoding="utf-8"))
         record = BuiltFmu(**{**data, "problems": tuple(data["problems"])})
         same_file = Path(record.path).resolve() == Path(path).resolve()
     except (OSError, ValueError, TypeError, KeyError, RuntimeError):
@@ -195,7 +184,7 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
         source = write_source_fmu(spec, fmi_version, Path(tmp) / "fmu", kind)
         compile_binary(source, spec, fmi_version)
         staged = Path(tmp) / path.name
-        _zip_dir(source, staged)
+        zip_dir(source, staged)
         problems = validate(staged, spec)
         if problems:
             raise BuildError(f"{spec.name} (FMI {fmi_version}) did not validate:\n  " + "\n  ".join(problems))
@@ -204,7 +193,7 @@ def build_fmu(spec: PlantSpec, fmi_version: int, out_dir: Path | None = None, fo
     record = BuiltFmu(name=spec.name, fmi_version=fmi_version, nx=spec.nx, sample_time=spec.sample_time,
                       build_key=build_key(spec, fmi_version, kind), sha256=sha256_file(path), path=str(path),
                       validated=True, problems=(), kind=kind)
-    write_text_atomic(_sidecar(path), json.dumps(asdict(record), indent=2) + "\n")
+    write_json(_sidecar(path), asdict(record))
     return record
 
 

@@ -12,16 +12,12 @@ units and descriptions, and where the model comes from.  See
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
+from smcilc.cosim.io import FileFormatError, read_toml
 
 SPEC_DIR = Path(__file__).parent / "specs"
 KINDS = ("discrete_linear", "continuous_nonlinear")
@@ -145,19 +141,6 @@ def _identifier(path: Path, key: str, value: str) -> str:
     return value
 
 
-def read_toml(path: Path, what: str, error: type[ValueError]) -> dict:
-    """Parse a TOML file; unreadable or malformed files raise ``error`` naming the file."""
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise error(f"{path}: cannot read {what} ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise error(f"{path}: {what} is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})") \
-            from None
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{path}: not valid TOML ({exc})") from None
-
-
 def load_spec(path: str | Path) -> PlantSpec:
     """Read and validate a plant specification.
 
@@ -177,7 +160,10 @@ def load_spec(path: str | Path) -> PlantSpec:
         the file and the field.
     """
     path = Path(path)
-    data = read_toml(path, "plant spec", SpecError)
+    try:
+        data = read_toml(path, "plant spec")
+    except FileFormatError as exc:
+        raise SpecError(str(exc)) from None
 
     name = _identifier(path, "name", _string(path, data, "name"))
     kind = _string(path, data, "kind")

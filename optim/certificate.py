@@ -27,13 +27,16 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from smcilc.fmus.atomic import write_text_atomic
-from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
+import smcilc.optim.cosim_checks as cosim_checks
+import smcilc.optim.gain_checks as gain_checks
+import smcilc.optim.observer_checks as observer_checks
+import smcilc.optim.theorem_checks as theorem_checks
+from smcilc.cosim.io import CERTIFICATE_FORMAT, dumps, loads, to_json_data, write_text_atomic
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, validate_required
-from smcilc.optim.check import Check, from_jsonable, not_applicable, to_jsonable
+from smcilc.optim.check import Check, not_applicable
 from smcilc.optim.data import VerificationData, array_sha256, inputs_digest
 from smcilc.optim.powers import MatrixPowers, TransientGrowth, transient_growth
-from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.problem import PredictedRmsProblem, law_coefficient
 from smcilc.optim.structured import predicted_rms_problem
 from smcilc.optim.structured_checks import (
     check_monotone_structured,
@@ -42,9 +45,8 @@ from smcilc.optim.structured_checks import (
     transient_growth_structured,
 )
 
-__all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "problem_for", "recheck", "verify"]
+__all__ = ["Certificate", "Recheck", "problem_for", "recheck", "verify"]
 
-FORMAT_VERSION = 2
 ARRAYS_FILE = "arrays.npz"
 
 
@@ -95,19 +97,19 @@ class Certificate:
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (module docstring)."""
         return {
-            "format_version": FORMAT_VERSION,
+            "format_version": CERTIFICATE_FORMAT,
             "passed": self.passed,
             "required": list(self.required),
-            "answers": to_jsonable(self.answers),
-            "margins": to_jsonable(self.margins),
-            "cosim": to_jsonable(self.cosim),
-            "inputs": to_jsonable(self.inputs),
+            "answers": to_json_data(self.answers),
+            "margins": to_json_data(self.margins),
+            "cosim": to_json_data(self.cosim),
+            "inputs": to_json_data(self.inputs),
             "checks": [c.to_dict() for c in self.checks],
         }
 
     def to_json(self, indent: int | None = 2) -> str:
         """Strict JSON text (no NaN/Infinity literals)."""
-        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+        return dumps(self.to_dict(), indent=indent)
 
     @classmethod
     def from_json(cls, text: str) -> Certificate:
@@ -118,14 +120,13 @@ class Certificate:
         ValueError
             On an unknown format version or missing sections.
         """
-        d = json.loads(text)
-        if d.get("format_version") != FORMAT_VERSION:
+        d = loads(text)
+        if d.get("format_version") != CERTIFICATE_FORMAT:
             raise ValueError(f"unknown certificate format_version {d.get('format_version')!r} "
-                             f"(this version reads {FORMAT_VERSION})")
+                             f"(this version reads {CERTIFICATE_FORMAT})")
         try:
-            return cls(inputs=from_jsonable(d["inputs"]), checks=[Check.from_dict(c) for c in d["checks"]],
-                       answers=from_jsonable(d["answers"]), required=validate_required(d["required"]),
-                       margins=from_jsonable(d["margins"]), cosim=from_jsonable(d["cosim"]))
+            return cls(inputs=d["inputs"], checks=[Check.from_dict(c) for c in d["checks"]], answers=d["answers"],
+                       required=validate_required(d["required"]), margins=d["margins"], cosim=d["cosim"])
         except KeyError as exc:
             raise ValueError(f"certificate has no {exc.args[0]!r} section") from None
 
@@ -180,7 +181,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
     design_law = data.design_law or data.law
     design_problem = law_problem if design_law == data.law else problem_for(data)
     sol = design_problem.solve()
-    shape = gain_checks.law_coefficient(data.e0, design_law, data.alpha, data.rho, design_problem.mode)
+    shape = law_coefficient(data.e0, design_law, data.alpha, data.rho, design_problem.mode)
     closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, shape)
 
     checks: list[Check] = [
@@ -298,7 +299,7 @@ def recheck(path: str | Path) -> Recheck:
     cert_path = Path(path)
     try:
         text = cert_path.read_text(encoding="utf-8")
-        stored, stored_passed = Certificate.from_json(text), json.loads(text).get("passed")
+        stored, stored_passed = Certificate.from_json(text), loads(text).get("passed")
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{cert_path}: cannot read the certificate: {exc}") from None
     inp = stored.inputs

@@ -1,10 +1,11 @@
-"""One check's record and the JSON encoding of its values.
+"""One check's record.
 
 Every check returns a :class:`Check` (plain data): its name, the paper
 equation, the answer it helps decide, a three-valued ``status`` (``"pass"``,
 ``"fail"`` or ``"not_applicable"``; not applicable is never counted as a pass),
-the values used, the tolerance, whether the verdict holds with a margin larger
-than the identification uncertainty (``decided``) and a one-sentence detail.
+the values used (plain JSON data, :func:`smcilc.cosim.io.to_json_data`), the
+tolerance, whether the verdict holds with a margin larger than the
+identification uncertainty (``decided``) and a one-sentence detail.
 
 A check either compares two independently obtained quantities or tests a
 condition that a plausible design violates; each has a mutation test in
@@ -13,85 +14,17 @@ condition that a plausible design violates; each has a mutation test in
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
+from smcilc.cosim.io import from_json_data, to_json_data
 
-__all__ = ["FAIL", "NOT_APPLICABLE", "PASS", "STATUSES", "Check", "from_jsonable", "to_jsonable"]
+__all__ = ["FAIL", "NOT_APPLICABLE", "PASS", "STATUSES", "Check"]
 
 PASS = "pass"
 FAIL = "fail"
 NOT_APPLICABLE = "not_applicable"
 STATUSES = (PASS, FAIL, NOT_APPLICABLE)
-
-_NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Convert numpy data to plain JSON types.
-
-    Arrays become (nested) lists, numpy scalars become ``float``/``int``/``bool``,
-    tuples become lists and non-finite floats become the strings ``"inf"``,
-    ``"-inf"`` and ``"nan"`` (plain JSON has no non-finite numbers).
-
-    Parameters
-    ----------
-    obj : Any
-        Object to convert.
-
-    Returns
-    -------
-    Any
-        JSON-serialisable equivalent.
-    """
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        x = float(obj)
-        if math.isnan(x):
-            return "nan"
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return x
-    if obj is None or isinstance(obj, str):
-        return obj
-    raise TypeError(f"cannot convert {type(obj).__name__} to JSON")
-
-
-def from_jsonable(obj: Any) -> Any:
-    """Inverse of :func:`to_jsonable` for check values.
-
-    The strings ``"inf"``, ``"-inf"`` and ``"nan"`` are read back as floats; all
-    other values are returned unchanged (lists stay lists).
-
-    Parameters
-    ----------
-    obj : Any
-        Parsed JSON value.
-
-    Returns
-    -------
-    Any
-        Value with non-finite floats restored.
-    """
-    if isinstance(obj, dict):
-        return {k: from_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [from_jsonable(v) for v in obj]
-    if isinstance(obj, str) and obj in _NONFINITE:
-        return _NONFINITE[obj]
-    return obj
-
 
 @dataclass
 class Check:
@@ -132,7 +65,7 @@ class Check:
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
             raise ValueError(f"check {self.name!r}: status must be one of {STATUSES}, got {self.status!r}")
-        self.values = to_jsonable(self.values)
+        self.values = to_json_data(self.values)
         self.tolerance = float(self.tolerance)
         self.decided = bool(self.decided)
 
@@ -150,7 +83,7 @@ class Check:
             "status": self.status,
             "decided": self.decided,
             "values": self.values,
-            "tolerance": to_jsonable(self.tolerance),
+            "tolerance": to_json_data(self.tolerance),
             "detail": self.detail,
         }
 
@@ -162,8 +95,8 @@ class Check:
             equation=d["equation"],
             answer=d["answer"],
             status=d["status"],
-            values=from_jsonable(d["values"]),
-            tolerance=from_jsonable(d["tolerance"]),
+            values=from_json_data(d["values"]),
+            tolerance=from_json_data(d["tolerance"]),
             detail=d["detail"],
             decided=d["decided"],
         )

@@ -19,7 +19,6 @@ margin does not exceed what ``delta`` can change are reported as undecided.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -28,8 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from smcilc.fmus.atomic import atomic_path
-from smcilc.optim.check import to_jsonable
+from smcilc.cosim.io import atomic_path, dumps
 from smcilc.optim.problem import LAWS, as_gain_vector
 from smcilc.optim.structured import as_lifted, is_structured, lifted_max_abs
 
@@ -61,7 +59,7 @@ def array_sha256(a: Any) -> str:
 
 def inputs_digest(scalars: dict[str, Any], array_records: dict[str, Any]) -> str:
     """SHA-256 of the canonical JSON of the scalar inputs and the array records."""
-    text = json.dumps({"scalars": to_jsonable(scalars), "arrays": array_records}, sort_keys=True, allow_nan=False)
+    text = dumps({"scalars": scalars, "arrays": array_records}, indent=None, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from smcilc.optim.check import Check, not_applicable, rel_diff, status_of
 from smcilc.optim.problem import PredictedRmsProblem, ProblemSolution
@@ -27,7 +27,6 @@ __all__ = [
     "check_paper_l_sign",
     "check_well_posed",
     "closed_form_gains",
-    "law_coefficient",
     "two_gain_conditioning",
 ]
 
@@ -39,38 +38,6 @@ same value and rule as ``smcilc.cosim.ilc.gains.WELL_POSED_MAX_COS2`` (which ``g
 
 _RTOL_GAINS = 1e-6
 _RTOL_J = 1e-12
-
-
-def law_coefficient(e: ArrayLike, law: str, alpha: float | None, rho: float | None = None,
-                    mode: str = "reaching") -> NDArray[np.float64]:
-    """Per-sample coefficient ``s`` of ``gamma`` in the law's update of trial 0 (numpy).
-
-    Parameters
-    ----------
-    e : array_like
-        Error ``e0``.
-    law : {"smc", "armstrong", "p"}
-        The law.
-    alpha : float or None
-        Exponent (``smc``, ``armstrong``).
-    rho : float or None
-        Boundary layer (``mode="boundary_layer"``).
-    mode : {"reaching", "boundary_layer"}
-        ``smc``: reaching law at every sample, or the per-sample switch of (13).
-
-    Returns
-    -------
-    numpy.ndarray
-        ``tanh(|e|^q) sig^alpha(e)``, ``sig^alpha(e)`` or ``e`` (and ``e`` where ``|e| < rho``).
-    """
-    ev = np.asarray(e, dtype=float)
-    if law == "p":
-        return ev.copy()
-    sig = np.abs(ev) ** alpha * np.sign(ev)
-    s = sig if law == "armstrong" else np.tanh(np.abs(ev) ** (1.0 - alpha)) * sig
-    if mode == "boundary_layer":
-        s = np.where(np.abs(ev) < rho, ev, s)
-    return s
 
 
 def two_gain_conditioning(m: ArrayLike, b: ArrayLike) -> tuple[float, float]:
@@ -145,7 +112,7 @@ def closed_form_gains(H: ArrayLike, e0: ArrayLike, theta_hat0: ArrayLike, shape:
     theta_hat0 : array_like
         Observer estimate ``K e0 - z0`` (zeros without an observer).
     shape : array_like
-        Per-sample coefficient ``s`` of ``gamma`` (:func:`law_coefficient`).
+        Per-sample coefficient ``s`` of ``gamma`` (:func:`smcilc.optim.problem.law_coefficient`).
 
     Returns
     -------

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MatrixPowers", "TransientGrowth", "log_triangular_power_bound", "norm2", "transient_growth"]
+__all__ = ["MatrixPowers", "TransientGrowth", "golden_max", "log_triangular_power_bound", "norm2", "transient_growth"]
 
 _LOST_DIAGONAL = 1e-250  # below this (relative to ||M_j|| = 1) the diagonal is about to underflow
 _EXACT_WINDOW = 64  # transient growth: every k up to this is evaluated
@@ -263,12 +263,12 @@ def transient_growth(powers: MatrixPowers, diverges: bool) -> TransientGrowth:
         j_best = max(range(top_k.bit_length()), key=lambda j: value(2**j))
         if value(2**j_best) > value(best_k):
             lo, hi = max(window, 2 ** max(j_best - 1, 0)), min(top_k, 2 ** (j_best + 1))
-            k_ref = _golden_max(value, lo, hi)
+            k_ref = golden_max(value, lo, hi)
             best_k = max((best_k, k_ref, 2**j_best), key=value)
     return TransientGrowth(math.exp(value(best_k)), best_k, K, exact, K is None)
 
 
-def _golden_max(f, lo: int, hi: int) -> int:
+def golden_max(f, lo: int, hi: int) -> int:
     """Integer maximiser of a unimodal ``f`` on ``[lo, hi]`` by golden-section search."""
     invphi = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = lo, hi

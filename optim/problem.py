@@ -41,6 +41,7 @@ __all__ = [
     "PredictedRmsProblem",
     "ProblemSolution",
     "as_gain_vector",
+    "law_coefficient",
     "validate_lifted_matrix",
 ]
 
@@ -83,6 +84,38 @@ def validate_lifted_matrix(H: ArrayLike) -> NDArray[np.float64]:
     if not np.all(np.isfinite(Hm)):
         raise ValueError("H must be finite")
     return Hm
+
+
+def law_coefficient(e: ArrayLike, law: str, alpha: float | None, rho: float | None = None,
+                    mode: str = "reaching") -> NDArray[np.float64]:
+    """Per-sample coefficient ``s`` of ``gamma`` in the law's update of trial 0 (numpy).
+
+    Parameters
+    ----------
+    e : array_like
+        Error ``e0``.
+    law : {"smc", "armstrong", "p"}
+        The law.
+    alpha : float or None
+        Exponent (``smc``, ``armstrong``).
+    rho : float or None
+        Boundary layer (``mode="boundary_layer"``).
+    mode : {"reaching", "boundary_layer"}
+        ``smc``: reaching law at every sample, or the per-sample switch of (13).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``tanh(|e|^q) sig^alpha(e)``, ``sig^alpha(e)`` or ``e`` (and ``e`` where ``|e| < rho``).
+    """
+    ev = np.asarray(e, dtype=float)
+    if law == "p":
+        return ev.copy()
+    sig = np.abs(ev) ** alpha * np.sign(ev)
+    s = sig if law == "armstrong" else np.tanh(np.abs(ev) ** (1.0 - alpha)) * sig
+    if mode == "boundary_layer":
+        s = np.where(np.abs(ev) < rho, ev, s)
+    return s
 
 
 def as_gain_vector(K: ArrayLike, n: int) -> NDArray[np.float64]:

@@ -34,7 +34,7 @@ import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.linalg import LinearOperator, svds
 
-from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.problem import PredictedRmsProblem, law_coefficient
 
 __all__ = ["ConvolutionPowers", "StructuredPredictedRmsProblem", "ToeplitzLinearOperator", "as_lifted",
            "growth_upper_bound", "is_structured", "lifted_abs", "lifted_diagonal", "lifted_max_abs", "norm_bounds",
@@ -269,7 +269,7 @@ def growth_upper_bound(powers: ConvolutionPowers, diverges: bool) -> tuple[float
     The same search as :func:`smcilc.optim.powers.transient_growth` (every ``k`` up to 64, then the powers
     of two refined by golden-section search), on the upper bound ``b(p_k)`` instead of the norm.
     """
-    from smcilc.optim.powers import _golden_max
+    from smcilc.optim.powers import golden_max
 
     K, examined = powers.first_contracting_power()
     if diverges and K is None:
@@ -287,7 +287,7 @@ def growth_upper_bound(powers: ConvolutionPowers, diverges: bool) -> tuple[float
         j_best = max(range(top_k.bit_length()), key=lambda j: value(2**j))
         if value(2**j_best) > value(best_k):
             lo, hi = max(window, 2 ** max(j_best - 1, 0)), min(top_k, 2 ** (j_best + 1))
-            best_k = max((best_k, _golden_max(value, lo, hi), 2**j_best), key=value)
+            best_k = max((best_k, golden_max(value, lo, hi), 2**j_best), key=value)
     return math.exp(value(best_k)), best_k, K, exact, K is None
 
 
@@ -297,7 +297,7 @@ class StructuredPredictedRmsProblem(PredictedRmsProblem):
 
     Same interface as :class:`smcilc.optim.problem.PredictedRmsProblem`; ``H`` is a
     :class:`ToeplitzLinearOperator`.  The law's update is evaluated on ``e0`` with numpy
-    (its coefficient ``s`` of ``gamma``, :func:`smcilc.optim.gain_checks.law_coefficient`), ``m = H s`` and
+    (its coefficient ``s`` of ``gamma``, :func:`smcilc.optim.problem.law_coefficient`), ``m = H s`` and
     ``b = H theta_hat0`` by convolution, and CasADi states ``du = gamma s + l theta_hat(e)`` and
     ``e1_hat = e + theta_hat(e) - gamma m - l b``, evaluated at ``e = e0`` like the dense problem.
     """
@@ -310,8 +310,6 @@ class StructuredPredictedRmsProblem(PredictedRmsProblem):
         self._build()
 
     def _build(self) -> None:
-        from smcilc.optim.gain_checks import law_coefficient
-
         n = self.N
         shape = law_coefficient(self.e0, self.law, self.alpha, self.rho, self.mode)
         m, b = self.H.matvec(shape), self.H.matvec(self.theta_hat0)

@@ -25,8 +25,8 @@ from smcilc.optim.theorem_checks import (
     MONOTONE,
     THEOREM1,
     GainInterval,
-    _diagonal_margin,
     below_one_interval,
+    diagonal_margin,
     theorem1_interval,
 )
 
@@ -76,7 +76,7 @@ def check_theorem1_structured(H: ToeplitzLinearOperator, gamma: float, uncertain
     agree = not broken
     ok = rho_d < 1.0 and agree
     decided = not (rho_d < 1.0 and K is None)
-    margin = _diagonal_margin(np.array([gamma * float(H.markov[0])]))
+    margin = diagonal_margin(np.array([gamma * float(H.markov[0])]))
     if agree and decided and margin <= uncertainty:
         decided = False
     if not agree:

@@ -37,6 +37,7 @@ __all__ = [
     "check_theorem1",
     "check_theorem2",
     "delta_v_interval",
+    "diagonal_margin",
     "markov_symbol",
     "norm_interval",
     "theorem1_interval",
@@ -76,7 +77,7 @@ class GainInterval:
         return bool(self.lo < g < self.hi and all(g != x for x in self.excluded))
 
     def to_list(self) -> list[Any]:
-        """Return ``[lo, hi]`` (JSON-able after :func:`smcilc.optim.check.to_jsonable`)."""
+        """Return ``[lo, hi]`` (JSON-able after :func:`smcilc.cosim.io.to_json_data`)."""
         return [self.lo, self.hi]
 
 
@@ -133,7 +134,7 @@ def theorem1_interval(H: ArrayLike) -> GainInterval:
     return GainInterval(lo, hi, excluded)
 
 
-def _diagonal_margin(gd: NDArray[np.float64]) -> float:
+def diagonal_margin(gd: NDArray[np.float64]) -> float:
     """Relative change of ``C Bu`` that flips ``rho(I - gamma D) < 1`` (``gd = gamma d``)."""
     inside = (gd > 0.0) & (gd < 2.0)
     if np.all(inside):
@@ -216,7 +217,7 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
         broken.append(f"||A^{K}|| < 1 although the diagonal gives rho = {rho_d:.6g} >= 1")
     agree = not broken
     ok = rho_d < 1.0 and agree
-    margin = _diagonal_margin(gamma * d)
+    margin = diagonal_margin(gamma * d)
     if agree and decided and margin <= uncertainty:
         decided = False
     last = len(pw.squares) - 1
@@ -528,7 +529,7 @@ def check_theorem2(problem: PredictedRmsProblem, gamma: float, l: float | None, 
     ok31 = gamma < bound
     ex, coeffs = delta_v_interval(problem, None if problem.one_gain else l)
     margin31 = abs(bound - gamma) / abs(bound) if math.isfinite(bound) and bound != 0 else math.inf
-    margin17 = _diagonal_margin(gamma * d)
+    margin17 = diagonal_margin(gamma * d)
     decided = min(margin31, margin17) > uncertainty
     return Check(
         name="Theorem 2 as printed: (17) and gamma < ||e0|| / ||m||",

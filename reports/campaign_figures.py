@@ -29,7 +29,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from smcilc.fmus.atomic import atomic_path
+from smcilc.cosim.io import atomic_path
 from smcilc.reports.results import CampaignData
 
 __all__ = [
@@ -306,7 +306,7 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     """Write a figure as PNG, atomically.
 
     The image goes to a temporary file beside ``path`` that then replaces it
-    (:func:`smcilc.fmus.atomic.atomic_path`), so readers never see a partial file.
+    (:func:`smcilc.cosim.io.atomic_path`), so readers never see a partial file.
 
     Parameters
     ----------

@@ -34,7 +34,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from smcilc.fmus.atomic import write_text_atomic
+from smcilc.cosim.io import write_text_atomic
 
 __all__ = ["HISTORY_RUNS", "VERDICT_COLORS", "figure_case", "figure_drift", "render_regress_html",
            "write_regress_html"]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from smcilc.fmus.atomic import write_text_atomic
+from smcilc.cosim.io import write_text_atomic
 
 __all__ = ["junit_xml", "write_junit"]
 

@@ -22,11 +22,7 @@ This module only reads results; it imports neither fmpy nor CasADi.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import hashlib
-import json
-import math
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -34,6 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from smcilc.cosim.io import FileFormatError, read_csv, read_json, sha256_file
 
 __all__ = [
     "FLOAT_COLUMNS",
@@ -76,7 +74,7 @@ LAW_LABELS: dict[str, str] = {
 }
 
 
-class ResultError(ValueError):
+class ResultError(FileFormatError):
     """A campaign result file is missing or malformed.
 
     Parameters
@@ -92,12 +90,11 @@ class ResultError(ValueError):
         The offending file.
     problem : str
         What is missing or wrong, without the file name.
+    line : int, optional
+        The line of the file, when one is at fault.
+    column : str, optional
+        The column (``"column 2 ('rms')"``), when one is at fault.
     """
-
-    def __init__(self, path: str | Path, problem: str) -> None:
-        self.path = Path(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,14 +258,6 @@ def load_campaign(directory: str | Path, label: str | None = None) -> CampaignDa
     return campaign.with_label(label if label is not None else default_label(manifest, campaign.has_observer))
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _check_files(root: Path, manifest: Mapping[str, Any]) -> None:
     """The set is complete: the manifest lists metrics and signals, and every listed file matches."""
     files = manifest.get("files")
@@ -280,7 +269,7 @@ def _check_files(root: Path, manifest: Mapping[str, Any]) -> None:
         target = root / str(name)
         if not isinstance(record, dict) or not target.is_file() or "/" in str(name):
             raise ResultError(target, f"listed in {MANIFEST_FILE} but missing")
-        if target.stat().st_size != record.get("bytes") or _sha256(target) != record.get("sha256"):
+        if target.stat().st_size != record.get("bytes") or sha256_file(target) != record.get("sha256"):
             raise ResultError(target, f"size or sha256 differs from {MANIFEST_FILE}: the file was changed after "
                                       "the set was written")
 
@@ -288,82 +277,35 @@ def _check_files(root: Path, manifest: Mapping[str, Any]) -> None:
 # --------------------------------------------------------------------------- metrics.csv
 
 
-def _parse_float(text: str, path: Path, line: int, column: str, allow_missing: bool) -> float:
-    text = text.strip()
-    if text == "" and allow_missing:
-        return math.nan
-    try:
-        value = float(text)
-    except ValueError:
-        kind = "a number, nan or empty" if allow_missing else "a number"
-        raise ResultError(path, f"line {line}, column '{column}': expected {kind}, got {text!r}") from None
-    if math.isnan(value) and not allow_missing:
-        raise ResultError(path, f"line {line}, column '{column}': value is nan")
-    return value
-
-
 def _read_metrics(path: Path) -> dict[str, np.ndarray]:
-    if not path.is_file():
-        raise ResultError(path, "file is missing")
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ResultError(path, f"cannot read CSV ({exc})") from None
-    if not rows:
-        raise ResultError(path, "file is empty (no header)")
-    header = [name.strip() for name in rows[0]]
-    missing = [name for name in METRIC_COLUMNS if name not in header]
-    if missing:
-        names = ", ".join(f"'{name}'" for name in missing)
-        raise ResultError(path, f"missing column(s) {names} (header must contain {', '.join(METRIC_COLUMNS)})")
-    duplicate = sorted({name for name in header if header.count(name) > 1})
-    if duplicate:
-        raise ResultError(path, f"duplicate column(s) {', '.join(repr(n) for n in duplicate)}")
-    body = [(line, row) for line, row in enumerate(rows[1:], start=2) if any(cell.strip() for cell in row)]
-    if not body:
-        raise ResultError(path, "no data rows (need one row per trial)")
-    columns: dict[str, list[str]] = {name: [] for name in header}
-    for line, row in body:
-        if len(row) != len(header):
-            raise ResultError(path, f"line {line}: {len(row)} fields, header has {len(header)}")
-        for name, cell in zip(header, row, strict=True):
-            columns[name].append(cell)
-
-    metrics: dict[str, np.ndarray] = {}
-    lines = [line for line, _ in body]
-    iterations = []
-    for line, text in zip(lines, columns["iteration"], strict=True):
-        try:
-            iterations.append(int(text.strip()))
-        except ValueError:
-            raise ResultError(path, f"line {line}, column 'iteration': expected an integer, got {text!r}") from None
-    iteration = np.asarray(iterations, dtype=int)
-    expected = np.arange(iteration.shape[0])
-    if not np.array_equal(iteration, expected):
-        bad = int(np.flatnonzero(iteration != expected)[0])
-        raise ResultError(
-            path,
-            f"column 'iteration' must be 0..{expected[-1]} in order; line {lines[bad]} has {iteration[bad]}, "
-            f"expected {bad}",
-        )
-    metrics["iteration"] = iteration
-    for name in (*FLOAT_COLUMNS, *OPTIONAL_FLOAT_COLUMNS):
-        allow = name in OPTIONAL_FLOAT_COLUMNS
-        values = [_parse_float(text, path, line, name, allow) for line, text in zip(lines, columns[name], strict=True)]
-        metrics[name] = np.asarray(values, dtype=float)
-    phases = [text.strip() for text in columns["phase"]]
-    for line, text in zip(lines, phases, strict=True):
-        if not text:
-            raise ResultError(path, f"line {line}, column 'phase': empty (expected one of {', '.join(PHASES)})")
-    metrics["phase"] = np.asarray(phases, dtype=str)
-    for name in header:
-        if name in metrics:
-            continue
-        try:
-            metrics[name] = np.asarray([float(text) if text.strip() else math.nan for text in columns[name]])
-        except ValueError:
-            metrics[name] = np.asarray([text.strip() for text in columns[name]], dtype=str)
+        table = read_csv(path, METRIC_COLUMNS)
+        if not table.rows:
+            raise FileFormatError(path, "no data rows (need one row per trial)")
+        iteration = table.integers("iteration")
+        expected = np.arange(iteration.shape[0])
+        if not np.array_equal(iteration, expected):
+            bad = int(np.flatnonzero(iteration != expected)[0])
+            raise FileFormatError(path, f"column 'iteration' must be 0..{expected[-1]} in order; line "
+                                        f"{table.lines[bad]} has {iteration[bad]}, expected {bad}")
+        metrics: dict[str, np.ndarray] = {"iteration": iteration}
+        for name in FLOAT_COLUMNS:
+            metrics[name] = table.floats(name)
+        for name in OPTIONAL_FLOAT_COLUMNS:
+            metrics[name] = table.floats(name, missing=True)
+        phases = table.strings("phase")
+        for i, text in enumerate(phases):
+            if not text:
+                raise table.error(i, table.index("phase"), f"empty (expected one of {', '.join(PHASES)})")
+        metrics["phase"] = np.asarray(phases, dtype=str)
+        for name in table.header:  # further columns: numbers where every cell is one, else text
+            if name not in metrics:
+                try:
+                    metrics[name] = table.floats(name, missing=True)
+                except FileFormatError:
+                    metrics[name] = np.asarray(table.strings(name), dtype=str)
+    except FileFormatError as exc:
+        raise ResultError(exc.path, exc.problem, exc.line, exc.column) from None
     return metrics
 
 
@@ -429,12 +371,10 @@ def _is_number(value: Any) -> bool:
 
 
 def _read_manifest(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise ResultError(path, "file is missing")
     try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ResultError(path, f"invalid JSON ({exc})") from None
+        manifest = read_json(path)
+    except FileFormatError as exc:
+        raise ResultError(exc.path, exc.problem) from None
     if not isinstance(manifest, dict):
         raise ResultError(path, f"top level must be a JSON object, got {type(manifest).__name__}")
 

@@ -38,7 +38,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
-from smcilc.fmus.atomic import write_text_atomic
+from smcilc.cosim.io import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
 from smcilc.optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
@@ -788,7 +788,7 @@ def write_report(path: str | os.PathLike[str], html: str) -> Path:
     """Write an HTML report atomically.
 
     The text goes to a temporary file in the destination folder, which then replaces
-    ``path`` (:func:`smcilc.fmus.atomic.write_text_atomic`); readers never see a partial report.
+    ``path`` (:func:`smcilc.cosim.io.write_text_atomic`); readers never see a partial report.
 
     Parameters
     ----------

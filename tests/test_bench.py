@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import io
-import json
 import re
 
 import pytest
 
-from smcilc.cosim.bench import LAWS, VARIANTS, BenchConfig, _jsonable, run_bench
+from smcilc.cosim.bench import LAWS, VARIANTS, BenchConfig, run_bench
+from smcilc.cosim.io import dumps
 
 TINY = BenchConfig(sizes=(11, 40), rounds=2, min_block_s=0.0, simulate_max_n=11, simulate_rounds=1, lifted_max_n=40,
                    campaign_n=12, campaign_trials=4, scaling_n=(11, 200, 300), scaling_n_trials=2,
@@ -46,7 +46,7 @@ def test_bench_prints_every_table_and_the_final_ratio_line(bench_run):
     assert re.fullmatch(r"ratio runner/raw per step at N=40: \d+\.\d\d", last)
     assert set(report["isolation"]["sizes"]) == {11, 40} and len(report["isolation"]["worker_start_s"]) == 3
     assert re.search(r"^isolation overhead per trial <= 10 % at N=40: -?\d+\.\d %", text, re.MULTILINE)
-    json.dumps(_jsonable(report))  # --json output is plain JSON
+    dumps(report)  # --json output is plain JSON
 
 
 def test_raw_loops_and_simulate_fmu_agree_with_the_runner(bench_run):

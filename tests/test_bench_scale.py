@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import io
-import json
 import re
 
-from smcilc.cosim.bench import _jsonable
 from smcilc.cosim.bench_scale import STEP_VARIANTS, ScaleConfig, run_scale
 from smcilc.cosim.cli import main
+from smcilc.cosim.io import dumps
 
 TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
                    min_block_s=0.0)
@@ -33,7 +32,7 @@ def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
     assert re.fullmatch(r"peak memory at N=240: \d+ MB", last[1])
     assert re.fullmatch(r"ratio runner/native per step at N=300: \d+\.\d\d", last[2])
     assert float(last[2].rsplit(" ", 1)[1]) == round(report["ratio_runner_native_per_step"], 2)
-    json.dumps(_jsonable(report))
+    dumps(report)
 
 
 def test_scale_and_quick_exclude_each_other(capsys):

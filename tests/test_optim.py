@@ -12,13 +12,14 @@ from hypothesis import strategies as st
 from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, toeplitz_lower
 
 import smcilc.cosim.ilc.gains as cosim_gains
+from smcilc.cosim.io import from_json_data
 from smcilc.cosim.scenario import VERIFY_ANSWERS, VERIFY_DEFAULT_REQUIRE
 from smcilc.optim import ANSWERS, DEFAULT_REQUIRED, Certificate, VerificationData, recheck, verify
-from smcilc.optim.check import Check, from_jsonable
+from smcilc.optim.check import Check
 from smcilc.optim.curves import j_grid, power_norms
-from smcilc.optim.gain_checks import WELL_POSED_MAX_COS2, closed_form_gains, law_coefficient, two_gain_conditioning
+from smcilc.optim.gain_checks import WELL_POSED_MAX_COS2, closed_form_gains, two_gain_conditioning
 from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound, transient_growth
-from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.problem import PredictedRmsProblem, law_coefficient
 from smcilc.optim.theorem_checks import delta_v_interval, markov_symbol, norm_interval, theorem1_interval
 
 
@@ -224,7 +225,7 @@ def test_certificate_json_round_trip_and_recheck(tmp_path):
     assert recheck(tmp_path / "certificate.json").ok
     c = Check("x", "(0)", None, "pass", {"a": math.inf, "b": [math.nan, 1.0]}, 0.0, "d")
     c2 = Check.from_dict(json.loads(json.dumps(c.to_dict(), allow_nan=False)))
-    assert c2 == c and from_jsonable(c2.values)["a"] == math.inf
+    assert c2 == c and from_json_data(c2.values)["a"] == math.inf
     with pytest.raises(ValueError, match="status"):
         Check("x", "(0)", None, "passed", {}, 0.0, "d")
 

@@ -16,6 +16,7 @@ from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, t
 
 from smcilc.optim import VerificationData, gain_checks, verify
 from smcilc.optim.certificate import Certificate
+from smcilc.optim.problem import law_coefficient
 
 NORMAL_H = toeplitz_lower([1.0, 0.2, 0.04, 0.008, 0.0016, 0.0, 0.0, 0.0])  # ||I - gamma H|| < 1 for small gamma
 Y_D = np.sin(np.linspace(0.3, 2.5, 8))
@@ -126,7 +127,7 @@ def test_mutation_paper_l(observer_case):
     np.testing.assert_allclose(cert.check(CHECKS["paper_l"]).values["ratio"], -1.0, rtol=1e-6)
     # where the law's optimum is l* = 0 the printed formula agrees: choose theta_hat0 = t v with Pi2(t) = 0
     e0 = sim["e"][0]
-    a = -NORMAL_H @ gain_checks.law_coefficient(e0, "smc", 0.5)
+    a = -NORMAL_H @ law_coefficient(e0, "smc", 0.5)
     v = np.cos(np.arange(8.0))
     hv = NORMAL_H @ v
     t = -((a @ hv) * (a @ e0) - (a @ a) * (e0 @ hv)) / ((a @ hv) * (a @ v) - (a @ a) * (v @ hv))

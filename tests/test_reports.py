@@ -176,7 +176,7 @@ def test_bad_values_are_reported(campaign_dir: Path) -> None:
     fields[1] = "fast"
     lines[2] = ",".join(fields)
     path.write_text("\n".join(lines) + "\n")
-    with pytest.raises(ResultError, match=r"metrics\.csv: line 3, column 'rms': expected a number, got 'fast'"):
+    with pytest.raises(ResultError, match=r"metrics\.csv, line 3, column 2 \('rms'\): not a number$"):
         load_campaign(campaign_dir)
     path.write_text(original)
 

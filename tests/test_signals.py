@@ -95,7 +95,7 @@ def test_csv_column(tmp_path):
     np.testing.assert_allclose(csv_column(path, "yd"), [0.5, -1.25], rtol=0, atol=0)
     with pytest.raises(ValueError, match=r"ref\.csv.*'ydd'.*available columns: 't', 'yd'"):
         csv_column(path, "ydd")
-    with pytest.raises(ValueError, match="missing.csv: CSV file not found"):
+    with pytest.raises(ValueError, match="missing.csv: CSV file is missing"):
         csv_column(tmp_path / "missing.csv", "yd")
     bad = tmp_path / "bad.csv"
     bad.write_text("yd\n1\nabc\n")

@@ -12,7 +12,7 @@ from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, t
 from matplotlib.figure import Figure
 
 from smcilc.optim import Certificate, PredictedRmsProblem, VerificationData, closed_form_gains, verify
-from smcilc.optim.gain_checks import law_coefficient
+from smcilc.optim.problem import law_coefficient
 from smcilc.reports.verification_report import (
     figure_delta_v,
     figure_lemma1,

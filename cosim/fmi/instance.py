@@ -44,7 +44,7 @@ from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
 from smcilc.cosim.fmi.variables import Port, VariableError, resolve_io, start_settings
-from smcilc.fmus.build import sha256_file
+from smcilc.cosim.io import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 SAMPLES = ("end", "start")

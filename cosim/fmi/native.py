@@ -20,7 +20,7 @@ import platform
 import tempfile
 from pathlib import Path
 
-from smcilc.fmus.atomic import atomic_path
+from smcilc.cosim.io import atomic_path
 from smcilc.fmus.build import C_FLAGS, BuildError, c_compiler, compile_shared_library, compiler_version, default_fmu_dir
 
 SOURCE = Path(__file__).with_name("native_loop.c")

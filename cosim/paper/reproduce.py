@@ -28,9 +28,9 @@ from smcilc.cosim.campaign import CampaignResult, run_campaign, write_results
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.gains import alpha_for_gamma, paper_closed_form, smc_direction
 from smcilc.cosim.ilc.identify import identify
+from smcilc.cosim.io import write_text_atomic
 from smcilc.cosim.paper.readings import HORIZONS, ReadingRow, format_intervals, scan_example, trial_zero
 from smcilc.cosim.scenario import Scenario, bundled_scenarios, load_scenario
-from smcilc.fmus.atomic import write_text_atomic
 
 # Gains printed in the paper (section 4); the paper does not state alpha.
 PAPER_GAINS = {

@@ -22,18 +22,14 @@ so ``--update-baseline`` gives a clean ``git diff``.  Floats are written with ``
 
 from __future__ import annotations
 
-import csv
-import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from smcilc.cosim.errors import InputError
-from smcilc.fmus.atomic import write_text_atomic
+from smcilc.cosim.io import BASELINE_FORMAT, FileFormatError, read_csv, read_json, write_json, write_text_atomic
 
-FORMAT_VERSION = 1
 RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE = "rms.csv", "input.csv", "record.json", "sidecar.json"
 CASE_FILES = (RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE)
 
@@ -70,24 +66,6 @@ class CaseData:
         return self.record.get("status") == "ok"
 
 
-def clean_json(obj):
-    """Plain JSON data: numpy scalars/arrays to Python, non-finite floats to None, tuples to lists."""
-    if isinstance(obj, dict):
-        return {str(k): clean_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, np.ndarray)):
-        return [clean_json(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def dumps(obj) -> str:
-    """Deterministic, strict JSON text (used for every record this package writes)."""
-    return json.dumps(clean_json(obj), indent=2, allow_nan=False) + "\n"
-
-
 def _csv_text(header: tuple[str, str], first: list, second: list) -> str:
     lines = [",".join(header)] + [f"{a!r},{b!r}" for a, b in zip(first, second, strict=True)]
     return "\n".join(lines) + "\n"
@@ -103,9 +81,9 @@ def write_case(directory: str | Path, data: CaseData) -> Path:
         write_text_atomic(out / RMS_FILE, _csv_text(("iteration", "rms"), list(range(len(rms))), rms))
         u = np.asarray(data.u, dtype=float).tolist()
         write_text_atomic(out / INPUT_FILE, _csv_text(("sample", "u"), list(range(len(u))), u))
-        write_text_atomic(out / SIDECAR_FILE, dumps(data.sidecar))
+        write_json(out / SIDECAR_FILE, data.sidecar)
         written = list(CASE_FILES)
-    write_text_atomic(out / RECORD_FILE, dumps({"format_version": FORMAT_VERSION, "case": data.name, **data.record}))
+    write_json(out / RECORD_FILE, {"format_version": BASELINE_FORMAT, "case": data.name, **data.record})
     for stale in out.iterdir():
         if stale.is_file() and stale.name not in written:
             stale.unlink()
@@ -114,11 +92,9 @@ def write_case(directory: str | Path, data: CaseData) -> Path:
 
 def _read_json(path: Path) -> dict:
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BaselineError(f"{path}: file is missing") from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise BaselineError(f"{path}: not readable JSON ({exc})") from None
+        data = read_json(path)
+    except FileFormatError as exc:
+        raise BaselineError(str(exc)) from None
     if not isinstance(data, dict):
         raise BaselineError(f"{path}: expected a JSON object")
     return data
@@ -127,29 +103,15 @@ def _read_json(path: Path) -> dict:
 def _read_columns(path: Path, header: tuple[str, str]) -> np.ndarray:
     """The second column of a two-column CSV whose first column counts 0, 1, 2, ..."""
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except FileNotFoundError:
-        raise BaselineError(f"{path}: file is missing") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise BaselineError(f"{path}: not readable CSV ({exc})") from None
-    if not rows or tuple(c.strip() for c in rows[0]) != header:
-        found = ",".join(rows[0]) if rows else "nothing"
-        raise BaselineError(f"{path}: expected the header {','.join(header)}, found {found}")
-    values = []
-    for line, row in enumerate(rows[1:], start=2):
-        if len(row) != 2:
-            raise BaselineError(f"{path}: line {line}: expected 2 fields, found {len(row)}")
-        try:
-            values.append((float(row[0]), float(row[1])))
-        except ValueError:
-            raise BaselineError(f"{path}: line {line}: expected two numbers") from None
-    if not values:
+        table = read_csv(path, header, exact=True)
+        counts, values = table.floats(header[0]), table.floats(header[1])
+    except FileFormatError as exc:
+        raise BaselineError(str(exc)) from None
+    if not table.rows:
         raise BaselineError(f"{path}: no data rows")
-    arr = np.asarray(values, dtype=float)
-    if not np.array_equal(arr[:, 0], np.arange(len(values))):
+    if not np.array_equal(counts, np.arange(len(values))):
         raise BaselineError(f"{path}: column '{header[0]}' must count 0..{len(values) - 1} in order")
-    return arr[:, 1]
+    return values
 
 
 def read_case(directory: str | Path) -> CaseData:
@@ -162,8 +124,8 @@ def read_case(directory: str | Path) -> CaseData:
     """
     root = Path(directory)
     record = _read_json(root / RECORD_FILE)
-    if record.get("format_version") != FORMAT_VERSION:
-        raise BaselineError(f"{root / RECORD_FILE}: key 'format_version': expected {FORMAT_VERSION}, "
+    if record.get("format_version") != BASELINE_FORMAT:
+        raise BaselineError(f"{root / RECORD_FILE}: key 'format_version': expected {BASELINE_FORMAT}, "
                             f"found {record.get('format_version')!r}")
     for key in ("case", "status", "scenario"):
         if key not in record:

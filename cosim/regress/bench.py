@@ -23,7 +23,6 @@ Measured side by side, in interleaved rounds (machine noise hits every variant a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -33,6 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from smcilc.cosim.io import read_json, write_json
 from smcilc.cosim.regress.case import run_case
 from smcilc.cosim.regress.compare import Expectations, Tolerances
 from smcilc.cosim.regress.engine import Engine, EngineConfig
@@ -74,7 +74,7 @@ def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tu
         wall = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
-        timing = json.loads(Path(tmp, "out", "timing.json").read_text(encoding="utf-8"))
+        timing = read_json(Path(tmp, "out", "timing.json"))
     case_time = sum(c["wall_time_s"] for c in timing["cases"].values())
     return wall, case_time / (max(workers, 1) * timing["wall_time_s"]), case_time
 
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     result = run_bench(args.suite, args.workers, args.rounds, args.tiny)
     print(report(result))
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        write_json(args.json, result)
     return 0
 
 

@@ -26,17 +26,15 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import fnmatch
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from smcilc.cosim.io import REGRESS_FORMAT, dumps, loads, read_json, write_json
 from smcilc.cosim.regress.baseline import (
     BaselineError,
     CaseData,
     baseline_cases,
-    clean_json,
-    dumps,
     read_case,
     write_case,
 )
@@ -45,10 +43,8 @@ from smcilc.cosim.regress.compare import Verdict, judge
 from smcilc.cosim.regress.engine import Engine, EngineConfig, TaskResult
 from smcilc.cosim.regress.suite import Case, Suite, SuiteError
 from smcilc.cosim.summary import format_table
-from smcilc.fmus.atomic import write_text_atomic
 
 REGRESS_FILE, TIMING_FILE, HISTORY_FILE, CASES_DIR = "regress.json", "timing.json", "history.jsonl", "cases"
-FORMAT_VERSION = 1
 
 
 @dataclass
@@ -166,7 +162,7 @@ def _read_history(path: Path) -> list[dict]:
     lines = []
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
-            entry = json.loads(line)
+            entry = loads(line)
         except ValueError:
             continue  # a torn line (a run killed while appending) is skipped
         if isinstance(entry, dict) and isinstance(entry.get("cases"), dict):
@@ -218,7 +214,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     previous = {}
     if (out / TIMING_FILE).is_file():
         try:
-            previous = json.loads((out / TIMING_FILE).read_text(encoding="utf-8")).get("cases", {})
+            previous = read_json(out / TIMING_FILE).get("cases", {})
         except ValueError:
             previous = {}
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
@@ -263,7 +259,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     if missing:
         tally["missing"] = len(missing)
     record = {
-        "format_version": FORMAT_VERSION,
+        "format_version": REGRESS_FORMAT,
         "suite": {"name": suite.name, "file": str(suite.path), "description": suite.description},
         "baseline": str(base_dir),
         "selection": patterns or None,
@@ -276,12 +272,12 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     }
     timing = {"engine": engine.describe(), "started": started, "wall_time_s": wall, "workers_recycled": recycled,
               "cases": timing_cases}
-    write_text_atomic(out / REGRESS_FILE, dumps(record))
-    write_text_atomic(out / TIMING_FILE, dumps(timing))
+    write_json(out / REGRESS_FILE, record)
+    write_json(out / TIMING_FILE, timing)
     history = _read_history(out / HISTORY_FILE)
     line = _history_entry(started, record)
     with open(out / HISTORY_FILE, "a", encoding="utf-8") as fh:
-        fh.write(json.dumps(clean_json(line), allow_nan=False) + "\n")
+        fh.write(dumps(line, indent=None) + "\n")
     return RegressRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
 
 

@@ -38,11 +38,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.io import FileFormatError, read_toml, sha256_file
 from smcilc.cosim.regress.compare import CERTIFICATE_EXPECTATIONS, Expectations, Tolerances
 from smcilc.cosim.scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
 from smcilc.cosim.verification import check_verifiable
-from smcilc.fmus.build import sha256_file
-from smcilc.fmus.spec import read_toml
 
 SUITE_DIR = Path(__file__).resolve().parents[1] / "suites"
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
@@ -253,7 +252,10 @@ def load_suite(path: str | Path) -> Suite:
     """
     path = Path(path).resolve()
     r = _Reader(path)
-    data = read_toml(path, "suite", SuiteError)
+    try:
+        data = read_toml(path, "suite")
+    except FileFormatError as exc:
+        raise SuiteError(str(exc)) from None
     unknown = sorted(set(data) - _SUITE_KEYS)
     if unknown:
         raise r.fail("", unknown[0], f"unknown key; allowed: {', '.join(sorted(_SUITE_KEYS))}")

@@ -29,7 +29,6 @@ import dataclasses
 import io
 import itertools
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,19 +36,14 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
-from smcilc.cosim.regress.baseline import CaseData, dumps
+from smcilc.cosim.io import toml_value, write_json, write_text_atomic
+from smcilc.cosim.regress.baseline import CaseData
 from smcilc.cosim.regress.case import run_scenario
 from smcilc.cosim.regress.engine import Engine, EngineConfig
 from smcilc.cosim.regress.suite import scenario_fingerprint
 from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.verification import check_verifiable
-from smcilc.fmus.atomic import write_text_atomic
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
 
 MAX_POINTS = 100_000
 RESULT_COLUMNS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trials_to_1pct", "trials_run",
@@ -92,8 +86,8 @@ def _value(text: str, option: str):
     if not text:
         raise InputError(f"--set {option}: empty value")
     try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+        return toml_value(text)
+    except ValueError:
         return text  # a bare word, e.g. auto or lyapunov
 
 
@@ -246,7 +240,7 @@ def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: Eng
               "wall_time_s": time.perf_counter() - start}
     write_text_atomic(out / "sweep.csv", sweep_csv(keys, rows))
     write_text_atomic(out / "curves.csv", curves_csv(points, data))
-    write_text_atomic(out / "sweep.json", dumps(record))
+    write_json(out / "sweep.json", record)
     return SweepResult(keys=keys, points=points, data=data, rows=rows, record=record)
 
 
