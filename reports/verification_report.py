@@ -42,8 +42,9 @@ from smcilc.cosim.io import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
 from smcilc.optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
-from smcilc.optim.gain_checks import closed_form_gains, law_coefficient
+from smcilc.optim.gain_checks import closed_form_gains
 from smcilc.optim.observer_checks import lemma1_ratios
+from smcilc.optim.problem import law_coefficient
 from smcilc.optim.structured import is_structured, lifted_diagonal
 from smcilc.optim.theorem_checks import (
     MONOTONE,

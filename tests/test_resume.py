@@ -219,7 +219,7 @@ def test_a_save_cut_off_before_its_commit_point_leaves_the_previous_checkpoint(t
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cp, "write_text_atomic", killed)
+    monkeypatch.setattr(cp, "write_json", killed)
     with pytest.raises(KeyboardInterrupt):
         ck.save(state(4), 2.0)
     monkeypatch.undo()
