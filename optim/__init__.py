@@ -1,7 +1,7 @@
 """CasADi verification of ILC gains: symbolic problem, falsifiable checks, answers, certificate.
 
 ``optim`` takes plain numpy arrays (:class:`VerificationData`); it never imports fmpy,
-matplotlib or ``cosim``.
+matplotlib, ``fmus`` or ``cosim`` beyond its bottom layer (``smcilc.cosim.io``: atomic writes, JSON).
 """
 
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED

@@ -17,7 +17,9 @@
     model name, FMI version, sha256).
 
 Every file is written atomically and files of earlier runs that this run does not write are removed,
-so ``--update-baseline`` gives a clean ``git diff``.  Floats are written with ``repr`` (exact round trip).
+so ``--update-baseline`` gives a clean ``git diff``.  Floats are written with ``repr`` (exact round trip); the JSON
+files follow :mod:`smcilc.cosim.io`'s rule (a non-finite float is ``"inf"``, ``"-inf"`` or ``"nan"``, ``null`` a
+missing value).
 """
 
 from __future__ import annotations
