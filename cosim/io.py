@@ -129,6 +129,9 @@ class FileFormatError(ValueError):
                                          f", {column}" if column is not None else ""))
         super().__init__(f"{self.path}{where}: {problem}")
 
+    def __reduce__(self):  # picklable across processes (the default would call cls(message))
+        return type(self), (self.path, self.problem, self.line, self.column)
+
 
 # ------------------------------------------------------------------------------------------ atomic writes
 
@@ -145,7 +148,7 @@ def _fsync_folder(folder: Path) -> None:
 
 
 @contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, durable: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; when the block succeeds, make it ``path``, durably.
 
     Parent folders are created.  After the block the temporary file is flushed to disk, renamed to
@@ -156,6 +159,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     ----------
     path : str or Path
         The file to write.
+    durable : bool
+        False: rename without flushing file and folder to disk (about 8 ms less on a journalling file
+        system), for a file removed right after, such as a writability probe.
 
     Yields
     ------
@@ -170,16 +176,18 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.chmod(tmp, 0o644)
     try:
         yield tmp
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        if durable:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_folder(target.parent)
+    if durable:
+        _fsync_folder(target.parent)
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -158,7 +158,7 @@ class ResultSet:
     def _probe(self) -> None:
         """Write and remove a file, so an unwritable folder fails before the first trial."""
         try:
-            with atomic_path(self.path / ".smcilc-probe") as tmp:
+            with atomic_path(self.path / ".smcilc-probe", durable=False) as tmp:
                 tmp.write_bytes(b"probe")
             (self.path / ".smcilc-probe").unlink()
         except OSError as exc:

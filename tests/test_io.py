@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -79,6 +80,11 @@ def test_atomic_write_syncs_the_file_and_its_folder(tmp_path, monkeypatch):
     monkeypatch.undo()
     inode = lambda p: (os.stat(p).st_dev, os.stat(p).st_ino)  # noqa: E731 - the rename keeps the inode
     assert synced == [inode(target), inode(tmp_path)] and oct(target.stat().st_mode & 0o777) == "0o644"
+    synced.clear()
+    monkeypatch.setattr(io.os, "fsync", recording)
+    with io.atomic_path(tmp_path / "probe", durable=False) as tmp:
+        tmp.write_bytes(b"p")
+    assert synced == [] and (tmp_path / "probe").read_bytes() == b"p"
 
 
 def test_sha256_file(tmp_path):
@@ -164,6 +170,8 @@ def test_csv_reader_errors_name_the_file_row_and_column(tmp_path, content, read,
     with pytest.raises(io.FileFormatError, match=needle) as exc:
         read(io.read_csv(path))
     assert "<script>" not in str(exc.value) and "\n" not in str(exc.value)  # never a cell's content
+    again = pickle.loads(pickle.dumps(exc.value))  # crosses process boundaries (worker, Dask) intact
+    assert str(again) == str(exc.value) and (again.line, again.column) == (exc.value.line, exc.value.column)
 
 
 @pytest.mark.parametrize(("columns", "exact", "needle"), [
