@@ -143,8 +143,6 @@ def violations(root: Path) -> list[str]:
     return sorted(set(out))
 
 
-
-
 def test_layout_import_rules_hold():
     assert violations(ROOT) == []
 
