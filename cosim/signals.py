@@ -28,6 +28,7 @@ __all__ = [
     "DISTURBANCE_KINDS",
     "Disturbance",
     "csv_column",
+    "csv_table",
     "expression_reference",
     "gantry_reference",
     "injection_reference",
@@ -197,6 +198,18 @@ def _read_csv_table(path: str | Path) -> tuple[CsvTable, np.ndarray]:
         raise InputError(str(exc)) from None
 
 
+def csv_table(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """A headed numeric CSV file: (column names, array of shape (rows, columns)); every value a finite number.
+
+    Raises
+    ------
+    InputError
+        As :func:`csv_column` (missing file, not UTF-8, a field that is not a finite number, ragged rows).
+    """
+    table, data = _read_csv_table(path)
+    return list(table.header), data
+
+
 def csv_column(path: str | Path, column: str) -> np.ndarray:
     """One numeric column of a CSV file with a header row.
 
@@ -319,7 +332,7 @@ class Disturbance:
         if self.csv_column is not None:
             table = csv_column(self.csv_path, self.csv_column)[:, None]
         else:
-            table = _read_csv_table(self.csv_path)[1]
+            table = csv_table(self.csv_path)[1]
         if table.shape[0] != self.n_samples:
             raise InputError(
                 f"{self.csv_path}: expected {self.n_samples} data rows (one per sample), got {table.shape[0]}"
