@@ -36,6 +36,7 @@ from smcilc.cosim.isolation import run_isolated
 from smcilc.cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
 from smcilc.cosim.scenario import Scenario
 from smcilc.cosim.trial_loop import identify_plant, reference, run_on_plant
+from smcilc.cosim.version import code_version
 
 # the campaign's public names, wherever they are defined
 __all__ = ["METRIC_COLUMNS", "CampaignFailed", "CampaignResult", "check_memory", "identify_plant", "memory_estimate",
@@ -43,8 +44,9 @@ __all__ = ["METRIC_COLUMNS", "CampaignFailed", "CampaignResult", "check_memory",
 
 
 def _versions() -> dict:
-    out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for dist in ("smcilc", "fmpy", "numpy", "scipy", "casadi"):
+    """Versions of the code (``smcilc``: :func:`smcilc.cosim.version.code_version`), its libraries and Python."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform(), "smcilc": code_version()}
+    for dist in ("fmpy", "numpy", "scipy", "casadi"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

@@ -94,8 +94,9 @@ CERTIFICATE_FORMAT = 2
 BASELINE_FORMAT = 1
 #: ``format_version`` of a regression run's ``regress.json`` (:mod:`smcilc.cosim.regress.run`).
 REGRESS_FORMAT = 1
-#: ``format`` of a campaign checkpoint's ``state.json`` (:mod:`smcilc.cosim.checkpoint`).
-CHECKPOINT_FORMAT = 1
+#: ``format`` of a campaign checkpoint's ``state.json`` (:mod:`smcilc.cosim.checkpoint`); 2: its scenario key is
+#: the campaign identity (1 hashed the whole resolved scenario).
+CHECKPOINT_FORMAT = 2
 
 #: Largest CSV file :func:`read_csv` reads (bytes).
 MAX_CSV_BYTES = 256 << 20
