@@ -9,8 +9,6 @@ or, with an open plant or ``in_process``, here; both run the one trial loop of
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import os
 import platform
 import sys
@@ -33,6 +31,7 @@ from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
 from smcilc.cosim.ilc.identify import Identification
+from smcilc.cosim.io import to_json_data
 from smcilc.cosim.isolation import run_isolated
 from smcilc.cosim.result_set import METRICS_FILE, SIGNALS_FILE, ResultSet
 from smcilc.cosim.scenario import Scenario
@@ -157,27 +156,6 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
         return run_on_plant(plant, ctx)
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"cannot serialise {type(obj).__name__}")
-
-
-def _clean(obj):
-    """Replace non-finite floats by None so the manifest is strict JSON."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
 def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
     """Text of ``metrics.csv`` (``nan`` where a value does not exist)."""
     lines = [",".join(METRIC_COLUMNS)]
@@ -195,7 +173,7 @@ def result_files(result: CampaignResult) -> tuple[dict, dict]:
     files: dict = {METRICS_FILE: metrics_csv(result.metrics).encode()}
     if result.signals is not None:
         files[SIGNALS_FILE] = result.signals
-    manifest = _clean(json.loads(json.dumps(result.manifest, default=_json_default)))
+    manifest = to_json_data(result.manifest)
     return files, manifest
 
 

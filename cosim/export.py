@@ -26,16 +26,14 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.io import FileFormatError, atomic_path, read_json, sha256_file
 from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE
-from smcilc.fmus.atomic import atomic_path
-from smcilc.fmus.build import sha256_file
 from smcilc.fmus.feedforward import FeedforwardTable, build_feedforward_fmu, identifier, table_text
 
 FORMATS = {"modelica": ".txt", "mat": ".mat", "csv": ".csv", "fmu": ".fmu"}
@@ -102,13 +100,13 @@ def _manifest(folder: Path) -> dict:
     path = folder / MANIFEST_FILE
     if not folder.is_dir():
         raise InputError(f"{folder}: result folder not found")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    if not path.exists():
         raise InputError(f"{folder}: no {MANIFEST_FILE}: not a complete result set (`smcilc run --out` writes "
-                         "it last)") from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"{path}: not a readable manifest ({type(exc).__name__})") from None
+                         "it last)")
+    try:
+        manifest = read_json(path, "manifest")
+    except FileFormatError as exc:
+        raise InputError(str(exc)) from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
         raise InputError(f"{path}: not a campaign manifest (no 'files')")
     return manifest

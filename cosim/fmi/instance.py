@@ -54,7 +54,7 @@ from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_
 from smcilc.cosim.fmi.ssp import ParameterSet, parameter_values
 from smcilc.cosim.fmi.variables import Port, VariableError, port_attributes, resolve_io, start_settings
 from smcilc.cosim.ilc.amplitude import AUTO, InputRange
-from smcilc.fmus.build import sha256_file
+from smcilc.cosim.io import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 RESTART_ULPS = 16.0
