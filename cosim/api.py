@@ -308,7 +308,7 @@ def init_scenario(fmu: PathLike, input: str, output: str, *, disturbance: str | 
         The FMU failed during the probe trials.
     """
     from smcilc.cosim.init_scenario import initial_scenario
-    from smcilc.fmus.atomic import write_text_atomic
+    from smcilc.cosim.io import write_text_atomic
 
     out = Path(out)
     if out.exists() and not force:

@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import json
 import os
 import re
 import stat
@@ -51,10 +50,10 @@ from smcilc.cosim.errors import InputError
 from smcilc.cosim.identity import campaign_identity
 from smcilc.cosim.ilc.identify import Identification
 from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator, format_bytes
+from smcilc.cosim.io import CHECKPOINT_FORMAT as FORMAT
+from smcilc.cosim.io import atomic_path, dumps, loads, read_json, write_json
 from smcilc.cosim.scenario import Scenario
-from smcilc.fmus.atomic import atomic_path, write_text_atomic
 
-FORMAT = 2  # 2: the scenario key is the campaign identity (1 hashed the whole resolved scenario)
 DEFAULT_INTERVAL_S = 3.0
 SIGNALS = ("u", "y", "e", "tau", "theta_hat", "theta", "omega")  # per trial, N samples each (unless --metrics-only)
 # the names a checkpoint folder holds (and their temporary .NAME.XXXXXXXX.partial while written): nothing else
@@ -217,16 +216,13 @@ class Checkpoint:
         with _naming(self.folder / arrays_name, nbytes), atomic_path(self.folder / arrays_name) as tmp, \
                 open(tmp, "wb") as fh:
             np.savez(fh, **saved)
-            fh.flush()
-            os.fsync(fh.fileno())
         doc = {"format": FORMAT, "scenario_key": self._key, "fmu_sha256": self._fmu, "k": k, "arrays": arrays_name,
                "v_prev": state.v_prev, "gains": state.gains, "law_state": scalars,
                "law_arrays": sorted(arrays), "has_law": state.law_state is not None,
                "phase": list(state.metrics["phase"][:k]), "signals": sorted(state.signals),
                "signal_rows": k, "wall_s": wall_s}
-        text = json.dumps(doc, default=_json_value) + "\n"
-        with _naming(self.folder / "state.json", len(text)):
-            write_text_atomic(self.folder / "state.json", text)
+        with _naming(self.folder / "state.json", 4096 + 16 * k):
+            write_json(self.folder / "state.json", doc, indent=None)
         for old in self.folder.glob("state-*.npz"):  # only after the commit point names the new one
             if old.name != arrays_name:
                 old.unlink(missing_ok=True)
@@ -247,7 +243,7 @@ class Checkpoint:
         if foreign:
             raise CheckpointError(f"{self.folder}: holds {foreign}, which smcilc did not write: not a checkpoint")
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
+            doc = read_json(path)
             if not isinstance(doc, dict):
                 raise CheckpointError(f"{path}: not a checkpoint (a JSON {type(doc).__name__}, not an object)")
             key = scenario_key(scenario, keep_signals)
@@ -405,21 +401,13 @@ def check_fmu(folder: Path, expected: str | None, sha256: str) -> None:
                               f"has {sha256[:16]}; run without --resume to start afresh")
 
 
-def _json_value(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"cannot store {type(obj).__name__} in a checkpoint")
-
-
 def _write_identification(path: Path, ident: Identification) -> None:
     fields = {f.name: getattr(ident, f.name) for f in dataclasses.fields(ident) if f.name != "H"}
     H = ident.H
     data = H.markov if isinstance(H, ToeplitzOperator) else np.asarray(H.toarray())
     scalars = {k: v for k, v in fields.items() if not isinstance(v, np.ndarray)}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, H=data, H_kind=np.array(H.kind), scalars=np.array(json.dumps(scalars, default=_json_value)),
+        np.savez(fh, H=data, H_kind=np.array(H.kind), scalars=np.array(dumps(scalars, indent=None)),
                  **{k: v for k, v in fields.items() if isinstance(v, np.ndarray)})
 
 
@@ -451,7 +439,7 @@ def _read_identification(path: Path, n: int) -> Identification:
     H = ToeplitzOperator(z["H"]) if kind == "toeplitz" else DenseOperator(z["H"])
     arrays = {name: a for name, a in z.items() if name not in ("H", "H_kind", "scalars")}
     _shape(path, "free_response", arrays.get("free_response"), (n,))
-    scalars = json.loads(str(z["scalars"]))
+    scalars = loads(str(z["scalars"]))
     if not isinstance(scalars, dict):
         raise CheckpointError(f"{path}: 'scalars' is not an object; run without --resume to start afresh")
     return Identification(H=H, **arrays, **scalars)

@@ -41,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import io
-import json
 import os
 import shutil
 import stat
@@ -54,9 +53,8 @@ import numpy as np
 
 from smcilc.cosim.checkpoint import Checkpoint, space_left
 from smcilc.cosim.folder_lock import FolderLock, OutputError
+from smcilc.cosim.io import atomic_path, dumps, loads, sha256_file, write_json
 from smcilc.cosim.stop_signals import deferred
-from smcilc.fmus.atomic import atomic_path
-from smcilc.fmus.build import sha256_file
 
 METRICS_FILE = "metrics.csv"
 SIGNALS_FILE = "signals.npz"
@@ -72,7 +70,7 @@ _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 __all__ = ["CHECKPOINT_DIR", "EXPORT_STEM", "MANIFEST_FILE", "METRICS_FILE", "RESULT_FILES", "SIGNALS_FILE",
            "VERIFY_FILES", "OutputError", "ResultSet", "file_record", "free_bytes", "npz_bytes",
-           "owned_files", "read_manifest", "record_export", "refuse_other_sets", "run_files", "write_json", "write_npz"]
+           "owned_files", "read_manifest", "record_export", "refuse_other_sets", "run_files", "write_npz"]
 
 
 # -- files -------------------------------------------------------------------------------------------------
@@ -102,12 +100,6 @@ def npz_bytes(arrays: dict[str, np.ndarray]) -> float:
     return 1.001 * raw + 300.0 * len(arrays) + 1024.0
 
 
-def write_json(path: str | Path, data: dict) -> None:
-    """Write ``data`` as indented JSON (atomically)."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-
-
 def file_record(path: Path) -> dict:
     """Size and sha256 of a result file, as the manifest lists it."""
     return {"bytes": path.stat().st_size, "sha256": sha256_file(path)}
@@ -119,7 +111,7 @@ def read_manifest(folder: str | Path) -> dict | None:
     try:
         if not stat.S_ISREG(os.lstat(path).st_mode):
             return None
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
     return doc if isinstance(doc, dict) and isinstance(doc.get("files"), dict) else None
@@ -381,7 +373,7 @@ class ResultSet:
             set and the checkpoint are left as they were.
         """
         sizes = {name: float(len(c)) if isinstance(c, bytes) else npz_bytes(c) for name, c in files.items()}
-        manifest_guess = 4096.0 + 200.0 * len(files) + len(json.dumps(manifest, default=str))
+        manifest_guess = 4096.0 + 200.0 * len(files) + len(dumps(manifest))
         self.check_space(sum(sizes.values()) + manifest_guess, "the result files")
         staged: dict[str, Path] = {}
         try:
@@ -389,7 +381,7 @@ class ResultSet:
                 staged[name] = self._stage(name, content, sizes[name])
             records = {name: file_record(staged[name]) for name in files}
             doc = {**manifest, **({} if self.command == "run" else {"command": self.command}), "files": records}
-            text = (json.dumps(doc, indent=2) + "\n").encode()
+            text = (dumps(doc) + "\n").encode()
             staged[MANIFEST_FILE] = self._stage(MANIFEST_FILE, text, len(text))
             with deferred():
                 self._commit(staged)

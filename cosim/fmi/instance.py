@@ -62,7 +62,7 @@ from smcilc.cosim.fmi.variables import (
     start_settings,
 )
 from smcilc.cosim.ilc.amplitude import AUTO, InputRange
-from smcilc.fmus.build import sha256_file
+from smcilc.cosim.io import sha256_file
 
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 RESTART_ULPS = 16.0

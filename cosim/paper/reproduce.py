@@ -30,6 +30,7 @@ from smcilc.cosim.campaign import CampaignResult, run_campaign, write_results
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.gains import alpha_for_gamma, paper_closed_form, smc_direction
 from smcilc.cosim.ilc.identify import identify
+from smcilc.cosim.io import write_text_atomic
 from smcilc.cosim.paper.campaigns import (
     EXAMPLES,
     FIG10_X0,
@@ -40,7 +41,6 @@ from smcilc.cosim.paper.campaigns import (
 )
 from smcilc.cosim.paper.readings import HORIZONS, ReadingRow, format_intervals, scan_example, trial_zero
 from smcilc.cosim.scenario import Scenario, bundled_scenarios, load_scenario
-from smcilc.fmus.atomic import write_text_atomic
 
 FASTER_MARGIN = 0.01
 """A comparison ("faster", "tracks better", "lowers the RMS") is decided only when the two RMS values differ by
