@@ -42,7 +42,7 @@ def test_gantry_nominal_converges_not_monotone_and_exits_0(tmp_path, capsys):
     assert len(d["inputs"]["hashes"]["fmu_sha256"]) == 64 and "K" not in d["inputs"]["arrays"]
     assert d["inputs"]["versions"]["smcilc"] == code_version()  # the code that made the certificate
     assert {c["status"] for c in d["checks"]} <= {"pass", "fail", "not_applicable"}
-    assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "report.html"]
+    assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "manifest.json", "report.html"]
     # recheck reproduces it without the FMU; an edited array and an edited status are caught
     assert main(["verify", "--recheck", str(out / "certificate.json")]) == 0
     assert "every status and answer reproduced" in capsys.readouterr().out

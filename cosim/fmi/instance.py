@@ -37,6 +37,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,7 +53,14 @@ from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
 from smcilc.cosim.fmi.ssp import ParameterSet, parameter_values
-from smcilc.cosim.fmi.variables import Port, VariableError, port_attributes, resolve_io, start_settings
+from smcilc.cosim.fmi.variables import (
+    Port,
+    VariableError,
+    check_distinct,
+    port_attributes,
+    resolve_io,
+    start_settings,
+)
 from smcilc.cosim.ilc.amplitude import AUTO, InputRange
 from smcilc.cosim.io import sha256_file
 
@@ -206,6 +214,11 @@ class FmuInstance:
     """
 
     kind = "cs"
+    on_trial: Callable[..., None] | None = None
+    """``on_trial(label, n, tracked=True)``: told of every FMU trial as it starts (its label and length; not
+    ``tracked`` when its outputs do not go to :meth:`write_outputs_to`'s memory) and of the end of each trial
+    call (label None).  The worker process publishes them so that its master times each trial -- the restart
+    check's probe trials and the stepping self-check included -- against the trial timeout, and names it."""
 
     def __init__(self, path: str | Path, input: str = "u", disturbance: str | None = "tau", output: str = "y",
                  step_size: float | None = None, start_values: dict | None = None, restart: str | None = None,
@@ -229,7 +242,7 @@ class FmuInstance:
     def _open(self, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
               probe_amplitude, parameters) -> None:
         extract_archive(self.path, self._tmp)
-        desc = dataclasses.replace(read_description(self._tmp), path=str(self.path), _by_name={})
+        desc = dataclasses.replace(read_description(self._tmp, self.path), path=str(self.path), _by_name={})
         if self.kind not in desc.kinds:
             other = "model exchange" if self.kind == "cs" else "co-simulation"
             hint = 'set plant.kind = "me"' if self.kind == "cs" else 'set plant.kind = "cs"'
@@ -250,10 +263,9 @@ class FmuInstance:
         self.disturbance_port = None
         if disturbance:
             self.disturbance_port = resolve_io(desc, disturbance, "input", "plant.disturbance", structural)
-            if self.disturbance_port.name == self.input_port.name:
-                raise VariableError(f"key 'plant.disturbance': {disturbance!r} is the control input itself; name "
-                                    f"another input, or \"\" for none")
         self.output_port = resolve_io(desc, output, "output", "plant.output", structural, allow_local_output)
+        check_distinct({"plant.input": self.input_port, "plant.disturbance": self.disturbance_port,
+                        "plant.output": self.output_port})
         for port, key in ((self.input_port, "plant.input"), (self.disturbance_port, "plant.disturbance"),
                           (self.output_port, "plant.output")):
             if port is not None and port.variable.type not in IO_TYPES:
@@ -264,10 +276,13 @@ class FmuInstance:
             and self.disturbance_port.value_reference != self.input_port.value_reference else [])
         self.output_vr = self.output_port.value_reference
         default_step = desc.default_experiment["step_size"]
-        self.step_size = float(step_size if step_size is not None else (default_step or math.nan))
-        if not (self.step_size > 0):
-            raise DescriptionError(f"{self.path}: key 'plant.step_size': not given and the FMU declares no "
-                                   "DefaultExperiment stepSize; set plant.step_size")
+        self.step_size = float(step_size if step_size is not None else (math.nan if default_step is None
+                                                                        else default_step))
+        if not (0 < self.step_size < math.inf):
+            found = (f"the FMU's DefaultExperiment stepSize is {default_step:g}, not a positive number"
+                     if step_size is None and default_step is not None else "the FMU declares no DefaultExperiment "
+                     "stepSize" if step_size is None else f"{step_size!r} is not a positive number")
+            raise DescriptionError(f"{self.path}: key 'plant.step_size': {found}; set plant.step_size")
         self.start_time = float(start_time)
         self.input_attributes = port_attributes(self.input_port, self.settings)
         self.probe_amplitude = (InputRange.from_mapping(self.input_attributes).initial()[0]
@@ -441,14 +456,20 @@ class FmuInstance:
         """
         self._restart_checked = True
         probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
+        probes = 1
+        label = f"restart-check trial 1 (before {trial_name(k)})"
+        self._announce(label, n)
         self._set_no_rollback(True)
-        first = self._simulate(probe, zeros, k)
+        first = self._simulate(probe, zeros, label)
         tolerance = restart_tolerance(first)
         while True:
+            probes += 1
+            label = f"restart-check trial {probes} (before {trial_name(k)})"
+            self._announce(label, n)
             self.restart()
             snapshot = self.restart_method == "snapshot"
             self._set_no_rollback(not snapshot)
-            again = self._simulate(probe, zeros, k)
+            again = self._simulate(probe, zeros, label)
             diff = float(np.max(np.abs(again - first)))
             if diff <= tolerance:
                 self.restart_reason += f"; checked: a repeat trial after restart by {self.restart_method} " \
@@ -462,9 +483,12 @@ class FmuInstance:
             reason = (f"a repeat trial after restart by {self.restart_method} differs from the first by {diff:.3g}: "
                       "the restart does not restore the initial state")
             if snapshot and self.kind == "cs":
+                probes += 1
+                label = f"restart-check trial {probes} (before {trial_name(k)})"
+                self._announce(label, n)
                 self.restart()
                 self._set_no_rollback(True)
-                same_flag = float(np.max(np.abs(self._simulate(probe, zeros, k) - first)))
+                same_flag = float(np.max(np.abs(self._simulate(probe, zeros, label) - first)))
                 if same_flag <= tolerance:
                     evidence = (f"after a snapshot restore a trial stepped with false differs from the fresh "
                                 f"instance's (stepped with true) by {diff:.3g}; stepped with true it reproduces it")
@@ -482,6 +506,10 @@ class FmuInstance:
         self._needs_restart = True
 
     # -- trials --------------------------------------------------------------------------------------------
+    def _announce(self, label: int | str | None, n: int, tracked: bool = True) -> None:
+        if self.on_trial is not None:
+            self.on_trial(label, n, tracked)
+
     def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         """One trial from the current state: y(1..N) (y(0..N-1) ``at_start``) for u(0..N-1), tau(0..N-1)."""
         raise NotImplementedError
@@ -518,12 +546,17 @@ class FmuInstance:
         if self.disturbance_port is None and np.any(tau != 0):
             raise FmuInputError(f"{self.path}: the FMU has no disturbance input (plant.disturbance), but the "
                                 "scenario's disturbance is non-zero")
-        if not self._restart_checked and n and not self._needs_restart:
-            self._check_restart(n, k)
-        if self._needs_restart:
-            self.restart()
-        self._needs_restart = True
-        y = self._simulate(u, tau, k, sample == "start")
+        self._announce(k, n)
+        try:
+            if not self._restart_checked and n and not self._needs_restart:
+                self._check_restart(n, k)
+                self._announce(k, n)
+            if self._needs_restart:
+                self.restart()
+            self._needs_restart = True
+            y = self._simulate(u, tau, k, sample == "start")
+        finally:
+            self._announce(None, 0)
         bad = np.flatnonzero(~np.isfinite(y))
         if bad.size:
             raise FmuError(
