@@ -27,6 +27,7 @@ from smcilc.cosim.campaign_context import (
     fresh_state,
 )
 from smcilc.cosim.checkpoint import Checkpoint, CheckpointError
+from smcilc.cosim.constrained_design import BOUND_COLUMNS
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
@@ -184,12 +185,14 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
 
 def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
     """Text of ``metrics.csv`` (``nan`` where a value does not exist)."""
-    lines = [",".join(METRIC_COLUMNS)]
+    extra = [c for c in BOUND_COLUMNS if c in metrics]  # while bounds are in effect (constrained ILC)
+    lines = [",".join((*METRIC_COLUMNS, *extra))]
     for k in range(len(metrics["iteration"])):
         row = [str(int(metrics["iteration"][k]))]
         row += [repr(float(metrics[c][k])) for c in ("rms", "max_abs_error")]
         row.append(str(metrics["phase"][k]))
         row += [repr(float(metrics[c][k])) for c in ("delta_v", "observer_rms_error")]
+        row += [repr(float(metrics[c][k])) for c in extra]
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
 

@@ -66,6 +66,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from smcilc.cosim.constraints import CONSTRAINT_KEYS, ConstraintConfig, read_constraints
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.identify import STRUCTURES
 from smcilc.cosim.io import FileFormatError, read_toml
@@ -96,7 +97,8 @@ _KEYS = {
               "allow_local_output", "trial_timeout", "memory_limit", "parameters", "component"},
     "reference": {"kind", "expression", "csv", "column", "file", "variable", "window", "resample"},
     "disturbance": {"kind", "seed", "csv", "column"},
-    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
+    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains",
+            *CONSTRAINT_KEYS},
     "observer": {"gains", "z0", "l"},
     "verify": {"require"},
 }
@@ -179,6 +181,7 @@ class LawConfig:
     q_weight: float | None
     r_weight: float | None
     allow_unsafe_gains: bool = False
+    constraints: ConstraintConfig | None = None  # smcilc.cosim.constraints (None: no constraint key given)
 
 
 @dataclass(frozen=True)
@@ -418,7 +421,7 @@ def _start_value_ok(value) -> bool:
     return isinstance(value, (bool, int, str))
 
 
-def _law(r: _Reader, t: dict) -> LawConfig:
+def _law(r: _Reader, t: dict, has_observer: bool = False) -> LawConfig:
     kind = r.choice(t, "kind", LAW_KINDS, "law")
     has_gamma = kind in ("p", "armstrong", "smc")
     switching = rho = q = rr = gamma = None
@@ -455,7 +458,7 @@ def _law(r: _Reader, t: dict) -> LawConfig:
         if key in t and not ok:
             raise r.fail(f"law.{key}", f"not used by law kind {kind!r}")
     return LawConfig(kind=kind, alpha=alpha, switching=switching, rho=rho, gamma=gamma, q_weight=q, r_weight=rr,
-                     allow_unsafe_gains=allow_unsafe)
+                     allow_unsafe_gains=allow_unsafe, constraints=read_constraints(t, kind, has_observer, r.fail))
 
 
 def _vector_or_scalar(r: _Reader, value, key: str, horizon: int, check) -> float | tuple[float, ...]:
@@ -593,7 +596,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         path=str(path), name=r.string(data, "name", "", path.stem), description=str(data.get("description", "")),
         trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
         plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
-        law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        law=_law(r, r.table(data, "law"), "observer" in data),
+        observer=_observer(r, r.table(data, "observer", required=False), horizon),
         verify=_verify(r, r.table(data, "verify", required=False)),
     )
 

@@ -55,6 +55,7 @@ def identification_lines(info: dict, ident: dict) -> list[str]:
 
 def run_summary(result) -> str:
     """What ``smcilc run`` prints under the table: the plant, wall time, identified assumptions and gain safety."""
+    from smcilc.cosim.constrained_design import constraint_lines
     from smcilc.cosim.ilc.lifted import format_bytes  # scipy: not needed by the CLI's other commands
 
     info, ident = result.manifest["plant"], result.manifest["identification"]
@@ -76,6 +77,7 @@ def run_summary(result) -> str:
              f"lifted model: {ident['structure']} H of {format_bytes(ident['H_bytes'])} ({ident['structure_reason']}); "
              f"prediction error {ident['prediction_rel_error']:.2g}"]
     lines += identification_lines(info, ident)
+    lines += constraint_lines(result.manifest)
     safety = result.manifest["gains"].get("safety")
     if safety is not None:
         verdict = "safe" if safety["safe"] else "UNSAFE" + (

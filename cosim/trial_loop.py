@@ -19,6 +19,7 @@ import numpy as np
 
 from smcilc.cosim.campaign_context import CampaignContext, CampaignResult
 from smcilc.cosim.checkpoint import CampaignState
+from smcilc.cosim.constrained_design import bound_columns, campaign_bounds, constrain, record_bound_metrics
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant
@@ -127,7 +128,14 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
     obs_gains = _observer_gains(scenario)
     metrics, sig, phases = state.metrics, state.signals, state.metrics["phase"]
     u, v_prev, omega_next, gains, z0 = state.u, state.v_prev, state.omega_next, state.gains, state.z0
-    law = None if state.law_state is None else law_from_state(scenario, H, state)
+    bounds = campaign_bounds(scenario, ctx.info.input_attributes)
+    if not bounds.empty:
+        bound_columns(metrics, trials)
+
+    def constrained(built: IlcLaw, e0: np.ndarray | None = None) -> IlcLaw:
+        return constrain(built, scenario, H, bounds, y_d, e0)
+
+    law = None if state.law_state is None else law_from_state(scenario, H, state, constrained)
     diverged_at = None
     trials_run = trials
     bar = None
@@ -171,7 +179,9 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
                     theta_hat0 = obs_gains * e - z0
                     observer = DisturbanceObserver(H, obs_gains, z0)
                 gains = design(scenario, H, e, theta_hat0)
-                law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
+                law = constrained(build_law(scenario, H, gains["gamma"], gains["l"], observer), e)
+                if not bounds.empty:
+                    gains = {**gains, "constraints": bounds.record()}
             update = law.update(e)
             v = energy(e)
             if v_prev is not None:
@@ -179,6 +189,8 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
             v_prev = v
             metrics["rms"][k] = rms(e)
             metrics["max_abs_error"][k] = float(np.max(np.abs(e)))
+            if not bounds.empty:
+                record_bound_metrics(metrics, k, u, bounds)
             phases[k] = update.phase
             if has_observer:
                 theta = omega_k - omega_next
@@ -222,8 +234,9 @@ def _observer_gains(scenario: Scenario) -> np.ndarray | None:
     return np.broadcast_to(np.asarray(scenario.observer.gains, dtype=float), (scenario.horizon,)).copy()
 
 
-def law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) -> IlcLaw:
-    """The law of a checkpointed campaign: built from its gains, then its trial-to-trial state restored.
+def law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState, wrap=None) -> IlcLaw:
+    """The law of a checkpointed campaign: built from its gains (``wrap``: then constrained), then its
+    trial-to-trial state restored.
 
     Raises
     ------
@@ -232,6 +245,8 @@ def law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) 
     """
     observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
     law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
+    if wrap is not None:
+        law = wrap(law)
     law.restore(state.law_state)
     return law
 
