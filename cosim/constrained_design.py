@@ -35,16 +35,20 @@ class CampaignBounds:
     Attributes
     ----------
     bounds : InputBounds
-        The bounds in effect (may be empty).
+        The bounds (may be empty).
     sources : dict
-        ``{"u_min": "given" | "declared min of input 'u'", ...}`` for each bound in effect.
+        ``{"u_min": "given" | "declared min of input 'u'", ...}`` for each bound.
     project : bool
         Whether an unconstrained law's update is projected onto them (``[law] project``).
+    enforced : bool
+        False when the bounds are only the input's declared range, watched (metrics) but not enforced: the
+        scenario's law takes no bounds, or its keys say ``"none"``.
     """
 
     bounds: InputBounds
     sources: dict = field(default_factory=dict)
     project: bool = False
+    enforced: bool = True
 
     @property
     def empty(self) -> bool:
@@ -52,7 +56,8 @@ class CampaignBounds:
 
     def record(self) -> dict:
         """Plain data for the manifest (``gains.constraints``)."""
-        return {**self.bounds.to_dict(), "sources": dict(self.sources), "project": self.project}
+        return {**self.bounds.to_dict(), "sources": dict(self.sources), "project": self.project,
+                "enforced": self.enforced}
 
 
 def campaign_bounds(scenario: Scenario, input_attributes: dict | None) -> CampaignBounds:
@@ -82,9 +87,15 @@ def campaign_bounds(scenario: Scenario, input_attributes: dict | None) -> Campai
     if "u_min" in values and "u_max" in values and values["u_min"] > values["u_max"]:
         raise InputError(f"{scenario.path}: key 'law.u_min': u_min = {values['u_min']:g} ({sources['u_min']}) is "
                          f"above u_max = {values['u_max']:g} ({sources['u_max']}): no input fits")
+    enforced = bool(values)
+    if not values:  # nothing enforced: watch the declared range (an unconstrained law's input may leave it)
+        for key, attr in (("u_min", "min"), ("u_max", "max")):
+            declared = attrs.get(attr)
+            if declared is not None and np.isfinite(declared):
+                values[key], sources[key] = float(declared), f"declared {attr} of input '{name}', not enforced"
     bounds = InputBounds(lower=values.get("u_min"), upper=values.get("u_max"), rate=values.get("du_max"),
                          y_lower=values.get("y_min"), y_upper=values.get("y_max"))
-    return CampaignBounds(bounds=bounds, sources=sources, project=cfg.project)
+    return CampaignBounds(bounds=bounds, sources=sources, project=cfg.project, enforced=enforced)
 
 
 def constrain(law: IlcLaw, scenario: Scenario, H: LiftedOperator, bounds: CampaignBounds, y_d: np.ndarray,
@@ -99,7 +110,7 @@ def constrain(law: IlcLaw, scenario: Scenario, H: LiftedOperator, bounds: Campai
     InputError
         If the bounds leave no feasible input at trial 0 (one line naming the keys).
     """
-    if bounds.empty:
+    if bounds.empty or not bounds.enforced:
         return law
     if scenario.law.kind == "norm_optimal":
         constrained = ConstrainedNormOptimalIlc(H, law.q_weight, law.r_weight, getattr(law, "s_weight", 0.0),
@@ -145,6 +156,8 @@ def constraint_lines(manifest: dict) -> list[str]:
                   f"(first at trial {bad[0]}: {solves[bad[0]]['status']})"))
     elif "projection" in law:
         how = f"{law.get('law')} ILC projected onto them (a heuristic)"
+    elif record.get("enforced", True):  # pragma: no cover - every enforced bound has a law that enforces it
+        how = "enforced"
     else:
         how = f"not enforced by the {law.get('law')} law (metrics.csv shows how far its input leaves them)"
     return ["bounds: " + ", ".join(parts) + f"; {how}"]

@@ -213,7 +213,14 @@ class ConstrainedNormOptimalIlc(IlcLaw):
         if sol.status == "primal_infeasible":  # no input meets the bounds: keep u_k (the record says so)
             return np.zeros(self.n), "linear"
         self._warm, self._warm_x = sol, sol.x
-        du = sol.x - self.u_k
+        x = sol.x
+        if sol.status != "solved" and self._qp.violation(self.u_k, out) <= 1e-12 * self.bounds.scale():
+            # ADMM's point meets the bounds only to its tolerance: step from the feasible u_k toward it as far as
+            # the bounds allow (exactly feasible; the cost stays at most J(u_k) by convexity)
+            x, theta = self._qp.toward(self.u_k, x, out)
+            self.solves[-1].update(violation=self._qp.violation(x, out), step=theta,
+                                   objective=self._qp.objective(x, g))
+        du = x - self.u_k
         self.u_k = self.u_k + du  # as the campaign adds it
         return du, "linear"
 

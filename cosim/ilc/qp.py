@@ -64,7 +64,7 @@ EPS_ABS, EPS_REL = 1e-7, 1e-7
 EPS_INFEASIBLE = 1e-6
 MAX_ITER = 4000
 POLISH_EVERY = 50  # ADMM iterations between two attempts of the refinement
-REFINE_MAX = 30  # active-set corrections per attempt
+REFINE_MAX = 200  # active-set corrections per attempt (one row each)
 FEASIBILITY_RTOL = 1e-9  # a refined row counts as feasible within this fraction of the bounds' scale
 MULTIPLIER_RTOL = 1e-10  # a refined multiplier counts as of the wrong sign beyond this fraction of ||g||_inf
 CG_RTOL = 1e-10
@@ -462,6 +462,29 @@ class BoundedQp:
             worst = max(worst, float(np.max(np.maximum(lo - hx, hx - hi), initial=0.0)))
         return worst
 
+    def toward(self, anchor: np.ndarray, x: np.ndarray, bounds: QpBounds | None = None) -> tuple[np.ndarray, float]:
+        """``(anchor + theta (x - anchor), theta)`` with the largest ``theta`` in [0, 1] that keeps every bound.
+
+        For a feasible ``anchor`` (the previous trial's input) the result is feasible exactly (to rounding), and
+        by convexity its objective is at most the larger of the two end points'.  Rows the anchor itself leaves
+        (rounding) do not limit ``theta``.
+        """
+        bounds = bounds or QpBounds()
+        d = x - anchor
+        theta = 1.0
+        zero = np.zeros(self.n, np.int8)
+        rows = self._rows_of(anchor, bounds, zero if self.has_box else None, zero[:-1] if self.rate is not None
+                             else None, zero if self.has_output else None)
+        steps = self._rows_of(d, bounds, zero if self.has_box else None, zero[:-1] if self.rate is not None
+                              else None, zero if self.has_output else None)
+        for (_, _, v0, lo, hi, _), (_, _, s, _, _, _) in zip(rows, steps, strict=True):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                up = np.where(s > 0, np.maximum(hi - v0, 0.0) / s, np.inf)
+                down = np.where(s < 0, np.minimum(lo - v0, 0.0) / s, np.inf)
+            theta = min(theta, float(np.min(up, initial=np.inf)), float(np.min(down, initial=np.inf)))
+        theta = max(theta, 0.0)
+        return anchor + theta * d, theta
+
     def _row_factor(self, name: str) -> float:
         """Unscaled multiplier = this factor x scaled multiplier, for a block of rows."""
         f = self.cost_scale / self.sx
@@ -499,34 +522,30 @@ class BoundedQp:
             if solved is None:
                 return None
             x, y_box, y_rate, y_out, stationarity, box = solved
-            changed = False
-            new_box, new_rate, new_out = (None if a is None else a.copy() for a in (box, rate, out))
             tol_x = FEASIBILITY_RTOL * self.sx
             tol_y = MULTIPLIER_RTOL * max(float(np.max(np.abs(g))), 1e-300)  # a multiplier near 0 is of either sign
-            if box is not None:
-                wrong = ((box > 0) & (y_box < -tol_y)) | ((box < 0) & (y_box > tol_y))
-                new_box[wrong] = 0
-                low, high = x < self.lower - tol_x, x > self.upper + tol_x
-                new_box[low & (box == 0)] = -1
-                new_box[high & (box == 0)] = 1
-                changed |= bool(np.any(new_box != box))
-            if rate is not None:
-                wrong = ((rate > 0) & (y_rate < -tol_y)) | ((rate < 0) & (y_rate > tol_y))
-                new_rate[wrong] = 0
-                dx = _difference(x)
-                new_rate[(dx > self.rate + tol_x) & (rate == 0)] = 1
-                new_rate[(dx < -self.rate - tol_x) & (rate == 0)] = -1
-                changed |= bool(np.any(new_rate != rate))
-            if out is not None:
-                wrong = ((out > 0) & (y_out < -tol_y)) | ((out < 0) & (y_out > tol_y))
-                new_out[wrong] = 0
-                hx = self.H.matvec(x)
-                tol_h = FEASIBILITY_RTOL * self.sx * self.h_norm
-                if bounds.out_lower is not None:
-                    new_out[(hx < bounds.out_lower - tol_h) & (out == 0)] = -1
-                if bounds.out_upper is not None:
-                    new_out[(hx > bounds.out_upper + tol_h) & (out == 0)] = 1
-                changed |= bool(np.any(new_out != out))
+            # candidate corrections (block, row, new sign, score): a multiplier of the wrong sign leaves the set, a
+            # violated row enters it; scores are comparable across blocks (multipliers times the row's norm,
+            # violations over it).  One correction per step, the largest: correcting every row at once cycles.
+            moves = []
+            blocks = (("box", box, y_box, 1.0), ("rate", rate, y_rate, math.sqrt(2.0)),
+                      ("output", out, y_out, self.h_norm))
+            for name, a, y, norm in blocks:
+                if a is None:
+                    continue
+                wrong = np.flatnonzero(((a > 0) & (y < -tol_y)) | ((a < 0) & (y > tol_y)))
+                moves += [(name, int(i), 0, abs(float(y[i])) * norm / max(float(np.max(np.abs(g))), 1e-300))
+                          for i in wrong]
+            for name, a, value, lo, hi, norm in self._rows_of(x, bounds, box, rate, out):
+                low = np.flatnonzero((value < lo - tol_x * norm) & (a == 0))
+                high = np.flatnonzero((value > hi + tol_x * norm) & (a == 0))
+                moves += [(name, int(i), -1, float(lo[i] - value[i]) / norm / self.sx) for i in low]
+                moves += [(name, int(i), 1, float(value[i] - hi[i]) / norm / self.sx) for i in high]
+            changed = bool(moves)
+            new_box, new_rate, new_out = (None if a is None else a.copy() for a in (box, rate, out))
+            if moves:
+                name, i, sign, _ = max(moves, key=lambda m: m[3])
+                {"box": new_box, "rate": new_rate, "output": new_out}[name][i] = sign
             if not changed:
                 blocks = (("box", box, y_box), ("rate", rate, y_rate), ("output", out, y_out))
                 active = {k: a for k, a, _ in blocks if a is not None}
@@ -534,6 +553,20 @@ class BoundedQp:
                 return (x, active, stationarity, multipliers), count
             box, rate, out = new_box, new_rate, new_out
         return None
+
+    def _rows_of(self, x, bounds, box, rate, out):
+        """``(block, active, row values, lower, upper, row norm)`` of each block of rows present."""
+        rows = []
+        if box is not None:
+            rows.append(("box", box, x, self.lower, self.upper, 1.0))
+        if rate is not None:
+            d = np.full(self.n - 1, self.rate)
+            rows.append(("rate", rate, _difference(x), -d, d, math.sqrt(2.0)))
+        if out is not None:
+            lo = np.full(self.n, -np.inf) if bounds.out_lower is None else np.asarray(bounds.out_lower, float)
+            hi = np.full(self.n, np.inf) if bounds.out_upper is None else np.asarray(bounds.out_upper, float)
+            rows.append(("output", out, self.H.matvec(x), lo, hi, self.h_norm))
+        return rows
 
     def _equality_solve(self, g, bounds, box, rate, out):
         """The QP with the active rows as equalities: ``(x, y_box, y_rate, y_out, stationarity)`` or None."""

@@ -1,0 +1,220 @@
+"""Issue 23: constrained ILC on a saturating actuator made by a third-party exporter (pythonfmu).
+
+The plant (tests/fmu_sources/SaturatingActuator.py) clips its command to [-1, 1], declared as the input's
+``min``/``max``, and drives a lag ``y(t+1) = 0.8 y(t) + 0.2 sat(u(t))``.  The reference ``1.3 sin(2 pi t / 1.5)``
+cannot be reached inside the range.  The best feasible error is computed here independently of the tool:
+the lifted matrix from the plant's own equation, ``scipy.optimize.lsq_linear`` for box bounds, a CasADi
+qpOASES QP for box and rate bounds.  Campaigns run in this process (isolation is not under test).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smcilc.cosim.campaign import run_campaign, write_results
+from smcilc.cosim.cli import main
+from smcilc.cosim.constrained_design import campaign_bounds
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.scenario import ScenarioError, load_scenario
+from smcilc.cosim.summary import run_summary
+from smcilc.reports.results import load_campaign
+
+FMU_SOURCE = __import__("pathlib").Path(__file__).parent / "fmu_sources" / "SaturatingActuator.py"
+N, POLE, U_MAX = 30, 0.8, 1.0
+REFERENCE = "1.3*sin(2*pi*t/1.5)"
+
+
+@pytest.fixture(scope="session")
+def saturating_fmu(tmp_path_factory):
+    from pythonfmu.builder import FmuBuilder
+
+    out = tmp_path_factory.mktemp("saturating")
+    return str(FmuBuilder.build_FMU(FMU_SOURCE, dest=out / "SaturatingActuator.fmu"))
+
+
+def _scenario(tmp_path, fmu, law: str, name: str = "sat", trials: int = 5, horizon: int = N):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(f"""name = "{name}"
+trials = {trials}
+horizon = {horizon}
+[plant]
+fmu = "{fmu}"
+input = "u"
+output = "y"
+[reference]
+kind = "expression"
+expression = "{REFERENCE}"
+[law]
+{law}
+""")
+    return path
+
+
+def _plant_matrix(n: int) -> np.ndarray:
+    """The lifted matrix of y(t+1) = a y(t) + (1 - a) u(t) (inside the range), from the plant's equation."""
+    markov = (1.0 - POLE) * POLE ** np.arange(n)
+    return np.array([[markov[i - j] if i >= j else 0.0 for j in range(n)] for i in range(n)])
+
+
+def _rms(e) -> float:
+    return float(np.sqrt(np.mean(np.square(e))))
+
+
+NORM_OPTIMAL = 'kind = "norm_optimal"\nq_weight = 1.0\nr_weight = 1e-4'
+
+
+@pytest.fixture(scope="module")
+def saturating_runs(saturating_fmu, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("saturating_runs")
+    constrained = load_scenario(_scenario(tmp, saturating_fmu, NORM_OPTIMAL, "constrained"))
+    free = load_scenario(_scenario(tmp, saturating_fmu, NORM_OPTIMAL + '\nu_min = "none"\nu_max = "none"', "free"))
+    return run_campaign(constrained, in_process=True), run_campaign(free, in_process=True)
+
+
+def test_unconstrained_ilc_leaves_the_range_and_stalls_constrained_reaches_the_best_feasible_error(saturating_runs,
+                                                                                                    tmp_path):
+    from scipy.optimize import lsq_linear
+
+    constrained, free = saturating_runs
+    y_d = constrained.signals["y_d"]
+    H = _plant_matrix(N)
+    best = lsq_linear(H, y_d, bounds=(-U_MAX, U_MAX), method="bvls", tol=1e-14)
+    best_rms = _rms(y_d - H @ best.x)
+    assert best_rms > 0.1 * _rms(y_d)  # the reference is unreachable inside the range
+    # unconstrained: learns beyond the range (windup), the saturated plant stalls above the best feasible error
+    u_free = free.signals["u"]
+    assert np.max(np.abs(u_free[-1])) > 3 * U_MAX  # measured 4.1 after 5 trials, growing by 0.77 a trial
+    assert np.all(free.metrics["bound_violation"][1:] > 0.5)
+    assert free.metrics["rms"][-1] > 1.05 * best_rms
+    # constrained: inside the range every trial, the best feasible error, monotone
+    u = constrained.signals["u"]
+    assert np.max(np.abs(u)) <= U_MAX * (1 + 1e-12)
+    np.testing.assert_array_less(constrained.metrics["bound_violation"], 1e-12)
+    np.testing.assert_allclose(constrained.metrics["rms"][-1], best_rms, rtol=1e-6)
+    np.testing.assert_allclose(u[-1], best.x, rtol=0, atol=1e-4)
+    assert np.all(np.diff(constrained.metrics["rms"]) <= 1e-12)
+    active = int(np.count_nonzero(np.abs(best.x) >= U_MAX - 1e-9))
+    assert constrained.metrics["active_constraints"][-1] == active > 0
+    law = constrained.manifest["law"]
+    assert law["law"] == "constrained_norm_optimal" and law["bounds"]["u_max"] == U_MAX
+    assert [s["status"] for s in law["solves"]] == ["solved"] * constrained.scenario.trials
+    text = run_summary(constrained)
+    assert "u_min = -1 (declared min of input 'u')" in text and "constrained norm-optimal" in text
+    assert "not enforced" in run_summary(free)
+    data = load_campaign(write_results(constrained, tmp_path / "set"))  # the columns in metrics.csv, read back
+    np.testing.assert_array_equal(data.metrics["active_constraints"], constrained.metrics["active_constraints"])
+    header = (tmp_path / "set" / "metrics.csv").read_text().splitlines()[0]
+    assert header.endswith(",observer_rms_error,bound_violation,active_constraints")
+
+
+def test_rate_limit_is_respected_and_reaches_the_best_feasible_error(saturating_fmu, tmp_path):
+    import casadi as ca
+
+    rate = 0.12
+    result = run_campaign(load_scenario(_scenario(tmp_path, saturating_fmu, NORM_OPTIMAL + f"\ndu_max = {rate}",
+                                                  trials=6)), in_process=True)
+    u = result.signals["u"]
+    assert np.max(np.abs(np.diff(u, axis=1))) <= rate * (1 + 1e-7)
+    assert np.max(np.abs(u)) <= U_MAX * (1 + 1e-7)
+    y_d, H = result.signals["y_d"], _plant_matrix(N)
+    D = np.diff(np.eye(N), axis=0)
+    A = np.vstack([np.eye(N), D])
+    qp = {"h": ca.DM(H.T @ H).sparsity(), "a": ca.DM(A).sparsity()}
+    solver = ca.conic("best", "qpoases", qp, {"printLevel": "none"})
+    lba = np.r_[np.full(N, -U_MAX), np.full(N - 1, -rate)]
+    sol = solver(h=H.T @ H + 1e-12 * np.eye(N), g=-H.T @ y_d, a=A, lba=lba, uba=-lba)
+    best_rms = _rms(y_d - H @ np.asarray(sol["x"]).ravel())
+    assert result.metrics["rms"][-1] <= best_rms * (1 + 1e-4)
+    assert result.metrics["rms"][-1] >= best_rms * (1 - 1e-6)  # no input inside the bounds does better
+    assert np.all(np.diff(result.metrics["rms"]) <= 1e-9)
+    assert result.metrics["active_constraints"][-1] > 0
+    assert result.manifest["gains"]["constraints"]["sources"]["du_max"] == "given"
+
+
+def test_projected_p_type_stays_in_range(saturating_fmu, tmp_path):
+    result = run_campaign(load_scenario(_scenario(tmp_path, saturating_fmu, 'kind = "p"\ngamma = 2.0\nproject = true',
+                                                  trials=6)), in_process=True)
+    u = result.signals["u"]
+    assert np.max(np.abs(u)) == pytest.approx(U_MAX, abs=1e-15)  # clipped: exactly at the bound where it would leave
+    assert np.all(result.metrics["bound_violation"] == 0.0)
+    law = result.manifest["law"]
+    assert law["law"] == "p" and law["projection"]["heuristic"] is True and law["projection"]["max_projection"] > 0
+    assert "projected onto them (a heuristic)" in run_summary(result)
+
+
+def test_output_bounds_no_input_can_meet_are_bad_input(saturating_fmu, tmp_path, capsys):
+    # y(1) = 0.2 u(0) <= 0.2 inside the range: y_min = 0.5 leaves no input
+    path = _scenario(tmp_path, saturating_fmu, NORM_OPTIMAL + "\ny_min = 0.5\ny_max = 2.0", trials=2)
+    assert main(["run", str(path), "--quiet", "--in-process", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and "law.y_min" in err[0] and "unreachable" in err[0], err
+    assert not (tmp_path / "out" / "manifest.json").exists()
+
+
+def test_output_bounds_hold_on_the_plant(saturating_fmu, tmp_path):
+    y_max = 0.6
+    result = run_campaign(load_scenario(_scenario(tmp_path, saturating_fmu, NORM_OPTIMAL + f"\ny_max = {y_max}",
+                                                  trials=4)), in_process=True)
+    y = result.signals["y"]
+    assert np.max(y[1:]) <= y_max + 1e-9  # the plant is linear inside the range: the prediction is exact
+    assert np.max(y[1:]) == pytest.approx(y_max, abs=1e-9)
+
+
+@pytest.mark.parametrize(("law", "key", "phrase"), [
+    ("u_min = 2.0\nu_max = 1.0", "law.u_min", "above u_max"),
+    ("du_max = 0.0", "law.du_max", "du_max > 0"),
+    ("du_max = -1.0", "law.du_max", "du_max > 0"),
+    ("y_min = 1.0\ny_max = 0.0", "law.y_min", "above y_max"),
+    ('u_min = "lots"', "law.u_min", '"declared" or "none"'),
+    ("u_max = true", "law.u_max", "finite number"),
+    ("project = 1", "law.project", "true or false"),
+    ("project = true", "law.project", "remove project"),
+])
+def test_bad_constraint_keys_name_the_key(tmp_path, law, key, phrase):
+    path = _scenario(tmp_path, "x.fmu", NORM_OPTIMAL + "\n" + law)
+    (tmp_path / "x.fmu").write_bytes(b"")
+    with pytest.raises(ScenarioError, match=key) as info:
+        load_scenario(path)
+    assert phrase in str(info.value) and str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(("law", "key"), [
+    ('kind = "p"\ngamma = 1.0\nu_max = 1.0', "law.u_max"),
+    ('kind = "p"\ngamma = 1.0\nproject = true\ny_max = 1.0', "law.y_max"),
+])
+def test_bounds_on_a_law_that_takes_none(tmp_path, law, key):
+    path = _scenario(tmp_path, "x.fmu", law)
+    (tmp_path / "x.fmu").write_bytes(b"")
+    with pytest.raises(ScenarioError, match=key):
+        load_scenario(path)
+
+
+def test_bounds_with_the_observer_are_refused_and_the_observer_keeps_norm_optimal_unconstrained(tmp_path):
+    (tmp_path / "x.fmu").write_bytes(b"")
+    observer = '\n[observer]\ngains = 0.2\nz0 = "zero"\nl = 0.0\n'
+    bad = _scenario(tmp_path, "x.fmu", NORM_OPTIMAL + "\nu_max = 1.0" + observer, "bad")
+    with pytest.raises(ScenarioError, match="law.u_max"):
+        load_scenario(bad)
+    ok = load_scenario(_scenario(tmp_path, "x.fmu", NORM_OPTIMAL + observer, "ok"))
+    assert campaign_bounds(ok, {"name": "u", "min": -1.0, "max": 1.0}).enforced is False
+
+
+def test_declared_range_resolution(tmp_path):
+    (tmp_path / "x.fmu").write_bytes(b"")
+    declared = {"name": "u", "min": -2.0, "max": 3.0}
+    plain = load_scenario(_scenario(tmp_path, "x.fmu", NORM_OPTIMAL, "plain"))
+    assert plain.law.constraints is None  # no key given: the identity of older scenarios stays
+    b = campaign_bounds(plain, declared)
+    assert (b.bounds.lower, b.bounds.upper, b.enforced) == (-2.0, 3.0, True)
+    assert b.sources == {"u_min": "declared min of input 'u'", "u_max": "declared max of input 'u'"}
+    assert campaign_bounds(plain, {"name": "u", "min": None, "max": None}).empty
+    mixed = load_scenario(_scenario(tmp_path, "x.fmu", NORM_OPTIMAL + "\nu_max = 0.5", "mixed"))
+    b = campaign_bounds(mixed, declared)
+    assert (b.bounds.lower, b.bounds.upper) == (-2.0, 0.5) and b.sources["u_max"] == "given"
+    clash = load_scenario(_scenario(tmp_path, "x.fmu", NORM_OPTIMAL + "\nu_min = 4.0", "clash"))
+    with pytest.raises(InputError, match=r"law\.u_min.*declared max"):
+        campaign_bounds(clash, declared)
+    p_law = load_scenario(_scenario(tmp_path, "x.fmu", 'kind = "p"\ngamma = 1.0', "p"))
+    watched = campaign_bounds(p_law, declared)
+    assert watched.enforced is False and watched.bounds.upper == 3.0
