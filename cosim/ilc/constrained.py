@@ -208,7 +208,8 @@ class ConstrainedNormOptimalIlc(IlcLaw):
             raise ValueError(f"e must have length {self.n}, got {e.shape}")
         g, out = self._qp_terms(e)
         start = time.perf_counter()
-        sol = self._qp.solve(g, out, warm=self._warm, x0=self._warm_x if self._warm is None else None)
+        sol = self._qp.solve(g, out, warm=self._warm, x0=self._warm_x if self._warm is None else None,
+                             anchor=self.u_k)
         self.solves.append(_record(sol, time.perf_counter() - start))
         if sol.status == "primal_infeasible":  # no input meets the bounds: keep u_k (the record says so)
             return np.zeros(self.n), "linear"

@@ -64,7 +64,8 @@ EPS_ABS, EPS_REL = 1e-7, 1e-7
 EPS_INFEASIBLE = 1e-6
 MAX_ITER = 4000
 POLISH_EVERY = 50  # ADMM iterations between two attempts of the refinement
-REFINE_MAX = 200  # active-set corrections per attempt (one row each)
+REFINE_MAX = 30  # primal-dual corrections per attempt (one row each)
+ACTIVE_SET_MAX_N = 500  # the primal active-set method's steps are dense solves: up to this N, 2 N + 20 of them
 FEASIBILITY_RTOL = 1e-9  # a refined row counts as feasible within this fraction of the bounds' scale
 MULTIPLIER_RTOL = 1e-10  # a refined multiplier counts as of the wrong sign beyond this fraction of ||g||_inf
 CG_RTOL = 1e-10
@@ -322,7 +323,7 @@ class BoundedQp:
 
     # ---- the solve -------------------------------------------------------------------------------
     def solve(self, g: np.ndarray, bounds: QpBounds | None = None, warm: QpSolution | None = None,
-              x0: np.ndarray | None = None) -> QpSolution:
+              x0: np.ndarray | None = None, anchor: np.ndarray | None = None) -> QpSolution:
         """Minimise ``1/2 x^T P x + g^T x`` within the bounds.
 
         Parameters
@@ -335,6 +336,10 @@ class BoundedQp:
             A previous solution (ADMM starts from its iterates and multipliers).
         x0 : ndarray, optional
             A starting point without multipliers (when there is no ``warm``).
+        anchor : ndarray, optional
+            A point known to meet the bounds (the previous trial's input): the refinement then runs as a primal
+            active-set method from the feasible point nearest ADMM's on the segment from it, which settles
+            where the primal-dual corrections alone may not.
         """
         bounds = bounds or QpBounds()
         g = np.asarray(g, dtype=float)
@@ -387,7 +392,11 @@ class BoundedQp:
                 status = "primal_infeasible"
                 break
             if converged or iterations % POLISH_EVERY == 0:
-                refined = self._refine(g, bounds, names, ys)
+                refined = self._settled(self._refine(g, bounds, names, ys), bounds)
+                if (refined is None and converged and anchor is not None and self.n <= ACTIVE_SET_MAX_N
+                        and self.structure == "dense" and self.violation(anchor, bounds) <= self._feasible_tol()):
+                    refined = self._settled(self._primal_active_set(g, bounds, self.toward(anchor, xs * self.sx,
+                                                                                            bounds)[0]), bounds)
                 if refined is not None:
                     best, refinements = refined
                     status = "solved"
@@ -511,6 +520,10 @@ class BoundedQp:
         box = active.get("box", np.zeros(self.n, np.int8)) if self.has_box else None
         rate = active.get("rate", np.zeros(self.n - 1, np.int8)) if self.rate is not None else None
         out = active.get("output", np.zeros(self.n, np.int8)) if self.has_output else None
+        for _, a, _, lo, hi, _ in self._rows_of(np.zeros(self.n), bounds, box, rate, out):
+            # a multiplier of rounding size can mark a row active at a side without a bound: not a candidate
+            a[(a < 0) & ~np.isfinite(lo)] = 0
+            a[(a > 0) & ~np.isfinite(hi)] = 0
         seen = set()
         for count in range(REFINE_MAX):
             key = (None if box is None else box.tobytes(), None if rate is None else rate.tobytes(),
@@ -553,6 +566,78 @@ class BoundedQp:
                 return (x, active, stationarity, multipliers), count
             box, rate, out = new_box, new_rate, new_out
         return None
+
+    def _settled(self, refined, bounds: QpBounds):
+        """``refined`` if its point meets every bound (an inconsistent working set may leave a row), else None."""
+        if refined is None:
+            return None
+        x = refined[0][0]
+        tol = self._feasible_tol() * max(1.0, self.h_norm if self.has_output else 1.0)
+        return refined if self.violation(x, bounds) <= tol else None
+
+    def _feasible_tol(self) -> float:
+        return FEASIBILITY_RTOL * self.sx
+
+    def _primal_active_set(self, g: np.ndarray, bounds: QpBounds, x: np.ndarray) -> tuple[tuple, int] | None:
+        """A primal active-set method (Nocedal & Wright, Algorithm 16.3) from a feasible ``x``: the working set
+        starts as the rows active at ``x``; each step minimises on the working set, moves as far as the bounds
+        allow and adds the blocking row, or drops the row whose multiplier has the wrong sign."""
+        tol_x = self._feasible_tol()
+        tol_y = MULTIPLIER_RTOL * max(float(np.max(np.abs(g))), 1e-300)
+        work = {}
+        for name, _, value, lo, hi, norm in self._rows_of(x, bounds, *self._empty_sets()):
+            a = np.zeros(value.size, np.int8)
+            a[np.isfinite(lo) & (value <= lo + tol_x * norm)] = -1
+            a[np.isfinite(hi) & (value >= hi - tol_x * norm)] = 1
+            work[name] = a
+        for count in range(2 * self.n + 20):
+            box, rate, out = work.get("box"), work.get("rate"), work.get("output")
+            solved = self._equality_solve(g, bounds, box, rate, out)
+            if solved is None:
+                return None
+            xw, y_box, y_rate, y_out, stationarity, kept_box = solved
+            if box is not None:
+                work["box"] = box = kept_box
+            p = xw - x
+            if float(np.max(np.abs(p))) <= tol_x:
+                x = xw
+                worst, drop = tol_y, None
+                for name, a, y in (("box", box, y_box), ("rate", rate, y_rate), ("output", out, y_out)):
+                    if a is None:
+                        continue
+                    wrong = np.where(((a > 0) & (y < 0)) | ((a < 0) & (y > 0)), np.abs(y), 0.0)
+                    i = int(np.argmax(wrong)) if wrong.size else 0
+                    if wrong.size and wrong[i] > worst:
+                        worst, drop = wrong[i], (name, i)
+                if drop is None:
+                    blocks = (("box", box, y_box), ("rate", rate, y_rate), ("output", out, y_out))
+                    active = {k: a for k, a, _ in blocks if a is not None}
+                    multipliers = {k: y for k, a, y in blocks if a is not None}
+                    return (x, active, stationarity, multipliers), count
+                work[drop[0]][drop[1]] = 0
+                continue
+            theta, block = 1.0, None
+            for (name, a, v0, lo, hi, _), (_, _, step, _, _, _) in zip(
+                    self._rows_of(x, bounds, box, rate, out), self._rows_of(p, QpBounds(), *self._empty_sets()),
+                    strict=True):
+                free = a == 0
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    up = np.where(free & (step > 0), np.maximum(hi - v0, 0.0) / step, np.inf)
+                    down = np.where(free & (step < 0), np.minimum(lo - v0, 0.0) / step, np.inf)
+                for sign, limit in ((1, up), (-1, down)):
+                    i = int(np.argmin(limit)) if limit.size else 0
+                    if limit.size and limit[i] < theta:
+                        theta, block = float(limit[i]), (name, i, sign)
+            x = x + theta * p
+            if block is not None:
+                work[block[0]][block[1]] = block[2]
+        return None
+
+    def _empty_sets(self):
+        """Empty working sets of the blocks present (box, rate, output)."""
+        return (np.zeros(self.n, np.int8) if self.has_box else None,
+                np.zeros(self.n - 1, np.int8) if self.rate is not None else None,
+                np.zeros(self.n, np.int8) if self.has_output else None)
 
     def _rows_of(self, x, bounds, box, rate, out):
         """``(block, active, row values, lower, upper, row norm)`` of each block of rows present."""
@@ -627,10 +712,8 @@ class BoundedQp:
                 bp = b_out - self._dense[out_rows] @ x0
                 RG = scipy.linalg.cho_solve(factor, G.T)
                 S = G @ RG
-                try:
-                    mu = np.linalg.solve(S, G @ scipy.linalg.cho_solve(factor, rhs) - bp)
-                except np.linalg.LinAlgError:
-                    return None
+                # least squares: a degenerate active set (dependent output rows) has minimum-norm multipliers
+                mu = np.linalg.lstsq(S, G @ scipy.linalg.cho_solve(factor, rhs) - bp, rcond=None)[0]
                 w = scipy.linalg.cho_solve(factor, rhs - G.T @ mu)
             else:
                 w = scipy.linalg.cho_solve(factor, rhs)
