@@ -18,6 +18,7 @@ from smcilc.cosim.constrained_design import campaign_bounds
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.scenario import ScenarioError, load_scenario
 from smcilc.cosim.summary import run_summary
+from smcilc.optim.constrained_checks import ConstrainedRecord, check_bounds_respected, constrained_checks
 from smcilc.reports.results import load_campaign
 
 FMU_SOURCE = __import__("pathlib").Path(__file__).parent / "fmu_sources" / "SaturatingActuator.py"
@@ -218,3 +219,18 @@ def test_declared_range_resolution(tmp_path):
     p_law = load_scenario(_scenario(tmp_path, "x.fmu", 'kind = "p"\ngamma = 1.0', "p"))
     watched = campaign_bounds(p_law, declared)
     assert watched.enforced is False and watched.bounds.upper == 3.0
+
+
+def test_certificate_of_the_saturating_campaigns(saturating_runs):
+    constrained, free = saturating_runs
+    H = constrained.identification.H.toarray()
+    checks = constrained_checks(H, constrained.signals["y_d"], constrained.signals["e"], constrained.signals["u"],
+                                constrained.manifest["law"], uncertainty=constrained.identification.prediction_error)
+    assert [c.status for c in checks] == ["pass"] * 4, [c.detail for c in checks]
+    best = checks[3].values["best_feasible_rms"]  # the error that remains inside the range, on the identified H
+    np.testing.assert_allclose(best, constrained.metrics["rms"][-1], rtol=1e-6)
+    # the unconstrained campaign against the declared range its law ignored
+    bounds = free.manifest["gains"]["constraints"]
+    record = ConstrainedRecord(q=1.0, r=1e-4, s=0.0, u_min=bounds["u_min"], u_max=bounds["u_max"])
+    check = check_bounds_respected(H, None, free.signals["e"], free.signals["u"], record)
+    assert check.status == "fail" and check.values["max_violation"] > 3.0

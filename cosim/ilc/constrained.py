@@ -288,7 +288,7 @@ class ProjectedLaw(IlcLaw):
         if bounds.rate is not None:  # the nearest point: a QP with P = 2 I (H = identity, O(N))
             lo, hi = bounds.box(self.n)
             identity = ToeplitzOperator(np.eye(1, self.n).ravel())
-            self._qp = BoundedQp(identity, 1.0, 1.0, lo, hi, rate=bounds.rate, structure="operator")
+            self._qp = BoundedQp(identity, 1.0, 1.0, lo, hi, rate=bounds.rate)
 
     @property
     def inner_state(self) -> dict:
@@ -303,7 +303,12 @@ class ProjectedLaw(IlcLaw):
         if self._qp is None:
             lo, hi = self.bounds.box(self.n)
             return np.clip(v, lo, hi)
-        sol = self._qp.solve(-2.0 * v, x0=np.clip(v, *self.bounds.box(self.n)) if self.bounds.has_box else v)
+        lo = -np.inf if self.bounds.lower is None else self.bounds.lower
+        hi = np.inf if self.bounds.upper is None else self.bounds.upper
+        constant = np.full(self.n, min(max(0.0, lo), hi))  # a constant input meets every rate bound
+        sol = self._qp.solve(-2.0 * v, x0=np.clip(v, lo, hi), anchor=constant)
+        if sol.status != "solved" and self._qp.violation(constant) == 0.0:
+            return self._qp.toward(constant, sol.x)[0]
         return sol.x
 
     def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:

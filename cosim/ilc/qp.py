@@ -457,8 +457,9 @@ class BoundedQp:
         hx = self.H.matvec(x)
         return float(0.5 * (self.q * hx @ hx + self.c * x @ x) + g @ x)
 
-    def violation(self, x: np.ndarray, bounds: QpBounds) -> float:
+    def violation(self, x: np.ndarray, bounds: QpBounds | None = None) -> float:
         """Largest violation of a bound by ``x`` (0 when feasible)."""
+        bounds = bounds or QpBounds()
         worst = 0.0
         if self.has_box:
             worst = max(worst, float(np.max(np.maximum(self.lower - x, x - self.upper), initial=0.0)))
