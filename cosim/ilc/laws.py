@@ -5,6 +5,11 @@ Every law implements :class:`IlcLaw`: :meth:`IlcLaw.update` is called once per t
 A law may carry a :class:`~smcilc.cosim.ilc.observer.DisturbanceObserver` and a compensation gain
 ``l``; then ``theta_hat_k = observer.estimate(e_k)``, ``du_k += l theta_hat_k`` and
 ``observer.advance(du_k)`` (paper eqs. (9), (14)-(16)).
+
+Every law records in :meth:`IlcLaw.parameters` its ``trial_map``: the trial-to-trial update in a form anyone
+can rebuild without this code (``{"form": "filter", "Q": ..., "L": ...}`` for ``u_{k+1} = Q (u_k + L e_k)``,
+``"model_inverse"``, ``"norm_optimal"``; the nonlinear laws record their linear phase with
+``"nonlinear": true``).  The Q-filtered and model-inverse laws are in :mod:`smcilc.cosim.ilc.filtered_laws`.
 """
 
 from __future__ import annotations
@@ -12,7 +17,6 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -24,19 +28,19 @@ from smcilc.cosim.ilc.gains import (
     p_direction,
     smc_direction,
 )
-from smcilc.cosim.ilc.lifted import LiftedOperator, ToeplitzOperator, as_lifted_operator, energy
+from smcilc.cosim.ilc.lifted import LiftedOperator, as_lifted_operator, energy
+from smcilc.cosim.ilc.normal_equations import CG_RTOL, CHOLESKY_MAX_N, NORMAL_SOLVERS, NormalEquations
 from smcilc.cosim.ilc.observer import DisturbanceObserver
 
-if TYPE_CHECKING:
-    from scipy.sparse.linalg import LinearOperator
-
 __all__ = [
+    "CHOLESKY_MAX_N",
     "ArmstrongIlc",
     "IlcLaw",
     "NormOptimalIlc",
     "PIlc",
     "SmcIlc",
     "Update",
+    "p_type_map",
 ]
 
 SWITCHING_RULES = ("boundary_layer", "lyapunov")
@@ -76,12 +80,19 @@ class IlcLaw:
     -----
     Subclasses implement ``_correction(e) -> (du, phase)`` and ``_gains() -> dict``, and name in
     :attr:`trial_state` every attribute that changes from trial to trial.
+    A law whose update needs ``u_k`` (Q-filtered, model-inverse, norm-optimal with an input weight) sets
+    :attr:`u` to the zero input of trial 0 and names ``"u"`` in :attr:`trial_state`; :meth:`update` then
+    keeps ``u_{k+1} = u_k + du_k`` exactly as the campaign does.
     """
 
     name: str = "ilc"
     #: Attributes that change from trial to trial; :meth:`state` and :meth:`restore` carry them (and the
     #: observer's ``z``) across a checkpoint, so that a resumed campaign continues bit for bit.
     trial_state: tuple[str, ...] = ()
+    #: ``u_k``, for the laws whose update needs it (else None).
+    u: np.ndarray | None = None
+    #: How ``law.kind = "auto"`` chose this law (``{"chosen": kind, "reason": ...}``), else None.
+    auto: dict | None = None
 
     def __init__(
         self,
@@ -118,6 +129,8 @@ class IlcLaw:
             theta_hat = self.observer.estimate(err)
             du = du + self.l * theta_hat
             self.observer.advance(du)
+        if self.u is not None:
+            self.u = self.u + du  # as the campaign adds it: the law's u_k is the campaign's, bit for bit
         return Update(du=du, phase=phase, theta_hat=theta_hat)
 
     def state(self) -> dict:
@@ -138,13 +151,28 @@ class IlcLaw:
         """JSON-able dictionary of every gain and parameter of the law."""
         params = {"law": self.name, **self._gains(), "l": self.l}
         params["observer"] = None if self.observer is None else self.observer.parameters()
+        params["trial_map"] = self.trial_map()
+        if self.auto is not None:
+            params["auto"] = dict(self.auto)
         return params
+
+    def trial_map(self) -> dict:
+        """The trial-to-trial update as plain data (the ``trial_map`` record of :meth:`parameters`)."""
+        raise NotImplementedError
 
     def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
         raise NotImplementedError
 
     def _gains(self) -> dict:
         raise NotImplementedError
+
+
+def p_type_map(gamma: float, nonlinear: bool = False) -> dict:
+    """``{"form": "filter", "Q": 1, "L": gamma}``: ``u_{k+1} = u_k + gamma e_k`` (``nonlinear``: a linear phase)."""
+    out = {"form": "filter", "Q": {"taps": [1.0], "center": 0}, "L": {"taps": [float(gamma)], "center": 0}}
+    if nonlinear:
+        out["nonlinear"] = True
+    return out
 
 
 def _finite_gain(value: float, name: str) -> float:
@@ -185,6 +213,9 @@ class PIlc(IlcLaw):
 
     def _gains(self) -> dict:
         return {"gamma": self.gamma}
+
+    def trial_map(self) -> dict:
+        return p_type_map(self.gamma)
 
 
 class ArmstrongIlc(IlcLaw):
@@ -227,6 +258,9 @@ class ArmstrongIlc(IlcLaw):
 
     def _gains(self) -> dict:
         return {"gamma": self.gamma, "alpha": self.alpha, "reconstruction": True}
+
+    def trial_map(self) -> dict:
+        return p_type_map(self.gamma, nonlinear=True)  # the linear phase gamma e of gamma Sig^alpha(e)
 
 
 class SmcIlc(IlcLaw):
@@ -328,47 +362,27 @@ class SmcIlc(IlcLaw):
             "switching": self.switching,
         }
 
-
-NORM_OPTIMAL_SOLVERS = ("auto", "cholesky", "cg")
-CHOLESKY_MAX_N = 1000
-"""``solver = "auto"`` factorises the N x N normal matrix up to this N and solves matrix-free above it."""
-CG_RTOL = 1e-12
-"""Relative residual at which the conjugate-gradient solve of the normal equations stops."""
-CG_MAXITER = 5000
+    def trial_map(self) -> dict:
+        return p_type_map(self.gamma, nonlinear=True)  # the sliding phase gamma e
 
 
-def _circulant_preconditioner(markov: np.ndarray, q: float, r: float) -> LinearOperator:
-    """``(q C^T C + r I)^{-1}`` for T. Chan's optimal circulant ``C`` of a lower-triangular Toeplitz ``H``.
-
-    ``C`` is the circulant nearest to ``H`` in the Frobenius norm, ``c_k = (N - k) h_k / N``; it is
-    diagonalised by a length-N FFT, so the inverse costs two transforms.  Unlike Strang's circulant
-    (the central diagonals) it stays a good approximation when ``h`` does not decay (an integrating
-    plant): measured on the positioning stage at N = 20000, 14 CG iterations instead of more than 3000.
-    """
-    import scipy.fft
-    from scipy.sparse.linalg import LinearOperator
-
-    n = markov.size
-    c = (n - np.arange(n)) / n * markov
-    weight = 1.0 / (q * np.abs(scipy.fft.rfft(c)) ** 2 + r)
-
-    def apply(v: np.ndarray) -> np.ndarray:
-        return scipy.fft.irfft(weight * scipy.fft.rfft(np.ravel(v)), n)
-
-    return LinearOperator((n, n), matvec=apply, dtype=float)
+NORM_OPTIMAL_SOLVERS = NORMAL_SOLVERS
 
 
 class NormOptimalIlc(IlcLaw):
-    """Lifted norm-optimal ILC with ``Q = q I`` and ``R = r I``.
+    """Lifted norm-optimal ILC with error weight ``q``, input-change weight ``r`` and input weight ``s``.
 
-    Minimises ``||e_{k+1}||_Q^2 + ||du||_R^2`` for the nominal prediction
-    ``e_{k+1} = e_k - H du``: ``du = (H^T Q H + R)^{-1} H^T Q e_k``.
+    ``u_{k+1}`` minimises ``q ||e_{k+1}||^2 + r ||u_{k+1} - u_k||^2 + s ||u_{k+1}||^2`` for the nominal
+    prediction ``e_{k+1} = e_k - H (u_{k+1} - u_k)``::
 
-    Two solvers: ``"cholesky"`` factorises the dense normal matrix once in the constructor
-    (O(N^2) memory, O(N^2) per trial); ``"cg"`` is matrix-free, conjugate gradients on
-    ``(q H^T H + r I) du = q H^T e`` with only ``H v`` and ``H^T v`` (O(N log N) per iteration
-    for a Toeplitz H, preconditioned by T. Chan's optimal circulant approximation of H), stopping at a
-    relative residual of :data:`CG_RTOL`.
+        du = (q H^T H + (r + s) I)^{-1} (q H^T e_k - s u_k)
+
+    (``s = 0``: ``du = (H^T Q H + R)^{-1} H^T Q e_k`` with ``Q = q I``, ``R = r I``).  The error map is
+    ``e_{k+1} = r (q H H^T + (r + s) I)^{-1} e_k + c``: symmetric, norm below 1, monotone by construction;
+    ``s > 0`` trades a converged error floor for robustness.  The normal equations are solved by
+    :class:`~smcilc.cosim.ilc.normal_equations.NormalEquations` (Cholesky up to
+    :data:`~smcilc.cosim.ilc.normal_equations.CHOLESKY_MAX_N`, else preconditioned CG, O(N log N) per
+    iteration for a Toeplitz H).
 
     Parameters
     ----------
@@ -378,8 +392,10 @@ class NormOptimalIlc(IlcLaw):
         Error weight ``q > 0``.
     r_weight : float
         Input-change weight ``r > 0``.
+    s_weight : float, default 0.0
+        Input weight ``s >= 0``.
     solver : {"auto", "cholesky", "cg"}
-        ``"auto"``: Cholesky for N <= :data:`CHOLESKY_MAX_N`, else CG.
+        ``"auto"``: Cholesky for N <= ``CHOLESKY_MAX_N``, else CG.
     observer, l
         See :class:`IlcLaw`.
 
@@ -397,6 +413,7 @@ class NormOptimalIlc(IlcLaw):
         H: LiftedOperator | ArrayLike,
         q_weight: float,
         r_weight: float,
+        s_weight: float = 0.0,
         *,
         solver: str = "auto",
         observer: DisturbanceObserver | None = None,
@@ -407,60 +424,43 @@ class NormOptimalIlc(IlcLaw):
         for name, value in (("q_weight", q_weight), ("r_weight", r_weight)):
             if not (math.isfinite(float(value)) and float(value) > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
-        if solver not in NORM_OPTIMAL_SOLVERS:
-            raise ValueError(f"solver must be one of {NORM_OPTIMAL_SOLVERS}, got {solver!r}")
+        if not (math.isfinite(float(s_weight)) and float(s_weight) >= 0.0):
+            raise ValueError(f"s_weight must be a finite number >= 0, got {s_weight}")
         self.q_weight = float(q_weight)
         self.r_weight = float(r_weight)
+        self.s_weight = float(s_weight)
         self.n = h.n
-        self.solver = solver if solver != "auto" else ("cholesky" if h.n <= CHOLESKY_MAX_N else "cg")
         self.cg_iterations: list[int] = []
         self._H = h
-        import scipy.linalg  # here, not at the top: most campaigns never load scipy (see smcilc.cosim.ilc.lifted)
-        from scipy.sparse.linalg import LinearOperator
-
+        self._equations = NormalEquations(h, self.q_weight, self.r_weight + self.s_weight, solver,
+                                          "norm-optimal ILC")
+        self.solver = self._equations.solver
         if self.solver == "cholesky":
-            dense = h.toarray()
-            self._gain_rhs = self.q_weight * dense.T
-            normal = self.q_weight * (dense.T @ dense) + self.r_weight * np.eye(h.n)
-            self._factor = scipy.linalg.cho_factor(normal)
-        else:
-            q, r = self.q_weight, self.r_weight
-
-            def normal(v: np.ndarray) -> np.ndarray:
-                v = np.ravel(v)
-                return q * h.rmatvec(h.matvec(v)) + r * v
-
-            self._normal = LinearOperator(h.shape, matvec=normal, dtype=float)
-            self._preconditioner = (_circulant_preconditioner(h.markov, q, r) if isinstance(h, ToeplitzOperator)
-                                    else None)
+            self._gain_rhs = self.q_weight * self._equations.dense.T
+        if self.s_weight > 0.0:
+            self.u = np.zeros(h.n)
+            self.trial_state = ("cg_iterations", "u")
 
     def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
         if e.shape != (self.n,):
             raise ValueError(f"e must have length {self.n}, got {e.shape}")
-        if self.solver == "cholesky":
-            import scipy.linalg
-
-            return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
-        rhs = self.q_weight * self._H.rmatvec(e)
-        count = [0]
-
-        def tick(_x) -> None:
-            count[0] += 1
-
-        from scipy.sparse.linalg import cg
-
-        du, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
-                      callback=tick)
-        if info != 0:
-            residual = float(np.linalg.norm(self._normal.matvec(du) - rhs) / max(np.linalg.norm(rhs), 1e-300))
-            raise RuntimeError(f"norm-optimal ILC: conjugate gradients did not reach relative residual {CG_RTOL:g} in "
-                               f"{CG_MAXITER} iterations (reached {residual:.3g}); raise r_weight")
-        self.cg_iterations.append(count[0])
+        rhs = self._gain_rhs @ e if self.solver == "cholesky" else self.q_weight * self._H.rmatvec(e)
+        if self.s_weight > 0.0:
+            rhs = rhs - self.s_weight * self.u
+        du, iterations = self._equations.solve(rhs)
+        if self.solver == "cg":
+            self.cg_iterations.append(iterations)
         return du, "linear"
 
     def _gains(self) -> dict:
         out = {"q_weight": self.q_weight, "r_weight": self.r_weight, "n_samples": self.n, "solver": self.solver}
+        if self.s_weight > 0.0:
+            out["s_weight"] = self.s_weight
         if self.solver == "cg":
             out["cg_rtol"] = CG_RTOL
             out["cg_max_iterations"] = max(self.cg_iterations, default=0)
         return out
+
+    def trial_map(self) -> dict:
+        return {"form": "norm_optimal", "q_weight": self.q_weight, "r_weight": self.r_weight,
+                "s_weight": self.s_weight}
