@@ -137,7 +137,7 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
         parts[f"signals ({len(_SIGNALS)} x trials x horizon x 8 B)"] = len(_SIGNALS) * k * n * 8
     dense = scenario.plant.lifted_model == "dense"
     parts["lifted model H (" + ("N^2" if dense else "Toeplitz, a few N") + " x 8 B)"] = (n * n if dense else 8 * n) * 8
-    if scenario.law.kind == "norm_optimal" and n <= CHOLESKY_MAX_N:
+    if scenario.law.kind in ("norm_optimal", "model_inverse") and n <= CHOLESKY_MAX_N:
         parts["norm-optimal factorisation (3 N^2 x 8 B)"] = 3 * n * n * 8
     return parts
 
@@ -182,7 +182,7 @@ def _observer_gains(scenario: Scenario) -> np.ndarray | None:
 def _law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) -> IlcLaw:
     """The law of a checkpointed campaign: built from its gains, then its trial-to-trial state restored."""
     observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
-    law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
+    law = build_law(scenario, H, state.gains, observer)
     law.restore(state.law_state)
     return law
 
@@ -367,7 +367,7 @@ def _run_trials(scenario: Scenario, plant, info, identification: Identification,
                     theta_hat0 = obs_gains * e - z0
                     observer = DisturbanceObserver(H, obs_gains, z0)
                 gains = design(scenario, H, e, theta_hat0)
-                law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
+                law = build_law(scenario, H, gains, observer)
             update = law.update(e)
             v = energy(e)
             if v_prev is not None:

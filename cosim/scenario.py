@@ -35,13 +35,17 @@ Format (every key is documented in the README, section "Scenario format")::
     # seed = 7; csv = "tau.csv"; column = "tau"
 
     [law]
-    kind = "smc"                        # p | armstrong | smc | norm_optimal
+    kind = "smc"                        # p | armstrong | smc | norm_optimal | qfilter | model_inverse | auto
     alpha = 0.5                         # 0 < alpha < 1 (smc, armstrong; p with gamma = "proposed")
     switching = "lyapunov"              # smc: lyapunov | boundary_layer (needs rho)
     gamma = "auto"                      # number, auto (Theorem 3 for this law's own direction, from trial 0)
                                         # or proposed (p, armstrong: the proposed SMC law's gamma*)
     # allow_unsafe_gains = false        # run a gain with rho(I - gamma H) >= 1 or an ill-posed design
-    # rho = 0.01; q_weight = 1.0; r_weight = 1e-6 (norm_optimal)
+    # rho = 0.01                        # smc boundary layer
+    # q_weight = 1.0; r_weight = 1e-6; s_weight = 0.0   (norm_optimal; r_weight = "auto": the regularisation rule)
+    # learning_filter = "auto"          # qfilter: auto | lead | inverse; lead = "auto" | m; inverse_taps = "auto" | n
+    # learning_gain = "auto"; q_order = 2; q_cutoff = "auto"   (qfilter: cutoff as a fraction of Nyquist)
+    # learning_rate = 1.0; regularisation = "auto"; q_order = 2; q_cutoff = 1.0   (model_inverse)
 
     [observer]                          # omit the table for no observer
     gains = 0.2                         # k_i, scalar or list of N, |1 - k_i| < 1
@@ -69,7 +73,9 @@ from smcilc.fmus.spec import bundled_spec_paths, load_spec, read_toml
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 REFERENCE_KINDS = ("paper_gantry", "paper_injection", "expression", "csv")
 DISTURBANCE_KINDS = ("none", "paper_example1", "paper_example2", "paper_example2_fixed_upsilon", "csv")
-LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
+LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal", "qfilter", "model_inverse", "auto")
+LEARNING_FILTERS = ("auto", "lead", "inverse")
+MAX_Q_ORDER = 8
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
 GAMMA_RULES = ("auto", "proposed")
@@ -88,7 +94,9 @@ _KEYS = {
               "allow_local_output", "trial_timeout", "memory_limit"},
     "reference": {"kind", "expression", "csv", "column"},
     "disturbance": {"kind", "seed", "csv", "column"},
-    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
+    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains", "s_weight",
+            "learning_filter", "lead", "inverse_taps", "learning_gain", "q_order", "q_cutoff", "learning_rate",
+            "regularisation"},
     "observer": {"gains", "z0", "l"},
     "verify": {"require"},
 }
@@ -152,14 +160,30 @@ class DisturbanceConfig:
 
 @dataclass(frozen=True)
 class LawConfig:
+    """The ``[law]`` table; keys a law does not use are None (see the module docstring and the README).
+
+    ``r_weight``, ``lead``, ``inverse_taps``, ``learning_gain``, ``q_cutoff`` (qfilter) and ``regularisation``
+    may be ``"auto"`` (designed from trial 0, :mod:`smcilc.cosim.law_design`); ``regularisation`` is relative to
+    ``||H||_2^2``.
+    """
+
     kind: str
     alpha: float | None
     switching: str | None
     rho: float | None
     gamma: float | str | None
     q_weight: float | None
-    r_weight: float | None
+    r_weight: float | str | None
     allow_unsafe_gains: bool = False
+    s_weight: float | None = None
+    learning_filter: str | None = None
+    lead: int | str | None = None
+    inverse_taps: int | str | None = None
+    learning_gain: float | str | None = None
+    q_order: int | None = None
+    q_cutoff: float | str | None = None
+    learning_rate: float | None = None
+    regularisation: float | str | None = None
 
 
 @dataclass(frozen=True)
@@ -336,7 +360,7 @@ def _start_value_ok(value) -> bool:
     return isinstance(value, (bool, int, str))
 
 
-def _law(r: _Reader, t: dict) -> LawConfig:
+def _law(r: _Reader, t: dict, horizon: int) -> LawConfig:
     kind = r.choice(t, "kind", LAW_KINDS, "law")
     has_gamma = kind in ("p", "armstrong", "smc")
     switching = rho = q = rr = gamma = None
@@ -364,16 +388,57 @@ def _law(r: _Reader, t: dict) -> LawConfig:
             rho = r.number(t, "rho", "law", low=0.0, required=True)
         elif "rho" in t:
             raise r.fail("law.rho", "only used with switching = \"boundary_layer\"")
+    extra: dict = {}
     if kind == "norm_optimal":
         q = r.number(t, "q_weight", "law", low=0.0, default=1.0)
-        rr = r.number(t, "r_weight", "law", low=0.0, required=True)
-    for key, ok in (("switching", kind == "smc"), ("rho", kind == "smc"), ("gamma", has_gamma),
-                    ("q_weight", kind == "norm_optimal"), ("r_weight", kind == "norm_optimal"),
-                    ("alpha", has_gamma), ("allow_unsafe_gains", has_gamma)):
-        if key in t and not ok:
+        rr = r.number(t, "r_weight", "law", low=0.0, required=True, auto=True)
+        extra["s_weight"] = r.number(t, "s_weight", "law", low=0.0, open_low=False)
+    if kind == "qfilter":
+        extra = _qfilter_keys(r, t, horizon)
+    if kind == "model_inverse":
+        extra = {"learning_rate": r.number(t, "learning_rate", "law", low=0.0, high=2.0, default=1.0),
+                 "regularisation": r.number(t, "regularisation", "law", low=0.0, default="auto", auto=True),
+                 "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
+                 "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default=1.0)}
+    uses = {"switching": ("smc",), "rho": ("smc",), "q_weight": ("norm_optimal",), "r_weight": ("norm_optimal",),
+            "s_weight": ("norm_optimal",), "learning_filter": ("qfilter",), "lead": ("qfilter",),
+            "inverse_taps": ("qfilter",), "learning_gain": ("qfilter",), "q_order": ("qfilter", "model_inverse"),
+            "q_cutoff": ("qfilter", "model_inverse"), "learning_rate": ("model_inverse",),
+            "regularisation": ("model_inverse",)}
+    for key in sorted(t):
+        ok = has_gamma if key in ("gamma", "alpha", "allow_unsafe_gains") else kind in uses.get(key, LAW_KINDS)
+        if not ok:
             raise r.fail(f"law.{key}", f"not used by law kind {kind!r}")
     return LawConfig(kind=kind, alpha=alpha, switching=switching, rho=rho, gamma=gamma, q_weight=q, r_weight=rr,
-                     allow_unsafe_gains=allow_unsafe)
+                     allow_unsafe_gains=allow_unsafe, **extra)
+
+
+def _int_in(r: _Reader, t: dict, key: str, low: int, high: int, default=None, auto: bool = False):
+    """An integer ``low <= value <= high`` of ``[law]`` (or "auto" where allowed)."""
+    value = t.get(key, default)
+    if auto and value == "auto":
+        return "auto"
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        allowed = f"an integer {low} <= {key} <= {high}" + (' or "auto"' if auto else "")
+        raise r.fail(f"law.{key}", f"expected {allowed}, found {value!r}")
+    return value
+
+
+def _qfilter_keys(r: _Reader, t: dict, horizon: int) -> dict:
+    shape = r.choice(t, "learning_filter", LEARNING_FILTERS, "law", "auto")
+    for key, needs in (("lead", "lead"), ("inverse_taps", "inverse")):
+        if key in t and shape != needs:
+            raise r.fail(f"law.{key}", f"only with learning_filter = \"{needs}\" (found {shape!r})")
+    gain = t.get("learning_gain", "auto")
+    if gain != "auto" and (isinstance(gain, bool) or not isinstance(gain, (int, float)) or not math.isfinite(gain)
+                           or gain == 0):
+        raise r.fail("law.learning_gain", f"expected a finite non-zero number or \"auto\", found {gain!r}")
+    lead = _int_in(r, t, "lead", 0, horizon - 1, "auto", auto=True) if shape == "lead" else None
+    taps = _int_in(r, t, "inverse_taps", 1, horizon, "auto", auto=True) if shape == "inverse" else None
+    return {"learning_filter": shape, "lead": lead, "inverse_taps": taps,
+            "learning_gain": gain if gain == "auto" else float(gain),
+            "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
+            "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default="auto", auto=True)}
 
 
 def _vector_or_scalar(r: _Reader, value, key: str, horizon: int, check) -> float | tuple[float, ...]:
@@ -500,11 +565,16 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         csv=r.file(dist, "csv", "disturbance") if dist_kind == "csv" else None,
         column=r.string(dist, "column", "disturbance") if dist_kind == "csv" else None,
     )
+    law = _law(r, r.table(data, "law"), horizon)
+    observer = _observer(r, r.table(data, "observer", required=False), horizon)
+    if law.kind == "auto" and observer is not None:
+        raise r.fail("law.kind", "\"auto\" chooses among laws without the disturbance observer; give a law kind "
+                                 "(p, smc, norm_optimal, ...) to use [observer], or remove [observer]")
     return Scenario(
         path=str(path), name=r.string(data, "name", "", path.stem), description=str(data.get("description", "")),
         trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
         plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
-        law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        law=law, observer=observer,
         verify=_verify(r, r.table(data, "verify", required=False)),
     )
 

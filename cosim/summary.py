@@ -24,7 +24,9 @@ def summary_table(results: Iterable) -> str:
     rows = []
     for r in results:
         s, g = r.summary, r.manifest["gains"]
-        rows.append([r.scenario.name, r.scenario.law.kind, _fmt(s["initial_rms"]), _fmt(s["final_rms"]),
+        kind, given = r.manifest["law"].get("law", r.scenario.law.kind), r.scenario.law.kind
+        rows.append([r.scenario.name, kind if kind == given else f"{given}: {kind}", _fmt(s["initial_rms"]),
+                     _fmt(s["final_rms"]),
                      _fmt(s["trials_to_10pct"]), _fmt(s["trials_to_1pct"]), _fmt(g["gamma"]), _fmt(g["l"]),
                      "-" if s["diverged_at"] is None else f"trial {s['diverged_at']}"])
     return format_table(["scenario", "law", "initial RMS", "final RMS", "to 10 %", "to 1 %", "gamma", "l",
@@ -65,4 +67,27 @@ def run_summary(result) -> str:
         lines.append(f"gain: rho(I - gamma H) = {safety['rho']:.4g} (safe gamma interval {interval})"
                      + ("" if safety["cos2"] is None else f", two-gain design cos^2 = {safety['cos2']:.6g}")
                      + f": {verdict}")
+    lines += law_lines(result.manifest)
     return "\n".join(lines)
+
+
+def law_lines(manifest: dict) -> list[str]:
+    """What ``smcilc run`` prints about a designed law: why ``auto`` chose it, its filters, monotonicity, floor."""
+    law, gains = manifest.get("law") or {}, manifest.get("gains") or {}
+    out = []
+    if law.get("auto"):
+        out.append(f"law: auto chose {law['law']}: {law['auto']['reason']}")
+    d = gains.get("law_design") or {}
+    if law.get("law") == "qfilter" and d:
+        out.append(f"Q-filtered ILC: L = {d['shape']} (gain {d['gain']:.6g}), Q = zero-phase Butterworth order "
+                   f"{d['q_order']} (x2), cutoff {d['q_cutoff']:.3g} of Nyquist, {len(d['Q']['taps'])} taps; "
+                   f"max |Q(1 - LG)| = {d['symbol_sup']:.6g} on {d['symbol']}; {d['monotone_check']} = "
+                   f"{d['trial_map_norm']:.6g}; converged error floor {d['floor_relative']:.3g} of the initial RMS")
+    elif law.get("law") == "model_inverse" and d:
+        out.append(f"model-inverse ILC: beta = {d['learning_rate']:.6g}, {d['rule']}, Q {len(d['Q']['taps'])} taps "
+                   f"(cutoff {d['q_cutoff']:.3g}); {d['monotone_check']}; floor {d['floor_relative']:.3g} of the "
+                   "initial RMS")
+    elif law.get("law") == "norm_optimal" and d:
+        out.append(f"norm-optimal ILC: q = {d['q_weight']:.6g}, r = {d['r_weight']:.6g}, s = {d['s_weight']:.6g} "
+                   f"({d['rule']}); monotone by construction")
+    return out

@@ -17,6 +17,8 @@ import pytest
 from hostile import scenario_text
 
 from smcilc.cosim.cli import main
+from smcilc.cosim.ilc.filtered_laws import ModelInverseIlc, QFilterIlc
+from smcilc.cosim.ilc.fir import Fir, zero_phase_lowpass
 from smcilc.cosim.ilc.laws import ArmstrongIlc, NormOptimalIlc, PIlc, SmcIlc
 from smcilc.cosim.ilc.lifted import lifted_matrix
 from smcilc.cosim.ilc.observer import DisturbanceObserver
@@ -28,6 +30,10 @@ LAWS = {
     "smc_lyapunov": 'kind = "smc"\nalpha = 0.5',
     "smc_boundary": 'kind = "smc"\nalpha = 0.5\nswitching = "boundary_layer"\nrho = 0.05\ngamma = 0.5',
     "norm_optimal": 'kind = "norm_optimal"\nr_weight = 0.1',
+    "norm_optimal_s": 'kind = "norm_optimal"\nr_weight = 0.1\ns_weight = 0.05',
+    "qfilter": 'kind = "qfilter"\nlearning_filter = "lead"\nlead = 1\nlearning_gain = 0.4\nq_cutoff = 0.5',
+    "model_inverse": 'kind = "model_inverse"\nlearning_rate = 0.5\nq_cutoff = 0.6',
+    "auto": 'kind = "auto"',
     "smc_observer": 'kind = "smc"\nalpha = 0.5\n[observer]\ngains = 0.5\nl = 0.2\n'
                     '[disturbance]\nkind = "paper_example1"',
 }
@@ -41,7 +47,10 @@ def _files(out: Path) -> dict[str, bytes]:
     return {name: (out / name).read_bytes() for name in ("metrics.csv", "signals.npz")}
 
 
-@pytest.mark.parametrize("law", [pytest.param(law, marks=pytest.mark.nightly) if law in ("armstrong", "smc_boundary")
+NIGHTLY_RESUME = ("armstrong", "smc_boundary", "norm_optimal_s", "model_inverse", "auto")
+
+
+@pytest.mark.parametrize("law", [pytest.param(law, marks=pytest.mark.nightly) if law in NIGHTLY_RESUME
                                  else law for law in LAWS])  # every law's state: test_law_state_restores_...
 def test_plant_failure_writes_finished_trials_and_resume_gives_identical_files(tmp_path, faulty_fmu, law, capsys):
     """The FMU returns an error status in a campaign trial; a fresh worker on --resume does not hit it again."""
@@ -90,6 +99,10 @@ def test_law_state_restores_every_law_bit_for_bit():
     _law_runs(lambda: SmcIlc(0.5, 0.5, switching="lyapunov", observer=DisturbanceObserver(H, 0.5), l=0.2))
     _law_runs(lambda: SmcIlc(0.5, 0.5, rho=0.3, switching="boundary_layer"))
     _law_runs(lambda: NormOptimalIlc(H, 1.0, 0.1, observer=DisturbanceObserver(H, 0.3), l=0.1))
+    _law_runs(lambda: NormOptimalIlc(H, 1.0, 0.1, 0.05))
+    q = zero_phase_lowpass(2, 0.4, 6)
+    _law_runs(lambda: QFilterIlc(6, q, Fir((0.3, 0.1), 1), observer=DisturbanceObserver(H, 0.3), l=0.1))
+    _law_runs(lambda: ModelInverseIlc(H, 0.7, 1e-3, q))
 
 
 def test_a_law_state_that_is_not_declared_is_caught():
@@ -100,6 +113,12 @@ def test_a_law_state_that_is_not_declared_is_caught():
 
     with pytest.raises(AssertionError):
         _law_runs(lambda: Forgetful(0.5, 0.5, switching="lyapunov"))
+
+    class ForgetsInput(QFilterIlc):
+        trial_state = ()
+
+    with pytest.raises(AssertionError):
+        _law_runs(lambda: ForgetsInput(6, zero_phase_lowpass(2, 0.4, 6), Fir((0.3,), 0)))
 
 
 def _cli(*args: str, **kwargs) -> subprocess.Popen:

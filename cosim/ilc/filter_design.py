@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from smcilc.cosim.ilc.filtered_laws import QFilterIlc
+from smcilc.cosim.ilc.filtered_laws import ModelInverseIlc, QFilterIlc
 from smcilc.cosim.ilc.fir import Fir, causal_inverse, zero_phase_lowpass
 from smcilc.cosim.ilc.lifted import LiftedOperator, rms
 from smcilc.cosim.ilc.symbol import PlantSymbol, plant_symbol
@@ -40,7 +40,9 @@ __all__ = [
     "Prediction",
     "QFilterDesign",
     "QFilterSettings",
+    "design_model_inverse",
     "design_qfilter",
+    "explicit_qfilter",
     "trial_map_norm",
     "filter_floor",
     "golden_minimum",
@@ -384,3 +386,59 @@ def design_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings,
         return QFilterDesign(q, lf, shape, gain, cutoff, settings.q_order, sup, sym.how, norm, check, floor,
                              floor_how, pred, rejected)
     raise DesignError(f"no Q-filtered design is monotone on this plant: closest was {closest[1]}")
+
+
+def explicit_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings, max_trials: int,
+                     target: float) -> QFilterDesign:
+    """A Q-filtered law fixed by the scenario (shape, gain and cutoff given): evaluated, run as given.
+
+    The record says whether it meets the symbol rule and is monotone on the finite trial; nothing is refused
+    (as a gain given as a number is run as given).
+    """
+    n = H.n
+    markov = H.first_column()
+    sym = plant_symbol(markov, symbol_grid(n))
+    (shape, unit), = _shapes(markov, settings)
+    q = zero_phase_lowpass(settings.q_order, settings.q_cutoff, n)
+    lf = unit.scaled(settings.learning_gain)
+    sup = float(np.max(np.abs(q.symbol_on_grid(sym.w.size).real * (1.0 - lf.symbol_on_grid(sym.w.size) * sym.values))))
+    norm, check = trial_map_norm(H, q, lf)
+    floor, floor_how = filter_floor(H, q, lf, e0) if norm < 1.0 else (math.nan, "not monotone: no floor computed")
+    pred = predict(QFilterIlc(n, q, lf), H, e0, max_trials, target)
+    return QFilterDesign(q, lf, shape, settings.learning_gain, settings.q_cutoff, settings.q_order, sup, sym.how,
+                         norm, check + ("" if norm < 1.0 else ": NOT monotone, run as given"), floor, floor_how, pred)
+
+
+def design_model_inverse(H: LiftedOperator, e0: np.ndarray, learning_rate: float, regularisation: float,
+                         how: str, q_order: int, q_cutoff: float, max_trials: int, target: float) -> dict:
+    """The record of a model-inverse law ``u_{k+1} = Q (u_k + beta (H^T H + eps I)^{-1} H^T e_k)``.
+
+    With ``Q = 1`` the trial map ``I - beta (H^T H + eps I)^{-1} H^T H`` is symmetric with eigenvalues in
+    ``(1 - beta, 1)``: monotone for ``0 < beta < 2``, no floor.  With ``Q != 1`` its 2-norm and the floor of
+    its fixed point are computed exactly up to :data:`FINITE_CHECK_MAX_N`; above it the record says the
+    norm was not checked and gives the prediction's last error as the floor.
+    """
+    q = zero_phase_lowpass(q_order, q_cutoff, H.n)
+    law = ModelInverseIlc(H, learning_rate, regularisation, q)
+    pred = predict(law, H, e0, max_trials, target)
+    record = {"learning_rate": learning_rate, "regularisation": regularisation, "rule": how, "Q": q.to_dict(),
+              "q_cutoff": q_cutoff, "q_order": q_order, "prediction": pred.to_dict()}
+    if q.is_identity:
+        record.update(trial_map_norm=None, monotone_check="Q = 1: symmetric trial map, eigenvalues "
+                      f"1 - beta s^2 / (s^2 + eps) in ({1.0 - learning_rate:.6g}, 1): monotone", floor_relative=0.0)
+        return record
+    n = H.n
+    if n <= FINITE_CHECK_MAX_N:
+        h = _dense(H)
+        step = np.linalg.solve(h.T @ h + regularisation * np.eye(n), h.T @ h)
+        qm = q.matrix(n)
+        m = qm @ (np.eye(n) - learning_rate * step)
+        norm = float(np.linalg.norm(m, 2))
+        u = np.linalg.solve(np.eye(n) - m, qm @ (learning_rate * np.linalg.solve(h.T @ h + regularisation * np.eye(n),
+                                                                                h.T @ e0)))
+        record.update(trial_map_norm=norm, monotone_check=f"exact ||M||_2 of the {n}-sample trial = {norm:.6g}",
+                      floor_relative=rms(e0 - h @ u) / rms(e0))
+    else:
+        record.update(trial_map_norm=None, monotone_check=f"Q != 1 at N = {n} > {FINITE_CHECK_MAX_N}: not checked",
+                      floor_relative=pred.final_relative)
+    return record
