@@ -5,12 +5,13 @@ kind (co-simulation when declared, else model exchange), the sample time and hor
 default experiment, then runs two short probe trials on the FMU -- ``u = 0`` and a step of the
 identification amplitude -- so that the reference has a size the plant reaches: a smooth rise
 ``y0 + A (1 - cos(pi (t - t0) / T)) / 2`` over the horizon T from the free response's first value
-y0, with A half the step response's change over the horizon.  The law is P-type ILC with
-``gamma = "auto"``; the number of trials is predicted: H is identified from the FMU exactly as
-``smcilc run`` does, the gain designed by the same rule, and the lifted error recursion
-e_{k+1} = e_k - gamma H e_k iterated until the RMS falls to :data:`TARGET` of its initial value
-(plus a margin; at most :data:`MAX_TRIALS`).  Everything the user should look at is commented in
-the file.
+y0, with A half the step response's change over the horizon.  The law is ``kind = "auto"``: the simplest
+law whose trial map is monotone and that learns on the identified model (P-type, else Q-filtered, else
+norm-optimal: :mod:`smcilc.cosim.ilc.law_choice`); the number of trials is predicted: H is identified from
+the FMU exactly as ``smcilc run`` does, the law chosen and designed by the same rule, and run on the lifted
+model ``e_k = e_0 - H u_k`` until the RMS falls to :data:`TARGET` of its initial value (or 1.5 times the
+floor a Q filter leaves, when higher), plus a margin; at most :data:`MAX_TRIALS`.  Everything the user should
+look at is commented in the file.
 """
 
 from __future__ import annotations
@@ -121,20 +122,21 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
                      horizon, span, change, reference, notes, "{trials}")
         trials, why = _predict_trials(text, out, plant)
     notes.append(why)
-    text = text.replace("{trials}", str(trials), 1)
+    text = text.replace("{trials}", str(trials), 1).replace("{why}", f"# NOTE: {why}", 1)
     return InitialScenario(text=text, kind=kind, step_size=float(step), horizon=horizon, reference=reference,
                            notes=tuple(notes))
 
 
 def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
-    """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
+    """Trials for the law ``auto`` chooses to reach TARGET x the initial RMS on the identified lifted model."""
     from smcilc.cosim.campaign import identify_plant, reference
-    from smcilc.cosim.law_design import design
+    from smcilc.cosim.ilc.filter_design import predict
+    from smcilc.cosim.law_design import build_law, design
     from smcilc.cosim.scenario import load_scenario
 
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".toml", delete=False) as fh:
-        fh.write(text.replace("{trials}", "1", 1))
+        fh.write(text.replace("{trials}", "1", 1).replace("{why}", "#", 1))
     try:
         scenario = load_scenario(fh.name)
     finally:
@@ -142,24 +144,19 @@ def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
     ident = identify_plant(scenario, plant)
     y_d, _ = reference(scenario, plant, ident.relative_degree)
     e = y_d - ident.free_response
-    try:
-        gamma = design(scenario, ident.H, e, None)["gamma"]
-    except InputError as exc:  # the designed gain is unsafe on this plant: say so, the user edits [law]
-        return MAX_TRIALS, f"trials = {MAX_TRIALS}: {str(exc).replace(fh.name + ': ', '')}"
-    rms0 = float(np.sqrt(np.mean(e**2)))
-    for k in range(MAX_TRIALS):
-        rms = float(np.sqrt(np.mean(e**2)))
-        if rms <= TARGET * rms0:
-            trials = min(MAX_TRIALS, int(math.ceil(1.2 * k)) + 5)
-            lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
-            return trials, (f"trials = {trials}: the lifted model with the designed gamma = {gamma:.4g} reaches "
-                            f"{TARGET:g} of the initial RMS after {k} trials, plus a margin{lin}")
-        if not math.isfinite(rms) or rms > 1e6 * rms0:
-            break
-        e = e - gamma * (ident.H @ e)
-    return MAX_TRIALS, (f"trials = {MAX_TRIALS}: the lifted model with the designed gamma = {gamma:.4g} does not "
-                        f"reach {TARGET:g} of the initial RMS within {MAX_TRIALS} trials; consider another law "
-                        "(e.g. norm_optimal) or a larger sample time")
+    gains = design(scenario, ident.H, e, None)
+    law = build_law(scenario, ident.H, gains, None)
+    floor = (gains.get("law_design") or {}).get("floor_relative") or 0.0
+    target = max(TARGET, 1.5 * floor)
+    pred = predict(law, ident.H, e, MAX_TRIALS, target)
+    lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
+    chosen = f"law.kind = \"auto\" chose {law.name}: {gains['auto']['reason']}"
+    if pred.trials is not None:
+        trials = min(MAX_TRIALS, int(math.ceil(1.2 * pred.trials)) + 5)
+        return trials, (f"trials = {trials}: on the lifted model the chosen law reaches {target:g} of the initial RMS "
+                        f"after {pred.trials} trials, plus a margin{lin}. {chosen}")
+    return MAX_TRIALS, (f"trials = {MAX_TRIALS}: on the lifted model the chosen law does not reach {target:g} of the "
+                        f"initial RMS within {MAX_TRIALS} trials (RMS ratio {pred.final_relative:.3g}){lin}. {chosen}")
 
 
 def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, step, amplitude, info, horizon,
@@ -169,8 +166,9 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         f"# Starting scenario for {fmu.name}, written by `smcilc init`; edit what you need (the reference first).",
         f"# FMU: {desc.model_name}, FMI {desc.fmi_version}, generated by {desc.generation_tool or '?'}",
         *[f"# NOTE: {n}" for n in notes],
+        "{why}",
         f"name = {_toml_string(out.stem)}",
-        f"description = {_toml_string('P-type ILC on ' + desc.model_name + ' (from smcilc init)')}",
+        f"description = {_toml_string('ILC on ' + desc.model_name + ' (from smcilc init)')}",
         f"trials = {trials}                    # K (predicted, see the note above)",
         f"horizon = {horizon}                     # N samples y(1..N) per trial ({_g(span)} time units)",
         "seed = 1",
@@ -199,9 +197,10 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         "kind = \"none\"                        # none | csv (one column per trial) | paper_example1 | paper_example2",
         "",
         "[law]",
-        "kind = \"p\"                           # p | armstrong | smc | norm_optimal",
-        "gamma = \"auto\"                       # a number, or auto: P-ILC's own predicted-RMS optimum (Theorem 3)",
-        "# alpha = 0.5                        # smc, armstrong; p with gamma = \"proposed\" (the SMC law's gamma*)",
+        "kind = \"auto\"                        # auto | p | qfilter | model_inverse | norm_optimal | smc | armstrong",
+        "# auto: the simplest law whose trial map is monotone and that learns on the identified model (P-type,",
+        "# else Q-filtered, else norm-optimal; the NOTE above says which and why); or give a law and its keys,",
+        "# e.g. kind = \"p\" with gamma = \"auto\" (P-ILC's own predicted-RMS optimum, Theorem 3)",
         "",
         "# [observer]                         # a disturbance observer (Theorem 3's second gain l)",
         "# gains = 0.2",

@@ -47,7 +47,7 @@ def test_third_party_fmu_learns_and_verifies_from_init(third_party_fmus, tmp_pat
     input, output, disturbance = LEARNS[name]
     scenario = _init(third_party_fmus[name], tmp_path, name, input, output, disturbance)
     text = scenario.read_text()
-    assert 'kind = "p"' in text and 'gamma = "auto"' in text and "expression" in text
+    assert 'kind = "auto"' in text and "expression" in text
     manifest = _run(scenario, tmp_path / name)
     summary = manifest["summary"]
     assert summary["diverged_at"] is None

@@ -149,4 +149,4 @@ def test_inspect_and_init_on_every_bundled_fmu(fmu_paths, me_fmu_paths, tmp_path
         capsys.readouterr()
         loaded = load_scenario(scenario)
         assert loaded.plant.disturbance == "tau" and loaded.plant.kind == info["kinds"][0]
-        assert loaded.horizon >= 10 and loaded.law.kind == "p"
+        assert loaded.horizon >= 10 and loaded.law.kind == "auto"
