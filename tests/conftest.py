@@ -70,6 +70,30 @@ def third_party_fmus(tmp_path_factory):
     return paths
 
 
+HARD_PLANTS = {  # name: (exporter, control input, output) as a user would pass them to `smcilc init`
+    "DoubleIntegrator": ("pythonfmu", "force", "position"),   # m x'' = F, h = 0.01 s: first Markov param 5e-5
+    "Resonator": ("pythonfmu", "u", "x"),                     # zeta = 0.02, 1.5 Hz
+    "NonMinimumPhase": ("pythonfmu3", "u", "y"),              # 2 (1 - s) / ((s + 1) (s + 2))
+    "VelocityAxis": ("pythonfmu3", "velocity", "position"),   # dp/dt = 1000 v: m/s in, mm out
+}
+
+
+@pytest.fixture(scope="session")
+def hard_plant_fmus(tmp_path_factory):
+    """The hard plants of issue 18 made by third-party exporters from tests/fmu_sources, built once per session.
+
+    pythonfmu (FMI 2.0 CS): ``DoubleIntegrator``, ``Resonator``; pythonfmu3 (FMI 3.0 CS): ``NonMinimumPhase``,
+    ``VelocityAxis``.  Horizons of 50 samples from their default experiments.
+    """
+    from pythonfmu.builder import FmuBuilder as Builder2
+    from pythonfmu3.builder import FmuBuilder as Builder3
+
+    out = tmp_path_factory.mktemp("hard_plants")
+    builders = {"pythonfmu": Builder2, "pythonfmu3": Builder3}
+    return {name: str(builders[tool].build_FMU(FMU_SOURCES / f"{name}.py", dest=out / f"{name}.fmu"))
+            for name, (tool, _, _) in HARD_PLANTS.items()}
+
+
 @pytest.fixture(scope="session")
 def array_fmu(tmp_path_factory):
     """The project-generated FMI 3 array plant (fmus/array_plant.py): u[2], y[2], structural nx = 2."""

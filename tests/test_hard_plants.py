@@ -1,0 +1,95 @@
+"""Issue 18: plants a scalar P-type gain cannot learn, as third-party FMUs, learn from `smcilc init`'s scenario.
+
+The four plants (tests/fmu_sources, built by pythonfmu / pythonfmu3 in ``hard_plant_fmus``) are a double
+integrator sampled fast, a resonance with damping ratio 0.02, a non-minimum-phase process and an axis
+commanded in velocity units.  `init` writes ``law.kind = "auto"``; the campaign runs the scenario as written
+(in this process: isolation is not under test) and must reach 1e-3 of its initial RMS.  The same scenario
+with plain P-type ILC (``gamma = "auto"``) does not learn them, measured.  Every trial's update is rebuilt
+from the manifest's ``trial_map`` record with this file's own code (CONTRACT-18).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import HARD_PLANTS
+
+from smcilc.cosim.campaign import run_campaign
+from smcilc.cosim.cli import main
+from smcilc.cosim.errors import InputError
+from smcilc.cosim.scenario import load_scenario
+
+# the law `auto` is expected to choose (why: the README's "Bring your own FMU" table)
+CHOSEN = {"DoubleIntegrator": "norm_optimal", "Resonator": "norm_optimal", "NonMinimumPhase": "norm_optimal",
+          "VelocityAxis": "qfilter"}
+
+
+@pytest.fixture(scope="module")
+def init_scenarios(hard_plant_fmus, tmp_path_factory):
+    """`smcilc init` on each hard plant, as a new user runs it."""
+    out = tmp_path_factory.mktemp("hard_init")
+    paths = {}
+    for name, (_, input, output) in HARD_PLANTS.items():
+        paths[name] = out / f"{name}.toml"
+        assert main(["init", hard_plant_fmus[name], "--input", input, "--output", output, "--out",
+                     str(paths[name])]) == 0
+    return paths
+
+
+def _filter(record: dict, x: np.ndarray) -> np.ndarray:
+    """``(F x)(t) = sum_i c_i x(t + j - i)`` with zeros outside 0..N-1, by the definition."""
+    n, out = x.size, np.zeros(x.size)
+    for t in range(n):
+        for i, c in enumerate(record["taps"]):
+            s = t + record["center"] - i
+            if 0 <= s < n:
+                out[t] += c * x[s]
+    return out
+
+
+def _next_input(trial_map: dict, H: np.ndarray, u: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``u_{k+1}`` from the record (CONTRACT-18), with numpy only."""
+    n = u.size
+    if trial_map["form"] == "filter":
+        return _filter(trial_map["Q"], u + _filter(trial_map["L"], e))
+    if trial_map["form"] == "model_inverse":
+        step = np.linalg.solve(H.T @ H + trial_map["regularisation"] * np.eye(n), H.T @ e)
+        return _filter(trial_map["Q"], u + trial_map["learning_rate"] * step)
+    q, r, s = trial_map["q_weight"], trial_map["r_weight"], trial_map["s_weight"]
+    return np.linalg.solve(q * H.T @ H + (r + s) * np.eye(n), q * H.T @ H @ u + r * u + q * H.T @ e)
+
+
+@pytest.mark.parametrize("name", sorted(HARD_PLANTS))
+def test_hard_plant_learns_from_init_and_follows_its_trial_map(init_scenarios, name):
+    text = init_scenarios[name].read_text()
+    assert 'kind = "auto"' in text and f'law.kind = "auto" chose {CHOSEN[name]}' in text
+    scenario = load_scenario(init_scenarios[name])
+    result = run_campaign(scenario, in_process=True)
+    rms = result.metrics["rms"]
+    assert result.summary["diverged_at"] is None and rms.size == scenario.trials
+    assert rms[-1] <= 1e-3 * rms[0]
+    assert np.all(np.diff(rms[rms > 1e-9 * rms[0]]) <= 1e-12 * rms[0])  # monotone to the rounding floor
+    law = result.manifest["law"]
+    assert law["law"] == CHOSEN[name] and law["auto"]["chosen"] == CHOSEN[name]
+    assert "not P-type" in law["auto"]["reason"]
+    H = result.identification.H.toarray()
+    u, e = result.signals["u"], result.signals["e"]
+    scale = float(np.max(np.abs(u)))
+    for k in range(rms.size - 1):
+        np.testing.assert_allclose(u[k + 1], _next_input(law["trial_map"], H, u[k], e[k]), rtol=0,
+                                   atol=1e-7 * scale)
+
+
+def test_plain_p_type_with_gamma_auto_does_not_learn_them(init_scenarios):
+    """Measured: P-type with its predicted-RMS gain, the same trials, does not reach 1e-3 on any of them."""
+    reached, final = {}, {}
+    for name in ("DoubleIntegrator", "Resonator", "VelocityAxis"):
+        scenario = load_scenario(init_scenarios[name], {"law.kind": "p", "law.gamma": "auto"})
+        rms = run_campaign(scenario, in_process=True, keep_signals=False).metrics["rms"]
+        reached[name], final[name] = float(np.min(rms) / rms[0]), float(rms[-1] / rms[0])
+    assert all(ratio > 1e-3 for ratio in reached.values()), reached
+    assert final["DoubleIntegrator"] > 1.0 and final["Resonator"] > 1.0, final  # worse than doing nothing
+    # on the non-minimum-phase plant its gain is not even safe: rho(I - gamma H) > 1, refused before trial 1
+    scenario = load_scenario(init_scenarios["NonMinimumPhase"], {"law.kind": "p", "law.gamma": "auto"})
+    with pytest.raises(InputError, match="rho\\(I - gamma H\\) = .* >= 1"):
+        run_campaign(scenario, in_process=True, keep_signals=False)
