@@ -268,7 +268,7 @@ def test_norm_optimal_cg_matches_cholesky_and_reports_failure(monkeypatch):
     assert 0 < cg.cg_iterations[0] < 100 and cg.parameters()["solver"] == "cg"
     assert NormOptimalIlc(T, 1.0, 1e-6).solver == "cholesky"  # auto: N <= CHOLESKY_MAX_N
     dense_cg = NormOptimalIlc(DenseOperator(lifted_matrix(h)), 1.0, 1e-6, solver="cg")  # no preconditioner
-    monkeypatch.setattr("smcilc.cosim.ilc.laws.CG_MAXITER", 2)
+    monkeypatch.setattr("smcilc.cosim.ilc.normal_equations.CG_MAXITER", 2)
     with pytest.raises(RuntimeError, match="conjugate gradients did not reach relative residual"):
         dense_cg.update(e)
     with pytest.raises(ValueError, match="solver must be one of"):
