@@ -14,6 +14,7 @@ import numpy as np
 
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.filter_design import (
+    FINITE_CHECK_MAX_N,
     DesignError,
     QFilterSettings,
     design_model_inverse,
@@ -225,6 +226,12 @@ def _qfilter_settings(cfg) -> QFilterSettings:
                            q_order=cfg.q_order, q_cutoff=given(cfg.q_cutoff))
 
 
+def _informative_trials(H: LiftedOperator) -> int:
+    """Trials a given law is predicted on the lifted model for its record: none above the dense limit (there
+    the prediction would cost as much as the campaign's own updates; the campaign is the prediction)."""
+    return AUTO_TRIALS if H.n <= FINITE_CHECK_MAX_N else 0
+
+
 def _design_gamma_free(scenario: Scenario, H: LiftedOperator, e0: np.ndarray) -> dict:
     """``{"law_design": ...}`` for the Q-filtered and model-inverse laws and norm-optimal ``r_weight = "auto"``."""
     law, tol = scenario.law, learn_tolerance(scenario)
@@ -233,7 +240,8 @@ def _design_gamma_free(scenario: Scenario, H: LiftedOperator, e0: np.ndarray) ->
         fixed = (settings.learning_gain is not None and settings.q_cutoff is not None
                  and (settings.lead is not None or settings.inverse_taps is not None))
         try:
-            qd = (explicit_qfilter if fixed else design_qfilter)(H, e0, settings, AUTO_TRIALS, tol)
+            qd = (explicit_qfilter if fixed else design_qfilter)(H, e0, settings, AUTO_TRIALS if not fixed
+                                                                 else _informative_trials(H), tol)
         except DesignError as exc:
             raise InputError(f"{scenario.path}: key 'law.kind': {exc}; give the filters (learning_filter, lead or "
                              "inverse_taps, learning_gain, q_cutoff) to run a design as given, or use "
@@ -246,7 +254,7 @@ def _design_gamma_free(scenario: Scenario, H: LiftedOperator, e0: np.ndarray) ->
         else:
             eps, how = law.regularisation * reg.h_norm**2, f"eps = {law.regularisation:g} ||H||_2^2 (given)"
         return {"law_design": design_model_inverse(H, e0, law.learning_rate, eps, how, law.q_order, law.q_cutoff,
-                                                   AUTO_TRIALS, tol)}
+                                                   _informative_trials(H), tol)}
     if law.r_weight == "auto":
         reg = regularisation_rule(H, e0)
         return {"law_design": {"q_weight": law.q_weight, "r_weight": law.q_weight * reg.absolute,

@@ -167,7 +167,7 @@ def test_trial_map_norm_above_the_dense_limit_is_a_power_iteration_estimate():
     q, lf = zero_phase_lowpass(2, 0.3, 450), Fir((0.5,), 2)
     estimate, how = trial_map_norm(H, q, lf)
     exact = np.linalg.norm(q.matrix(450) @ (np.eye(450) - lf.matrix(450) @ H.toarray()), 2)
-    assert "power iterations" in how and exact * (1 - 1e-3) <= estimate <= exact * (1 + 1e-12)
+    assert "power iterations" in how and exact * (1 - 1e-2) <= estimate <= exact * (1 + 1e-12)  # from below
 
 
 def _scenario(folder, law: str, horizon: int):

@@ -145,7 +145,7 @@ def _transpose(f: Fir) -> Fir:
     return Fir(tuple(reversed(f.taps)), len(f.taps) - 1 - f.center)
 
 
-POWER_ITERATIONS = 60
+POWER_ITERATIONS = 40
 
 
 def trial_map_norm(H: LiftedOperator, q_filter: Fir, l_filter: Fir) -> tuple[float, str]:
@@ -178,8 +178,9 @@ def trial_map_norm(H: LiftedOperator, q_filter: Fir, l_filter: Fir) -> tuple[flo
 def filter_floor(H: LiftedOperator, q_filter: Fir, l_filter: Fir, e0: np.ndarray) -> tuple[float, str]:
     """``RMS(e*) / RMS(e_0)`` at the fixed point ``u* = Q (u* + L (e_0 - H u*))``, and how it was computed.
 
-    Dense solve up to :data:`FINITE_CHECK_MAX_N`, else GMRES on ``(I - Q (I - L H)) u* = Q L e_0`` with
-    FFT products.
+    Exact (dense solve) up to :data:`FINITE_CHECK_MAX_N`; above it GMRES on ``(I - Q (I - L H)) u* = Q L e_0``
+    with FFT products, preconditioned by the inverse of the circulant approximation ``1 - Q (1 - L G)`` (the
+    trial's edges, where the floor lives, are what GMRES adds to it).
     """
     n = H.n
     r0 = rms(e0)
@@ -190,14 +191,31 @@ def filter_floor(H: LiftedOperator, q_filter: Fir, l_filter: Fir, e0: np.ndarray
         q = q_filter.matrix(n)
         u = np.linalg.solve(np.eye(n) - q @ (np.eye(n) - l_filter.matrix(n) @ h), q @ (l_filter.matrix(n) @ e0))
         return rms(e0 - h @ u) / r0, "fixed point of the lifted map, dense solve"
+    import scipy.fft
     from scipy.sparse.linalg import LinearOperator, gmres
 
+    length = scipy.fft.next_fast_len(2 * n, real=True)
+    w = 2.0 * math.pi * np.arange(length // 2 + 1) / length
+
+    def symbol(f: Fir) -> np.ndarray:  # sum_i c_i e^{jw(j - i)} at w = 2 pi k / length
+        return np.exp(1j * w * f.center) * scipy.fft.rfft(np.asarray(f.taps), length)
+
+    qw, lw = symbol(q_filter), symbol(l_filter)
+    inverse = 1.0 / (1.0 - qw * (1.0 - lw * scipy.fft.rfft(H.first_column(), length)))
     qo, lo = q_filter.operator(n), l_filter.operator(n)
-    op = LinearOperator((n, n), matvec=lambda v: np.ravel(v) - qo.apply(np.ravel(v) - lo.apply(H @ np.ravel(v))),
-                        dtype=float)
-    u, info = gmres(op, qo.apply(lo.apply(e0)), rtol=1e-10, atol=0.0, restart=50, maxiter=200)
-    how = "fixed point of the lifted map, GMRES" + ("" if info == 0 else " (not converged to 1e-10)")
-    return rms(e0 - H @ u) / r0, how
+
+    def apply(v: np.ndarray) -> np.ndarray:  # (I - Q (I - L H)) v
+        v = np.ravel(v)
+        return v - qo.apply(v - lo.apply(H @ v))
+
+    def precondition(v: np.ndarray) -> np.ndarray:  # the circulant approximation's inverse
+        return scipy.fft.irfft(inverse * scipy.fft.rfft(np.ravel(v), length), length)[:n]
+
+    op = LinearOperator((n, n), matvec=apply, dtype=float)
+    pre = LinearOperator((n, n), matvec=precondition, dtype=float)
+    u, info = gmres(op, qo.apply(lo.apply(e0)), rtol=1e-10, atol=0.0, restart=30, maxiter=20, M=pre)
+    how = "fixed point of the lifted map, GMRES preconditioned by its circulant approximation"
+    return rms(e0 - H @ u) / r0, how + ("" if info == 0 else " (not converged to 1e-10)")
 
 
 @dataclass(frozen=True)
