@@ -32,7 +32,7 @@ import numpy as np
 from smcilc.cosim.ilc.filtered_laws import ModelInverseIlc, QFilterIlc
 from smcilc.cosim.ilc.fir import Fir, causal_inverse, zero_phase_lowpass
 from smcilc.cosim.ilc.lifted import LiftedOperator, rms
-from smcilc.cosim.ilc.symbol import PlantSymbol, plant_symbol
+from smcilc.cosim.ilc.symbol import plant_symbol
 
 __all__ = [
     "FINITE_CHECK_MAX_N",
@@ -339,9 +339,8 @@ def _best_gain(qw: np.ndarray, p: np.ndarray, fixed: float | None) -> tuple[floa
     return golden_minimum(sup, -3.0 / scale, 3.0 / scale)
 
 
-def design_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings, max_trials: int, target: float,
-                   symbol: PlantSymbol | None = None,
-                   predict_law: Callable[[Fir, Fir], object] | None = None) -> QFilterDesign:
+def design_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings, max_trials: int,
+                   target: float) -> QFilterDesign:
     """Design Q and L by the rule of the module docstring.
 
     Parameters
@@ -353,10 +352,6 @@ def design_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings,
     settings : QFilterSettings
     max_trials, target : int, float
         The prediction's budget and relative RMS target.
-    symbol : PlantSymbol, optional
-        The identified symbol (computed here when omitted).
-    predict_law : callable, optional
-        ``(Q, L) -> law`` run by :func:`predict` (default: a fresh :class:`QFilterIlc`).
 
     Raises
     ------
@@ -365,9 +360,8 @@ def design_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings,
     """
     n = H.n
     markov = H.first_column()
-    sym = symbol or plant_symbol(markov, symbol_grid(n))
+    sym = plant_symbol(markov, symbol_grid(n))
     n_freq, g = sym.w.size, sym.values
-    make = predict_law or (lambda q, lf: QFilterIlc(n, q, lf))
     q_filters = {}
     for cutoff in _cutoffs(settings, n):
         q = zero_phase_lowpass(settings.q_order, cutoff, n)
@@ -385,7 +379,8 @@ def design_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSettings,
                 break
         else:
             notes.append(f"{shape}: no cutoff meets the symbol rule")
-    predicted = [(prop, predict(make(q_filters[prop[2]][0], prop[1]), H, e0, max_trials, target)) for prop in proposals]
+    predicted = [(prop, predict(QFilterIlc(n, q_filters[prop[2]][0], prop[1]), H, e0, max_trials, target))
+                 for prop in proposals]
     predicted.sort(key=lambda item: (item[1].trials is None, item[1].trials or 0, item[1].final_relative,
                                      -item[0][2]))
     for i, ((shape, lf, cutoff, gain, sup), pred) in enumerate(predicted):
