@@ -103,19 +103,21 @@ def _refuse_unsafe(scenario: Scenario, safety: GainSafety, two_gain: bool) -> No
 
 
 def design(scenario: Scenario, H: LiftedOperator, e0: np.ndarray, theta_hat0: np.ndarray | None) -> dict:
-    """Resolve ``auto``/``proposed`` gains from trial-0 data (Theorem 3) and check that they are safe.
+    """Resolve the scenario's law from trial-0 data: gains (Theorem 3), designs, ``law.kind = "auto"``.
 
-    ``auto`` minimises the predicted trial-1 RMS for the law's own direction, ``proposed`` for the
-    proposed SMC law's.  Returns a dict with ``gamma``, ``l``, a record of how they were obtained and,
-    for the gamma-laws, ``safety`` (:class:`~smcilc.cosim.ilc.gains.GainSafety`).
+    ``gamma = "auto"`` minimises the predicted trial-1 RMS for the law's own direction, ``proposed`` for the
+    proposed SMC law's.  Returns a dict with ``gamma``, ``l``, a record of how they were obtained and, for the
+    gamma-laws, ``safety`` (:class:`~smcilc.cosim.ilc.gains.GainSafety`); for a designed law (Q-filtered,
+    model-inverse, norm-optimal with ``r_weight = "auto"``) its ``law_design`` record; for ``law.kind =
+    "auto"`` the resolved ``law`` and the ``auto`` record (chosen kind and reason) as well.
 
     Raises
     ------
     InputError
         If a designed gain gives ``rho(I - gamma H) >= 1`` or a two-gain design is ill-posed
         (``cos^2 > WELL_POSED_MAX_COS2``), unless the scenario sets ``allow_unsafe_gains = true``.
-        A gain given as a number is run as given (``safety`` records whether it is safe).  If no Q-filtered
-        design meets its rule (a fully given one is run as given).
+        A gain given as a number is run as given (``safety`` records whether it is safe).  Also when no
+        Q-filtered design meets its rule (a design given in full is run as given).
     """
     law, obs = scenario.law, scenario.observer
     if law.kind == "auto":
