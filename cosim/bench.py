@@ -63,6 +63,11 @@ _LAW_TOML = {
     "smc_observer": '[law]\nkind = "smc"\nalpha = 0.5\nswitching = "lyapunov"\ngamma = 0.01\n'
     '[observer]\ngains = 0.2\nz0 = "zero"\nl = 0.01\n',
     "norm_optimal": '[law]\nkind = "norm_optimal"\nq_weight = 1.0\nr_weight = 1e-6\n',
+    # the laws for real plants, designed as given (no design search: the bench times the law, not its design);
+    # on the injection plant the 32-tap inverse with gain 0.5 and Q at half Nyquist is monotone
+    "qfilter": '[law]\nkind = "qfilter"\nlearning_filter = "inverse"\ninverse_taps = 32\nlearning_gain = 0.5\n'
+    'q_cutoff = 0.5\n',
+    "model_inverse": '[law]\nkind = "model_inverse"\nlearning_rate = 0.5\n',
 }
 
 

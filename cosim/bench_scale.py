@@ -15,7 +15,11 @@ On the bundled injection plant (FMI 2.0) it measures
    of wall time against N;
 3. the **target campaign**: ``target_trials`` trials with the observer at N = ``target_n``, once as is
    and once with BLAS single-threaded (``OPENBLAS_NUM_THREADS=1`` etc. in the child's environment):
-   on a loaded machine the BLAS worker threads woken by the vector products compete for the cores.
+   on a loaded machine the BLAS worker threads woken by the vector products compete for the cores;
+4. the **laws for real plants** (``robust_laws``: Q-filtered and model-inverse ILC, designs as given) in
+   the campaign table above (their own fitted exponent: O(N log N) per trial above the FFT threshold), and
+   at N = ``target_n`` for ``target_trials`` trials side by side with the P law: ``robust_rounds`` rounds,
+   alternating the order, medians; the ratio of each law's wall time and trial loop to the P law's.
 
 The exponent is fitted twice, on the whole campaign and on its trial loop alone
 (``manifest["trials_wall_s"]``: without worker start-up and identification, which are constant in N
@@ -49,6 +53,8 @@ TARGET_SECONDS = 60.0
 TARGET_MEMORY_MB = 1024.0
 TARGET_EXPONENT = 1.2
 TARGET_RUNNER_BARE = 2.0
+TARGET_ROBUST_SECONDS = 10.0
+"""The laws for real plants: ``target_trials`` trials at N = ``target_n`` within this wall time."""
 STEP_VARIANTS = ("runner_native", "runner_ctypes", "bare_c")
 SINGLE_THREAD_ENV = {name: "1" for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
 
@@ -77,6 +83,10 @@ class ScaleConfig:
         Bundled plant.
     fmi : int
         Its FMI version.
+    robust_laws : tuple of str
+        The laws for real plants measured beside the P law (keys of ``smcilc.cosim.bench._LAW_TOML``).
+    robust_rounds : int
+        Rounds of the side-by-side comparison at ``target_n`` (order alternating; medians).
     """
 
     sizes: tuple[int, ...] = (1000, 10_000, 100_000)
@@ -89,6 +99,8 @@ class ScaleConfig:
     min_block_s: float = 0.1
     fmu: str = "injection_molding"
     fmi: int = 2
+    robust_laws: tuple[str, ...] = ("qfilter", "model_inverse")
+    robust_rounds: int = 2
 
 
 SCALE = ScaleConfig()
@@ -181,6 +193,31 @@ def _print_campaigns(rows: list[dict], title: str, out) -> None:
                    r["trial_loop"], f"{r['initial_rms']:.3g} -> {r['final_rms']:.3g}"] for r in rows]), file=out)
 
 
+def _side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
+    """The P law and the laws for real plants at N = target_n, target_trials trials, in alternating rounds."""
+    laws = ("p", *cfg.robust_laws)
+    runs: dict[str, list[dict]] = {law: [] for law in laws}
+    for r in range(cfg.robust_rounds):
+        for law in laws if r % 2 == 0 else laws[::-1]:
+            runs[law].append(_campaign(cfg, folder, cfg.target_n, law, cfg.target_trials))
+
+    def median(law: str, key: str) -> float:
+        return float(np.median([run[key] for run in runs[law]]))
+
+    rows = {law: {"wall_s": median(law, "wall_s"), "loop_s": median(law, "loop_s"),
+                  "per_trial_s": median(law, "loop_s") / cfg.target_trials,
+                  "wall_ratio_to_p": median(law, "wall_s") / median("p", "wall_s"),
+                  "loop_ratio_to_p": median(law, "loop_s") / median("p", "loop_s"), "runs": runs[law]} for law in laws}
+    print(f"\n== Laws for real plants beside the P law: {cfg.target_trials} trials at N = {cfg.target_n}, "
+          f"{cfg.robust_rounds} alternating rounds, medians ==", file=out)
+    print(_table(["law", "wall", "trial loop", "per trial", "wall / P", "loop / P", "RMS first -> last"],
+                 [[law, f"{row['wall_s']:.2f} s", f"{row['loop_s']:.2f} s", _fmt_time(row["per_trial_s"]),
+                   f"{row['wall_ratio_to_p']:.2f}", f"{row['loop_ratio_to_p']:.2f}",
+                   f"{row['runs'][0]['initial_rms']:.3g} -> {row['runs'][0]['final_rms']:.3g}"]
+                  for law, row in rows.items()]), file=out)
+    return rows
+
+
 def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     """Run ``bench --scale``, print its tables and the three closing lines to ``out``; return the numbers.
 
@@ -210,16 +247,18 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
                     "platform": platform.platform()}
     report["steps"] = _step_costs(cfg, path, out)
     with tempfile.TemporaryDirectory(prefix="smcilc-scale-") as tmp:
-        rows = [_campaign(cfg, Path(tmp), n, law, cfg.trials) for law in cfg.laws for n in cfg.sizes]
+        rows = [_campaign(cfg, Path(tmp), n, law, cfg.trials) for law in (*cfg.laws, *cfg.robust_laws)
+                for n in cfg.sizes]
         _print_campaigns(rows, f"Whole campaigns, {cfg.trials} trials each, one fresh process per campaign "
                                "(wall time of run_campaign; peak resident memory of the process)", out)
         target = _campaign(cfg, Path(tmp), cfg.target_n, "smc_observer", cfg.target_trials)
         target_1t = _campaign(cfg, Path(tmp), cfg.target_n, "smc_observer", cfg.target_trials, single_thread=True)
         _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
                                               f"N = {cfg.target_n}", out)
-    def fit(key: str, sizes) -> dict[str, float]:
+        robust = _side_by_side(cfg, Path(tmp), out) if cfg.robust_laws else {}
+    def fit(key: str, sizes, laws=cfg.laws) -> dict[str, float]:
         return {law: _slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
-                                          for n in sizes]) for law in cfg.laws}
+                                          for n in sizes]) for law in laws}
 
     top = sorted(cfg.sizes)[-2:]
     exponents, loop_exponents = fit("wall_s", cfg.sizes), fit("loop_s", cfg.sizes)
@@ -228,13 +267,17 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
           + "; trial loop alone: " + ", ".join(f"{law} {e:.2f}" for law, e in loop_exponents.items())
           + f"; whole campaign between N={top[0]} and {top[1]} only: "
           + ", ".join(f"{law} {e:.2f}" for law, e in local.items()), file=out)
+    robust_exponents = fit("loop_s", cfg.sizes, cfg.robust_laws)
+    if robust_exponents:
+        print("fitted exponent vs N, trial loop of the laws for real plants: "
+              + ", ".join(f"{law} {e:.2f}" for law, e in robust_exponents.items()), file=out)
     exponent = max(*exponents.values(), *loop_exponents.values())
     peak = max(r["peak_rss_mb"] for r in [*rows, target] if r["N"] == cfg.target_n)
     ratio = report["steps"]["ratios"]["runner_native/bare_c"]
     report.update(campaigns=rows, target=target, target_single_thread_blas=target_1t, exponents=exponents,
                   loop_exponents=loop_exponents, local_exponents=local,
                   scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
-                  wall_s=time.perf_counter() - start)
+                  robust_laws=robust, robust_loop_exponents=robust_exponents, wall_s=time.perf_counter() - start)
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
@@ -247,6 +290,12 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
           f"({verdict(exponent <= TARGET_EXPONENT)})", file=out)
     print(f"runner within {TARGET_RUNNER_BARE:g}x of the bare C loop per step: {ratio:.2f} "
           f"({verdict(ratio <= TARGET_RUNNER_BARE)})", file=out)
+    for law in cfg.robust_laws:
+        row = robust[law]
+        print(f"{law}: {cfg.target_trials} trials at N={cfg.target_n}: {row['wall_s']:.1f} s (< "
+              f"{TARGET_ROBUST_SECONDS:g} s: {verdict(row['wall_s'] < TARGET_ROBUST_SECONDS)}), "
+              f"{row['wall_ratio_to_p']:.2f}x the P law's wall time, {row['loop_ratio_to_p']:.2f}x its trial loop",
+              file=out)
     print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
     print(f"scale exponent time: {exponent:.2f}", file=out)
     print(f"peak memory at N={cfg.target_n}: {peak:.0f} MB", file=out)

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import re
+
+import numpy as np
+import pytest
 
 from smcilc.cosim.bench import _jsonable
 from smcilc.cosim.bench_scale import STEP_VARIANTS, ScaleConfig, run_scale
 from smcilc.cosim.cli import main
 
 TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
-                   min_block_s=0.0)
+                   min_block_s=0.0, robust_laws=())
 
 
 def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
@@ -34,6 +38,27 @@ def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
     assert re.fullmatch(r"ratio runner/native per step at N=300: \d+\.\d\d", last[2])
     assert float(last[2].rsplit(" ", 1)[1]) == round(report["ratio_runner_native_per_step"], 2)
     json.dumps(_jsonable(report))
+
+
+@pytest.mark.nightly
+def test_scale_bench_times_the_laws_for_real_plants_beside_the_p_law():
+    """The Q-filtered and model-inverse rows: in the size table, and side by side with P at target_n."""
+    config = dataclasses.replace(TINY, robust_laws=("qfilter", "model_inverse"), robust_rounds=2)
+    out = io.StringIO()
+    report = run_scale(out=out, config=config)
+    text = out.getvalue()
+    assert "Laws for real plants beside the P law: 3 trials at N = 240, 2 alternating rounds" in text
+    assert "fitted exponent vs N, trial loop of the laws for real plants: qfilter" in text
+    assert [(r["law"], r["N"]) for r in report["campaigns"]][-4:] == [
+        ("qfilter", 60), ("qfilter", 240), ("model_inverse", 60), ("model_inverse", 240)]
+    robust = report["robust_laws"]
+    assert set(robust) == {"p", "qfilter", "model_inverse"} and robust["p"]["wall_ratio_to_p"] == 1.0
+    for law in config.robust_laws:  # the ratio is of the medians measured in this run
+        runs = robust[law]["runs"]
+        assert len(runs) == 2 and all(r["trials_run"] == 3 for r in runs)
+        assert robust[law]["wall_s"] == float(np.median([r["wall_s"] for r in runs]))
+        assert robust[law]["wall_ratio_to_p"] == robust[law]["wall_s"] / robust["p"]["wall_s"]
+        assert f"{law}: 3 trials at N=240: " in text
 
 
 def test_scale_and_quick_exclude_each_other(capsys):
