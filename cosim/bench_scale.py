@@ -19,7 +19,8 @@ On the bundled injection plant (FMI 2.0) it measures
 4. the **laws for real plants** (``robust_laws``: Q-filtered and model-inverse ILC, designs as given) in
    the campaign table above (their own fitted exponent: O(N log N) per trial above the FFT threshold), and
    at N = ``target_n`` for ``target_trials`` trials side by side with the P law: ``robust_rounds`` rounds,
-   alternating the order, medians; the ratio of each law's wall time and trial loop to the P law's.
+   alternating the order, medians; the ratio of each law's wall time and of its cost per trial (the trial
+   loop without the law's design from trial 0, ``manifest["design_wall_s"]``) to the P law's.
 
 The exponent is fitted twice, on the whole campaign and on its trial loop alone
 (``manifest["trials_wall_s"]``: without worker start-up and identification, which are constant in N
@@ -132,6 +133,8 @@ def campaign_child(scenario_path: str) -> dict:
     return {"N": scenario.horizon, "trials": scenario.trials, "wall_s": wall, "peak_rss_mb": master + worker,
             "peak_rss_master_mb": master, "peak_rss_worker_mb": worker, "rss_before_mb": before,
             "trials_run": result.summary["trials_run"], "loop_s": result.manifest["trials_wall_s"],
+            "design_s": result.manifest["design_wall_s"],
+            "update_loop_s": result.manifest["trials_wall_s"] - result.manifest["design_wall_s"],
             "initial_rms": result.summary["initial_rms"], "final_rms": result.summary["final_rms"],
             "structure": ident["structure"], "H_bytes": ident["H_bytes"], "identification_trials": ident["trials"],
             "trial_loop": plant["trial_loop"], "fmu_trials": result.manifest["fmu_trials"]}
@@ -204,15 +207,17 @@ def _side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
     def median(law: str, key: str) -> float:
         return float(np.median([run[key] for run in runs[law]]))
 
-    rows = {law: {"wall_s": median(law, "wall_s"), "loop_s": median(law, "loop_s"),
-                  "per_trial_s": median(law, "loop_s") / cfg.target_trials,
+    rows = {law: {"wall_s": median(law, "wall_s"), "loop_s": median(law, "loop_s"), "design_s": median(law, "design_s"),
+                  "per_trial_s": median(law, "update_loop_s") / cfg.target_trials,
                   "wall_ratio_to_p": median(law, "wall_s") / median("p", "wall_s"),
-                  "loop_ratio_to_p": median(law, "loop_s") / median("p", "loop_s"), "runs": runs[law]} for law in laws}
+                  "loop_ratio_to_p": median(law, "update_loop_s") / median("p", "update_loop_s"), "runs": runs[law]}
+            for law in laws}
     print(f"\n== Laws for real plants beside the P law: {cfg.target_trials} trials at N = {cfg.target_n}, "
           f"{cfg.robust_rounds} alternating rounds, medians ==", file=out)
-    print(_table(["law", "wall", "trial loop", "per trial", "wall / P", "loop / P", "RMS first -> last"],
-                 [[law, f"{row['wall_s']:.2f} s", f"{row['loop_s']:.2f} s", _fmt_time(row["per_trial_s"]),
-                   f"{row['wall_ratio_to_p']:.2f}", f"{row['loop_ratio_to_p']:.2f}",
+    print(_table(["law", "wall", "trial loop", "of it design", "per trial", "wall / P", "per trial / P",
+                  "RMS first -> last"],
+                 [[law, f"{row['wall_s']:.2f} s", f"{row['loop_s']:.2f} s", f"{row['design_s']:.2f} s",
+                   _fmt_time(row["per_trial_s"]), f"{row['wall_ratio_to_p']:.2f}", f"{row['loop_ratio_to_p']:.2f}",
                    f"{row['runs'][0]['initial_rms']:.3g} -> {row['runs'][0]['final_rms']:.3g}"]
                   for law, row in rows.items()]), file=out)
     return rows
@@ -267,9 +272,9 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
           + "; trial loop alone: " + ", ".join(f"{law} {e:.2f}" for law, e in loop_exponents.items())
           + f"; whole campaign between N={top[0]} and {top[1]} only: "
           + ", ".join(f"{law} {e:.2f}" for law, e in local.items()), file=out)
-    robust_exponents = fit("loop_s", cfg.sizes, cfg.robust_laws)
+    robust_exponents = fit("update_loop_s", cfg.sizes, cfg.robust_laws)
     if robust_exponents:
-        print("fitted exponent vs N, trial loop of the laws for real plants: "
+        print("fitted exponent vs N, trial loop without the design of the laws for real plants: "
               + ", ".join(f"{law} {e:.2f}" for law, e in robust_exponents.items()), file=out)
     exponent = max(*exponents.values(), *loop_exponents.values())
     peak = max(r["peak_rss_mb"] for r in [*rows, target] if r["N"] == cfg.target_n)
@@ -294,7 +299,8 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         row = robust[law]
         print(f"{law}: {cfg.target_trials} trials at N={cfg.target_n}: {row['wall_s']:.1f} s (< "
               f"{TARGET_ROBUST_SECONDS:g} s: {verdict(row['wall_s'] < TARGET_ROBUST_SECONDS)}), "
-              f"{row['wall_ratio_to_p']:.2f}x the P law's wall time, {row['loop_ratio_to_p']:.2f}x its trial loop",
+              f"{row['wall_ratio_to_p']:.2f}x the P law's wall time, {row['loop_ratio_to_p']:.2f}x its cost per trial "
+              f"(design {row['design_s']:.2f} s)",
               file=out)
     print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
     print(f"scale exponent time: {exponent:.2f}", file=out)

@@ -147,6 +147,7 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
         checkpoint.save(boundary, ctx.wall())
 
     loop_start = time.perf_counter()
+    design_s = 0.0
     try:
         tau_next = disturbance.trial(state.k)
         for k in range(state.k, trials):
@@ -170,8 +171,10 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
                     z0 = observer_z0(scenario, obs_gains, e)
                     theta_hat0 = obs_gains * e - z0
                     observer = DisturbanceObserver(H, obs_gains, z0)
+                design_start = time.perf_counter()
                 gains = design(scenario, H, e, theta_hat0)
                 law = build_law(scenario, H, gains, observer)
+                design_s = time.perf_counter() - design_start
             update = law.update(e)
             v = energy(e)
             if v_prev is not None:
@@ -213,6 +216,7 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
     ctx.info = fmu.info()  # the restart method and its fallbacks as they ended
     result = ctx.result(state, law.parameters(), diverged_at)
     result.manifest["trials_wall_s"] = loop_s  # the trial loop of this run alone (no start, identification)
+    result.manifest["design_wall_s"] = design_s  # of it, designing the law from trial 0 (0 when resumed)
     return result
 
 

@@ -48,7 +48,7 @@ def test_scale_bench_times_the_laws_for_real_plants_beside_the_p_law():
     report = run_scale(out=out, config=config)
     text = out.getvalue()
     assert "Laws for real plants beside the P law: 3 trials at N = 240, 2 alternating rounds" in text
-    assert "fitted exponent vs N, trial loop of the laws for real plants: qfilter" in text
+    assert "fitted exponent vs N, trial loop without the design of the laws for real plants: qfilter" in text
     assert [(r["law"], r["N"]) for r in report["campaigns"]][-4:] == [
         ("qfilter", 60), ("qfilter", 240), ("model_inverse", 60), ("model_inverse", 240)]
     robust = report["robust_laws"]
