@@ -275,6 +275,9 @@ def _resolve_auto(scenario: Scenario, H: LiftedOperator, e0: np.ndarray) -> dict
     if choice.kind != "p":
         return {"gamma": None, "l": 0.0, "gamma_source": "no gamma", **record}
     safety = gain_safety(H, choice.gamma)
-    return {"gamma": choice.gamma, "l": 0.0, "gamma_source": "auto",
-            "gamma_rule": "law.kind = auto: P-type ILC with a gamma that makes ||I - gamma H||_2 < 1", **record,
+    theorem3 = choice.gamma == gamma_design  # else the gamma minimising ||I - gamma H||_2
+    return {"gamma": choice.gamma, "l": 0.0, "gamma_source": "auto" if theorem3 else "monotone",
+            "gamma_rule": "law.kind = auto: P-type ILC with " + (_GAMMA_RULE["auto"] if theorem3 else
+                                                               "the gamma minimising ||I - gamma H||_2")
+            + ", which makes ||I - gamma H||_2 < 1", **record,
             "safety": {**safety.to_dict(), "run_unsafe": not safety.safe}}

@@ -26,8 +26,8 @@ LINEAR_PHASES = ("sliding", "linear")
 
 
 def check_verifiable(scenario: Scenario, path: Path) -> None:
-    """Refuse laws the paper's theorems do not apply to (no learning gain gamma)."""
-    if scenario.law.kind not in VERIFIABLE_LAWS:
+    """Refuse laws the paper's theorems do not apply to (no learning gain gamma; ``auto``: after the campaign)."""
+    if scenario.law.kind not in (*VERIFIABLE_LAWS, "auto"):
         raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
                             f"(smc, p, armstrong); {scenario.law.kind!r} has no learning gain gamma")
     if scenario.trials < 2:
@@ -40,7 +40,7 @@ def check_verifiable(scenario: Scenario, path: Path) -> None:
                                 "certificate's float64 arithmetic (squares of gain x H x error) overflows")
 
 
-def design_law(scenario: Scenario, gains: dict) -> str | None:
+def design_law(kind: str, gains: dict) -> str | None:
     """The law whose predicted error the campaign's gains minimise (``None``: explicit gains).
 
     Mirrors :func:`smcilc.cosim.campaign.design`: ``gamma = "auto"`` designs each law for its own direction,
@@ -50,7 +50,7 @@ def design_law(scenario: Scenario, gains: dict) -> str | None:
     source = gains.get("gamma_source")
     if source == "proposed":
         return "smc"
-    return scenario.law.kind if source == "auto" else None
+    return kind if source == "auto" else None
 
 
 def linear_from(phases: np.ndarray) -> int | None:
@@ -96,15 +96,19 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     """
     scenario, law, sig = result.scenario, result.scenario.law, result.signals
     gains = result.manifest["gains"]
+    kind = result.manifest["law"].get("law", law.kind)  # law.kind = "auto": the law it chose
+    if kind not in VERIFIABLE_LAWS:
+        raise ScenarioError(f"{path}: key 'law.kind': auto chose {kind!r}; verify applies the paper's theorems to "
+                            "the gamma-laws (smc, p, armstrong)")
     ident = result.identification
     theta, theta_note = _theta(result)
     observer = result.manifest["law"]["observer"]
     structured = ident.structure == "toeplitz" and ident.H.n > DENSE_CERTIFICATE_MAX_N
     kwargs = dict(
         H=ident.H.markov if structured else ident.H.toarray(),
-        e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
+        e0=sig["e"][0], law=kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
-        design_law=design_law(scenario, gains), e=sig["e"], u=sig["u"], theta=theta,
+        design_law=design_law(kind, gains), e=sig["e"], u=sig["u"], theta=theta,
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),
         identification={"superposition_rel_error": ident.superposition_error,
                         "prediction_rel_error": ident.prediction_error,

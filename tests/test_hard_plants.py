@@ -93,3 +93,13 @@ def test_plain_p_type_with_gamma_auto_does_not_learn_them(init_scenarios):
     scenario = load_scenario(init_scenarios["NonMinimumPhase"], {"law.kind": "p", "law.gamma": "auto"})
     with pytest.raises(InputError, match="rho\\(I - gamma H\\) = .* >= 1"):
         run_campaign(scenario, in_process=True, keep_signals=False)
+
+
+def test_verify_names_the_law_auto_chose_when_it_cannot_certify_it(init_scenarios, tmp_path, capsys):
+    """Until the certificate covers every law (CONTRACT-18, i18-cert), verify refuses a non-gamma law that auto
+    chose, naming it: one line, exit 2, no certificate written."""
+    out = tmp_path / "verification"
+    assert main(["verify", str(init_scenarios["DoubleIntegrator"]), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "key 'law.kind': auto chose 'norm_optimal'" in err[0]
+    assert not (out / "certificate.json").exists()
