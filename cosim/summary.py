@@ -99,14 +99,18 @@ def law_lines(manifest: dict) -> list[str]:
     if law.get("auto"):
         out.append(f"law: auto chose {law['law']}: {law['auto']['reason']}")
     d = gains.get("law_design") or {}
+
+    def g(x) -> str:  # a number of the record (None: not computed, or non-finite in a written manifest)
+        return "-" if x is None or x != x else f"{x:.6g}"
+
     if law.get("law") == "qfilter" and d:
         out.append(f"Q-filtered ILC: L = {d['shape']} (gain {d['gain']:.6g}), Q = zero-phase Butterworth order "
                    f"{d['q_order']} (x2), cutoff {d['q_cutoff']:.3g} of Nyquist, {len(d['Q']['taps'])} taps; "
-                   f"max |Q(1 - LG)| = {d['symbol_sup']:.6g} on {d['symbol']}; {d['monotone_check']} = "
-                   f"{d['trial_map_norm']:.6g}; converged error floor {d['floor_relative']:.3g} of the initial RMS")
+                   f"max |Q(1 - LG)| = {g(d['symbol_sup'])} on {d['symbol']}; {d['monotone_check']} = "
+                   f"{g(d['trial_map_norm'])}; converged error floor {g(d['floor_relative'])} of the initial RMS")
     elif law.get("law") == "model_inverse" and d:
         out.append(f"model-inverse ILC: beta = {d['learning_rate']:.6g}, {d['rule']}, Q {len(d['Q']['taps'])} taps "
-                   f"(cutoff {d['q_cutoff']:.3g}); {d['monotone_check']}; floor {d['floor_relative']:.3g} of the "
+                   f"(cutoff {d['q_cutoff']:.3g}); {d['monotone_check']}; floor {g(d['floor_relative'])} of the "
                    "initial RMS")
     elif law.get("law") == "norm_optimal" and d:
         out.append(f"norm-optimal ILC: q = {d['q_weight']:.6g}, r = {d['r_weight']:.6g}, s = {d['s_weight']:.6g} "

@@ -269,3 +269,18 @@ def test_designed_laws_rebuild_from_their_record(tmp_path):
         gains = design(scenario, H, e0, None)
         a, b = build_law(scenario, H, gains, None), build_law(scenario, H, gains, None)
         assert a.trial_map() == b.trial_map() and a.name == gains.get("law", scenario.law.kind)
+
+
+def test_run_summary_law_lines(tmp_path):
+    """`smcilc run`'s lines for a designed law: auto's reason, the filters, a floor that was not computed."""
+    from smcilc.cosim.summary import law_lines
+
+    H = _lag_resonance(40)
+    e0 = np.sin(np.linspace(0, 2, 40))
+    gains = design(_scenario(tmp_path, 'kind = "auto"', 40), H, e0, None)
+    law = {"law": gains["law"], "auto": gains["auto"]}
+    lines = law_lines({"law": law, "gains": gains})
+    assert lines[0] == f"law: auto chose {gains['law']}: {gains['auto']['reason']}"
+    wrong = explicit_qfilter(H, e0, QFilterSettings("lead", 0, None, 50.0, 2, 0.5), 5, 1e-3).to_dict()
+    text = law_lines({"law": {"law": "qfilter"}, "gains": {"law_design": {**wrong, "floor_relative": None}}})[0]
+    assert "NOT monotone, run as given" in text and text.endswith("converged error floor - of the initial RMS")

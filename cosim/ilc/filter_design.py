@@ -419,7 +419,7 @@ def explicit_qfilter(H: LiftedOperator, e0: np.ndarray, settings: QFilterSetting
     floor, floor_how = filter_floor(H, q, lf, e0) if norm < 1.0 else (math.nan, "not monotone: no floor computed")
     pred = predict(QFilterIlc(n, q, lf), H, e0, max_trials, target)
     return QFilterDesign(q, lf, shape, settings.learning_gain, settings.q_cutoff, settings.q_order, sup, sym.how,
-                         norm, check + ("" if norm < 1.0 else ": NOT monotone, run as given"), floor, floor_how, pred)
+                         norm, check if norm < 1.0 else f"NOT monotone, run as given: {check}", floor, floor_how, pred)
 
 
 def design_model_inverse(H: LiftedOperator, e0: np.ndarray, learning_rate: float, regularisation: float,
