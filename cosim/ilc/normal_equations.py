@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smcilc.cosim.ilc.lifted import LiftedOperator, ToeplitzOperator
+from smcilc.cosim.ilc.lifted import DIRECT_CONVOLUTION_MAX_N, LiftedOperator, ToeplitzOperator
 
 if TYPE_CHECKING:
     from scipy.sparse.linalg import LinearOperator
@@ -26,6 +26,35 @@ CHOLESKY_MAX_N = 1000
 CG_RTOL = 1e-12
 """Relative residual at which the conjugate-gradient solve of the normal equations stops."""
 CG_MAXITER = 5000
+
+
+NEGLIGIBLE_TAIL = 2.0**-60
+"""CG's products with a Toeplitz H drop the Markov parameters whose absolute sum is below this fraction of all
+of theirs (below the rounding of any product): a decaying plant's FFTs get shorter (N + its effective length)."""
+
+
+def _normal_product(H: ToeplitzOperator, q: float, c: float):
+    """``v -> q H^T H v + c v`` by real FFTs of length >= N + m - 1, m the Markov parameters' effective length.
+
+    The first N samples of ``h * v`` and of the matching correlation need no more than that length when
+    ``h_i = 0`` for ``i >= m``; the parameters dropped sum to at most :data:`NEGLIGIBLE_TAIL` of ``sum |h_i|``.
+    """
+    import scipy.fft
+
+    h, n = H.markov, H.n
+    tail = np.cumsum(np.abs(h)[::-1])[::-1]  # tail[i] = sum_{j >= i} |h_j|
+    kept = np.flatnonzero(tail > NEGLIGIBLE_TAIL * tail[0])
+    m = int(kept[-1]) + 1 if kept.size else 1
+    length = scipy.fft.next_fast_len(n + m - 1, real=True)
+    h_hat = scipy.fft.rfft(h[:m], length)
+    h_conj = np.conj(h_hat)
+
+    def product(v: np.ndarray) -> np.ndarray:
+        v = np.ravel(v)
+        hv = scipy.fft.irfft(h_hat * scipy.fft.rfft(v, length), length)[:n]
+        return q * scipy.fft.irfft(h_conj * scipy.fft.rfft(hv, length), length)[:n] + c * v
+
+    return product, m
 
 
 def _circulant_preconditioner(markov: np.ndarray, q: float, r: float) -> LinearOperator:
@@ -68,6 +97,8 @@ class NormalEquations:
         The solver used.
     dense : ndarray or None
         ``H`` as a dense matrix (Cholesky only).
+    effective_length : int
+        Markov parameters used by CG's products with a Toeplitz H (N unless the tail is negligible).
     """
 
     def __init__(self, H: LiftedOperator, q: float, c: float, solver: str = "auto", what: str = "ILC") -> None:
@@ -81,6 +112,7 @@ class NormalEquations:
         self.solver = solver if solver != "auto" else ("cholesky" if H.n <= CHOLESKY_MAX_N else "cg")
         self._H = H
         self.dense = None
+        self.effective_length = H.n
         import scipy.linalg  # here, not at the top: most campaigns never load scipy (see smcilc.cosim.ilc.lifted)
         from scipy.sparse.linalg import LinearOperator
 
@@ -95,6 +127,8 @@ class NormalEquations:
                 v = np.ravel(v)
                 return qq * H.rmatvec(H.matvec(v)) + cc * v
 
+            if isinstance(H, ToeplitzOperator) and H.n > DIRECT_CONVOLUTION_MAX_N:
+                normal, self.effective_length = _normal_product(H, qq, cc)
             self._normal = LinearOperator(H.shape, matvec=normal, dtype=float)
             self._preconditioner = (_circulant_preconditioner(H.markov, qq, cc) if isinstance(H, ToeplitzOperator)
                                     else None)
