@@ -284,3 +284,18 @@ def test_run_summary_law_lines(tmp_path):
     wrong = explicit_qfilter(H, e0, QFilterSettings("lead", 0, None, 50.0, 2, 0.5), 5, 1e-3).to_dict()
     text = law_lines({"law": {"law": "qfilter"}, "gains": {"law_design": {**wrong, "floor_relative": None}}})[0]
     assert "NOT monotone, run as given" in text and text.endswith("converged error floor - of the initial RMS")
+
+
+def test_cg_products_drop_only_a_negligible_tail():
+    """A decaying H: CG multiplies with the effective Markov parameters only, to rounding; an integrator: all."""
+    from smcilc.cosim.ilc.normal_equations import NormalEquations
+
+    n = 15000
+    H = ToeplitzOperator(markov_parameters(*INJECTION, n))
+    eq = NormalEquations(H, 2.0, 0.3, solver="cg")
+    assert 9000 < eq.effective_length < 11000  # pole 0.9959: 60 ln 2 / -ln 0.9959 = 10^4 samples
+    b = H.rmatvec(np.random.default_rng(2).standard_normal(n))
+    x, _ = eq.solve(b)
+    residual = 2.0 * H.rmatvec(H.matvec(x)) + 0.3 * x - b  # with every Markov parameter
+    assert np.linalg.norm(residual) <= 1e-11 * np.linalg.norm(b)
+    assert NormalEquations(ToeplitzOperator(np.ones(600)), 1.0, 0.1, solver="cg").effective_length == 600
