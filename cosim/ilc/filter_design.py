@@ -145,7 +145,7 @@ def _transpose(f: Fir) -> Fir:
     return Fir(tuple(reversed(f.taps)), len(f.taps) - 1 - f.center)
 
 
-POWER_ITERATIONS = 40
+POWER_ITERATIONS = 20
 
 
 def trial_map_norm(H: LiftedOperator, q_filter: Fir, l_filter: Fir) -> tuple[float, str]:
