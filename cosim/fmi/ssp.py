@@ -37,8 +37,7 @@ from pathlib import Path, PurePosixPath
 from smcilc.cosim.fmi.archive import FmuInputError, check_archive
 from smcilc.cosim.fmi.description import FmuDescription
 from smcilc.cosim.fmi.variables import is_settable, scalar_value
-from smcilc.fmus.atomic import atomic_path
-from smcilc.fmus.build import sha256_file
+from smcilc.cosim.io import atomic_path, sha256_file
 
 MAX_XML_BYTES = 64 << 20
 SSD_FILE = "SystemStructure.ssd"
