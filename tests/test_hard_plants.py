@@ -72,12 +72,34 @@ def test_hard_plant_learns_from_init_and_follows_its_trial_map(init_scenarios, n
     law = result.manifest["law"]
     assert law["law"] == CHOSEN[name] and law["auto"]["chosen"] == CHOSEN[name]
     assert "not P-type" in law["auto"]["reason"]
+    assert _follows(law["trial_map"], result)
+
+
+def _follows(trial_map: dict, result) -> bool:
+    """Every trial's ``u_{k+1}`` equals the record's update of ``(u_k, e_k)`` on the identified H."""
     H = result.identification.H.toarray()
     u, e = result.signals["u"], result.signals["e"]
     scale = float(np.max(np.abs(u)))
-    for k in range(rms.size - 1):
-        np.testing.assert_allclose(u[k + 1], _next_input(law["trial_map"], H, u[k], e[k]), rtol=0,
-                                   atol=1e-7 * scale)
+    return all(np.allclose(u[k + 1], _next_input(trial_map, H, u[k], e[k]), rtol=0, atol=1e-7 * scale)
+               for k in range(u.shape[0] - 1))
+
+
+@pytest.mark.parametrize("law", [{"law.kind": "qfilter", "law.q_cutoff": 0.3},
+                                 {"law.kind": "model_inverse", "law.q_cutoff": 0.5, "law.learning_rate": 0.7}])
+def test_q_filtered_laws_on_an_fmu_follow_their_recorded_trial_map(init_scenarios, law):
+    """A Q filter that is not 1 (Butterworth taps, zero phase) on the resonance FMU: each update is the record's,
+    and a record with its Q taps changed by 1 % is not what ran."""
+    scenario = load_scenario(init_scenarios["Resonator"], {"trials": 5, **law})
+    result = run_campaign(scenario, in_process=True)
+    trial_map = result.manifest["law"]["trial_map"]
+    q = trial_map["Q"]
+    assert len(q["taps"]) > 1 and q["center"] == (len(q["taps"]) - 1) // 2
+    assert np.allclose(q["taps"], q["taps"][::-1], rtol=0, atol=1e-15)  # symmetric: zero phase
+    rms = result.metrics["rms"]
+    assert np.all(np.diff(rms) < 0)
+    assert _follows(trial_map, result)
+    wrong = {**trial_map, "Q": {**q, "taps": [1.01 * c for c in q["taps"]]}}
+    assert not _follows(wrong, result)
 
 
 def test_plain_p_type_with_gamma_auto_does_not_learn_them(init_scenarios):
