@@ -66,7 +66,7 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
         parts[f"signals ({len(SIGNALS)} x trials x horizon x 8 B)"] = len(SIGNALS) * k * n * 8
     dense = scenario.plant.lifted_model == "dense"
     parts["lifted model H (" + ("N^2" if dense else "Toeplitz, a few N") + " x 8 B)"] = (n * n if dense else 8 * n) * 8
-    if scenario.law.kind == "norm_optimal" and n <= CHOLESKY_MAX_N:
+    if scenario.law.kind in ("norm_optimal", "model_inverse") and n <= CHOLESKY_MAX_N:
         parts["norm-optimal factorisation (3 N^2 x 8 B)"] = 3 * n * n * 8
     return parts
 
