@@ -65,7 +65,8 @@ EPS_INFEASIBLE = 1e-6
 MAX_ITER = 4000
 POLISH_EVERY = 50  # ADMM iterations between two attempts of the refinement
 REFINE_MAX = 30  # primal-dual corrections per attempt (one row each)
-ACTIVE_SET_MAX_N = 500  # the primal active-set method's steps are dense solves: up to this N, 2 N + 20 of them
+ACTIVE_SET_MAX_N = 500  # the primal active-set method takes up to 2 N + 20 steps (each an equality-constrained
+ACTIVE_SET_STEPS = 100  # solve) up to this N, this many above it
 FEASIBILITY_RTOL = 1e-9  # a refined row counts as feasible within this fraction of the bounds' scale
 MULTIPLIER_RTOL = 1e-10  # a refined multiplier counts as of the wrong sign beyond this fraction of ||g||_inf
 CG_RTOL = 1e-10
@@ -393,8 +394,8 @@ class BoundedQp:
                 break
             if converged or iterations % POLISH_EVERY == 0:
                 refined = self._settled(self._refine(g, bounds, names, ys), bounds)
-                if (refined is None and converged and anchor is not None and self.n <= ACTIVE_SET_MAX_N
-                        and self.structure == "dense" and self.violation(anchor, bounds) <= self._feasible_tol()):
+                if (refined is None and converged and anchor is not None and self._active_set_applies()
+                        and self.violation(anchor, bounds) <= self._feasible_tol()):
                     refined = self._settled(self._primal_active_set(g, bounds, self.toward(anchor, xs * self.sx,
                                                                                             bounds)[0]), bounds)
                 if refined is not None:
@@ -526,11 +527,14 @@ class BoundedQp:
             a[(a < 0) & ~np.isfinite(lo)] = 0
             a[(a > 0) & ~np.isfinite(hi)] = 0
         seen = set()
+        every = True  # first every correction at once (the primal-dual active-set method), one by one on a cycle
         for count in range(REFINE_MAX):
             key = (None if box is None else box.tobytes(), None if rate is None else rate.tobytes(),
                    None if out is None else out.tobytes())
             if key in seen:
-                return None
+                if not every:
+                    return None
+                every = False
             seen.add(key)
             solved = self._equality_solve(g, bounds, box, rate, out)
             if solved is None:
@@ -540,7 +544,7 @@ class BoundedQp:
             tol_y = MULTIPLIER_RTOL * max(float(np.max(np.abs(g))), 1e-300)  # a multiplier near 0 is of either sign
             # candidate corrections (block, row, new sign, score): a multiplier of the wrong sign leaves the set, a
             # violated row enters it; scores are comparable across blocks (multipliers times the row's norm,
-            # violations over it).  One correction per step, the largest: correcting every row at once cycles.
+            # violations over it).  After a cycle, one correction per step: the largest.
             moves = []
             blocks = (("box", box, y_box, 1.0), ("rate", rate, y_rate, math.sqrt(2.0)),
                       ("output", out, y_out, self.h_norm))
@@ -557,8 +561,8 @@ class BoundedQp:
                 moves += [(name, int(i), 1, float(value[i] - hi[i]) / norm / self.sx) for i in high]
             changed = bool(moves)
             new_box, new_rate, new_out = (None if a is None else a.copy() for a in (box, rate, out))
-            if moves:
-                name, i, sign, _ = max(moves, key=lambda m: m[3])
+            chosen = moves if every else [max(moves, key=lambda m: m[3])] if moves else []
+            for name, i, sign, _ in chosen:
                 {"box": new_box, "rate": new_rate, "output": new_out}[name][i] = sign
             if not changed:
                 blocks = (("box", box, y_box), ("rate", rate, y_rate), ("output", out, y_out))
@@ -567,6 +571,11 @@ class BoundedQp:
                 return (x, active, stationarity, multipliers), count
             box, rate, out = new_box, new_rate, new_out
         return None
+
+    def _active_set_applies(self) -> bool:
+        """The primal active-set method runs up to :data:`ACTIVE_SET_MAX_N` (each step a dense solve) and matrix-free
+        without output rows (each step a CG solve, at most :data:`ACTIVE_SET_STEPS`)."""
+        return self.n <= ACTIVE_SET_MAX_N or (self.structure == "operator" and not self.has_output)
 
     def _settled(self, refined, bounds: QpBounds):
         """``refined`` if its point meets every bound (an inconsistent working set may leave a row), else None."""
@@ -591,7 +600,7 @@ class BoundedQp:
             a[np.isfinite(lo) & (value <= lo + tol_x * norm)] = -1
             a[np.isfinite(hi) & (value >= hi - tol_x * norm)] = 1
             work[name] = a
-        for count in range(2 * self.n + 20):
+        for count in range(2 * self.n + 20 if self.n <= ACTIVE_SET_MAX_N else ACTIVE_SET_STEPS):
             box, rate, out = work.get("box"), work.get("rate"), work.get("output")
             solved = self._equality_solve(g, bounds, box, rate, out)
             if solved is None:
