@@ -46,10 +46,16 @@ import numpy as np
 
 from smcilc.cosim.ilc.lifted import LiftedOperator, ToeplitzOperator
 
-__all__ = ["DENSE_MAX_N", "QP_STATUSES", "BoundedQp", "QpBounds", "QpSolution"]
+__all__ = ["DENSE_MAX_N", "DENSE_OUTPUT_MAX_N", "QP_STATUSES", "BoundedQp", "QpBounds", "QpSolution"]
 
-DENSE_MAX_N = 2000
-"""``structure = "auto"`` factorises the dense N x N system up to this N and solves matrix-free above it."""
+DENSE_MAX_N = 200
+"""``structure = "auto"`` factorises the dense N x N system up to this N and solves matrix-free above it (box and
+rate rows: the matrix-free refinement's CG solves, preconditioned by the circulant, beat dense factorisations of
+the reduced Hessian from a few hundred samples on; measured on the injection plant at N = 1000: 0.2 s and 3 ms a
+trial against 3 s and 1 s)."""
+DENSE_OUTPUT_MAX_N = 2000
+"""With output rows ``auto`` stays dense up to this N: the matrix-free path meets output rows only to ADMM's
+tolerance (no exact refinement)."""
 QP_STATUSES = ("solved", "solved_inaccurate", "max_iterations", "primal_infeasible")
 """``solved``: an exact KKT point (refined); ``solved_inaccurate``: ADMM met its tolerances but the refinement did
 not settle; ``max_iterations``: neither; ``primal_infeasible``: no input meets the bounds (a certificate found)."""
@@ -176,7 +182,7 @@ class BoundedQp:
     output : bool
         Whether the QPs have output rows (their bounds are given per trial).
     structure : {"auto", "dense", "operator"}
-        ``"auto"``: dense up to :data:`DENSE_MAX_N`, else operator.
+        ``"auto"``: dense up to :data:`DENSE_MAX_N` (:data:`DENSE_OUTPUT_MAX_N` with output rows), else operator.
     """
 
     def __init__(self, H: LiftedOperator, q: float, c: float, lower: np.ndarray | None = None,
@@ -188,7 +194,8 @@ class BoundedQp:
             raise ValueError(f"q and c must be finite and > 0, got {q}, {c}")
         n = H.n
         self.H, self.n, self.q, self.c = H, n, float(q), float(c)
-        self.structure = structure if structure != "auto" else ("dense" if n <= DENSE_MAX_N else "operator")
+        dense_max = DENSE_OUTPUT_MAX_N if output else DENSE_MAX_N
+        self.structure = structure if structure != "auto" else ("dense" if n <= dense_max else "operator")
         self.has_box = lower is not None or upper is not None
         self.lower = np.full(n, -np.inf) if lower is None else np.broadcast_to(np.asarray(lower, float), (n,)).copy()
         self.upper = np.full(n, np.inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
@@ -209,6 +216,7 @@ class BoundedQp:
         self._factor_rho = None
         self._factor = None
         self._cg_x = None
+        self._reduced_prec = None
 
     # ---- the scaled problem ----------------------------------------------------------------------
     def _p(self, xs: np.ndarray) -> np.ndarray:
@@ -359,6 +367,16 @@ class BoundedQp:
             rho = {name: RHO0 for name in names}
         if not blocks:
             return self._unconstrained(g)
+        if warm is not None and warm.status == "solved" and set(warm.active) == set(names):
+            # the previous trial's active set is the first guess: an exact solution without ADMM when it settles
+            refined = self._settled(self._refine(g, bounds, names, None, initial=warm.active), bounds)
+            if refined is not None:
+                (x, active, stationarity, multipliers), refinements = refined
+                ys = [self._scaled_multiplier(name, multipliers[name]) for name in names]
+                return QpSolution(x=x, status="solved", iterations=0, refinements=refinements,
+                                  objective=self.objective(x, g), violation=self.violation(x, bounds),
+                                  stationarity=stationarity, active=active,
+                                  _state=(x / self.sx, None, list(zip(names, ys, strict=True)), dict(rho)))
         zs = [np.clip(a, lo, hi) for a, lo, hi in zip(self._a(xs, names), lows, highs, strict=True)]
         self._factorise(rho)
         iterations = 0
@@ -515,10 +533,11 @@ class BoundedQp:
         return {name: np.sign(y).astype(np.int8) for name, y in zip(names, ys, strict=True)}
 
     # ---- the active-set refinement -----------------------------------------------------------------
-    def _refine(self, g: np.ndarray, bounds: QpBounds, names, ys) -> tuple[tuple, int] | None:
-        """``((x, active, stationarity, multipliers), corrections)``: an exact KKT point from ADMM's active set,
-        corrected until it holds; None if it does not settle."""
-        active = self._active_from_duals(names, ys)
+    def _refine(self, g: np.ndarray, bounds: QpBounds, names, ys,
+                initial: dict | None = None) -> tuple[tuple, int] | None:
+        """``((x, active, stationarity, multipliers), corrections)``: an exact KKT point from ADMM's active set (or
+        ``initial``), corrected until it holds; None if it does not settle."""
+        active = self._active_from_duals(names, ys) if initial is None else {k: v.copy() for k, v in initial.items()}
         box = active.get("box", np.zeros(self.n, np.int8)) if self.has_box else None
         rate = active.get("rate", np.zeros(self.n - 1, np.int8)) if self.rate is not None else None
         out = active.get("output", np.zeros(self.n, np.int8)) if self.has_output else None
@@ -760,9 +779,15 @@ class BoundedQp:
 
             p0 = q * H.rmatvec(H.matvec(x0)) + c * x0
             rhs = -np.add.reduceat((p0 + g)[idx], group_starts)
-            diag = c * lengths + q * self.h_norm**2 * 0.5 * lengths
+            if self._reduced_prec is None:
+                self._reduced_prec = self._preconditioner(q, c, 0.0)
+            full = self._reduced_prec
+
+            def precondition(w):  # the circulant preconditioner of the whole system, restricted to the unknowns
+                return np.add.reduceat(full(expand(w))[idx], group_starts)
+
             op = LinearOperator((group_starts.size,) * 2, matvec=reduced, dtype=float)
-            m = LinearOperator((group_starts.size,) * 2, matvec=lambda v: v / diag, dtype=float)
+            m = LinearOperator((group_starts.size,) * 2, matvec=precondition, dtype=float)
             w, info = cg(op, rhs, rtol=1e-12, atol=0.0, maxiter=2000, M=m)
             if info != 0:
                 return None
