@@ -16,6 +16,10 @@ On the bundled injection plant (FMI 2.0) it measures
 3. the **target campaign**: ``target_trials`` trials with the observer at N = ``target_n``, once as is
    and once with BLAS single-threaded (``OPENBLAS_NUM_THREADS=1`` etc. in the child's environment):
    on a loaded machine the BLAS worker threads woken by the vector products compete for the cores;
+5. **constrained norm-optimal ILC** (``constrained_sizes``, issue 23) side by side with the unconstrained
+   norm-optimal law at each N: ``constrained_trials`` trials, ``robust_rounds`` rounds alternating the order,
+   medians of the cost per trial (the trial loop without the design) and of the peak memory; the target is
+   under :data:`TARGET_CONSTRAINED_TRIAL_S` per trial at the largest N;
 4. the **laws for real plants** (``robust_laws``: Q-filtered and model-inverse ILC, designs as given) in
    the campaign table above (their own fitted exponent: O(N log N) per trial above the FFT threshold), and
    at N = ``target_n`` for ``target_trials`` trials side by side with the P law: ``robust_rounds`` rounds,
@@ -55,6 +59,8 @@ TARGET_EXPONENT = 1.2
 TARGET_RUNNER_BARE = 2.0
 TARGET_ROBUST_SECONDS = 10.0
 """The laws for real plants: ``target_trials`` trials at N = ``target_n`` within this wall time."""
+TARGET_CONSTRAINED_TRIAL_S = 1.0
+"""Constrained norm-optimal ILC: cost per trial at the largest of ``constrained_sizes`` (N = 10^4)."""
 STEP_VARIANTS = ("runner_native", "runner_ctypes", "bare_c")
 SINGLE_THREAD_ENV = {name: "1" for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
 
@@ -86,7 +92,9 @@ class ScaleConfig:
     robust_laws : tuple of str
         The laws for real plants measured beside the P law (keys of :data:`smcilc.cosim.bench_common.LAW_TOML`).
     robust_rounds : int
-        Rounds of the side-by-side comparison at ``target_n`` (order alternating; medians).
+        Rounds of the side-by-side comparisons (order alternating; medians).
+    constrained_sizes, constrained_trials : tuple of int, int
+        N and trials of the constrained norm-optimal rows (empty: none).
     """
 
     sizes: tuple[int, ...] = (1000, 10_000, 100_000)
@@ -101,6 +109,8 @@ class ScaleConfig:
     fmi: int = 2
     robust_laws: tuple[str, ...] = ("qfilter", "model_inverse")
     robust_rounds: int = 2
+    constrained_sizes: tuple[int, ...] = (1000, 10_000)
+    constrained_trials: int = 10
 
 
 SCALE = ScaleConfig()
@@ -222,6 +232,31 @@ def _side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
     return rows
 
 
+def _constrained_rows(cfg: ScaleConfig, folder: Path, out) -> list[dict]:
+    """Constrained and unconstrained norm-optimal ILC at each of ``constrained_sizes``, alternating, medians."""
+    laws = ("norm_optimal", "constrained")
+    rows = []
+    for n in cfg.constrained_sizes:
+        runs: dict[str, list[dict]] = {law: [] for law in laws}
+        for r in range(cfg.robust_rounds):
+            for law in laws if r % 2 == 0 else laws[::-1]:
+                runs[law].append(_campaign(cfg, folder, n, law, cfg.constrained_trials))
+        for law in laws:
+            med = {key: float(np.median([run[key] for run in runs[law]]))
+                   for key in ("wall_s", "update_loop_s", "peak_rss_mb")}
+            rows.append({"law": law, "N": n, "per_trial_s": med["update_loop_s"] / cfg.constrained_trials, **med,
+                         "runs": runs[law]})
+    unconstrained = {r["N"]: r for r in rows if r["law"] == "norm_optimal"}
+    print(f"\n== Constrained norm-optimal ILC beside the unconstrained law: {cfg.constrained_trials} trials, "
+          f"{cfg.robust_rounds} alternating rounds, medians ==", file=out)
+    print(table(["law", "N", "per trial", "per trial / unconstrained", "wall", "peak memory", "RMS first -> last"],
+                [[r["law"], str(r["N"]), fmt_time(r["per_trial_s"]),
+                  f"{r['per_trial_s'] / unconstrained[r['N']]['per_trial_s']:.1f}", f"{r['wall_s']:.2f} s",
+                  f"{r['peak_rss_mb']:.0f} MB",
+                  f"{r['runs'][0]['initial_rms']:.3g} -> {r['runs'][0]['final_rms']:.3g}"] for r in rows]), file=out)
+    return rows
+
+
 def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     """Run ``bench --scale``, print its tables and the three closing lines to ``out``; return the numbers.
 
@@ -260,6 +295,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
                                               f"N = {cfg.target_n}", out)
         robust = _side_by_side(cfg, Path(tmp), out) if cfg.robust_laws else {}
+        constrained = _constrained_rows(cfg, Path(tmp), out) if cfg.constrained_sizes else []
 
     def fit(key: str, sizes, laws=cfg.laws) -> dict[str, float]:
         return {law: slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
@@ -282,7 +318,8 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     report.update(campaigns=rows, target=target, target_single_thread_blas=target_1t, exponents=exponents,
                   loop_exponents=loop_exponents, local_exponents=local,
                   scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
-                  robust_laws=robust, robust_loop_exponents=robust_exponents, wall_s=time.perf_counter() - start)
+                  robust_laws=robust, robust_loop_exponents=robust_exponents, constrained=constrained,
+                  wall_s=time.perf_counter() - start)
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
@@ -302,6 +339,12 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
               f"{row['wall_ratio_to_p']:.2f}x the P law's wall time, {row['loop_ratio_to_p']:.2f}x its cost per trial "
               f"(design {row['design_s']:.2f} s)",
               file=out)
+    if constrained:
+        top = max(cfg.constrained_sizes)
+        row = next(r for r in constrained if r["law"] == "constrained" and r["N"] == top)
+        print(f"constrained norm-optimal at N={top}: {fmt_time(row['per_trial_s'])} per trial (< "
+              f"{TARGET_CONSTRAINED_TRIAL_S:g} s: {verdict(row['per_trial_s'] < TARGET_CONSTRAINED_TRIAL_S)}), "
+              f"peak memory {row['peak_rss_mb']:.0f} MB", file=out)
     print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
     print(f"scale exponent time: {exponent:.2f}", file=out)
     print(f"peak memory at N={cfg.target_n}: {peak:.0f} MB", file=out)

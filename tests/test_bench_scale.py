@@ -14,7 +14,7 @@ from smcilc.cosim.cli import main
 from smcilc.cosim.io import dumps
 
 TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
-                   min_block_s=0.0, robust_laws=())
+                   min_block_s=0.0, robust_laws=(), constrained_sizes=())
 
 
 def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
@@ -63,3 +63,19 @@ def test_scale_bench_times_the_laws_for_real_plants_beside_the_p_law():
 def test_scale_and_quick_exclude_each_other(capsys):
     assert main(["bench", "--scale", "--quick"]) == 2
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+@pytest.mark.nightly
+def test_scale_bench_times_constrained_norm_optimal_beside_the_unconstrained_law():
+    config = dataclasses.replace(TINY, constrained_sizes=(60, 240), constrained_trials=3, robust_rounds=2)
+    out = io.StringIO()
+    report = run_scale(out=out, config=config)
+    text = out.getvalue()
+    assert "Constrained norm-optimal ILC beside the unconstrained law: 3 trials, 2 alternating rounds" in text
+    rows = report["constrained"]
+    assert [(r["law"], r["N"]) for r in rows] == [("norm_optimal", 60), ("constrained", 60), ("norm_optimal", 240),
+                                                  ("constrained", 240)]
+    for r in rows:
+        assert len(r["runs"]) == 2 and all(run["trials_run"] == 3 for run in r["runs"])
+        assert r["per_trial_s"] == float(np.median([run["update_loop_s"] for run in r["runs"]])) / 3
+    assert re.search(r"constrained norm-optimal at N=240: .* per trial \(< 1 s: (met|NOT met)\)", text)
