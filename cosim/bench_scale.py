@@ -51,7 +51,7 @@ import numpy as np
 from smcilc.cosim.bench_common import LAW_TOML, fmt_time, reps_for, slope, table, timed
 from smcilc.cosim.io import dumps, loads
 
-__all__ = ["SCALE", "ScaleConfig", "run_scale"]
+__all__ = ["SCALE", "ScaleConfig", "constrained_rows", "run_scale"]
 
 TARGET_SECONDS = 60.0
 TARGET_MEMORY_MB = 1024.0
@@ -232,7 +232,7 @@ def _side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
     return rows
 
 
-def _constrained_rows(cfg: ScaleConfig, folder: Path, out) -> list[dict]:
+def constrained_rows(cfg: ScaleConfig, folder: Path, out) -> list[dict]:
     """Constrained and unconstrained norm-optimal ILC at each of ``constrained_sizes``, alternating, medians."""
     laws = ("norm_optimal", "constrained")
     rows = []
@@ -295,7 +295,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
                                               f"N = {cfg.target_n}", out)
         robust = _side_by_side(cfg, Path(tmp), out) if cfg.robust_laws else {}
-        constrained = _constrained_rows(cfg, Path(tmp), out) if cfg.constrained_sizes else []
+        constrained = constrained_rows(cfg, Path(tmp), out) if cfg.constrained_sizes else []
 
     def fit(key: str, sizes, laws=cfg.laws) -> dict[str, float]:
         return {law: slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)

@@ -133,15 +133,22 @@ def test_rate_limit_is_respected_and_reaches_the_best_feasible_error(saturating_
     assert result.manifest["gains"]["constraints"]["sources"]["du_max"] == "given"
 
 
-def test_projected_p_type_stays_in_range(saturating_fmu, tmp_path):
-    result = run_campaign(load_scenario(_scenario(tmp_path, saturating_fmu, 'kind = "p"\ngamma = 2.0\nproject = true',
-                                                  trials=6)), in_process=True)
+@pytest.mark.parametrize(("law", "name"), [('kind = "p"\ngamma = 2.0', "p"), ('kind = "qfilter"', "qfilter")])
+def test_projected_laws_stay_in_range_and_do_not_beat_the_best_feasible_error(saturating_fmu, tmp_path, law, name):
+    from scipy.optimize import lsq_linear
+
+    result = run_campaign(load_scenario(_scenario(tmp_path, saturating_fmu, law + "\nproject = true", trials=6)),
+                          in_process=True)
     u = result.signals["u"]
     assert np.max(np.abs(u)) == pytest.approx(U_MAX, abs=1e-15)  # clipped: exactly at the bound where it would leave
     assert np.all(result.metrics["bound_violation"] == 0.0)
-    law = result.manifest["law"]
-    assert law["law"] == "p" and law["projection"]["heuristic"] is True and law["projection"]["max_projection"] > 0
+    record = result.manifest["law"]
+    assert record["law"] == name and record["projection"]["heuristic"] is True
+    assert record["projection"]["max_projection"] > 0
     assert "projected onto them (a heuristic)" in run_summary(result)
+    H, y_d = _plant_matrix(N), result.signals["y_d"]
+    best_rms = _rms(y_d - H @ lsq_linear(H, y_d, bounds=(-U_MAX, U_MAX), method="bvls", tol=1e-14).x)
+    assert result.metrics["rms"][-1] > 1.01 * best_rms  # the heuristic stalls above it (measured: 6 % for qfilter)
 
 
 def test_output_bounds_no_input_can_meet_are_bad_input(saturating_fmu, tmp_path, capsys):
