@@ -27,8 +27,9 @@ LAW_TOML = {
     'q_cutoff = 0.5\n',
     "model_inverse": '[law]\nkind = "model_inverse"\nlearning_rate = 0.5\n',
     # constrained norm-optimal ILC (issue 23): the norm-optimal law above with a box the unconstrained law leaves
-    # on this plant (its largest input is about 160 at N = 1000: measured; the bound is chosen to bind)
-    "constrained": '[law]\nkind = "norm_optimal"\nq_weight = 1.0\nr_weight = 1e-6\nu_min = -120.0\nu_max = 120.0\n',
+    # on this plant (its input lies within +-17 but for a spike of 160 at N = 1000, measured; +-15 is chosen so
+    # that about a quarter of the samples are at a bound: 250-290 of 1000 per trial)
+    "constrained": '[law]\nkind = "norm_optimal"\nq_weight = 1.0\nr_weight = 1e-6\nu_min = -15.0\nu_max = 15.0\n',
 }
 
 

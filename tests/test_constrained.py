@@ -16,6 +16,10 @@ from smcilc.cosim.campaign import run_campaign, write_results
 from smcilc.cosim.cli import main
 from smcilc.cosim.constrained_design import campaign_bounds
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.ilc.constrained import ConstrainedNormOptimalIlc, InputBounds, ProjectedLaw
+from smcilc.cosim.ilc.filtered_laws import QFilterIlc
+from smcilc.cosim.ilc.fir import Fir, zero_phase_lowpass
+from smcilc.cosim.ilc.laws import PIlc
 from smcilc.cosim.scenario import ScenarioError, load_scenario
 from smcilc.cosim.summary import run_summary
 from smcilc.optim.constrained_checks import ConstrainedRecord, check_bounds_respected, constrained_checks
@@ -241,3 +245,42 @@ def test_certificate_of_the_saturating_campaigns(saturating_runs):
     record = ConstrainedRecord(q=1.0, r=1e-4, s=0.0, u_min=bounds["u_min"], u_max=bounds["u_max"])
     check = check_bounds_respected(H, None, free.signals["e"], free.signals["u"], record)
     assert check.status == "fail" and check.values["max_violation"] > 3.0
+
+
+def _resumes_bit_for_bit(make, updates=4):
+    """The law rebuilt from its state after every cut gives the uninterrupted updates, byte for byte (the errors:
+    the law run on the lifted model of the saturating actuator inside its range, e_k = y_d - H u_k)."""
+    H = _plant_matrix(N)
+    y_d = 1.3 * np.sin(2 * np.pi * np.arange(1, N + 1) / N)
+    reference, u, errors, expected = make(), np.zeros(N), [], []
+    for _ in range(updates):
+        errors.append(y_d - H @ u)
+        du = reference.update(errors[-1]).du
+        expected.append(du.tobytes())
+        u = u + du
+    for cut in range(1, updates):
+        law = make()
+        for e in errors[:cut]:
+            law.update(e)
+        resumed = make()
+        resumed.restore(law.state())
+        assert [resumed.update(e).du.tobytes() for e in errors[cut:]] == expected[cut:], cut
+
+
+def test_constrained_and_projected_laws_resume_bit_for_bit():
+    H = _plant_matrix(N)
+    y_d = 1.3 * np.sin(2 * np.pi * np.arange(1, N + 1) / N)
+    _resumes_bit_for_bit(lambda: ConstrainedNormOptimalIlc(H, 1.0, 1e-3, bounds=InputBounds(-0.8, 0.8)))
+    _resumes_bit_for_bit(lambda: ConstrainedNormOptimalIlc(H, 1.0, 1e-3, 0.01, y_d=y_d,
+                                                           bounds=InputBounds(-0.8, 0.8, rate=0.2, y_upper=0.7)))
+    _resumes_bit_for_bit(lambda: ProjectedLaw(PIlc(0.8), InputBounds(-0.8, 0.8, rate=0.3), N))
+    q = zero_phase_lowpass(2, 0.4, N)
+    _resumes_bit_for_bit(lambda: ProjectedLaw(QFilterIlc(N, q, Fir((0.3, 0.1), 1)), InputBounds(-0.8, 0.8), N))
+
+
+def test_a_constrained_law_that_forgets_its_input_is_caught():
+    class Forgetful(ConstrainedNormOptimalIlc):
+        trial_state = ("solves",)
+
+    with pytest.raises(AssertionError):
+        _resumes_bit_for_bit(lambda: Forgetful(_plant_matrix(N), 1.0, 1e-3, bounds=InputBounds(-0.8, 0.8)), updates=3)

@@ -235,9 +235,37 @@ class ConstrainedNormOptimalIlc(IlcLaw):
         g, out = self._qp_terms(np.asarray(e, dtype=float))
         return self._qp.solve(g, out).status
 
+    def state(self) -> dict:
+        """The base state plus the warm start (the last solution, its active set, multipliers and ADMM's rho), so
+        that a resumed campaign solves the next QP from the same start: bit for bit."""
+        out = super().state()
+        warm = self._warm if self._warm is not None and self._warm._state is not None else None
+        out["warm_status"] = "" if warm is None else warm.status
+        if warm is not None:
+            xs, _, ys, rho = warm._state
+            out["warm_x"], out["warm_xs"] = warm.x.copy(), xs.copy()
+            out["warm_stationarity"], out["warm_iterations"] = warm.stationarity, warm.iterations
+            for name, y in ys:
+                out[f"warm_y_{name}"] = y.copy()
+                out[f"warm_rho_{name}"] = rho.get(name)
+            for name, a in warm.active.items():
+                out[f"warm_active_{name}"] = a.astype(float)
+        return out
+
     def restore(self, state: dict) -> None:
         super().restore(state)
-        self._warm = None  # the multipliers are not kept; the solve starts from the last input
+        self._warm = None
+        if state.get("warm_status"):
+            names = [n for n in ("box", "rate", "output") if f"warm_y_{n}" in state]
+            ys = [(n, np.asarray(state[f"warm_y_{n}"], dtype=float)) for n in names]
+            rho = {n: state[f"warm_rho_{n}"] for n in names if state.get(f"warm_rho_{n}") is not None}
+            active = {n: np.asarray(state[f"warm_active_{n}"]).astype(np.int8) for n in ("box", "rate", "output")
+                      if f"warm_active_{n}" in state}
+            x = np.asarray(state["warm_x"], dtype=float)
+            self._warm = QpSolution(x=x, status=state["warm_status"], iterations=int(state["warm_iterations"]),
+                                    refinements=0, objective=float("nan"), violation=float("nan"),
+                                    stationarity=float(state["warm_stationarity"]), active=active,
+                                    _state=(np.asarray(state["warm_xs"], dtype=float), None, ys, rho))
 
     def qp_problem(self) -> dict:
         """The QP's data as plain values: weights, bounds and structure (for the manifest and the certificate)."""
@@ -269,7 +297,7 @@ class ProjectedLaw(IlcLaw):
         Trial length.
     """
 
-    trial_state = ("u_k", "inner_state", "projections")
+    trial_state = ("u_k", "projections")
 
     def __init__(self, inner: IlcLaw, bounds: InputBounds, n: int) -> None:
         super().__init__()
@@ -290,13 +318,13 @@ class ProjectedLaw(IlcLaw):
             identity = ToeplitzOperator(np.eye(1, self.n).ravel())
             self._qp = BoundedQp(identity, 1.0, 1.0, lo, hi, rate=bounds.rate)
 
-    @property
-    def inner_state(self) -> dict:
-        return self.inner.state()
+    def state(self) -> dict:
+        """The projection's state and the inner law's, flat (``inner.<name>``: a checkpoint keeps arrays apart)."""
+        return {**super().state(), **{f"inner.{k}": v for k, v in self.inner.state().items()}}
 
-    @inner_state.setter
-    def inner_state(self, value: dict) -> None:
-        self.inner.restore(value)
+    def restore(self, state: dict) -> None:
+        super().restore(state)
+        self.inner.restore({k[len("inner."):]: v for k, v in state.items() if k.startswith("inner.")})
 
     def project(self, v: np.ndarray) -> np.ndarray:
         """The nearest input to ``v`` within the bounds."""
