@@ -217,6 +217,7 @@ class BoundedQp:
         self._factor = None
         self._cg_x = None
         self._reduced_prec = None
+        self._eq_start = None  # where the matrix-free equality solves of one solve() start (deterministic per call)
 
     # ---- the scaled problem ----------------------------------------------------------------------
     def _p(self, xs: np.ndarray) -> np.ndarray:
@@ -353,6 +354,7 @@ class BoundedQp:
         bounds = bounds or QpBounds()
         g = np.asarray(g, dtype=float)
         gs = g * self.sx / self.cost_scale
+        self._eq_start = None if warm is None else warm.x
         blocks = self._blocks(bounds)
         names = [b[0] for b in blocks]
         lows = [b[1] for b in blocks]
@@ -788,10 +790,13 @@ class BoundedQp:
 
             op = LinearOperator((group_starts.size,) * 2, matvec=reduced, dtype=float)
             m = LinearOperator((group_starts.size,) * 2, matvec=precondition, dtype=float)
-            w, info = cg(op, rhs, rtol=1e-12, atol=0.0, maxiter=2000, M=m)
+            # CG starts from the last point of this solve (the previous trial's solution first): a few rows differ
+            w0 = None if self._eq_start is None else np.add.reduceat((self._eq_start - x0)[idx], group_starts) / lengths
+            w, info = cg(op, rhs, x0=w0, rtol=1e-12, atol=0.0, maxiter=2000, M=m)
             if info != 0:
                 return None
             x = expand(w) + x0
+            self._eq_start = x
         grad = q * H.rmatvec(H.matvec(x)) + c * x + g
         return self._multipliers(x, grad, run_of, keep_box, rate, out, out_rows, np.zeros(0), g)
 
