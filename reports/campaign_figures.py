@@ -35,6 +35,7 @@ from smcilc.reports.results import CampaignData
 __all__ = [
     "LAW_COLORS",
     "campaign_colors",
+    "input_figure",
     "observer_figure",
     "output_figure",
     "rms_figure",
@@ -300,6 +301,58 @@ def observer_figure(
     _style_axes(ax, title, "Iteration k", "RMS($\\theta_k - \\hat{\\theta}_k$)", log_y)
     ax.legend(loc="best", fontsize="small", framealpha=0.9)
     return fig
+
+
+def input_figure(campaign: CampaignData, iterations: Sequence[int], title: str) -> Figure:
+    """The learned input ``u_k`` at selected trials with the campaign's input bounds (constrained ILC).
+
+    Parameters
+    ----------
+    campaign : CampaignData
+        A campaign with signals; its bounds are ``manifest["gains"]["constraints"]`` (``u_min``, ``u_max``; drawn
+        as dotted lines, labelled with where they came from and whether the law enforced them).
+    iterations : sequence of int
+        Trial indices k (0-based), one line each.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Figure
+        One axes: ``u_k`` against the sample index, the bounds as horizontal lines.
+
+    Raises
+    ------
+    ValueError
+        If no iteration is given or one is outside the campaign's trials.
+    """
+    ks = [int(k) for k in iterations]
+    if not ks:
+        raise ValueError("input_figure needs at least one iteration")
+    for k in ks:
+        if not 0 <= k < campaign.n_trials:
+            raise ValueError(f"iteration {k} is outside campaign {campaign.label!r} (k = 0..{campaign.n_trials - 1})")
+    fig, ax = _single_axes()
+    u = campaign.signals["u"]
+    samples = np.arange(u.shape[1])
+    palette = _line_colors(len(ks))
+    for k, color in zip(ks, palette, strict=True):
+        ax.plot(samples, u[k], color=color, linewidth=LINE_WIDTH, label=f"u$_{{{k}}}$")
+    bounds = (campaign.manifest.get("gains") or {}).get("constraints") or {}
+    for key in ("u_min", "u_max"):
+        if bounds.get(key) is not None:
+            source = bounds.get("sources", {}).get(key, "")
+            ax.axhline(bounds[key], color="black", linestyle=":", linewidth=1.2, label=f"{key} = {bounds[key]:g} "
+                       f"({source})" if source else f"{key} = {bounds[key]:g}")
+    _style_axes(ax, title, "Sample t", _with_unit("Input u", [campaign], "input_unit"), False)
+    ax.legend(loc="best", fontsize="x-small", framealpha=0.9)
+    return fig
+
+
+def _line_colors(n: int) -> list[str]:
+    """``n`` distinct line colours (the laws' palette, then the others)."""
+    base = [*LAW_COLORS.values(), *OTHER_COLORS]
+    return [base[i % len(base)] for i in range(n)]
 
 
 def save_figure(fig: Figure, path: str | Path) -> Path:

@@ -111,6 +111,16 @@ def test_unconstrained_ilc_leaves_the_range_and_stalls_constrained_reaches_the_b
     np.testing.assert_array_equal(data.metrics["active_constraints"], constrained.metrics["active_constraints"])
     header = (tmp_path / "set" / "metrics.csv").read_text().splitlines()[0]
     assert header.endswith(",observer_rms_error,bound_violation,active_constraints")
+    from smcilc.reports.campaign_figures import input_figure
+
+    ax = input_figure(data, [0, data.n_trials - 1], "learned input").axes[0]
+    bound_lines = [line for line in ax.get_lines() if line.get_linestyle() == ":"]
+    assert sorted(float(line.get_ydata()[0]) for line in bound_lines) == [-U_MAX, U_MAX]
+    assert all("declared" in line.get_label() for line in bound_lines)
+    np.testing.assert_array_equal(ax.get_lines()[1].get_ydata(), u[-1])
+    no_bounds = load_campaign(write_results(constrained, tmp_path / "nb"))
+    no_bounds.manifest["gains"].pop("constraints")
+    assert not [line for line in input_figure(no_bounds, [0], "x").axes[0].get_lines() if line.get_linestyle() == ":"]
 
 
 def test_rate_limit_is_respected_and_reaches_the_best_feasible_error(saturating_fmu, tmp_path):
