@@ -183,15 +183,9 @@ def _answer_rows(certificate) -> list[list[str]]:
 
 
 def _growth_line(certificate) -> str:
-    g = certificate.answers["transient_growth"]
-    if g.get("trial") is None:
-        return ("transient growth: unbounded (the learning diverges)" if g["factor"] == float("inf")
-                else "transient growth: not applicable")
-    if g.get("upper_bound"):
-        return (f"transient growth: ||(I - gamma H)^k||_2 <= {g['factor']:.4g} for every k (bound from the Markov "
-                f"parameters, largest at trial {g['trial']})")
-    return (f"transient growth: max_k ||(I - gamma H)^k||_2 = {g['factor']:.4g} at trial {g['trial']}"
-            + (" (lower bound)" if g.get("lower_bound") else ""))
+    from smcilc.optim.growth import describe_growth
+
+    return "transient growth: " + describe_growth(certificate.answers["transient_growth"])
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -223,9 +217,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
     print()
     print(format_table(["answer", "", "", "decided by"], _answer_rows(certificate)))
     print(_growth_line(certificate))
+    law = certificate.law
+    floor = law.get("error_floor") or {}
+    print(f"law: {law['update']}\nscope: {law['scope']}")
+    if floor.get("rms"):
+        print(f"converged error floor: RMS {floor['rms']:.4g} ({floor['over_initial']:.3g} x the initial; {floor['how']})")
     verdict = "PASS" if certificate.passed else "FAIL (" + "; ".join(certificate.failures()) + ")"
-    print(f"\n{scenario.name}: gamma = {data.gamma:.6g}" + ("" if data.l is None else f", l = {data.l:.6g}")
-          + f"; required {', '.join(certificate.required)}: {verdict}")
+    gains = ("" if data.gamma is None else f": gamma = {data.gamma:.6g}") + ("" if data.l is None else f", l = {data.l:.6g}")
+    print(f"\n{scenario.name} ({data.law}){gains}; required {', '.join(certificate.required)}: {verdict}")
     print(f"certificate: {cert_path} (arrays: {out / 'arrays.npz'})\nreport:      {out / 'report.html'}")
     return 0 if certificate.passed else 1
 
@@ -415,14 +414,18 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     rep.set_defaults(func=cmd_reproduce)
 
-    ver = sub.add_parser("verify", help="verify a scenario's gains with CasADi: certificate.json and report.html",
-                         description="Co-simulate the scenario, then check its gains: optimal (closed form (32) "
-                                     "vs CasADi/ipopt), converges (Theorem 1, diagonal vs matrix powers), "
-                                     "monotone (||I - gamma H|| < 1), well-posed design, co-simulation consistent "
-                                     "(predicted vs co-simulated error), the paper's conditions as printed. Exit 0 "
-                                     "if every required answer is yes (default: optimal, converges, well_posed, "
-                                     "cosim_consistent; set [verify] require = [...] in the scenario), 1 otherwise, "
-                                     "2 for bad input. --recheck recomputes a saved certificate without the FMU.")
+    ver = sub.add_parser("verify", help="certify a scenario's law and campaign: certificate.json and report.html",
+                         description="Co-simulate the scenario, then certify the law that ran (every law, from its "
+                                     "trial map M): optimal (gamma-laws: closed form (32) vs CasADi/ipopt for the law "
+                                     "that runs), converges (rho(M) < 1; Theorem 1 for the gamma-laws), monotone "
+                                     "(||M||_2 < 1), learns (the campaign reached [verify] tolerance, default 1e-3 of "
+                                     "its initial RMS, and never exceeded growth_bound, default 10 x), well-posed "
+                                     "design, co-simulation consistent (every trial follows H and the law), the "
+                                     "paper's conditions as printed. Exit 0 if every required answer is yes (default: "
+                                     "optimal (gamma-laws), converges, learns, well_posed, cosim_consistent; set "
+                                     "[verify] require = [...] in the scenario) and the campaign did not end above its "
+                                     "initial RMS, 1 otherwise, 2 for bad input. --recheck recomputes a saved "
+                                     "certificate without the FMU.")
     ver.add_argument("scenario", nargs="?", help="scenario TOML file or bundled scenario name")
     ver.add_argument("--recheck", metavar="CERTIFICATE", help="recompute DIR/certificate.json from DIR/arrays.npz "
                                                                "(sha256 verified); exit 0 only if every status "

@@ -49,7 +49,9 @@ Format (every key is documented in the README, section "Scenario format")::
     l = "auto"                          # number, or auto (Theorem 3)
 
     [verify]                            # optional: what `smcilc verify` requires for exit 0
-    require = ["optimal", "converges", "well_posed", "cosim_consistent"]   # the default
+    require = ["optimal", "converges", "learns", "well_posed", "cosim_consistent"]   # the default (gamma-laws)
+    tolerance = 1e-3                    # learns: reach this fraction of the initial RMS (above a law's floor)
+    growth_bound = 10.0                 # learns: the RMS may never exceed this multiple of the initial RMS
 """
 
 from __future__ import annotations
@@ -73,9 +75,12 @@ LAW_KINDS = ("p", "armstrong", "smc", "norm_optimal")
 SWITCHING = ("lyapunov", "boundary_layer")
 Z0_KINDS = ("zero", "k_e0")
 GAMMA_RULES = ("auto", "proposed")
-VERIFY_ANSWERS = ("optimal", "converges", "monotone", "well_posed", "cosim_consistent", "paper_conditions")
+VERIFY_ANSWERS = ("optimal", "converges", "monotone", "learns", "well_posed", "cosim_consistent", "paper_conditions")
 """The certificate's answers (``smcilc.optim.answers.ANSWERS``; cosim may not import optim, a test keeps them equal)."""
-VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "well_posed", "cosim_consistent")
+VERIFY_DEFAULT_REQUIRE = ("optimal", "converges", "learns", "well_posed", "cosim_consistent")
+"""The default of a gamma-law (p, smc, armstrong); other laws drop ``optimal`` (they have no gain optimum)."""
+VERIFY_DEFAULT_TOLERANCE = 1e-3
+VERIFY_DEFAULT_GROWTH_BOUND = 10.0
 PLANT_KINDS = ("auto", "cs", "me")
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
 RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
@@ -90,7 +95,7 @@ _KEYS = {
     "disturbance": {"kind", "seed", "csv", "column"},
     "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
     "observer": {"gains", "z0", "l"},
-    "verify": {"require"},
+    "verify": {"require", "tolerance", "growth_bound"},
 }
 
 
@@ -171,9 +176,16 @@ class ObserverConfig:
 
 @dataclass(frozen=True)
 class VerifyConfig:
-    """``[verify]``: the answers ``smcilc verify`` requires to be ``yes`` for exit status 0."""
+    """``[verify]``: what ``smcilc verify`` requires for exit status 0.
 
-    require: tuple[str, ...] = VERIFY_DEFAULT_REQUIRE
+    ``require`` None means the law's default (:data:`VERIFY_DEFAULT_REQUIRE`, without ``optimal`` for a law
+    that has no gain optimum); ``tolerance`` and ``growth_bound`` decide the ``learns`` answer (fractions and
+    multiples of the campaign's initial RMS).
+    """
+
+    require: tuple[str, ...] | None = None
+    tolerance: float = VERIFY_DEFAULT_TOLERANCE
+    growth_bound: float = VERIFY_DEFAULT_GROWTH_BOUND
 
 
 @dataclass(frozen=True)
@@ -406,15 +418,19 @@ def _observer(r: _Reader, t: dict | None, horizon: int) -> ObserverConfig | None
 
 
 def _verify(r: _Reader, t: dict | None) -> VerifyConfig:
-    if t is None or "require" not in t:
+    if t is None:
         return VerifyConfig()
-    req = t["require"]
-    if not isinstance(req, list) or not all(isinstance(x, str) for x in req):
-        raise r.fail("verify.require", f"expected a list of answer names, found {req!r}")
-    bad = [x for x in req if x not in VERIFY_ANSWERS]
-    if bad:
-        raise r.fail("verify.require", f"unknown answer {bad[0]!r}; allowed: {', '.join(VERIFY_ANSWERS)}")
-    return VerifyConfig(require=tuple(req))
+    req = t.get("require")
+    if req is not None:
+        if not isinstance(req, list) or not all(isinstance(x, str) for x in req):
+            raise r.fail("verify.require", f"expected a list of answer names, found {req!r}")
+        bad = [x for x in req if x not in VERIFY_ANSWERS]
+        if bad:
+            raise r.fail("verify.require", f"unknown answer {bad[0]!r}; allowed: {', '.join(VERIFY_ANSWERS)}")
+        req = tuple(req)
+    tolerance = r.number(t, "tolerance", "verify", low=0.0, default=VERIFY_DEFAULT_TOLERANCE)
+    growth = r.number(t, "growth_bound", "verify", low=1.0, open_low=False, default=VERIFY_DEFAULT_GROWTH_BOUND)
+    return VerifyConfig(require=req, tolerance=tolerance, growth_bound=growth)
 
 
 def apply_overrides(data: dict, overrides: Mapping[str, object], origin: str) -> dict:

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.campaign import CampaignResult
+from smcilc.cosim.errors import InputError
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.identify import AlignedPlant
 from smcilc.cosim.scenario import Scenario, ScenarioError
@@ -18,7 +19,7 @@ from smcilc.cosim.signals import Disturbance
 from smcilc.fmus.build import sha256_file
 
 MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
-VERIFIABLE_LAWS = ("smc", "p", "armstrong")
+GAMMA_LAWS = ("smc", "p", "armstrong")
 DENSE_CERTIFICATE_MAX_N = 500
 """Up to this N a Toeplitz H is certified as a dense matrix (exact norms and matrix powers); above it
 from its Markov parameters (``smcilc.optim.structured``: O(N) data, bounds where the dense checks are exact)."""
@@ -26,10 +27,7 @@ LINEAR_PHASES = ("sliding", "linear")
 
 
 def check_verifiable(scenario: Scenario, path: Path) -> None:
-    """Refuse laws the paper's theorems do not apply to (no learning gain gamma)."""
-    if scenario.law.kind not in VERIFIABLE_LAWS:
-        raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
-                            f"(smc, p, armstrong); {scenario.law.kind!r} has no learning gain gamma")
+    """Refuse what no certificate can be computed for (every law that runs can be verified)."""
     if scenario.trials < 2:
         raise ScenarioError(f"{path}: key 'trials': verify needs at least 2 trials (the co-simulated e1 is "
                             f"compared with the prediction), found {scenario.trials}")
@@ -40,7 +38,7 @@ def check_verifiable(scenario: Scenario, path: Path) -> None:
                                 "certificate's float64 arithmetic (squares of gain x H x error) overflows")
 
 
-def design_law(scenario: Scenario, gains: dict) -> str | None:
+def design_law(kind: str, gains: dict) -> str | None:
     """The law whose predicted error the campaign's gains minimise (``None``: explicit gains).
 
     Mirrors :func:`smcilc.cosim.campaign.design`: ``gamma = "auto"`` designs each law for its own direction,
@@ -50,7 +48,31 @@ def design_law(scenario: Scenario, gains: dict) -> str | None:
     source = gains.get("gamma_source")
     if source == "proposed":
         return "smc"
-    return scenario.law.kind if source == "auto" else None
+    return kind if source == "auto" else None
+
+
+def trial_map(law: dict) -> dict:
+    """The law's ``trial_map`` record (the contract between the laws and the certificate, CONTRACT-18).
+
+    A law that records it is taken as recorded; for the laws of this version that predate the record
+    it is derived from their parameters (``gamma e``; norm-optimal ``q, r`` with ``s = 0``).
+
+    Raises
+    ------
+    InputError
+        For a law that records no trial map and is not one of those.
+    """
+    if law.get("trial_map") is not None:
+        return law["trial_map"]
+    kind = law.get("law")
+    if kind in GAMMA_LAWS:
+        gain = {"taps": [float(law["gamma"])], "center": 0}
+        record = {"form": "filter", "Q": {"taps": [1.0], "center": 0}, "L": gain}
+        return {**record, "nonlinear": True} if kind != "p" else record
+    if kind == "norm_optimal":
+        return {"form": "norm_optimal", "q_weight": float(law["q_weight"]), "r_weight": float(law["r_weight"]),
+                "s_weight": 0.0}
+    raise InputError(f"the {kind!r} law records no trial_map in its parameters: nothing to certify")
 
 
 def linear_from(phases: np.ndarray) -> int | None:
@@ -93,19 +115,27 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     theta, theta_note = _theta(result)
     observer = result.manifest["law"]["observer"]
     structured = ident.structure == "toeplitz" and ident.H.n > DENSE_CERTIFICATE_MAX_N
+    law_record = result.manifest["law"]
+    kind = law_record.get("law", law.kind)
+    gamma_law = kind in GAMMA_LAWS
     kwargs = dict(
         H=ident.H.markov if structured else ident.H.toarray(),
-        e0=sig["e"][0], law=law.kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
+        e0=sig["e"][0], law=kind, gamma=gains["gamma"] if gamma_law else None,
+        alpha=law.alpha if gamma_law else None, rho=law.rho if gamma_law else None,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
-        design_law=design_law(scenario, gains), e=sig["e"], u=sig["u"], theta=theta,
+        design_law=design_law(kind, gains) if gamma_law else None, e=sig["e"], u=sig["u"], theta=theta,
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),
         identification={"superposition_rel_error": ident.superposition_error,
                         "prediction_rel_error": ident.prediction_error,
+                        "superposition_threshold": ident.superposition_threshold,
+                        "prediction_threshold": ident.prediction_threshold,
                         "repeatability_max_abs": ident.repeatability, "amplitude": ident.amplitude,
                         **({"shifted_impulse_rel_error": max(ident.toeplitz_error, ident.causality_error)}
                            if ident.structure == "toeplitz" else {})},
         scenario=scenario.name,
         hashes={"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)},
+        trial_map=trial_map(law_record), tolerance=scenario.verify.tolerance,
+        growth_bound=scenario.verify.growth_bound,
     )
     if observer is not None:
         kwargs.update(K=np.asarray(observer["gains"], dtype=float), z0=np.asarray(observer["z0"], dtype=float),

@@ -3,10 +3,12 @@
 Files (:meth:`Certificate.save`)
 --------------------------------
 ``certificate.json``
-    ``format_version`` (2), ``passed`` (every required answer is ``yes``), ``required``,
-    ``answers`` (:mod:`smcilc.optim.answers`, plus ``transient_growth``), ``margins``, ``cosim``
-    (the co-simulated RMS trend), ``inputs`` (every scalar input, the SHA-256 and shape of
-    every array, ``inputs_sha256`` over both, library versions) and ``checks``.
+    ``format_version`` (3), ``passed`` (every required answer is ``yes``, and the campaign did not end
+    above its initial RMS), ``required``, ``answers`` (:mod:`smcilc.optim.answers`, plus
+    ``transient_growth``), ``law`` (the trial map certified, what the theorems hold for, the converged
+    error floor, the ``learns`` settings), ``margins``, ``cosim`` (the co-simulated RMS trend), ``inputs``
+    (every scalar input, the SHA-256 and shape of every array, ``inputs_sha256`` over both, library
+    versions) and ``checks``.
     Non-finite floats are the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON).
 ``arrays.npz``
     The arrays the checks were computed from (:data:`smcilc.optim.data.ARRAY_FIELDS`), no pickles.
@@ -28,23 +30,32 @@ import casadi as ca
 import numpy as np
 
 from smcilc.fmus.atomic import write_text_atomic
+from numpy.typing import NDArray
+
 from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
-from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, validate_required
+from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, default_required, validate_required
 from smcilc.optim.check import Check, from_jsonable, not_applicable, to_jsonable
 from smcilc.optim.data import VerificationData, array_sha256, inputs_digest
-from smcilc.optim.powers import MatrixPowers, TransientGrowth, transient_growth
+from smcilc.optim.growth import TransientGrowth, dense_growth, toeplitz_growth
+from smcilc.optim.map_checks import (
+    CONVERGENCE,
+    FREQUENCY,
+    MAP_MONOTONE,
+    check_convergence_map,
+    check_frequency_map,
+    check_monotone_map,
+    check_well_posed_map,
+    error_floor,
+)
+from smcilc.optim.powers import MatrixPowers
 from smcilc.optim.problem import PredictedRmsProblem
 from smcilc.optim.structured import predicted_rms_problem
-from smcilc.optim.structured_checks import (
-    check_monotone_structured,
-    check_theorem1_structured,
-    powers_of,
-    transient_growth_structured,
-)
+from smcilc.optim.structured_checks import check_monotone_structured, check_theorem1_structured, powers_of
+from smcilc.optim.trial_map import LiftedMap, TrialMap
 
 __all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "problem_for", "recheck", "verify"]
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 ARRAYS_FILE = "arrays.npz"
 
 
@@ -67,6 +78,9 @@ class Certificate:
         verdicts.
     cosim : dict or None
         Co-simulated RMS trend (:func:`smcilc.optim.cosim_checks.cosim_outcome`).
+    law : dict
+        The law certified: ``name``, ``trial_map``, ``update``, ``scope`` (what the theorems hold for),
+        ``linear_plant``, ``error_floor`` and the ``learning`` settings.
     """
 
     inputs: dict[str, Any]
@@ -75,15 +89,20 @@ class Certificate:
     required: tuple[str, ...] = DEFAULT_REQUIRED
     margins: dict[str, Any] = field(default_factory=dict)
     cosim: dict[str, Any] | None = None
+    law: dict[str, Any] = field(default_factory=dict)
 
     @property
     def passed(self) -> bool:
-        """True iff every required answer is ``yes`` (``n/a`` and ``undecided`` are not)."""
-        return all(self.answers[name]["answer"] == YES for name in self.required)
+        """True iff every required answer is ``yes`` and the campaign did not end above its initial RMS."""
+        return not self.failures()
 
     def failures(self) -> list[str]:
-        """Required answers that are not ``yes``, as ``"name: answer"``."""
-        return [f"{n}: {self.answers[n]['answer']}" for n in self.required if self.answers[n]["answer"] != YES]
+        """Required answers that are not ``yes`` (``"name: answer"``), and a campaign that ended worse than it began."""
+        out = [f"{n}: {self.answers[n]['answer']}" for n in self.required if self.answers[n]["answer"] != YES]
+        ratio = (self.cosim or {}).get("final_over_initial")
+        if isinstance(ratio, float) and ratio > 1.0:
+            out.append(f"campaign: final RMS {ratio:.3g} x the initial")
+        return out
 
     def check(self, name: str) -> Check:
         """The check called ``name``."""
@@ -101,6 +120,7 @@ class Certificate:
             "answers": to_jsonable(self.answers),
             "margins": to_jsonable(self.margins),
             "cosim": to_jsonable(self.cosim),
+            "law": to_jsonable(self.law),
             "inputs": to_jsonable(self.inputs),
             "checks": [c.to_dict() for c in self.checks],
         }
@@ -125,7 +145,8 @@ class Certificate:
         try:
             return cls(inputs=from_jsonable(d["inputs"]), checks=[Check.from_dict(c) for c in d["checks"]],
                        answers=from_jsonable(d["answers"]), required=validate_required(d["required"]),
-                       margins=from_jsonable(d["margins"]), cosim=from_jsonable(d["cosim"]))
+                       margins=from_jsonable(d["margins"]), cosim=from_jsonable(d["cosim"]),
+                       law=from_jsonable(d["law"]))
         except KeyError as exc:
             raise ValueError(f"certificate has no {exc.args[0]!r} section") from None
 
@@ -150,68 +171,213 @@ class Certificate:
 
 
 def problem_for(data: VerificationData, law: str | None = None) -> PredictedRmsProblem:
-    """The predicted-RMS problem of ``law`` on the data's trial 0 (default: the design law, else the law run).
+    """The predicted-RMS problem of a gamma-law on the data's trial 0 (default: the law that ran).
 
-    The law that ran keeps its phase mode; another design law is taken in its reaching form.
+    The law that ran keeps its phase mode; another law (the design law of a convention) is taken in its
+    reaching form.
     """
-    law = law or data.design_law or data.law
+    law = law or data.law
     mode = data.mode if law == data.law else "reaching"
     return predicted_rms_problem(data.H, data.e0, law=law, alpha=data.alpha, rho=data.rho, mode=mode, K=data.K,
                                  z0=data.z0)
 
 
-def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAULT_REQUIRED) -> Certificate:
+OPTIMUM = "optimum: closed form (32) vs CasADi/ipopt"
+GAINS_USED = "gains used are the predicted-RMS optimum"
+CONVENTION = "gains follow the design law's optimum (a convention, not an optimum of the law that runs)"
+
+
+def _gain_checks(data: VerificationData) -> tuple[list[Check], PredictedRmsProblem | None]:
+    """optimal / well_posed of a gamma-law: the optimum of the law that RUNS; a convention is only reported."""
+    if not data.gamma_law:
+        why = f"the {data.law} law has no learning gain gamma: its update is fixed by its design, not by (32)."
+        return [not_applicable(OPTIMUM, "(32), (37)-(39)", "optimal", why),
+                not_applicable(GAINS_USED, "(32), (34)", "optimal", why),
+                not_applicable(CONVENTION, "(32)", None, why),
+                not_applicable("paper (32) as printed: l* = Pi2/Pi vs the law's optimum", "(32), (34)", None, why)], None
+    law_problem = problem_for(data)
+    sol = law_problem.solve()
+    closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, gain_checks.law_coefficient(
+        data.e0, data.law, data.alpha, data.rho, law_problem.mode))
+    checks = [gain_checks.check_optimum(closed, sol, law_problem),
+              gain_checks.check_gains_used(sol, law_problem, data.gamma, data.l, data.design_law)]
+    design = data.design_law
+    dclosed = closed
+    if design is not None and design != data.law:  # reported (numpy closed form), never counted as optimal
+        dclosed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, gain_checks.law_coefficient(
+            data.e0, design, data.alpha, data.rho, "reaching"))
+        off = abs(data.gamma - sol.gamma) / abs(sol.gamma) if sol.gamma else math.inf
+        follows = math.isfinite(dclosed.gamma) and abs(data.gamma - dclosed.gamma) <= 1e-6 * abs(dclosed.gamma)
+        checks.append(Check(CONVENTION, "(32)", None, "pass" if follows else "fail",
+                            {"design_law": design, "gamma_used": data.gamma, "gamma_design_law_closed_form":
+                             dclosed.gamma, "gamma_opt_of_the_law_that_runs": sol.gamma,
+                             "relative_distance_to_that_optimum": off}, 1e-6,
+                            f"The gain is the {design} law's gamma* = {dclosed.gamma:.6g} (closed form), a convention "
+                            + ("followed" if follows else "NOT followed")
+                            + f"; the {data.law} law that runs has its own optimum gamma* = {sol.gamma:.6g}, "
+                              f"{100 * off:.3g} % away, so `optimal` is about that one."))
+    else:
+        checks.append(not_applicable(CONVENTION, "(32)", None, "the gains were designed for the law that runs."
+                                     if design is not None else "the gains were given explicitly."))
+    checks += [gain_checks.check_well_posed(dclosed), gain_checks.check_paper_l_sign(closed, sol, law_problem)]
+    return checks, law_problem
+
+
+def _toeplitz_markov(data: VerificationData, delta: float) -> NDArray[np.float64] | None:
+    """The Markov parameters when H is lower-triangular Toeplitz within the uncertainty (else None)."""
+    if data.structured:
+        return np.asarray(data.H.markov)
+    Hm = np.asarray(data.H)
+    tol = max(delta, 1e-12)
+    if theorem_checks.toeplitz_deviation(Hm) > tol or theorem_checks.causality_deviation(Hm) > tol:
+        return None
+    return Hm[:, 0].copy()
+
+
+@dataclass
+class _MapResult:
+    checks: list[Check]
+    growth: TransientGrowth | None = None
+    lifted: LiftedMap | None = None
+    floor: dict[str, Any] | None = None
+    convergence: Check | None = None
+    monotone: Check | None = None
+    frequency: Check | None = None
+    why_no_updates: str | None = None
+
+
+def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResult:
+    """converges / monotone / frequency / transient growth / floor (/ well_posed) on the law's trial map."""
+    trials = None if data.e is None else int(data.e.shape[0])
+    h = _toeplitz_markov(data, delta)
+    if data.law == "armstrong":
+        why = "the Armstrong-type law has no linear phase gamma e, which Theorem 1 and (19) are about."
+        return _MapResult([not_applicable(theorem_checks.THEOREM1, "(17)", "converges", why),
+                           not_applicable(theorem_checks.MONOTONE, "(19)", "monotone", why),
+                           not_applicable(FREQUENCY, "|Q(1 - L G)|", None, why)])
+    gamma = tm.gamma
+    if gamma is not None and data.structured:  # P-form, Markov parameters: O(N) data only
+        cpowers = powers_of(data.H, gamma)
+        thm1 = check_theorem1_structured(data.H, gamma, delta, cpowers)
+        diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
+        growth = toeplitz_growth(cpowers.first_column, trials, diverges)
+        mono = check_monotone_structured(data.H, gamma, delta)
+        freq = check_frequency_map(tm, h, data.N, delta)
+        floor = {"rms": 0.0, "over_initial": 0.0, "how": "Q = 1: no floor"} if thm1.status == "pass" else None
+        return _MapResult([thm1, mono, freq], growth, None, floor, thm1, mono, freq,
+                          "above the dense limit the co-simulated updates of a non-gamma law are not recomputed")
+    if data.structured:
+        why = (f"the {tm.form} law's map above the dense limit (N = {data.N}): not certified by this version "
+               "(its norms need a dense M)")
+        return _MapResult([not_applicable(CONVERGENCE, "rho(M)", "converges", why),
+                           not_applicable(MAP_MONOTONE, "||M||_2", "monotone", why),
+                           not_applicable(FREQUENCY, "|Q(1 - L G)|", None, why),
+                           not_applicable("design well-posed: the law's update is determined", "K H", "well_posed",
+                                          why)], why_no_updates=why)
+    Hc, _, _ = theorem_checks.causal_part(np.asarray(data.H), delta)
+    if gamma is not None:  # P-form: the paper's Theorem 1 checks on I - gamma H
+        A = np.eye(data.N) - gamma * Hc
+        powers = MatrixPowers(A)
+        thm1 = theorem_checks.check_theorem1(data.H, gamma, delta, powers)
+        diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
+        growth = dense_growth(A, trials, diverges, powers)
+        mono = theorem_checks.check_monotone(data.H, gamma, delta)
+        freq = check_frequency_map(tm, h, data.N, delta)
+        floor = {"rms": 0.0, "over_initial": 0.0, "how": "Q = 1: no floor"} if thm1.status == "pass" else None
+        return _MapResult([thm1, mono, freq], growth, None, floor, thm1, mono, freq)
+    lifted = LiftedMap(tm, Hc)
+    M, KH = lifted.M, lifted.K @ Hc
+    triangular = not np.any(np.triu(M, 1))
+    powers = MatrixPowers(M, watch_diagonal=triangular)
+    conv = check_convergence_map(M, KH, delta, powers)
+    diverges = conv.values["rho"] >= 1.0 and not conv.values["relations_broken"]
+    growth = dense_growth(M, trials, diverges, powers)
+    mono = check_monotone_map(M, KH, delta, input_map_only=not tm.error_map_is_trial_map)
+    freq = check_frequency_map(tm, h, data.N, delta)
+    r = data.e0 + (Hc @ data.u[0] if data.u is not None else 0.0)
+    floor = error_floor(lifted, r, conv.values["rho"])
+    return _MapResult([conv, mono, freq, check_well_posed_map(lifted)], growth, lifted, floor, conv, mono, freq)
+
+
+def _predicted_updates(data: VerificationData, tm: TrialMap, lifted: LiftedMap | None,
+                       why_not: str | None) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, str | None]:
+    """The law's ``u_(k+1)`` from the recorded ``u_k``, ``e_k``, ``theta_hat_k``, and the rounding allowed."""
+    e, u = data.e, data.u
+    if e is None or u is None or e.shape[0] < 2:
+        return None, None, "fewer than two co-simulated trials."
+    n_up = e.shape[0] - 1
+    comp = np.zeros((n_up, data.N))
+    if data.theta_hat is not None and data.l:
+        comp = data.l * data.theta_hat[:n_up]
+    cond = 1.0
+    if data.gamma_law:
+        shapes = np.empty((n_up, data.N))
+        for k in range(n_up):
+            if data.law == "smc" and data.mode != "boundary_layer":  # Remark 7: reaching until the latch
+                linear = data.linear_from is not None and k >= data.linear_from
+                shapes[k] = e[k] if linear else gain_checks.law_coefficient(e[k], "smc", data.alpha)
+            else:
+                shapes[k] = gain_checks.law_coefficient(e[k], data.law, data.alpha, data.rho, data.mode)
+        du = data.gamma * shapes + comp
+    elif lifted is not None:
+        du = u[:-1] @ (lifted.U - np.eye(data.N)).T + e[:-1] @ lifted.K.T + comp
+        cond = lifted.normal_condition or 1.0
+    else:
+        return None, None, why_not or "the law's update is not available."
+    predicted = u[:-1] + du
+    scale = np.maximum.reduce([np.abs(u[:-1]).max(axis=1), np.abs(u[1:]).max(axis=1), np.abs(du).max(axis=1)])
+    allowance = 1e-9 * scale + 100.0 * np.finfo(float).eps * cond * np.abs(du).max(axis=1) + 1e-300
+    return predicted, allowance, None
+
+
+def _scope(data: VerificationData, tm: TrialMap) -> str:
+    """What the theorems of this certificate hold for."""
+    parts = []
+    if data.law == "armstrong":
+        parts.append("the Armstrong-type law (a reconstruction) is nonlinear with no linear phase: convergence and "
+                     "monotonicity are not certified, only the co-simulated campaign")
+    elif tm.nonlinear:
+        parts.append(f"the {data.law} law is nonlinear: converges, monotone and the transient growth certify its linear "
+                     "phase (" + tm.describe() + "); the reaching phase is checked against the co-simulation only")
+    else:
+        parts.append(f"the {data.law} law is linear: " + tm.describe())
+    if not data.linear_plant:
+        ident = data.identification
+        parts.append(f"the plant is NONLINEAR (superposition error {ident['superposition_rel_error']:.3g}, threshold "
+                     f"{ident['superposition_threshold']:.3g}; prediction error {ident['prediction_rel_error']:.3g}, "
+                     f"threshold {ident['prediction_threshold']:.3g}): H is its local linearisation at the identification "
+                     "amplitude, the theorems hold for that linearisation only, and their verdicts are decided on H "
+                     "(the uncertainty measures the nonlinearity, not noise); whether the campaign learned is `learns`")
+    else:
+        parts.append("the plant is linear within the identification uncertainty")
+    return "; ".join(parts) + "."
+
+
+def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None = None) -> Certificate:
     """Run every check on ``data`` and return the certificate.
 
     Parameters
     ----------
     data : VerificationData
         Arrays and settings (:mod:`smcilc.optim.data`).
-    require : sequence of str
-        Answers that must be ``yes`` for the certificate to pass (:data:`smcilc.optim.answers.ANSWERS`).
+    require : sequence of str, optional
+        Answers that must be ``yes`` for the certificate to pass (:data:`smcilc.optim.answers.ANSWERS`);
+        default :func:`smcilc.optim.answers.default_required` of the law.
 
     Returns
     -------
     Certificate
     """
-    required = validate_required(require)
+    required = default_required(data.gamma_law) if require is None else validate_required(require)
     delta = data.uncertainty
-    law_problem = problem_for(data, data.law)
-    design_law = data.design_law or data.law
-    design_problem = law_problem if design_law == data.law else problem_for(data)
-    sol = design_problem.solve()
-    shape = gain_checks.law_coefficient(data.e0, design_law, data.alpha, data.rho, design_problem.mode)
-    closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, shape)
-
-    checks: list[Check] = [
-        gain_checks.check_optimum(closed, sol, design_problem),
-        gain_checks.check_gains_used(sol, design_problem, data.gamma, data.l, data.design_law),
-        gain_checks.check_well_posed(closed),
-        gain_checks.check_paper_l_sign(closed, sol, design_problem),
-        observer_checks.check_observer_gains(data.K),
-    ]
-    growth: TransientGrowth | None = None
-    if data.law == "armstrong":
-        why = "the Armstrong-type law has no linear phase gamma e, which Theorem 1 and (19) are about."
-        thm1 = not_applicable(theorem_checks.THEOREM1, "(17)", "converges", why)
-        checks += [thm1, not_applicable(theorem_checks.MONOTONE, "(19)", "monotone", why)]
-    elif data.structured:  # Markov parameters: O(N) data only (smcilc.optim.structured)
-        cpowers = powers_of(data.H, data.gamma)
-        thm1 = check_theorem1_structured(data.H, data.gamma, delta, cpowers)
-        diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
-        growth = transient_growth_structured(cpowers, diverges)
-        checks += [thm1, check_monotone_structured(data.H, data.gamma, delta),
-                   theorem_checks.check_frequency_domain(data.H, data.gamma, delta)]
-    else:
-        Hc, _, _ = theorem_checks.causal_part(data.H, delta)
-        powers = MatrixPowers(np.eye(data.N) - data.gamma * Hc)
-        thm1 = theorem_checks.check_theorem1(data.H, data.gamma, delta, powers)
-        diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
-        growth = transient_growth(powers, diverges)
-        checks += [thm1, theorem_checks.check_monotone(data.H, data.gamma, delta),
-                   theorem_checks.check_frequency_domain(data.H, data.gamma, delta)]
+    delta_map = delta if data.linear_plant else 0.0  # a nonlinear plant: the theorems are about its linearisation
+    tm = data.law_map
+    checks, law_problem = _gain_checks(data)
+    checks.append(observer_checks.check_observer_gains(data.K))
+    mr = _map_checks(data, tm, delta_map)
+    checks += mr.checks
     if data.law == "smc":
-        checks.append(theorem_checks.check_theorem2(law_problem, data.gamma, data.l, delta))
+        checks.append(theorem_checks.check_theorem2(law_problem, data.gamma, data.l, delta_map))
     else:
         checks.append(not_applicable("Theorem 2 as printed: (17) and gamma < ||e0|| / ||m||", "(17), (31)",
                                      "paper_conditions", f"Theorem 2 is about the SMC law, not {data.law!r}."))
@@ -221,34 +387,56 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] = DEFAUL
     if data.e is not None and data.u is not None and data.e.shape[0] >= 2:
         tol = cosim_checks.model_tolerance(data.H, data.e, data.u, data.theta, delta,
                                            data.identification.get("repeatability_max_abs", 0.0))
-    e1_hat = law_problem.evaluate(data.gamma, data.l)["e1_hat"]
+    if law_problem is not None:
+        e1_hat = law_problem.evaluate(data.gamma, data.l)["e1_hat"]
+        prediction = cosim_checks.check_prediction(data.H, data.e, data.u, data.theta, e1_hat, data.theta_hat0, tol)
+    else:
+        prediction = not_applicable("co-simulation: predicted e1_hat (34) vs co-simulated e1", "(34)",
+                                    "cosim_consistent", "the law's every update is checked by its trial map instead.")
+    predicted, allowance, why_updates = _predicted_updates(data, tm, mr.lifted, mr.why_no_updates)
     nominal = data.theta is not None and bool(np.all(data.theta == 0.0))
+    why_trend = (None if nominal and tm.error_map_is_trial_map else
+                 "a disturbance enters every trial, so the error is not a power of the map." if not nominal else
+                 "the error's map differs from the certified input map (Q != 1 or a filter L).")
     checks += [
-        cosim_checks.check_prediction(data.H, data.e, data.u, data.theta, e1_hat, data.theta_hat0, tol),
+        prediction,
         cosim_checks.check_lifted_model(data.H, data.e, data.u, data.theta, tol),
+        cosim_checks.check_law_updates(data.u, predicted, allowance, why_updates),
         observer_checks.check_observer_recursion(data.theta, data.theta_hat, data.K, tol),
-        cosim_checks.check_outcome(outcome, thm1, growth, nominal, data.linear_from, data.e)
-        if growth is not None else not_applicable("co-simulation: RMS trend consistent with the convergence verdict",
-                                                  "(17)", "cosim_consistent", "no convergence verdict for this law."),
+        cosim_checks.check_trend(outcome, mr.growth, why_trend, data.linear_from, data.e),
+        cosim_checks.check_learns(outcome, data.tolerance, data.growth_bound, mr.floor),
     ]
     answers: dict[str, Any] = {name: decide(checks, name) for name in ANSWERS}
-    answers["transient_growth"] = (growth.to_dict() if growth is not None
-                                   else {"factor": math.nan, "trial": None, "detail": "not applicable"})
-    freq = next(c for c in checks if c.name.startswith("frequency domain")) if growth is not None else None
+    answers["transient_growth"] = (mr.growth.to_dict() if mr.growth is not None else
+                                   {"factor": math.nan, "log10_factor": math.nan, "trial": None, "diverges": False,
+                                    "detail": "not applicable"})
+    freq = mr.frequency
+    mono = mr.monotone
+    if mono is not None and mono.status == "pass" and mono.values.get("max_multiplicative_uncertainty") is not None:
+        tolerated, how = mono.values["max_multiplicative_uncertainty"], "||Delta||_2 of an input-multiplicative error"
+    elif freq is not None and freq.status == "pass":
+        tolerated = freq.values.get("max_multiplicative_uncertainty")
+        how = f"|Delta(e^jw)| at every frequency, for trials of up to {data.N} samples"
+    else:
+        tolerated, how = None, "the learning is not monotone"
+    thm1 = mr.convergence
     margins = {
         "identification_uncertainty": delta,
         "identification": data.identification or "not given (uncertainty taken as 0)",
-        "converges_max_relative_error_of_CBu": thm1.values.get("margin_relative_CBu") if thm1.status == "pass"
-        else None,
-        "monotone_max_multiplicative_uncertainty": (freq.values.get("max_multiplicative_uncertainty")
-                                                    if freq is not None and freq.status == "pass" else None),
+        "converges_max_relative_error_of_CBu": (thm1.values.get("margin_relative_CBu")
+                                                if thm1 is not None and thm1.status == "pass" else None),
+        "monotone_max_multiplicative_uncertainty": tolerated,
+        "monotone_uncertainty_measured_as": how,
         "model": "true plant G (1 + Delta), Delta causal LTI; rho depends only on Delta's feedthrough Delta_0",
     }
+    law_record = {"name": data.law, "trial_map": tm.to_dict(), "update": tm.describe(), "scope": _scope(data, tm),
+                  "linear_plant": data.linear_plant, "error_floor": mr.floor,
+                  "learning": {"tolerance": data.tolerance, "growth_bound": data.growth_bound}}
     inputs = {**data.scalars(), "N": data.N, "arrays": data.array_records(), "arrays_file": ARRAYS_FILE,
               "inputs_sha256": data.digest(),
               "versions": {"numpy": np.__version__, "casadi": ca.__version__}}
     return Certificate(inputs=inputs, checks=checks, answers=answers, required=required, margins=margins,
-                       cosim=outcome)
+                       cosim=outcome, law=law_record)
 
 
 @dataclass
@@ -336,11 +524,13 @@ def recheck(path: str | Path) -> Recheck:
         if a != b:
             differences.append(f"answer {name}: stored {a}, recomputed {b}")
     g_old, g_new = stored.answers.get("transient_growth", {}), again.answers["transient_growth"]
-    f_old, f_new = g_old.get("factor"), g_new["factor"]
-    if g_old.get("trial") != g_new["trial"] or not (f_old == f_new or (
-            isinstance(f_old, float) and math.isfinite(f_old) and abs(f_old - f_new) <= 1e-6 * abs(f_new))):
-        differences.append(f"transient growth: stored {f_old} at trial {g_old.get('trial')}, recomputed "
-                           f"{f_new} at trial {g_new['trial']}")
+    l_old, l_new = g_old.get("log10_factor"), g_new["log10_factor"]
+    same = (isinstance(l_old, float) and isinstance(l_new, float)
+            and (l_old == l_new or abs(l_old - l_new) <= 1e-6 * max(1.0, abs(l_new))))
+    if g_old.get("trial") != g_new["trial"] or g_old.get("exact") != g_new.get("exact") or not (
+            same or (isinstance(l_old, float) and math.isnan(l_old) and math.isnan(l_new))):
+        differences.append(f"transient growth: stored 10^{l_old} at trial {g_old.get('trial')}, recomputed "
+                           f"10^{l_new} at trial {g_new['trial']}")
     if stored_passed != again.passed:
         differences.append(f"passed: stored {stored_passed}, recomputed {again.passed}")
     return Recheck(stored, again, [], differences)

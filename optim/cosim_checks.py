@@ -22,10 +22,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from smcilc.optim.check import Check, not_applicable, status_of
-from smcilc.optim.powers import TransientGrowth
+from smcilc.optim.growth import TransientGrowth, format_log10
 from smcilc.optim.structured import is_structured, lifted_abs
 
-__all__ = ["check_lifted_model", "check_outcome", "check_prediction", "cosim_outcome", "model_tolerance"]
+__all__ = ["LAW_UPDATES", "LEARNS", "TREND", "check_law_updates", "check_learns", "check_lifted_model",
+           "check_prediction", "check_trend", "cosim_outcome", "model_tolerance"]
 
 _SAFETY = 10.0
 _FLOOR = 1e-10
@@ -177,25 +178,29 @@ def check_lifted_model(H: NDArray[np.float64], e: NDArray[np.float64] | None, u:
     )
 
 
-def check_outcome(outcome: dict[str, Any] | None, converges: Check, growth: TransientGrowth,
-                  nominal: bool, linear_from: int | None, e: NDArray[np.float64] | None) -> Check:
-    """The co-simulated RMS trend against the ``converges`` verdict and the transient-growth bound.
+TREND = "co-simulation: RMS trend within the certified transient growth"
+LAW_UPDATES = "co-simulation: every trial's update is the law's (its trial map)"
+LEARNS = "co-simulation: the campaign learned (tolerance reached, growth bound kept)"
+_TREND_RTOL = 1e-9
 
-    When Theorem 1 says the learning converges, the campaign must not diverge, and on a
-    nominal campaign every trial of the linear phase must satisfy
-    ``||e_k|| <= G ||e_s||`` (``G`` the transient growth, ``s`` the first linear trial), since
-    there ``e_k = (I - gamma H)^(k-s) e_s`` (``G`` is taken as at least 1: ``k = s`` is included).
+
+def check_trend(outcome: dict[str, Any] | None, growth: TransientGrowth | None, why_not: str | None,
+                linear_from: int | None, e: NDArray[np.float64] | None) -> Check:
+    """The co-simulated error norms against the certified transient growth of the law's map.
+
+    On a nominal campaign whose error obeys the certified map (``e_k = M^(k-s) e_s`` from the first
+    linear trial ``s``), ``||e_k|| <= G ||e_s||`` with ``G = max(1, max_(j <= k-s) ||M^j||_2)``.  A
+    campaign that stopped at the divergence limit after a huge but certified transient is
+    *consistent* (whether it learned is :func:`check_learns`'s answer); exceeding the bound is not.
 
     Parameters
     ----------
     outcome : dict or None
         :func:`cosim_outcome`.
-    converges : Check
-        The Theorem 1 check.
-    growth : TransientGrowth
-        ``max_k ||(I - gamma H)^k||_2``.
-    nominal : bool
-        No disturbance (``theta = 0`` on every trial).
+    growth : TransientGrowth or None
+        The map's transient growth (with :attr:`~smcilc.optim.growth.TransientGrowth.within` the trials).
+    why_not : str or None
+        Why the error is not a power of the map applied to ``e_s`` (a disturbance, ``Q != 1``, ...).
     linear_from : int or None
         First trial from which the law is linear.
     e : numpy.ndarray or None
@@ -204,31 +209,133 @@ def check_outcome(outcome: dict[str, Any] | None, converges: Check, growth: Tran
     Returns
     -------
     Check
-        Not applicable without a co-simulation or when Theorem 1 does not predict convergence.
+        Not applicable without a co-simulation, a growth bound or a nominal linear phase.
     """
-    name = "co-simulation: RMS trend consistent with the convergence verdict"
     if outcome is None or e is None:
-        return not_applicable(name, "(17)", "cosim_consistent", "no co-simulated campaign.")
-    if converges.status != "pass":
-        return not_applicable(name, "(17)", "cosim_consistent", "Theorem 1 does not predict convergence here.")
-    diverged = outcome["diverged_at"] is not None
-    values: dict[str, Any] = {"diverged_at": outcome["diverged_at"],
-                              "final_over_initial": outcome["final_over_initial"],
-                              "max_over_initial": outcome["max_over_initial"],
-                              "transient_growth": growth.factor, "linear_from": linear_from}
-    excess = 0.0
-    if nominal and linear_from is not None and linear_from < e.shape[0] - 1:
-        norms = np.linalg.norm(e[linear_from:], axis=1)
-        ref = float(norms[0])
-        excess = float(np.max(norms) / (max(1.0, growth.factor) * ref)) if ref > 0 else 0.0
-        values["max_norm_over_growth_bound"] = excess
-    ok = not diverged and excess <= 1.0 + 1e-9
+        return not_applicable(TREND, "||M^k||", "cosim_consistent", "no co-simulated campaign.")
+    if growth is None or why_not is not None:
+        return not_applicable(TREND, "||M^k||", "cosim_consistent", why_not or "no certified map to bound the growth.")
+    if linear_from is None or linear_from >= e.shape[0] - 1:
+        return not_applicable(TREND, "||M^k||", "cosim_consistent", "fewer than two trials of the linear phase.")
+    span = e.shape[0] - 1 - linear_from
+    w = growth.within
+    log_bound = w.bound() if w is not None and growth.trials is not None and growth.trials - 1 >= span \
+        else growth.bound()
+    if not math.isfinite(log_bound):
+        return not_applicable(TREND, "||M^k||", "cosim_consistent",
+                              "the transient growth within the campaign's trials is not bounded above.")
+    norms = np.linalg.norm(e[linear_from:], axis=1)
+    ref = float(norms[0])
+    if ref == 0.0:
+        excess = 0.0 if not np.any(norms) else math.inf
+    else:
+        excess = math.log(float(np.max(norms)) / ref) - max(0.0, log_bound)
+    ok = excess <= math.log1p(_TREND_RTOL)
+    values = {"diverged_at": outcome["diverged_at"], "final_over_initial": outcome["final_over_initial"],
+              "max_over_initial": outcome["max_over_initial"], "linear_from": linear_from,
+              "log10_growth_bound": log_bound / math.log(10.0), "log10_max_norm_over_growth_bound":
+              excess / math.log(10.0)}
+    stopped = (f"; it stopped at the divergence limit at trial {outcome['diverged_at']}, within the certified "
+               "transient" if outcome["diverged_at"] is not None and ok else "")
     return Check(
-        name=name, equation="(17)", answer="cosim_consistent", status=status_of(ok),
-        values=values, tolerance=1e-9,
-        detail=(f"Final/initial RMS {outcome['final_over_initial']:.3g}, largest {outcome['max_over_initial']:.3g} x "
-                f"initial at trial {outcome['max_at_trial']}: "
-                + ("consistent with convergence and the transient growth." if ok else
-                   ("the campaign DIVERGED although Theorem 1 holds." if diverged else
-                    f"the error grew {excess:.3g} x beyond the transient-growth bound."))),
+        name=TREND, equation="||M^k||", answer="cosim_consistent", status=status_of(ok), values=values,
+        tolerance=_TREND_RTOL,
+        detail=(f"From trial {linear_from} the error norm grew at most {format_log10((excess + max(0.0, log_bound)) / math.log(10.0))} "
+                f"x, the certified bound is {format_log10(max(0.0, log_bound) / math.log(10.0))} x: "
+                + ("consistent with the law's map" + stopped + "." if ok else
+                   "the error grew BEYOND the transient growth the map allows (H or the law does not describe "
+                   "the campaign).")),
+    )
+
+
+def check_law_updates(u: NDArray[np.float64] | None, predicted: NDArray[np.float64] | None,
+                      allowance: NDArray[np.float64] | None, why_not: str | None = None) -> Check:
+    """Every recorded ``u_(k+1)`` against the law's update from the recorded ``u_k``, ``e_k`` (and ``theta_hat_k``).
+
+    Parameters
+    ----------
+    u : numpy.ndarray or None
+        Co-simulated inputs, ``(trials, N)``.
+    predicted : numpy.ndarray or None
+        The law's ``u_(k+1)`` for ``k = 0..trials-2``, computed by the certificate from its own record.
+    allowance : numpy.ndarray or None
+        Per trial, the rounding the law's arithmetic may leave.
+    why_not : str, optional
+        Why the updates cannot be recomputed.
+
+    Returns
+    -------
+    Check
+        Fails when a trial's input is not what the certified law computes: the certificate would be about
+        another law, other gains or another record than the one that ran.
+    """
+    if why_not is not None or u is None or predicted is None or u.shape[0] < 2:
+        return not_applicable(LAW_UPDATES, "trial map", "cosim_consistent", why_not or "fewer than two trials.")
+    dev = np.max(np.abs(u[1:] - predicted), axis=1)
+    ratio = dev / allowance
+    worst = int(np.argmax(ratio))
+    ok = bool(np.all(ratio <= 1.0))
+    return Check(
+        name=LAW_UPDATES, equation="trial map", answer="cosim_consistent", status=status_of(ok),
+        values={"trials_tested": int(dev.size), "max_abs_deviation": float(dev.max()), "worst_trial": worst,
+                "worst_deviation_over_allowance": float(ratio[worst])},
+        tolerance=float(np.max(allowance)),
+        detail=(f"On {dev.size} trials the recorded input u_(k+1) equals the certified law's update to "
+                f"{float(dev.max()):.3g}: " + ("the certificate is about the law that ran." if ok else
+                                               f"trial {worst + 1} is NOT the certified law's update "
+                                               f"({float(ratio[worst]):.3g} x the allowance).")),
+    )
+
+
+def check_learns(outcome: dict[str, Any] | None, tolerance: float, growth_bound: float,
+                 floor: dict[str, Any] | None) -> Check:
+    """The campaign learned: its RMS reached ``tolerance`` of the initial RMS (above the law's error floor) and
+    never exceeded ``growth_bound`` times the initial RMS.
+
+    The target is ``tolerance * rms_0 + floor`` (``floor`` the converged error RMS a Q-filtered law keeps);
+    the final trial must be within it too (learned, and still learned).
+
+    Parameters
+    ----------
+    outcome : dict or None
+        :func:`cosim_outcome`.
+    tolerance, growth_bound : float
+        ``[verify] tolerance`` and ``[verify] growth_bound``.
+    floor : dict or None
+        The law's converged error floor (``rms``; ``None`` when unknown or zero).
+
+    Returns
+    -------
+    Check
+        Not applicable without a co-simulated campaign.
+    """
+    if outcome is None:
+        return not_applicable(LEARNS, "RMS", "learns", "no co-simulated campaign.")
+    r0, rms = outcome["initial_rms"], np.asarray(outcome["rms"], dtype=float)
+    floor_rms = float(floor["rms"]) if floor and floor.get("rms") else 0.0
+    target = tolerance * r0 + floor_rms
+    reached = _first_below(rms, target)
+    peak = float(np.max(rms))
+    kept = peak <= growth_bound * r0
+    final_ok = bool(rms[-1] <= target)
+    ok = reached is not None and final_ok and kept
+    why = []
+    if reached is None:
+        why.append(f"the RMS never reached {target:.3g} (best {float(np.min(rms)):.3g}, final "
+                   f"{outcome['final_over_initial']:.3g} x the initial)")
+    elif not final_ok:
+        why.append(f"reached the tolerance at trial {reached} but ended at {float(rms[-1]):.3g} > {target:.3g}")
+    if not kept:
+        why.append(f"the RMS rose to {outcome['max_over_initial']:.3g} x the initial at trial "
+                   f"{outcome['max_at_trial']}, beyond the growth bound {growth_bound:g} x")
+    return Check(
+        name=LEARNS, equation="RMS", answer="learns", status=status_of(ok),
+        values={"initial_rms": r0, "target_rms": target, "tolerance": tolerance, "floor_rms": floor_rms,
+                "reached_at_trial": reached, "final_rms": float(rms[-1]), "max_over_initial": outcome["max_over_initial"],
+                "growth_bound": growth_bound, "trials": int(rms.size), "diverged_at": outcome["diverged_at"]},
+        tolerance=tolerance,
+        detail=((f"The RMS reached {target:.3g} ({tolerance:g} x the initial"
+                 + (f" above the law's floor {floor_rms:.3g}" if floor_rms else "") + f") at trial {reached} of "
+                 f"{rms.size} and never exceeded {growth_bound:g} x the initial: the campaign learned.") if ok else
+                "The campaign did NOT learn: " + "; ".join(why) + "."),
     )

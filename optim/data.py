@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -32,12 +33,19 @@ from smcilc.fmus.atomic import atomic_path
 from smcilc.optim.check import to_jsonable
 from smcilc.optim.problem import LAWS, as_gain_vector
 from smcilc.optim.structured import as_lifted, is_structured, lifted_max_abs
+from smcilc.optim.trial_map import TrialMap, gamma_map, parse_trial_map
 
-__all__ = ["ARRAY_FIELDS", "VerificationData", "array_sha256", "inputs_digest"]
+__all__ = ["ARRAY_FIELDS", "DEFAULT_GROWTH_BOUND", "DEFAULT_TOLERANCE", "VerificationData", "array_sha256",
+           "inputs_digest"]
 
 ARRAY_FIELDS = ("H", "e0", "K", "z0", "e", "u", "theta", "theta_hat")
 _IDENT_KEYS = ("superposition_rel_error", "prediction_rel_error", "repeatability_max_abs", "amplitude",
-               "shifted_impulse_rel_error")
+               "shifted_impulse_rel_error", "superposition_threshold", "prediction_threshold")
+DEFAULT_TOLERANCE = 1e-3
+"""``learns``: the campaign must reach this fraction of its initial RMS (above a Q-filtered law's floor)."""
+DEFAULT_GROWTH_BOUND = 10.0
+"""``learns``: the campaign's RMS may never exceed this multiple of its initial RMS."""
+_LAW_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 def array_sha256(a: Any) -> str:
@@ -94,10 +102,11 @@ class VerificationData:
         every check runs on O(N) data (:mod:`smcilc.optim.structured`).
     e0 : numpy.ndarray
         Trial-0 error ``e(1..N, 0)``.
-    law : {"smc", "armstrong", "p"}
-        The law that ran.
-    gamma : float
-        Learning gain used.
+    law : str
+        The law that ran: a gamma-law (``"smc"``, ``"armstrong"``, ``"p"``: Theorems 1-3 apply) or any other
+        law described by its ``trial_map`` (``"norm_optimal"``, a Q-filtered or model-inverse law, ...).
+    gamma : float or None
+        Learning gain used (a gamma-law; ``None`` for the others).
     l : float or None
         Compensation gain used (``None`` without an observer).
     alpha, rho : float or None
@@ -124,8 +133,16 @@ class VerificationData:
         SMC: its first sliding trial; ``None`` if never).
     identification : dict
         ``superposition_rel_error``, ``prediction_rel_error``, ``repeatability_max_abs``,
-        ``amplitude`` and (Toeplitz H) ``shifted_impulse_rel_error`` of the identification (empty:
-        uncertainty not known, taken as 0 and said so).
+        ``amplitude``, (Toeplitz H) ``shifted_impulse_rel_error`` and the ``superposition_threshold`` and
+        ``prediction_threshold`` beyond which the plant is nonlinear (empty: uncertainty not known, taken
+        as 0 and said so; without thresholds the plant is taken as linear).
+    trial_map : dict or None
+        The law's trial-to-trial map (:mod:`smcilc.optim.trial_map`); a gamma-law's is ``gamma e`` when
+        not given (``"nonlinear": true`` for smc and armstrong).
+    tolerance : float
+        ``learns``: the fraction of the initial RMS the campaign must reach (plus a law's error floor).
+    growth_bound : float
+        ``learns``: the multiple of the initial RMS the campaign's RMS may never exceed.
     scenario : str
         Scenario name.
     hashes : dict
@@ -135,7 +152,7 @@ class VerificationData:
     H: NDArray[np.float64]
     e0: NDArray[np.float64]
     law: str
-    gamma: float
+    gamma: float | None
     l: float | None = None  # noqa: E741 -- the paper's name
     alpha: float | None = None
     rho: float | None = None
@@ -152,18 +169,37 @@ class VerificationData:
     identification: dict[str, float] = field(default_factory=dict)
     scenario: str = ""
     hashes: dict[str, str] = field(default_factory=dict)
+    trial_map: dict[str, Any] | None = None
+    tolerance: float = DEFAULT_TOLERANCE
+    growth_bound: float = DEFAULT_GROWTH_BOUND
 
     def __post_init__(self) -> None:
         self.H = as_lifted(self.H)
         n = self.H.shape[0]
         self.e0 = _vec("e0", self.e0, n)
-        if self.law not in LAWS:
-            raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        if not isinstance(self.law, str) or not _LAW_NAME.match(self.law):
+            raise ValueError(f"law must be a law name (lower case, digits, _), got {self.law!r}")
         if self.design_law is not None and self.design_law not in LAWS:
             raise ValueError(f"design_law must be one of {LAWS} or None, got {self.design_law!r}")
-        self.gamma = float(self.gamma)
-        if not math.isfinite(self.gamma):
-            raise ValueError(f"gamma must be finite, got {self.gamma}")
+        if self.law in LAWS or self.gamma is not None:
+            if self.gamma is None:
+                raise ValueError(f"the {self.law} law needs its learning gain gamma")
+            self.gamma = float(self.gamma)
+            if not math.isfinite(self.gamma):
+                raise ValueError(f"gamma must be finite, got {self.gamma}")
+        if self.trial_map is None and self.law not in LAWS:
+            raise ValueError(f"the {self.law} law needs its trial_map (optim.trial_map); only the gamma-laws "
+                             f"{', '.join(LAWS)} have a default")
+        if self.trial_map is not None:
+            parse_trial_map(self.trial_map)  # ValueError naming the key
+            self.trial_map = json.loads(json.dumps(self.trial_map))  # plain data (hashed with the scalars)
+        for name in ("tolerance", "growth_bound"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < float(v) < math.inf):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            setattr(self, name, float(v))
+        if self.growth_bound < 1.0:
+            raise ValueError(f"growth_bound must be >= 1 (a multiple of the initial RMS), got {self.growth_bound}")
         if (self.K is None) != (self.z0 is None):
             raise ValueError("give both observer gains K and initial state z0, or neither (no observer)")
         if self.K is not None:
@@ -215,6 +251,26 @@ class VerificationData:
         scale = lifted_max_abs(self.H) or 1.0
         return float(max(ident.get("superposition_rel_error", 0.0), ident.get("prediction_rel_error", 0.0),
                          ident.get("shifted_impulse_rel_error", 0.0), 2.0 * rep / (amp * scale)))
+
+    @property
+    def law_map(self) -> TrialMap:
+        """The law's trial map: its record, or a gamma-law's ``gamma e`` (nonlinear for smc, armstrong)."""
+        if self.trial_map is not None:
+            return parse_trial_map(self.trial_map)
+        return gamma_map(self.gamma, nonlinear=self.law != "p")
+
+    @property
+    def gamma_law(self) -> bool:
+        """A law of the paper with a learning gain gamma (Theorems 1-3 and the predicted-RMS optimum apply)."""
+        return self.law in LAWS
+
+    @property
+    def linear_plant(self) -> bool:
+        """False when the identification's superposition or prediction error exceeds its threshold."""
+        ident = self.identification
+        return all(ident[err] <= ident[thr] for err, thr in (("superposition_rel_error", "superposition_threshold"),
+                                                             ("prediction_rel_error", "prediction_threshold"))
+                   if err in ident and thr in ident)
 
     @property
     def structured(self) -> bool:

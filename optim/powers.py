@@ -1,4 +1,4 @@
-"""Norms of the powers ``(I - gamma H)^k``: contraction, Gelfand estimate and transient growth.
+"""Norms of the powers ``(I - gamma H)^k`` (or of any trial map): contraction and the Gelfand estimate.
 
 Computed by repeated squaring with a running log-scale (``A^(2^j) = M_j exp(s_j)``,
 ``||M_j||_2 = 1``), so neither overflow nor underflow limits the number of trials; powers
@@ -7,7 +7,8 @@ that are not powers of two are products of the stored squares (binary powering).
 Nothing here reads the diagonal of ``A``: for a lower-triangular ``A`` the results are
 tied to it only through the rigorous relations used by :func:`smcilc.optim.theorem_checks.check_theorem1`,
 ``rho(A)^k <= ||A^k||_2 <= sum_(j<N) C(k, j) rho^(k-j) ||L||_2^j`` (``L`` the strictly lower
-part), which fail when ``A`` is not triangular.
+part), which fail when ``A`` is not triangular.  The transient growth (every integer power) is
+:mod:`smcilc.optim.growth`.
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
-__all__ = ["MatrixPowers", "TransientGrowth", "log_triangular_power_bound", "norm2", "transient_growth"]
+__all__ = ["MatrixPowers", "log_triangular_power_bound", "norm2"]
 
 _LOST_DIAGONAL = 1e-250  # below this (relative to ||M_j|| = 1) the diagonal is about to underflow
-_EXACT_WINDOW = 64  # transient growth: every k up to this is evaluated
 
 
 def norm2(M: NDArray[np.float64]) -> float:
@@ -40,7 +41,13 @@ def norm2(M: NDArray[np.float64]) -> float:
     float
     """
     G = M @ M.T
-    return float(math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (G + G.T))[-1]), 0.0)))
+    G = 0.5 * (G + G.T)
+    n = G.shape[0]
+    if n < 64:
+        top = float(np.linalg.eigvalsh(G)[-1])
+    else:  # only the largest eigenvalue (bisection, LAPACK ?syevx): several times cheaper than all of them
+        top = float(scipy.linalg.eigvalsh(G, subset_by_index=[n - 1, n - 1], driver="evx")[0])
+    return float(math.sqrt(max(top, 0.0)))
 
 
 @dataclass
@@ -53,6 +60,9 @@ class MatrixPowers:
         Square matrix.
     max_doublings : int
         Largest ``j`` for which ``A^(2^j)`` is formed.
+    watch_diagonal : bool
+        Stop squaring when the diagonal of a power is about to underflow (a triangular ``A``, whose
+        spectrum is its diagonal); False for a matrix whose diagonal says nothing about its spectrum.
 
     Attributes
     ----------
@@ -66,6 +76,7 @@ class MatrixPowers:
 
     A: NDArray[np.float64]
     max_doublings: int = 48
+    watch_diagonal: bool = True
     squares: list[tuple[NDArray[np.float64], float]] = field(default_factory=list, init=False)
     lost: bool = field(default=False, init=False)
 
@@ -82,7 +93,7 @@ class MatrixPowers:
             if s == -math.inf:
                 self.squares.append((M, s))
                 continue
-            if np.max(np.abs(np.diag(M))) < _LOST_DIAGONAL and np.any(np.diag(self.A)):
+            if self.watch_diagonal and np.max(np.abs(np.diag(M))) < _LOST_DIAGONAL and np.any(np.diag(self.A)):
                 self.lost = True
                 return None
             self.squares.append(_normalised(M @ M, 2.0 * s))
@@ -182,103 +193,3 @@ def log_triangular_power_bound(k: int, rho: float, norm_lower: float, n: int) ->
         return -math.inf
     top = max(terms)
     return top + math.log(sum(math.exp(t - top) for t in terms))
-
-
-@dataclass(frozen=True)
-class TransientGrowth:
-    """Worst amplification ``max_(k>=1) ||A^k||_2`` and where it peaks.
-
-    Attributes
-    ----------
-    factor : float
-        The maximum (``inf`` when the powers never contract: learning diverges).
-    trial : int or None
-        The ``k`` where it peaks (``None`` with ``factor = inf``).
-    contracting_power : int or None
-        First ``K = 2^j`` with ``||A^K|| < 1``; beyond ``K`` no power exceeds the maximum
-        over ``k <= K`` (``||A^(k+K)|| <= ||A^K|| ||A^k||``).
-    exact : bool
-        True when every ``k <= K`` was evaluated; otherwise the peak was located on the powers
-        of two and refined by golden-section search on the integers (assumes ``||A^k||`` is
-        unimodal near its peak).
-    lower_bound : bool
-        True when the search could not reach a contracting power (``factor`` is then only the
-        largest value seen).
-    upper_bound : bool
-        True when ``factor`` bounds the norms from above instead of evaluating them (a structured
-        ``H`` at large N, :mod:`smcilc.optim.structured`).
-    """
-
-    factor: float
-    trial: int | None
-    contracting_power: int | None
-    exact: bool
-    lower_bound: bool
-    upper_bound: bool = False
-
-    def to_dict(self) -> dict:
-        """JSON-able fields."""
-        out = {"factor": self.factor, "trial": self.trial, "contracting_power": self.contracting_power,
-               "exact": self.exact, "lower_bound": self.lower_bound}
-        if self.upper_bound:
-            out["upper_bound"] = True
-        return out
-
-
-def transient_growth(powers: MatrixPowers, diverges: bool) -> TransientGrowth:
-    """Compute ``max_k ||A^k||_2`` (see :class:`TransientGrowth`).
-
-    Parameters
-    ----------
-    powers : MatrixPowers
-        Powers of ``A = I - gamma H``.
-    diverges : bool
-        The Theorem 1 verdict that the powers do not contract (``factor = inf`` then).
-
-    Returns
-    -------
-    TransientGrowth
-    """
-    K, examined = powers.first_contracting_power()
-    if diverges and K is None:
-        return TransientGrowth(math.inf, None, None, False, False)
-    top_k = examined if K is None else K
-    window = min(top_k, _EXACT_WINDOW)
-    memo: dict[int, float] = {}
-    M, s = _normalised(powers.A, 0.0)  # successive products A^k for the exact window
-    for k in range(1, window + 1):
-        memo[k] = s
-        if k < window:
-            M, s = _normalised(M @ powers.A, s)
-
-    def value(k: int) -> float:
-        if k not in memo:
-            ln = powers.log_norm(k)
-            memo[k] = -math.inf if ln is None else ln
-        return memo[k]
-
-    best_k = max(range(1, window + 1), key=value)
-    exact = top_k <= _EXACT_WINDOW
-    if not exact:
-        j_best = max(range(top_k.bit_length()), key=lambda j: value(2**j))
-        if value(2**j_best) > value(best_k):
-            lo, hi = max(window, 2 ** max(j_best - 1, 0)), min(top_k, 2 ** (j_best + 1))
-            k_ref = _golden_max(value, lo, hi)
-            best_k = max((best_k, k_ref, 2**j_best), key=value)
-    return TransientGrowth(math.exp(value(best_k)), best_k, K, exact, K is None)
-
-
-def _golden_max(f, lo: int, hi: int) -> int:
-    """Integer maximiser of a unimodal ``f`` on ``[lo, hi]`` by golden-section search."""
-    invphi = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    while b - a > 3:
-        c = int(round(b - invphi * (b - a)))
-        d = int(round(a + invphi * (b - a)))
-        if c == d:
-            d = c + 1
-        if f(c) >= f(d):
-            b = d
-        else:
-            a = c
-    return max(range(a, b + 1), key=f)

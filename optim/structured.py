@@ -16,7 +16,8 @@ Markov parameters ``h`` (its first column).  :class:`smcilc.optim.data.Verificat
   windowed sinusoid at the symbol's peak frequency), which gives a lower bound, with the frequency-domain
   bound ``sup_w |1 - gamma G(e^jw)|`` beside it as the upper bound; the verdict is decided when both lie
   on the same side of 1;
-* the transient growth from the same upper bound ``b(p_k)`` (so it is an upper bound);
+* the transient growth from the same upper bound ``b(p_k)`` at every power (so it is an upper bound;
+  :func:`smcilc.optim.growth.toeplitz_growth`);
 * the predicted-RMS problem with CasADi on the O(N) vectors ``H s`` and ``H theta_hat0``
   (:class:`StructuredPredictedRmsProblem`).
 """
@@ -37,11 +38,10 @@ from scipy.sparse.linalg import LinearOperator, svds
 from smcilc.optim.problem import PredictedRmsProblem
 
 __all__ = ["ConvolutionPowers", "StructuredPredictedRmsProblem", "ToeplitzLinearOperator", "as_lifted",
-           "growth_upper_bound", "is_structured", "lifted_abs", "lifted_diagonal", "lifted_max_abs", "norm_bounds",
+           "is_structured", "lifted_abs", "lifted_diagonal", "lifted_max_abs", "norm_bounds",
            "predicted_rms_problem", "symbol_peak"]
 
 _LOST = 1e-250
-_EXACT_WINDOW = 64
 _SVDS_ITERATIONS = 40
 
 
@@ -261,34 +261,6 @@ def _normalised_l1(p: NDArray[np.float64], scale: float) -> tuple[NDArray[np.flo
     out = p / n
     out[np.abs(out) < 1e-300] = 0.0
     return out, scale + math.log(n)
-
-
-def growth_upper_bound(powers: ConvolutionPowers, diverges: bool) -> tuple[float, int | None, int | None, bool, bool]:
-    """``(factor, trial, contracting_power, exact, lower_bound)`` of the transient growth, bounded above by ``b``.
-
-    The same search as :func:`smcilc.optim.powers.transient_growth` (every ``k`` up to 64, then the powers
-    of two refined by golden-section search), on the upper bound ``b(p_k)`` instead of the norm.
-    """
-    from smcilc.optim.powers import _golden_max
-
-    K, examined = powers.first_contracting_power()
-    if diverges and K is None:
-        return math.inf, None, None, False, False
-    top_k = examined if K is None else K
-    window = min(top_k, _EXACT_WINDOW)
-
-    def value(k: int) -> float:
-        lb = powers.log_bound(k)
-        return -math.inf if lb is None else lb
-
-    best_k = max(range(1, window + 1), key=value)
-    exact = top_k <= _EXACT_WINDOW
-    if not exact:
-        j_best = max(range(top_k.bit_length()), key=lambda j: value(2**j))
-        if value(2**j_best) > value(best_k):
-            lo, hi = max(window, 2 ** max(j_best - 1, 0)), min(top_k, 2 ** (j_best + 1))
-            best_k = max((best_k, _golden_max(value, lo, hi), 2**j_best), key=value)
-    return math.exp(value(best_k)), best_k, K, exact, K is None
 
 
 @dataclass

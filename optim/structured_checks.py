@@ -1,7 +1,7 @@
 """Theorem 1, monotone convergence (19) and the transient growth for ``H`` given by its Markov parameters.
 
 The large-N counterparts of :func:`smcilc.optim.theorem_checks.check_theorem1`,
-:func:`smcilc.optim.theorem_checks.check_monotone` and :func:`smcilc.optim.powers.transient_growth` (same check
+:func:`smcilc.optim.theorem_checks.check_monotone` (same check
 names and answers, so the certificate's answers are decided the same way); the method is in
 :mod:`smcilc.optim.structured`.  Nothing here forms an N x N matrix.
 """
@@ -13,11 +13,9 @@ import math
 import numpy as np
 
 from smcilc.optim.check import Check, status_of
-from smcilc.optim.powers import TransientGrowth
 from smcilc.optim.structured import (
     ConvolutionPowers,
     ToeplitzLinearOperator,
-    growth_upper_bound,
     norm_bounds,
     symbol_peak,
 )
@@ -30,8 +28,7 @@ from smcilc.optim.theorem_checks import (
     theorem1_interval,
 )
 
-__all__ = ["check_monotone_structured", "check_theorem1_structured", "powers_of", "symbol_norm_interval",
-           "transient_growth_structured"]
+__all__ = ["check_monotone_structured", "check_theorem1_structured", "powers_of", "symbol_norm_interval"]
 
 _LOG_RTOL = 1e-9
 
@@ -157,9 +154,3 @@ def check_monotone_structured(H: ToeplitzLinearOperator, gamma: float, uncertain
                 + "."),
         decided=decided,
     )
-
-
-def transient_growth_structured(powers: ConvolutionPowers, diverges: bool) -> TransientGrowth:
-    """The transient growth ``max_k ||(I - gamma H)^k||_2``, bounded above (``upper_bound=True``)."""
-    factor, trial, K, exact, lower = growth_upper_bound(powers, diverges)
-    return TransientGrowth(factor, trial, K, exact, lower, upper_bound=math.isfinite(factor))

@@ -1,4 +1,4 @@
-"""Convergence: Theorem 1 (17), monotone convergence (19), the frequency-domain test and Theorem 2 (31).
+"""Convergence of the gamma-laws: Theorem 1 (17), monotone convergence (19) and Theorem 2 (31).
 
 Each check states its verdict together with a margin and the identification uncertainty
 ``delta`` (:attr:`smcilc.optim.data.VerificationData.uncertainty`): a verdict whose margin does not
@@ -32,7 +32,6 @@ __all__ = [
     "below_one_interval",
     "causal_part",
     "causality_deviation",
-    "check_frequency_domain",
     "check_monotone",
     "check_theorem1",
     "check_theorem2",
@@ -207,9 +206,15 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
                 k_bound = 2**j
                 break
     decided = True
+    triangular = not np.any(np.triu(Hm, 1))
+    proved_by_bound = False
     if rho_d < 1.0 and K is None:
         if k_bound is not None and examined >= k_bound:
             broken.append(f"no power up to {examined} contracts although the diagonal requires one by {k_bound}")
+        elif k_bound is not None and triangular and not broken:
+            # the squares lost the diagonal to rounding before K = k_bound; the bound itself is a proof for a
+            # lower-triangular A whose powers obeyed both relations as far as they were formed
+            proved_by_bound = True
         else:
             decided = False
     if rho_d >= 1.0 and K is not None:
@@ -228,7 +233,10 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
     else:
         detail = (f"rho(I - gamma H) = {rho_d:.6g} from the diagonal; the powers "
                   + (f"contract from K = {K} (||A^K||^(1/K) = {math.exp(pw.squares[K.bit_length() - 1][1] / K):.6g})"
-                     if K is not None else f"do not contract up to K = {examined}")
+                     if K is not None else
+                     f"obey both relations up to K = {examined}, where the squares lose the diagonal to rounding, and "
+                     f"the triangular bound proves ||A^{k_bound}|| < 1" if proved_by_bound else
+                     f"do not contract up to K = {examined}")
                   + ("" if decided else "; UNDECIDED: " + ("the power search could not settle it"
                                                           if rho_d < 1.0 and K is None
                                                           else f"margin {margin:.3g} <= uncertainty {uncertainty:.3g}"))
@@ -241,7 +249,8 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
         values={"gamma": gamma, "rho_diagonal": rho_d, "rho_positive": rho_d > 0.0, "interval": iv.to_list(),
                 "dead_beat_gain": list(iv.excluded), "contracting_power": K, "powers_examined": examined,
                 "powers_lost_precision": pw.lost, "gelfand_estimate": gelfand,
-                "contracting_power_required_by": k_bound, "relations_broken": broken,
+                "contracting_power_required_by": k_bound, "proved_by_triangular_bound": proved_by_bound,
+                "relations_broken": broken,
                 "causality_deviation": upper, "upper_part_dropped_as_noise": projected,
                 "margin_relative_CBu": margin, "uncertainty": uncertainty},
         tolerance=_LOG_RTOL,
@@ -361,79 +370,6 @@ def markov_symbol(h: ArrayLike, n_grid: int) -> tuple[NDArray[np.float64], NDArr
     """
     hv = np.asarray(h, dtype=float)
     return 2.0 * np.pi * np.arange(n_grid) / n_grid, np.fft.fft(hv, n_grid)
-
-
-def check_frequency_domain(H: ArrayLike, gamma: float, uncertainty: float = 0.0) -> Check:
-    """Frequency-domain monotone convergence ``|1 - gamma G(e^{j w h})| < 1`` for every ``w``.
-
-    ``G`` is the symbol of the identified Markov parameters (the first column of ``H``).  This
-    is the trial-length-independent sufficient condition: ``||I - gamma T_N||_2 <= sup |1 - gamma
-    G|`` for every ``N``.  The supremum is bounded rigorously from a grid of ``M`` points plus
-    ``gamma (pi / M) sum_k k |h_k|`` (the symbol's Lipschitz constant), refining ``M`` until the
-    verdict is clear.  Also gives the largest multiplicative uncertainty
-    ``min_w (1 - |1 - gamma G|) / (gamma |G|)`` that keeps it.
-
-    Parameters
-    ----------
-    H : array_like
-        Lifted matrix (lower-triangular Toeplitz for an LTI plant).
-    gamma : float
-        Learning gain.
-    uncertainty : float
-        Relative identification uncertainty ``delta``.
-
-    Returns
-    -------
-    Check
-        Not applicable when ``H`` is not Toeplitz within ``max(delta, 1e-12)`` (a time-varying
-        or nonlinear plant has no symbol).
-    """
-    name = "frequency domain: |1 - gamma G(e^jw)| < 1 on the Markov-parameter symbol"
-    if is_structured(H):  # given by its Markov parameters: Toeplitz by construction
-        dev, h = 0.0, np.asarray(H.markov)
-    else:
-        Hm = validate_lifted_matrix(H)
-        dev = toeplitz_deviation(Hm)
-        if dev > max(uncertainty, 1e-12) or causality_deviation(Hm) > max(uncertainty, 1e-12):
-            return Check(name, "beyond the paper", None, "not_applicable", {"toeplitz_deviation": dev}, 0.0,
-                         f"Not applicable: H is not lower-triangular Toeplitz (deviation {dev:.3g}), so the plant "
-                         "has no frequency response to test.")
-        h = Hm[:, 0]
-    lip = abs(gamma) * float(np.sum(np.arange(h.size) * np.abs(h)))
-    m = int(2 ** max(12, math.ceil(math.log2(16 * h.size))))
-    while True:
-        w, G = markov_symbol(h, m)
-        a = np.abs(1.0 - gamma * G)
-        peak = float(np.max(a))
-        slack = lip * math.pi / m
-        if peak >= 1.0 or peak + slack < 1.0 or m >= 2**22:
-            break
-        m *= 4
-    i = int(np.argmax(a))
-    ok = peak + slack < 1.0
-    clear = ok or peak >= 1.0
-    gG = np.abs(gamma * G)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        room = np.where(gG > 0, (1.0 - a) / gG, np.inf)
-    margin = float(np.min(room)) if ok else float(np.max(-room))
-    decided = clear and margin > uncertainty
-    return Check(
-        name=name,
-        equation="beyond the paper",
-        answer=None,
-        status=status_of(ok),
-        values={"gamma": gamma, "sup_abs_1_minus_gamma_G": peak, "at_w_rad_per_sample": float(w[i]),
-                "grid_points": m, "grid_slack": slack, "toeplitz_deviation": dev,
-                "max_multiplicative_uncertainty" if ok else "multiplicative_change_needed": margin,
-                "uncertainty": uncertainty},
-        tolerance=slack,
-        detail=(f"max_w |1 - gamma G(e^jw)| = {peak:.6g} at w = {float(w[i]):.4g} rad/sample: "
-                + (f"monotone for every trial length, and under any multiplicative uncertainty below {margin:.3g}"
-                   if ok else "the learning is not monotone for long trials at that frequency")
-                + ("" if decided else "; UNDECIDED within the grid slack or the identification uncertainty")
-                + "."),
-        decided=decided,
-    )
 
 
 # ---------------------------------------------------------------- Theorem 2

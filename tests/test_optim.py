@@ -17,7 +17,8 @@ from smcilc.optim import ANSWERS, DEFAULT_REQUIRED, Certificate, VerificationDat
 from smcilc.optim.check import Check, from_jsonable
 from smcilc.optim.curves import j_grid, power_norms
 from smcilc.optim.gain_checks import WELL_POSED_MAX_COS2, closed_form_gains, law_coefficient, two_gain_conditioning
-from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound, transient_growth
+from smcilc.optim.growth import dense_growth
+from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound
 from smcilc.optim.problem import PredictedRmsProblem
 from smcilc.optim.theorem_checks import delta_v_interval, markov_symbol, norm_interval, theorem1_interval
 
@@ -134,21 +135,21 @@ def test_powers_equal_brute_force_and_obey_the_triangular_bound():
     for k in (1, 5, 11, 40):
         assert math.log(brute[k - 1]) <= log_triangular_power_bound(k, rho, nl, 11) + 1e-12
         assert brute[k - 1] >= rho**k * (1 - 1e-12)
-    growth = transient_growth(pw, diverges=False)
+    growth = dense_growth(A, powers=pw)
     assert growth.exact and growth.trial == int(np.argmax(brute)) + 1
     np.testing.assert_allclose(growth.factor, max(brute), rtol=1e-9)
     np.testing.assert_allclose(power_norms(H, 727.0, 30).series["norm"], brute[:30], rtol=1e-9)
 
 
-def test_transient_growth_beyond_the_exact_window():
-    # slowly decaying Jordan-like dynamics: the peak lies far beyond k = 64
+def test_transient_growth_beyond_a_power_of_two():
+    # slowly decaying Jordan-like dynamics: the peak lies far beyond k = 64, between two powers of two
     H = toeplitz_lower([0.01] + [-0.02] * 19)
     A = np.eye(20) - 1.0 * H
-    growth = transient_growth(MatrixPowers(A), diverges=False)
-    assert not growth.exact and growth.trial > 64
+    growth = dense_growth(A, powers=MatrixPowers(A))
+    assert growth.exact and growth.trial > 64 and growth.trial & (growth.trial - 1) != 0
     brute = np.array([np.linalg.norm(np.linalg.matrix_power(A, k), 2) for k in range(1, growth.contracting_power + 1)])
-    np.testing.assert_allclose(growth.factor, brute.max(), rtol=1e-6)
-    assert abs(growth.trial - (int(np.argmax(brute)) + 1)) <= 2
+    assert brute[-1] < 1.0 and growth.trial == int(np.argmax(brute)) + 1
+    np.testing.assert_allclose(growth.factor, brute.max(), rtol=1e-9)
 
 
 def test_norm_interval_and_symbol():
@@ -179,14 +180,14 @@ def test_delta_v_roots_equal_numpy_roots(seed, l_fixed):
 # ---------------------------------------------------------------- certificate
 def gantry_nominal_data(**extra) -> VerificationData:
     H = gantry_H()
-    sim = simulate(H, gantry_reference(), trials=40)
+    sim = simulate(H, gantry_reference(), trials=100)  # 1e-3 of the initial RMS at trial 86
     return VerificationData(**data_kwargs(sim, H, **extra))
 
 
 def test_gantry_nominal_answers_converges_not_monotone():
     cert = verify(gantry_nominal_data())
     ans = {k: v["answer"] for k, v in cert.answers.items() if k != "transient_growth"}
-    assert ans == {"optimal": "yes", "converges": "yes", "monotone": "no", "well_posed": "yes",
+    assert ans == {"optimal": "yes", "converges": "yes", "monotone": "no", "learns": "yes", "well_posed": "yes",
                    "cosim_consistent": "yes", "paper_conditions": "no"}
     assert cert.passed
     A = np.eye(11) - cert.inputs["gamma"] * gantry_H()

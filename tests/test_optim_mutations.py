@@ -28,12 +28,15 @@ CHECKS = {
     "observer_gains": "observer gains |1 - k_i| < 1",
     "theorem1": "Theorem 1: rho(I - gamma H) < 1 (diagonal vs matrix powers)",
     "monotone": "monotone: ||I - gamma H||_2 < 1 (bound (19) finite)",
-    "frequency": "frequency domain: |1 - gamma G(e^jw)| < 1 on the Markov-parameter symbol",
+    "convention": "gains follow the design law's optimum (a convention, not an optimum of the law that runs)",
+    "frequency": "frequency domain: max_w |M(e^jw)| < 1 on the symbol of the N identified Markov parameters",
     "theorem2": "Theorem 2 as printed: (17) and gamma < ||e0|| / ||m||",
     "prediction": "co-simulation: predicted e1_hat (34) vs co-simulated e1",
     "lifted_model": "co-simulation: every trial follows the lifted model (8)",
+    "law_updates": "co-simulation: every trial's update is the law's (its trial map)",
     "recursion": "observer: Lemma 1 recursion on the co-simulated estimates",
-    "trend": "co-simulation: RMS trend consistent with the convergence verdict",
+    "trend": "co-simulation: RMS trend within the certified transient growth",
+    "learns": "co-simulation: the campaign learned (tolerance reached, growth bound kept)",
 }
 
 
@@ -48,7 +51,7 @@ def certify(H, sim, **extra) -> Certificate:
 @pytest.fixture(scope="module")
 def nominal():
     """P-ILC on a near-normal plant: every check that applies passes."""
-    sim = simulate(NORMAL_H, Y_D, law="p", trials=25)
+    sim = simulate(NORMAL_H, Y_D, law="p", trials=40)
     cert = certify(NORMAL_H, sim, law="p", design_law="p")
     return sim, cert
 
@@ -215,8 +218,53 @@ def test_mutation_trend(nominal):
     sim, cert = nominal
     assert status(cert, "trend") == "pass"
     grown = sim["e"].copy()
-    grown[-1] = 163.0 * grown[0]  # the co-simulated RMS grew 163 x while Theorem 1 holds
+    grown[-1] = 163.0 * grown[0]  # the co-simulated RMS grew 163 x although the map's powers stay below 1
     bad = verify(VerificationData(**data_kwargs(sim, NORMAL_H, law="p", design_law="p", e=grown)))
     assert status(bad, "theorem1") == "pass" and status(bad, "trend") == "fail"
-    diverged = certify(NORMAL_H, sim, law="p", design_law="p", diverged_at=20)
-    assert status(diverged, "trend") == "fail"
+    assert bad.answers["cosim_consistent"]["answer"] == "no"
+    # a campaign that stopped at the divergence limit inside the certified transient is consistent (see
+    # test_certificate_defects.py for the huge transient); stopping is not what this check fails on
+    stopped = certify(NORMAL_H, sim, law="p", design_law="p", diverged_at=20)
+    assert status(stopped, "trend") == "pass"
+
+
+def test_mutation_convention():
+    # P-ILC run with the proposed SMC law's gamma* (the paper's convention): reported, never optimal
+    H = gantry_H()
+    sim = simulate(H, gantry_reference(), trials=3)  # an SMC campaign's gamma* ...
+    p_sim = simulate(H, gantry_reference(), law="p", gamma=sim["gamma"], trials=3)  # ... run by P-ILC
+    cert = certify(H, p_sim, law="p", design_law="smc", e=None, u=None)
+    assert status(cert, "convention") == "pass" and status(cert, "used") == "fail"
+    assert cert.answers["optimal"]["answer"] == "no"
+    off = certify(H, {**p_sim, "gamma": 1.01 * sim["gamma"]}, law="p", design_law="smc", e=None, u=None)
+    assert status(off, "convention") == "fail"
+
+
+def test_mutation_law_updates(nominal, observer_case):
+    sim, cert = nominal
+    assert status(cert, "law_updates") == "pass"
+    u = sim["u"].copy()
+    u[7] *= 1.0 + 1e-6  # one trial's input is not the law's update
+    bad = certify(NORMAL_H, sim, law="p", design_law="p", u=u)
+    assert status(bad, "law_updates") == "fail" and bad.answers["cosim_consistent"]["answer"] == "no"
+    osim, _ = observer_case
+    assert status(certify(NORMAL_H, osim), "law_updates") == "pass"
+    assert status(certify(NORMAL_H, osim, l=0.9 * osim["l"], e=osim["e"]), "law_updates") == "fail"
+
+
+def test_mutation_learns(nominal):
+    sim, cert = nominal
+    assert status(cert, "learns") == "pass" and cert.passed
+    short = certify(NORMAL_H, {k: (v[:4] if k in ("e", "u", "theta") else v) for k, v in sim.items()},
+                    law="p", design_law="p")
+    assert status(short, "learns") == "fail" and not short.passed  # 4 trials do not reach 1e-3
+    assert "never reached" in short.check(CHECKS["learns"]).detail
+    rms = np.sqrt(np.mean(sim["e"][:4] ** 2, axis=1))
+    loose = 1.01 * float(rms[3] / rms[0])  # the tolerance decides: 4 trials reach this one
+    assert status(certify(NORMAL_H, {k: (v[:4] if k in ("e", "u", "theta") else v) for k, v in sim.items()},
+                          law="p", design_law="p", tolerance=loose), "learns") == "pass"
+    grown = sim["e"].copy()
+    grown[3] = 11.0 * grown[0]  # above the default growth bound of 10 x the initial RMS
+    over = certify(NORMAL_H, sim, law="p", design_law="p", e=grown)
+    assert status(over, "learns") == "fail"
+    assert status(certify(NORMAL_H, sim, law="p", design_law="p", e=grown, growth_bound=12.0), "learns") == "pass"

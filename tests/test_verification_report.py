@@ -43,7 +43,7 @@ def observer_case():
 
 @pytest.fixture(scope="module")
 def gantry_case():
-    sim = simulate(gantry_H(), gantry_reference(), trials=30)
+    sim = simulate(gantry_H(), gantry_reference(), trials=100)
     data = VerificationData(**data_kwargs(sim, gantry_H(), scenario="gantry"))
     return verify(data), data
 

@@ -1,0 +1,416 @@
+"""Transient growth ``max_(k>=1) ||M^k||_2`` of a law's trial map, in log space, exact where affordable.
+
+Every power ``k = 1, 2, ...`` is formed in turn -- by multiplication for a dense ``M``, by truncated
+convolution of the first column for a lower-triangular Toeplitz ``M`` (:func:`toeplitz_growth`) --
+scaled so that nothing overflows or underflows, until a power is proven to contract
+(``||M^K||_2 < 1``: then no later power exceeds the largest one before ``K``, since
+``||M^(K+j)|| <= ||M^K|| ||M^j||``) or a work budget is spent.  At each ``k`` a cheap lower bound
+(``||M^k v||`` for a unit ``v`` carried along as a warm-started power iteration) and a cheap upper
+bound (the Frobenius norm; the l1 norm of the first column for Toeplitz) bracket the norm.  The
+expensive quantity -- the exact 2-norm (dense), the frequency-domain bound (Toeplitz) -- is computed
+only at the powers whose cheap upper bound reaches the largest lower bound (branch and bound), so a
+dense peak is the exact ``max_k ||M^k||_2`` over *every* integer ``k``, not only powers of two.
+
+When the budget ends before a power contracts, the largest value seen (including the exact norms
+of the powers of two, :class:`smcilc.optim.powers.MatrixPowers`) is a lower bound and
+``||M^(qW + r)|| <= ||M^(qW)|| max_(r<=W) ||M^r||`` (``W`` the powers walked) an upper bound: the
+answer is a bracket, never a guess.  Values are natural logarithms internally and ``log10`` in the
+certificate, so a growth of ``1e500`` is reported, not an overflow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from smcilc.optim.powers import MatrixPowers, norm2
+
+__all__ = ["TransientGrowth", "dense_growth", "describe_growth", "format_log10", "toeplitz_growth"]
+
+WORK_BUDGET = 4.0e9
+"""Floating-point operations the walk over the powers may spend (about a second on one core)."""
+MAX_STEPS = 20_000
+"""At most this many powers are walked, whatever the matrix size (the Python loop's own cost)."""
+_MIN_STEPS = 64
+_GRID_PRODUCTS = 4096  # upper bound past the walk: at most this many products of M^W
+_MEMORY = 64e6  # bytes of stored candidate powers
+_LN10 = math.log(10.0)
+
+
+def format_log10(log10_value: float | None, digits: int = 4) -> str:
+    """``1.234e+56``-style text of ``10 ** log10_value`` without overflow (``inf``, ``0`` at the ends)."""
+    if log10_value is None or math.isnan(log10_value):
+        return "n/a"
+    if log10_value == math.inf:
+        return "inf"
+    if log10_value == -math.inf:
+        return "0"
+    if abs(log10_value) < 300:
+        return f"{10.0 ** log10_value:.{digits}g}"
+    exponent = math.floor(log10_value)
+    return f"{10.0 ** (log10_value - exponent):.{digits - 1}f}e{exponent:+d}"
+
+
+@dataclass(frozen=True)
+class TransientGrowth:
+    """The worst amplification ``max_k ||M^k||_2`` and where it peaks (logs: natural).
+
+    Attributes
+    ----------
+    log_factor : float
+        ``log`` of the reported value: the exact peak (``exact``), else the lower (``lower_bound``) or
+        upper end (``upper_bound``) of a bracket; ``inf`` when the map diverges, ``-inf`` for ``M = 0``.
+    trial : int or None
+        The ``k`` where the reported value is attained.
+    contracting_power : int or None
+        A ``k`` with ``||M^k||_2 < 1`` (the first the walk proved; ``None``: none proven).
+    exact : bool
+        The reported value is ``max_k ||M^k||_2`` over every integer ``k``.
+    lower_bound, upper_bound : bool
+        The reported value is a lower / an upper bound of the peak; ``log_other`` is the other end.
+    log_other : float or None
+        The other end of the bracket (``None``: not bounded on that side).
+    diverges : bool
+        The powers grow without bound (``rho(M) >= 1``); ``log_factor = inf``.
+    walked : int
+        Powers formed one by one (every ``k <= walked`` was bracketed).
+    within : TransientGrowth or None
+        The same search restricted to ``k <= trials - 1``, the powers a campaign of ``trials`` trials
+        applies (``None`` when not asked).
+    """
+
+    log_factor: float
+    trial: int | None
+    contracting_power: int | None
+    exact: bool
+    lower_bound: bool
+    upper_bound: bool = False
+    log_other: float | None = None
+    diverges: bool = False
+    walked: int = 0
+    within: TransientGrowth | None = None
+    trials: int | None = None
+
+    @property
+    def factor(self) -> float:
+        """``exp(log_factor)`` (``inf`` beyond the float range)."""
+        return math.exp(self.log_factor) if self.log_factor < 709.0 else math.inf
+
+    @property
+    def log10_factor(self) -> float:
+        """``log10`` of the reported value."""
+        return self.log_factor / _LN10
+
+    def bound(self) -> float:
+        """``log`` of an upper bound of the peak (``inf`` when unknown): what a co-simulation may reach."""
+        if self.exact or self.upper_bound:
+            return self.log_factor
+        return self.log_other if self.log_other is not None else math.inf
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able fields (``factor`` is ``inf`` beyond the float range: read ``log10_factor``)."""
+        out: dict[str, Any] = {
+            "factor": self.factor, "log10_factor": self.log10_factor, "trial": self.trial,
+            "contracting_power": self.contracting_power, "exact": self.exact, "lower_bound": self.lower_bound,
+            "upper_bound": self.upper_bound, "diverges": self.diverges, "powers_walked": self.walked,
+            "log10_other_bound": None if self.log_other is None else self.log_other / _LN10,
+        }
+        if self.within is not None:
+            out["within_trials"] = {"trials": self.trials, **{k: v for k, v in self.within.to_dict().items()
+                                                            if k not in ("within_trials", "diverges")}}
+        return out
+
+
+def describe_growth(d: dict[str, Any], symbol: str = "M") -> str:
+    """One line for a :meth:`TransientGrowth.to_dict` record (CLI and report)."""
+    if d.get("diverges"):
+        return f"unbounded: ||{symbol}^k||_2 grows without bound (the learning diverges)"
+    if d.get("trial") is None:
+        return "not applicable"
+    value = format_log10(d["log10_factor"])
+    other = format_log10(d.get("log10_other_bound"))
+    if d.get("exact"):
+        text = f"max_k ||{symbol}^k||_2 = {value} at trial {d['trial']}"
+    elif d.get("upper_bound"):
+        text = (f"||{symbol}^k||_2 <= {value} for every k (largest bound at trial {d['trial']}"
+                + ("" if d.get("log10_other_bound") is None else f"; the peak is at least {other}") + ")")
+    else:
+        text = (f"max_k ||{symbol}^k||_2 >= {value} (seen at trial {d['trial']}; "
+                + ("not bounded above" if d.get("log10_other_bound") is None else f"at most {other}")
+                + f"; powers walked one by one up to {d.get('powers_walked')})")
+    w = d.get("within_trials")
+    if w and w.get("trial") is not None and not (d.get("exact") and w.get("trial") == d["trial"]):
+        text += (f"; within the campaign's {w['trials']} trials: {format_log10(w['log10_factor'])}"
+                 f" at trial {w['trial']}" + ("" if w.get("exact") else " (bound)"))
+    return text
+
+
+class _Item:
+    """One power stored for refinement: its payload and, once computed, its refined ``(lower, upper)``."""
+
+    __slots__ = ("k", "payload", "refined")
+
+    def __init__(self, k: int, payload: Any) -> None:
+        self.k, self.payload, self.refined = k, payload, None
+
+
+class _Peak:
+    """Branch and bound for ``max_k ||M^k||_2`` over the powers it is shown (natural logs)."""
+
+    def __init__(self, refine: Callable[[Any], tuple[float, float]], capacity: int, exact: bool) -> None:
+        self.refine = refine  # payload -> (lower, upper) of the norm, tighter than the cheap pair
+        self.capacity = max(4, capacity)
+        self.exact_refine = exact
+        self.lower, self.lower_k = -math.inf, None
+        self.items: list[tuple[float, _Item]] = []
+        self.dropped = -math.inf  # largest upper bound dropped for lack of room
+
+    def wants(self, k: int, lower: float, upper: float) -> bool:
+        """Record the cheap bounds of power ``k``; True if it may be the peak (keep it with :meth:`keep`)."""
+        if lower > self.lower:
+            self.lower, self.lower_k = lower, k
+        return upper >= self.lower
+
+    def keep(self, upper: float, item: _Item) -> None:
+        self.items.append((upper, item))
+        if len(self.items) > 2 * self.capacity:
+            self.items = [it for it in self.items if it[0] >= self.lower]
+            if len(self.items) > self.capacity:
+                self.items.sort(key=lambda it: it[0], reverse=True)
+                self.dropped = max(self.dropped, self.items[self.capacity][0])
+                del self.items[self.capacity:]
+
+    def resolve(self) -> tuple[float, int | None, float, int | None, bool]:
+        """``(log upper, k, log lower, k, exact)``: every norm shown is at most the upper bound."""
+        upper, upper_k = -math.inf, None
+        lower, lower_k = self.lower, self.lower_k
+        for coarse, item in sorted(self.items, key=lambda it: it[0], reverse=True):
+            if coarse <= upper:
+                break
+            if item.refined is None:
+                item.refined = self.refine(item.payload)
+            lo, hi = item.refined
+            if hi > upper:
+                upper, upper_k = hi, item.k
+            if lo > lower:
+                lower, lower_k = lo, item.k
+        if upper_k is None:  # nothing stored: every power shown vanished
+            upper, upper_k = lower, lower_k
+        exact = self.exact_refine and self.dropped <= upper
+        return max(upper, self.dropped), upper_k, lower, lower_k, exact
+
+
+def _show(trackers: list[_Peak | None], k: int, lower: float, upper: float, payload: Callable[[], Any]) -> _Item | None:
+    """Show power ``k`` to every tracker; the payload is materialised once, for those that keep it."""
+    keepers = [t for t in trackers if t is not None and t.wants(k, lower, upper)]
+    if not keepers:
+        return None
+    item = _Item(k, payload())
+    for t in keepers:
+        t.keep(upper, item)
+    return item
+
+
+def _steps(cost_per_step: float) -> int:
+    return int(min(MAX_STEPS, max(_MIN_STEPS, WORK_BUDGET / max(cost_per_step, 1.0))))
+
+
+def _result(peak: _Peak, walked: int, K: int | None, contracted: bool, extra_upper: float | None,
+            exact_values: bool) -> TransientGrowth:
+    upper, upper_k, lower, lower_k, exact = peak.resolve()
+    if contracted:
+        if exact:
+            return TransientGrowth(upper, upper_k, K, True, False, walked=walked)
+        return TransientGrowth(upper, upper_k, K, False, False, upper_bound=True,
+                               log_other=lower if lower > -math.inf else None, walked=walked)
+    if exact_values:  # the walk ended without contracting: a lower bound, bounded above when possible
+        return TransientGrowth(lower, lower_k, K, False, True, log_other=extra_upper, walked=walked)
+    return TransientGrowth(upper, upper_k, K, False, False, upper_bound=extra_upper is not None,
+                           log_other=extra_upper, walked=walked)
+
+
+def _exact(payload: tuple[NDArray[np.float64], float]) -> tuple[float, float]:
+    P, s = payload
+    n = norm2(P)
+    v = s + math.log(n) if n > 0.0 else -math.inf
+    return v, v
+
+
+def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bool = False,
+                 powers: MatrixPowers | None = None) -> TransientGrowth:
+    """Transient growth of a dense square ``A`` (module docstring).
+
+    The walk stops at the first power proven not to exceed 1 (Frobenius norm below 1, or the exact
+    2-norm, computed on a doubling schedule once the power iteration sees the norm below 1): from there
+    ``||A^(K+j)|| <= ||A^j||``, so the peak lies before ``K``.
+
+    Parameters
+    ----------
+    A : numpy.ndarray
+        The trial map.
+    trials : int, optional
+        Also bracket ``max_(k <= trials - 1) ||A^k||_2`` (:attr:`TransientGrowth.within`).
+    diverges : bool
+        The convergence verdict says ``rho(A) >= 1`` (then the peak is infinite).
+    powers : MatrixPowers, optional
+        The powers of two of ``A`` already formed (exact values past the walk).
+
+    Returns
+    -------
+    TransientGrowth
+    """
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    steps = _steps(2.0 * n**3 + 10.0 * n * n)
+    capacity = int(_MEMORY / (8.0 * n * n))
+    last = None if trials is None else trials - 1
+    peak = _Peak(_exact, capacity, True)
+    within = _Peak(_exact, capacity, True) if last is not None and last >= 1 else None
+    v = np.random.default_rng(0).standard_normal(n)
+    v /= np.linalg.norm(v)
+    P, s = A.copy(), 0.0
+    K, walked, next_exact, gap = None, 0, 1, 1
+    for k in range(1, steps + 1):
+        if k > 1:
+            P = P @ A
+        f = float(np.linalg.norm(P))
+        walked = k
+        if f == 0.0:  # this power and every later one vanish
+            K = k
+            break
+        P /= f
+        P[np.abs(P) < 1e-300] = 0.0
+        s += math.log(f)
+        w = P @ v
+        lw = float(np.linalg.norm(w))
+        z = P.T @ w
+        nz = float(np.linalg.norm(z))
+        if nz > 0.0:
+            v = z / nz
+        lower = s + math.log(lw) if lw > 0.0 else -math.inf
+        item = _show([peak, within if last is not None and k <= last else None], k, lower, s,
+                     lambda P=P, s=s: (P.copy(), s))
+        if s < 0.0:
+            K = k
+            break
+        if lower < 0.0 and k >= next_exact:  # the norm may be <= 1: prove it (doubling schedule)
+            if item is None:
+                item = _Item(k, (P, s))
+            if item.refined is None:
+                item.refined = _exact(item.payload)
+            if item.refined[1] <= 0.0:
+                K = k
+                break
+            gap *= 2
+            next_exact = k + gap
+    W = walked
+    within_growth = None
+    if within is not None:
+        within_growth = _result(within, min(W, last), K, K is not None or W >= last, None, True)
+    if K is not None:
+        return _with(_result(peak, W, K, True, None, True), within_growth, trials)
+    if diverges:
+        return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=W),
+                     within_growth, trials)
+    # no power contracted within the walk: exact norms at the powers of two (refined between the two around
+    # the largest) extend the lower bound; a grid of M^W bounds above
+    K2 = None
+    if powers is not None:
+        K2, _ = powers.first_contracting_power()
+        top = len(powers.squares) if K2 is None else K2.bit_length()
+        values = {2**j: powers.squares[j][1] for j in range(top)}
+        j_best = max(range(top), key=lambda j: values[2**j])
+        lo, hi = 2 ** max(j_best - 1, 0), 2 ** min(j_best + 1, top - 1)
+        while hi - lo > 2:  # golden-section steps on exact values: each only raises the lower bound
+            a, b = lo + (hi - lo) // 3, hi - (hi - lo) // 3
+            for k in (a, b):
+                if k not in values:
+                    ln = powers.log_norm(k)
+                    values[k] = -math.inf if ln is None else ln
+            lo, hi = (lo, b) if values[a] >= values[b] else (a, hi)
+        for k, ln in values.items():
+            _show([peak], k, ln, ln, lambda ln=ln: (np.ones((1, 1)), ln))
+    upper = None
+    if K2 is not None and K2 // W <= _GRID_PRODUCTS:
+        g_upper, _, _, _, _ = peak.resolve()  # max over k <= W (and the exact values above)
+        AW, sW = P.copy(), s  # A^W = AW exp(sW), ||AW||_F = 1
+        G, sg = AW.copy(), sW
+        grid = -math.inf
+        for _ in range(K2 // W):
+            grid = max(grid, _exact((G, sg))[1])
+            G = G @ AW
+            f = float(np.linalg.norm(G))
+            if f == 0.0:
+                break
+            G /= f
+            sg += sW + math.log(f)
+        upper = max(0.0, g_upper) + max(0.0, grid)  # ||A^(qW+r)|| <= ||A^(qW)|| ||A^r||
+    return _with(_result(peak, W, K2, False, upper, True), within_growth, trials)
+
+
+def _with(g: TransientGrowth, within: TransientGrowth | None, trials: int | None) -> TransientGrowth:
+    if within is None:
+        return g
+    return TransientGrowth(g.log_factor, g.trial, g.contracting_power, g.exact, g.lower_bound, g.upper_bound,
+                           g.log_other, g.diverges, g.walked, within, trials)
+
+
+def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges: bool = False) -> TransientGrowth:
+    """Transient growth of the lower-triangular Toeplitz ``A`` with first column ``a``, bounded above.
+
+    ``A^k`` is the lower-triangular Toeplitz matrix of ``p_k``, the ``k``-fold convolution of ``a``
+    truncated to ``N`` samples.  Its norm lies between ``||p_k||_2`` (the first column) and
+    ``b(p_k) = min(||p_k||_1, sup |P_k| + slack)`` (:func:`smcilc.optim.structured.symbol_peak`); the
+    result is an upper bound (``upper_bound``) with the largest ``||p_k||_2`` as the other end.
+    Nothing N x N is formed.
+    """
+    from smcilc.optim.structured import symbol_peak
+
+    a = np.asarray(a, dtype=float)
+    n = a.size
+    m = 1 << max(1, (2 * n - 1).bit_length())
+    a_hat = np.fft.rfft(a, m)
+    steps = _steps(30.0 * m * math.log2(m))
+
+    def refine(payload: tuple[NDArray[np.float64], float]) -> tuple[float, float]:
+        q, s = payload
+        top, slack, _ = symbol_peak(q)
+        return s + math.log(max(float(np.linalg.norm(q)), 1e-300)), s + math.log(max(min(1.0, top + slack), 1e-300))
+
+    last = None if trials is None else trials - 1
+    peak = _Peak(refine, 4096, False)
+    within = _Peak(refine, 4096, False) if last is not None and last >= 1 else None
+    q, s = a.copy(), 0.0
+    K, walked = None, 0
+    for k in range(1, steps + 1):
+        if k > 1:
+            q = np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n]
+        f = float(np.sum(np.abs(q)))
+        walked = k
+        if f == 0.0:
+            K = k
+            break
+        q /= f
+        q[np.abs(q) < 1e-300] = 0.0
+        s += math.log(f)
+        l2 = float(np.linalg.norm(q))
+        lower = s + math.log(l2) if l2 > 0.0 else -math.inf
+        _show([peak, within if last is not None and k <= last else None], k, lower, s, lambda q=q, s=s: (q.copy(), s))
+        if s < 0.0:
+            K = k
+            break
+    within_growth = None
+    if within is not None:
+        within_growth = _result(within, min(walked, last), K, K is not None or walked >= last, None, False)
+    if K is not None:
+        return _with(_result(peak, walked, K, True, None, False), within_growth, trials)
+    if diverges:
+        return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=walked),
+                     within_growth, trials)
+    _, _, lower, lower_k, _ = peak.resolve()
+    return _with(TransientGrowth(lower, lower_k, None, False, True, walked=walked), within_growth, trials)
