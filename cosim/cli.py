@@ -185,7 +185,8 @@ def _answer_rows(certificate) -> list[list[str]]:
 def _growth_line(certificate) -> str:
     from smcilc.optim.growth import describe_growth
 
-    return "transient growth: " + describe_growth(certificate.answers["transient_growth"])
+    return "transient growth: " + describe_growth(certificate.answers["transient_growth"],
+                                                  certificate.law.get("map_symbol", "M"))
 
 
 def cmd_verify(args: argparse.Namespace) -> int:

@@ -430,6 +430,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
         "model": "true plant G (1 + Delta), Delta causal LTI; rho depends only on Delta's feedthrough Delta_0",
     }
     law_record = {"name": data.law, "trial_map": tm.to_dict(), "update": tm.describe(), "scope": _scope(data, tm),
+                  "map_symbol": "(I - gamma H)" if tm.gamma is not None else "M",
                   "linear_plant": data.linear_plant, "error_floor": mr.floor,
                   "learning": {"tolerance": data.tolerance, "growth_bound": data.growth_bound}}
     inputs = {**data.scalars(), "N": data.N, "arrays": data.array_records(), "arrays_file": ARRAYS_FILE,

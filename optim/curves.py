@@ -12,7 +12,7 @@ from smcilc.optim.powers import norm2
 from smcilc.optim.problem import PredictedRmsProblem, validate_lifted_matrix
 from smcilc.optim.structured import ConvolutionPowers, is_structured
 
-__all__ = ["Curves", "JGrid", "delta_v_curve", "j_grid", "power_norms", "spectral_curves"]
+__all__ = ["Curves", "JGrid", "delta_v_curve", "j_grid", "matrix_power_norms", "power_norms", "spectral_curves"]
 
 
 @dataclass(frozen=True)
@@ -131,10 +131,28 @@ def power_norms(H: ArrayLike, gamma: float, trials: int) -> Curves:
         return Curves(ks.astype(float), {"norm": np.exp(np.array([np.inf if v is None else v for v in logs]))},
                       xlabel="trial k")
     Hm = validate_lifted_matrix(H)
-    A = np.eye(Hm.shape[0]) - gamma * Hm
+    return matrix_power_norms(np.eye(Hm.shape[0]) - gamma * Hm, trials)
+
+
+def matrix_power_norms(A: ArrayLike, trials: int) -> Curves:
+    """``||A^k||_2`` for ``k = 1..trials`` of a square matrix (series ``"norm"``; log-scaled, no overflow).
+
+    Parameters
+    ----------
+    A : array_like
+        A law's trial map.
+    trials : int
+        Last ``k``.
+
+    Returns
+    -------
+    Curves
+        ``x`` = k.
+    """
+    A = np.asarray(A, dtype=float)
     k = np.arange(1, trials + 1)
     logs = []
-    M, s = np.eye(Hm.shape[0]), 0.0
+    M, s = np.eye(A.shape[0]), 0.0
     for _ in k:
         M = M @ A
         n = float(norm2(M))
@@ -143,4 +161,5 @@ def power_norms(H: ArrayLike, gamma: float, trials: int) -> Curves:
         elif np.isfinite(s):
             s, M = s + np.log(n), M / n
         logs.append(s)
-    return Curves(k.astype(float), {"norm": np.exp(np.array(logs))}, xlabel="trial k")
+    with np.errstate(over="ignore"):
+        return Curves(k.astype(float), {"norm": np.exp(np.array(logs))}, xlabel="trial k")

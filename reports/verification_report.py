@@ -41,7 +41,9 @@ from numpy.typing import ArrayLike
 from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
-from smcilc.optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
+from smcilc.optim.curves import delta_v_curve, j_grid, matrix_power_norms, power_norms, spectral_curves
+from smcilc.optim.growth import describe_growth
+from smcilc.optim.trial_map import LiftedMap
 from smcilc.optim.gain_checks import closed_form_gains, law_coefficient
 from smcilc.optim.observer_checks import lemma1_ratios
 from smcilc.optim.structured import is_structured, lifted_diagonal
@@ -356,16 +358,18 @@ def figure_spectral(H: ArrayLike, gamma_used: float | None = None, n_grid: int |
     return fig
 
 
-def figure_transient(H: ArrayLike, gamma: float, e: ArrayLike | None = None, linear_from: int | None = None,
-                     peak_trial: int | None = None) -> Figure:
-    """Transient growth ``||(I - gamma H)^k||_2`` against ``k`` with the co-simulated error.
+def figure_transient(H: ArrayLike, gamma: float | None, e: ArrayLike | None = None, linear_from: int | None = None,
+                     peak_trial: int | None = None, trial_map: ArrayLike | None = None) -> Figure:
+    """Transient growth ``||M^k||_2`` against ``k`` with the co-simulated error (``M = I - gamma H``, or ``trial_map``).
 
     Parameters
     ----------
     H : array_like
         Lifted matrix.
-    gamma : float
-        Learning gain.
+    gamma : float or None
+        Learning gain (with ``trial_map`` None).
+    trial_map : array_like, optional
+        The law's dense trial map ``M`` (a law that is not a gamma-law).
     e : array_like, optional
         Co-simulated errors ``(trials, N)``; ``||e_k|| / ||e_s||`` is drawn from the first
         linear trial ``s`` (``linear_from``, else 0).
@@ -381,10 +385,11 @@ def figure_transient(H: ArrayLike, gamma: float, e: ArrayLike | None = None, lin
     """
     trials = 60 if e is None else np.asarray(e).shape[0]
     last = int(min(max(trials, 2 * (peak_trial or 0), 20), 2000))
-    curve = power_norms(H, gamma, last)
+    curve = power_norms(H, gamma, last) if trial_map is None else matrix_power_norms(np.asarray(trial_map), last)
+    name = "(I − γH)" if trial_map is None else "M"
     fig, (ax,) = _new_figure()
     ax.plot(curve.x, curve.series["norm"], color=_C_EXACT, linewidth=1.6,
-            label="upper bound of ‖(I − γH)^k‖₂" if is_structured(H) else "‖(I − γH)^k‖₂ (worst case)")
+            label=f"upper bound of ‖{name}^k‖₂" if is_structured(H) else f"‖{name}^k‖₂ (worst case)")
     if e is not None:
         ev = np.asarray(e, dtype=float)
         s = linear_from or 0
@@ -556,7 +561,7 @@ def _fmt_value(v: Any, max_items: int = 6) -> str:
 
 _STATUS_CLASS = {"pass": "pass", "fail": "fail", "not_applicable": "na"}
 _STATUS_TEXT = {"pass": "PASS", "fail": "FAIL", "not_applicable": "n/a"}
-_ANSWER_LABEL = {"optimal": "optimal", "converges": "converges", "monotone": "monotone",
+_ANSWER_LABEL = {"optimal": "optimal", "converges": "converges", "monotone": "monotone", "learns": "learns",
                  "well_posed": "design well-posed", "cosim_consistent": "co-simulation consistent",
                  "paper_conditions": "paper's conditions (as printed)"}
 
@@ -590,14 +595,8 @@ def _k_summary(k: Sequence[float]) -> str:
     return f"k_i in [{_num(float(kv.min()))}, {_num(float(kv.max()))}], max |1 − k_i| = {_num(mu)}"
 
 
-def _growth_text(g: dict[str, Any]) -> str:
-    if g.get("trial") is None:
-        return "unbounded: the learning diverges" if g.get("factor") == math.inf else "not applicable"
-    if g.get("upper_bound"):
-        return (f"‖(I − γH)^k‖₂ ≤ {_num(g['factor'])} for every k (bound from the Markov parameters, largest at "
-                f"trial {g['trial']})")
-    text = f"‖(I − γH)^k‖₂ peaks at {_num(g['factor'])} at trial {g['trial']}"
-    return text + (" (lower bound)" if g.get("lower_bound") else "")
+def _growth_text(g: dict[str, Any], symbol: str) -> str:
+    return describe_growth(g, symbol)
 
 
 def _banner(certificate: Certificate) -> str:
@@ -608,7 +607,7 @@ def _banner(certificate: Certificate) -> str:
         req = " required" if name in certificate.required else ""
         chips.append(f'<span class="chip a-{ans.replace("/", "")}{req}" data-answer="{name}" data-value="{ans}">'
                      f"{_e(label)}: <b>{_e(ans)}</b></span>")
-    growth = _growth_text(certificate.answers["transient_growth"])
+    growth = _growth_text(certificate.answers["transient_growth"], certificate.law.get("map_symbol", "M"))
     verdict = ("PASS: every required answer is yes" if passed
                else "FAIL: " + "; ".join(certificate.failures()))
     return (f'<div class="banner {"pass" if passed else "fail"}" id="verdict" data-passed="{str(passed).lower()}">'
@@ -655,13 +654,16 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
     inp = certificate.inputs
     if data.digest() != inp.get("inputs_sha256"):
         raise ValueError("report data do not match the certificate (inputs_sha256 differs)")
-    problem = problem_for(data)
-    sol = problem.solve()
-    cf = closed_form_gains(data.H, data.e0, data.theta_hat0,
-                           law_coefficient(data.e0, problem.law, data.alpha, data.rho, problem.mode))
-    l_eff = None if problem.one_gain else data.l
     checks = certificate.checks
     growth = certificate.answers["transient_growth"]
+    law = certificate.law
+    problem = sol = cf = l_eff = None
+    if data.gamma_law:
+        problem = problem_for(data)
+        sol = problem.solve()
+        cf = closed_form_gains(data.H, data.e0, data.theta_hat0,
+                               law_coefficient(data.e0, problem.law, data.alpha, data.rho, problem.mode))
+        l_eff = None if problem.one_gain else data.l
 
     parts: list[str] = [
         "<!DOCTYPE html>",
@@ -673,22 +675,35 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
         + (f" (gains designed for the {_e(data.design_law)} law)" if data.design_law not in (None, data.law)
            else "") + "</p>",
         _banner(certificate),
+        f'<div class="warn">What the theorems hold for: {_e(law.get("scope", ""))}</div>',
     ]
-    mode_text = {"reaching": "reaching law (14) at every sample of trial 0",
-                 "boundary_layer": "per-sample switch (13): sliding law (15) where |e0| < rho"}[data.mode]
+    floor = law.get("error_floor") or {}
     rows = [
         ("N (trial length)", str(data.N)),
-        ("law", data.law + ("" if data.law != "smc" else f"; {mode_text}")),
-        ("alpha", "—" if data.alpha is None else _num(data.alpha)),
-        ("rho (boundary layer)", "none" if data.rho is None else _num(data.rho)),
+        ("law", data.law),
+        ("trial map", law.get("update", "")),
+        ("converged error floor", "—" if floor.get("rms") is None else
+         f"RMS {_num(floor['rms'])} ({_num(floor['over_initial'])} × the initial): {floor['how']}"),
+        ("learns", f"tolerance {_num(data.tolerance)} of the initial RMS (above the floor), growth bound "
+                   f"{_num(data.growth_bound)} × the initial RMS"),
+    ]
+    if data.gamma_law:
+        mode_text = {"reaching": "reaching law (14) at every sample of trial 0",
+                     "boundary_layer": "per-sample switch (13): sliding law (15) where |e0| < rho"}[data.mode]
+        rows += [
+            ("law phase on trial 0", mode_text if data.law == "smc" else "—"),
+            ("alpha", "—" if data.alpha is None else _num(data.alpha)),
+            ("rho (boundary layer)", "none" if data.rho is None else _num(data.rho)),
+            ("gains used", f"γ = {_num(data.gamma)}" + ("" if data.l is None else f", l = {_num(data.l)}")
+             + ("  (explicit)" if data.design_law is None else "")),
+            ("CasADi/ipopt optimum", f"γ* = {_num(sol.gamma)}" + ("" if sol.one_gain else f", l* = {_num(sol.l)}")
+             + f", predicted RMS of trial 1 = {_num(sol.rms)}"),
+            ("paper closed form (32)", f"γ* = {_num(cf.gamma)}" + ("" if cf.one_gain else
+                                                                   f", l* = Π2/Π = {_num(cf.l_paper)} as printed")),
+        ]
+    rows += [
         ("observer", "none" if data.K is None else _k_summary(data.K)
          + f"; ‖z0‖ = {_num(float(np.linalg.norm(data.z0)))}, ‖θ̂0‖ = {_num(float(np.linalg.norm(data.theta_hat0)))}"),
-        ("gains used", f"γ = {_num(data.gamma)}" + ("" if data.l is None else f", l = {_num(data.l)}")
-         + ("  (explicit)" if data.design_law is None else "")),
-        ("CasADi/ipopt optimum", f"γ* = {_num(sol.gamma)}" + ("" if sol.one_gain else f", l* = {_num(sol.l)}")
-         + f", predicted RMS of trial 1 = {_num(sol.rms)}"),
-        ("paper closed form (32)", f"γ* = {_num(cf.gamma)}" + ("" if cf.one_gain else
-                                                               f", l* = Π2/Π = {_num(cf.l_paper)} as printed")),
         ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()))),
     ]
     parts.append("<h2>Inputs</h2>" + _table(rows))
@@ -723,9 +738,9 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
         ("from", str(m["identification"])),
         ("converges stays yes while C·Bu is off by less than",
          "—" if m["converges_max_relative_error_of_CBu"] is None else _num(m["converges_max_relative_error_of_CBu"])),
-        ("monotone (frequency domain) stays yes under multiplicative uncertainty below",
+        ("monotone stays yes under multiplicative uncertainty below",
          "—" if m["monotone_max_multiplicative_uncertainty"] is None
-         else _num(m["monotone_max_multiplicative_uncertainty"])),
+         else f"{_num(m['monotone_max_multiplicative_uncertainty'])} ({m['monotone_uncertainty_measured_as']})"),
         ("uncertainty model", m["model"]),
     ]))
     cs = certificate.cosim
@@ -743,15 +758,16 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
 
     # ---- figures
     parts.append("<h2>Figures</h2><div class=\"grid\">")
-    cap1 = ("Figure 1. Predicted mean-square error of trial 1, J = ‖ê1‖²/N, of the design law, with the closed "
-            "form (32) (as printed and with the law's sign of l), CasADi/ipopt's optimum (hollow circle) and the "
-            "gains used.")
-    parts.append(_img(figure_objective(problem, cf, sol, data.gamma, l_eff), "J of the gains", cap1))
-    parts.append(_img(
-        figure_delta_v(problem, data.gamma, l_eff), "Delta V(0) against gamma",
-        "Figure 2. Predicted decrease ΔV(0) = ‖ê1‖² − ‖e0‖² against γ. Green: the exact set where ΔV(0) < 0; hatched: "
-        "the set Theorem 2 admits; dashed red: the bound (31) ‖e0‖/‖m‖ (smc law only)."))
-    if data.law != "armstrong":
+    if data.gamma_law:
+        cap1 = ("Figure 1. Predicted mean-square error of trial 1, J = ‖ê1‖²/N, of the law that runs, with the "
+                "closed form (32) (as printed and with the law's sign of l), CasADi/ipopt's optimum (hollow circle) "
+                "and the gains used.")
+        parts.append(_img(figure_objective(problem, cf, sol, data.gamma, l_eff), "J of the gains", cap1))
+        parts.append(_img(
+            figure_delta_v(problem, data.gamma, l_eff), "Delta V(0) against gamma",
+            "Figure 2. Predicted decrease ΔV(0) = ‖ê1‖² − ‖e0‖² against γ. Green: the exact set where ΔV(0) < 0; "
+            "hatched: the set Theorem 2 admits; dashed red: the bound (31) ‖e0‖/‖m‖ (smc law only)."))
+    if data.gamma_law and data.law != "armstrong":
         parts.append(_img(
             figure_spectral(data.H, data.gamma, norm_set=GainInterval(
                 *certificate.check(MONOTONE).values["interval"])), "spectral radius against gamma",
@@ -762,6 +778,12 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
             "Figure 4. Worst-case amplification ‖(I − γH)^k‖₂ of the linear learning dynamics against k (it converges "
             "when ρ < 1, but may first grow: the transient growth), and the co-simulated error relative to the start "
             "of the linear phase."))
+    elif not data.gamma_law and not data.structured:
+        M = LiftedMap(data.law_map, np.asarray(data.H)).M
+        parts.append(_img(
+            figure_transient(data.H, None, data.e, data.linear_from, growth.get("trial"), trial_map=M),
+            "transient growth", "Figure 1. Worst-case amplification ‖M^k‖₂ of the law's trial map against k, and the "
+            "co-simulated error relative to trial 0."))
     if data.theta is not None and data.theta_hat is not None and np.all(np.isfinite(data.theta)):
         parts.append(_img(
             figure_lemma1(data.theta, data.theta_hat, data.K), "observer error against iteration",

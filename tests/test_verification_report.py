@@ -71,7 +71,7 @@ def test_banner_states_the_answers_not_a_bare_fail(gantry_case, tmp_path):
     assert answers["converges"] == "yes" and answers["monotone"] == "no" and answers["paper_conditions"] == "no"
     assert 'id="verdict" data-passed="true"' in page and "PASS: every required answer is yes" in page
     growth = cert.answers["transient_growth"]
-    assert f"peaks at {growth['factor']:.4g} at trial {growth['trial']}" in page
+    assert f"max_k ||(I - gamma H)^k||_2 = {growth['factor']:.4g} at trial {growth['trial']}" in page
     assert "<title>Gantry &lt;nominal&gt;</title>" in page
     for check in cert.checks:
         assert html.escape(check.name, quote=True) in page

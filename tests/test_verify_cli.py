@@ -23,7 +23,7 @@ def checks(d):
 def scenario(tmp_path, name, text):
     path = tmp_path / f"{name}.toml"
     path.write_text(text.replace('name = "gantry_nominal_smc"', f'name = "{name}"').replace("trials = 500",
-                                                                                          "trials = 60"))
+                                                                                          "trials = 100"))
     return path
 
 
@@ -36,8 +36,9 @@ def test_gantry_nominal_converges_not_monotone_and_exits_0(tmp_path, capsys):
     answers = {k: v["answer"] for k, v in d["answers"].items() if k != "transient_growth"}
     assert answers["converges"] == "yes" and answers["monotone"] == "no" and answers["optimal"] == "yes"
     assert answers["well_posed"] == "yes" and answers["cosim_consistent"] == "yes" and d["passed"] is True
-    assert d["answers"]["transient_growth"]["trial"] == 11
-    assert d["cosim"]["trials"] == 60 and d["cosim"]["diverged_at"] is None
+    assert answers["learns"] == "yes" and d["law"]["trial_map"]["form"] == "filter" and d["law"]["trial_map"]["nonlinear"]
+    assert d["answers"]["transient_growth"]["trial"] == 11 and d["answers"]["transient_growth"]["exact"]
+    assert d["cosim"]["trials"] == 100 and d["cosim"]["diverged_at"] is None
     assert len(d["inputs"]["hashes"]["fmu_sha256"]) == 64 and "K" not in d["inputs"]["arrays"]
     assert {c["status"] for c in d["checks"]} <= {"pass", "fail", "not_applicable"}
     assert sorted(p.name for p in out.iterdir()) == ["arrays.npz", "certificate.json", "report.html"]
@@ -93,8 +94,21 @@ def test_injection_disturbed_design_is_ill_posed(tmp_path):
     assert checks(d)["paper (32) as printed: l* = Pi2/Pi vs the law's optimum"]["status"] == "fail"
 
 
+def test_norm_optimal_is_certified_from_its_trial_map(tmp_path, capsys):
+    # verify refused this law before issue 18 ("applies the paper's theorems to the gamma-laws")
+    assert main(["verify", "gantry_nominal_norm_optimal", "--out", str(tmp_path / "n"), "--quiet"]) == 0
+    d = cert_json(tmp_path / "n")
+    assert d["required"] == ["converges", "learns", "well_posed", "cosim_consistent"]  # no gain optimum
+    answers = {k: v["answer"] for k, v in d["answers"].items() if k != "transient_growth"}
+    assert answers["optimal"] == "n/a" and answers["converges"] == answers["monotone"] == answers["learns"] == "yes"
+    assert d["law"]["trial_map"] == {"form": "norm_optimal", "q_weight": 1.0, "r_weight": 1e-07, "s_weight": 0.0}
+    assert "(norm_optimal)" in capsys.readouterr().out
+
+
 def test_verify_bad_input_exits_2(tmp_path, capsys):
-    assert main(["verify", "gantry_nominal_norm_optimal", "--out", str(tmp_path / "x"), "--quiet"]) == 2
-    assert "law.kind" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    bad = scenario(tmp_path, "bad_tolerance", GANTRY + '\n[verify]\ntolerance = -1.0\n')
+    assert main(["verify", str(bad), "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "verify.tolerance" in err and "-1.0" in err and not (tmp_path / "x").exists()
     assert main(["verify", str(tmp_path / "missing.toml"), "--quiet"]) == 2
     assert main(["verify", "--quiet"]) == 2
