@@ -223,6 +223,14 @@ def parse_trial_map(record: Any, where: str = "trial_map") -> TrialMap:
                     r_weight=_number(record, "r_weight", where, 0.0, True), s_weight=s, nonlinear=nonlinear)
 
 
+def _solve(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A^-1 B``, or the least-squares solution when ``A`` is singular (the well-posed check then fails)."""
+    try:
+        return np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, B, rcond=None)[0]
+
+
 @dataclass
 class LiftedMap:
     """The dense lifted update ``u_(k+1) = U u_k + K e_k`` of a record on an ``N x N`` ``H``, and ``M = U - K H``.
@@ -251,8 +259,8 @@ class LiftedMap:
             q, r, s = tm.q_weight, tm.r_weight, tm.s_weight
             normal = q * (H.T @ H) + (r + s) * eye
             self.normal_condition = float(np.linalg.cond(normal))
-            self.U = np.linalg.solve(normal, q * (H.T @ H) + r * eye)
-            self.K = np.linalg.solve(normal, q * H.T)
+            self.U = _solve(normal, q * (H.T @ H) + r * eye)
+            self.K = _solve(normal, q * H.T)
         else:
             Qm = eye if tm.Q.identity else tm.Q.matrix(n)
             if tm.form == "filter":
@@ -261,7 +269,7 @@ class LiftedMap:
             else:
                 normal = H.T @ H + tm.regularisation * eye
                 self.normal_condition = float(np.linalg.cond(normal))
-                L = tm.learning_rate * np.linalg.solve(normal, H.T)
+                L = tm.learning_rate * _solve(normal, H.T)
             self.U = Qm
             self.K = Qm @ L
         self.M = self.U - self.K @ H
