@@ -216,8 +216,8 @@ def _show(trackers: list[_Peak | None], k: int, lower: float, upper: float, payl
     return item
 
 
-def _steps(cost_per_step: float) -> int:
-    return int(min(MAX_STEPS, max(_MIN_STEPS, WORK_BUDGET / max(cost_per_step, 1.0))))
+def _steps(cost_per_step: float, budget: float = WORK_BUDGET) -> int:
+    return int(min(MAX_STEPS, max(_MIN_STEPS, budget / max(cost_per_step, 1.0))))
 
 
 def _result(peak: _Peak, walked: int, K: int | None, contracted: bool, extra_upper: float | None,
@@ -266,9 +266,10 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
     """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
-    steps = _steps(2.0 * n**3 + 10.0 * n * n)
-    capacity = int(_MEMORY / (8.0 * n * n))
     last = None if trials is None else trials - 1
+    steps = _steps(2.0 * n**3 + 10.0 * n * n)
+    steps = max(steps, min(last or 0, 4 * steps))  # the campaign's own powers, exactly where affordable
+    capacity = int(_MEMORY / (8.0 * n * n))
     peak = _Peak(_exact, capacity, True)
     within = _Peak(_exact, capacity, True) if last is not None and last >= 1 else None
     v = np.random.default_rng(0).standard_normal(n)
@@ -326,13 +327,15 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
         values = {2**j: powers.squares[j][1] for j in range(top)}
         j_best = max(range(top), key=lambda j: values[2**j])
         lo, hi = 2 ** max(j_best - 1, 0), 2 ** min(j_best + 1, top - 1)
-        while hi - lo > 2:  # golden-section steps on exact values: each only raises the lower bound
+        spend = WORK_BUDGET / (2.0 * n**3 * max(1, top))  # ternary steps affordable (each: <= 2 log2(k) products)
+        while hi - lo > 2 and spend >= 1.0:  # ternary steps on exact values: each only raises the lower bound
             a, b = lo + (hi - lo) // 3, hi - (hi - lo) // 3
             for k in (a, b):
                 if k not in values:
                     ln = powers.log_norm(k)
                     values[k] = -math.inf if ln is None else ln
             lo, hi = (lo, b) if values[a] >= values[b] else (a, hi)
+            spend -= 2.0
         for k, ln in values.items():
             _show([peak], k, ln, ln, lambda ln=ln: (np.ones((1, 1)), ln))
     upper = None
@@ -375,7 +378,7 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
     n = a.size
     m = 1 << max(1, (2 * n - 1).bit_length())
     a_hat = np.fft.rfft(a, m)
-    steps = _steps(30.0 * m * math.log2(m))
+    steps = _steps(30.0 * m * math.log2(m), budget=WORK_BUDGET / 4.0)
 
     def refine(payload: tuple[NDArray[np.float64], float]) -> tuple[float, float]:
         q, s = payload
@@ -386,7 +389,7 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
     peak = _Peak(refine, 4096, False)
     within = _Peak(refine, 4096, False) if last is not None and last >= 1 else None
     q, s = a.copy(), 0.0
-    K, walked = None, 0
+    K, walked, next_refine, gap = None, 0, 1, 1
     for k in range(1, steps + 1):
         if k > 1:
             q = np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n]
@@ -400,10 +403,21 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
         s += math.log(f)
         l2 = float(np.linalg.norm(q))
         lower = s + math.log(l2) if l2 > 0.0 else -math.inf
-        _show([peak, within if last is not None and k <= last else None], k, lower, s, lambda q=q, s=s: (q.copy(), s))
+        item = _show([peak, within if last is not None and k <= last else None], k, lower, s,
+                     lambda q=q, s=s: (q.copy(), s))
         if s < 0.0:
             K = k
             break
+        if lower < 0.0 and k >= next_refine:  # the norm may be below 1: prove it by the symbol (doubling schedule)
+            if item is None:
+                item = _Item(k, (q, s))
+            if item.refined is None:
+                item.refined = refine(item.payload)
+            if item.refined[1] < 0.0:
+                K = k
+                break
+            gap *= 2
+            next_refine = k + gap
     within_growth = None
     if within is not None:
         within_growth = _result(within, min(walked, last), K, K is not None or walked >= last, None, False)

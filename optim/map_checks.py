@@ -211,7 +211,8 @@ def check_frequency_map(tm: TrialMap, h: NDArray[np.float64] | None, n: int, unc
                 "uncertainty": uncertainty},
         tolerance=slack,
         detail=(f"max_w |Q(1 - L G_N)| = {peak:.6g} at w = {w_peak:.4g} rad/sample on the symbol of the {n} identified "
-                "Markov parameters: " + ("below 1 at every frequency" if ok else "above 1 there, not monotone")
+                "Markov parameters: " + ("below 1 at every frequency" if ok else
+                                         "above 1 there, so the symbol does not show monotone learning")
                 + (f" (a bound on ||M||_2 for every trial of up to {n} samples" if bounds_norm else
                    " (the interior of long trials; the trial's ends are in the dense norm")
                 + "; it describes the trial, not the plant beyond N samples)"
