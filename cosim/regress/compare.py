@@ -76,11 +76,14 @@ class Expectations:
         ``pass``, ``fail`` or ``any`` (the verification verdict; needs ``verify = true``).
     max_final_rms : float or None
         Upper bound of the RMS of the last trial.
+    reason : str or None
+        Why the verdict is what ``certificate`` expects (a case expected to fail says why).
     """
 
     converge_to: float | None = None
     certificate: str = "any"
     max_final_rms: float | None = None
+    reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -265,7 +268,8 @@ def check_expectations(data: CaseData, expect: Expectations) -> list[Comparison]
         failed = [n for n, s in check_statuses(cert).items() if s == "fail"]
         out.append(Comparison("expect certificate", "expectation", got == expect.certificate,
                               f"certificate {got or 'missing'}, expected {expect.certificate}"
-                              + (f" (failed: {', '.join(failed)})" if failed else "")))
+                              + (f" (failed: {', '.join(failed)})" if failed else "")
+                              + (f"; expected because {expect.reason}" if expect.reason else "")))
     if expect.max_final_rms is not None:
         final = float(rms[-1])
         out.append(Comparison("expect max_final_rms", "expectation", bool(final <= expect.max_final_rms),

@@ -21,6 +21,7 @@ Format (README, section "Regression suites")::
     verify = true                       # also verify the gains (certificate); default false
     converge_to = 0.01                  # expectation: RMS <= 0.01 x initial within the scenario's trials
     certificate = "any"                 # expectation: pass | fail | any (needs verify = true)
+    reason = "..."                      # why the certificate is expected to be what it is (say it for a fail)
     max_final_rms = 1e-3                # expectation: RMS of the last trial
     tolerances = { rms_rtol = 0.05 }    # per-case overrides of the suite's tolerances
 
@@ -48,7 +49,8 @@ SUITE_DIR = Path(__file__).resolve().parents[1] / "suites"
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
 RESOURCE_LIMITS = ("trial_timeout", "memory_limit")  # [plant] keys left out of the fingerprint
 _SUITE_KEYS = {"name", "description", "baseline", "tolerances", "case"}
-_CASE_KEYS = {"scenario", "name", "set", "verify", "converge_to", "certificate", "max_final_rms", "tolerances"}
+_CASE_KEYS = {"scenario", "name", "set", "verify", "converge_to", "certificate", "reason", "max_final_rms",
+              "tolerances"}
 
 
 class SuiteError(InputError):
@@ -231,9 +233,15 @@ def _case(r: _Reader, index: int, table, defaults: Tolerances) -> Case:
         raise r.fail(where, "certificate", f"expected one of {allowed}, found {certificate!r}")
     if certificate != "any" and not verify:
         raise r.fail(where, "certificate", f"expects a certificate '{certificate}' but the case has verify = false")
+    reason = table.get("reason")
+    if reason is not None and (not isinstance(reason, str) or not reason.strip() or certificate == "any"):
+        raise r.fail(where, "reason", f"expected a non-empty string beside certificate = \"pass\" or \"fail\", "
+                                      f"found {reason!r} (certificate = {certificate!r})")
+    if certificate == "fail" and reason is None:
+        raise r.fail(where, "reason", "missing: a case expected to fail its certificate says why")
     expect = Expectations(
         converge_to=r.number(table, "converge_to", where, positive=True) if "converge_to" in table else None,
-        certificate=certificate,
+        certificate=certificate, reason=reason,
         max_final_rms=r.number(table, "max_final_rms", where, positive=False) if "max_final_rms" in table else None)
     if expect.converge_to is not None and expect.converge_to >= 1.0:
         raise r.fail(where, "converge_to",
