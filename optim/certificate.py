@@ -51,6 +51,7 @@ from smcilc.optim.powers import MatrixPowers
 from smcilc.optim.problem import PredictedRmsProblem
 from smcilc.optim.structured import predicted_rms_problem
 from smcilc.optim.structured_checks import check_monotone_structured, check_theorem1_structured, powers_of
+from smcilc.optim.operator_map import ToeplitzMap
 from smcilc.optim.trial_map import LiftedMap, TrialMap
 
 __all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "problem_for", "recheck", "verify"]
@@ -244,6 +245,7 @@ class _MapResult:
     monotone: Check | None = None
     frequency: Check | None = None
     why_no_updates: str | None = None
+    operator: ToeplitzMap | None = None
 
 
 def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResult:
@@ -266,14 +268,21 @@ def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResul
         floor = {"rms": 0.0, "over_initial": 0.0, "how": "Q = 1: no floor"} if thm1.status == "pass" else None
         return _MapResult([thm1, mono, freq], growth, None, floor, thm1, mono, freq,
                           "above the dense limit the co-simulated updates of a non-gamma law are not recomputed")
-    if data.structured:
-        why = (f"the {tm.form} law's map above the dense limit (N = {data.N}): not certified by this version "
-               "(its norms need a dense M)")
-        return _MapResult([not_applicable(CONVERGENCE, "rho(M)", "converges", why),
-                           not_applicable(MAP_MONOTONE, "||M||_2", "monotone", why),
-                           not_applicable(FREQUENCY, "|Q(1 - L G)|", None, why),
-                           not_applicable("design well-posed: the law's update is determined", "K H", "well_posed",
-                                          why)], why_no_updates=why)
+    if data.structured:  # the law's map as an operator: O(N) data, no N x N matrix
+        op = ToeplitzMap(tm, data.H)
+        freq = check_frequency_map(tm, h, data.N, delta)
+        if tm.form == "model_inverse" and not tm.Q.identity:
+            why = (f"a Q-filtered model-inverse law above the dense limit (N = {data.N}): its norm is not bounded "
+                   "by this version without the dense M")
+            return _MapResult([not_applicable(CONVERGENCE, "rho(M)", "converges", why),
+                               not_applicable(MAP_MONOTONE, "||M||_2", "monotone", why), freq,
+                               not_applicable("design well-posed: the law's update is determined", "K H",
+                                              "well_posed", why)], why_no_updates=why, frequency=freq)
+        map_checks, growth, _ = op.checks(delta)
+        conv, mono = map_checks[0], map_checks[1]
+        r = data.e0 + (data.H.matvec(data.u[0]) if data.u is not None else 0.0)
+        floor = op.floor(r, conv.status == "pass")
+        return _MapResult([conv, mono, freq, map_checks[2]], growth, None, floor, conv, mono, freq, operator=op)
     Hc, _, _ = theorem_checks.causal_part(np.asarray(data.H), delta)
     if gamma is not None:  # P-form: the paper's Theorem 1 checks on I - gamma H
         A = np.eye(data.N) - gamma * Hc
@@ -299,8 +308,9 @@ def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResul
     return _MapResult([conv, mono, freq, check_well_posed_map(lifted)], growth, lifted, floor, conv, mono, freq)
 
 
-def _predicted_updates(data: VerificationData, tm: TrialMap, lifted: LiftedMap | None,
-                       why_not: str | None) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, str | None]:
+def _predicted_updates(data: VerificationData, tm: TrialMap, lifted: LiftedMap | None, why_not: str | None,
+                       operator: ToeplitzMap | None = None
+                       ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, str | None]:
     """The law's ``u_(k+1)`` from the recorded ``u_k``, ``e_k``, ``theta_hat_k``, and the rounding allowed."""
     e, u = data.e, data.u
     if e is None or u is None or e.shape[0] < 2:
@@ -309,7 +319,7 @@ def _predicted_updates(data: VerificationData, tm: TrialMap, lifted: LiftedMap |
     comp = np.zeros((n_up, data.N))
     if data.theta_hat is not None and data.l:
         comp = data.l * data.theta_hat[:n_up]
-    cond = 1.0
+    cond, rel = 1.0, 100.0 * np.finfo(float).eps  # rounding of a direct solve: cond x eps
     if data.gamma_law:
         shapes = np.empty((n_up, data.N))
         for k in range(n_up):
@@ -322,11 +332,18 @@ def _predicted_updates(data: VerificationData, tm: TrialMap, lifted: LiftedMap |
     elif lifted is not None:
         du = u[:-1] @ (lifted.U - np.eye(data.N)).T + e[:-1] @ lifted.K.T + comp
         cond = lifted.normal_condition or 1.0
+    elif operator is not None:
+        try:
+            du = np.array([operator.update(u[k], e[k]) - u[k] for k in range(n_up)]) + comp
+        except ArithmeticError as exc:
+            return None, None, f"the law's update could not be recomputed: {exc}."
+        if tm.form != "filter":  # conjugate gradients to 1e-12 here and in the campaign: cond x 1e-12 each
+            cond, rel = operator.condition_upper or 1.0, 20.0 * 1e-12
     else:
         return None, None, why_not or "the law's update is not available."
     predicted = u[:-1] + du
     scale = np.maximum.reduce([np.abs(u[:-1]).max(axis=1), np.abs(u[1:]).max(axis=1), np.abs(du).max(axis=1)])
-    allowance = 1e-9 * scale + 100.0 * np.finfo(float).eps * cond * np.abs(du).max(axis=1) + 1e-300
+    allowance = 1e-9 * scale + rel * cond * np.abs(du).max(axis=1) + 1e-300
     return predicted, allowance, None
 
 
@@ -393,7 +410,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
     else:
         prediction = not_applicable("co-simulation: predicted e1_hat (34) vs co-simulated e1", "(34)",
                                     "cosim_consistent", "the law's every update is checked by its trial map instead.")
-    predicted, allowance, why_updates = _predicted_updates(data, tm, mr.lifted, mr.why_no_updates)
+    predicted, allowance, why_updates = _predicted_updates(data, tm, mr.lifted, mr.why_no_updates, mr.operator)
     nominal = data.theta is not None and bool(np.all(data.theta == 0.0))
     why_trend = (None if nominal and tm.error_map_is_trial_map else
                  "a disturbance enters every trial, so the error is not a power of the map." if not nominal else

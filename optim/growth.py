@@ -269,6 +269,8 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
     last = None if trials is None else trials - 1
     steps = _steps(2.0 * n**3 + 10.0 * n * n)
     steps = max(steps, min(last or 0, 4 * steps))  # the campaign's own powers, exactly where affordable
+    if diverges:  # the peak is infinite: only the campaign's own powers are worth walking
+        steps = max(1, min(steps, last or 1))
     capacity = int(_MEMORY / (8.0 * n * n))
     peak = _Peak(_exact, capacity, True)
     within = _Peak(_exact, capacity, True) if last is not None and last >= 1 else None
@@ -379,6 +381,8 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
     m = 1 << max(1, (2 * n - 1).bit_length())
     a_hat = np.fft.rfft(a, m)
     steps = _steps(30.0 * m * math.log2(m), budget=WORK_BUDGET / 4.0)
+    if diverges:
+        steps = max(1, min(steps, (trials or 2) - 1))
 
     def refine(payload: tuple[NDArray[np.float64], float]) -> tuple[float, float]:
         q, s = payload

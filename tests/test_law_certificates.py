@@ -59,8 +59,9 @@ def by_hand(taps, center, n):
 H = by_hand(resonance_markov(), 0, N)  # lower-triangular Toeplitz of the Markov parameters
 
 
-def law_by_hand(record):
+def law_by_hand(record, H=H):
     """``(U, K)`` of ``u_(k+1) = U u_k + K e_k`` from the contract's formulas, and the map ``M = U - K H``."""
+    N = H.shape[0]
     eye = np.eye(N)
     if record["form"] == "filter":
         Q, L = (by_hand(record[k]["taps"], record[k]["center"], N) for k in ("Q", "L"))
@@ -76,12 +77,12 @@ def law_by_hand(record):
     return U, K, U - K @ H
 
 
-def campaign(record, trials, ran=None):
+def campaign(record, trials, ran=None, H_plant=H, y_d=Y_D):
     """The law (``ran``: another record, for a law that is not the certified one) on y = H u, e = y_d - y."""
-    U, K, _ = law_by_hand(ran or record)
-    u, es, us = np.zeros(N), [], []
+    U, K, _ = law_by_hand(ran or record, H_plant)
+    u, es, us = np.zeros(H_plant.shape[0]), [], []
     for _ in range(trials):
-        e = Y_D - H @ u
+        e = y_d - H_plant @ u
         es.append(e)
         us.append(u)
         u = U @ u + K @ e
@@ -228,3 +229,23 @@ def test_records_are_validated(record, message):
         parse_trial_map(record)
     with pytest.raises(ValueError, match="needs its trial_map"):
         VerificationData(H=H, e0=Y_D, law="q_filtered", gamma=None)
+
+
+@pytest.mark.parametrize("record", [MODEL_INVERSE, NORM_OPTIMAL_S, Q_FILTERED], ids=lambda r: r["form"])
+def test_above_the_dense_limit_the_map_is_bracketed_as_an_operator(record):
+    n = 600  # H by its Markov parameters: M as an operator (convolutions, conjugate gradients), never formed
+    h = resonance_markov(n)
+    Hn = by_hand(h, 0, n)
+    U, K, M = law_by_hand(record, Hn)
+    y_d = np.sin(np.linspace(0.0, np.pi, n)) ** 2
+    e, u = campaign(record, 12, H_plant=Hn, y_d=y_d)
+    cert = verify(VerificationData(H=h, e0=e[0], law="lifted_law", gamma=None, trial_map=record, e=e, u=u,
+                                   theta=np.zeros_like(e), linear_from=0))
+    mono = cert.check(CHECKS["map_monotone"])
+    nrm = np.linalg.norm(M, 2)  # by hand, dense
+    assert nrm < 1.0 and mono.status == "pass" and mono.values["structured"]
+    assert mono.values["norm2_lower"] <= nrm * (1 + 1e-9) and nrm <= mono.values["norm2_upper"] * (1 + 1e-12)
+    assert answers(cert)["converges"] == "yes" and answers(cert)["cosim_consistent"] == "yes"
+    assert cert.check("co-simulation: every trial's update is the law's (its trial map)").status == "pass"
+    g = cert.answers["transient_growth"]
+    assert g["upper_bound"] and g["factor"] >= nrm * (1 - 1e-9)

@@ -189,6 +189,6 @@ def test_verify_uses_markov_parameters_above_the_dense_limit(tmp_path):
     assert shifted.uncertainty == 0.25 and data.uncertainty < 1e-9
     certificate = verify(data)
     html = render_report(certificate, data)
-    assert "bound from the Markov parameters" in html
+    assert "for every k (largest bound at trial" in html
     wrong = VerificationData(**{**kwargs, "H": 1.3 * kwargs["H"]})  # an H that does not describe the plant
     assert verify(wrong).check("co-simulation: every trial follows the lifted model (8)").status == "fail"
