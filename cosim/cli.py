@@ -222,9 +222,11 @@ def cmd_verify(args: argparse.Namespace) -> int:
     floor = law.get("error_floor") or {}
     print(f"law: {law['update']}\nscope: {law['scope']}")
     if floor.get("rms"):
-        print(f"converged error floor: RMS {floor['rms']:.4g} ({floor['over_initial']:.3g} x the initial; {floor['how']})")
+        print(f"converged error floor: RMS {floor['rms']:.4g} ({floor['over_initial']:.3g} x the initial; "
+              f"{floor['how']})")
     verdict = "PASS" if certificate.passed else "FAIL (" + "; ".join(certificate.failures()) + ")"
-    gains = ("" if data.gamma is None else f": gamma = {data.gamma:.6g}") + ("" if data.l is None else f", l = {data.l:.6g}")
+    gains = (("" if data.gamma is None else f": gamma = {data.gamma:.6g}")
+             + ("" if data.l is None else f", l = {data.l:.6g}"))
     print(f"\n{scenario.name} ({data.law}){gains}; required {', '.join(certificate.required)}: {verdict}")
     print(f"certificate: {cert_path} (arrays: {out / 'arrays.npz'})\nreport:      {out / 'report.html'}")
     return 0 if certificate.passed else 1

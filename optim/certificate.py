@@ -28,10 +28,9 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-
-from smcilc.fmus.atomic import write_text_atomic
 from numpy.typing import NDArray
 
+from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, default_required, validate_required
 from smcilc.optim.check import Check, from_jsonable, not_applicable, to_jsonable
@@ -47,11 +46,11 @@ from smcilc.optim.map_checks import (
     check_well_posed_map,
     error_floor,
 )
+from smcilc.optim.operator_map import ToeplitzMap
 from smcilc.optim.powers import MatrixPowers
 from smcilc.optim.problem import PredictedRmsProblem
 from smcilc.optim.structured import predicted_rms_problem
 from smcilc.optim.structured_checks import check_monotone_structured, check_theorem1_structured, powers_of
-from smcilc.optim.operator_map import ToeplitzMap
 from smcilc.optim.trial_map import LiftedMap, TrialMap
 
 __all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "problem_for", "recheck", "verify"]
@@ -195,7 +194,8 @@ def _gain_checks(data: VerificationData) -> tuple[list[Check], PredictedRmsProbl
         return [not_applicable(OPTIMUM, "(32), (37)-(39)", "optimal", why),
                 not_applicable(GAINS_USED, "(32), (34)", "optimal", why),
                 not_applicable(CONVENTION, "(32)", None, why),
-                not_applicable("paper (32) as printed: l* = Pi2/Pi vs the law's optimum", "(32), (34)", None, why)], None
+                not_applicable("paper (32) as printed: l* = Pi2/Pi vs the law's optimum", "(32), (34)", None,
+                               why)], None
     law_problem = problem_for(data)
     sol = law_problem.solve()
     closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, gain_checks.law_coefficient(
@@ -354,17 +354,18 @@ def _scope(data: VerificationData, tm: TrialMap) -> str:
         parts.append("the Armstrong-type law (a reconstruction) is nonlinear with no linear phase: convergence and "
                      "monotonicity are not certified, only the co-simulated campaign")
     elif tm.nonlinear:
-        parts.append(f"the {data.law} law is nonlinear: converges, monotone and the transient growth certify its linear "
-                     "phase (" + tm.describe() + "); the reaching phase is checked against the co-simulation only")
+        parts.append(f"the {data.law} law is nonlinear: converges, monotone and the transient growth certify its "
+                     f"linear phase ({tm.describe()}); the reaching phase is checked against the co-simulation only")
     else:
         parts.append(f"the {data.law} law is linear: " + tm.describe())
     if not data.linear_plant:
         ident = data.identification
         parts.append(f"the plant is NONLINEAR (superposition error {ident['superposition_rel_error']:.3g}, threshold "
                      f"{ident['superposition_threshold']:.3g}; prediction error {ident['prediction_rel_error']:.3g}, "
-                     f"threshold {ident['prediction_threshold']:.3g}): H is its local linearisation at the identification "
-                     "amplitude, the theorems hold for that linearisation only, and their verdicts are decided on H "
-                     "(the uncertainty measures the nonlinearity, not noise); whether the campaign learned is `learns`")
+                     f"threshold {ident['prediction_threshold']:.3g}): H is its local linearisation at the "
+                     "identification amplitude, the theorems hold for that linearisation only, and their verdicts "
+                     "are decided on H (the uncertainty measures the nonlinearity, not noise); whether the campaign "
+                     "learned is `learns`")
     else:
         parts.append("the plant is linear within the identification uncertainty")
     return "; ".join(parts) + "."

@@ -240,8 +240,9 @@ def check_trend(outcome: dict[str, Any] | None, growth: TransientGrowth | None, 
     return Check(
         name=TREND, equation="||M^k||", answer="cosim_consistent", status=status_of(ok), values=values,
         tolerance=_TREND_RTOL,
-        detail=(f"From trial {linear_from} the error norm grew at most {format_log10((excess + max(0.0, log_bound)) / math.log(10.0))} "
-                f"x, the certified bound is {format_log10(max(0.0, log_bound) / math.log(10.0))} x: "
+        detail=(f"From trial {linear_from} the error norm grew at most "
+                f"{format_log10((excess + max(0.0, log_bound)) / math.log(10.0))} x, the certified bound is "
+                f"{format_log10(max(0.0, log_bound) / math.log(10.0))} x: "
                 + ("consistent with the law's map" + stopped + "." if ok else
                    "the error grew BEYOND the transient growth the map allows (H or the law does not describe "
                    "the campaign).")),
@@ -331,7 +332,8 @@ def check_learns(outcome: dict[str, Any] | None, tolerance: float, growth_bound:
     return Check(
         name=LEARNS, equation="RMS", answer="learns", status=status_of(ok),
         values={"initial_rms": r0, "target_rms": target, "tolerance": tolerance, "floor_rms": floor_rms,
-                "reached_at_trial": reached, "final_rms": float(rms[-1]), "max_over_initial": outcome["max_over_initial"],
+                "reached_at_trial": reached, "final_rms": float(rms[-1]),
+                "max_over_initial": outcome["max_over_initial"],
                 "growth_bound": growth_bound, "trials": int(rms.size), "diverged_at": outcome["diverged_at"]},
         tolerance=tolerance,
         detail=((f"The RMS reached {target:.3g} ({tolerance:g} x the initial"

@@ -241,6 +241,59 @@ def _exact(payload: tuple[NDArray[np.float64], float]) -> tuple[float, float]:
     return v, v
 
 
+@dataclass
+class _Walk:
+    """The outcome of :func:`_walk`: the trackers, the first power proven not to exceed 1, the last power formed."""
+
+    peak: _Peak
+    within: _Peak | None
+    K: int | None
+    walked: int
+    last_power: tuple[NDArray[np.float64], float]
+
+
+def _walk(first: NDArray[np.float64], step: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+          size: Callable[[NDArray[np.float64]], float], lower_of: Callable[[NDArray[np.float64]], float],
+          refine: Callable[[Any], tuple[float, float]], exact: bool, capacity: int, steps: int,
+          last: int | None) -> _Walk:
+    """Form every power ``k = 1..steps`` (``P_k = step(P_(k-1))``, scaled to ``size(P_k) = 1``, a norm bounding
+    the 2-norm above), show each to the trackers with its cheap bounds, and stop at the first power proven not
+    to exceed 1: by its cheap bound, or by ``refine`` on a doubling schedule once the lower bound is below 1."""
+    peak = _Peak(refine, capacity, exact)
+    within = _Peak(refine, capacity, exact) if last is not None and last >= 1 else None
+    P, s = first.copy(), 0.0
+    K, walked, next_refine, gap = None, 0, 1, 1
+    for k in range(1, steps + 1):
+        if k > 1:
+            P = step(P)
+        f = size(P)
+        walked = k
+        if f == 0.0:  # this power and every later one vanish
+            K = k
+            break
+        P /= f
+        P[np.abs(P) < 1e-300] = 0.0
+        s += math.log(f)
+        lw = lower_of(P)
+        lower = s + math.log(lw) if lw > 0.0 else -math.inf
+        item = _show([peak, within if last is not None and k <= last else None], k, lower, s,
+                     lambda P=P, s=s: (P.copy(), s))
+        if s < 0.0:
+            K = k
+            break
+        if lower < 0.0 and k >= next_refine:  # the norm may be below 1: prove it (doubling schedule)
+            if item is None:
+                item = _Item(k, (P, s))
+            if item.refined is None:
+                item.refined = refine(item.payload)
+            if item.refined[1] < 0.0 or (exact and item.refined[1] <= 0.0):
+                K = k
+                break
+            gap *= 2
+            next_refine = k + gap
+    return _Walk(peak, within, K, walked, (P, s))
+
+
 def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bool = False,
                  powers: MatrixPowers | None = None) -> TransientGrowth:
     """Transient growth of a dense square ``A`` (module docstring).
@@ -271,47 +324,22 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
     steps = max(steps, min(last or 0, 4 * steps))  # the campaign's own powers, exactly where affordable
     if diverges:  # the peak is infinite: only the campaign's own powers are worth walking
         steps = max(1, min(steps, last or 1))
-    capacity = int(_MEMORY / (8.0 * n * n))
-    peak = _Peak(_exact, capacity, True)
-    within = _Peak(_exact, capacity, True) if last is not None and last >= 1 else None
     v = np.random.default_rng(0).standard_normal(n)
     v /= np.linalg.norm(v)
-    P, s = A.copy(), 0.0
-    K, walked, next_exact, gap = None, 0, 1, 1
-    for k in range(1, steps + 1):
-        if k > 1:
-            P = P @ A
-        f = float(np.linalg.norm(P))
-        walked = k
-        if f == 0.0:  # this power and every later one vanish
-            K = k
-            break
-        P /= f
-        P[np.abs(P) < 1e-300] = 0.0
-        s += math.log(f)
-        w = P @ v
-        lw = float(np.linalg.norm(w))
+    state = {"v": v}
+
+    def lower_of(P: NDArray[np.float64]) -> float:  # ||P v|| for the unit v of a warm-started power iteration
+        w = P @ state["v"]
         z = P.T @ w
         nz = float(np.linalg.norm(z))
         if nz > 0.0:
-            v = z / nz
-        lower = s + math.log(lw) if lw > 0.0 else -math.inf
-        item = _show([peak, within if last is not None and k <= last else None], k, lower, s,
-                     lambda P=P, s=s: (P.copy(), s))
-        if s < 0.0:
-            K = k
-            break
-        if lower < 0.0 and k >= next_exact:  # the norm may be <= 1: prove it (doubling schedule)
-            if item is None:
-                item = _Item(k, (P, s))
-            if item.refined is None:
-                item.refined = _exact(item.payload)
-            if item.refined[1] <= 0.0:
-                K = k
-                break
-            gap *= 2
-            next_exact = k + gap
-    W = walked
+            state["v"] = z / nz
+        return float(np.linalg.norm(w))
+
+    wk = _walk(A, lambda P: P @ A, lambda P: float(np.linalg.norm(P)), lower_of, _exact, True,
+               int(_MEMORY / (8.0 * n * n)), steps, last)
+    peak, within, K, W = wk.peak, wk.within, wk.K, wk.walked
+    P, s = wk.last_power
     within_growth = None
     if within is not None:
         within_growth = _result(within, min(W, last), K, K is not None or W >= last, None, True)
@@ -390,38 +418,9 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
         return s + math.log(max(float(np.linalg.norm(q)), 1e-300)), s + math.log(max(min(1.0, top + slack), 1e-300))
 
     last = None if trials is None else trials - 1
-    peak = _Peak(refine, 4096, False)
-    within = _Peak(refine, 4096, False) if last is not None and last >= 1 else None
-    q, s = a.copy(), 0.0
-    K, walked, next_refine, gap = None, 0, 1, 1
-    for k in range(1, steps + 1):
-        if k > 1:
-            q = np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n]
-        f = float(np.sum(np.abs(q)))
-        walked = k
-        if f == 0.0:
-            K = k
-            break
-        q /= f
-        q[np.abs(q) < 1e-300] = 0.0
-        s += math.log(f)
-        l2 = float(np.linalg.norm(q))
-        lower = s + math.log(l2) if l2 > 0.0 else -math.inf
-        item = _show([peak, within if last is not None and k <= last else None], k, lower, s,
-                     lambda q=q, s=s: (q.copy(), s))
-        if s < 0.0:
-            K = k
-            break
-        if lower < 0.0 and k >= next_refine:  # the norm may be below 1: prove it by the symbol (doubling schedule)
-            if item is None:
-                item = _Item(k, (q, s))
-            if item.refined is None:
-                item.refined = refine(item.payload)
-            if item.refined[1] < 0.0:
-                K = k
-                break
-            gap *= 2
-            next_refine = k + gap
+    wk = _walk(a, lambda q: np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n], lambda q: float(np.sum(np.abs(q))),
+               lambda q: float(np.linalg.norm(q)), refine, False, 4096, steps, last)
+    peak, within, K, walked = wk.peak, wk.within, wk.K, wk.walked
     within_growth = None
     if within is not None:
         within_growth = _result(within, min(walked, last), K, K is not None or walked >= last, None, False)

@@ -27,7 +27,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from smcilc.optim.check import Check, not_applicable, status_of
-from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound, norm2
+from smcilc.optim.powers import MatrixPowers, norm2, triangular_relations
 from smcilc.optim.trial_map import LiftedMap, TrialMap
 
 __all__ = ["CONVERGENCE", "FREQUENCY", "MAP_MONOTONE", "WELL_POSED_MAX_CONDITION", "check_convergence_map",
@@ -62,7 +62,6 @@ def check_convergence_map(M: NDArray[np.float64], KH: NDArray[np.float64], uncer
     Check
         Pass iff both say ``rho < 1``.
     """
-    n = M.shape[0]
     triangular = not np.any(np.triu(M, 1))
     if triangular:
         diag, strict = np.diag(M), np.tril(M, -1)
@@ -73,24 +72,9 @@ def check_convergence_map(M: NDArray[np.float64], KH: NDArray[np.float64], uncer
         norm_strict = float(np.linalg.norm(strict, 2))
     rho = float(np.max(np.abs(diag)))
     K, examined = powers.first_contracting_power()
-    broken: list[str] = []
-    log_rho = math.log(rho) if rho > 0 else -math.inf
     # a Schur form is backward stable, not exact: its rho may sit above the powers' by rounding (triangular M: exact)
     slack = _LOG_RTOL if triangular else 1e-6
-    for j in range(len(powers.squares)):
-        k, ln = 2**j, powers.squares[j][1]
-        if ln == -math.inf:
-            if rho > 0 and triangular:
-                broken.append(f"||M^{k}|| = 0 although the diagonal gives rho = {rho:.6g} > 0")
-            break
-        if triangular and ln < k * log_rho - slack * (1.0 + abs(k * log_rho)):
-            broken.append(f"||M^{k}||^(1/{k}) = {math.exp(ln / k):.6g} < rho = {rho:.6g}")
-        bound = log_triangular_power_bound(k, rho, norm_strict, n)
-        if ln > bound + slack * (1.0 + abs(bound)):
-            broken.append(f"||M^{k}|| exceeds the triangular bound (log {ln:.6g} > {bound:.6g})")
-    k_bound = None
-    if rho < 1.0:
-        k_bound = next((2**j for j in range(400) if log_triangular_power_bound(2**j, rho, norm_strict, n) < 0.0), None)
+    broken, k_bound = triangular_relations(powers, rho, norm_strict, slack, "M", lower_side=triangular)
     if rho >= 1.0 and K is not None:
         broken.append(f"||M^{K}|| < 1 although rho = {rho:.6g} >= 1")
     proved_by_bound = rho < 1.0 and K is None and k_bound is not None and not broken

@@ -202,14 +202,15 @@ class ToeplitzMap:
 
     # ------------------------------------------------------------------ checks
     def checks(self, uncertainty: float) -> tuple[list[Check], TransientGrowth | None, float | None]:
-        """converges, monotone and well-posed of a non-triangular filter or symmetric law; ``(checks, growth, rho_bound)``."""
+        """converges, monotone and well-posed of the law: ``(checks, growth, bound of ||M||_2)``."""
         tm = self.tm
         if tm.form == "filter":
             nb = self.filter_norm_bounds()
             lower, upper = nb["lower"], nb["upper"]
             strict, settled = upper < 1.0, upper < 1.0 or lower >= 1.0
-            how = (f"{lower:.6g} <= ||M||_2 <= {upper:.6g} (sparse SVD; the symbol's sup {nb['symbol_peak']:.6g} + slack "
-                   f"for the section, {nb['boundary_norm']:.3g} more from the {nb['boundary_rows']} rows the trial cuts)")
+            how = (f"{lower:.6g} <= ||M||_2 <= {upper:.6g} (sparse SVD; the symbol's sup {nb['symbol_peak']:.6g} + "
+                   f"slack for the section, {nb['boundary_norm']:.3g} more from the {nb['boundary_rows']} rows the "
+                   "trial cuts)")
             kh = np.abs(np.fft.rfft(np.convolve(np.convolve(tm.Q.taps, tm.L.taps), self.H.markov), self._m))
             nkh = float(np.max(kh))
             learns = bool(np.any(np.abs(tm.L.apply(self.H.matvec(np.ones(self.N)))) > 0) and np.any(tm.Q.taps))
@@ -241,7 +242,8 @@ class ToeplitzMap:
             conv = Check(CONVERGENCE, "rho(M)", "converges", status_of(c_ok),
                          {"rho": rho, "triangular": True, "contracting_power": K, "powers_examined": examined,
                           "structured": True, "uncertainty": uncertainty}, 0.0,
-                         f"rho(M) = {rho:.6g} from the diagonal (M is lower-triangular Toeplitz); the bound on the powers "
+                         f"rho(M) = {rho:.6g} from the diagonal (M is lower-triangular Toeplitz); the bound on the "
+                         "powers "
                          + (f"contracts from K = {K}" if K is not None else f"does not contract up to K = {examined}")
                          + ("" if agree else ": the two DISAGREE") + ("" if c_decided else "; UNDECIDED") + ".",
                          decided=c_decided)
@@ -255,13 +257,15 @@ class ToeplitzMap:
         mono = Check(MAP_MONOTONE, "||M||_2", "monotone", status_of(ok),
                      {"norm2": upper if ok else lower, "norm2_lower": lower, "norm2_upper": upper, "structured": True,
                       "norm_change_under_uncertainty": spread,
-                      "max_multiplicative_uncertainty": (1.0 - upper) / nkh if ok and upper < 1.0 and nkh > 0 else None},
+                      "max_multiplicative_uncertainty": (1.0 - upper) / nkh if ok and upper < 1.0 and nkh > 0
+                      else None},
                      0.0, f"{how}: " + ("monotone" if ok else "monotone not shown")
                      + ("" if decided else "; UNDECIDED (the bounds straddle 1 or the uncertainty covers the margin)")
                      + ".", decided=decided)
         well = Check("design well-posed: the law's update is determined", "K H", "well_posed",
                      status_of(learns and (cond is None or cond <= WELL_POSED_MAX_CONDITION)),
-                     {"learns": learns, "normal_condition_upper_bound": cond, "max_condition": WELL_POSED_MAX_CONDITION},
+                     {"learns": learns, "normal_condition_upper_bound": cond,
+                      "max_condition": WELL_POSED_MAX_CONDITION},
                      WELL_POSED_MAX_CONDITION,
                      ("The law learns" if learns else "The law does NOT learn (K H = 0)")
                      + ("" if cond is None else f"; the matrix it inverts has condition number <= {cond:.3g}") + ".")

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-__all__ = ["MatrixPowers", "log_triangular_power_bound", "norm2"]
+__all__ = ["MatrixPowers", "log_triangular_power_bound", "norm2", "triangular_relations"]
 
 _LOST_DIAGONAL = 1e-250  # below this (relative to ||M_j|| = 1) the diagonal is about to underflow
 
@@ -193,3 +193,33 @@ def log_triangular_power_bound(k: int, rho: float, norm_lower: float, n: int) ->
         return -math.inf
     top = max(terms)
     return top + math.log(sum(math.exp(t - top) for t in terms))
+
+
+def triangular_relations(powers: MatrixPowers, rho: float, norm_strict: float, rtol: float, name: str = "A",
+                         lower_side: bool = True) -> tuple[list[str], int | None]:
+    """Check ``rho^k <= ||A^k||_2 <= B_k`` on the powers of two formed; ``(relations broken, first K with B_K < 1)``.
+
+    ``A`` is (unitarily similar to) a triangular matrix whose diagonal has largest modulus ``rho`` and whose
+    strictly triangular part has norm ``norm_strict`` (:func:`log_triangular_power_bound`).  ``lower_side``
+    False skips ``rho^k <= ||A^k||`` and the vanishing test (a computed Schur form's ``rho`` may sit above the
+    powers' by rounding).  The returned ``K`` (``None`` when ``rho >= 1`` or beyond ``2^399``) is where the
+    bound alone proves contraction.
+    """
+    n = powers.A.shape[0]
+    broken: list[str] = []
+    log_rho = math.log(rho) if rho > 0 else -math.inf
+    for j in range(len(powers.squares)):
+        k, ln = 2**j, powers.squares[j][1]
+        if ln == -math.inf:
+            if rho > 0 and lower_side:
+                broken.append(f"||{name}^{k}|| = 0 although the diagonal gives rho = {rho:.6g} > 0")
+            break
+        if lower_side and ln < k * log_rho - rtol * (1.0 + abs(k * log_rho)):
+            broken.append(f"||{name}^{k}||^(1/{k}) = {math.exp(ln / k):.6g} < rho = {rho:.6g}")
+        bound = log_triangular_power_bound(k, rho, norm_strict, n)
+        if ln > bound + rtol * (1.0 + abs(bound)):
+            broken.append(f"||{name}^{k}|| exceeds the triangular bound (log {ln:.6g} > {bound:.6g})")
+    k_bound = None
+    if rho < 1.0:
+        k_bound = next((2**j for j in range(400) if log_triangular_power_bound(2**j, rho, norm_strict, n) < 0.0), None)
+    return broken, k_bound

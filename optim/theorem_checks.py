@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq, minimize_scalar
 
 from smcilc.optim.check import FAIL, PASS, Check, status_of
-from smcilc.optim.powers import MatrixPowers, log_triangular_power_bound, norm2
+from smcilc.optim.powers import MatrixPowers, norm2, triangular_relations
 from smcilc.optim.problem import PredictedRmsProblem, validate_lifted_matrix
 from smcilc.optim.structured import is_structured, lifted_diagonal
 
@@ -185,26 +185,7 @@ def check_theorem1(H: ArrayLike, gamma: float, uncertainty: float = 0.0,
     pw = powers if powers is not None else MatrixPowers(A)
     K, examined = pw.first_contracting_power()
     norm_lower = float(norm2(np.tril(A, -1)))
-    broken: list[str] = []
-    log_rho = math.log(rho_d) if rho_d > 0 else -math.inf
-    for j in range(len(pw.squares)):
-        k = 2**j
-        ln = pw.squares[j][1]
-        if ln == -math.inf:
-            if rho_d > 0:
-                broken.append(f"||A^{k}|| = 0 although the diagonal gives rho = {rho_d:.6g} > 0")
-            break
-        if ln < k * log_rho - _LOG_RTOL * (1.0 + abs(k * log_rho)):
-            broken.append(f"||A^{k}||^(1/{k}) = {math.exp(ln / k):.6g} < rho_diag = {rho_d:.6g}")
-        bound = log_triangular_power_bound(k, rho_d, norm_lower, n)
-        if ln > bound + _LOG_RTOL * (1.0 + abs(bound)):
-            broken.append(f"||A^{k}|| exceeds the triangular bound (log {ln:.6g} > {bound:.6g})")
-    k_bound = None
-    if rho_d < 1.0:
-        for j in range(400):
-            if log_triangular_power_bound(2**j, rho_d, norm_lower, n) < 0.0:
-                k_bound = 2**j
-                break
+    broken, k_bound = triangular_relations(pw, rho_d, norm_lower, _LOG_RTOL)
     decided = True
     triangular = not np.any(np.triu(Hm, 1))
     proved_by_bound = False

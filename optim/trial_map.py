@@ -141,8 +141,8 @@ class TrialMap:
         if self.form == "model_inverse":
             return (f"u_(k+1) = Q (u_k + beta (H'H + eps I)^-1 H' e_k), beta = {self.learning_rate:.6g}, "
                     f"eps = {self.regularisation:.6g}, Q {len(self.Q.taps)} taps")
-        return (f"u_(k+1) minimises q ||e_(k+1)||^2 + r ||u_(k+1) - u_k||^2 + s ||u_(k+1)||^2, q = {self.q_weight:.6g}, "
-                f"r = {self.r_weight:.6g}, s = {self.s_weight:.6g}")
+        return (f"u_(k+1) minimises q ||e_(k+1)||^2 + r ||u_(k+1) - u_k||^2 + s ||u_(k+1)||^2, "
+                f"q = {self.q_weight:.6g}, r = {self.r_weight:.6g}, s = {self.s_weight:.6g}")
 
     def to_dict(self) -> dict[str, Any]:
         """The record, normalised."""

@@ -42,9 +42,8 @@ from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
 from smcilc.optim.curves import delta_v_curve, j_grid, matrix_power_norms, power_norms, spectral_curves
-from smcilc.optim.growth import describe_growth
-from smcilc.optim.trial_map import LiftedMap
 from smcilc.optim.gain_checks import closed_form_gains, law_coefficient
+from smcilc.optim.growth import describe_growth
 from smcilc.optim.observer_checks import lemma1_ratios
 from smcilc.optim.structured import is_structured, lifted_diagonal
 from smcilc.optim.theorem_checks import (
@@ -55,6 +54,7 @@ from smcilc.optim.theorem_checks import (
     theorem1_interval,
     theorem2_bound,
 )
+from smcilc.optim.trial_map import LiftedMap
 
 __all__ = [
     "DEFAULT_TITLE",

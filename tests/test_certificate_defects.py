@@ -142,7 +142,7 @@ def test_converges_is_decided_where_the_squares_lose_the_diagonal():
 
 
 def certify_bundled(name: str, trials: int):
-    """A bundled scenario's campaign (in this process, on its FMU) and its certificate, as ``smcilc verify`` makes it."""
+    """A bundled scenario's campaign (in this process, on its FMU) and its certificate, as ``smcilc verify`` does."""
     scenario = load_scenario(bundled_scenarios()[name]).replace(trials=trials)
     result = run_campaign(scenario, in_process=True)
     kwargs, _ = verification_data(result, Path(scenario.path))
@@ -174,8 +174,8 @@ def test_frequency_domain_check_describes_the_trial_not_the_plant():
     m = 2**17
     truncated = np.abs(1.0 - gamma * np.fft.fft(h, m))
     z = np.exp(-2j * np.pi * np.arange(0, m // 2, 16) / m)
-    plant = np.abs(1.0 - gamma * np.linalg.solve(np.eye(2)[None] - INJ_A[None] * z[:, None, None],
-                                                 np.broadcast_to(INJ_B.astype(complex), (z.size, 2))[..., None])[:, 0, 0])
+    rhs = np.broadcast_to(INJ_B.astype(complex), (z.size, 2))[..., None]
+    plant = np.abs(1.0 - gamma * np.linalg.solve(np.eye(2)[None] - INJ_A[None] * z[:, None, None], rhs)[:, 0, 0])
     assert check.values["sup_abs_symbol"] == pytest.approx(truncated.max(), rel=1e-4)
     assert check.values["sup_abs_symbol"] == pytest.approx(1.1388, abs=5e-5) and plant.max() < 1.0
     assert "it describes the trial, not the plant beyond N samples" in check.detail
@@ -185,7 +185,7 @@ def test_frequency_domain_check_describes_the_trial_not_the_plant():
 
 
 def test_nonlinear_stage_is_certified_on_its_linearisation():
-    # before: monotone = undecided (||I - gamma H||_2 = 1.69 on its linearisation), exit 0, while the RMS ends 38 x worse
+    # before: monotone = undecided (||I - gamma H||_2 = 1.69 on its linearisation), exit 0, the RMS ending 38 x worse
     data, cert = certify_bundled("stage_smc", 30)
     mono = cert.check("monotone: ||I - gamma H||_2 < 1 (bound (19) finite)")
     assert mono.status == "fail" and mono.decided and mono.values["norm2"] == pytest.approx(1.69, abs=0.01)

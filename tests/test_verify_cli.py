@@ -36,7 +36,8 @@ def test_gantry_nominal_converges_not_monotone_and_exits_0(tmp_path, capsys):
     answers = {k: v["answer"] for k, v in d["answers"].items() if k != "transient_growth"}
     assert answers["converges"] == "yes" and answers["monotone"] == "no" and answers["optimal"] == "yes"
     assert answers["well_posed"] == "yes" and answers["cosim_consistent"] == "yes" and d["passed"] is True
-    assert answers["learns"] == "yes" and d["law"]["trial_map"]["form"] == "filter" and d["law"]["trial_map"]["nonlinear"]
+    assert answers["learns"] == "yes" and d["law"]["trial_map"]["form"] == "filter"
+    assert d["law"]["trial_map"]["nonlinear"]
     assert d["answers"]["transient_growth"]["trial"] == 11 and d["answers"]["transient_growth"]["exact"]
     assert d["cosim"]["trials"] == 100 and d["cosim"]["diverged_at"] is None
     assert len(d["inputs"]["hashes"]["fmu_sha256"]) == 64 and "K" not in d["inputs"]["arrays"]
