@@ -268,3 +268,8 @@ def test_mutation_learns(nominal):
     over = certify(NORMAL_H, sim, law="p", design_law="p", e=grown)
     assert status(over, "learns") == "fail"
     assert status(certify(NORMAL_H, sim, law="p", design_law="p", e=grown, growth_bound=12.0), "learns") == "pass"
+    worse = sim["e"].copy()
+    worse[-1] = 2.0 * worse[0]  # ends above its initial RMS: never a pass, whatever is required
+    cert = verify(VerificationData(**data_kwargs(sim, NORMAL_H, law="p", design_law="p", e=worse)), ["converges"])
+    assert cert.answers["converges"]["answer"] == "yes" and not cert.passed
+    assert cert.failures() == ["campaign: final RMS 2 x the initial"]
