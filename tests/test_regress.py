@@ -250,7 +250,9 @@ def test_bundled_suites_load():
     nightly = suites["nightly"]
     pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
     assert pairs == {(name, v) for name in bundled_scenarios() for v in (2, 3)}
-    assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong")) for c in nightly.cases)
+    # every case verified, each with the verdict it must give; a case expected to fail says why
+    assert all(c.verify and c.expectations.certificate in ("pass", "fail") for c in nightly.cases)
+    assert all(c.expectations.reason for c in nightly.cases if c.expectations.certificate == "fail")
 
 
 @pytest.mark.nightly  # four fresh smcilc processes and two clusters: long for the default suite
