@@ -262,12 +262,12 @@ def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResul
         cpowers = powers_of(data.H, gamma)
         thm1 = check_theorem1_structured(data.H, gamma, delta, cpowers)
         diverges = thm1.values["rho_diagonal"] >= 1.0 and not thm1.values["relations_broken"]
-        growth = toeplitz_growth(cpowers.first_column, trials, diverges)
+        growth = toeplitz_growth(cpowers.first_column, trials, diverges, log_norm=cpowers.log_bound)
         mono = check_monotone_structured(data.H, gamma, delta)
         freq = check_frequency_map(tm, h, data.N, delta)
         floor = {"rms": 0.0, "over_initial": 0.0, "how": "Q = 1: no floor"} if thm1.status == "pass" else None
         return _MapResult([thm1, mono, freq], growth, None, floor, thm1, mono, freq,
-                          "above the dense limit the co-simulated updates of a non-gamma law are not recomputed")
+                          operator=ToeplitzMap(tm, data.H))
     if data.structured:  # the law's map as an operator: O(N) data, no N x N matrix
         op = ToeplitzMap(tm, data.H)
         freq = check_frequency_map(tm, h, data.N, delta)
@@ -293,7 +293,8 @@ def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResul
         mono = theorem_checks.check_monotone(data.H, gamma, delta)
         freq = check_frequency_map(tm, h, data.N, delta)
         floor = {"rms": 0.0, "over_initial": 0.0, "how": "Q = 1: no floor"} if thm1.status == "pass" else None
-        return _MapResult([thm1, mono, freq], growth, None, floor, thm1, mono, freq)
+        lifted = None if data.gamma_law else LiftedMap(tm, Hc)  # a P-form record of another law: its updates
+        return _MapResult([thm1, mono, freq], growth, lifted, floor, thm1, mono, freq)
     lifted = LiftedMap(tm, Hc)
     M, KH = lifted.M, lifted.K @ Hc
     triangular = not np.any(np.triu(M, 1))

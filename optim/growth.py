@@ -32,11 +32,13 @@ from smcilc.optim.powers import MatrixPowers, norm2
 
 __all__ = ["TransientGrowth", "dense_growth", "describe_growth", "format_log10", "toeplitz_growth"]
 
-WORK_BUDGET = 4.0e9
-"""Floating-point operations the walk over the powers may spend (about a second on one core)."""
+WORK_BUDGET = 1.0e9
+"""Floating-point operations the walk over the dense powers may spend (a fraction of a second on one core)."""
 MAX_STEPS = 20_000
 """At most this many powers are walked, whatever the matrix size (the Python loop's own cost)."""
 _MIN_STEPS = 64
+DIRECT_MAX_N = 2048
+"""Up to this N the convolution powers of a Toeplitz map are direct, above it by FFT."""
 _GRID_PRODUCTS = 4096  # upper bound past the walk: at most this many products of M^W
 _MEMORY = 64e6  # bytes of stored candidate powers
 _LN10 = math.log(10.0)
@@ -160,13 +162,19 @@ class _Item:
 
 
 class _Peak:
-    """Branch and bound for ``max_k ||M^k||_2`` over the powers it is shown (natural logs)."""
+    """Branch and bound for ``max_k ||M^k||_2`` over the powers it is shown (natural logs).
 
-    def __init__(self, refine: Callable[[Any], tuple[float, float]], capacity: int, exact: bool) -> None:
-        self.refine = refine  # payload -> (lower, upper) of the norm, tighter than the cheap pair
+    ``refine`` gives a power's ``(lower, upper)`` tighter than the cheap pair it was shown with; ``mid``, when
+    given, a cheaper upper bound between the two, used first to prune the powers ``refine`` must see.
+    """
+
+    def __init__(self, refine: Callable[[Any], tuple[float, float]], capacity: int, exact: bool,
+                 mid: Callable[[Any], float] | None = None) -> None:
+        self.refine, self.mid = refine, mid
         self.capacity = max(4, capacity)
         self.exact_refine = exact
         self.lower, self.lower_k = -math.inf, None
+        self.top = -math.inf  # the largest cheap upper bound shown: bounds every power shown
         self.items: list[tuple[float, _Item]] = []
         self.dropped = -math.inf  # largest upper bound dropped for lack of room
 
@@ -174,6 +182,7 @@ class _Peak:
         """Record the cheap bounds of power ``k``; True if it may be the peak (keep it with :meth:`keep`)."""
         if lower > self.lower:
             self.lower, self.lower_k = lower, k
+        self.top = max(self.top, upper)
         return upper >= self.lower
 
     def keep(self, upper: float, item: _Item) -> None:
@@ -187,9 +196,13 @@ class _Peak:
 
     def resolve(self) -> tuple[float, int | None, float, int | None, bool]:
         """``(log upper, k, log lower, k, exact)``: every norm shown is at most the upper bound."""
+        items = [it for it in self.items if it[0] >= self.lower]
+        if self.mid is not None:  # a tighter cheap bound first: most powers drop out before the expensive one
+            items = [(self.mid(item.payload), item) for _, item in items]
+            items = [it for it in items if it[0] >= self.lower]
         upper, upper_k = -math.inf, None
         lower, lower_k = self.lower, self.lower_k
-        for coarse, item in sorted(self.items, key=lambda it: it[0], reverse=True):
+        for coarse, item in sorted(items, key=lambda it: it[0], reverse=True):
             if coarse <= upper:
                 break
             if item.refined is None:
@@ -222,14 +235,14 @@ def _steps(cost_per_step: float, budget: float = WORK_BUDGET) -> int:
 
 def _result(peak: _Peak, walked: int, K: int | None, contracted: bool, extra_upper: float | None,
             exact_values: bool) -> TransientGrowth:
+    if not contracted and exact_values:  # a lower bound: the cheap lower bounds are all it can be (no refinement)
+        return TransientGrowth(peak.lower, peak.lower_k, K, False, True, log_other=extra_upper, walked=walked)
     upper, upper_k, lower, lower_k, exact = peak.resolve()
     if contracted:
         if exact:
             return TransientGrowth(upper, upper_k, K, True, False, walked=walked)
         return TransientGrowth(upper, upper_k, K, False, False, upper_bound=True,
                                log_other=lower if lower > -math.inf else None, walked=walked)
-    if exact_values:  # the walk ended without contracting: a lower bound, bounded above when possible
-        return TransientGrowth(lower, lower_k, K, False, True, log_other=extra_upper, walked=walked)
     return TransientGrowth(upper, upper_k, K, False, False, upper_bound=extra_upper is not None,
                            log_other=extra_upper, walked=walked)
 
@@ -255,12 +268,12 @@ class _Walk:
 def _walk(first: NDArray[np.float64], step: Callable[[NDArray[np.float64]], NDArray[np.float64]],
           size: Callable[[NDArray[np.float64]], float], lower_of: Callable[[NDArray[np.float64]], float],
           refine: Callable[[Any], tuple[float, float]], exact: bool, capacity: int, steps: int,
-          last: int | None) -> _Walk:
+          last: int | None, mid: Callable[[Any], float] | None = None) -> _Walk:
     """Form every power ``k = 1..steps`` (``P_k = step(P_(k-1))``, scaled to ``size(P_k) = 1``, a norm bounding
     the 2-norm above), show each to the trackers with its cheap bounds, and stop at the first power proven not
     to exceed 1: by its cheap bound, or by ``refine`` on a doubling schedule once the lower bound is below 1."""
-    peak = _Peak(refine, capacity, exact)
-    within = _Peak(refine, capacity, exact) if last is not None and last >= 1 else None
+    peak = _Peak(refine, capacity, exact, mid)
+    within = _Peak(refine, capacity, exact, mid) if last is not None and last >= 1 else None
     P, s = first.copy(), 0.0
     K, walked, next_refine, gap = None, 0, 1, 1
     for k in range(1, steps + 1):
@@ -294,6 +307,27 @@ def _walk(first: NDArray[np.float64], step: Callable[[NDArray[np.float64]], NDAr
     return _Walk(peak, within, K, walked, (P, s))
 
 
+def _confirmed(K: int | None, log_norm: Callable[[int], float | None] | None) -> int | None:
+    """``K`` if an independent computation (the powers of two, by squaring) agrees that ``||A^K|| <= 1``.
+
+    A long walk accumulates rounding that a large transient amplifies (an error of one ulp at the peak grows
+    like the transient while the power itself decays); where the squares disagree, no contraction is claimed.
+    """
+    if K is None or log_norm is None:
+        return K
+    ln = log_norm(K)
+    return K if ln is not None and ln <= 1e-9 else None
+
+
+def _lower_toeplitz(A: NDArray[np.float64]) -> bool:
+    """``A`` is exactly lower-triangular Toeplitz (every diagonal constant, nothing above the diagonal)."""
+    if np.any(np.triu(A, 1)):
+        return False
+    n = A.shape[0]
+    idx = np.subtract.outer(np.arange(n), np.arange(n))
+    return bool(np.array_equal(A, np.where(idx >= 0, A[np.clip(idx, 0, n - 1), 0], 0.0)))
+
+
 def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bool = False,
                  powers: MatrixPowers | None = None) -> TransientGrowth:
     """Transient growth of a dense square ``A`` (module docstring).
@@ -319,6 +353,9 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
     """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
+    if _lower_toeplitz(A):  # every LTI plant's P-type map: the powers by convolution, exact norms where they matter
+        return toeplitz_growth(A[:, 0].copy(), trials, diverges, exact=True,
+                               log_norm=None if powers is None else powers.log_norm)
     last = None if trials is None else trials - 1
     steps = _steps(2.0 * n**3 + 10.0 * n * n)
     steps = max(steps, min(last or 0, 4 * steps))  # the campaign's own powers, exactly where affordable
@@ -338,7 +375,7 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
 
     wk = _walk(A, lambda P: P @ A, lambda P: float(np.linalg.norm(P)), lower_of, _exact, True,
                int(_MEMORY / (8.0 * n * n)), steps, last)
-    peak, within, K, W = wk.peak, wk.within, wk.K, wk.walked
+    peak, within, K, W = wk.peak, wk.within, _confirmed(wk.K, None if powers is None else powers.log_norm), wk.walked
     P, s = wk.last_power
     within_growth = None
     if within is not None:
@@ -348,34 +385,23 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
     if diverges:
         return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=W),
                      within_growth, trials)
-    # no power contracted within the walk: exact norms at the powers of two (refined between the two around
-    # the largest) extend the lower bound; a grid of M^W bounds above
+    # no power contracted within the walk: the exact norms of the powers of two extend the lower bound; a grid
+    # of M^W bounds above
     K2 = None
     if powers is not None:
         K2, _ = powers.first_contracting_power()
         top = len(powers.squares) if K2 is None else K2.bit_length()
-        values = {2**j: powers.squares[j][1] for j in range(top)}
-        j_best = max(range(top), key=lambda j: values[2**j])
-        lo, hi = 2 ** max(j_best - 1, 0), 2 ** min(j_best + 1, top - 1)
-        spend = WORK_BUDGET / (2.0 * n**3 * max(1, top))  # ternary steps affordable (each: <= 2 log2(k) products)
-        while hi - lo > 2 and spend >= 1.0:  # ternary steps on exact values: each only raises the lower bound
-            a, b = lo + (hi - lo) // 3, hi - (hi - lo) // 3
-            for k in (a, b):
-                if k not in values:
-                    ln = powers.log_norm(k)
-                    values[k] = -math.inf if ln is None else ln
-            lo, hi = (lo, b) if values[a] >= values[b] else (a, hi)
-            spend -= 2.0
-        for k, ln in values.items():
-            _show([peak], k, ln, ln, lambda ln=ln: (np.ones((1, 1)), ln))
+        for j in range(top):
+            ln = powers.squares[j][1]
+            _show([peak], 2**j, ln, ln, lambda ln=ln: (np.ones((1, 1)), ln))
     upper = None
     if K2 is not None and K2 // W <= _GRID_PRODUCTS:
-        g_upper, _, _, _, _ = peak.resolve()  # max over k <= W (and the exact values above)
+        g_upper = peak.top  # bounds every power up to W (and the powers of two shown)
         AW, sW = P.copy(), s  # A^W = AW exp(sW), ||AW||_F = 1
         G, sg = AW.copy(), sW
         grid = -math.inf
         for _ in range(K2 // W):
-            grid = max(grid, _exact((G, sg))[1])
+            grid = max(grid, sg)  # ||G||_F = 1: the Frobenius norm bounds the 2-norm above
             G = G @ AW
             f = float(np.linalg.norm(G))
             if f == 0.0:
@@ -393,14 +419,18 @@ def _with(g: TransientGrowth, within: TransientGrowth | None, trials: int | None
                            g.log_other, g.diverges, g.walked, within, trials)
 
 
-def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges: bool = False) -> TransientGrowth:
-    """Transient growth of the lower-triangular Toeplitz ``A`` with first column ``a``, bounded above.
+def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges: bool = False,
+                    exact: bool = False, log_norm: Callable[[int], float | None] | None = None) -> TransientGrowth:
+    """Transient growth of the lower-triangular Toeplitz ``A`` with first column ``a``.
 
     ``A^k`` is the lower-triangular Toeplitz matrix of ``p_k``, the ``k``-fold convolution of ``a``
-    truncated to ``N`` samples.  Its norm lies between ``||p_k||_2`` (the first column) and
-    ``b(p_k) = min(||p_k||_1, sup |P_k| + slack)`` (:func:`smcilc.optim.structured.symbol_peak`); the
-    result is an upper bound (``upper_bound``) with the largest ``||p_k||_2`` as the other end.
-    Nothing N x N is formed.
+    truncated to ``N`` samples, formed in turn by FFT (``O(N log N)`` a power).  Its norm lies between
+    ``||A^k v||`` (a warm-started power iteration, by convolutions) and ``||p_k||_1``.  ``exact``: the 2-norm of
+    the candidate powers is computed from the dense ``T_N(p_k)`` (a dense-size ``N``), so the peak is exact;
+    otherwise they are refined by ``b(p_k) = min(||p_k||_1, sup |P_k| + slack)``
+    (:func:`smcilc.optim.structured.symbol_peak`) and the result is an upper bound (``upper_bound``).
+    Up to :data:`DIRECT_MAX_N` samples the convolutions are direct (rounding like a matrix product), above it by
+    FFT; ``log_norm(k)`` (the powers of two, by squaring) confirms the contracting power the walk found.
     """
     from smcilc.optim.structured import symbol_peak
 
@@ -408,26 +438,56 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
     n = a.size
     m = 1 << max(1, (2 * n - 1).bit_length())
     a_hat = np.fft.rfft(a, m)
-    steps = _steps(30.0 * m * math.log2(m), budget=WORK_BUDGET / 4.0)
+    steps = _steps(n * n if n <= DIRECT_MAX_N else 30.0 * m * math.log2(m), budget=WORK_BUDGET)
     if diverges:
         steps = max(1, min(steps, (trials or 2) - 1))
+    v = np.random.default_rng(0).standard_normal(n)
+    state = {"v": v / np.linalg.norm(v), "calls": 0}
+
+    def lower_of(q: NDArray[np.float64]) -> float:
+        """``||q||_2`` (the first column), and every 4th power ``||T(q) v||`` of a warm-started power iteration."""
+        state["calls"] += 1
+        if state["calls"] % 4:
+            return float(np.linalg.norm(q))
+        q_hat = np.fft.rfft(q, m)
+        w = np.fft.irfft(q_hat * np.fft.rfft(state["v"], m), m)[:n]
+        z = np.fft.irfft(np.conj(q_hat) * np.fft.rfft(w, m), m)[:n]  # T(q)' w: a correlation
+        nz = float(np.linalg.norm(z))
+        if nz > 0.0:
+            state["v"] = z / nz
+        return max(float(np.linalg.norm(w)), float(np.linalg.norm(q)))
+
+    def symbol_bound(payload: tuple[NDArray[np.float64], float]) -> float:
+        q, s = payload
+        top, slack, _ = symbol_peak(q)
+        return s + math.log(max(min(1.0, top + slack), 1e-300))
 
     def refine(payload: tuple[NDArray[np.float64], float]) -> tuple[float, float]:
         q, s = payload
+        if exact:
+            idx = np.subtract.outer(np.arange(n), np.arange(n))
+            return _exact((np.where(idx >= 0, q[np.clip(idx, 0, n - 1)], 0.0), s))
         top, slack, _ = symbol_peak(q)
-        return s + math.log(max(float(np.linalg.norm(q)), 1e-300)), s + math.log(max(min(1.0, top + slack), 1e-300))
+        lo = s + math.log(max(float(np.linalg.norm(q)), 1e-300))
+        return lo, s + math.log(max(min(1.0, top + slack), 1e-300))
 
     last = None if trials is None else trials - 1
-    wk = _walk(a, lambda q: np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n], lambda q: float(np.sum(np.abs(q))),
-               lambda q: float(np.linalg.norm(q)), refine, False, 4096, steps, last)
-    peak, within, K, walked = wk.peak, wk.within, wk.K, wk.walked
+    capacity = int(_MEMORY / (8.0 * n)) if not exact else int(_MEMORY / (8.0 * n * n))
+    if n <= DIRECT_MAX_N:
+        def step(q: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.convolve(q, a)[:n]
+    else:
+        def step(q: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n]
+    wk = _walk(a, step, lambda q: float(np.sum(np.abs(q))), lower_of, refine, exact, capacity, steps, last,
+               mid=symbol_bound if exact else None)
+    peak, within, K, walked = wk.peak, wk.within, _confirmed(wk.K, log_norm), wk.walked
     within_growth = None
     if within is not None:
-        within_growth = _result(within, min(walked, last), K, K is not None or walked >= last, None, False)
+        within_growth = _result(within, min(walked, last), K, K is not None or walked >= last, None, exact)
     if K is not None:
-        return _with(_result(peak, walked, K, True, None, False), within_growth, trials)
+        return _with(_result(peak, walked, K, True, None, exact), within_growth, trials)
     if diverges:
         return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=walked),
                      within_growth, trials)
-    _, _, lower, lower_k, _ = peak.resolve()
-    return _with(TransientGrowth(lower, lower_k, None, False, True, walked=walked), within_growth, trials)
+    return _with(TransientGrowth(peak.lower, peak.lower_k, None, False, True, walked=walked), within_growth, trials)

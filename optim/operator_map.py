@@ -235,7 +235,8 @@ class ToeplitzMap:
         if self.triangular:  # lower-triangular Toeplitz: rho = |a_0| exactly, the powers bounded by convolution
             a = self.first_column()
             rho = abs(float(a[0]))
-            K, examined = ConvolutionPowers(a).first_contracting_power()
+            cpowers = ConvolutionPowers(a)
+            K, examined = cpowers.first_contracting_power()
             agree = not (rho >= 1.0 and K is not None)
             c_ok = rho < 1.0 and agree
             c_decided = (K is not None or rho >= 1.0) and abs(1.0 - rho) > spread
@@ -247,7 +248,7 @@ class ToeplitzMap:
                          + (f"contracts from K = {K}" if K is not None else f"does not contract up to K = {examined}")
                          + ("" if agree else ": the two DISAGREE") + ("" if c_decided else "; UNDECIDED") + ".",
                          decided=c_decided)
-            growth = toeplitz_growth(a, None, rho >= 1.0 and agree)
+            growth = toeplitz_growth(a, None, rho >= 1.0 and agree, log_norm=cpowers.log_bound)
         else:
             conv = Check(CONVERGENCE, "rho(M)", "converges", status_of(ok),
                          {"rho_upper_bound": upper, "norm2_lower": lower, "structured": True,

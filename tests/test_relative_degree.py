@@ -139,10 +139,11 @@ def test_feedthrough_and_delayed_plants_learn(tmp_path, test_fmu_paths, name, ve
 def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
     path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], SMC_AUTO, 2, name="delay_two_smc")
     out = tmp_path / "verification"
-    assert main(["verify", str(path), "--out", str(out), "--quiet"]) == 0
+    assert main(["verify", str(path), "--out", str(out), "--quiet"]) == 1  # two trials do not learn to 1e-3
     certificate = json.loads((out / "certificate.json").read_text())
     answers = certificate["answers"]
-    assert answers["optimal"]["answer"] == answers["converges"]["answer"] == "yes"
+    assert answers["optimal"]["answer"] == answers["converges"]["answer"] == answers["monotone"]["answer"] == "yes"
+    assert answers["learns"]["answer"] == "no" and certificate["passed"] is False
     theorem1 = next(c for c in certificate["checks"] if c["name"].startswith("Theorem 1"))
     assert theorem1["values"]["interval"] == pytest.approx([0.0, 2.0], abs=1e-12)  # C A Bu = 1 on the diagonal
     assert theorem1["values"]["dead_beat_gain"] == pytest.approx([1.0], rel=1e-12)  # not C Bu = 0
