@@ -40,14 +40,22 @@ def norm2(M: NDArray[np.float64]) -> float:
     -------
     float
     """
-    G = M @ M.T
+    scale = float(np.max(np.abs(M))) if M.size else 0.0
+    if scale == 0.0 or not math.isfinite(scale):
+        return scale
+    S = M / scale  # entries of order 1: the Gram matrix neither overflows nor loses the small ones
+    G = S @ S.T
     G = 0.5 * (G + G.T)
     n = G.shape[0]
-    if n < 64:
+    top = None
+    if n >= 64:  # only the largest eigenvalue (bisection, LAPACK ?syevx): several times cheaper than all of them
+        try:
+            top = float(scipy.linalg.eigvalsh(G, subset_by_index=[n - 1, n - 1], driver="evx")[0])
+        except np.linalg.LinAlgError:
+            top = None  # ?syevx gave up: all eigenvalues instead
+    if top is None:
         top = float(np.linalg.eigvalsh(G)[-1])
-    else:  # only the largest eigenvalue (bisection, LAPACK ?syevx): several times cheaper than all of them
-        top = float(scipy.linalg.eigvalsh(G, subset_by_index=[n - 1, n - 1], driver="evx")[0])
-    return float(math.sqrt(max(top, 0.0)))
+    return scale * float(math.sqrt(max(top, 0.0)))
 
 
 @dataclass

@@ -94,17 +94,17 @@ def test_transient_growth_peaks_between_powers_of_two(dead_beat_injection):
 
 def test_growth_beyond_the_float_range_is_written_in_log_space(tmp_path):
     # before: math.exp overflowed, exit 4 and no certificate. A first Markov parameter 1e4 times smaller than
-    # the rest (relative degree 2 sampled fast) with the dead-beat gain: the peak is near 1e345
-    n = 150
-    h = np.r_[1e-4, np.ones(n - 1)]
+    # the rest (relative degree 2 sampled fast) with the dead-beat gain: the peak is near 1e595
+    n = 120
+    h = np.r_[1e-5, np.ones(n - 1)]
     H = toeplitz_lower(h)
     e0 = np.sin(np.linspace(0.0, 3.0, n))
-    data = VerificationData(H=H, e0=e0, law="p", gamma=1e4, design_law=None)
+    data = VerificationData(H=H, e0=e0, law="p", gamma=1e5, design_law=None)
     cert = verify(data)
     g = cert.answers["transient_growth"]
-    A = np.eye(n) + np.tril(-1e4 * np.ones((n, n)), -1)  # I - H / h_0, by hand
-    v = np.linalg.matrix_power(A / 1e4, 75) @ np.ones(n)  # a lower bound at k = 75, scaled by 1e4^-75
-    lower = math.log10(np.linalg.norm(v) / math.sqrt(n)) + 75 * 4.0
+    A = np.eye(n) + np.tril(-1e5 * np.ones((n, n)), -1)  # I - H / h_0, by hand
+    v = np.linalg.matrix_power(A / 1e5, 60) @ np.ones(n)  # a lower bound at k = 60, scaled by 1e5^-60
+    lower = math.log10(np.linalg.norm(v) / math.sqrt(n)) + 60 * 5.0
     assert lower > 308 and g["exact"] and g["log10_factor"] >= lower - 1e-9
     assert g["factor"] == math.inf and not g["diverges"]
     cert.save(tmp_path, data)
@@ -124,8 +124,8 @@ def test_growth_beyond_the_float_range_on_the_structured_path():
 
 def test_converges_is_decided_where_the_squares_lose_the_diagonal():
     # before: undecided at rho = 0.5 exactly (feedthrough plant, N = 400): the search stopped at K = 512 while the
-    # tool's own bound needs K = 4096
-    n = 400
+    # tool's own bound needs K = 4096; the same at N = 300 (the squares lose the diagonal at 1024, the bound needs 2048)
+    n = 300
     h = np.r_[1.0, 0.5 * 0.5 ** np.arange(n - 1)]  # y = 0.5 x + u, x(t+1) = 0.5 x + u
     H = toeplitz_lower(h)
     gamma = 1.5  # rho(I - gamma H) = |1 - 1.5| = 0.5
