@@ -7,8 +7,8 @@ Files (:meth:`Certificate.save`)
     above its initial RMS), ``required``, ``answers`` (:mod:`smcilc.optim.answers`, plus
     ``transient_growth``), ``law`` (the trial map certified, what the theorems hold for, the converged
     error floor, the ``learns`` settings), ``margins``, ``cosim`` (the co-simulated RMS trend), ``inputs``
-    (every scalar input, the SHA-256 and shape of every array, ``inputs_sha256`` over both, library
-    versions) and ``checks``.
+    (every scalar input, the SHA-256 and shape of every array, ``inputs_sha256`` over both, ``versions``:
+    numpy, casadi and the code, ``smcilc``: :func:`smcilc.cosim.version.code_version`) and ``checks``.
     Non-finite floats are the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON).
 ``arrays.npz``
     The arrays the checks were computed from (:data:`smcilc.optim.data.ARRAY_FIELDS`), no pickles.
@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from smcilc.cosim.version import code_version
 from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, default_required, validate_required
@@ -425,6 +426,8 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
         cosim_checks.check_trend(outcome, mr.growth, why_trend, data.linear_from, data.e),
         cosim_checks.check_learns(outcome, data.tolerance, data.growth_bound, mr.floor),
     ]
+    if "stepping_mismatch" in data.identification:  # the stepping self-check's warning stands
+        checks.append(cosim_checks.check_stepping(data.identification["stepping_mismatch"]))
     answers: dict[str, Any] = {name: decide(checks, name) for name in ANSWERS}
     answers["transient_growth"] = (mr.growth.to_dict() if mr.growth is not None else
                                    {"factor": math.nan, "log10_factor": math.nan, "trial": None, "diverges": False,
@@ -454,7 +457,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
                   "learning": {"tolerance": data.tolerance, "growth_bound": data.growth_bound}}
     inputs = {**data.scalars(), "N": data.N, "arrays": data.array_records(), "arrays_file": ARRAYS_FILE,
               "inputs_sha256": data.digest(),
-              "versions": {"numpy": np.__version__, "casadi": ca.__version__}}
+              "versions": {"numpy": np.__version__, "casadi": ca.__version__, "smcilc": code_version()}}
     return Certificate(inputs=inputs, checks=checks, answers=answers, required=required, margins=margins,
                        cosim=outcome, law=law_record)
 

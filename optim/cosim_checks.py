@@ -26,7 +26,7 @@ from smcilc.optim.growth import TransientGrowth, format_log10
 from smcilc.optim.structured import is_structured, lifted_abs
 
 __all__ = ["LAW_UPDATES", "LEARNS", "TREND", "check_law_updates", "check_learns", "check_lifted_model",
-           "check_prediction", "check_trend", "cosim_outcome", "model_tolerance"]
+           "check_prediction", "check_stepping", "check_trend", "cosim_outcome", "model_tolerance"]
 
 _SAFETY = 10.0
 _FLOOR = 1e-10
@@ -340,4 +340,27 @@ def check_learns(outcome: dict[str, Any] | None, tolerance: float, growth_bound:
                  + (f" above the law's floor {floor_rms:.3g}" if floor_rms else "") + f") at trial {reached} of "
                  f"{rms.size} and never exceeded {growth_bound:g} x the initial: the campaign learned.") if ok else
                 "The campaign did NOT learn: " + "; ".join(why) + "."),
+    )
+
+
+STEPPING = "co-simulation: identification's trial equals plain fmpy stepping of a fresh instance"
+
+
+def check_stepping(mismatch: float) -> Check:
+    """The stepping self-check's warning as a failed check: the plant the tool identified is not the FMU's.
+
+    Listed only while the warning stands (``stepping_mismatch`` in the identification data): then no
+    co-simulated evidence can make ``cosim_consistent`` yes, since every trial came from the same stepping.
+
+    Parameters
+    ----------
+    mismatch : float
+        Largest difference between identification's first trial and the plain fmpy trial, over its allowance.
+    """
+    return Check(
+        name=STEPPING, equation="-", answer="cosim_consistent", status=status_of(mismatch <= 1.0),
+        values={"difference_over_allowance": float(mismatch)}, tolerance=1.0,
+        detail=(f"Identification's first trial differs from a fresh instance stepped by plain fmpy by {mismatch:.3g} x "
+                "the noise allowance: the campaign's trials are not the FMU's, whatever they agree with."
+                if mismatch > 1.0 else "Identification's first trial equals plain fmpy stepping."),
     )

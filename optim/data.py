@@ -40,7 +40,8 @@ __all__ = ["ARRAY_FIELDS", "DEFAULT_GROWTH_BOUND", "DEFAULT_TOLERANCE", "Verific
 
 ARRAY_FIELDS = ("H", "e0", "K", "z0", "e", "u", "theta", "theta_hat")
 _IDENT_KEYS = ("superposition_rel_error", "prediction_rel_error", "repeatability_max_abs", "amplitude",
-               "shifted_impulse_rel_error", "superposition_threshold", "prediction_threshold")
+               "shifted_impulse_rel_error", "superposition_threshold", "prediction_threshold",
+               "stepping_mismatch")
 DEFAULT_TOLERANCE = 1e-3
 """``learns``: the campaign must reach this fraction of its initial RMS (above a Q-filtered law's floor)."""
 DEFAULT_GROWTH_BOUND = 10.0
@@ -135,7 +136,9 @@ class VerificationData:
         ``superposition_rel_error``, ``prediction_rel_error``, ``repeatability_max_abs``,
         ``amplitude``, (Toeplitz H) ``shifted_impulse_rel_error`` and the ``superposition_threshold`` and
         ``prediction_threshold`` beyond which the plant is nonlinear (empty: uncertainty not known, taken
-        as 0 and said so; without thresholds the plant is taken as linear).
+        as 0 and said so; without thresholds the plant is taken as linear); ``stepping_mismatch`` only while
+        the stepping self-check's warning stands (identification's first trial differs from plain fmpy stepping
+        of a fresh instance: the difference over its allowance, > 1).
     trial_map : dict or None
         The law's trial-to-trial map (:mod:`smcilc.optim.trial_map`); a gamma-law's is ``gamma e`` when
         not given (``"nonlinear": true`` for smc and armstrong).

@@ -38,6 +38,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from smcilc.cosim.version import describe
 from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
@@ -704,7 +705,8 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
     rows += [
         ("observer", "none" if data.K is None else _k_summary(data.K)
          + f"; ‖z0‖ = {_num(float(np.linalg.norm(data.z0)))}, ‖θ̂0‖ = {_num(float(np.linalg.norm(data.theta_hat0)))}"),
-        ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()))),
+        ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()) if k != "smcilc")),
+        ("code", describe(inp["versions"]["smcilc"]) if "smcilc" in inp["versions"] else "not recorded"),
     ]
     parts.append("<h2>Inputs</h2>" + _table(rows))
     hashes = [(f"array {k} {tuple(v['shape'])}", v["sha256"]) for k, v in sorted(inp["arrays"].items())]
