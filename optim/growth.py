@@ -34,7 +34,7 @@ __all__ = ["TransientGrowth", "dense_growth", "describe_growth", "format_log10",
 
 WORK_BUDGET = 1.0e9
 """Floating-point operations the walk over the dense powers may spend (a fraction of a second on one core)."""
-MAX_STEPS = 20_000
+MAX_STEPS = 8192
 """At most this many powers are walked, whatever the matrix size (the Python loop's own cost)."""
 _MIN_STEPS = 64
 DIRECT_MAX_N = 2048
@@ -354,8 +354,16 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     if _lower_toeplitz(A):  # every LTI plant's P-type map: the powers by convolution, exact norms where they matter
-        return toeplitz_growth(A[:, 0].copy(), trials, diverges, exact=True,
-                               log_norm=None if powers is None else powers.log_norm)
+        g = toeplitz_growth(A[:, 0].copy(), trials, diverges, exact=True,
+                            log_norm=None if powers is None else powers.log_norm)
+        if g.lower_bound and powers is not None:  # the exact powers of two past the walk raise the lower bound
+            K2, _ = powers.first_contracting_power()
+            top = len(powers.squares) if K2 is None else K2.bit_length()
+            j = max(range(top), key=lambda i: powers.squares[i][1])
+            if powers.squares[j][1] > g.log_factor:
+                g = TransientGrowth(powers.squares[j][1], 2**j, K2, False, True, walked=g.walked, within=g.within,
+                                    trials=g.trials)
+        return g
     last = None if trials is None else trials - 1
     steps = _steps(2.0 * n**3 + 10.0 * n * n)
     steps = max(steps, min(last or 0, 4 * steps))  # the campaign's own powers, exactly where affordable
