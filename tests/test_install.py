@@ -98,5 +98,5 @@ def test_it_runs_beside_user_files_named_like_its_subpackages(wheel, tmp_path):
     release = wheel.name.split("-")[1]  # built without git history: the fallback release, no commit to name
     assert f"VERSION {release} {{'version': '{release}', 'commit': None, 'modified': None}}" in script_out
     (verify_out, _), _ = done["verify"]
-    assert "gantry_nominal_smc: gamma = " in verify_out and ": PASS" in verify_out
+    assert "gantry_nominal_smc (smc): gamma = " in verify_out and ": PASS" in verify_out
     assert (work / "v" / "certificate.json").is_file()
