@@ -219,12 +219,11 @@ def _recheck(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    import json
-
     from smcilc.cosim.fmi.inspect import format_inspection
+    from smcilc.cosim.io import dumps
 
     info = api.inspect_fmu(args.fmu)
-    print(json.dumps(info, indent=2) if args.json else format_inspection(info))
+    print(dumps(info) if args.json else format_inspection(info))
     return 0
 
 

@@ -30,11 +30,14 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+import smcilc.optim.cosim_checks as cosim_checks
+import smcilc.optim.gain_checks as gain_checks
+import smcilc.optim.observer_checks as observer_checks
+import smcilc.optim.theorem_checks as theorem_checks
+from smcilc.cosim.io import CERTIFICATE_FORMAT, dumps, loads, to_json_data, write_text_atomic
 from smcilc.cosim.version import code_version
-from smcilc.fmus.atomic import write_text_atomic
-from smcilc.optim import cosim_checks, gain_checks, observer_checks, theorem_checks
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, default_required, validate_required
-from smcilc.optim.check import Check, from_jsonable, not_applicable, to_jsonable
+from smcilc.optim.check import Check, not_applicable
 from smcilc.optim.data import VerificationData, array_sha256, inputs_digest
 from smcilc.optim.growth import TransientGrowth, dense_growth, toeplitz_growth
 from smcilc.optim.map_checks import (
@@ -49,14 +52,13 @@ from smcilc.optim.map_checks import (
 )
 from smcilc.optim.operator_map import ToeplitzMap
 from smcilc.optim.powers import MatrixPowers
-from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.problem import PredictedRmsProblem, law_coefficient
 from smcilc.optim.structured import predicted_rms_problem
 from smcilc.optim.structured_checks import check_monotone_structured, check_theorem1_structured, powers_of
 from smcilc.optim.trial_map import LiftedMap, TrialMap
 
-__all__ = ["FORMAT_VERSION", "Certificate", "Recheck", "problem_for", "recheck", "verify"]
+__all__ = ["Certificate", "Recheck", "problem_for", "recheck", "verify"]
 
-FORMAT_VERSION = 3
 ARRAYS_FILE = "arrays.npz"
 
 
@@ -115,20 +117,20 @@ class Certificate:
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (module docstring)."""
         return {
-            "format_version": FORMAT_VERSION,
+            "format_version": CERTIFICATE_FORMAT,
             "passed": self.passed,
             "required": list(self.required),
-            "answers": to_jsonable(self.answers),
-            "margins": to_jsonable(self.margins),
-            "cosim": to_jsonable(self.cosim),
-            "law": to_jsonable(self.law),
-            "inputs": to_jsonable(self.inputs),
+            "answers": to_json_data(self.answers),
+            "margins": to_json_data(self.margins),
+            "cosim": to_json_data(self.cosim),
+            "law": to_json_data(self.law),
+            "inputs": to_json_data(self.inputs),
             "checks": [c.to_dict() for c in self.checks],
         }
 
     def to_json(self, indent: int | None = 2) -> str:
         """Strict JSON text (no NaN/Infinity literals)."""
-        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+        return dumps(self.to_dict(), indent=indent)
 
     @classmethod
     def from_json(cls, text: str) -> Certificate:
@@ -139,15 +141,14 @@ class Certificate:
         ValueError
             On an unknown format version or missing sections.
         """
-        d = json.loads(text)
-        if d.get("format_version") != FORMAT_VERSION:
+        d = loads(text)
+        if d.get("format_version") != CERTIFICATE_FORMAT:
             raise ValueError(f"unknown certificate format_version {d.get('format_version')!r} "
-                             f"(this version reads {FORMAT_VERSION})")
+                             f"(this version reads {CERTIFICATE_FORMAT})")
         try:
-            return cls(inputs=from_jsonable(d["inputs"]), checks=[Check.from_dict(c) for c in d["checks"]],
-                       answers=from_jsonable(d["answers"]), required=validate_required(d["required"]),
-                       margins=from_jsonable(d["margins"]), cosim=from_jsonable(d["cosim"]),
-                       law=from_jsonable(d["law"]))
+            return cls(inputs=d["inputs"], checks=[Check.from_dict(c) for c in d["checks"]], answers=d["answers"],
+                       required=validate_required(d["required"]), margins=d["margins"], cosim=d["cosim"],
+                       law=d["law"])
         except KeyError as exc:
             raise ValueError(f"certificate has no {exc.args[0]!r} section") from None
 
@@ -199,14 +200,14 @@ def _gain_checks(data: VerificationData) -> tuple[list[Check], PredictedRmsProbl
                                why)], None
     law_problem = problem_for(data)
     sol = law_problem.solve()
-    closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, gain_checks.law_coefficient(
+    closed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, law_coefficient(
         data.e0, data.law, data.alpha, data.rho, law_problem.mode))
     checks = [gain_checks.check_optimum(closed, sol, law_problem),
               gain_checks.check_gains_used(sol, law_problem, data.gamma, data.l, data.design_law)]
     design = data.design_law
     dclosed = closed
     if design is not None and design != data.law:  # reported (numpy closed form), never counted as optimal
-        dclosed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, gain_checks.law_coefficient(
+        dclosed = gain_checks.closed_form_gains(data.H, data.e0, data.theta_hat0, law_coefficient(
             data.e0, design, data.alpha, data.rho, "reaching"))
         off = abs(data.gamma - sol.gamma) / abs(sol.gamma) if sol.gamma else math.inf
         follows = math.isfinite(dclosed.gamma) and abs(data.gamma - dclosed.gamma) <= 1e-6 * abs(dclosed.gamma)
@@ -327,9 +328,9 @@ def _predicted_updates(data: VerificationData, tm: TrialMap, lifted: LiftedMap |
         for k in range(n_up):
             if data.law == "smc" and data.mode != "boundary_layer":  # Remark 7: reaching until the latch
                 linear = data.linear_from is not None and k >= data.linear_from
-                shapes[k] = e[k] if linear else gain_checks.law_coefficient(e[k], "smc", data.alpha)
+                shapes[k] = e[k] if linear else law_coefficient(e[k], "smc", data.alpha)
             else:
-                shapes[k] = gain_checks.law_coefficient(e[k], data.law, data.alpha, data.rho, data.mode)
+                shapes[k] = law_coefficient(e[k], data.law, data.alpha, data.rho, data.mode)
         du = data.gamma * shapes + comp
     elif lifted is not None:
         du = u[:-1] @ (lifted.U - np.eye(data.N)).T + e[:-1] @ lifted.K.T + comp
@@ -509,7 +510,7 @@ def recheck(path: str | Path) -> Recheck:
     cert_path = Path(path)
     try:
         text = cert_path.read_text(encoding="utf-8")
-        stored, stored_passed = Certificate.from_json(text), json.loads(text).get("passed")
+        stored, stored_passed = Certificate.from_json(text), loads(text).get("passed")
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{cert_path}: cannot read the certificate: {exc}") from None
     inp = stored.inputs

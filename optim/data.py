@@ -19,7 +19,6 @@ margin does not exceed what ``delta`` can change are reported as undecided.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import re
 from dataclasses import dataclass, field, fields
@@ -29,8 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from smcilc.fmus.atomic import atomic_path
-from smcilc.optim.check import to_jsonable
+from smcilc.cosim.io import atomic_path, dumps, loads
 from smcilc.optim.problem import LAWS, as_gain_vector
 from smcilc.optim.structured import as_lifted, is_structured, lifted_max_abs
 from smcilc.optim.trial_map import TrialMap, gamma_map, parse_trial_map
@@ -70,7 +68,7 @@ def array_sha256(a: Any) -> str:
 
 def inputs_digest(scalars: dict[str, Any], array_records: dict[str, Any]) -> str:
     """SHA-256 of the canonical JSON of the scalar inputs and the array records."""
-    text = json.dumps({"scalars": to_jsonable(scalars), "arrays": array_records}, sort_keys=True, allow_nan=False)
+    text = dumps({"scalars": scalars, "arrays": array_records}, indent=None, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -195,7 +193,7 @@ class VerificationData:
                              f"{', '.join(LAWS)} have a default")
         if self.trial_map is not None:
             parse_trial_map(self.trial_map)  # ValueError naming the key
-            self.trial_map = json.loads(json.dumps(self.trial_map))  # plain data (hashed with the scalars)
+            self.trial_map = loads(dumps(self.trial_map))  # plain data (hashed with the scalars)
         for name in ("tolerance", "growth_bound"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < float(v) < math.inf):

@@ -35,7 +35,7 @@ import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.linalg import LinearOperator, svds
 
-from smcilc.optim.problem import PredictedRmsProblem
+from smcilc.optim.problem import PredictedRmsProblem, law_coefficient
 
 __all__ = ["ConvolutionPowers", "StructuredPredictedRmsProblem", "ToeplitzLinearOperator", "as_lifted",
            "is_structured", "lifted_abs", "lifted_diagonal", "lifted_max_abs", "norm_bounds",
@@ -269,7 +269,7 @@ class StructuredPredictedRmsProblem(PredictedRmsProblem):
 
     Same interface as :class:`smcilc.optim.problem.PredictedRmsProblem`; ``H`` is a
     :class:`ToeplitzLinearOperator`.  The law's update is evaluated on ``e0`` with numpy
-    (its coefficient ``s`` of ``gamma``, :func:`smcilc.optim.gain_checks.law_coefficient`), ``m = H s`` and
+    (its coefficient ``s`` of ``gamma``, :func:`smcilc.optim.problem.law_coefficient`), ``m = H s`` and
     ``b = H theta_hat0`` by convolution, and CasADi states ``du = gamma s + l theta_hat(e)`` and
     ``e1_hat = e + theta_hat(e) - gamma m - l b``, evaluated at ``e = e0`` like the dense problem.
     """
@@ -282,8 +282,6 @@ class StructuredPredictedRmsProblem(PredictedRmsProblem):
         self._build()
 
     def _build(self) -> None:
-        from smcilc.optim.gain_checks import law_coefficient
-
         n = self.N
         shape = law_coefficient(self.e0, self.law, self.alpha, self.rho, self.mode)
         m, b = self.H.matvec(shape), self.H.matvec(self.theta_hat0)
