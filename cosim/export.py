@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import csv
 import io
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +35,7 @@ import numpy as np
 
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.io import FileFormatError, atomic_path, read_json, sha256_file
-from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE
+from smcilc.cosim.result_set import EXPORT_STEM, MANIFEST_FILE, SIGNALS_FILE, read_manifest, record_export
 from smcilc.fmus.feedforward import FeedforwardTable, build_feedforward_fmu, identifier, table_text
 
 FORMATS = {"modelica": ".txt", "mat": ".mat", "csv": ".csv", "fmu": ".fmu"}
@@ -144,7 +146,7 @@ def learned_input(folder: str | Path, trial: int | None = None) -> LearnedInput:
     try:
         with np.load(signals_path, allow_pickle=False) as data:
             u, t, e = (np.asarray(data[name], dtype=float) for name in ("u", "t", "e"))
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise InputError(f"{signals_path}: cannot read u and t ({type(exc).__name__})") from None
     plant = _field(manifest, mpath, "plant")
     h = float(_field(manifest, mpath, "plant", "step_size"))
@@ -205,7 +207,8 @@ class Export:
 
 
 def default_output(folder: str | Path, fmt: str) -> Path:
-    """``RESULT_DIR/feedforward.<ext>`` (removed with the result set when a new run reuses the folder)."""
+    """``RESULT_DIR/feedforward.<ext>`` (recorded in the manifest's ``exports``, so removed with the result set
+    when a new run reuses the folder)."""
     return Path(folder) / f"{EXPORT_STEM}{FORMATS[fmt]}"
 
 
@@ -239,6 +242,9 @@ def export(folder: str | Path, fmt: str, trial: int | None = None, out: str | Pa
     path = Path(out) if out is not None else default_output(folder, fmt)
     if path.is_dir():
         raise InputError(f"--out {path}: is a folder; give a file name")
+    listed = (read_manifest(folder) or {}).get("files", {})
+    if path.parent.resolve() == Path(folder).resolve() and path.name in {MANIFEST_FILE, *listed}:
+        raise InputError(f"--out {path}: is a file of the result set the input comes from; give another name")
     if fmt == "modelica":
         with atomic_path(path) as tmp:
             tmp.write_text(table_text(table), encoding="utf-8")
@@ -250,6 +256,7 @@ def export(folder: str | Path, fmt: str, trial: int | None = None, out: str | Pa
     else:
         version = fmi_version or learned.fmi_version
         build_feedforward_fmu(table, version, path, description=" ".join(table.comments[:2]))
+    record_export(folder, path, format=fmt, trial=learned.trial)
     n = learned.time.size
     lines = [f"wrote {path}: input {', '.join(learned.inputs)} of trial {learned.trial} (of {learned.trials}, RMS "
              f"{learned.rms:.4g}) of {learned.scenario}: {n} samples from t = {learned.time[0]:g} every "

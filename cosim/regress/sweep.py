@@ -42,6 +42,7 @@ from smcilc.cosim.io import toml_value, write_json, write_text_atomic
 from smcilc.cosim.regress.baseline import CaseData
 from smcilc.cosim.regress.case import run_scenario
 from smcilc.cosim.regress.engine import Engine, EngineConfig
+from smcilc.cosim.result_set import refuse_other_sets
 from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.verification import check_verifiable
@@ -282,6 +283,7 @@ def run_sweep(path: str | Path, sets: Sequence[str] | Mapping[str, object], out:
     FMU in the process running its point (debugging) instead of a worker of its own.
     """
     path, out, engine = Path(path), Path(out), engine or EngineConfig()
+    refuse_other_sets(out, "sweep")  # never mixed into a run's, a verification's or a regression's set
     keys, points = sweep_points(path, sets, verify)
     points = [dataclasses.replace(p, in_process=in_process) for p in points]
     start = time.perf_counter()
