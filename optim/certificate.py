@@ -238,6 +238,18 @@ def _toeplitz_markov(data: VerificationData, delta: float) -> NDArray[np.float64
     return Hm[:, 0].copy()
 
 
+def _error_follows_map(data: VerificationData, tm: TrialMap, delta: float) -> bool:
+    """The error's map ``I - H K`` has the powers of ``M = I - K H`` (``U = I``).
+
+    So for a scalar ``L`` and the symmetric maps (:attr:`TrialMap.error_map_is_trial_map`), and for a causal
+    filter ``L`` on a lower-triangular Toeplitz ``H``: two lower-triangular Toeplitz matrices commute.
+    """
+    if tm.error_map_is_trial_map:
+        return True
+    return (tm.form == "filter" and tm.input_identity and tm.L.causal
+            and _toeplitz_markov(data, delta) is not None)
+
+
 @dataclass
 class _MapResult:
     checks: list[Check]
@@ -305,7 +317,7 @@ def _map_checks(data: VerificationData, tm: TrialMap, delta: float) -> _MapResul
     conv = check_convergence_map(M, KH, delta, powers)
     diverges = conv.values["rho"] >= 1.0 and not conv.values["relations_broken"]
     growth = dense_growth(M, trials, diverges, powers)
-    mono = check_monotone_map(M, KH, delta, input_map_only=not tm.error_map_is_trial_map)
+    mono = check_monotone_map(M, KH, delta, input_map_only=not _error_follows_map(data, tm, delta))
     freq = check_frequency_map(tm, h, data.N, delta)
     r = data.e0 + (Hc @ data.u[0] if data.u is not None else 0.0)
     floor = error_floor(lifted, r, conv.values["rho"])
@@ -417,9 +429,10 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
                                     "cosim_consistent", "the law's every update is checked by its trial map instead.")
     predicted, allowance, why_updates = _predicted_updates(data, tm, mr.lifted, mr.why_no_updates, mr.operator)
     nominal = data.theta is not None and bool(np.all(data.theta == 0.0))
-    why_trend = (None if nominal and tm.error_map_is_trial_map else
+    why_trend = (None if nominal and _error_follows_map(data, tm, delta_map) else
                  "a disturbance enters every trial, so the error is not a power of the map." if not nominal else
-                 "the error's map differs from the certified input map (Q != 1 or a filter L).")
+                 "the error's map differs from the certified input map (Q != 1, or a filter L that does not "
+                 "commute with H).")
     checks += [
         prediction,
         cosim_checks.check_lifted_model(data.H, data.e, data.u, data.theta, tol),

@@ -322,8 +322,8 @@ def check_learns(outcome: dict[str, Any] | None, tolerance: float, growth_bound:
     ok = reached is not None and final_ok and kept
     why = []
     if reached is None:
-        why.append(f"the RMS never reached {target:.3g} (best {float(np.min(rms)):.3g}, final "
-                   f"{outcome['final_over_initial']:.3g} x the initial)")
+        why.append(f"the RMS never reached {target:.3g} (best {float(np.min(rms)) / r0:.3g} x the initial, final "
+                   f"{outcome['final_over_initial']:.3g} x)")
     elif not final_ok:
         why.append(f"reached the tolerance at trial {reached} but ended at {float(rms[-1]):.3g} > {target:.3g}")
     if not kept:
@@ -336,7 +336,7 @@ def check_learns(outcome: dict[str, Any] | None, tolerance: float, growth_bound:
                 "max_over_initial": outcome["max_over_initial"],
                 "growth_bound": growth_bound, "trials": int(rms.size), "diverged_at": outcome["diverged_at"]},
         tolerance=tolerance,
-        detail=((f"The RMS reached {target:.3g} ({tolerance:g} x the initial"
+        detail=((f"The RMS reached the target {target:.3g} ({tolerance:g} x the initial"
                  + (f" above the law's floor {floor_rms:.3g}" if floor_rms else "") + f") at trial {reached} of "
                  f"{rms.size} and never exceeded {growth_bound:g} x the initial: the campaign learned.") if ok else
                 "The campaign did NOT learn: " + "; ".join(why) + "."),

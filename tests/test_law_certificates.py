@@ -148,6 +148,34 @@ def test_model_inverse_law_is_certified_from_its_record():
     assert cert.check(CHECKS["frequency"]).status == "not_applicable"  # not a filter: tested by its norm
 
 
+def test_a_causal_filter_l_commutes_with_a_toeplitz_h_so_the_error_trend_is_tested():
+    """Q = 1, L a causal filter: e_(k+1) = (I - H L) e_k and H L = L H (both lower-triangular Toeplitz), so the
+    error norms are bounded by the powers of M = I - L H; a campaign whose error grows beyond them fails."""
+    h = 0.3 * 0.5 ** np.arange(N)  # first-order plant; L = half its exact inverse: M = I / 2
+    record = {"form": "filter", "Q": {"taps": [1.0], "center": 0}, "L": {"taps": [0.5 / 0.3, -0.25 / 0.3],
+                                                                          "center": 0}}
+    Hh = by_hand(h, 0, N)
+    np.testing.assert_allclose(law_by_hand(record, Hh)[2], 0.5 * np.eye(N), atol=1e-12)
+    e, u = campaign(record, 12, H_plant=Hh)  # 2^-11 < 1e-3: it learns
+
+    def trend(e):
+        cert = verify(VerificationData(H=Hh, e0=e[0], law="lifted_law", gamma=None, trial_map=record, e=e, u=u,
+                                       theta=np.zeros_like(e), linear_from=0))
+        return cert.check("co-simulation: RMS trend within the certified transient growth"), cert
+
+    check, cert = trend(e)
+    assert check.status == "pass" and cert.passed
+    assert not cert.check(CHECKS["map_monotone"]).values["input_map_only"]  # the error's norm decreases too
+    grown = e.copy()
+    grown[-1] = 3.0 * e[0]  # the error grew 3 x although every power of M has norm 1 / 2^k
+    check, cert = trend(grown)
+    assert check.status == "fail" and answers(cert)["cosim_consistent"] == "no"
+    # a non-causal L (a lead) does not commute with H: the trend is not tested on the input's map
+    lead = {**record, "L": {"taps": [0.5 / 0.3], "center": 1}}
+    cert = verify(VerificationData(H=Hh, e0=e[0], law="lifted_law", gamma=None, trial_map=lead))
+    assert cert.check(CHECKS["map_monotone"]).values["input_map_only"]
+
+
 def test_norm_optimal_with_an_input_weight_keeps_a_floor():
     cert = verify(data(NORM_OPTIMAL_S, trials=60, law="norm_optimal"))
     U, K, M = law_by_hand(NORM_OPTIMAL_S)
