@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.campaign import CampaignResult
-from smcilc.cosim.errors import InputError
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.identify import AlignedPlant
 from smcilc.cosim.io import sha256_file
@@ -51,30 +50,6 @@ def design_law(kind: str, gains: dict) -> str | None:
     if source == "proposed":
         return "smc"
     return kind if source == "auto" else None
-
-
-def trial_map(law: dict) -> dict:
-    """The law's ``trial_map`` record (the contract between the laws and the certificate, CONTRACT-18).
-
-    A law that records it is taken as recorded; for the laws of this version that predate the record
-    it is derived from their parameters (``gamma e``; norm-optimal ``q, r`` with ``s = 0``).
-
-    Raises
-    ------
-    InputError
-        For a law that records no trial map and is not one of those.
-    """
-    if law.get("trial_map") is not None:
-        return law["trial_map"]
-    kind = law.get("law")
-    if kind in GAMMA_LAWS:
-        gain = {"taps": [float(law["gamma"])], "center": 0}
-        record = {"form": "filter", "Q": {"taps": [1.0], "center": 0}, "L": gain}
-        return {**record, "nonlinear": True} if kind != "p" else record
-    if kind == "norm_optimal":
-        return {"form": "norm_optimal", "q_weight": float(law["q_weight"]), "r_weight": float(law["r_weight"]),
-                "s_weight": 0.0}
-    raise InputError(f"the {kind!r} law records no trial_map in its parameters: nothing to certify")
 
 
 def linear_from(phases: np.ndarray) -> int | None:
@@ -125,7 +100,7 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     observer = result.manifest["law"]["observer"]
     structured = ident.structure == "toeplitz" and ident.H.n > DENSE_CERTIFICATE_MAX_N
     law_record = result.manifest["law"]
-    kind = law_record.get("law", law.kind)
+    kind = law_record["law"]  # law.kind = "auto": the law it chose
     gamma_law = kind in GAMMA_LAWS
     kwargs = dict(
         H=ident.H.markov if structured else ident.H.toarray(),
@@ -143,7 +118,7 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
                            if ident.structure == "toeplitz" else {}), **stepping_mismatch(ident.stepping_check)},
         scenario=scenario.name,
         hashes={"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)},
-        trial_map=trial_map(law_record), tolerance=scenario.verify.tolerance,
+        trial_map=law_record["trial_map"], tolerance=scenario.verify.tolerance,
         growth_bound=scenario.verify.growth_bound,
     )
     if observer is not None:
