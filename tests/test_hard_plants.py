@@ -10,6 +10,8 @@ from the manifest's ``trial_map`` record with this file's own code (CONTRACT-18)
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from conftest import HARD_PLANTS
@@ -117,11 +119,13 @@ def test_plain_p_type_with_gamma_auto_does_not_learn_them(init_scenarios):
         run_campaign(scenario, in_process=True, keep_signals=False)
 
 
-def test_verify_names_the_law_auto_chose_when_it_cannot_certify_it(init_scenarios, tmp_path, capsys):
-    """Until the certificate covers every law (CONTRACT-18, i18-cert), verify refuses a non-gamma law that auto
-    chose, naming it: one line, exit 2, no certificate written."""
+def test_verify_certifies_the_law_auto_chose(init_scenarios, tmp_path, capsys):
+    """`smcilc verify` on init's scenario as written: the law auto chose (norm-optimal) is certified from its trial
+    map, the campaign learned, exit 0 (CONTRACT-18; tests/test_verify_laws.py has the Q-filtered and model-inverse
+    laws)."""
     out = tmp_path / "verification"
-    assert main(["verify", str(init_scenarios["DoubleIntegrator"]), "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "key 'law.kind': auto chose 'norm_optimal'" in err[0]
-    assert not (out / "certificate.json").exists()
+    assert main(["verify", str(init_scenarios["DoubleIntegrator"]), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "(norm_optimal); required converges, learns, well_posed, cosim_consistent: PASS" in printed
+    cert = json.loads((out / "certificate.json").read_text())
+    assert cert["law"]["trial_map"]["form"] == "norm_optimal" and cert["answers"]["learns"]["answer"] == "yes"
