@@ -383,16 +383,11 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
 
     wk = _walk(A, lambda P: P @ A, lambda P: float(np.linalg.norm(P)), lower_of, _exact, True,
                int(_MEMORY / (8.0 * n * n)), steps, last)
-    peak, within, K, W = wk.peak, wk.within, _confirmed(wk.K, None if powers is None else powers.log_norm), wk.walked
+    peak, K, W = wk.peak, _confirmed(wk.K, None if powers is None else powers.log_norm), wk.walked
     P, s = wk.last_power
-    within_growth = None
-    if within is not None:
-        within_growth = _result(within, min(W, last), K, K is not None or W >= last, None, True)
-    if K is not None:
-        return _with(_result(peak, W, K, True, None, True), within_growth, trials)
-    if diverges:
-        return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=W),
-                     within_growth, trials)
+    settled, within_growth = _settled(wk, K, last, True, diverges, trials)
+    if settled is not None:
+        return settled
     # no power contracted within the walk: the exact norms of the powers of two extend the lower bound; a grid
     # of M^W bounds above
     K2 = None
@@ -418,6 +413,21 @@ def dense_growth(A: NDArray[np.float64], trials: int | None = None, diverges: bo
             sg += sW + math.log(f)
         upper = max(0.0, g_upper) + max(0.0, grid)  # ||A^(qW+r)|| <= ||A^(qW)|| ||A^r||
     return _with(_result(peak, W, K2, False, upper, True), within_growth, trials)
+
+
+def _settled(wk: _Walk, K: int | None, last: int, exact: bool, diverges: bool, trials: int | None
+             ) -> tuple[TransientGrowth | None, TransientGrowth | None]:
+    """``(growth, within the trials)`` of a walk: the growth when a power contracted (``K``) or the map diverges,
+    else ``None`` (the caller bounds it further)."""
+    within = None
+    if wk.within is not None:
+        within = _result(wk.within, min(wk.walked, last), K, K is not None or wk.walked >= last, None, exact)
+    if K is not None:
+        return _with(_result(wk.peak, wk.walked, K, True, None, exact), within, trials), within
+    if diverges:
+        return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=wk.walked),
+                     within, trials), within
+    return None, within
 
 
 def _with(g: TransientGrowth, within: TransientGrowth | None, trials: int | None) -> TransientGrowth:
@@ -489,13 +499,9 @@ def toeplitz_growth(a: NDArray[np.float64], trials: int | None = None, diverges:
             return np.fft.irfft(np.fft.rfft(q, m) * a_hat, m)[:n]
     wk = _walk(a, step, lambda q: float(np.sum(np.abs(q))), lower_of, refine, exact, capacity, steps, last,
                mid=symbol_bound if exact else None)
-    peak, within, K, walked = wk.peak, wk.within, _confirmed(wk.K, log_norm), wk.walked
-    within_growth = None
-    if within is not None:
-        within_growth = _result(within, min(walked, last), K, K is not None or walked >= last, None, exact)
-    if K is not None:
-        return _with(_result(peak, walked, K, True, None, exact), within_growth, trials)
-    if diverges:
-        return _with(TransientGrowth(math.inf, None, None, False, False, diverges=True, walked=walked),
-                     within_growth, trials)
-    return _with(TransientGrowth(peak.lower, peak.lower_k, None, False, True, walked=walked), within_growth, trials)
+    settled, within_growth = _settled(wk, _confirmed(wk.K, log_norm), last, exact, diverges, trials)
+    if settled is not None:
+        return settled
+    peak = wk.peak
+    return _with(TransientGrowth(peak.lower, peak.lower_k, None, False, True, walked=wk.walked), within_growth,
+                 trials)
