@@ -212,8 +212,8 @@ def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | No
         if folder is not None:
             from smcilc.reports.verification_report import render_report
 
-            html = render_report(certificate, data, title=f"Gain verification: {result.scenario.name}",
-                                 theta_note=theta_note)
+            title = f"Verification of the {certificate.law['name']} law: {result.scenario.name}"
+            html = render_report(certificate, data, title=title, theta_note=theta_note)
             folder.write(*verification_files(certificate, data, html))
     return certificate
 

@@ -72,7 +72,7 @@ __all__ = [
 ]
 
 #: Default page title.
-DEFAULT_TITLE = "SMC-ILC gain verification report"
+DEFAULT_TITLE = "SMC-ILC verification report"
 #: Name of the check comparing the printed l* of (32) with the law-consistent l*.
 PAPER_L_SIGN_CHECK = "paper (32) as printed: l* = Pi2/Pi vs the law's optimum"
 

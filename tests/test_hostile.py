@@ -32,6 +32,7 @@ from hostile import FAULTS, compile_faulty, faulty_entries, pack_fmu, scenario_t
 
 from smcilc.cosim.cli import main
 from smcilc.cosim.fmi.archive import MAX_ARCHIVE_ENTRIES
+from smcilc.cosim.io import CERTIFICATE_FORMAT
 from smcilc.cosim.result_set import ResultSet
 from smcilc.cosim.scenario import bundled_scenarios
 
@@ -434,7 +435,7 @@ class FolderKit:
 
     def verification(self, out: Path, manifest: bool = True) -> None:
         out.mkdir()
-        (out / "certificate.json").write_text('{"format_version": 2, "passed": true}\n')
+        (out / "certificate.json").write_text(f'{{"format_version": {CERTIFICATE_FORMAT}, "passed": true}}\n')
         (out / "arrays.npz").write_bytes(b"PK\x05\x06" + bytes(18))
         (out / "report.html").write_text("<html>verified</html>\n")
         if manifest:
@@ -545,8 +546,8 @@ def _truncated_set(out: Path, k: FolderKit) -> list[str]:
     return ["export", str(out), "--format", "csv"]
 
 
-CERTIFICATE = {"format_version": 2, "inputs": {"arrays": {}}, "checks": [], "answers": {}, "required": ["converges"],
-               "margins": {}, "cosim": {}}
+CERTIFICATE = {"format_version": CERTIFICATE_FORMAT, "inputs": {"arrays": {}}, "checks": [], "answers": {},
+               "required": ["converges"], "margins": {}, "cosim": {}, "law": {}}
 
 FOLDER_CASES = [
     # -- the result set deletes only its own files ----------------------------------------------------------
