@@ -19,7 +19,7 @@ from smcilc.cosim.scenario import Scenario, ScenarioError
 from smcilc.cosim.signals import Disturbance
 
 MAX_VERIFIABLE_GAIN = 1e100  # float64 ends near 1e308: gamma^2 |H|^2 |e|^2 must stay finite
-VERIFIABLE_LAWS = ("smc", "p", "armstrong")
+GAMMA_LAWS = ("smc", "p", "armstrong")
 DENSE_CERTIFICATE_MAX_N = 500
 """Up to this N a Toeplitz H is certified as a dense matrix (exact norms and matrix powers); above it
 from its Markov parameters (``smcilc.optim.structured``: O(N) data, bounds where the dense checks are exact)."""
@@ -28,10 +28,7 @@ CERTIFICATE_FILE, ARRAYS_FILE, REPORT_FILE = VERIFY_FILES
 
 
 def check_verifiable(scenario: Scenario, path: Path) -> None:
-    """Refuse laws the paper's theorems do not apply to (no learning gain gamma; ``auto``: after the campaign)."""
-    if scenario.law.kind not in (*VERIFIABLE_LAWS, "auto"):
-        raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
-                            f"(smc, p, armstrong); {scenario.law.kind!r} has no learning gain gamma")
+    """Refuse what no certificate can be computed for (every law that runs can be verified)."""
     if scenario.trials < 2:
         raise ScenarioError(f"{path}: key 'trials': verify needs at least 2 trials (the co-simulated e1 is "
                             f"compared with the prediction), found {scenario.trials}")
@@ -98,27 +95,31 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
     """
     scenario, law, sig = result.scenario, result.scenario.law, result.signals
     gains = result.manifest["gains"]
-    kind = result.manifest["law"].get("law", law.kind)  # law.kind = "auto": the law it chose
-    if kind not in VERIFIABLE_LAWS:
-        raise ScenarioError(f"{path}: key 'law.kind': auto chose {kind!r}; verify applies the paper's theorems to "
-                            "the gamma-laws (smc, p, armstrong)")
     ident = result.identification
     theta, theta_note = _theta(result)
     observer = result.manifest["law"]["observer"]
     structured = ident.structure == "toeplitz" and ident.H.n > DENSE_CERTIFICATE_MAX_N
+    law_record = result.manifest["law"]
+    kind = law_record["law"]  # law.kind = "auto": the law it chose
+    gamma_law = kind in GAMMA_LAWS
     kwargs = dict(
         H=ident.H.markov if structured else ident.H.toarray(),
-        e0=sig["e"][0], law=kind, gamma=gains["gamma"], alpha=law.alpha, rho=law.rho,
+        e0=sig["e"][0], law=kind, gamma=gains["gamma"] if gamma_law else None,
+        alpha=law.alpha if gamma_law else None, rho=law.rho if gamma_law else None,
         mode="boundary_layer" if law.switching == "boundary_layer" else "reaching",
-        design_law=design_law(kind, gains), e=sig["e"], u=sig["u"], theta=theta,
+        design_law=design_law(kind, gains) if gamma_law else None, e=sig["e"], u=sig["u"], theta=theta,
         diverged_at=result.summary["diverged_at"], linear_from=linear_from(result.metrics["phase"]),
         identification={"superposition_rel_error": ident.superposition_error,
                         "prediction_rel_error": ident.prediction_error,
+                        "superposition_threshold": ident.superposition_threshold,
+                        "prediction_threshold": ident.prediction_threshold,
                         "repeatability_max_abs": ident.repeatability, "amplitude": ident.amplitude,
                         **({"shifted_impulse_rel_error": max(ident.toeplitz_error, ident.causality_error)}
                            if ident.structure == "toeplitz" else {}), **stepping_mismatch(ident.stepping_check)},
         scenario=scenario.name,
         hashes={"fmu_sha256": result.manifest["plant"]["sha256"], "scenario_sha256": sha256_file(path)},
+        trial_map=law_record["trial_map"], tolerance=scenario.verify.tolerance,
+        growth_bound=scenario.verify.growth_bound,
     )
     if observer is not None:
         kwargs.update(K=np.asarray(observer["gains"], dtype=float), z0=np.asarray(observer["z0"], dtype=float),
