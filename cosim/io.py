@@ -87,8 +87,9 @@ __all__ = [
 ]
 
 # ------------------------------------------------------------------------------------ file-format versions
-#: ``format_version`` of ``certificate.json`` (:mod:`smcilc.optim.certificate`).
-CERTIFICATE_FORMAT = 2
+#: ``format_version`` of ``certificate.json`` (:mod:`smcilc.optim.certificate`); 3: the ``law`` section (the trial
+#: map certified, its scope and error floor), the ``learns`` answer, the transient growth in log space.
+CERTIFICATE_FORMAT = 3
 #: ``format_version`` of a case folder's ``record.json``: a regression baseline or result
 #: (:mod:`smcilc.cosim.regress.baseline`).
 BASELINE_FORMAT = 1
