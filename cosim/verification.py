@@ -121,6 +121,8 @@ def verification_data(result: CampaignResult, path: Path) -> tuple[dict, str]:
         trial_map=law_record["trial_map"], tolerance=scenario.verify.tolerance,
         growth_bound=scenario.verify.growth_bound,
     )
+    if kind == "constrained_norm_optimal":  # its bounds and solves (smcilc.optim.constrained_checks)
+        kwargs.update(constraints=law_record, y_d=sig["y_d"])
     if observer is not None:
         kwargs.update(K=np.asarray(observer["gains"], dtype=float), z0=np.asarray(observer["z0"], dtype=float),
                       l=gains["l"], theta_hat=sig["theta_hat"])

@@ -39,6 +39,7 @@ from smcilc.cosim.io import CERTIFICATE_FORMAT, dumps, loads, to_json_data, writ
 from smcilc.cosim.version import code_version
 from smcilc.optim.answers import ANSWERS, DEFAULT_REQUIRED, YES, decide, default_required, validate_required
 from smcilc.optim.check import Check, not_applicable
+from smcilc.optim.constrained_checks import best_feasible_floor, constrained_checks
 from smcilc.optim.data import VerificationData, array_sha256, inputs_digest
 from smcilc.optim.growth import TransientGrowth, dense_growth, toeplitz_growth
 from smcilc.optim.map_checks import (
@@ -369,6 +370,11 @@ def _scope(data: VerificationData, tm: TrialMap) -> str:
     if data.law == "armstrong":
         parts.append("the Armstrong-type law (a reconstruction) is nonlinear with no linear phase: convergence and "
                      "monotonicity are not certified, only the co-simulated campaign")
+    elif data.constraints is not None:
+        parts.append(f"the {data.law} law solves a QP per trial: converges, monotone and the transient growth "
+                     f"certify its interior map ({tm.describe()}, no bound active); the bounds, every trial's QP "
+                     "(re-solved with CasADi DAQP), the monotone cost and the best feasible error are the constrained "
+                     "checks")
     elif tm.nonlinear:
         parts.append(f"the {data.law} law is nonlinear: converges, monotone and the transient growth certify its "
                      f"linear phase ({tm.describe()}); the reaching phase is checked against the co-simulation only")
@@ -433,13 +439,21 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
                  "a disturbance enters every trial, so the error is not a power of the map." if not nominal else
                  "the error's map differs from the certified input map (Q != 1, or a filter L that does not "
                  "commute with H).")
+    floor = mr.floor
+    if data.constraints is not None:  # constrained norm-optimal ILC: its bounds, solves, cost and best error
+        constrained = constrained_checks(data.H, data.y_d, data.e, data.u, data.constraints, delta)
+        checks += constrained
+        floor = best_feasible_floor(constrained, floor, outcome)
+        predicted, allowance = None, None
+        why_updates = ("the bounds make each update a QP: the constrained checks re-solve every trial's QP with "
+                       "CasADi instead of applying the interior map.")
     checks += [
         prediction,
         cosim_checks.check_lifted_model(data.H, data.e, data.u, data.theta, tol),
         cosim_checks.check_law_updates(data.u, predicted, allowance, why_updates),
         observer_checks.check_observer_recursion(data.theta, data.theta_hat, data.K, tol),
         cosim_checks.check_trend(outcome, mr.growth, why_trend, data.linear_from, data.e),
-        cosim_checks.check_learns(outcome, data.tolerance, data.growth_bound, mr.floor),
+        cosim_checks.check_learns(outcome, data.tolerance, data.growth_bound, floor),
     ]
     if "stepping_mismatch" in data.identification:  # the stepping self-check's warning stands
         checks.append(cosim_checks.check_stepping(data.identification["stepping_mismatch"]))
@@ -468,7 +482,7 @@ def verify(data: VerificationData, require: tuple[str, ...] | list[str] | None =
     }
     law_record = {"name": data.law, "trial_map": tm.to_dict(), "update": tm.describe(), "scope": _scope(data, tm),
                   "map_symbol": "(I - gamma H)" if tm.gamma is not None else "M",
-                  "linear_plant": data.linear_plant, "error_floor": mr.floor,
+                  "linear_plant": data.linear_plant, "error_floor": floor,
                   "learning": {"tolerance": data.tolerance, "growth_bound": data.growth_bound}}
     inputs = {**data.scalars(), "N": data.N, "arrays": data.array_records(), "arrays_file": ARRAYS_FILE,
               "inputs_sha256": data.digest(),

@@ -33,8 +33,8 @@ from numpy.typing import NDArray
 
 from smcilc.optim.check import Check, not_applicable, status_of
 
-__all__ = ["QP_CHECK_MAX_N", "ConstrainedRecord", "check_best_feasible", "check_bounds_respected",
-           "check_monotone_cost", "check_solver_status", "constrained_checks", "solve_qp"]
+__all__ = ["QP_CHECK_MAX_N", "ConstrainedRecord", "best_feasible_floor", "check_best_feasible",
+           "check_bounds_respected", "check_monotone_cost", "check_solver_status", "constrained_checks", "solve_qp"]
 
 QP_CHECK_MAX_N = 500
 """Largest N whose QPs the certificate re-solves with CasADi (dense Hessian N x N)."""
@@ -279,3 +279,15 @@ def constrained_checks(H: NDArray[np.float64], y_d: NDArray[np.float64] | None, 
     e, u = np.atleast_2d(np.asarray(e, float)), np.atleast_2d(np.asarray(u, float))
     return [check_bounds_respected(H, y_d, e, u, rec), check_solver_status(H, y_d, e, u, rec),
             check_monotone_cost(e, u, rec, uncertainty), check_best_feasible(H, y_d, e, u, rec)]
+
+
+def best_feasible_floor(checks: list[Check], floor: dict | None, outcome: dict | None) -> dict | None:
+    """The error floor ``learns`` uses for a constrained campaign: the best feasible error's RMS (when computed)."""
+    best = next((c for c in checks if c.name.startswith("constrained ILC: reaches")), None)
+    if best is None or best.status == "not_applicable" or not best.values.get("best_feasible_rms"):
+        return floor
+    rms = max(float(best.values["best_feasible_rms"]), float((floor or {}).get("rms") or 0.0))
+    r0 = float(outcome["initial_rms"]) if outcome else math.nan
+    return {"rms": rms, "over_initial": rms / r0 if r0 > 0 else math.nan,
+            "how": "the best error the bounds allow on the identified model (CasADi DAQP): the reference is "
+                   "unreachable inside them" if rms > 0 else "the bounds allow zero error"}

@@ -36,7 +36,7 @@ from smcilc.optim.trial_map import TrialMap, gamma_map, parse_trial_map
 __all__ = ["ARRAY_FIELDS", "DEFAULT_GROWTH_BOUND", "DEFAULT_TOLERANCE", "VerificationData", "array_sha256",
            "inputs_digest"]
 
-ARRAY_FIELDS = ("H", "e0", "K", "z0", "e", "u", "theta", "theta_hat")
+ARRAY_FIELDS = ("H", "e0", "K", "z0", "e", "u", "theta", "theta_hat", "y_d")
 _IDENT_KEYS = ("superposition_rel_error", "prediction_rel_error", "repeatability_max_abs", "amplitude",
                "shifted_impulse_rel_error", "superposition_threshold", "prediction_threshold",
                "stepping_mismatch")
@@ -144,6 +144,11 @@ class VerificationData:
         ``learns``: the fraction of the initial RMS the campaign must reach (plus a law's error floor).
     growth_bound : float
         ``learns``: the multiple of the initial RMS the campaign's RMS may never exceed.
+    constraints : dict or None
+        Constrained norm-optimal ILC: the law's record (``manifest["law"]``: weights, ``bounds``, ``solves``); its
+        checks are :mod:`smcilc.optim.constrained_checks`, and ``learns`` takes the best feasible error as floor.
+    y_d : numpy.ndarray or None
+        The reference (constrained ILC with output bounds: the predicted outputs are ``y_d - e_k + H du_k``).
     scenario : str
         Scenario name.
     hashes : dict
@@ -173,6 +178,8 @@ class VerificationData:
     trial_map: dict[str, Any] | None = None
     tolerance: float = DEFAULT_TOLERANCE
     growth_bound: float = DEFAULT_GROWTH_BOUND
+    constraints: dict[str, Any] | None = None
+    y_d: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         self.H = as_lifted(self.H)
@@ -194,6 +201,10 @@ class VerificationData:
         if self.trial_map is not None:
             parse_trial_map(self.trial_map)  # ValueError naming the key
             self.trial_map = loads(dumps(self.trial_map))  # plain data (hashed with the scalars)
+        if self.constraints is not None:
+            self.constraints = loads(dumps(self.constraints))  # the constrained law's record (hashed likewise)
+        if self.y_d is not None:
+            self.y_d = _vec("y_d", self.y_d, n)
         for name in ("tolerance", "growth_bound"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < float(v) < math.inf):

@@ -278,7 +278,10 @@ class ConstrainedNormOptimalIlc(IlcLaw):
                 "solves": list(self.solves), "all_solved": all(s == "solved" for s in statuses)}
 
     def trial_map(self) -> dict:
-        return {"form": "constrained_norm_optimal", **self.qp_problem()}
+        """The norm-optimal map of its interior (no bound active), marked nonlinear: the bounds make the update
+        piecewise affine; the certificate checks them separately (``manifest["law"]["bounds"]``, ``solves``)."""
+        return {"form": "norm_optimal", "q_weight": self.q_weight, "r_weight": self.r_weight,
+                "s_weight": self.s_weight, "nonlinear": True}
 
 
 class ProjectedLaw(IlcLaw):
