@@ -310,3 +310,29 @@ def test_verify_certifies_the_constrained_campaign_and_fails_the_unconstrained_o
     assert main(["verify", str(free), "--out", str(tmp_path / "vf"), "--quiet"]) == 1  # stalls on the saturated plant
     verdict = [line for line in capsys.readouterr().out.splitlines() if line.startswith("vf (norm_optimal)")]
     assert len(verdict) == 1 and "FAIL" in verdict[0] and "learns: no" in verdict[0], verdict
+
+
+def test_the_regression_baseline_compares_the_active_set(saturating_runs):
+    from smcilc.cosim.regress.baseline import CaseData
+    from smcilc.cosim.regress.compare import Tolerances, compare_case
+
+    constrained, free = saturating_runs
+    bounds = constrained.manifest["gains"]["constraints"]
+    u = constrained.signals["u"][-1]
+
+    def case(u_last, record_bounds=bounds):
+        record = {"summary": constrained.summary, "gains": {"gamma": None, "l": None}, "certificate": None,
+                  **({"bounds": record_bounds} if record_bounds is not None else {})}
+        return CaseData("c", record, constrained.metrics["rms"], np.asarray(u_last), {})
+
+    def active(current, baseline):
+        return [c for c in compare_case(current, baseline, Tolerances()) if c.name == "active set"]
+
+    same = active(case(u), case(u.copy()))
+    assert len(same) == 1 and same[0].passed and "samples at a bound" in same[0].detail
+    moved = u.copy()
+    moved[np.argmax(np.abs(u) < 0.9)] = 1.0  # one more sample at the upper bound
+    changed = active(case(moved), case(u))
+    assert len(changed) == 1 and not changed[0].passed and "entered" in changed[0].detail
+    assert not active(case(u), case(u, {**bounds, "u_max": 0.9}))[0].passed  # other bounds
+    assert active(case(u, None), case(u, None)) == []  # no bounds: no comparison (older baselines unchanged)

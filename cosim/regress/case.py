@@ -97,6 +97,8 @@ def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: d
     plant, versions = result.manifest["plant"], result.manifest["versions"]
     record = {"status": "ok", "scenario": scenario_record, "summary": summary,
               "gains": {"gamma": gains["gamma"], "l": gains["l"]}, "certificate": certificate}
+    if gains.get("constraints"):  # constrained ILC: the bounds its learned input's active set is compared against
+        record["bounds"] = gains["constraints"]
     sidecar = {"tool": "smcilc", "versions": {k: versions.get(k) for k in ("smcilc", "fmpy", "numpy", "python")},
                "platform": versions.get("platform"),
                "fmu": {"file": Path(plant["path"]).name, "model_name": plant["model_name"],

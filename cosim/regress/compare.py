@@ -188,6 +188,37 @@ def compare_input(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) ->
                       f"baseline's range {span:.4g}; allowed {tol.u_rtol:g})")
 
 
+def active_set(u: np.ndarray, bounds: dict) -> tuple[frozenset, frozenset]:
+    """Samples of ``u`` at its lower and upper bound (within 1e-7 of the bounds' scale)."""
+    lo, hi = bounds.get("u_min"), bounds.get("u_max")
+    tol = 1e-7 * (max([abs(v) for v in (lo, hi) if v is not None], default=1.0) or 1.0)
+    u = np.asarray(u, dtype=float)
+    low = frozenset(np.flatnonzero(u <= lo + tol).tolist()) if lo is not None else frozenset()
+    high = frozenset(np.flatnonzero(u >= hi - tol).tolist()) if hi is not None else frozenset()
+    return low, high
+
+
+def _box(bounds: dict | None) -> dict | None:
+    return None if bounds is None else {k: bounds.get(k) for k in ("u_min", "u_max")}
+
+
+def compare_active_set(current: CaseData, baseline: CaseData) -> Comparison | None:
+    """Constrained ILC: the learned input's samples at a bound, as in the baseline (None: no bounds in either)."""
+    cb, bb = current.record.get("bounds"), baseline.record.get("bounds")
+    if cb is None and bb is None:
+        return None
+    if _box(cb) != _box(bb):
+        return Comparison("active set", "baseline", False, f"bounds {_box(cb)} vs baseline {_box(bb)}")
+    (cl, ch), (bl, bh) = active_set(current.u, cb), active_set(baseline.u, bb)
+    if (cl, ch) == (bl, bh):
+        return Comparison("active set", "baseline", True, f"{len(cl) + len(ch)} samples at a bound, as in the baseline")
+    entered = sorted((cl - bl) | (ch - bh))
+    left = sorted((bl - cl) | (bh - ch))
+    return Comparison("active set", "baseline", False,
+                      f"{len(cl) + len(ch)} samples at a bound vs {len(bl) + len(bh)} in the baseline; entered "
+                      f"{entered[:10]}, left {left[:10]} (samples 0-based)")
+
+
 def compare_gains(current: dict, baseline: dict, tol: Tolerances) -> Comparison:
     """gamma and l within ``gains_rtol``."""
     problems, worst = [], 0.0
@@ -316,6 +347,7 @@ def compare_case(current: CaseData, baseline: CaseData, tol: Tolerances) -> list
         compare_trials(cs, bs, tol, "trials_to_10pct", "10 %"),
         compare_trials(cs, bs, tol, "trials_to_1pct", "1 %"),
         compare_certificate(current.record.get("certificate"), baseline.record.get("certificate")),
+        *filter(None, [compare_active_set(current, baseline)]),
     ]
 
 
