@@ -163,6 +163,19 @@ def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
                         f"initial RMS within {MAX_TRIALS} trials (RMS ratio {pred.final_relative:.3g}){lin}. {chosen}")
 
 
+def _bound_lines(attrs: dict, name: str) -> list[str]:
+    """The declared range of the control input as bounds (constrained ILC; commented: ``auto`` takes none)."""
+    declared = {key: attrs.get(attr) for key, attr in (("u_min", "min"), ("u_max", "max"))
+                if attrs.get(attr) is not None and math.isfinite(attrs[attr])}
+    if not declared:
+        return []
+    values = ", ".join(f"{key} = {value!r}" for key, value in declared.items())
+    return [f"# the input '{name}' declares its range ({values}): kind = \"norm_optimal\" keeps its learned input",
+            "# inside it by default (constrained norm-optimal ILC, u_min/u_max = \"declared\"); other laws with",
+            "# project = true (a heuristic) and these bounds:",
+            *(f"# {key} = {value!r}" for key, value in declared.items())]
+
+
 def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, step, amplitude, info, horizon,
           span, change, reference, notes, trials) -> str:
     fmu_rel = os.path.relpath(fmu, out.parent)
@@ -206,6 +219,7 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         "# auto: the simplest law whose trial map is monotone and that learns on the identified model (P-type,",
         "# else Q-filtered, else norm-optimal; the NOTE above says which and why); or give a law and its keys,",
         "# e.g. kind = \"p\" with gamma = \"auto\" (P-ILC's own predicted-RMS optimum, Theorem 3)",
+        *_bound_lines(info.input_attributes or {}, input),
         "",
         "# [observer]                         # a disturbance observer (Theorem 3's second gain l)",
         "# gains = 0.2",

@@ -336,3 +336,17 @@ def test_the_regression_baseline_compares_the_active_set(saturating_runs):
     assert len(changed) == 1 and not changed[0].passed and "entered" in changed[0].detail
     assert not active(case(u), case(u, {**bounds, "u_max": 0.9}))[0].passed  # other bounds
     assert active(case(u, None), case(u, None)) == []  # no bounds: no comparison (older baselines unchanged)
+
+
+def test_init_writes_the_declared_range(saturating_fmu, tmp_path):
+    out = tmp_path / "init.toml"
+    assert main(["init", saturating_fmu, "--input", "u", "--output", "y", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "# the input 'u' declares its range (u_min = -1.0, u_max = 1.0)" in text
+    assert "\n# u_min = -1.0\n# u_max = 1.0\n" in text
+    assert load_scenario(out).law.kind == "auto"  # the written scenario loads as it is
+    edited = tmp_path / "edited.toml"  # the bound lines uncommented under a projected P-type law
+    edited.write_text(text.replace('kind = "auto"  ', 'kind = "p"\nproject = true  ', 1)
+                      .replace("\n# u_min = -1.0\n# u_max = 1.0\n", "\nu_min = -1.0\nu_max = 1.0\n"))
+    cfg = load_scenario(edited).law.constraints
+    assert (cfg.u_min, cfg.u_max, cfg.project) == (-1.0, 1.0, True)
