@@ -21,20 +21,24 @@ Algorithm
    multipliers' increments.  The linear system of each iteration, ``(q' H^T H + c' I + d' D^T D) x = b``,
    is solved by a Cholesky factor kept across iterations and trials (``structure = "dense"``, memory
    O(N^2)), or matrix-free by conjugate gradients with Toeplitz products by FFT and a circulant
-   preconditioner (``"operator"``, memory O(N): only ``H v`` and ``H^T v``).
-2. **Active-set refinement** (OSQP's "polishing", iterated as a primal-dual active-set method): the rows
-   ADMM's multipliers mark as active define an equality-constrained QP, solved exactly (box and rate rows
-   eliminate variables: each run of samples linked by active rate rows is one unknown, or fixed by an active
-   box row; active output rows enter by a Schur complement); the multipliers of its active rows are
-   recovered, and the active set is corrected (rows with a multiplier of the wrong sign leave, violated rows
-   enter) until the result is a KKT point: feasible, every multiplier of the right sign, stationary.  For
-   this strictly convex QP a KKT point is the unique optimum, so a refined solution is exact to rounding.
-   Where the refinement does not settle, the ADMM solution stands with its residuals (status says so).
+   preconditioner (``"operator"``, memory O(N): only ``H v`` and ``H^T v``; the refinement's reduced systems by
+   CG preconditioned with the same circulant restricted to the free samples).
+2. **Active-set refinement** (OSQP's "polishing", iterated): the rows ADMM's multipliers mark as active define an
+   equality-constrained QP, solved exactly (box and rate rows eliminate variables: each run of samples linked by
+   active rate rows is one unknown, or fixed by an active box row; active output rows enter by a Schur
+   complement, least squares where they are dependent); the multipliers of its active rows are recovered, and
+   the active set is corrected -- every correction at once (the primal-dual active-set method), one at a time
+   after a cycle -- until the result is a KKT point: feasible, every multiplier of the right sign, stationary.
+   Where that does not settle and a feasible ``anchor`` is given (the previous trial's input), a primal
+   active-set method runs from the feasible point nearest ADMM's on the segment from the anchor.  For this
+   strictly convex QP a KKT point is the unique optimum, so a refined solution is exact to rounding.  A warm
+   start refines the previous solution's active set first, without ADMM when it settles.  Where no refinement
+   settles, the ADMM solution stands with its residuals (status ``solved_inaccurate``).
 
 Why not CasADi here: the master never imports CasADi (DESIGN.md section 3, ``tests/test_layout.py``); CasADi
-is the verification engine, and :mod:`smcilc.optim` solves the same QP with CasADi's own conic solvers
-(qpOASES, OSQP) from the campaign's record to check every trial's solution -- an independent path, so a
-solver bug here cannot certify itself.
+is the verification engine, and :mod:`smcilc.optim.constrained_checks` re-solves the same QPs with CasADi's DAQP
+(a dual active-set method) from the campaign's record to check every trial's solution -- an independent path, so
+a solver bug here cannot certify itself.
 """
 
 from __future__ import annotations
