@@ -6,16 +6,17 @@ The page (inline CSS, figures as inline base64 PNG, no scripts or links) shows
 - a table of every case, coloured by verdict (pass, fail, error, new, stale, missing), improvements
   marked as such, with what changed, final RMS and trials to 1 % against the baseline, the certificate
   and the FMU (a changed sha256 is flagged);
-- for every changed case (fail or stale with a baseline): the RMS curve against the baseline's tube and
-  the learned input against the baseline's;
-- the history of the last runs from ``history.jsonl``: a verdict grid and the drift of each case's final
-  RMS relative to its baseline, so that a slow drift over weeks is visible before it fails.
+- for every changed case (fail or stale with a baseline): the RMS ratio to the baseline in its tube, the
+  learned input's and the plant fingerprint's differences in their tolerances;
+- the history of the last runs from ``history.jsonl``: a verdict grid (one column per run id, to the second)
+  and the drift, the share of its tolerance each case used per run, so that a slow drift over weeks is
+  visible before it fails.
 
 ==========================  ===============================================================
 function                    content
 ==========================  ===============================================================
-:func:`figure_case`         RMS in the baseline's tube (log scale) and learned input
-:func:`figure_drift`        final RMS / baseline final RMS over the runs in the history
+:func:`figure_case`         RMS ratio, learned input and plant fingerprint against their tolerances
+:func:`figure_drift`        share of its tolerance each case used, over the runs in the history
 :func:`render_regress_html` the page
 :func:`write_regress_html`  atomic write of ``index.html``
 ==========================  ===============================================================
@@ -35,6 +36,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from smcilc.fmus.atomic import write_text_atomic
+from smcilc.reports.regress_junit import xml_safe
 
 __all__ = ["HISTORY_RUNS", "VERDICT_COLORS", "figure_case", "figure_drift", "render_regress_html",
            "write_regress_html"]
@@ -50,7 +52,7 @@ DPI = 100
 
 
 def _e(x: Any) -> str:
-    return html.escape(str(x), quote=True)
+    return html.escape(xml_safe(str(x)), quote=True)
 
 
 def _g(x) -> str:
@@ -73,108 +75,144 @@ def _figure(size: tuple[float, float], ncols: int = 1) -> tuple[Figure, list]:
     return fig, [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
 
 
+def _tube_axes(ax, x, ratio, low, high, label: str, ylabel: str, title: str, log: bool) -> None:
+    """A ratio (or normalised difference) per sample against its tolerance band, samples outside marked."""
+    ax.fill_between([x[0] - 0.5, x[-1] + 0.5] if x.size else [0, 1], low, high, color="#9e9e9e", alpha=0.35,
+                    linewidth=0, label=label)
+    ax.axhline(1.0 if log else 0.0, color="black", linestyle="--", linewidth=1.0, label="baseline")
+    ax.plot(x, ratio, color=VERDICT_COLORS["fail"], marker=".", markersize=3, linewidth=1.2, label="this run")
+    with np.errstate(invalid="ignore"):
+        outside = np.flatnonzero(~((ratio >= low) & (ratio <= high)))
+    if outside.size:
+        shown = np.where(np.isfinite(ratio[outside]), ratio[outside], high)
+        ax.scatter(x[outside], shown, s=16, color=VERDICT_COLORS["fail"], zorder=3, label=f"{outside.size} outside")
+    finite = ratio[np.isfinite(ratio)]
+    if log:
+        top = max(high, float(np.max(finite)) if finite.size else high) * (1 + (high - 1) * 0.5)
+        bottom = min(low, float(np.min(finite[finite > 0])) if np.any(finite > 0) else low) / (1 + (high - 1) * 0.5)
+        ax.set_yscale("log")
+        ax.set_ylim(bottom, top)
+    else:
+        span = max(high, float(np.max(np.abs(finite))) if finite.size else high)
+        ax.set_ylim(-1.3 * span, 1.3 * span)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize="medium")
+    ax.grid(True, alpha=0.35, linewidth=0.6)
+    ax.legend(fontsize="x-small", loc="best")
+
+
 def figure_case(current, baseline, tolerances: dict, title: str) -> Figure:
-    """Baseline against current run of one case.
+    """This run against the baseline of one case, as ratios and differences inside their tolerances.
 
     Parameters
     ----------
     current, baseline : CaseData
-        Objects with ``rms`` (per trial) and ``u`` (learned input) arrays.
+        Objects with ``rms`` (per trial), ``u`` (learned input) and ``plant`` (fingerprint values) arrays and
+        a ``record`` (its ``plant`` fingerprint record).
     tolerances : dict
-        The case's tolerances (``rms_rtol``, ``rms_floor``, ``rms_atol``, ``u_rtol``).
+        The case's tolerances (``rms_rtol``, ``rms_floor``, ``rms_atol``, ``u_rtol``, ``plant_rtol``).
     title : str
 
     Returns
     -------
     Figure
-        Left: the baseline's RMS with its tube (log scale) and the current RMS, trials outside the tube
-        marked. Right: both learned inputs with the band ``u_rtol`` x range around the baseline's.
+        Left: RMS ratio ``max(r_k, f) / max(b_k, f)`` per trial in the tube ``[1 / (1 + rms_rtol), 1 + rms_rtol]``
+        (log scale). Middle: the learned input's difference over the baseline input's range, in
+        ``± u_rtol``. Right (when both have a fingerprint): the plant fingerprint's difference over its largest
+        baseline value, in ``± allowed``. Samples outside their band are marked.
     """
-    fig, (ax1, ax2) = _figure((10.5, 3.6), ncols=2)
+    fingerprints = (getattr(current, "plant", np.zeros(0)).size and getattr(baseline, "plant", np.zeros(0)).size
+                    and current.plant.shape == baseline.plant.shape)
+    fig, axes = _figure((12.5 if fingerprints else 10.5, 3.6), ncols=3 if fingerprints else 2)
     b, c = np.asarray(baseline.rms, dtype=float), np.asarray(current.rms, dtype=float)
     floor = max(tolerances["rms_atol"], tolerances["rms_floor"] * abs(b[0]) if b.size else 0.0, 1e-300)
     width = 1.0 + tolerances["rms_rtol"]
-    kb, kc = np.arange(b.size), np.arange(c.size)
-    centre = np.maximum(b, floor)
-    ax1.fill_between(kb, centre / width, centre * width, color="#9e9e9e", alpha=0.35, linewidth=0,
-                     label=f"tube ×/÷ {width:g}, floor {floor:.2g}")
-    ax1.plot(kb, b, color="black", linestyle="--", linewidth=1.2, label="baseline")
-    ax1.plot(kc, c, color=VERDICT_COLORS["fail"], linewidth=1.4, label="this run")
     n = min(b.size, c.size)
     with np.errstate(divide="ignore", invalid="ignore"):
-        dev = np.abs(np.log(np.maximum(c[:n], floor)) - np.log(centre[:n]))
-    outside = np.flatnonzero(~(dev <= math.log(width)))
-    if outside.size:
-        ax1.scatter(outside, c[outside], s=14, color=VERDICT_COLORS["fail"], zorder=3,
-                    label=f"{outside.size} trials outside")
-    ax1.set_yscale("log", nonpositive="mask")
-    ax1.set_xlabel("trial k")
-    ax1.set_ylabel("RMS(e$_k$)")
-    ax1.set_title("RMS tracking error")
-    ax1.grid(True, alpha=0.35, linewidth=0.6)
-    ax1.legend(fontsize="x-small", loc="best")
+        ratio = np.maximum(c[:n], floor) / np.maximum(b[:n], floor)
+    note = "" if b.size == c.size else f" ({c.size} trials vs {b.size})"
+    _tube_axes(axes[0], np.arange(n), ratio, 1 / width, width, f"tube ×/÷ {width:g}, floor {floor:.2g}",
+               "RMS / baseline RMS", f"RMS tracking error{note}", log=True)
+    axes[0].set_xlabel("trial k")
     ub, uc = np.asarray(baseline.u, dtype=float), np.asarray(current.u, dtype=float)
-    span = float(np.ptp(ub)) if ub.size else 0.0
-    band = tolerances["u_rtol"] * span
-    ax2.fill_between(np.arange(ub.size), ub - band, ub + band, color="#9e9e9e", alpha=0.35, linewidth=0,
-                     label=f"± {tolerances['u_rtol']:g} × range")
-    ax2.plot(np.arange(ub.size), ub, color="black", linestyle="--", linewidth=1.2, label="baseline")
-    ax2.plot(np.arange(uc.size), uc, color=VERDICT_COLORS["fail"], linewidth=1.4, label="this run")
-    ax2.set_xlabel("sample t")
-    ax2.set_ylabel("u$_K$(t)")
-    ax2.set_title("learned input (last trial)")
-    ax2.grid(True, alpha=0.35, linewidth=0.6)
-    ax2.legend(fontsize="x-small", loc="best")
+    span = max(float(np.ptp(ub)) if ub.size else 0.0, 1e-300)
+    if ub.shape == uc.shape:
+        _tube_axes(axes[1], np.arange(ub.size), (uc - ub) / span, -tolerances["u_rtol"], tolerances["u_rtol"],
+                   f"± {tolerances['u_rtol']:g}", "(u - u$_b$) / range(u$_b$)", "learned input (last trial)",
+                   log=False)
+    axes[1].set_xlabel("sample t")
+    if fingerprints:
+        record = current.record.get("plant") or {}
+        base_plant, cur_plant = np.asarray(baseline.plant, dtype=float), np.asarray(current.plant, dtype=float)
+        scale = max(float(np.max(np.abs(base_plant))), 1e-300)
+        allowed = tolerances.get("plant_rtol", 0.0)
+        noise = max(record.get("noise") or 0.0, (baseline.record.get("plant") or {}).get("noise") or 0.0)
+        if record.get("structure") == "dense":
+            noise *= math.sqrt(base_plant.size)
+        allowed = max(allowed, noise / scale)
+        what = "h$_i$" if record.get("structure") == "toeplitz" else "column norm"
+        _tube_axes(axes[2], np.arange(base_plant.size), (cur_plant - base_plant) / scale, -allowed, allowed,
+                   f"± {allowed:.2g}", f"Δ{what} / max |{what}$_b$|", "plant response (fingerprint)", log=False)
+        axes[2].set_xlabel("index i")
     fig.suptitle(title, fontsize="medium")
     return fig
 
 
-def _drift_series(history: list[dict]) -> dict[str, list[float]]:
+def _run_label(run: dict) -> str:
+    """A run in the history: its id (start to the second, UTC), or its start time in older lines."""
+    return run.get("run_id") or run.get("started", "?")
+
+
+def _share_series(history: list[dict]) -> dict[str, list[float]]:
+    """Per case, the largest share of a tolerance used in each run (nan where the run has none)."""
     names = sorted({n for run in history for n in run["cases"]})
     series = {}
     for name in names:
         values = []
         for run in history:
-            entry = run["cases"].get(name) or {}
-            cur, base = entry.get("final_rms"), entry.get("baseline_final_rms")
-            ok = isinstance(cur, (int, float)) and isinstance(base, (int, float)) and base > 0 and cur > 0
-            values.append(cur / base if ok else math.nan)
+            shares = (run["cases"].get(name) or {}).get("shares") or {}
+            finite = [v for v in shares.values() if isinstance(v, (int, float)) and math.isfinite(v)]
+            values.append(max(finite) if finite else math.nan)
         series[name] = values
     return series
 
 
-def figure_drift(history: list[dict], threshold: float = 1e-9, labelled: int = 8) -> Figure | None:
-    """Final RMS relative to the baseline's over the runs of the history.
+def figure_drift(history: list[dict], threshold: float = 1e-3, labelled: int = 8) -> Figure | None:
+    """The share of its tolerance each case used, over the runs of the history.
+
+    The share is the deviation from the baseline over the deviation allowed, the largest over the case's
+    comparisons (RMS tube, learned input, plant response, gains, trials): 1 is where the case fails, and
+    round-off far below a tube's floor is 0, so a slow drift towards failure stands out.
 
     Parameters
     ----------
     history : list of dict
         ``history.jsonl`` lines, oldest first.
     threshold : float
-        Cases whose ratio never leaves ``1 ± threshold`` are not drawn.
+        Cases whose share never exceeds it are not drawn.
     labelled : int
-        The cases that drifted most are named in the legend.
+        The cases that used most of their tolerance are named in the legend.
 
     Returns
     -------
     Figure or None
-        None when no case drifted (every final RMS equals its baseline's in every run shown).
+        None when no case used more than ``threshold`` of its tolerance in any run shown.
     """
-    series = {n: v for n, v in _drift_series(history).items()
-              if any(math.isfinite(x) and abs(math.log(x)) > threshold for x in v)}
+    series = {n: v for n, v in _share_series(history).items()
+              if any(math.isfinite(x) and x > threshold for x in v)}
     if not series:
         return None
     fig, (ax,) = _figure((10.5, 3.8))
-    ranked = sorted(series, key=lambda n: -np.nanmax(np.abs(np.log(np.asarray(series[n])))))
+    ranked = sorted(series, key=lambda n: -np.nanmax(np.asarray(series[n])))
     x = np.arange(len(history))
     for rank, name in enumerate(ranked):
-        ax.plot(x, series[name], marker=".", linewidth=1.2, label=name if rank < labelled else "_nolegend_")
-    ax.axhline(1.0, color="black", linewidth=0.8)
-    ax.set_yscale("log", nonpositive="mask")
-    ax.set_xticks(x, [run["started"][:16].replace("T", " ") for run in history], rotation=45, ha="right",
-                  fontsize="x-small")
-    ax.set_ylabel("final RMS / baseline")
-    ax.set_title(f"Drift of the final RMS against the baseline ({len(series)} case(s) not equal to it)")
+        values = np.maximum(np.asarray(series[name]), threshold / 10)
+        ax.plot(x, values, marker=".", linewidth=1.2, label=name if rank < labelled else "_nolegend_")
+    ax.axhline(1.0, color=VERDICT_COLORS["fail"], linewidth=1.0, label="tolerance (fails above)")
+    ax.set_yscale("log")
+    ax.set_xticks(x, [_run_label(run) for run in history], rotation=45, ha="right", fontsize="x-small")
+    ax.set_ylabel("share of tolerance used")
+    ax.set_title(f"Drift: share of its tolerance each case used ({len(series)} case(s) above {threshold:g})")
     ax.grid(True, alpha=0.35, linewidth=0.6)
     ax.legend(fontsize="x-small", loc="best")
     return fig
@@ -250,7 +288,11 @@ def _certificate_cell(entry: dict) -> str:
         return "<td>—</td>"
     if cert["passed"]:
         return "<td>pass</td>"
-    return f'<td title="{_e(", ".join(cert["failed"]))}">fail ({len(cert["failed"])})</td>'
+    answers = cert.get("failed_answers")
+    checks = ", ".join(cert["failed"]) or "no check failed"
+    if not answers:  # a record written before the certificate named its answers
+        return f'<td title="{_e(checks)}">fail ({len(cert["failed"])} checks)</td>'
+    return f'<td title="failed checks: {_e(checks)}">fail: {"<br>".join(_e(a) for a in answers)}</td>'
 
 
 def _case_table(record: dict, times: dict) -> str:
@@ -277,8 +319,8 @@ def _case_table(record: dict, times: dict) -> str:
 def _history_table(history: list[dict]) -> str:
     runs = history[-HISTORY_RUNS:]
     names = sorted({n for run in runs for n in run["cases"]})
-    head = "".join(f'<th title="{_e(run["started"])}" style="font-size:.65em;writing-mode:vertical-rl">'
-                   f'{_e(run["started"][5:16].replace("T", " "))}</th>' for run in runs)
+    head = "".join(f'<th title="run {_e(_run_label(run))}, started {_e(run.get("started", ""))}" '
+                   f'style="font-size:.65em;writing-mode:vertical-rl">{_e(_run_label(run))}</th>' for run in runs)
     rows = []
     for name in names:
         cells = []
@@ -289,7 +331,7 @@ def _history_table(history: list[dict]) -> str:
                 continue
             key = "improved" if entry.get("improved") else entry["verdict"]
             cells.append(f'<td style="background:{VERDICT_COLORS.get(key, "#999")}" '
-                         f'title="{_e(run["started"])}: {_e(key)}, final RMS {_g(entry.get("final_rms"))}">'
+                         f'title="{_e(_run_label(run))}: {_e(key)}, final RMS {_g(entry.get("final_rms"))}">'
                          f'{_e(key[0].upper())}</td>')
         rows.append(f'<tr><td class="name">{_e(name)}</td>{"".join(cells)}</tr>')
     return f'<table class="history" style="width:auto"><tr><th>case</th>{head}</tr>{"".join(rows)}</table>'
@@ -318,9 +360,10 @@ def render_regress_html(record: dict, timing: dict, history: list[dict], pairs: 
     text = ", ".join(f"{n} {k}" for k, n in counts.items())
     if record["improved"]:
         text += f" ({len(record['improved'])} improved)"
-    meaning = {0: "PASS", 1: "FAIL: regressions", 2: "STALE baseline: review and update", 3: "ERROR: cases did not run"}
-    color = VERDICT_COLORS["pass"] if status == 0 else VERDICT_COLORS["stale" if status == 2 else
-                                                                      "error" if status == 3 else "fail"]
+    only_stale = status == 1 and "fail" not in counts
+    meaning = {0: "PASS", 1: "STALE baseline: review and update" if only_stale else "FAIL: regressions to review",
+               3: "ERROR: cases did not run"}
+    color = VERDICT_COLORS["pass" if status == 0 else "error" if status == 3 else "stale" if only_stale else "fail"]
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>smcilc regress {_e(suite['name'])}</title><style>{_CSS}</style></head><body>",
@@ -329,7 +372,9 @@ def render_regress_html(record: dict, timing: dict, history: list[dict], pairs: 
         f'<div class="banner" style="background:{color}">{_e(meaning.get(status, status))} — {_e(text)}'
         f"<small>exit status {status} · started {_e(timing.get('started', ''))} · {_e(timing.get('engine', ''))} · "
         f"wall time {_g(timing.get('wall_time_s'))} s · baseline {_e(record['baseline'])}"
-        + (" · <b>baseline updated</b>" if record["update_baseline"] else "") + "</small></div>",
+        + (f" · <b>baseline rewritten ({_e(record['update_baseline'])}): "
+           f"{_e(', '.join(record.get('baseline_rewritten') or []) or 'no case')}</b>"
+           if record["update_baseline"] else "") + "</small></div>",
         f"<h2>Cases</h2><p>{_legend()} · rows: this run, below it in grey the baseline.</p>",
         _case_table(record, timing.get("cases", {})),
     ]
@@ -347,11 +392,12 @@ def render_regress_html(record: dict, timing: dict, history: list[dict], pairs: 
     parts.append(_history_table(history))
     drift = figure_drift(history[-HISTORY_RUNS:])
     if drift is None:
-        parts.append("<p>Every final RMS equals its baseline's in every run shown: no drift.</p>")
+        parts.append("<p>No case used more than 0.1 % of a tolerance in any run shown: no drift.</p>")
     else:
-        parts.append(f'<figure><img alt="drift" src="data:image/png;base64,{_png(drift)}"><figcaption>Final RMS of '
-                     "each case divided by its baseline's, per run; a line creeping away from 1 is a drift that has "
-                     "not failed yet.</figcaption></figure>")
+        parts.append(f'<figure><img alt="drift" src="data:image/png;base64,{_png(drift)}"><figcaption>The share of '
+                     "its tolerance each case used per run (deviation over the deviation allowed, the largest over "
+                     "its comparisons); a line creeping towards 1 is a drift that has not failed yet."
+                     "</figcaption></figure>")
     parts.append("<h2>Comparisons</h2>")
     for entry in record["cases"]:
         items = "".join(f"<li>{'✔' if c['passed'] else '✘'} <b>{_e(c['name'])}</b>: {_e(c['detail'])}</li>"

@@ -15,16 +15,50 @@ missing     ``<skipped>``: a baseline folder of a case the suite no longer has
 
 Each test case carries ``<properties>``: verdict, improved, scenario hash, FMU file and sha256,
 the baseline's FMU sha256, smcilc / fmpy / numpy / Python versions and platform.
+
+The ``<testsuite>``'s ``timestamp`` is the run's start in UTC as ``YYYY-MM-DDTHH:MM:SS`` (no offset: the
+Ant/Jenkins JUnit schema's pattern, which GitLab reads too), with ``hostname``; every text and attribute is
+passed through :func:`xml_safe`, so an FMU log with control characters in an error message still gives a
+well-formed file.
 """
 
 from __future__ import annotations
 
+import datetime as dt
+import re
+import socket
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from smcilc.fmus.atomic import write_text_atomic
 
-__all__ = ["junit_xml", "write_junit"]
+__all__ = ["junit_timestamp", "junit_xml", "write_junit", "xml_safe"]
+
+# characters XML 1.0 forbids (its Char production: tab, newline, carriage return, U+0020-U+D7FF, U+E000-U+FFFD,
+# U+10000-U+10FFFF); lone surrogates included
+_FORBIDDEN = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+def xml_safe(text: str) -> str:
+    """``text`` with every character XML 1.0 forbids written as a visible escape (``\\x01``, ``\\ufffe``)."""
+    return _FORBIDDEN.sub(lambda m: f"\\x{ord(m.group()):02x}" if ord(m.group()) < 0x100
+                          else f"\\u{ord(m.group()):04x}", text)
+
+
+def junit_timestamp(started: str) -> str:
+    """An ISO 8601 start time (any offset) as the JUnit schema's ``YYYY-MM-DDTHH:MM:SS`` in UTC."""
+    when = dt.datetime.fromisoformat(started)
+    if when.tzinfo is not None:
+        when = when.astimezone(dt.timezone.utc).replace(tzinfo=None)
+    return when.strftime("%Y-%m-%dT%H:%M:%S")
+
+
+def _sanitize(root: ET.Element) -> None:
+    for element in root.iter():
+        if element.text:
+            element.text = xml_safe(element.text)
+        for key, value in element.attrib.items():
+            element.attrib[key] = xml_safe(value)
 
 
 def _properties(parent: ET.Element, values: dict) -> None:
@@ -69,9 +103,13 @@ def junit_xml(record: dict, timing: dict | None = None) -> str:
     suite = ET.SubElement(root, "testsuite", name=suite_name, tests=str(tests), failures=str(failures),
                           errors=str(errors), skipped=str(skipped), time=total)
     if timing.get("started"):
-        suite.set("timestamp", timing["started"])
+        suite.set("timestamp", junit_timestamp(timing["started"]))
+    suite.set("hostname", socket.gethostname() or "localhost")
     _properties(suite, {"suite_file": record["suite"]["file"], "baseline": record["baseline"],
-                        "engine": timing.get("engine"), "update_baseline": str(record["update_baseline"]).lower()})
+                        "engine": timing.get("engine"), "run_id": timing.get("run_id"),
+                        "started_utc": timing.get("started"),
+                        "update_baseline": record["update_baseline"] or "no",
+                        "baseline_rewritten": ",".join(record.get("baseline_rewritten") or []) or None})
     for entry in entries:
         wall = times.get(entry["name"], {}).get("wall_time_s")
         case = ET.SubElement(suite, "testcase", classname=f"smcilc.{suite_name}", name=entry["name"],
@@ -100,6 +138,7 @@ def junit_xml(record: dict, timing: dict | None = None) -> str:
     for name in record["missing"]:
         case = ET.SubElement(suite, "testcase", classname=f"smcilc.{suite_name}", name=name, time="0")
         ET.SubElement(case, "skipped", message="missing: the baseline has this case but the suite does not")
+    _sanitize(root)
     ET.indent(root)
     return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 

@@ -15,7 +15,7 @@ HEADERS = Path(fmpy.__file__).parent / "c-code"
 # fault codes of faulty_fmu.c
 FAULTS = {"none": 0, "segfault": 1, "abort": 2, "exit0": 3, "exit3": 4, "hang": 5, "leak": 6, "error": 7,
           "nan": 8, "fatal": 9, "stack_overflow": 10, "sigkill": 11, "chatty": 12, "close_fds": 13, "garbage": 14,
-          "slow": 15, "warning": 16, "spin": 17, "inf": 18, "discard": 19}
+          "slow": 15, "warning": 16, "spin": 17, "inf": 18, "discard": 19, "control": 20}
 
 # (name, causality, start) in value-reference order
 VARIABLES = (("u", "input", 0.0), ("tau", "input", 0.0), ("y", "output", 0.0), ("a", "parameter", 0.5),

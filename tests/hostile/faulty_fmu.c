@@ -21,7 +21,7 @@
 enum {
     F_NONE = 0, F_SEGFAULT = 1, F_ABORT = 2, F_EXIT0 = 3, F_EXIT3 = 4, F_HANG = 5, F_LEAK = 6,
     F_ERROR = 7, F_NAN = 8, F_FATAL = 9, F_STACK = 10, F_SIGKILL = 11, F_CHATTY = 12, F_CLOSE_FDS = 13,
-    F_GARBAGE = 14, F_SLOW = 15, F_WARNING = 16, F_SPIN = 17, F_INF = 18, F_DISCARD = 19
+    F_GARBAGE = 14, F_SLOW = 15, F_WARNING = 16, F_SPIN = 17, F_INF = 18, F_DISCARD = 19, F_CONTROL = 20
 };
 
 typedef struct {
@@ -65,6 +65,9 @@ static fmi2Status misbehave(Instance *c, int code) {
     case F_ERROR: say(c, fmi2Error, text); return fmi2Error;
     case F_FATAL: say(c, fmi2Fatal, text); return fmi2Fatal;
     case F_DISCARD: say(c, fmi2Discard, text); return fmi2Discard;
+    case F_CONTROL:  /* a log line with terminal colours and other control characters XML forbids */
+        say(c, fmi2Error, "\x1b[31mstate diverged\x1b[0m \x01\x02\x0b\x0c end of log");
+        return fmi2Error;
     case F_WARNING: say(c, fmi2Warning, text); return fmi2Warning;
     case F_STACK: return recurse(0) ? fmi2OK : fmi2Error;
     case F_SIGKILL: kill(getpid(), SIGKILL); break;
