@@ -24,6 +24,7 @@ from smcilc.cosim.errors import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_PLANT,
+    ClusterError,
     InputError,
     PlantError,
 )
@@ -35,9 +36,11 @@ from smcilc.fmus.spec import SpecError, bundled_specs
 
 EXIT_STATUS = f"""exit status:
   {EXIT_OK:<4} success
-  {EXIT_CHECK_FAILED:<4} a verification or regression check failed
-  {EXIT_INPUT:<4} bad input: scenario, command line, FMU archive or model description, output folder
-  {EXIT_PLANT:<4} the plant failed: FMI error status, non-finite output, crash, exit, timeout, memory limit
+  {EXIT_CHECK_FAILED:<4} a verification or regression check failed, or a stale baseline (needs review)
+  {EXIT_INPUT:<4} bad input: scenario, suite, baseline file, command line, FMU archive or model description,
+       output folder
+  {EXIT_PLANT:<4} the plant failed (FMI error status, non-finite output, crash, exit, timeout, memory limit), or a
+       worker or the cluster (lost, unreachable, no workers, version skew)
   {EXIT_INTERNAL:<4} internal error: please report it (--debug shows the traceback)
   {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C)"""
 
@@ -289,7 +292,7 @@ def _engine_config(args: argparse.Namespace):
     from smcilc.cosim.regress.engine import EngineConfig
 
     return EngineConfig(workers=args.workers or 0, scheduler=args.scheduler, retries=args.retries,
-                        recycle_after=args.recycle_after, progress=not args.quiet)
+                        recycle_after=args.recycle_after, progress=not args.quiet, cluster_wait=args.cluster_wait)
 
 
 def cmd_regress(args: argparse.Namespace) -> int:
@@ -308,8 +311,11 @@ def cmd_regress(args: argparse.Namespace) -> int:
     page = write_regress_html(Path(args.html) if args.html else out, run.record, run.timing, run.history, run.pairs)
     print(summary_table(run))
     if args.update_baseline:
-        written = sum(e["baseline_updated"] for e in run.record["cases"])
-        print(f"baseline updated: {written} case(s) written to {run.record['baseline']}; review with git diff")
+        written = run.record["baseline_rewritten"]
+        which = "every case that ran" if args.update_baseline == "all" else "cases whose verdict was not pass"
+        print(f"baseline: {len(written)} of {len(run.record['cases'])} case(s) rewritten ({which}) in "
+              f"{run.record['baseline']}" + (": " + ", ".join(written) if written else "")
+              + ("; review the change (git diff)" if written else ""))
     print(f"results: {out / 'regress.json'}\nJUnit:   {junit}\nHTML:    {page}")
     return run.exit_status
 
@@ -338,7 +344,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _engine_arguments(parser: argparse.ArgumentParser) -> None:
-    from smcilc.cosim.regress.engine import RECYCLE_AFTER, RETRIES
+    from smcilc.cosim.regress.engine import CLUSTER_WAIT, RECYCLE_AFTER, RETRIES
 
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N",
@@ -348,6 +354,9 @@ def _engine_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"extra attempts when a worker dies, local cluster (default {RETRIES})")
     parser.add_argument("--recycle-after", type=int, default=RECYCLE_AFTER, metavar="N",
                         help=f"restart a worker after N cases, 0 never (default {RECYCLE_AFTER})")
+    parser.add_argument("--cluster-wait", type=positive_float, default=CLUSTER_WAIT, metavar="SECONDS",
+                        help=f"wait this long for a worker when none is left, and for a lost scheduler (3 reconnect "
+                             f"attempts); then the cases not run are errors (default {CLUSTER_WAIT:g})")
     parser.add_argument("--in-process", action="store_true",
                         help="open each FMU in the process running its case, not in a worker process of its own "
                              "(debugging; a crashing FMU then takes that process with it)")
@@ -458,12 +467,16 @@ def build_parser() -> argparse.ArgumentParser:
     reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
                          description="Run every case of a suite (campaign, and verification where asked), compare "
                                      "with the baseline (RMS tube, learned input, gains, trials to 10 %% / 1 %%, "
-                                     "certificate statuses) and the case's expectations. Exit 0 all pass, 1 a case "
-                                     "failed, 2 bad suite or baseline (also: a stale baseline), 3 a case is an error.")
+                                     "certificate statuses, plant fingerprint) and the case's expectations. Exit 0 "
+                                     "all pass, 1 a case failed or its baseline is stale (review), 2 bad suite, "
+                                     "baseline file or option, 3 a case is an error (plant, worker, cluster, "
+                                     "version skew).")
     reg.add_argument("suite", help="suite TOML file, or the name of a bundled suite (nightly, paper)")
     reg.add_argument("--baseline", metavar="DIR", help="baseline folder (default: the suite's, beside the suite file)")
-    reg.add_argument("--update-baseline", action="store_true",
-                     help="write the cases run (and only those) into the baseline, for review as a git diff")
+    reg.add_argument("--update-baseline", nargs="?", const="changed", choices=("changed", "all"), metavar="all",
+                     help="rewrite the baseline of the cases whose verdict is not pass (fail, stale, new); "
+                          "--update-baseline=all rewrites every case that ran; never a baseline inside an "
+                          "installed package unless --baseline DIR is given")
     reg.add_argument("--junit", metavar="FILE", help="JUnit XML file (default: OUT/junit.xml)")
     reg.add_argument("--html", metavar="DIR", help="folder of the HTML summary index.html (default: OUT)")
     reg.add_argument("--out", metavar="DIR", help="result folder: regress.json, cases/, timing.json, history.jsonl "
@@ -528,6 +541,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except PlantError as exc:
         print(f"smcilc: plant failed: {exc}", file=sys.stderr)
+        return EXIT_PLANT
+    except ClusterError as exc:
+        print(f"smcilc: cluster failed: {exc}", file=sys.stderr)
         return EXIT_PLANT
     except OSError as exc:
         print(f"smcilc: error: {_os_error(exc)}", file=sys.stderr)

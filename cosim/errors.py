@@ -4,6 +4,8 @@
   variable choice, unsafe gain design.  Exit code 2.
 - :class:`PlantError` (a ``RuntimeError``): the plant failed while it ran -- an FMI error status,
   non-finite output, a crash, an exit, a timeout, memory.  Exit code 3.
+- :class:`ClusterError` (a ``RuntimeError``): the Dask cluster cannot be used -- unreachable, no worker,
+  lost.  Exit code 3.
 
 Raise a subclass of one of them with a one-line message that names the file, key or variable, what was
 expected and what was found.  :func:`smcilc.cosim.cli.main` maps them to the exit codes below; anything else
@@ -47,6 +49,10 @@ class PlantError(RuntimeError):
         self.trial = trial
         self.sample = sample
         self.cause = cause
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster cannot be used: the scheduler is unreachable or lost, or no worker joins it."""
 
 
 def trial_name(k: int | str) -> str:

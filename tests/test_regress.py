@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import dask
 import pytest
@@ -74,8 +78,8 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert verdicts(out)[0] == dict.fromkeys(("plant_smc", "plant_p", "bundled_injection"), "new")
     assert regress(suite, out, "--update-baseline") == 0
     baseline = tmp_path / "suite" / "baselines" / "demo"
-    assert sorted(p.name for p in (baseline / "plant_smc").iterdir()) == ["input.csv", "record.json", "rms.csv",
-                                                                          "sidecar.json"]
+    assert sorted(p.name for p in (baseline / "plant_smc").iterdir()) == ["input.csv", "plant.csv", "record.json",
+                                                                          "rms.csv", "sidecar.json"]
     assert regress(suite, out) == 0
     assert set(verdicts(out)[0].values()) == {"pass"}
 
@@ -86,9 +90,11 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert found == {"plant_smc": "fail", "plant_p": "fail", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
     failed = {c["name"] for c in smc["comparisons"] if not c["passed"]}
-    assert "rms tube" in failed and "gains" in failed
+    assert {"rms tube", "gains", "plant response"} <= failed and not smc["improved"]
+    plant = next(c for c in smc["comparisons"] if c["name"] == "plant response")
+    assert plant["detail"].startswith("plant response changed by ") and "(allowed 1e-06)" in plant["detail"]
     assert smc["fmu"]["sha256"] != smc["baseline_fmu_sha256"]
-    assert "rms tube" in capsys.readouterr().out
+    assert "plant response changed by" in capsys.readouterr().out
 
     junit = ET.parse(out / "junit.xml").getroot()
     suite_el = junit.find("testsuite")
@@ -111,6 +117,45 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert regress(suite, out) == 1 and verdicts(out)[0]["plant_p"] == "fail"
     history = (out / "history.jsonl").read_text().splitlines()
     assert len(history) == 7 and json.loads(history[-1])["counts"] == {"pass": 2, "fail": 1}
+
+    # --update-baseline rewrites the cases that did not pass, and only those; =all rewrites every case
+    passing = {p.name: p.read_bytes() for p in (baseline / "bundled_injection").iterdir()}
+    capsys.readouterr()
+    assert regress(suite, out, "--update-baseline") == 0
+    assert "baseline: 1 of 3 case(s) rewritten (cases whose verdict was not pass)" in capsys.readouterr().out
+    assert verdicts(out)[1]["baseline_rewritten"] == ["plant_p"]
+    assert {p.name: p.read_bytes() for p in (baseline / "bundled_injection").iterdir()} == passing
+    assert regress(suite, out, "--update-baseline=all") == 0
+    assert verdicts(out)[1]["baseline_rewritten"] == ["plant_smc", "plant_p", "bundled_injection"]
+    assert "3 of 3 case(s) rewritten (every case that ran)" in capsys.readouterr().out
+
+
+def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path, capsys):
+    """A copy of the package outside a checkout (as a wheel installs it): its bundled baseline is not written."""
+    from smcilc.cosim.regress.run import installed_package
+    from smcilc.cosim.version import PACKAGE_ROOT
+
+    site = tmp_path / "site"
+    shutil.copytree(PACKAGE_ROOT, site / "smcilc", ignore=shutil.ignore_patterns(
+        ".git", ".venv", "tests", "results", "benchmarks", "*.egg-info", "__pycache__", "build"))
+    before = {p: p.read_bytes() for p in (site / "smcilc" / "cosim" / "suites" / "baselines").rglob("*.json")}
+    command = [sys.executable, "-m", "smcilc", "regress", "nightly", "--cases", "injection_nominal_p-fmi2", "--quiet",
+               "--out", str(tmp_path / "out"), "--update-baseline"]
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    refused = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+    assert "inside the installed package" in refused.stderr and "--baseline DIR" in refused.stderr
+    assert not (tmp_path / "out").exists()
+    written = subprocess.run([*command, "--baseline", str(tmp_path / "mine")], capture_output=True, text=True,
+                             env=env, cwd=tmp_path)
+    assert written.returncode == 0, written.stderr
+    assert (tmp_path / "mine" / "injection_nominal_p-fmi2" / "plant.csv").is_file()
+    assert {p: p.read_bytes() for p in before} == before
+    assert installed_package(PACKAGE_ROOT / "cosim" / "suites" / "baselines") is None  # this checkout: allowed
+    import sysconfig
+
+    purelib = Path(sysconfig.get_paths()["purelib"])
+    assert installed_package(purelib / "smcilc" / "cosim") == purelib.resolve()
 
 
 def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
@@ -177,7 +222,7 @@ def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
     assert regress(suite, tmp_path / "out", "--update-baseline") == 0
     (tmp_path / "suite" / "smc.toml").write_text((tmp_path / "suite" / "smc.toml").read_text()
                                                  .replace("trials = 12", "trials = 13"))
-    assert regress(suite, tmp_path / "out") == 2
+    assert regress(suite, tmp_path / "out") == 1  # a stale baseline needs review, like a failure
     found, record = verdicts(tmp_path / "out")
     assert found == {"plant_smc": "stale", "plant_p": "pass", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")

@@ -15,6 +15,7 @@ from smcilc.cosim.regress.compare import (
     compare_certificate,
     compare_gains,
     compare_input,
+    compare_plant,
     compare_rms,
     compare_scenario,
     compare_trials,
@@ -24,17 +25,25 @@ from smcilc.cosim.regress.run import exit_status
 
 TOL = Tolerances()
 CURVE = 0.5 * 0.6 ** np.arange(60)  # converges to 1e-14 of the initial RMS: far below the floor at the end
+MARKOV = 0.03 * 0.8 ** np.arange(20) * np.cos(0.7 * np.arange(20))  # a lightly damped impulse response
 
 
-def data(rms=CURVE, u=None, gains=None, summary=None, certificate=None) -> CaseData:
+def fingerprint(values=MARKOV, structure="toeplitz", noise=1e-16, **extra) -> dict:
+    return {"structure": structure, "relative_degree": 1, "N": len(values), "noise": noise,
+            "values": "markov" if structure == "toeplitz" else "column_norms", "sha256": str(hash(tuple(values))),
+            **extra}
+
+
+def data(rms=CURVE, u=None, gains=None, summary=None, certificate=None, plant=MARKOV, plant_record=None) -> CaseData:
     rms = np.asarray(rms, dtype=float)
     u = np.sin(np.linspace(0, 3, 20)) if u is None else np.asarray(u, dtype=float)
     base = {"initial_rms": float(rms[0]), "final_rms": float(rms[-1]), "trials_to_10pct": 5, "trials_to_1pct": 10,
             "trials_run": rms.size, "diverged_at": None}
     scenario = {"hash": "h", "resolved": {"trials": 60, "law": {"kind": "p"}}}
     record = {"status": "ok", "scenario": scenario, "summary": {**base, **(summary or {})},
-              "gains": gains or {"gamma": 2.5, "l": None}, "certificate": certificate}
-    return CaseData("c", record, rms, u, {"fmu": {"sha256": "s"}})
+              "plant": plant_record or fingerprint(plant), "gains": gains or {"gamma": 2.5, "l": None},
+              "certificate": certificate}
+    return CaseData("c", record, rms, u, {"fmu": {"sha256": "s"}}, np.asarray(plant, dtype=float))
 
 
 def test_rms_tube_ignores_round_off_and_values_below_the_floor():
@@ -132,8 +141,7 @@ def test_judge_verdicts_and_improvements():
     stale = judge(other, base, TOL, Expectations())
     assert stale.verdict == "stale" and "trials: 60 -> 61" in stale.comparisons[0].detail
     assert judge(data(), None, TOL, Expectations(max_final_rms=0.0)).verdict == "fail"
-    faster = data(rms=np.r_[CURVE[1:], CURVE[-1] * 0.6], summary={"trials_to_1pct": 8},
-                  u=np.sin(np.linspace(0, 3.1, 20)))
+    faster = data(rms=np.r_[CURVE[1:], CURVE[-1] * 0.6], summary={"trials_to_1pct": 8})
     verdict = judge(faster, base, TOL, Expectations())
     assert verdict.verdict == "fail" and verdict.improved
     slower = data(rms=np.r_[CURVE[0], CURVE[:-1]])
@@ -141,10 +149,89 @@ def test_judge_verdicts_and_improvements():
     assert not judge(faster, base, TOL, Expectations(max_final_rms=0.0)).improved
 
 
+@pytest.mark.parametrize("change", ["plant", "gains", "input", "certificate"])
+def test_improved_needs_every_comparison_but_the_rms_ones_to_pass(change):
+    """A plant change that learning turns into a faster convergence is not an improvement (issue 21)."""
+    certificate = {"passed": False, "checks": {"monotone": "fail"}}
+    base = data(certificate=certificate)
+    kwargs = {"rms": np.r_[CURVE[1:], CURVE[-1] * 0.6], "summary": {"trials_to_1pct": 8}, "certificate": certificate}
+    assert judge(data(**kwargs), base, TOL, Expectations()).improved  # the RMS alone, for the better
+    kwargs.update({"plant": {"plant": MARKOV * 1.01}, "gains": {"gains": {"gamma": 2.6, "l": None}},
+                   "input": {"u": np.sin(np.linspace(0, 3, 20)) * 1.05},
+                   "certificate": {"certificate": {"passed": True, "checks": {"monotone": "pass"}}}}[change])
+    verdict = judge(data(**kwargs), base, TOL, Expectations())
+    assert verdict.verdict == "fail" and not verdict.improved
+    assert {"plant": "plant response", "gains": "gains", "input": "learned input",
+            "certificate": "certificate"}[change] in {c.name for c in verdict.failures}
+
+
+def test_plant_fingerprint_tube():
+    base = data()
+    same = compare_plant(data(), base, TOL)
+    assert same.passed and same.share == 0.0 and "bit-identical" in same.detail
+    round_off = compare_plant(data(plant=MARKOV * (1 + 1e-12)), base, TOL)
+    assert round_off.passed and round_off.share < 1e-5
+    scale = float(np.max(np.abs(MARKOV)))
+    changed = MARKOV.copy()
+    changed[4] += 3e-6 * scale  # 3x the default plant_rtol of 1e-6
+    result = compare_plant(data(plant=changed), base, TOL)
+    assert not result.passed and result.share == pytest.approx(3.0, rel=1e-6)
+    assert result.detail.startswith("plant response changed by 3e-06 of max |h| (allowed 1e-06): h[4]")
+    assert compare_plant(data(plant=changed), base, dataclasses.replace(TOL, plant_rtol=1e-5)).passed
+    noisy = compare_plant(data(plant=changed, plant_record=fingerprint(changed, noise=1e-5 * scale)), base, TOL)
+    assert noisy.passed and noisy.share == pytest.approx(0.3, rel=1e-6)  # the noise threshold widens the tube
+    other_degree = data(plant_record={**fingerprint(), "relative_degree": 2})
+    assert "relative_degree 1 -> 2" in compare_plant(other_degree, base, TOL).detail
+    old = data()
+    old.record["plant"] = None
+    missing = compare_plant(data(), old, TOL)
+    assert not missing.passed and "--update-baseline" in missing.detail
+
+
+def test_dense_fingerprint_compares_column_and_matrix_norms():
+    cols = np.linspace(1.0, 0.1, 20)
+    norms = {"fro": 2.0, "two": 1.5, "one": 3.0, "inf": 2.5}
+    base = data(plant=cols, plant_record=fingerprint(cols, "dense", norms=norms))
+    assert compare_plant(data(plant=cols, plant_record=fingerprint(cols, "dense", norms=norms)), base, TOL).passed
+    moved = fingerprint(cols, "dense", norms={**norms, "two": 1.5 * (1 + 1e-4)})
+    result = compare_plant(data(plant=cols, plant_record=moved), base, TOL)
+    assert not result.passed and "||H||_two" in result.detail
+    assert not compare_plant(data(plant=cols, plant_record=fingerprint(cols)), base, TOL).passed  # dense -> toeplitz
+
+
+def test_plant_fingerprint_on_real_identifications():
+    """The fingerprint of an identified H (Toeplitz and dense) fails for a 0.1 % change of a model parameter."""
+    from smcilc.cosim.ilc.identify import identify
+    from smcilc.cosim.ilc.lifted import lifted_matrix, markov_parameters
+    from smcilc.cosim.regress.compare import compare_plant as compare
+    from smcilc.cosim.regress.fingerprint import plant_fingerprint
+
+    A, B, C = np.array([[1.607, 1.0], [-0.6086, 0.0]]), np.array([1.239, -0.9282]), np.array([1.0, 0.0])
+
+    class Lifted:  # a plant that is its own lifted model (the identification of an FMU runs the same code)
+        def __init__(self, gain, bend=0.0):
+            self.H, self.bend = gain * lifted_matrix(markov_parameters(A, B, C, 30)), bend
+
+        def trial(self, u, tau=None, k=0, sample="end"):
+            y = self.H @ u[:30] + self.bend * np.tanh(self.H @ u[:30])
+            return np.r_[0.0, y[:-1]] if sample == "start" else y
+
+    def case(plant, structure):
+        record, values = plant_fingerprint(identify(plant, 30, structure=structure))
+        return data(plant=values, plant_record=record)
+
+    for structure in ("toeplitz", "dense"):
+        base = case(Lifted(1.0, 0.1 if structure == "dense" else 0.0), structure)
+        assert base.record["plant"]["structure"] == structure
+        assert compare(case(Lifted(1.0, 0.1 if structure == "dense" else 0.0), structure), base, TOL).passed
+        changed = compare(case(Lifted(1.001, 0.1 if structure == "dense" else 0.0), structure), base, TOL)
+        assert not changed.passed and changed.share > 100
+
+
 def test_exit_status_order():
     assert exit_status(["pass", "new"]) == 0
     assert exit_status(["pass", "fail"]) == 1
-    assert exit_status(["fail", "stale"]) == 2
+    assert exit_status(["pass", "stale"]) == 1  # a stale baseline needs review, like a failure
     assert exit_status(["fail", "stale", "error"]) == 3
 
 
@@ -167,7 +254,20 @@ def test_case_folder_round_trip_is_exact(tmp_path):
     assert not (tmp_path / "c" / "leftover.npz").exists()
     back = read_case(tmp_path / "c")
     assert np.array_equal(back.rms, case.rms) and np.array_equal(back.u, case.u)
+    assert np.array_equal(back.plant, case.plant) and (tmp_path / "c" / "plant.csv").read_text().startswith(
+        "index,markov\n0,0.03\n")
     assert back.record == case.record and back.sidecar == case.sidecar
+
+
+def test_format_1_case_folder_reads_without_a_fingerprint(tmp_path):
+    case = data()
+    case.record["plant"] = None
+    write_case(tmp_path / "c", case)
+    record = tmp_path / "c" / "record.json"
+    record.write_text(record.read_text().replace('"format_version": 2', '"format_version": 1'))
+    back = read_case(tmp_path / "c")
+    assert back.plant.size == 0 and not (tmp_path / "c" / "plant.csv").exists()
+    assert not compare_plant(data(), back, TOL).passed
 
 
 @pytest.mark.parametrize(("file", "text", "needle"), [
@@ -175,6 +275,8 @@ def test_case_folder_round_trip_is_exact(tmp_path):
     ("record.json", '{"format_version": 9, "case": "c", "status": "ok", "scenario": {}}', "format_version"),
     ("rms.csv", "iteration,rms\n0,1.0\n2,0.5\n", "must count"),
     ("input.csv", "t,u\n0,1\n", "expected the header sample,u"),
+    ("plant.csv", "sample,h\n0,1\n", "expected the header index,markov"),
+    ("plant.csv", None, "file is missing"),
     ("sidecar.json", None, "file is missing"),
 ])
 def test_malformed_case_folder_names_the_file(tmp_path, file, text, needle):

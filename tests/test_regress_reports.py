@@ -93,8 +93,8 @@ def test_case_figure_draws_ratios_inside_their_tolerances():
     assert rms_ax.get_yscale() == "log" and np.allclose(rms_ax.get_lines()[1].get_ydata(), 1.01, rtol=1e-12)
     lo, hi = rms_ax.get_ylim()
     assert lo < 1 / 1.02 and hi > 1.02  # the tube is on the scale, not lost beside the curves
-    assert np.max(np.abs(u_ax.get_lines()[1].get_ydata())) == pytest.approx(0.002 * np.max(np.sin(np.linspace(0, 3, 12)))
-                                                                             / np.ptp(np.sin(np.linspace(0, 3, 12))))
+    u = np.sin(np.linspace(0, 3, 12))
+    assert np.max(np.abs(u_ax.get_lines()[1].get_ydata())) == pytest.approx(0.002 * np.max(u) / np.ptp(u), rel=1e-9)
     assert plant_ax.get_ylim()[1] >= 3e-6 and "outside" in plant_ax.get_legend_handles_labels()[1][-1]
 
 

@@ -9,9 +9,14 @@
 ``record.json``
     ``format_version``, ``case``, ``status`` (``ok`` or ``error``), ``scenario`` (``source``, ``hash`` and
     the ``resolved`` scenario the hash is taken of), ``summary`` (initial/final/min RMS, trials to 10 % and
-    1 %, trials run, ``diverged_at``), ``gains`` (``gamma``, ``l``) and ``certificate`` (``passed`` and
-    ``checks``: name -> status) or null without verification; an errored case has ``error``
+    1 %, trials run, ``diverged_at``), ``plant`` (the fingerprint record), ``gains`` (``gamma``, ``l``) and
+    ``certificate`` (``passed``, ``answers``, ``failed_answers`` and ``checks``: name -> status) or null without
+    verification; an errored case has ``error``
     (``kind``, ``message``) instead of results.
+``plant.csv``
+    The plant fingerprint's values (:mod:`smcilc.cosim.regress.fingerprint`): ``index,markov`` (the identified
+    Markov parameters of a Toeplitz H) or ``column,norm`` (a dense H's column 2-norms); what they are, and the
+    structure, relative degree, norms, noise threshold and sha256 of H, in ``record.json``'s ``plant``.
 ``sidecar.json``
     Where the numbers come from: tool, fmpy, numpy and Python versions, platform, and the FMU (file name,
     model name, FMI version, sha256).
@@ -31,11 +36,15 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.regress.fingerprint import FINGERPRINT_KINDS
 from smcilc.fmus.atomic import write_text_atomic
 
-FORMAT_VERSION = 1
-RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE = "rms.csv", "input.csv", "record.json", "sidecar.json"
-CASE_FILES = (RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE)
+FORMAT_VERSION = 2
+"""2: the plant fingerprint (``plant.csv``, record ``plant``).  Format 1 folders are read, without fingerprint."""
+READ_FORMATS = (1, 2)
+RMS_FILE, INPUT_FILE, RECORD_FILE, SIDECAR_FILE, PLANT_FILE = ("rms.csv", "input.csv", "record.json", "sidecar.json",
+                                                               "plant.csv")
+CASE_FILES = (RMS_FILE, INPUT_FILE, PLANT_FILE, RECORD_FILE, SIDECAR_FILE)
 
 
 class BaselineError(InputError):
@@ -57,6 +66,8 @@ class CaseData:
         The learned input (last trial), samples 0..N-1.
     sidecar : dict
         The content of ``sidecar.json``.
+    plant : ndarray
+        The plant fingerprint's values (empty without a fingerprint; its record is ``record["plant"]``).
     """
 
     name: str
@@ -64,6 +75,7 @@ class CaseData:
     rms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     u: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sidecar: dict = field(default_factory=dict)
+    plant: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def ok(self) -> bool:
@@ -104,7 +116,12 @@ def write_case(directory: str | Path, data: CaseData) -> Path:
         u = np.asarray(data.u, dtype=float).tolist()
         write_text_atomic(out / INPUT_FILE, _csv_text(("sample", "u"), list(range(len(u))), u))
         write_text_atomic(out / SIDECAR_FILE, dumps(data.sidecar))
-        written = list(CASE_FILES)
+        written = [RMS_FILE, INPUT_FILE, SIDECAR_FILE, RECORD_FILE]
+        if data.record.get("plant") is not None:
+            header = FINGERPRINT_KINDS[data.record["plant"]["structure"]]
+            values = np.asarray(data.plant, dtype=float).tolist()
+            write_text_atomic(out / PLANT_FILE, _csv_text(header, list(range(len(values))), values))
+            written.append(PLANT_FILE)
     write_text_atomic(out / RECORD_FILE, dumps({"format_version": FORMAT_VERSION, "case": data.name, **data.record}))
     for stale in out.iterdir():
         if stale.is_file() and stale.name not in written:
@@ -162,9 +179,9 @@ def read_case(directory: str | Path) -> CaseData:
     """
     root = Path(directory)
     record = _read_json(root / RECORD_FILE)
-    if record.get("format_version") != FORMAT_VERSION:
-        raise BaselineError(f"{root / RECORD_FILE}: key 'format_version': expected {FORMAT_VERSION}, "
-                            f"found {record.get('format_version')!r}")
+    if record.get("format_version") not in READ_FORMATS:
+        raise BaselineError(f"{root / RECORD_FILE}: key 'format_version': expected one of "
+                            f"{', '.join(map(str, READ_FORMATS))}, found {record.get('format_version')!r}")
     for key in ("case", "status", "scenario"):
         if key not in record:
             raise BaselineError(f"{root / RECORD_FILE}: missing key '{key}'")
@@ -177,7 +194,14 @@ def read_case(directory: str | Path) -> CaseData:
             raise BaselineError(f"{root / RECORD_FILE}: missing object '{key}'")
     rms = _read_columns(root / RMS_FILE, ("iteration", "rms"))
     u = _read_columns(root / INPUT_FILE, ("sample", "u"))
-    return CaseData(name, record, rms, u, _read_json(root / SIDECAR_FILE))
+    plant = np.zeros(0)
+    fingerprint = record.get("plant")
+    if fingerprint is not None:
+        if not isinstance(fingerprint, dict) or fingerprint.get("structure") not in FINGERPRINT_KINDS:
+            raise BaselineError(f"{root / RECORD_FILE}: key 'plant.structure': expected one of "
+                                f"{', '.join(FINGERPRINT_KINDS)}, found {fingerprint!r:.80}")
+        plant = _read_columns(root / PLANT_FILE, FINGERPRINT_KINDS[fingerprint["structure"]])
+    return CaseData(name, record, rms, u, _read_json(root / SIDECAR_FILE), plant)
 
 
 def baseline_cases(directory: str | Path) -> list[str]:

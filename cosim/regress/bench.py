@@ -14,6 +14,13 @@ Measured side by side, in interleaved rounds (machine noise hits every variant a
    serial run, i.e. how much slower a case runs beside the others (the machine's contention: other load,
    shared caches and memory bandwidth, a host that gives two busy vCPUs less than twice one).  Efficiency is
    about busy fraction / slowdown.
+   ``--external`` adds, in the same rounds, an external cluster of the same size (a ``dask scheduler`` and
+   ``--workers`` ``dask worker`` processes on the loopback interface, each in its own folder and FMU cache,
+   started once before the rounds: its start-up is not in its times) and a LocalCluster started by this
+   process and kept across rounds (``smcilc regress --scheduler`` to it): the three cluster variants differ in
+   start-up (``--workers`` starts its cluster inside the timed command), in cold workers (the first run on a
+   fresh worker imports smcilc, numpy, scipy, CasADi...; ``cold`` is the first run on each kept cluster) and in
+   how the workers were started (LocalCluster vs the ``dask worker`` command).
 2. **Per-case engine overhead**: ``--tiny`` cases that do almost nothing (one trial of 5 samples on
    ``injection_molding``) in this process, serially and on one worker: (T_1 worker - T_serial) / cases is what
    the engine adds to each case (submission, pickling, scheduling, result transfer); and the time of one
@@ -23,6 +30,7 @@ Measured side by side, in interleaved rounds (machine noise hits every variant a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -35,7 +43,7 @@ from pathlib import Path
 
 from smcilc.cosim.regress.case import run_case
 from smcilc.cosim.regress.compare import Expectations, Tolerances
-from smcilc.cosim.regress.engine import Engine, EngineConfig
+from smcilc.cosim.regress.engine import Engine, EngineConfig, ExternalCluster
 from smcilc.cosim.regress.suite import Case, load_suite, resolve_suite
 from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
@@ -61,14 +69,17 @@ def _timed_map(engine: Engine, cases: list[Case]) -> float:
 SINGLE_BLAS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tuple[float, float, float]:
-    """Wall time of ``smcilc regress SUITE [--workers N]`` in a fresh process (empty baseline, temp folder),
-    the busy fraction of its workers (the sum of the case times over (workers x the run's wall time)) and the
-    sum of the case times."""
+def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False,
+                  scheduler: str | None = None) -> tuple[float, float, float]:
+    """Wall time of ``smcilc regress SUITE [--workers N | --scheduler ADDRESS]`` in a fresh process (empty
+    baseline, temp folder), the busy fraction of its workers (the sum of the case times over (workers x the
+    run's wall time)) and the sum of the case times."""
     env = {**os.environ, **(SINGLE_BLAS if single_blas else {})}
     with tempfile.TemporaryDirectory(prefix="smcilc-bench-") as tmp:
+        where = ["--workers", str(workers)] if workers and not scheduler else []
+        where += ["--scheduler", scheduler] if scheduler else []
         command = [sys.executable, "-m", "smcilc", "regress", suite, "--out", f"{tmp}/out",
-                   "--baseline", f"{tmp}/baseline", "--quiet"] + (["--workers", str(workers)] if workers else [])
+                   "--baseline", f"{tmp}/baseline", "--quiet", *where]
         start = time.perf_counter()
         proc = subprocess.run(command, env=env, capture_output=True, text=True)
         wall = time.perf_counter() - start
@@ -79,24 +90,47 @@ def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False) -> tu
     return wall, case_time / (max(workers, 1) * timing["wall_time_s"]), case_time
 
 
-def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60, warm: bool = True) -> dict:
+def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60, warm: bool = True,
+              external: bool = False) -> dict:
     """Run both measurements; returns every number (see the module docstring).
 
-    ``warm`` first runs the suite once untimed (it builds the bundled FMUs into the cache).
+    ``warm`` first runs the suite once untimed (it builds the bundled FMUs into the cache).  ``external`` adds
+    the external cluster and the kept LocalCluster (each run once, cold, before the rounds).
     """
     cases = len(load_suite(resolve_suite(suite)).cases)
     if warm:
         cli_wall_time(suite)
     serial, serial1, parallel, busy, slowdown = [], [], [], [], []
-    for _ in range(rounds):
-        serial.append(cli_wall_time(suite)[0])
-        wall, _, alone = cli_wall_time(suite, single_blas=True)
-        serial1.append(wall)
-        wall, fraction, beside = cli_wall_time(suite, workers)
-        parallel.append(wall)
-        busy.append(fraction)
-        slowdown.append(beside / alone)
+    clusters: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory(prefix="smcilc-bench-cluster-") as tmp, contextlib.ExitStack() as stack:
+        if external:
+            ext = stack.enter_context(ExternalCluster(Path(tmp), workers))
+            local = stack.enter_context(Engine(EngineConfig(workers=workers)))  # its LocalCluster, kept
+            for name, address in (("external", ext.address), ("local_kept", local.cluster.scheduler_address)):
+                wall, fraction, beside = cli_wall_time(suite, scheduler=address)
+                clusters[name] = {"address": address, "cold_s": wall, "cold_busy": fraction, "cold_case_s": beside,
+                                  "wall_s": [], "busy": [], "case_s": []}
+            clusters["external"]["start_s"] = ext.start_s
+        for _ in range(rounds):
+            serial.append(cli_wall_time(suite)[0])
+            wall, _, alone = cli_wall_time(suite, single_blas=True)
+            serial1.append(wall)
+            wall, fraction, beside = cli_wall_time(suite, workers)
+            parallel.append(wall)
+            busy.append(fraction)
+            slowdown.append(beside / alone)
+            for entry in clusters.values():
+                wall, fraction, beside = cli_wall_time(suite, scheduler=entry["address"])
+                entry["wall_s"].append(wall)
+                entry["busy"].append(fraction)
+                entry["case_s"].append(beside / alone)
     t0, t1, tp = (statistics.median(x) for x in (serial, serial1, parallel))
+    for entry in clusters.values():
+        entry["median_s"] = statistics.median(entry["wall_s"])
+        entry["efficiency"] = t1 / (workers * entry["median_s"])
+        entry["busy_median"] = statistics.median(entry["busy"])
+        entry["slowdown_median"] = statistics.median(entry["case_s"])
+        del entry["address"]
     small = tiny_cases(tiny)
     tiny_serial, tiny_worker, restart = [], [], []
     for _ in range(rounds):
@@ -118,6 +152,7 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
         "speedup": t1 / tp, "efficiency": t1 / (workers * tp), "efficiency_vs_default_blas": t0 / (workers * tp),
         "workers_busy": busy, "workers_busy_median": statistics.median(busy),
         "side_by_side_slowdown": slowdown, "side_by_side_slowdown_median": statistics.median(slowdown),
+        "clusters": clusters,
         "tiny_cases": tiny, "tiny_serial_per_case_s": ts / tiny, "tiny_worker_per_case_s": tw / tiny,
         "overhead_per_case_s": (tw - ts) / tiny, "worker_restart_s": statistics.median(restart),
     }
@@ -143,6 +178,11 @@ def report(r: dict) -> str:
         "(independent of other load on the machine)",
         f"  side-by-side slowdown         {r['side_by_side_slowdown_median']:8.2f}   (case time on the workers / "
         "serially: the machine's contention)",
+        *(f"  {name.replace('_', ' '):13s} {e['median_s']:8.2f} s   (rounds: "
+          + ", ".join(f"{x:.2f}" for x in e["wall_s"]) + f"; cold {e['cold_s']:.2f} s"
+          + (f", start-up {e['start_s']:.2f} s not included" if "start_s" in e else "")
+          + f")  efficiency {100 * e['efficiency']:.1f} %, busy {100 * e['busy_median']:.1f} %, "
+          f"slowdown {e['slowdown_median']:.2f}" for name, e in r.get("clusters", {}).items()),
         f"per-case engine overhead ({r['tiny_cases']} tiny cases):",
         f"  serial per case               {ms * r['tiny_serial_per_case_s']:8.2f} ms",
         f"  1 worker per case             {ms * r['tiny_worker_per_case_s']:8.2f} ms",
@@ -159,9 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="local cluster size (default 2)")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds (default 2)")
     parser.add_argument("--tiny", type=int, default=60, help="tiny cases for the per-case overhead (default 60)")
+    parser.add_argument("--external", action="store_true",
+                        help="also an external cluster (dask scheduler + workers) and a kept LocalCluster")
     parser.add_argument("--json", metavar="PATH", help="also save every number as JSON")
     args = parser.parse_args(argv)
-    result = run_bench(args.suite, args.workers, args.rounds, args.tiny)
+    result = run_bench(args.suite, args.workers, args.rounds, args.tiny, external=args.external)
     print(report(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")

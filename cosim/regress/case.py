@@ -11,12 +11,14 @@ when a case verifies; see the import rules in the README).
 
 from __future__ import annotations
 
+import dataclasses
 import traceback
 from pathlib import Path
 
 from smcilc.cosim.campaign import CampaignResult, run_campaign
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.regress.baseline import CaseData
+from smcilc.cosim.regress.fingerprint import plant_fingerprint
 from smcilc.cosim.regress.suite import Case, scenario_fingerprint
 from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.build import BuildError
@@ -27,7 +29,8 @@ SUMMARY_KEYS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trial
 
 
 def certificate_record(result: CampaignResult) -> dict:
-    """Verify a campaign's gains (as ``smcilc verify``): the verdict, the answers and every check's status by name."""
+    """Verify a campaign's gains (as ``smcilc verify``): the verdict, the answers (those required that are not
+    ``yes`` as ``failed_answers``, ``"name: answer"``) and every check's status by name."""
     from smcilc.cosim.verification import verification_data
     from smcilc.optim import VerificationData, verify
 
@@ -35,7 +38,8 @@ def certificate_record(result: CampaignResult) -> dict:
     certificate = verify(VerificationData(**kwargs), result.scenario.verify.require)
     checks = {check.name: check.status for check in certificate.checks}  # names are unique in a certificate
     answers = {name: a["answer"] for name, a in certificate.answers.items() if name != "transient_growth"}
-    return {"passed": bool(certificate.passed), "answers": answers, "checks": checks}
+    return {"passed": bool(certificate.passed), "answers": answers, "failed_answers": certificate.failures(),
+            "checks": checks}
 
 
 def scenario_record(case: Case) -> dict:
@@ -75,16 +79,36 @@ def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: d
     summary = {k: result.summary[k] for k in SUMMARY_KEYS}
     gains = result.manifest["gains"]
     plant, versions = result.manifest["plant"], result.manifest["versions"]
-    record = {"status": "ok", "scenario": scenario_record, "summary": summary,
+    fingerprint, plant_values = plant_fingerprint(result.identification)
+    record = {"status": "ok", "scenario": scenario_record, "summary": summary, "plant": fingerprint,
               "gains": {"gamma": gains["gamma"], "l": gains["l"]}, "certificate": certificate}
     sidecar = {"tool": "smcilc", "versions": {k: versions.get(k) for k in ("smcilc", "fmpy", "numpy", "python")},
                "platform": versions.get("platform"),
                "fmu": {"file": Path(plant["path"]).name, "model_name": plant["model_name"],
                        "fmi_version": plant["fmi_version"], "sha256": plant["sha256"],
                        "restart_method": plant["restart_method"]}}
-    return CaseData(name, record, result.metrics["rms"].copy(), result.signals["u"][-1].copy(), sidecar)
+    return CaseData(name, record, result.metrics["rms"].copy(), result.signals["u"][-1].copy(), sidecar, plant_values)
 
 
-def run_case(case: Case) -> CaseData:
-    """Run a suite case (the engine's task): :func:`run_scenario` with the case's scenario record."""
-    return run_scenario(case.name, case.scenario, case.verify, scenario_record(case), case.in_process)
+def run_case(case: Case, shipped: list | None = None) -> CaseData:
+    """Run a suite case (the engine's task): :func:`run_scenario` with the case's scenario record.
+
+    ``shipped``: the case's files as sent to a cluster worker (``[(Bundle, {name: bytes}), ...]``,
+    :mod:`smcilc.cosim.regress.shipping`); they are stored in (or found in) this worker's cache and the case
+    runs on them.  A file that arrives corrupted makes the case an error of kind ``shipping``.
+    """
+    scenario = case.scenario
+    if shipped is not None:
+        from smcilc.cosim.regress.shipping import ShippingError, localize, receive, shipped_plant
+
+        named = {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash}
+        try:
+            folders = {bundle.role: receive(bundle, contents)[0] for bundle, contents in shipped}
+            scenario = localize(scenario, folders)
+            case = dataclasses.replace(case, scenario=scenario)  # the same identity, read from the copies
+            scenario = shipped_plant(scenario, folders)
+        except ShippingError as exc:
+            return error_data(case.name, named, "shipping", str(exc))
+        except (SpecError, BuildError) as exc:
+            return error_data(case.name, named, "build", str(exc).splitlines()[0])
+    return run_scenario(case.name, scenario, case.verify, scenario_record(case), case.in_process)

@@ -10,6 +10,10 @@ direction of the change where one exists, so that improvements can be told from 
     shifted by a trial does.  Curves of different lengths (one campaign diverged) fail.
 ``learned input``
     ``max_t |u_K(t) - u_K^b(t)| <= u_rtol * (max u_K^b - min u_K^b)``, the input of the last trial.
+``plant response``
+    The plant fingerprint (:mod:`smcilc.cosim.regress.fingerprint`: identified Markov parameters, or a dense
+    H's column norms) within ``plant_rtol`` of its largest value; fails for a changed plant even where learning
+    compensates the change.
 ``gains``
     ``gamma`` and ``l`` within ``gains_rtol`` (relative to the larger magnitude); None only equals None.
 ``trials to 10 %`` / ``trials to 1 %``
@@ -18,6 +22,9 @@ direction of the change where one exists, so that improvements can be told from 
     The same checks with the same status each (``pass``, ``fail``, or a status the certificate names).
 ``scenario``
     The resolved scenario key by key; a different one makes the baseline stale (not compared).
+
+A comparison with a tolerance also reports its ``share``: the deviation over the deviation allowed (1 is the
+edge of the tolerance), which the HTML history draws as the drift.
 
 Expectations hold without a baseline: ``converge_to`` (RMS at or below that fraction of the initial RMS
 within the scenario's trials), ``certificate`` (``pass``, ``fail`` or ``any``) and ``max_final_rms``.
@@ -31,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from smcilc.cosim.regress.baseline import CaseData
+from smcilc.cosim.regress.fingerprint import plant_deviation
 
 CERTIFICATE_EXPECTATIONS = ("pass", "fail", "any")
 VERDICTS = ("pass", "fail", "error", "new", "stale", "missing")
@@ -54,6 +62,9 @@ class Tolerances:
         Relative tolerance of gamma and l.
     trials_tol : int
         Allowed difference of the trials to 10 % and 1 % of the initial RMS.
+    plant_rtol : float
+        Plant fingerprint: allowed deviation of the identified Markov parameters (dense H: column norms)
+        relative to their largest magnitude (raised to the identification's noise threshold where larger).
     """
 
     rms_rtol: float = 0.02
@@ -62,6 +73,7 @@ class Tolerances:
     u_rtol: float = 0.01
     gains_rtol: float = 1e-3
     trials_tol: int = 1
+    plant_rtol: float = 1e-6
 
 
 @dataclass(frozen=True)
@@ -98,6 +110,8 @@ class Comparison:
         One line with the numbers (measured, allowed).
     direction : str or None
         ``better`` or ``worse`` when the change has a direction (RMS, trials, check statuses).
+    share : float or None
+        The deviation over the deviation allowed (comparisons with a tolerance; 1 is the edge).
     """
 
     name: str
@@ -105,6 +119,7 @@ class Comparison:
     passed: bool
     detail: str
     direction: str | None = None
+    share: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -120,8 +135,9 @@ class Verdict:
         One of :data:`VERDICTS`.
     comparisons : list of Comparison
     improved : bool
-        The case differs from its baseline only in ways that are better (lower RMS, fewer trials,
-        checks that now pass) and meets its expectations.
+        The case differs from its baseline only in its RMS curve and trial counts, each for the better,
+        while every other comparison (plant response, learned input, gains, certificate) passed and the
+        expectations hold.
     """
 
     verdict: str
@@ -131,6 +147,13 @@ class Verdict:
     @property
     def failures(self) -> list[Comparison]:
         return [c for c in self.comparisons if not c.passed]
+
+
+def _share(deviation: float, allowed: float) -> float:
+    """Deviation over the allowed deviation (0 for none, inf when nothing is allowed)."""
+    if deviation == 0:
+        return 0.0
+    return deviation / allowed if allowed > 0 else math.inf
 
 
 def _g(x: float | None) -> str:
@@ -152,11 +175,12 @@ def compare_rms(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> C
         return Comparison("rms tube", "baseline", False,
                           f"{cur.size} trials run, baseline {base.size} (a campaign stops when it diverges)",
                           direction)
+    share = float(np.max(np.abs(np.nan_to_num(dev, nan=np.inf)))) / max(limit, 1e-300) if n else 0.0
     if not bad.any():
         worst = int(np.argmax(np.abs(dev))) if n else 0
         return Comparison("rms tube", "baseline", True,
                           f"inside the tube: worst factor {math.exp(abs(dev[worst])) if n else 1.0:.6g} at trial "
-                          f"{worst} (allowed {1 + tol.rms_rtol:g}, floor {floor:.3g})")
+                          f"{worst} (allowed {1 + tol.rms_rtol:g}, floor {floor:.3g})", share=share)
     k = int(np.flatnonzero(bad)[np.argmax(np.abs(np.nan_to_num(dev[bad], nan=np.inf)))])
     outside = dev[bad]
     direction = "better" if np.all(outside < 0) else "worse" if np.all(outside > 0) else None
@@ -165,7 +189,7 @@ def compare_rms(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> C
                       f"{int(np.flatnonzero(bad)[0])}); "
                       f"worst at trial {k}: RMS {_g(float(cur[k]))} vs baseline {_g(float(base[k]))} "
                       f"(factor {math.exp(abs(dev[k])) if np.isfinite(dev[k]) else math.inf:.4g}, allowed "
-                      f"{1 + tol.rms_rtol:g})", direction)
+                      f"{1 + tol.rms_rtol:g})", direction, share)
 
 
 def compare_input(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> Comparison:
@@ -177,11 +201,13 @@ def compare_input(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) ->
     limit = tol.u_rtol * max(span, 1e-300)
     diff = np.abs(cur - base)
     worst = float(np.max(diff)) if diff.size else 0.0
-    ok = bool(worst <= limit) and bool(np.all(np.isfinite(cur) == np.isfinite(base)))
+    same_finite = bool(np.all(np.isfinite(cur) == np.isfinite(base)))
+    ok = bool(worst <= limit) and same_finite
+    share = worst / limit if same_finite and math.isfinite(worst) else math.inf
     t = int(np.argmax(diff)) if diff.size else 0
     return Comparison("learned input", "baseline", ok,
                       f"max |u - u_baseline| = {worst:.4g} at sample {t + 1} ({worst / max(span, 1e-300):.3g} of the "
-                      f"baseline's range {span:.4g}; allowed {tol.u_rtol:g})")
+                      f"baseline's range {span:.4g}; allowed {tol.u_rtol:g})", share=share)
 
 
 def compare_gains(current: dict, baseline: dict, tol: Tolerances) -> Comparison:
@@ -198,9 +224,12 @@ def compare_gains(current: dict, baseline: dict, tol: Tolerances) -> Comparison:
         worst = max(worst, rel)
         if not rel <= tol.gains_rtol:
             problems.append(f"{key} {c:.6g} vs baseline {b:.6g} (relative {rel:.3g})")
+    share = _share(worst, tol.gains_rtol)
     if problems:
-        return Comparison("gains", "baseline", False, "; ".join(problems) + f" (allowed {tol.gains_rtol:g})")
-    return Comparison("gains", "baseline", True, f"worst relative difference {worst:.3g} (allowed {tol.gains_rtol:g})")
+        return Comparison("gains", "baseline", False, "; ".join(problems) + f" (allowed {tol.gains_rtol:g})",
+                          share=share if share > 1 else math.inf)
+    return Comparison("gains", "baseline", True, f"worst relative difference {worst:.3g} (allowed {tol.gains_rtol:g})",
+                      share=share)
 
 
 def compare_trials(current: dict, baseline: dict, tol: Tolerances, key: str, label: str) -> Comparison:
@@ -214,7 +243,7 @@ def compare_trials(current: dict, baseline: dict, tol: Tolerances, key: str, lab
         return Comparison(name, "baseline", False, text, "worse" if c is None else "better")
     ok = abs(c - b) <= tol.trials_tol
     return Comparison(name, "baseline", ok, f"{c} vs baseline {b} (allowed ± {tol.trials_tol})",
-                      None if c == b else "better" if c < b else "worse")
+                      None if c == b else "better" if c < b else "worse", _share(abs(c - b), tol.trials_tol))
 
 
 def check_statuses(certificate: dict | None) -> dict[str, str]:
@@ -301,10 +330,22 @@ def compare_scenario(current: dict, baseline: dict) -> Comparison:
     return Comparison("scenario", "baseline", True, "same resolved scenario" + note)
 
 
+def compare_plant(current: CaseData, baseline: CaseData, tol: Tolerances) -> Comparison:
+    """The plant fingerprints of a case and its baseline (:func:`smcilc.cosim.regress.fingerprint.plant_deviation`)."""
+    passed, detail, share = plant_deviation(current.record.get("plant"), current.plant, baseline.record.get("plant"),
+                                            baseline.plant, tol.plant_rtol)
+    return Comparison("plant response", "baseline", passed, detail, share=share)
+
+
+#: Comparisons that may fail for the better and still leave a case ``improved``; every other one must pass.
+IMPROVABLE = ("rms tube", "trials to 10 %", "trials to 1 %")
+
+
 def compare_case(current: CaseData, baseline: CaseData, tol: Tolerances) -> list[Comparison]:
     """Every baseline comparison of a case."""
     cs, bs = current.record["summary"], baseline.record["summary"]
     return [
+        compare_plant(current, baseline, tol),
         compare_rms(current.rms, baseline.rms, tol),
         compare_input(current.u, baseline.u, tol),
         compare_gains(current.record["gains"], baseline.record["gains"], tol),
@@ -331,9 +372,5 @@ def judge(current: CaseData, baseline: CaseData | None, tol: Tolerances, expect:
     failed = [c for c in comparisons if not c.passed]
     if not failed:
         return Verdict("pass", comparisons)
-    directions = {c.direction for c in failed if c.name in ("rms tube", "trials to 10 %", "trials to 1 %",
-                                                            "certificate")}
-    untracked = {c.name for c in failed} - {"rms tube", "trials to 10 %", "trials to 1 %", "certificate",
-                                            "learned input", "gains"}
-    improved = not expectation_failed and not untracked and directions == {"better"}
+    improved = all(c.name in IMPROVABLE and c.direction == "better" for c in failed)
     return Verdict("fail", comparisons, improved)

@@ -12,13 +12,17 @@ Files written into ``--out`` (README, section "Regression suites"):
 ``timing.json``
     Engine, start time, wall time of the run and of every case, the worker that ran it, workers recycled.
 ``history.jsonl``
-    One JSON line per run (appended): start time, counts and per case the verdict and final RMS against
-    the baseline's, for the history in the HTML summary.
+    One JSON line per run (appended): its ``run_id`` (start time to the second, UTC, and a random suffix),
+    start time, counts and per case the verdict, the final RMS against the baseline's and the share of each
+    tolerance used (:attr:`Comparison.share`), for the history and drift in the HTML summary.
 
-Exit status (:func:`exit_status`): 3 if a case is an error, else 2 if a baseline is stale (made from a
-different resolved scenario), else 1 if a case failed, else 0.  With ``update_baseline`` the cases that ran
-without error are written into the baseline (and only those); their comparisons with the previous
-baseline are kept as information and they pass unless an expectation fails.
+Exit status (:func:`exit_status`): 3 if a case is an error (plant, build, worker, cluster, version skew), else
+1 if a case failed or its baseline is stale (made from a different resolved scenario: review it), else 0; a bad
+suite, baseline file or option is an :class:`InputError` before anything runs (2).  With ``update_baseline``
+``"changed"`` the cases whose verdict is not pass (fail, stale, new) are written into the baseline, with
+``"all"`` every case that ran without error; their comparisons with the previous baseline are kept as
+information and they pass unless an expectation fails.  A baseline inside an installed package is never
+written (give another folder as ``baseline``).
 """
 
 from __future__ import annotations
@@ -27,10 +31,14 @@ import dataclasses
 import datetime as dt
 import fnmatch
 import json
+import secrets
+import site
+import sysconfig
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from smcilc.cosim.errors import InputError
 from smcilc.cosim.regress.baseline import (
     BaselineError,
     CaseData,
@@ -43,12 +51,16 @@ from smcilc.cosim.regress.baseline import (
 from smcilc.cosim.regress.case import error_data, run_case, scenario_record
 from smcilc.cosim.regress.compare import Verdict, judge
 from smcilc.cosim.regress.engine import Engine, EngineConfig, TaskResult
+from smcilc.cosim.regress.shipping import case_bundles
 from smcilc.cosim.regress.suite import Case, Suite, SuiteError
 from smcilc.cosim.summary import format_table
+from smcilc.cosim.version import PACKAGE_ROOT
 from smcilc.fmus.atomic import write_text_atomic
 
 REGRESS_FILE, TIMING_FILE, HISTORY_FILE, CASES_DIR = "regress.json", "timing.json", "history.jsonl", "cases"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: comparisons carry their share of the tolerance, entries the plant fingerprint
+UPDATE_MODES = ("changed", "all")
+SHARE_CAP = 1e6  # shares stored in the history are capped here (an infinite share: nothing was allowed)
 
 
 @dataclass
@@ -103,11 +115,37 @@ def estimated_cost(case: Case, previous: dict) -> float:
 
 
 def exit_status(verdicts: list[str]) -> int:
-    """3 an error, 2 a stale baseline, 1 a failure, 0 otherwise (new and missing cases do not fail)."""
-    for verdict, status in (("error", 3), ("stale", 2), ("fail", 1)):
-        if verdict in verdicts:
-            return status
-    return 0
+    """3 an error, 1 a failure or a stale baseline (needs review), 0 otherwise (new and missing cases do not fail)."""
+    if "error" in verdicts:
+        return 3
+    return 1 if "fail" in verdicts or "stale" in verdicts else 0
+
+
+def installed_package(folder: Path) -> Path | None:
+    """The installed package or site-packages folder holding ``folder``, or None (a checkout or user folder).
+
+    Installed means under an interpreter's site-packages (``sysconfig`` purelib/platlib, ``site``), or under
+    the smcilc package itself when the package is not a source checkout (no ``.git`` beside it).
+    """
+    folder = folder.resolve()
+    roots = {Path(sysconfig.get_paths()[key]) for key in ("purelib", "platlib")}
+    roots |= {Path(p) for p in site.getsitepackages()} | {Path(site.getusersitepackages())}
+    if not (PACKAGE_ROOT / ".git").exists():
+        roots.add(PACKAGE_ROOT)
+    for root in sorted(roots):
+        root = root.resolve()
+        if folder == root or root in folder.parents:
+            return root
+    return None
+
+
+def check_update_target(folder: Path, given: bool) -> None:
+    """Refuse to write a baseline into an installed package unless the folder was given (``--baseline DIR``)."""
+    root = None if given else installed_package(folder)
+    if root is not None:
+        raise InputError(f"--update-baseline: the suite's baseline {folder} is inside the installed package "
+                         f"{root}; an update there is lost on reinstall and cannot be reviewed: give --baseline DIR "
+                         "to write it elsewhere")
 
 
 def _read_baselines(directory: Path, cases: list[Case]) -> dict[str, CaseData | None]:
@@ -150,7 +188,9 @@ def _case_entry(case: Case, data: CaseData, baseline: CaseData | None, verdict: 
         "gains": data.record.get("gains"),
         "baseline_gains": None if baseline is None else baseline.record.get("gains"),
         "certificate": None if certificate is None else {
-            "passed": certificate["passed"], "failed": [n for n, s in certificate["checks"].items() if s == "fail"]},
+            "passed": certificate["passed"], "failed_answers": certificate.get("failed_answers"),
+            "failed": [n for n, s in certificate["checks"].items() if s == "fail"]},
+        "plant": data.record.get("plant"),
         "fmu": sidecar.get("fmu"),
         "baseline_fmu_sha256": (base_sidecar.get("fmu") or {}).get("sha256"),
         "versions": sidecar.get("versions"),
@@ -174,19 +214,26 @@ def _read_history(path: Path) -> list[dict]:
     return lines
 
 
-def _history_entry(started: str, record: dict) -> dict:
+def run_id(started: dt.datetime) -> str:
+    """A run's identity in the history: its start to the second (UTC) and a random suffix."""
+    return f"{started.strftime('%Y%m%dT%H%M%SZ')}-{secrets.token_hex(3)}"
+
+
+def _history_entry(run: str, started: str, record: dict) -> dict:
     cases = {}
     for entry in record["cases"]:
         s, b = entry["summary"] or {}, entry["baseline_summary"] or {}
+        shares = {c["name"]: min(c["share"], SHARE_CAP) for c in entry["comparisons"] if c.get("share") is not None}
         cases[entry["name"]] = {"verdict": entry["verdict"], "improved": entry["improved"],
                                 "final_rms": s.get("final_rms"), "baseline_final_rms": b.get("final_rms"),
-                                "trials_to_1pct": s.get("trials_to_1pct")}
-    return {"started": started, "suite": record["suite"]["name"], "counts": record["counts"],
+                                "trials_to_1pct": s.get("trials_to_1pct"), "shares": shares}
+    return {"run_id": run, "started": started, "suite": record["suite"]["name"], "counts": record["counts"],
             "exit_status": record["exit_status"], "cases": cases}
 
 
 def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None, baseline: str | Path | None = None,
-              update_baseline: bool = False, patterns: list[str] | None = None, in_process: bool = False) -> RegressRun:
+              update_baseline: str | None = None, patterns: list[str] | None = None,
+              in_process: bool = False) -> RegressRun:
     """Run (a selection of) a suite and compare every case with its baseline.
 
     Parameters
@@ -198,8 +245,9 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         Serial, local cluster or an existing cluster.
     baseline : path, optional
         Baseline folder; default: the suite's.
-    update_baseline : bool
-        Write the cases that ran without error into the baseline.
+    update_baseline : {None, "changed", "all"}
+        Write into the baseline the cases whose verdict is not pass (``changed``: fail, stale, new) or every
+        case that ran without error (``all``).
     patterns : list of str, optional
         Glob patterns of case names to run.
     in_process : bool
@@ -207,12 +255,17 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
 
     Raises
     ------
-    SuiteError, BaselineError
-        Before anything runs, for a bad selection or an unreadable baseline.
+    SuiteError, BaselineError, InputError
+        Before anything runs, for a bad selection, an unreadable baseline, an unknown update mode or an
+        update of a baseline inside an installed package.
     """
     out = Path(out)
     engine = engine or EngineConfig()
+    if update_baseline not in (None, *UPDATE_MODES):
+        raise InputError(f"--update-baseline: expected one of {', '.join(UPDATE_MODES)}, found {update_baseline!r}")
     base_dir = Path(baseline).resolve() if baseline is not None else suite.baseline
+    if update_baseline:
+        check_update_target(base_dir, baseline is not None)
     cases = [dataclasses.replace(c, in_process=in_process) for c in select_cases(suite, patterns)]
     baselines = _read_baselines(base_dir, cases)
     previous = {}
@@ -221,7 +274,8 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
             previous = json.loads((out / TIMING_FILE).read_text(encoding="utf-8")).get("cases", {})
         except ValueError:
             previous = {}
-    started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    now = dt.datetime.now(dt.timezone.utc)
+    started, run = now.isoformat(timespec="seconds"), run_id(now)
     start = time.perf_counter()
     counts: dict[str, int] = {}
 
@@ -230,15 +284,16 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         counts["ok" if ok else "error"] = counts.get("ok" if ok else "error", 0) + 1
         return ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
 
+    shipped = [case_bundles(c.scenario) for c in cases] if engine.workers or engine.scheduler else None
     with Engine(engine) as eng:
         results = eng.map(run_case, cases, [c.name for c in cases], [estimated_cost(c, previous) for c in cases],
-                          label=f"regress {suite.name}", postfix=postfix)
-        recycled = eng.recycled
+                          label=f"regress {suite.name}", postfix=postfix, shipped=shipped)
+        recycled, events = eng.recycled, list(eng.events)
     wall = time.perf_counter() - start
 
     entries, pairs, timing_cases = [], {}, {}
     for case, result in zip(cases, results, strict=True):
-        data = result.value if result.lost is None else error_data(case.name, scenario_record(case), "worker_lost",
+        data = result.value if result.lost is None else error_data(case.name, scenario_record(case), result.kind,
                                                                    result.lost)
         old = baselines[case.name]
         write_case(out / CASES_DIR / case.name, data)
@@ -247,14 +302,14 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         else:
             verdict = judge(data, old, case.tolerances, case.expectations)
             was = None
-            if update_baseline:
+            if update_baseline == "all" or (update_baseline and verdict.verdict != "pass"):
                 was = verdict.verdict
                 expectation_failed = any(not c.passed and c.kind == "expectation" for c in verdict.comparisons)
                 verdict = dataclasses.replace(verdict, verdict="fail" if expectation_failed else "pass")
                 write_case(base_dir / case.name, data)
             if old is not None:
                 pairs[case.name] = (data, old)
-        entries.append(_case_entry(case, data, old, verdict, update_baseline and data.ok, was))
+        entries.append(_case_entry(case, data, old, verdict, was is not None, was))
         timing_cases[case.name] = {"wall_time_s": result.wall_time_s, "worker": result.worker}
 
     missing = [] if patterns else sorted(set(baseline_cases(base_dir)) - {c.name for c in suite.cases})
@@ -268,18 +323,19 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         "baseline": str(base_dir),
         "selection": patterns or None,
         "update_baseline": update_baseline,
+        "baseline_rewritten": [e["name"] for e in entries if e["baseline_updated"]],
         "counts": tally,
         "improved": [e["name"] for e in entries if e["improved"]],
         "exit_status": exit_status(verdicts),
         "cases": entries,
         "missing": missing,
     }
-    timing = {"engine": engine.describe(), "started": started, "wall_time_s": wall, "workers_recycled": recycled,
-              "cases": timing_cases}
+    timing = {"run_id": run, "engine": engine.describe(), "started": started, "wall_time_s": wall,
+              "workers_recycled": recycled, "cluster_events": events, "cases": timing_cases}
     write_text_atomic(out / REGRESS_FILE, dumps(record))
     write_text_atomic(out / TIMING_FILE, dumps(timing))
     history = _read_history(out / HISTORY_FILE)
-    line = _history_entry(started, record)
+    line = _history_entry(run, started, record)
     with open(out / HISTORY_FILE, "a", encoding="utf-8") as fh:
         fh.write(json.dumps(clean_json(line), allow_nan=False) + "\n")
     return RegressRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
@@ -306,5 +362,7 @@ def summary_table(run: RegressRun) -> str:
     rows += [[name, "missing", "-", "-", "-", "-", "baseline only"] for name in record["missing"]]
     table = format_table(["case", "verdict", "final RMS", "baseline", "to 1 %", "time", "what changed"], rows)
     counts = ", ".join(f"{n} {k}" for k, n in record["counts"].items())
+    events = run.timing.get("cluster_events") or []
+    cluster = f"\ncluster: {'; '.join(events)}" if events else ""
     return (f"{table}\n\n{record['suite']['name']}: {counts} in {run.timing['wall_time_s']:.1f} s "
-            f"({run.timing['engine']}); exit status {record['exit_status']}")
+            f"({run.timing['engine']}); exit status {record['exit_status']}{cluster}")

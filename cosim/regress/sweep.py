@@ -237,7 +237,7 @@ def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: Eng
     with Engine(engine) as eng:
         results = eng.map(run_point, points, [f"point-{p.index}" for p in points], label="sweep")
     data = [r.value if r.lost is None else CaseData(f"point-{p.index}", {"status": "error", "error": {
-        "kind": "worker_lost", "message": r.lost}}) for p, r in zip(points, results, strict=True)]
+        "kind": r.kind, "message": r.lost}}) for p, r in zip(points, results, strict=True)]
     rows = [_row(p, d) for p, d in zip(points, data, strict=True)]
     diverged = sum(1 for r in rows if r["diverged"])
     errors = sum(1 for r in rows if r["error"])
