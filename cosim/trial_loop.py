@@ -22,6 +22,7 @@ from smcilc.cosim.checkpoint import CampaignState
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant
+from smcilc.cosim.ilc.amplitude import InputRange
 from smcilc.cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
 from smcilc.cosim.ilc.laws import IlcLaw
 from smcilc.cosim.ilc.lifted import LiftedOperator, energy, rms
@@ -38,19 +39,25 @@ DIVERGED = 1e6  # a campaign stops when RMS(e_k) exceeds this multiple of RMS(e_
 def identify_plant(scenario: Scenario, plant: FmuInstance | WorkerPlant) -> Identification:
     """Identify the scenario's plant (relative degree, H, checks) at its amplitude, seed and solver tolerance.
 
+    The amplitude is the scenario's, or chosen from the input's declared scale (``"auto"``); the solver
+    tolerance counts only for model exchange (the tool integrates; a co-simulation FMU's own solver shows in
+    the measured noise floor).
+
     Raises
     ------
     InputError
-        Naming the output and the input when the output does not respond to the input.
+        Naming the output and the input when the output does not respond to the input (or is constant), with
+        what was tried and what to try next.
     """
     cfg, info = scenario.plant, plant.info()
     try:
         return identify(plant, scenario.horizon, cfg.identification_amplitude, seed=scenario.seed,
-                        structure=cfg.lifted_model, tolerance=info.tolerance, declared_feedthrough=info.feedthrough)
+                        structure=cfg.lifted_model, tolerance=info.tolerance if info.kind == "me" else None,
+                        declared_feedthrough=info.feedthrough,
+                        input_range=InputRange.from_mapping(info.input_attributes))
     except NoResponseError as exc:
-        raise InputError(f"{scenario.path}: key 'plant.output': output {info.output!r} does not respond to input "
-                         f"{info.input!r}: {exc}; choose an output that depends on this input (or a longer "
-                         "horizon)") from None
+        raise InputError(f"{scenario.path}: key 'plant.output': output {info.output!r}, input {info.input!r}: "
+                         f"{exc}") from None
 
 
 def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -66,6 +73,10 @@ def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[
             y_d = expression_reference(ref.expression, t)
         except InputError as exc:
             raise InputError(f"{scenario.path}: key 'reference.expression': {exc}") from None
+    elif ref.kind == "result":
+        from smcilc.cosim.result_file import result_reference
+
+        y_d = result_reference(ref.file, ref.variable, t, plant.start_time, plant.step_size, ref.resample, ref.window)
     else:
         y_d = csv_column(ref.csv, ref.column)
         if y_d.size != n:
