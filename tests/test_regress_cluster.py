@@ -62,7 +62,7 @@ def test_a_shipped_case_runs_where_the_clients_files_are_not(tmp_path, plants, m
     suite = load_suite(shipping_suite(folder, plants["a"]))
     local = [run_case(case) for case in suite.cases]
     shipped = [_shipped(case) for case in suite.cases]
-    assert [b.role for b, _ in shipped[0]] == ["scenario", "fmu", "reference"]
+    assert [b.role for b, _ in shipped[0]] == ["scenario", "fmu", "reference.csv"]
     assert [b.role for b, _ in shipped[1]] == ["scenario", "spec"]
     folder.rename(tmp_path / "moved")  # nothing of the client's is at its path any more
     remote = [run_case(case, s) for case, s in zip(suite.cases, shipped, strict=True)]

@@ -4,7 +4,8 @@ A worker of an external cluster (``--scheduler``) may run on a machine that does
 The client therefore sends, with the tasks, the content of every file a campaign reads:
 
 - the scenario file (its sha256 goes into the certificate);
-- a user FMU (``plant.fmu``) and the CSV inputs (``reference.csv``, ``disturbance.csv``);
+- a user FMU (``plant.fmu``) and every input file (:meth:`~smcilc.cosim.scenario.Scenario.input_files`: CSV
+  references and disturbances, parameter sets, result files);
 - for a bundled plant, its spec (the TOML and its C right-hand side): the worker builds the FMU from the
   client's spec, in its own FMU cache, so both sides run the same plant definition.
 
@@ -50,7 +51,8 @@ class Bundle:
     Attributes
     ----------
     role : str
-        What the files are for: ``scenario``, ``fmu``, ``reference``, ``disturbance`` or ``spec``.
+        What the files are for: ``scenario``, ``fmu``, ``spec`` or the scenario key of an input file
+        (``reference.csv``, ``plant.parameters``, ...).
     files : tuple of (name, sha256, source path)
         The files, by their name in the folder.
     """
@@ -85,10 +87,8 @@ def case_bundles(scenario: Scenario) -> list[Bundle]:
         bundles.append(_bundle("spec", [toml, *([toml.parent / rhs] if isinstance(rhs, str) else [])]))
     else:
         bundles.append(_bundle("fmu", [Path(plant.fmu)]))
-    for role in ("reference", "disturbance"):
-        csv = getattr(scenario, role).csv
-        if csv:
-            bundles.append(_bundle(role, [Path(csv)]))
+    for key, name in scenario.input_files().items():  # CSV inputs, parameter sets, result files
+        bundles.append(_bundle(key, [Path(name)]))
     return bundles
 
 
@@ -155,10 +155,11 @@ def localize(scenario: Scenario, folders: dict[str, Path]) -> Scenario:
         changes["path"] = str(folders["scenario"] / Path(scenario.path).name)
     if "fmu" in folders and scenario.plant.fmu:
         changes["plant"] = dataclasses.replace(scenario.plant, fmu=str(folders["fmu"] / Path(scenario.plant.fmu).name))
-    for role in ("reference", "disturbance"):
-        section = getattr(scenario, role)
-        if role in folders and section.csv:
-            changes[role] = dataclasses.replace(section, csv=str(folders[role] / Path(section.csv).name))
+    for key, name in scenario.input_files().items():
+        if key in folders:
+            section, field = key.split(".")
+            base = changes.get(section, getattr(scenario, section))
+            changes[section] = dataclasses.replace(base, **{field: str(folders[key] / Path(name).name)})
     return scenario.replace(**changes)
 
 
