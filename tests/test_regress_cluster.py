@@ -6,8 +6,11 @@ The default suite uses in-process runs and a LocalCluster; the end-to-end runs o
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
+import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -24,7 +27,9 @@ from smcilc.cosim.cli import main
 from smcilc.cosim.regress.case import run_case
 from smcilc.cosim.regress.engine import ExternalCluster
 from smcilc.cosim.regress.shipping import ShippingError, case_bundles, receive
+from smcilc.cosim.regress.skew import expectation, skew
 from smcilc.cosim.regress.suite import load_suite
+from smcilc.cosim.version import code_version
 
 REFERENCE = "sample,y_d\n" + "".join(f"{k},{0.1 * (k % 7)!r}\n" for k in range(25))
 
@@ -214,3 +219,49 @@ def test_external_cluster_needs_no_shared_path_and_survives_losing_its_scheduler
     assert cases["slow"]["error"]["kind"] == "cluster" and cases["slow"]["error"]["message"].startswith(
         "scheduler lost at ")
     assert (out / "index.html").is_file() and list(JUnitXml.fromfile(str(out / "junit.xml")))
+
+
+def test_version_skew_names_what_differs(tmp_path, plants):
+    """A real case's record of what ran matches the client; each kind of difference fed to the check is named."""
+    suite = load_suite(shipping_suite(tmp_path / "suite", plants["a"]))
+    user, bundled = suite.cases
+    data = run_case(bundled)
+    expected = expectation(bundled.scenario, bundled.scenario_hash)
+    assert data.sidecar["ran"]["code"] == code_version() and skew(expected, data.sidecar) == []
+    assert expected["fmu_file"] == data.sidecar["fmu"]["file"]  # the client knows the name its spec builds
+    old = {**data.sidecar, "ran": {**data.sidecar["ran"], "code": {"version": "0.0.9", "commit": "0123abcd"}}}
+    [message] = skew(expected, old)
+    assert message.startswith("the worker ran smcilc 0.0.9 (commit 0123abcd), this client runs smcilc ")
+    abbreviated = {**code_version(), "commit": (code_version()["commit"] or "")[:9] or None}
+    assert skew(expected, {**data.sidecar, "ran": {**data.sidecar["ran"], "code": abbreviated}}) == []
+    other_plant = {**data.sidecar, "fmu": {**data.sidecar["fmu"], "file": "injection_molding-fmi2-000000000000.fmu"}}
+    assert "bundled plant: the worker ran injection_molding-fmi2-000000000000.fmu" in skew(expected, other_plant)[0]
+    other_scenario = {**data.sidecar, "ran": {**data.sidecar["ran"], "scenario_hash": "f" * 64}}
+    assert "scenario identity ffffffffffffffff on the worker" in skew(expected, other_scenario)[0]
+    user_expected = expectation(user.scenario, user.scenario_hash)
+    assert user_expected["fmu_sha256"] == hashlib.sha256(plants["a"].read_bytes()).hexdigest()
+    changed_fmu = {**data.sidecar, "ran": {**data.sidecar["ran"], "scenario_hash": user.scenario_hash},
+                   "fmu": {"file": "plant.fmu", "sha256": "0" * 64}}
+    assert skew(user_expected, changed_fmu) == ["FMU plant.fmu: the worker ran sha256 0000000000000000, this "
+                                                f"client's is {user_expected['fmu_sha256'][:16]}"]
+
+
+@pytest.mark.nightly  # a second external cluster, on another installation of the code
+def test_workers_on_other_code_make_every_case_a_skew_error(tmp_path, plants):
+    """Workers import a copy of the package installed at another commit: no case passes silently."""
+    from smcilc.cosim.version import PACKAGE_ROOT
+
+    site = tmp_path / "site"
+    shutil.copytree(PACKAGE_ROOT, site / "smcilc", ignore=shutil.ignore_patterns(
+        ".git", ".venv", "tests", "results", "benchmarks", "*.egg-info", "__pycache__", "build"))
+    probe = subprocess.run([sys.executable, "-c", "from smcilc.cosim.version import code_version as v; print(v())"],
+                           capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(site)})
+    assert probe.returncode == 0 and str(code_version()["commit"]) not in probe.stdout
+    suite = shipping_suite(tmp_path / "suite", plants["a"])
+    with ExternalCluster(tmp_path / "cluster", env={"PYTHONPATH": str(site)}) as cluster:
+        done = subprocess.run([sys.executable, "-m", "smcilc", "regress", str(suite), "--quiet", "--out",
+                               str(tmp_path / "out"), "--scheduler", cluster.address], capture_output=True, text=True)
+    assert done.returncode == 3, done.stderr
+    cases = json.loads((tmp_path / "out" / "regress.json").read_text())["cases"]
+    assert all(c["verdict"] == "error" and c["error"]["kind"] == "skew" for c in cases)
+    assert all(c["error"]["message"].startswith("version skew: the worker ran smcilc ") for c in cases)

@@ -19,7 +19,8 @@ from smcilc.cosim.campaign import CampaignResult, run_campaign
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.regress.baseline import CaseData
 from smcilc.cosim.regress.fingerprint import plant_fingerprint
-from smcilc.cosim.regress.suite import Case, scenario_fingerprint
+from smcilc.cosim.regress.skew import provenance
+from smcilc.cosim.regress.suite import Case, scenario_fingerprint, scenario_hash
 from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.build import BuildError
 from smcilc.fmus.spec import SpecError
@@ -95,7 +96,8 @@ def run_case(case: Case, shipped: list | None = None) -> CaseData:
 
     ``shipped``: the case's files as sent to a cluster worker (``[(Bundle, {name: bytes}), ...]``,
     :mod:`smcilc.cosim.regress.shipping`); they are stored in (or found in) this worker's cache and the case
-    runs on them.  A file that arrives corrupted makes the case an error of kind ``shipping``.
+    runs on them.  A file that arrives corrupted makes the case an error of kind ``shipping``.  The sidecar of
+    a case that ran records what ran (``ran``: the code and the scenario identity as resolved here).
     """
     scenario = case.scenario
     if shipped is not None:
@@ -111,4 +113,8 @@ def run_case(case: Case, shipped: list | None = None) -> CaseData:
             return error_data(case.name, named, "shipping", str(exc))
         except (SpecError, BuildError) as exc:
             return error_data(case.name, named, "build", str(exc).splitlines()[0])
-    return run_scenario(case.name, scenario, case.verify, scenario_record(case), case.in_process)
+    record = scenario_record(case)
+    data = run_scenario(case.name, scenario, case.verify, record, case.in_process)
+    if data.ok:  # what ran here, for the client's skew check (smcilc.cosim.regress.skew)
+        data.sidecar["ran"] = provenance(scenario_hash(record["resolved"]))
+    return data

@@ -460,17 +460,18 @@ class ExternalCluster:
     """A real ``dask scheduler`` and ``n`` single-threaded ``dask worker`` processes, as on separate machines.
 
     Everything listens on 127.0.0.1 only.  Each worker runs in its own folder under ``root`` (working
-    directory, Dask local directory) with its own FMU cache (``SMCILC_FMU_DIR``).  Starting is bounded by
-    ``timeout``; :meth:`stop` ends every process started (SIGTERM, then SIGKILL).
+    directory, Dask local directory) with its own FMU cache (``SMCILC_FMU_DIR``); ``env`` adds variables for
+    every process (e.g. ``PYTHONPATH`` of another installation).  Starting is bounded by ``timeout``;
+    :meth:`stop` ends every process started (SIGTERM, then SIGKILL).
     """
 
-    def __init__(self, root: Path, n: int = 2, timeout: float = 90.0) -> None:
+    def __init__(self, root: Path, n: int = 2, timeout: float = 90.0, env: dict | None = None) -> None:
         dask_cli = str(Path(sys.executable).parent / "dask")
         self.root, self.processes = Path(root), []
         self.root.mkdir(parents=True, exist_ok=True)
         self.worker_dirs = [self.root / f"worker{k}" for k in range(n)]
         scheduler_file = self.root / "scheduler.json"
-        env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+        env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False", **(env or {})}
         start = time.perf_counter()
         with (self.root / "scheduler.log").open("w") as log:
             self.scheduler = subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", "0",

@@ -16,6 +16,9 @@ Files written into ``--out`` (README, section "Regression suites"):
     start time, counts and per case the verdict, the final RMS against the baseline's and the share of each
     tolerance used (:attr:`Comparison.share`), for the history and drift in the HTML summary.
 
+Every result is checked for version skew (:mod:`smcilc.cosim.regress.skew`: the code, FMU and scenario identity
+the worker ran against the client's); a mismatch makes the case an error of kind ``skew``.
+
 Exit status (:func:`exit_status`): 3 if a case is an error (plant, build, worker, cluster, version skew), else
 1 if a case failed or its baseline is stale (made from a different resolved scenario: review it), else 0; a bad
 suite, baseline file or option is an :class:`InputError` before anything runs (2).  With ``update_baseline``
@@ -52,6 +55,7 @@ from smcilc.cosim.regress.case import error_data, run_case, scenario_record
 from smcilc.cosim.regress.compare import Verdict, judge
 from smcilc.cosim.regress.engine import Engine, EngineConfig, TaskResult
 from smcilc.cosim.regress.shipping import case_bundles
+from smcilc.cosim.regress.skew import expectation, skew
 from smcilc.cosim.regress.suite import Case, Suite, SuiteError
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.version import PACKAGE_ROOT
@@ -295,6 +299,9 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     for case, result in zip(cases, results, strict=True):
         data = result.value if result.lost is None else error_data(case.name, scenario_record(case), result.kind,
                                                                    result.lost)
+        differs = skew(expectation(case.scenario, case.scenario_hash), data.sidecar) if data.ok else []
+        if differs:
+            data = error_data(case.name, data.record["scenario"], "skew", "version skew: " + "; ".join(differs))
         old = baselines[case.name]
         write_case(out / CASES_DIR / case.name, data)
         if not data.ok:
