@@ -22,14 +22,16 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 # The nightly regression: both bundled suites on 2 Dask workers (JUnit + HTML under results/nightly/), then the
-# pytest nightly marker; fails if either fails (exit status of `smcilc regress`: 1 fail, 2 stale baseline, 3 error).
+# pytest nightly marker (the external-cluster tests among them); fails if either fails (exit status of `smcilc regress`:
+# 1 fail or stale baseline, 2 bad suite/baseline/option, 3 error: plant, worker, cluster, version skew).
 nightly: $(STAMP)
 	$(BIN)/smcilc regress nightly --workers 2 --out results/nightly; s1=$$?; \
 	$(BIN)/smcilc regress paper --workers 2 --out results/nightly/paper; s2=$$?; \
 	$(BIN)/python -m pytest -q -m nightly; s3=$$?; \
 	test $$s1 -eq 0 -a $$s2 -eq 0 -a $$s3 -eq 0
 
-# Refresh the bundled baselines after an intended change; review with `git diff cosim/suites/baselines`.
+# Refresh the bundled baselines after an intended change: rewrites the cases that did not pass (use
+# `--update-baseline=all` by hand to rewrite every case); review with `git diff cosim/suites/baselines`.
 baselines: $(STAMP)
 	$(BIN)/smcilc regress nightly --workers 2 --update-baseline --out results/nightly
 	$(BIN)/smcilc regress paper --workers 2 --update-baseline --out results/nightly/paper

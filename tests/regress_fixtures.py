@@ -117,3 +117,12 @@ def write_suite(folder: Path, body: str, plant: Path | None = None) -> Path:
     path = folder / "suite.toml"
     path.write_text(textwrap.dedent(body))
     return path
+
+
+def installed_copy(site: Path) -> Path:
+    """A copy of this package as a wheel installs it (``site/smcilc``, no git checkout): ``PYTHONPATH=site``."""
+    from smcilc.cosim.version import PACKAGE_ROOT
+
+    shutil.copytree(PACKAGE_ROOT, site / "smcilc", ignore=shutil.ignore_patterns(
+        ".git", ".venv", "tests", "results", "benchmarks", "*.egg-info", "__pycache__", "build"))
+    return site

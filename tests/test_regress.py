@@ -14,7 +14,7 @@ from pathlib import Path
 import dask
 import pytest
 from distributed import LocalCluster
-from regress_fixtures import P, build_test_plants, write_scenario, write_suite
+from regress_fixtures import P, build_test_plants, installed_copy, write_scenario, write_suite
 
 from smcilc.cosim.cli import main
 
@@ -135,9 +135,7 @@ def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path, capsys)
     from smcilc.cosim.regress.run import installed_package
     from smcilc.cosim.version import PACKAGE_ROOT
 
-    site = tmp_path / "site"
-    shutil.copytree(PACKAGE_ROOT, site / "smcilc", ignore=shutil.ignore_patterns(
-        ".git", ".venv", "tests", "results", "benchmarks", "*.egg-info", "__pycache__", "build"))
+    site = installed_copy(tmp_path / "site")
     before = {p: p.read_bytes() for p in (site / "smcilc" / "cosim" / "suites" / "baselines").rglob("*.json")}
     command = [sys.executable, "-m", "smcilc", "regress", "nightly", "--cases", "injection_nominal_p-fmi2", "--quiet",
                "--out", str(tmp_path / "out"), "--update-baseline"]

@@ -10,7 +10,6 @@ import hashlib
 import json
 import logging
 import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -21,7 +20,7 @@ import pytest
 from distributed import Client, LocalCluster
 from hostile import scenario_text
 from junitparser import Error, JUnitXml
-from regress_fixtures import build_test_plants, write_scenario, write_suite
+from regress_fixtures import build_test_plants, installed_copy, write_scenario, write_suite
 
 from smcilc.cosim.cli import main
 from smcilc.cosim.regress.case import run_case
@@ -249,11 +248,7 @@ def test_version_skew_names_what_differs(tmp_path, plants):
 @pytest.mark.nightly  # a second external cluster, on another installation of the code
 def test_workers_on_other_code_make_every_case_a_skew_error(tmp_path, plants):
     """Workers import a copy of the package installed at another commit: no case passes silently."""
-    from smcilc.cosim.version import PACKAGE_ROOT
-
-    site = tmp_path / "site"
-    shutil.copytree(PACKAGE_ROOT, site / "smcilc", ignore=shutil.ignore_patterns(
-        ".git", ".venv", "tests", "results", "benchmarks", "*.egg-info", "__pycache__", "build"))
+    site = installed_copy(tmp_path / "site")
     probe = subprocess.run([sys.executable, "-c", "from smcilc.cosim.version import code_version as v; print(v())"],
                            capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(site)})
     assert probe.returncode == 0 and str(code_version()["commit"]) not in probe.stdout
