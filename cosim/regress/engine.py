@@ -479,12 +479,15 @@ class ExternalCluster:
                                               cwd=self.root, env=env, stdout=log, stderr=subprocess.STDOUT)
         self.processes.append(self.scheduler)
         deadline = time.monotonic() + timeout
-        while not scheduler_file.is_file():
+        self.address = None
+        while self.address is None:  # the scheduler writes its file in place: read until it is whole
             if time.monotonic() > deadline or self.scheduler.poll() is not None:
                 self.stop()
                 raise RuntimeError(f"dask scheduler did not start: {(self.root / 'scheduler.log').read_text()[-500:]}")
-            time.sleep(0.05)
-        self.address = json.loads(scheduler_file.read_text(encoding="utf-8"))["address"]
+            try:
+                self.address = json.loads(scheduler_file.read_text(encoding="utf-8"))["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.05)
         for folder in self.worker_dirs:
             folder.mkdir(exist_ok=True)
             with (folder / "worker.log").open("w") as log:
