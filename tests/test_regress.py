@@ -125,33 +125,33 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert "baseline: 1 of 3 case(s) rewritten (cases whose verdict was not pass)" in capsys.readouterr().out
     assert verdicts(out)[1]["baseline_rewritten"] == ["plant_p"]
     assert {p.name: p.read_bytes() for p in (baseline / "bundled_injection").iterdir()} == passing
-    assert regress(suite, out, "--update-baseline=all") == 0
-    assert verdicts(out)[1]["baseline_rewritten"] == ["plant_smc", "plant_p", "bundled_injection"]
-    assert "3 of 3 case(s) rewritten (every case that ran)" in capsys.readouterr().out
 
 
-def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path, capsys):
+def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path):
     """A copy of the package outside a checkout (as a wheel installs it): its bundled baseline is not written."""
+    import sysconfig
+
     from smcilc.cosim.regress.run import installed_package
     from smcilc.cosim.version import PACKAGE_ROOT
 
     site = installed_copy(tmp_path / "site")
-    before = {p: p.read_bytes() for p in (site / "smcilc" / "cosim" / "suites" / "baselines").rglob("*.json")}
-    command = [sys.executable, "-m", "smcilc", "regress", "nightly", "--cases", "injection_nominal_p-fmi2", "--quiet",
-               "--out", str(tmp_path / "out"), "--update-baseline"]
+    suites = site / "smcilc" / "cosim" / "suites"
+    (suites / "tiny.toml").write_text('[[case]]\nscenario = "injection_nominal_p"\n'
+                                      'set = { trials = 2, horizon = 10 }\n')
+    command = [sys.executable, "-m", "smcilc", "regress", "tiny", "--quiet", "--out", str(tmp_path / "out"),
+               "--update-baseline=all"]
     env = {**os.environ, "PYTHONPATH": str(site)}
     refused = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path)
     assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
     assert "inside the installed package" in refused.stderr and "--baseline DIR" in refused.stderr
-    assert not (tmp_path / "out").exists()
+    assert not (tmp_path / "out").exists() and not (suites / "baselines" / "tiny").exists()
     written = subprocess.run([*command, "--baseline", str(tmp_path / "mine")], capture_output=True, text=True,
                              env=env, cwd=tmp_path)
     assert written.returncode == 0, written.stderr
-    assert (tmp_path / "mine" / "injection_nominal_p-fmi2" / "plant.csv").is_file()
-    assert {p: p.read_bytes() for p in before} == before
+    assert "1 of 1 case(s) rewritten (every case that ran)" in written.stdout
+    assert (tmp_path / "mine" / "injection_nominal_p" / "plant.csv").is_file()
+    assert not (suites / "baselines" / "tiny").exists()
     assert installed_package(PACKAGE_ROOT / "cosim" / "suites" / "baselines") is None  # this checkout: allowed
-    import sysconfig
-
     purelib = Path(sysconfig.get_paths()["purelib"])
     assert installed_package(purelib / "smcilc" / "cosim") == purelib.resolve()
 
