@@ -193,6 +193,13 @@ def test_external_cluster_needs_no_shared_path_and_survives_losing_its_scheduler
     caches = [d / "fmus" / "shipped" for d in external_cluster.worker_dirs]
     assert any(c.is_dir() and any(c.glob("*/plant.fmu")) for c in caches)  # the FMU came by content
     assert any(c.is_dir() and any(c.glob("*/injection_molding.toml")) for c in caches)  # the spec as well
+    sweep = [sys.executable, "-m", "smcilc", "sweep", str(tmp_path / "suite" / "user.toml"), "--quiet",
+             "--set", "law.alpha=0.4,0.6"]
+    swept = [subprocess.run([*sweep, "--out", str(tmp_path / name), *extra], capture_output=True, text=True)
+             for name, extra in (("sweep_serial", ()), ("sweep_remote", ("--scheduler", external_cluster.address)))]
+    assert [p.returncode for p in swept] == [0, 0], swept[1].stderr
+    csvs = [(tmp_path / name / "sweep.csv").read_bytes() for name in ("sweep_serial", "sweep_remote")]
+    assert csvs[0] == csvs[1]  # a sweep ships its files too
 
     loss = loss_suite(tmp_path / "loss", faulty_fmu, plants["a"])
     for folder in external_cluster.worker_dirs:

@@ -101,14 +101,12 @@ def run_case(case: Case, shipped: list | None = None) -> CaseData:
     """
     scenario = case.scenario
     if shipped is not None:
-        from smcilc.cosim.regress.shipping import ShippingError, localize, receive, shipped_plant
+        from smcilc.cosim.regress.shipping import ShippingError, materialize
 
         named = {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash}
         try:
-            folders = {bundle.role: receive(bundle, contents)[0] for bundle, contents in shipped}
-            scenario = localize(scenario, folders)
-            case = dataclasses.replace(case, scenario=scenario)  # the same identity, read from the copies
-            scenario = shipped_plant(scenario, folders)
+            localized, scenario = materialize(scenario, shipped)
+            case = dataclasses.replace(case, scenario=localized)  # the same identity, read from the copies
         except ShippingError as exc:
             return error_data(case.name, named, "shipping", str(exc))
         except (SpecError, BuildError) as exc:

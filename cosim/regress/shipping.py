@@ -34,8 +34,8 @@ from smcilc.fmus.atomic import write_text_atomic
 from smcilc.fmus.build import default_fmu_dir
 from smcilc.fmus.spec import bundled_spec_paths
 
-__all__ = ["SHIPPED_DIR", "Bundle", "ShippingError", "case_bundles", "is_cached", "localize", "receive",
-           "shipped_plant"]
+__all__ = ["SHIPPED_DIR", "Bundle", "ShippingError", "case_bundles", "is_cached", "localize", "materialize",
+           "receive", "shipped_plant"]
 
 SHIPPED_DIR = "shipped"  # below the worker's FMU cache
 
@@ -174,3 +174,19 @@ def shipped_plant(scenario: Scenario, folders: dict[str, Path]) -> Scenario:
     spec = load_spec(folders["spec"] / bundled_spec_paths()[plant.bundled].name)
     built = build_fmu(spec, plant.fmi, kind="me" if plant.kind == "me" else "cs")
     return scenario.replace(plant=dataclasses.replace(plant, bundled=None, fmu=built.path))
+
+
+def materialize(scenario: Scenario, shipped: list) -> tuple[Scenario, Scenario]:
+    """On a worker: store the shipped bundles (or find them cached) and point ``scenario`` at them.
+
+    Returns ``(localized, runnable)``: the scenario reading the copies (same identity), and the same with a
+    bundled plant built from its shipped spec (what the campaign runs).
+
+    Raises
+    ------
+    ShippingError, SpecError, BuildError
+        A file arrived corrupted or is missing; the shipped spec does not load or build.
+    """
+    folders = {bundle.role: receive(bundle, contents)[0] for bundle, contents in shipped}
+    localized = localize(scenario, folders)
+    return localized, shipped_plant(localized, folders)

@@ -40,11 +40,14 @@ from smcilc.cosim.errors import InputError
 from smcilc.cosim.regress.baseline import CaseData, dumps
 from smcilc.cosim.regress.case import run_scenario
 from smcilc.cosim.regress.engine import Engine, EngineConfig
+from smcilc.cosim.regress.shipping import case_bundles
 from smcilc.cosim.regress.suite import scenario_fingerprint
 from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.verification import check_verifiable
 from smcilc.fmus.atomic import write_text_atomic
+from smcilc.fmus.build import BuildError
+from smcilc.fmus.spec import SpecError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -174,10 +177,23 @@ def sweep_points(path: Path, options: list[str], verify: bool = False) -> tuple[
     return keys, points
 
 
-def run_point(point: SweepPoint) -> CaseData:
-    """The engine's task: one campaign (and verification) of a sweep point."""
+def run_point(point: SweepPoint, shipped: list | None = None) -> CaseData:
+    """The engine's task: one campaign (and verification) of a sweep point.
+
+    ``shipped``: the point's files as sent to a cluster worker (:func:`smcilc.cosim.regress.shipping.materialize`).
+    """
+    name, scenario = f"point-{point.index}", point.scenario
+    if shipped is not None:
+        from smcilc.cosim.regress.shipping import ShippingError, materialize
+
+        try:
+            localized, scenario = materialize(scenario, shipped)
+        except (ShippingError, SpecError, BuildError) as exc:
+            kind = "shipping" if isinstance(exc, ShippingError) else "build"
+            return CaseData(name, {"status": "error", "error": {"kind": kind, "message": str(exc).splitlines()[0]}})
+        point = dataclasses.replace(point, scenario=localized)
     record = {"params": point.params, "resolved": scenario_fingerprint(point.scenario)}
-    return run_scenario(f"point-{point.index}", point.scenario, point.verify, record, point.in_process)
+    return run_scenario(name, scenario, point.verify, record, point.in_process)
 
 
 def _row(point: SweepPoint, data: CaseData) -> dict:
@@ -234,8 +250,9 @@ def run_sweep(path: str | Path, options: list[str], out: str | Path, engine: Eng
     keys, points = sweep_points(path, options, verify)
     points = [dataclasses.replace(p, in_process=in_process) for p in points]
     start = time.perf_counter()
+    shipped = [case_bundles(p.scenario) for p in points] if engine.workers or engine.scheduler else None
     with Engine(engine) as eng:
-        results = eng.map(run_point, points, [f"point-{p.index}" for p in points], label="sweep")
+        results = eng.map(run_point, points, [f"point-{p.index}" for p in points], label="sweep", shipped=shipped)
     data = [r.value if r.lost is None else CaseData(f"point-{p.index}", {"status": "error", "error": {
         "kind": r.kind, "message": r.lost}}) for p, r in zip(points, results, strict=True)]
     rows = [_row(p, d) for p, d in zip(points, data, strict=True)]
