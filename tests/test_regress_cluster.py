@@ -232,21 +232,23 @@ def test_version_skew_names_what_differs(tmp_path, plants):
     suite = load_suite(shipping_suite(tmp_path / "suite", plants["a"]))
     user, bundled = suite.cases
     data = run_case(bundled)
-    expected = expectation(bundled.scenario, bundled.scenario_hash)
-    assert data.sidecar["ran"]["code"] == code_version() and skew(expected, data.sidecar) == []
+    expected = expectation(bundled.scenario, bundled.identity.digest)
+    assert data.sidecar["versions"]["smcilc"] == code_version() and skew(expected, data.sidecar) == []
+    assert data.sidecar["ran"]["identity"] == bundled.identity.digest
     assert expected["fmu_file"] == data.sidecar["fmu"]["file"]  # the client knows the name its spec builds
-    old = {**data.sidecar, "ran": {**data.sidecar["ran"], "code": {"version": "0.0.9", "commit": "0123abcd"}}}
+    older = {"version": "0.0.9", "commit": "0123abcd"}
+    old = {**data.sidecar, "versions": {**data.sidecar["versions"], "smcilc": older}}
     [message] = skew(expected, old)
     assert message.startswith("the worker ran smcilc 0.0.9 (commit 0123abcd), this client runs smcilc ")
     abbreviated = {**code_version(), "commit": (code_version()["commit"] or "")[:9] or None}
-    assert skew(expected, {**data.sidecar, "ran": {**data.sidecar["ran"], "code": abbreviated}}) == []
+    assert skew(expected, {**data.sidecar, "versions": {**data.sidecar["versions"], "smcilc": abbreviated}}) == []
     other_plant = {**data.sidecar, "fmu": {**data.sidecar["fmu"], "file": "injection_molding-fmi2-000000000000.fmu"}}
     assert "bundled plant: the worker ran injection_molding-fmi2-000000000000.fmu" in skew(expected, other_plant)[0]
-    other_scenario = {**data.sidecar, "ran": {**data.sidecar["ran"], "scenario_hash": "f" * 64}}
-    assert "scenario identity ffffffffffffffff on the worker" in skew(expected, other_scenario)[0]
-    user_expected = expectation(user.scenario, user.scenario_hash)
+    other_scenario = {**data.sidecar, "ran": {"identity": "f" * 64}}
+    assert "campaign identity ffffffffffffffff on the worker" in skew(expected, other_scenario)[0]
+    user_expected = expectation(user.scenario, user.identity.digest)
     assert user_expected["fmu_sha256"] == hashlib.sha256(plants["a"].read_bytes()).hexdigest()
-    changed_fmu = {**data.sidecar, "ran": {**data.sidecar["ran"], "scenario_hash": user.scenario_hash},
+    changed_fmu = {**data.sidecar, "ran": {"identity": user.identity.digest},
                    "fmu": {"file": "plant.fmu", "sha256": "0" * 64}}
     assert skew(user_expected, changed_fmu) == ["FMU plant.fmu: the worker ran sha256 0000000000000000, this "
                                                 f"client's is {user_expected['fmu_sha256'][:16]}"]

@@ -68,7 +68,7 @@ SHARE_CAP = 1e6  # shares stored in the history are capped here (an infinite sha
 
 
 @dataclass
-class RegressRun:
+class SuiteRun:
     """Everything a regression run produced (what the reports render).
 
     Attributes
@@ -83,6 +83,10 @@ class RegressRun:
         Case name -> (current, baseline) :class:`CaseData` for cases with both (the baseline as it was
         before an update).
     out : Path
+        The result folder.
+    junit, html : Path or None
+        The JUnit XML file and the HTML summary (written by :func:`smcilc.cosim.api.run_suite`; None from
+        :func:`run_suite`, which writes neither).
     """
 
     record: dict
@@ -90,6 +94,8 @@ class RegressRun:
     history: list[dict]
     pairs: dict[str, tuple[CaseData, CaseData]] = field(default_factory=dict)
     out: Path = Path(".")
+    junit: Path | None = None
+    html: Path | None = None
 
     @property
     def exit_status(self) -> int:
@@ -178,7 +184,7 @@ def _case_entry(case: Case, data: CaseData, baseline: CaseData | None, verdict: 
     certificate = data.record.get("certificate")
     return {
         "name": case.name,
-        "scenario": {"source": case.source, "overrides": case.overrides, "hash": case.scenario_hash,
+        "scenario": {"source": case.source, "overrides": case.overrides, "hash": case.identity.digest,
                      "baseline_hash": None if baseline is None else baseline.record["scenario"].get("hash")},
         "verify": case.verify,
         "verdict": verdict.verdict,
@@ -237,7 +243,7 @@ def _history_entry(run: str, started: str, record: dict) -> dict:
 
 def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None, baseline: str | Path | None = None,
               update_baseline: str | None = None, patterns: list[str] | None = None,
-              in_process: bool = False) -> RegressRun:
+              in_process: bool = False) -> SuiteRun:
     """Run (a selection of) a suite and compare every case with its baseline.
 
     Parameters
@@ -299,7 +305,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     for case, result in zip(cases, results, strict=True):
         data = result.value if result.lost is None else error_data(case.name, scenario_record(case), result.kind,
                                                                    result.lost)
-        differs = skew(expectation(case.scenario, case.scenario_hash), data.sidecar) if data.ok else []
+        differs = skew(expectation(case.scenario, case.identity.digest), data.sidecar) if data.ok else []
         if differs:
             data = error_data(case.name, data.record["scenario"], "skew", "version skew: " + "; ".join(differs))
         old = baselines[case.name]
@@ -345,10 +351,10 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     line = _history_entry(run, started, record)
     with open(out / HISTORY_FILE, "a", encoding="utf-8") as fh:
         fh.write(json.dumps(clean_json(line), allow_nan=False) + "\n")
-    return RegressRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
+    return SuiteRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
 
 
-def summary_table(run: RegressRun) -> str:
+def summary_table(run: SuiteRun) -> str:
     """What ``smcilc regress`` prints: one row per case, then the counts and where the files are."""
     record, times = run.record, run.timing["cases"]
 
