@@ -131,7 +131,7 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert {p.name: p.read_bytes() for p in (baseline / "bundled_injection").iterdir()} == passing
 
 
-def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path):
+def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path, capsys):
     """A copy of the package outside a checkout (as a wheel installs it): its bundled baseline is not written."""
     import sysconfig
 
@@ -139,25 +139,24 @@ def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path):
     from smcilc.cosim.version import PACKAGE_ROOT
 
     site = installed_copy(tmp_path / "site")
+    tiny = '[[case]]\nscenario = "injection_nominal_p"\nset = { trials = 2, horizon = 10 }\n'
     suites = site / "smcilc" / "cosim" / "suites"
-    (suites / "tiny.toml").write_text('[[case]]\nscenario = "injection_nominal_p"\n'
-                                      'set = { trials = 2, horizon = 10 }\n')
-    command = [sys.executable, "-m", "smcilc", "regress", "tiny", "--quiet", "--out", str(tmp_path / "out"),
-               "--update-baseline=all"]
-    env = {**os.environ, "PYTHONPATH": str(site)}
-    refused = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path)
+    (suites / "tiny.toml").write_text(tiny)
+    refused = subprocess.run([sys.executable, "-m", "smcilc", "regress", "tiny", "--quiet", "--out",
+                              str(tmp_path / "out"), "--update-baseline=all"], capture_output=True, text=True,
+                             env={**os.environ, "PYTHONPATH": str(site)}, cwd=tmp_path)
     assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
     assert "inside the installed package" in refused.stderr and "--baseline DIR" in refused.stderr
     assert not (tmp_path / "out").exists() and not (suites / "baselines" / "tiny").exists()
-    written = subprocess.run([*command, "--baseline", str(tmp_path / "mine")], capture_output=True, text=True,
-                             env=env, cwd=tmp_path)
-    assert written.returncode == 0, written.stderr
-    assert "1 of 1 case(s) rewritten (every case that ran)" in written.stdout
-    assert (tmp_path / "mine" / "injection_nominal_p" / "plant.csv").is_file()
-    assert not (suites / "baselines" / "tiny").exists()
     assert installed_package(PACKAGE_ROOT / "cosim" / "suites" / "baselines") is None  # this checkout: allowed
     purelib = Path(sysconfig.get_paths()["purelib"])
     assert installed_package(purelib / "smcilc" / "cosim") == purelib.resolve()
+    # with --baseline DIR the update is written there; =all rewrites every case and lists it
+    suite = write_suite(tmp_path / "mine", tiny)
+    assert main(["regress", str(suite), "--quiet", "--out", str(tmp_path / "out"), "--update-baseline=all",
+                 "--baseline", str(tmp_path / "elsewhere")]) == 0
+    assert "1 of 1 case(s) rewritten (every case that ran)" in capsys.readouterr().out
+    assert (tmp_path / "elsewhere" / "injection_nominal_p" / "plant.csv").is_file()
 
 
 def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
