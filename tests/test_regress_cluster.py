@@ -269,3 +269,12 @@ def test_workers_on_other_code_make_every_case_a_skew_error(tmp_path, plants):
     cases = json.loads((tmp_path / "out" / "regress.json").read_text())["cases"]
     assert all(c["verdict"] == "error" and c["error"]["kind"] == "skew" for c in cases)
     assert all(c["error"]["message"].startswith("version skew: the worker ran smcilc ") for c in cases)
+
+
+def test_an_unreachable_scheduler_is_a_cluster_failure(tmp_path, capsys):
+    suite = write_suite(tmp_path / "suite", '[[case]]\nscenario = "injection_nominal_p"\n')
+    assert main(["regress", str(suite), "--out", str(tmp_path / "out"), "--quiet", "--scheduler",
+                 "tcp://127.0.0.1:1", "--cluster-wait", "1"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("smcilc: cluster failed: --scheduler tcp://127.0.0.1:1: cannot reach the scheduler")
+    assert len(err.splitlines()) == 1
