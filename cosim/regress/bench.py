@@ -89,7 +89,7 @@ def cli_wall_time(suite: str, workers: int = 0, single_blas: bool = False,
             raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
         timing = json.loads(Path(tmp, "out", "timing.json").read_text(encoding="utf-8"))
     case_time = sum(c["wall_time_s"] for c in timing["cases"].values())
-    return wall, case_time / (max(workers, 1) * timing["wall_time_s"]), case_time
+    return wall, case_time / (max(workers, 1) * timing["wall_time_s"]), case_time  # workers: the cluster's size
 
 
 def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: int = 60, warm: bool = True,
@@ -109,7 +109,7 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
             ext = stack.enter_context(ExternalCluster(Path(tmp), workers))
             local = stack.enter_context(Engine(EngineConfig(workers=workers)))  # its LocalCluster, kept
             for name, address in (("external", ext.address), ("local_kept", local.cluster.scheduler_address)):
-                wall, fraction, beside = cli_wall_time(suite, scheduler=address)
+                wall, fraction, beside = cli_wall_time(suite, workers, scheduler=address)
                 clusters[name] = {"address": address, "cold_s": wall, "cold_busy": fraction, "cold_case_s": beside,
                                   "wall_s": [], "busy": [], "case_s": []}
             clusters["external"]["start_s"] = ext.start_s
@@ -122,7 +122,7 @@ def run_bench(suite: str = "nightly", workers: int = 2, rounds: int = 2, tiny: i
             busy.append(fraction)
             slowdown.append(beside / alone)
             for entry in clusters.values():
-                wall, fraction, beside = cli_wall_time(suite, scheduler=entry["address"])
+                wall, fraction, beside = cli_wall_time(suite, workers, scheduler=entry["address"])
                 entry["wall_s"].append(wall)
                 entry["busy"].append(fraction)
                 entry["case_s"].append(beside / alone)
