@@ -466,8 +466,16 @@ class ExternalCluster:
     """
 
     def __init__(self, root: Path, n: int = 2, timeout: float = 90.0, env: dict | None = None) -> None:
+        self.processes: list[subprocess.Popen] = []
+        try:
+            self._start(Path(root), n, timeout, env)
+        except BaseException:  # a failed or interrupted start leaves no process behind
+            self.stop()
+            raise
+
+    def _start(self, root: Path, n: int, timeout: float, env: dict | None) -> None:
         dask_cli = str(Path(sys.executable).parent / "dask")
-        self.root, self.processes = Path(root), []
+        self.root = root
         self.root.mkdir(parents=True, exist_ok=True)
         self.worker_dirs = [self.root / f"worker{k}" for k in range(n)]
         scheduler_file = self.root / "scheduler.json"
@@ -482,7 +490,6 @@ class ExternalCluster:
         self.address = None
         while self.address is None:  # the scheduler writes its file in place: read until it is whole
             if time.monotonic() > deadline or self.scheduler.poll() is not None:
-                self.stop()
                 raise RuntimeError(f"dask scheduler did not start: {(self.root / 'scheduler.log').read_text()[-500:]}")
             try:
                 self.address = json.loads(scheduler_file.read_text(encoding="utf-8"))["address"]
@@ -498,12 +505,8 @@ class ExternalCluster:
                     stderr=subprocess.STDOUT))
         from distributed import Client
 
-        try:
-            with Client(self.address, timeout="30s") as client:
-                client.wait_for_workers(n, timeout=max(deadline - time.monotonic(), 1.0))
-        except (OSError, TimeoutError):
-            self.stop()
-            raise
+        with Client(self.address, timeout="30s") as client:
+            client.wait_for_workers(n, timeout=max(deadline - time.monotonic(), 1.0))
         self.start_s = time.perf_counter() - start
 
     def kill_scheduler(self) -> None:
