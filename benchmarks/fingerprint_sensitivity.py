@@ -28,11 +28,12 @@ import tempfile
 from pathlib import Path
 
 from smcilc.cosim.campaign import identify_plant, open_plant, run_campaign
+from smcilc.cosim.io import read_toml
 from smcilc.cosim.regress.compare import Tolerances, compare_input, compare_rms
 from smcilc.cosim.regress.fingerprint import plant_deviation, plant_fingerprint
 from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 from smcilc.fmus.build import build_fmu
-from smcilc.fmus.spec import SpecError, bundled_spec_paths, load_spec, read_toml
+from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
 # the nightly scenario whose identification (horizon, amplitude) each plant's fingerprint comes from
 SCENARIOS = {"gantry_x": "gantry_nominal_p", "injection_molding": "injection_nominal_p",
@@ -42,7 +43,7 @@ ACTUATOR = {"gantry_x": "Bu[0]", "injection_molding": "Bu[0]", "positioning_stag
 
 def parameters(spec_path: Path) -> list[str]:
     """Names of the changeable parameters: ``A[i][j]``, ``Bu[i]``, ``C[i]`` (non-zero) or ``[parameters]`` keys."""
-    data = read_toml(spec_path, "plant spec", SpecError)
+    data = read_toml(spec_path, "plant spec")
     if "parameters" in data:
         return sorted(data["parameters"])
     m = data["matrices"]

@@ -35,7 +35,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from smcilc.fmus.atomic import write_text_atomic
+from smcilc.cosim.io import write_text_atomic
 from smcilc.reports.regress_junit import xml_safe
 
 __all__ = ["HISTORY_RUNS", "VERDICT_COLORS", "figure_case", "figure_drift", "render_regress_html",

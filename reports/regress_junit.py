@@ -31,7 +31,7 @@ import socket
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from smcilc.fmus.atomic import write_text_atomic
+from smcilc.cosim.io import write_text_atomic
 
 __all__ = ["junit_timestamp", "junit_xml", "write_junit", "xml_safe"]
 

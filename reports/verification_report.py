@@ -38,13 +38,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from smcilc.cosim.io import write_text_atomic
 from smcilc.cosim.version import describe
-from smcilc.fmus.atomic import write_text_atomic
 from smcilc.optim import Certificate, Check, ClosedFormGains, PredictedRmsProblem, ProblemSolution, VerificationData
 from smcilc.optim.certificate import problem_for
 from smcilc.optim.curves import delta_v_curve, j_grid, power_norms, spectral_curves
-from smcilc.optim.gain_checks import closed_form_gains, law_coefficient
+from smcilc.optim.gain_checks import closed_form_gains
 from smcilc.optim.observer_checks import lemma1_ratios
+from smcilc.optim.problem import law_coefficient
 from smcilc.optim.structured import is_structured, lifted_diagonal
 from smcilc.optim.theorem_checks import (
     MONOTONE,
@@ -790,7 +791,7 @@ def write_report(path: str | os.PathLike[str], html: str) -> Path:
     """Write an HTML report atomically.
 
     The text goes to a temporary file in the destination folder, which then replaces
-    ``path`` (:func:`smcilc.fmus.atomic.write_text_atomic`); readers never see a partial report.
+    ``path`` (:func:`smcilc.cosim.io.write_text_atomic`); readers never see a partial report.
 
     Parameters
     ----------

@@ -33,7 +33,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import fnmatch
-import json
 import secrets
 import site
 import sysconfig
@@ -42,12 +41,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from smcilc.cosim.errors import InputError
+from smcilc.cosim.io import REGRESS_FORMAT, dumps, loads, read_json, write_json
 from smcilc.cosim.regress.baseline import (
     BaselineError,
     CaseData,
     baseline_cases,
-    clean_json,
-    dumps,
     read_case,
     write_case,
 )
@@ -59,10 +57,8 @@ from smcilc.cosim.regress.skew import expectation, skew
 from smcilc.cosim.regress.suite import Case, Suite, SuiteError
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.version import PACKAGE_ROOT
-from smcilc.fmus.atomic import write_text_atomic
 
 REGRESS_FILE, TIMING_FILE, HISTORY_FILE, CASES_DIR = "regress.json", "timing.json", "history.jsonl", "cases"
-FORMAT_VERSION = 2  # 2: comparisons carry their share of the tolerance, entries the plant fingerprint
 UPDATE_MODES = ("changed", "all")
 SHARE_CAP = 1e6  # shares stored in the history are capped here (an infinite share: nothing was allowed)
 
@@ -216,7 +212,7 @@ def _read_history(path: Path) -> list[dict]:
     lines = []
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
-            entry = json.loads(line)
+            entry = loads(line)
         except ValueError:
             continue  # a torn line (a run killed while appending) is skipped
         if isinstance(entry, dict) and isinstance(entry.get("cases"), dict):
@@ -281,7 +277,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     previous = {}
     if (out / TIMING_FILE).is_file():
         try:
-            previous = json.loads((out / TIMING_FILE).read_text(encoding="utf-8")).get("cases", {})
+            previous = read_json(out / TIMING_FILE).get("cases", {})
         except ValueError:
             previous = {}
     now = dt.datetime.now(dt.timezone.utc)
@@ -331,7 +327,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     if missing:
         tally["missing"] = len(missing)
     record = {
-        "format_version": FORMAT_VERSION,
+        "format_version": REGRESS_FORMAT,
         "suite": {"name": suite.name, "file": str(suite.path), "description": suite.description},
         "baseline": str(base_dir),
         "selection": patterns or None,
@@ -345,12 +341,12 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
     }
     timing = {"run_id": run, "engine": engine.describe(), "started": started, "wall_time_s": wall,
               "workers_recycled": recycled, "cluster_events": events, "cases": timing_cases}
-    write_text_atomic(out / REGRESS_FILE, dumps(record))
-    write_text_atomic(out / TIMING_FILE, dumps(timing))
+    write_json(out / REGRESS_FILE, record)
+    write_json(out / TIMING_FILE, timing)
     history = _read_history(out / HISTORY_FILE)
     line = _history_entry(run, started, record)
     with open(out / HISTORY_FILE, "a", encoding="utf-8") as fh:
-        fh.write(json.dumps(clean_json(line), allow_nan=False) + "\n")
+        fh.write(dumps(line, indent=None) + "\n")
     return SuiteRun(record=record, timing=timing, history=[*history, line], pairs=pairs, out=out)
 
 

@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from smcilc.cosim.errors import PlantError
+from smcilc.cosim.io import atomic_path, read_toml, write_text_atomic
 from smcilc.cosim.scenario import Scenario
-from smcilc.fmus.atomic import write_text_atomic
 from smcilc.fmus.build import default_fmu_dir
 from smcilc.fmus.spec import bundled_spec_paths
 
@@ -80,10 +79,8 @@ def case_bundles(scenario: Scenario) -> list[Bundle]:
     bundles = [_bundle("scenario", [Path(scenario.path)])] if Path(scenario.path).is_file() else []
     plant = scenario.plant
     if plant.bundled is not None:
-        from smcilc.fmus.spec import SpecError, read_toml
-
         toml = bundled_spec_paths()[plant.bundled]
-        rhs = read_toml(toml, "plant spec", SpecError).get("rhs_file")
+        rhs = read_toml(toml, "plant spec").get("rhs_file")
         bundles.append(_bundle("spec", [toml, *([toml.parent / rhs] if isinstance(rhs, str) else [])]))
     else:
         bundles.append(_bundle("fmu", [Path(plant.fmu)]))
@@ -135,9 +132,8 @@ def receive(bundle: Bundle, contents: dict[str, bytes] | None, cache: Path | Non
                 raise ShippingError(f"{source}: arrived with sha256 {_sha256(data)[:16]}..., sent as {sha[:16]}... "
                                     "(corrupted in transit); the case was not run")
             if not _verified(folder / name, sha):
-                partial = folder / f".{name}.{os.getpid()}.part"
-                partial.write_bytes(data)
-                os.replace(partial, folder / name)
+                with atomic_path(folder / name) as partial:
+                    partial.write_bytes(data)
     except OSError as exc:
         raise ShippingError(f"cannot store shipped files in {folder}: {exc.strerror or exc}") from None
     write_text_atomic(folder / ".sources", "".join(f"{name} {sha} {src}\n" for name, sha, src in bundle.files))

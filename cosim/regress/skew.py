@@ -49,7 +49,7 @@ def expectation(scenario: Scenario, identity: str) -> dict:
         spec = load_spec(bundled_spec_paths()[plant.bundled])
         expected["fmu_file"] = fmu_path(spec, plant.fmi, Path("."), "me" if plant.kind == "me" else "cs").name
     else:
-        from smcilc.fmus.build import sha256_file
+        from smcilc.cosim.io import sha256_file
 
         expected["fmu_sha256"] = sha256_file(plant.fmu)
     return expected
