@@ -23,7 +23,7 @@ def test_a_second_run_into_a_locked_folder_is_refused(tmp_path, capsys):
     with ResultSet(out):
         assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err
-        assert "in use by another smcilc run" in err and str(out) in err
+        assert "in use by another smcilc command (pid " in err and str(out) in err
     assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 0  # released
     assert not (out / ".smcilc.lock").exists()
 
@@ -38,17 +38,19 @@ def test_unwritable_output_is_refused_before_the_first_trial(tmp_path, capsys):
     assert blocker.read_text() == "not a folder"
 
 
-def test_stale_files_of_a_previous_run_are_removed_and_others_kept(tmp_path):
+def test_only_the_previous_sets_own_files_are_removed(tmp_path):
     out = tmp_path / "out"
     assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet"]) == 0
-    (out / "extra.csv").write_text("written by an older run")
+    (out / "extra.csv").write_text("written by someone else")
     manifest = json.loads((out / "manifest.json").read_text())
-    manifest["files"]["extra.csv"] = {"bytes": 0, "sha256": ""}
+    manifest["files"]["extra.csv"] = {"bytes": 0, "sha256": ""}  # listed, but not what the manifest records
     (out / "manifest.json").write_text(json.dumps(manifest))
     (out / "notes.txt").write_text("mine")
-    (out / ".metrics.csv.abc.partial").write_text("left by a crash")
+    (out / ".metrics.csv.abc12345.partial").write_text("left by a killed run")
+    (out / ".notes.txt.abc12345.partial").write_text("not a partial of the set")
     assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--metrics-only"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "metrics.csv", "notes.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [".notes.txt.abc12345.partial", "extra.csv", "manifest.json",
+                                                     "metrics.csv", "notes.txt"]  # the old signals.npz went
     assert list(json.loads((out / "manifest.json").read_text())["files"]) == ["metrics.csv"]
 
 
@@ -105,3 +107,29 @@ def test_a_campaign_larger_than_memory_is_refused_naming_the_estimate(tmp_path, 
     assert main(["run", SCENARIO, "--trials", "100000000", "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "signals (7 x trials x horizon x 8 B)" in err and "--metrics-only" in err and not out.exists()
+
+
+def test_a_file_system_that_cannot_lock_a_folder_falls_back_to_a_lock_file(tmp_path, monkeypatch):
+    """As NFS does (flock on a read-only descriptor fails with EBADF): DIR/.smcilc.lock is locked instead, a
+    second command is still refused, and the lock file goes with the command."""
+    import errno
+    import fcntl
+    import os
+    import stat
+
+    from smcilc.cosim.result_set import OutputError
+
+    flock = fcntl.flock
+
+    def nfs_flock(fd, operation):
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise OSError(errno.EBADF, os.strerror(errno.EBADF))
+        return flock(fd, operation)
+
+    monkeypatch.setattr(fcntl, "flock", nfs_flock)
+    out = tmp_path / "out"
+    with ResultSet(out):
+        assert (out / ".smcilc.lock").is_file()
+        with pytest.raises(OutputError, match="in use by another smcilc command"), ResultSet(out):
+            pass
+    assert not (out / ".smcilc.lock").exists()

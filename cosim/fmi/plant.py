@@ -188,7 +188,12 @@ class FmuPlant(FmuInstance):
         """
         from smcilc.cosim.fmi.plain import plain_trial
 
-        return plain_trial(self, np.asarray(u, dtype=float), None if tau is None else np.asarray(tau, dtype=float))
+        u = np.asarray(u, dtype=float)
+        self._announce("the stepping self-check trial (plain fmpy, a fresh instance)", u.size, tracked=False)
+        try:
+            return plain_trial(self, u, None if tau is None else np.asarray(tau, dtype=float))
+        finally:
+            self._announce(None, 0)
 
     def write_outputs_to(self, memory: np.ndarray) -> bool:
         """Let every trial write ``y(1..N)`` straight into ``memory`` as the samples are produced.

@@ -55,6 +55,7 @@ from smcilc.cosim.regress.engine import Engine, EngineConfig, TaskResult
 from smcilc.cosim.regress.shipping import case_bundles
 from smcilc.cosim.regress.skew import expectation, skew
 from smcilc.cosim.regress.suite import Case, Suite, SuiteError
+from smcilc.cosim.result_set import refuse_other_sets
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.version import PACKAGE_ROOT
 
@@ -266,6 +267,7 @@ def run_suite(suite: Suite, out: str | Path, engine: EngineConfig | None = None,
         update of a baseline inside an installed package.
     """
     out = Path(out)
+    refuse_other_sets(out, "regress")  # never mixed into a run's, a verification's or a sweep's set
     engine = engine or EngineConfig()
     if update_baseline not in (None, *UPDATE_MODES):
         raise InputError(f"--update-baseline: expected one of {', '.join(UPDATE_MODES)}, found {update_baseline!r}")
