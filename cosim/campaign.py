@@ -11,13 +11,13 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import platform
 import sys
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+import psutil
 
 from smcilc.cosim.campaign_context import (
     METRIC_COLUMNS,
@@ -73,15 +73,9 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
 
 
 def available_memory() -> float:
-    """Memory available to this process in bytes (``MemAvailable`` on Linux, else physical memory)."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    """Memory available to new processes without swapping, in bytes (:func:`psutil.virtual_memory`'s
+    ``available``: ``MemAvailable`` on Linux, free plus inactive pages on macOS)."""
+    return float(psutil.virtual_memory().available)
 
 
 def check_memory(scenario: Scenario, keep_signals: bool) -> None:

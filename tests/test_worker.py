@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import mmap
 import multiprocessing
 import os
 import signal
@@ -12,36 +13,28 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 from hostile import scenario_text
 
 from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError
-from smcilc.cosim.fmi.worker import WorkerPlant, open_plant
+from smcilc.cosim.fmi.worker import WorkerPlant, open_plant, private_resident
 from smcilc.cosim.scenario import bundled_scenarios, load_scenario
 
 SCENARIOS = bundled_scenarios()
 
 
 def _children(pid: int) -> list[int]:
-    """Processes whose parent is ``pid`` (Linux /proc)."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            found.append(int(stat.parent.name))
-    return found
+    """Processes whose parent is ``pid``."""
+    return [child.pid for child in psutil.Process(pid).children()]
 
 
 def _alive(pid: int) -> bool:
     try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
-    return state != "Z"
 
 
 def test_worker_trials_are_bit_identical_to_in_process():
@@ -127,6 +120,27 @@ def test_worker_errors_keep_their_family(tmp_path, faulty_fmu):
             plant.trial(np.zeros(3), k=6)
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="shared pages are told apart on Linux only")
+def test_the_memory_limit_counts_private_pages_not_shared_ones():
+    """What --memory-limit measures: 64 MB of private pages count, 64 MB of shared memory (the trial arrays
+    and a job's results live there, owned by the master) do not."""
+    me, size = psutil.Process(), 64 << 20
+    before = private_resident(me)
+    shared_fd = os.memfd_create("test-shared", 0)
+    try:
+        os.ftruncate(shared_fd, size)
+        with mmap.mmap(shared_fd, size) as shared:
+            np.frombuffer(shared, dtype=np.uint8)[::mmap.PAGESIZE] = 1  # every page resident
+            with_shared = private_resident(me)
+            private = np.ones(size // 8)  # 64 MB of anonymous pages, touched
+            with_private = private_resident(me)
+            del private
+    finally:
+        os.close(shared_fd)
+    assert abs(with_shared - before) < 16 << 20
+    assert with_private - with_shared > 48 << 20
+
+
 @pytest.mark.parametrize(("fault", "extra", "pattern", "cause"), [
     ("segfault", "", r"killed by SIGSEGV \(Segmentation fault\) during trial 2, sample t=3 of 6", "signal"),
     ("exit0", "", r"ended the worker process with exit status 0 during trial 2, sample t=3 of 6", "exit"),
@@ -168,6 +182,7 @@ def _start_hanging_run(tmp_path, faulty_fmu, **kwargs) -> tuple[subprocess.Popen
 
 
 def _sleeping(pid: int) -> bool:
+    """In the kernel's sleep (the FMU's hang), not merely waiting: Linux's ``wchan``, which psutil does not read."""
     try:
         return Path(f"/proc/{pid}/wchan").read_text() in ("hrtimer_nanosleep", "do_nanosleep")
     except OSError:

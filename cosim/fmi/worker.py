@@ -68,6 +68,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import psutil
 
 from smcilc.cosim.errors import InputError, PlantError, trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError
@@ -282,19 +283,19 @@ class _LogTail:
         return " | ".join(lines[-n:]) or "(empty)"
 
 
-def _resident_mb(pid: int) -> float | None:
-    """Private resident memory of a process in MB (Linux ``/proc``: ``RssAnon``; None where unavailable).
+def private_resident(process: psutil.Process) -> int | None:
+    """Resident memory of a process that is its own, in bytes (None when it cannot be read: the process ended).
 
-    Shared memory (the trial arrays, a campaign's results) is the master's and does not count.
+    The memory limit applies to this number.  Linux: the resident set less its shared pages (``rss - shared``
+    of :meth:`psutil.Process.memory_info`: anonymous memory), so the trial arrays and a job's results, which
+    live in shared memory the master owns, do not count; other platforms: the whole resident set (psutil
+    does not tell shared pages apart there), a stricter limit.
     """
     try:
-        with open(f"/proc/{pid}/status", "rb") as fh:
-            for line in fh:
-                if line.startswith(b"RssAnon:"):
-                    return int(line.split()[1]) / 1024.0
-    except (OSError, ValueError, IndexError):
+        info = process.memory_info()
+    except psutil.Error:
         return None
-    return None
+    return info.rss - getattr(info, "shared", 0)
 
 
 def _remove_stale_worker_dirs() -> None:
@@ -391,6 +392,7 @@ class WorkerPlant:
         finally:
             child.close()
         self._finalizer = weakref.finalize(self, _cleanup, self._proc, self._tmp)
+        self._process = psutil.Process(self._proc.pid)  # not reaped before _cleanup: the pid stays this worker's
         self._poller = select.poll()
         self._poller.register(self._sock, select.POLLIN | select.POLLHUP | select.POLLERR)
         self._reader = _Reader(self._sock, _FROM_WORKER)
@@ -428,10 +430,7 @@ class WorkerPlant:
         kind, payload = self._reply(self.trial_timeout, k, n)
         if kind != b"K":
             self._fail("protocol", f"the worker answered a trial with message {kind!r}", k, n)
-        rss = _RSS.unpack(payload)[0] / (1 << 20)
-        if rss > self.memory_limit:
-            self._fail("memory", f"the worker's memory reached {rss:.0f} MB, past the limit of "
-                                 f"{self.memory_limit:g} MB,", k, n)
+        self._check_memory(_RSS.unpack(payload)[0], k, n)
         return arrays.y[:n].copy()
 
     def info(self):
@@ -575,13 +574,16 @@ class WorkerPlant:
                     return kind, payload
                 if self._proc.poll() is not None:
                     self._died(k, n)
-                rss = _resident_mb(self._proc.pid)
-                if rss is not None and rss > self.memory_limit:
-                    self._fail("memory", f"the worker's memory reached {rss:.0f} MB, past the limit of "
-                                         f"{self.memory_limit:g} MB,", k, n)
+                self._check_memory(private_resident(self._process), k, n)
         except (KeyboardInterrupt, SystemExit):
             self._kill("interrupted")
             raise
+
+    def _check_memory(self, rss: int | None, k: int | str, n: int | None) -> None:
+        """Kill the worker if its memory (:func:`private_resident`, bytes; None or -1: unknown) is past the limit."""
+        if rss is not None and rss / (1 << 20) > self.memory_limit:
+            self._fail("memory", f"the worker's memory reached {rss / (1 << 20):.0f} MB, past the limit of "
+                                 f"{self.memory_limit:g} MB,", k, n)
 
     def _where(self, k: int | str, n: int | None) -> tuple[str, int | None]:
         if self._watch is not None:  # a job: the trial in flight now, as the worker last published it
@@ -683,34 +685,13 @@ def _watch_master() -> None:
     os._exit(70)
 
 
-class _Resident:
-    """This process's private resident memory in bytes: resident minus shared pages of ``/proc/self/statm``
-    (one ``pread``; -1 elsewhere).
-
-    Not ``ru_maxrss``: Linux carries a process's peak over ``exec`` from the parent it was forked from.
-    """
-
-    def __init__(self) -> None:
-        self.page = os.sysconf("SC_PAGE_SIZE")
-        try:
-            self.fd = os.open("/proc/self/statm", os.O_RDONLY)
-        except OSError:
-            self.fd = None
-
-    def __call__(self) -> int:
-        if self.fd is None:
-            return -1
-        fields = os.pread(self.fd, 128, 0).split()
-        return (int(fields[1]) - int(fields[2])) * self.page
-
-
 def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
     """The worker's loop: open the plant, then answer trial, attribute, call, resize and quit messages."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_watch_master, daemon=True, name="smcilc-master-watch").start()
     sock = socket.socket(fileno=sock_fd)
     arrays = _Arrays(memory_fd, capacity)
-    resident = _Resident()
+    me = psutil.Process()
     # import (and load) everything opening a plant needs before saying "started": the trial timeout that
     # covers opening is then the FMU's alone
     import smcilc.cosim.fmi.me  # noqa: F401
@@ -746,7 +727,8 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
                 y = plant.trial(arrays.u[:n], arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]),
                                 sample="start" if at_start else "end")
                 arrays.y[:n] = y
-                _send(sock, b"K", _RSS.pack(resident()))
+                rss = private_resident(me)
+                _send(sock, b"K", _RSS.pack(-1 if rss is None else rss))
             elif kind == b"R":
                 capacity = struct.unpack("<Q", payload)[0]
                 arrays = _Arrays(memory_fd, capacity)
