@@ -79,8 +79,17 @@ def _binary_dir(fmi_version: int) -> str:
     return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
 
 
-C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra", "-Werror")
+C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
 """Flags of every shared library this project compiles: the plant FMUs and the native trial loop."""
+
+STRICT_ENV = "SMCILC_WERROR"
+"""Set to ``1`` (CI does: ``.ci/run``), compiler warnings fail the build (``-Werror``); on a user's machine, whose
+compiler may warn where CI's does not, they are only warnings."""
+
+
+def strict_flags() -> tuple[str, ...]:
+    """``("-Werror",)`` when :data:`STRICT_ENV` is ``1``, else nothing; not part of any cache key (no code changes)."""
+    return ("-Werror",) if os.environ.get(STRICT_ENV) == "1" else ()
 
 
 def c_compiler() -> str:
@@ -90,7 +99,8 @@ def c_compiler() -> str:
 
 def compile_shared_library(sources: list[Path], target: Path, include_dirs: tuple[Path, ...] = (),
                            what: str = "") -> None:
-    """Compile C sources into the shared library ``target`` with :func:`c_compiler` and :data:`C_FLAGS`.
+    """Compile C sources into the shared library ``target`` with :func:`c_compiler`, :data:`C_FLAGS` and
+    :func:`strict_flags`.
 
     Raises
     ------
@@ -98,7 +108,7 @@ def compile_shared_library(sources: list[Path], target: Path, include_dirs: tupl
         If the compiler is missing or the compilation fails (the message holds the command and stderr).
     """
     cc = c_compiler()
-    command = [cc, *C_FLAGS, *(arg for d in include_dirs for arg in ("-I", str(d))),
+    command = [cc, *C_FLAGS, *strict_flags(), *(arg for d in include_dirs for arg in ("-I", str(d))),
                *(str(src) for src in sources), "-o", str(target), "-lm"]
     try:
         result = subprocess.run(command, capture_output=True, text=True)

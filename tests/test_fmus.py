@@ -17,7 +17,7 @@ from scipy.integrate import solve_ivp
 
 from smcilc.cosim.cli import main
 from smcilc.cosim.fmi.plant import FmuError, FmuPlant
-from smcilc.fmus.build import build_fmu, read_built
+from smcilc.fmus.build import STRICT_ENV, BuildError, build_fmu, compile_shared_library, read_built
 from smcilc.fmus.spec import SpecError, load_spec
 
 LINEAR = ("gantry_x", "injection_molding")
@@ -206,6 +206,19 @@ def test_invalid_spec_is_refused_naming_file_and_field(tmp_path, old, new, field
     good = tmp_path / "good.toml"
     good.write_text(GOOD)
     assert load_spec(good).nx == 2
+
+
+def test_compiler_warnings_fail_the_build_only_when_strict(tmp_path, monkeypatch):
+    """-Werror in CI (SMCILC_WERROR=1, set by .ci/run), never on a user's machine whose compiler warns more."""
+    source = tmp_path / "warns.c"
+    source.write_text("int smcilc_answer(void) { int unused; return 42; }\n")  # -Wall: unused variable
+    monkeypatch.delenv(STRICT_ENV, raising=False)
+    compile_shared_library([source], tmp_path / "lenient.so")
+    assert (tmp_path / "lenient.so").is_file()
+    monkeypatch.setenv(STRICT_ENV, "1")
+    with pytest.raises(BuildError, match="-Werror.*unused"):
+        compile_shared_library([source], tmp_path / "strict.so")
+    assert not (tmp_path / "strict.so").exists()
 
 
 def test_cli_list_shows_eight_validated_fmus(fmu_dir, capsys):
