@@ -30,7 +30,6 @@ The last printed line is ``ratio runner/raw per step at N=2000: <ratio>``.  ``--
 
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import math
@@ -47,7 +46,7 @@ import numpy as np
 
 from smcilc.cosim.fmi.floor import BareCLoop, RawLoop, simulate_fmu_trial
 
-__all__ = ["BenchConfig", "FULL", "QUICK", "main", "run_bench"]
+__all__ = ["BenchConfig", "FULL", "QUICK", "bench", "run_bench"]
 
 VARIANTS = ("raw", "raw_simple", "raw_argtypes", "runner", "runner_ctypes", "bare_c", "simulate_fmu", "lifted")
 LAWS = ("p", "armstrong", "smc", "smc_observer", "norm_optimal")
@@ -625,35 +624,29 @@ def _jsonable(obj):
     return obj
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``smcilc bench [--quick | --scale] [--json PATH]``; returns the exit status.
+def bench(quick: bool = False, scale: bool = False, json_path: str | Path | None = None) -> dict:
+    """What ``smcilc bench`` runs (its options are defined once, in :mod:`smcilc.cosim.cli`).
 
     Parameters
     ----------
-    argv : list of str, optional
-        Arguments after ``bench`` (default: ``sys.argv[1:]``).
+    quick : bool
+        Fewer rounds and sizes.
+    scale : bool
+        Long trials instead (:func:`smcilc.cosim.bench_scale.run_scale`).
+    json_path : str or Path, optional
+        Also save every measured number there as JSON.
+
+    Returns
+    -------
+    dict
+        The report: every measured number.
     """
-    parser = argparse.ArgumentParser(prog="smcilc bench", description=(
-        "Benchmark the trial runner (native and ctypes loops) against a bare C loop, a raw ctypes loop, "
-        "fmpy.simulate_fmu and the lifted model, and whole ILC campaigns of every law; --scale: long trials "
-        "(N = 1e3..1e5). See benchmarks/README.md."))
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
-    mode.add_argument("--scale", action="store_true", help="long trials: per-step cost of the loops at N = 20000, "
-                      "campaigns at N = 1e3, 1e4, 1e5 in fresh processes, fitted exponent, peak memory "
-                      "(about a minute)")
-    parser.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
-    args = parser.parse_args(argv)
-    if args.scale:
+    if scale:
         from smcilc.cosim.bench_scale import run_scale
 
         report = run_scale()
     else:
-        report = run_bench(quick=args.quick)
-    if args.json:
-        Path(args.json).write_text(json.dumps(_jsonable(report), indent=2) + "\n", encoding="utf-8")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        report = run_bench(quick=quick)
+    if json_path:
+        Path(json_path).write_text(json.dumps(_jsonable(report), indent=2) + "\n", encoding="utf-8")
+    return report

@@ -276,10 +276,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from smcilc.cosim.bench import main as bench_main
+    from smcilc.cosim.bench import bench
 
-    return bench_main((["--quick"] if args.quick else []) + (["--scale"] if args.scale else [])
-                      + (["--json", args.json] if args.json else []))
+    bench(quick=args.quick, scale=args.scale, json_path=args.json)
+    return 0
 
 
 def _engine_arguments(parser: argparse.ArgumentParser) -> None:
@@ -466,8 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
                                        "long trials. See benchmarks/README.md.")
     bench_mode = bench.add_mutually_exclusive_group()
     bench_mode.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
-    bench_mode.add_argument("--scale", action="store_true", help="long trials: N = 1e3..1e5, native vs ctypes vs "
-                            "bare C loop per step, fitted exponent, peak memory")
+    bench_mode.add_argument("--scale", action="store_true", help="long trials: per-step cost of the native and "
+                            "ctypes loops and the bare C loop at N = 20000, campaigns at N = 1e3, 1e4, 1e5 in fresh "
+                            "processes, fitted exponent, peak memory (about a minute)")
     bench.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
     bench.set_defaults(func=cmd_bench)
     return parser
