@@ -1,4 +1,4 @@
-"""The two families of errors the tool reports, and the exit code each maps to (DESIGN.md section 3).
+"""The two families of errors the tool reports, and the exit code each maps to (README: "Exit status").
 
 - :class:`InputError` (a ``ValueError``): bad input -- scenario, CLI, archive, model description,
   variable choice, unsafe gain design.  Exit code 2.

@@ -1,4 +1,4 @@
-"""The exit-status convention of every command (DESIGN.md section 3), as `smcilc --help` documents it."""
+"""The exit-status convention of every command, as `smcilc --help` and the README ("Exit status") document it."""
 
 from __future__ import annotations
 

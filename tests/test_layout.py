@@ -1,4 +1,4 @@
-"""The import rules of the layout (DESIGN.md section 3), read from the source with ``ast``.
+"""The import rules of the layout (README: "Layout", the import rules), read from the source with ``ast``.
 
 Every import counts, including the lazy ones inside functions.  Run ``pytest tests/test_layout.py`` to see
 every broken rule, import cycle and private import with its file and line.
