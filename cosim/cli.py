@@ -112,6 +112,15 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fmus_example(args: argparse.Namespace) -> int:
+    from smcilc.fmus.example import write_example
+
+    path = write_example(args.out, force=args.force)
+    print(f"{path}: the example plant of \"Bring your own FMU\" (README); its FMU: "
+          f"pythonfmu build -f {path} -d build   (pip install pythonfmu)")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from smcilc.cosim.scenario import folder_name
     from smcilc.cosim.summary import run_summary, summary_table
@@ -330,7 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the traceback of an internal error (may be given anywhere on the command line)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
+    fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs; write the example plant's source")
     fsub = fmus.add_subparsers(dest="fmus_command", metavar="ACTION", required=True)
     for name, func, help_text in (("build", cmd_fmus_build, "generate, compile and validate the plant FMUs"),
                                   ("list", cmd_fmus_list, "print a table of the built FMUs")):
@@ -340,6 +349,11 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "build":
             p.add_argument("--force", action="store_true", help="rebuild even when a cached FMU is up to date")
         p.set_defaults(func=func)
+    example_help = "write Heater.py, the pythonfmu source of the README's Bring your own FMU example"
+    example = fsub.add_parser("example", help=example_help, description=example_help + " (no clone needed).")
+    example.add_argument("--out", metavar="DIR", default=".", help="folder to write it to (default: .)")
+    example.add_argument("--force", action="store_true", help="replace a different Heater.py there")
+    example.set_defaults(func=cmd_fmus_example)
 
     run = sub.add_parser("run", help="run one ILC campaign (a scenario) on its FMU",
                          description="Run a scenario trial by trial on its FMU and write metrics.csv, "
