@@ -13,11 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from smcilc.cosim.api import verify
+from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.me import MePlant
 from smcilc.cosim.fmi.plant import FmuError, FmuPlant
 from smcilc.cosim.fmi.variables import VariableError
+from smcilc.cosim.scenario import load_scenario
 
 # (FMU, input, output, disturbance) as a new user would pass them to `smcilc init`
 LEARNS = {
@@ -37,9 +40,11 @@ def _init(fmu: str, tmp_path: Path, name: str, input: str, output: str, disturba
     return out
 
 
-def _run(scenario: Path, out: Path) -> dict:
-    assert main(["run", str(scenario), "--out", str(out), "--quiet", "--metrics-only"]) == 0
-    return json.loads((out / "manifest.json").read_text())
+def _learn(scenario: Path) -> tuple[dict, bool]:
+    """The campaign of ``smcilc run`` (here, not in a worker: isolation is not what these tests check) and
+    whether ``smcilc verify`` would pass it (its exit status 0), on that campaign."""
+    result = run_campaign(load_scenario(scenario), in_process=True)
+    return result.manifest, verify(result).passed
 
 
 @pytest.mark.parametrize("name", sorted(LEARNS))
@@ -48,7 +53,7 @@ def test_third_party_fmu_learns_and_verifies_from_init(third_party_fmus, tmp_pat
     scenario = _init(third_party_fmus[name], tmp_path, name, input, output, disturbance)
     text = scenario.read_text()
     assert 'kind = "p"' in text and 'gamma = "auto"' in text and "expression" in text
-    manifest = _run(scenario, tmp_path / name)
+    manifest, verified = _learn(scenario)
     summary = manifest["summary"]
     assert summary["diverged_at"] is None
     assert summary["final_rms"] <= 1e-6 * summary["initial_rms"]  # linear plants: to 1e-6 of the initial RMS
@@ -58,7 +63,7 @@ def test_third_party_fmu_learns_and_verifies_from_init(third_party_fmus, tmp_pat
     assert "checked" in plant["restart_reason"]
     assert plant["kind"] == ("me" if name == "SwitchedLag" else "cs")
     assert (plant["disturbance"] or None) == disturbance
-    assert main(["verify", str(scenario), "--out", str(tmp_path / name / "verification"), "--quiet"]) == 0
+    assert verified
 
 
 def test_heater_matches_its_exact_solution(third_party_fmus):
@@ -168,8 +173,6 @@ def test_wrong_choice_in_a_scenario_exits_2_naming_file_and_key(third_party_fmus
 
 
 def test_disturbance_defaults_to_none_for_a_foreign_fmu(third_party_fmus, tmp_path):
-    from smcilc.cosim.scenario import load_scenario
-
     scenario = _init(third_party_fmus["Heater"], tmp_path, "heater", "power", "temperature")
     text = scenario.read_text().replace('disturbance = ""', "")
     assert "disturbance =" not in text.split("[plant]")[1].split("[")[0]
@@ -246,8 +249,6 @@ def test_inspect_of_a_file_that_is_not_an_fmu_exits_2(tmp_path, capsys):
 
 def test_both_kinds_prefers_co_simulation_unless_asked(third_party_fmus, tmp_path):
     from smcilc.cosim.campaign import open_plant
-    from smcilc.cosim.scenario import load_scenario
-
     scenario = _init(third_party_fmus["BothKinds"], tmp_path, "both", "u", "x")
     assert 'kind = "cs"' in scenario.read_text()
     auto = tmp_path / "auto.toml"
@@ -271,8 +272,8 @@ def test_both_kinds_prefers_co_simulation_unless_asked(third_party_fmus, tmp_pat
 def test_feedthrough_and_delayed_plants_learn_and_verify_from_init(test_fmu_paths, tmp_path, name, version):
     """The project's feedthrough (d = 0) and delay-2 (d = 2) plants, from `smcilc init` as written."""
     scenario = _init(test_fmu_paths[name, version], tmp_path, name, "u", "y", "tau")
-    manifest = _run(scenario, tmp_path / name)
+    manifest, verified = _learn(scenario)
     summary = manifest["summary"]
     assert summary["diverged_at"] is None and summary["final_rms"] <= 1e-6 * summary["initial_rms"]
     assert manifest["plant"]["feedthrough"] is (None if name == "delay_two" else True)  # ModelStructure
-    assert main(["verify", str(scenario), "--out", str(tmp_path / name / "verification"), "--quiet"]) == 0
+    assert verified

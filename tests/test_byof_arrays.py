@@ -7,10 +7,13 @@ import json
 import numpy as np
 import pytest
 
+from smcilc.cosim.api import verify
+from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
 from smcilc.cosim.fmi.description import read_description
 from smcilc.cosim.fmi.plant import FmuError, FmuPlant
 from smcilc.cosim.fmi.variables import VariableError, start_settings
+from smcilc.cosim.scenario import load_scenario
 
 A3 = np.array([[0.5, 0.1, 0.0], [0.0, 0.6, 0.2], [0.1, 0.0, 0.7]])
 B3 = np.array([[1.0, 0.3], [0.0, 0.5], [0.2, 0.0]])
@@ -94,11 +97,10 @@ def test_inspect_and_init_run_verify_on_the_array_plant(array_fmu, tmp_path, cap
     scenario = tmp_path / "array.toml"
     assert main(["init", array_fmu, "--input", "u[1]", "--disturbance", "u[2]", "--output", "y[1]",
                  "--out", str(scenario)]) == 0
-    out = tmp_path / "run"
-    assert main(["run", str(scenario), "--out", str(out), "--quiet", "--metrics-only"]) == 0
-    summary = json.loads((out / "manifest.json").read_text())["summary"]
+    result = run_campaign(load_scenario(scenario), in_process=True)  # smcilc run's campaign, without its worker
+    summary = result.manifest["summary"]
     assert summary["final_rms"] <= 1e-6 * summary["initial_rms"]
-    assert main(["verify", str(scenario), "--out", str(tmp_path / "verification"), "--quiet"]) == 0
+    assert verify(result).passed  # smcilc verify's exit status 0, on the campaign that ran
 
 
 def test_fmi2_enumeration_start_value_by_item_name(tmp_path):

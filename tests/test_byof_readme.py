@@ -3,27 +3,19 @@
 from __future__ import annotations
 
 import json
-import re
 import shlex
 import subprocess
 import sys
 from pathlib import Path
 
+from readme_blocks import byof_commands
+
 from smcilc.cosim.cli import main
 from smcilc.fmus.example import EXAMPLE
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def readme_byof_commands(readme: Path = ROOT / "README.md") -> list[str]:
-    """The shell commands of the README's "Bring your own FMU" walk-through, as written."""
-    section = readme.read_text(encoding="utf-8").split("## Bring your own FMU", 1)[1]
-    block = re.search(r"```sh\n(.*?)```", section, re.S).group(1)
-    return [line.split("  #", 1)[0].strip() for line in block.splitlines() if line.strip()]
-
 
 def test_readme_worked_example_runs_from_the_shipped_source_to_verify(tmp_path):
-    commands = readme_byof_commands()
+    commands = byof_commands()
     assert [" ".join(c.split()[:2]) for c in commands] == [
         "smcilc fmus", "pythonfmu build", "smcilc inspect", "smcilc init", "smcilc run", "smcilc verify"]
     bin_dir = Path(sys.executable).parent
@@ -55,4 +47,4 @@ def test_the_example_is_written_once_and_never_over_a_different_file(tmp_path, c
 
 def test_the_walk_through_needs_no_file_of_a_clone():
     """A pip-install user has no tests/ or .venv/: the commands may not name them."""
-    assert not [c for c in readme_byof_commands() if "tests/" in c or ".venv" in c]
+    assert not [c for c in byof_commands() if "tests/" in c or ".venv" in c]

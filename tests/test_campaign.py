@@ -73,7 +73,7 @@ def test_identification_reports_the_nonlinear_plant(fmu_paths):
 
 
 def test_first_smc_update_matches_hand_computation(tmp_path):
-    result = run_campaign(scenario("gantry_nominal_smc", trials=2))
+    result = run_campaign(scenario("gantry_nominal_smc", trials=2), in_process=True)
     e0, u1 = result.signals["e"][0], result.signals["u"][1]
     gamma = result.manifest["gains"]["gamma"]
     alpha = result.scenario.law.alpha
@@ -90,12 +90,12 @@ def test_first_smc_update_matches_hand_computation(tmp_path):
 
 def test_same_seed_gives_bit_identical_campaign():
     s = scenario("gantry_disturbed_smc_no_observer", trials=30)
-    a, b = run_campaign(s), run_campaign(s)
+    a, b = run_campaign(s, in_process=True), run_campaign(s, in_process=True)
     for key in ("u", "y", "e"):
         assert np.array_equal(a.signals[key], b.signals[key])
     for key in ("rms", "delta_v"):
         assert np.array_equal(a.metrics[key], b.metrics[key], equal_nan=True)
-    c = run_campaign(s.replace(disturbance=dataclasses.replace(s.disturbance, seed=2)))
+    c = run_campaign(s.replace(disturbance=dataclasses.replace(s.disturbance, seed=2)), in_process=True)
     assert not np.array_equal(a.signals["y"], c.signals["y"])
 
 
@@ -103,7 +103,7 @@ def test_probe_trials_give_the_true_theta(specs):
     """theta_k from u = 0 probe trials equals H_tau (tau_k - tau_{k+1}) of the spec."""
     s = scenario("gantry_disturbed_smc", trials=3)
     s = s.replace(law=dataclasses.replace(s.law, gamma=400.0), observer=dataclasses.replace(s.observer, l=0.0))
-    result = run_campaign(s)
+    result = run_campaign(s, in_process=True)
     Htau = lifted(specs["gantry_x"], 11)[2]
     dist = Disturbance("paper_example1", 11, seed=s.disturbance.seed)
     for k in range(3):
@@ -114,8 +114,8 @@ def test_probe_trials_give_the_true_theta(specs):
 
 def test_smc_beats_p_ilc_after_ten_trials_on_nominal_gantry():
     """The paper's claim (Fig. 1). Measured: SMC 0.066970 vs P 0.066980 (same gamma* = 727.2, alpha = 0.5)."""
-    smc = run_campaign(scenario("gantry_nominal_smc", trials=11))
-    p = run_campaign(scenario("gantry_nominal_p", trials=11))
+    smc = run_campaign(scenario("gantry_nominal_smc", trials=11), in_process=True)
+    p = run_campaign(scenario("gantry_nominal_p", trials=11), in_process=True)
     assert smc.manifest["gains"]["gamma"] == p.manifest["gains"]["gamma"]
     assert smc.metrics["rms"][10] < p.metrics["rms"][10]
 
@@ -125,14 +125,14 @@ def test_smc_beats_p_ilc_after_ten_trials_on_nominal_gantry():
     "RMS over trials 50-500. Designed gains diverge (gamma*=2.2e4, l*=-1e5: Pi is nearly singular with z0 = 0); "
     "at the no-observer gamma = 478.9 every l tried in [-3000, 5000] raises it (l = 0 is best)."))
 def test_observer_lowers_mean_rms_under_example1_disturbance():
-    with_dob = run_campaign(scenario("gantry_disturbed_smc"), keep_signals=False)
-    without = run_campaign(scenario("gantry_disturbed_smc_no_observer"), keep_signals=False)
+    with_dob = run_campaign(scenario("gantry_disturbed_smc"), keep_signals=False, in_process=True)
+    without = run_campaign(scenario("gantry_disturbed_smc_no_observer"), keep_signals=False, in_process=True)
     mean_with = np.mean(with_dob.metrics["rms"][50:500]) if with_dob.summary["diverged_at"] is None else np.inf
     assert mean_with < np.mean(without.metrics["rms"][50:500])
 
 
 def test_diverging_campaign_stops_and_says_so():
-    result = run_campaign(scenario("gantry_disturbed_smc"))
+    result = run_campaign(scenario("gantry_disturbed_smc"), in_process=True)
     assert result.summary["diverged_at"] is not None
     assert result.metrics["rms"].size == result.summary["diverged_at"] + 1 < 500
 
@@ -157,7 +157,7 @@ def test_run_cli_writes_documented_files(tmp_path, capsys):
 
 
 def test_metrics_only_keeps_no_signals(tmp_path):
-    result = run_campaign(scenario("gantry_nominal_p", trials=5), keep_signals=False)
+    result = run_campaign(scenario("gantry_nominal_p", trials=5), keep_signals=False, in_process=True)
     write_results(result, tmp_path)
     assert result.signals is None and not (tmp_path / "signals.npz").exists()
     assert (tmp_path / "metrics.csv").read_text().count("\n") == 6
@@ -204,7 +204,7 @@ def test_user_fmu_scenario_runs(tmp_path, fmu_paths):
     path.write_text(f"trials = 3\nhorizon = 20\n[plant]\nfmu = \"{fmu}\"\ninput = \"u\"\noutput = \"y\"\n"
                     "[reference]\nkind = \"expression\"\nexpression = \"0.001 * t\"\n[law]\nkind = \"p\"\n"
                     "gamma = 100.0\n")
-    result = run_campaign(load_scenario(path))
+    result = run_campaign(load_scenario(path), in_process=True)
     assert result.manifest["plant"]["fmi_version"] == "2.0" and result.metrics["rms"].size == 3
     np.testing.assert_allclose(result.signals["y_d"], 0.001 * 0.01 * np.arange(1, 21), rtol=1e-12)
 

@@ -95,8 +95,8 @@ def test_p_ilc_auto_designs_its_own_optimum_and_proposed_the_smc_gain(tmp_path, 
     auto = load_scenario(write(tmp_path, scenario_text(
         "gantry_nominal_p", 'alpha = 0.5   # of the proposed law, whose gamma* P-ILC takes\n'
         'gamma = "proposed"', 'gamma = "auto"')))
-    own = run_campaign(auto.replace(trials=1))
-    proposed = run_campaign(load_scenario(SCENARIOS["gantry_nominal_p"]).replace(trials=1))
+    own = run_campaign(auto.replace(trials=1), in_process=True)
+    proposed = run_campaign(load_scenario(SCENARIOS["gantry_nominal_p"]).replace(trials=1), in_process=True)
     e0 = own.signals["e"][0]
     spec = specs["gantry_x"]
     H = lifted_matrix(markov_parameters(spec.A, spec.Bu, spec.C, 11))
@@ -111,8 +111,9 @@ def test_p_ilc_auto_designs_its_own_optimum_and_proposed_the_smc_gain(tmp_path, 
 def test_armstrong_proposed_takes_the_smc_gain(tmp_path):
     arm = load_scenario(write(tmp_path, scenario_text("gantry_nominal_armstrong", 'gamma = "auto"',
                                                       'gamma = "proposed"')))
-    smc = run_campaign(load_scenario(SCENARIOS["gantry_nominal_smc"]).replace(trials=1))
-    assert run_campaign(arm.replace(trials=1)).manifest["gains"]["gamma"] == smc.manifest["gains"]["gamma"]
+    smc = run_campaign(load_scenario(SCENARIOS["gantry_nominal_smc"]).replace(trials=1), in_process=True)
+    arm_gains = run_campaign(arm.replace(trials=1), in_process=True).manifest["gains"]
+    assert arm_gains["gamma"] == smc.manifest["gains"]["gamma"]
 
 
 def test_a_designed_gain_with_rho_at_least_one_is_refused_with_the_safe_interval(tmp_path):
@@ -147,14 +148,14 @@ def test_an_ill_posed_two_gain_design_is_refused_unless_allowed(tmp_path, capsys
                  "0 < gamma < 6726", "allow_unsafe_gains"):
         assert part in err
     assert "Traceback" not in err and not out.exists()
-    allowed = run_campaign(load_scenario(SCENARIOS["gantry_disturbed_smc"]).replace(trials=2))
+    allowed = run_campaign(load_scenario(SCENARIOS["gantry_disturbed_smc"]).replace(trials=2), in_process=True)
     assert not allowed.manifest["gains"]["safety"]["well_posed"]
     assert "UNSAFE, run because allow_unsafe_gains = true" in run_summary(allowed)
 
 
 def test_a_given_gain_runs_as_given_and_is_reported_unsafe(tmp_path):
     s = load_scenario(write(tmp_path, scenario_text("gantry_nominal_smc", 'gamma = "auto"', "gamma = 9000.0")))
-    result = run_campaign(s.replace(trials=2))
+    result = run_campaign(s.replace(trials=2), in_process=True)
     safety = result.manifest["gains"]["safety"]
     assert not safety["converges"] and safety["rho"] == pytest.approx(1.676, abs=1e-3)
     assert "UNSAFE, run as given" in run_summary(result)
@@ -165,7 +166,7 @@ def test_bundled_scenarios_design_safe_gains_or_say_why_not():
         s = load_scenario(path)
         if s.law.kind == "norm_optimal":
             continue
-        safety = run_campaign(s.replace(trials=1), keep_signals=False).manifest["gains"]["safety"]
+        safety = run_campaign(s.replace(trials=1), keep_signals=False, in_process=True).manifest["gains"]["safety"]
         if s.law.allow_unsafe_gains:
             assert not safety["safe"], f"{name}: allow_unsafe_gains without need"
             assert "on purpose" in path.read_text(), f"{name}: allow_unsafe_gains without a comment saying why"

@@ -3,29 +3,24 @@ runs (`smcilc verify`, the README's Python API example as written) from a folder
 `fmus.py`, `optim.py` and `reports.py`.
 
 The wheel is built offline from the tracked files (what a fresh clone holds), with the build requirements of
-pyproject.toml installed by the test extras, and used unzipped on PYTHONPATH ahead of the editable install.
+pyproject.toml installed by the test extras (tests/wheel_build.py; the one ``make wheel`` built when
+``$SMCILC_WHEEL`` names it), and used unzipped on PYTHONPATH ahead of the editable install.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
-from importlib import metadata
 from pathlib import Path
 
 import pytest
+from wheel_build import WheelError, the_wheel, tracked_files
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPACKAGES = ("cosim", "fmus", "optim", "reports")
 DATA = ("fmus/specs/", "fmus/templates/", "cosim/scenarios/", "cosim/suites/", "cosim/fmi/native_loop.c")
-
-
-def tracked_files() -> list[str]:
-    done = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True)
-    return [f for f in done.stdout.decode().split("\0") if f and (ROOT / f).is_file()]
 
 
 def readme_example() -> str:
@@ -36,19 +31,10 @@ def readme_example() -> str:
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    setuptools = tuple(int(p) for p in metadata.version("setuptools").split(".")[:2])
-    if setuptools < (77, 0):
-        pytest.fail(f"setuptools {metadata.version('setuptools')} cannot build this project (needs >= 77, a test "
-                    "extra): reinstall with `make .venv/.installed` or `pip install -e '.[test]'`")
-    src = tmp_path_factory.mktemp("src")
-    for name in tracked_files():
-        (src / name).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(ROOT / name, src / name)
-    out = tmp_path_factory.mktemp("dist")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--no-build-isolation", "--no-index",
-                    "-q", "-w", str(out)], check=True, capture_output=True)
-    (found,) = out.glob("smcilc-*.whl")
-    return found
+    try:
+        return the_wheel(tmp_path_factory.mktemp("dist"))
+    except WheelError as exc:
+        pytest.fail(str(exc))
 
 
 def test_the_wheel_holds_one_import_name_and_the_package_data(wheel):

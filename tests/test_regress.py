@@ -63,6 +63,12 @@ def regress(suite, out, *extra):
     return main(["regress", str(suite), "--out", str(out), "--quiet", *extra])
 
 
+def regress_here(suite, out, *extra):
+    """``regress`` with every campaign in this process: for tests of suites, baselines and comparisons, not of
+    the engine or of isolation."""
+    return regress(suite, out, "--in-process", *extra)
+
+
 def verdicts(out):
     record = json.loads((out / "regress.json").read_text())
     return {c["name"]: c["verdict"] for c in record["cases"]}, record
@@ -71,18 +77,18 @@ def verdicts(out):
 def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plants, capsys):
     suite = demo_suite(tmp_path / "suite", plants["a"])
     out = tmp_path / "out"
-    assert regress(suite, out) == 0  # no baseline yet: new cases do not fail
+    assert regress_here(suite, out) == 0  # no baseline yet: new cases do not fail
     assert verdicts(out)[0] == dict.fromkeys(("plant_smc", "plant_p", "bundled_injection"), "new")
-    assert regress(suite, out, "--update-baseline") == 0
+    assert regress_here(suite, out, "--update-baseline") == 0
     baseline = tmp_path / "suite" / "baselines" / "demo"
     assert sorted(p.name for p in (baseline / "plant_smc").iterdir()) == ["input.csv", "record.json", "rms.csv",
                                                                           "sidecar.json"]
-    assert regress(suite, out) == 0
+    assert regress_here(suite, out) == 0
     assert set(verdicts(out)[0].values()) == {"pass"}
 
     shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # same variables, a11 0.60 -> 0.63
     capsys.readouterr()
-    assert regress(suite, out) == 1
+    assert regress_here(suite, out) == 1
     found, record = verdicts(out)
     assert found == {"plant_smc": "fail", "plant_p": "fail", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
@@ -109,17 +115,17 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
 
     # --update-baseline rewrites only the cases run; a rerun then passes
     untouched = {p.name: p.read_bytes() for p in (baseline / "plant_p").iterdir()}
-    assert regress(suite, out, "--update-baseline", "--cases", "plant_s*") == 0
+    assert regress_here(suite, out, "--update-baseline", "--cases", "plant_s*") == 0
     assert {p.name: p.read_bytes() for p in (baseline / "plant_p").iterdir()} == untouched
-    assert regress(suite, out, "--cases", "plant_smc,bundled_*") == 0
-    assert regress(suite, out) == 1 and verdicts(out)[0]["plant_p"] == "fail"
+    assert regress_here(suite, out, "--cases", "plant_smc,bundled_*") == 0
+    assert regress_here(suite, out) == 1 and verdicts(out)[0]["plant_p"] == "fail"
     history = (out / "history.jsonl").read_text().splitlines()
     assert len(history) == 7 and json.loads(history[-1])["counts"] == {"pass": 2, "fail": 1}
 
 
 def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    assert regress(suite, tmp_path / "base", "--update-baseline") == 0
+    assert regress_here(suite, tmp_path / "base", "--update-baseline") == 0
     shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # some verdicts fail: more to compare
     outs = {"serial": (), "workers1": ("--workers", "1"),
             "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")}
@@ -178,10 +184,10 @@ def test_a_dask_worker_that_dies_makes_its_case_an_error_after_the_retries(tmp_p
 
 def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    assert regress(suite, tmp_path / "out", "--update-baseline") == 0
+    assert regress_here(suite, tmp_path / "out", "--update-baseline") == 0
     (tmp_path / "suite" / "smc.toml").write_text((tmp_path / "suite" / "smc.toml").read_text()
                                                  .replace("trials = 12", "trials = 13"))
-    assert regress(suite, tmp_path / "out") == 2
+    assert regress_here(suite, tmp_path / "out") == 2
     found, record = verdicts(tmp_path / "out")
     assert found == {"plant_smc": "stale", "plant_p": "pass", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
@@ -194,16 +200,16 @@ def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
 
 def test_missing_case_and_bad_baseline(tmp_path, plants, capsys):
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    assert regress(suite, tmp_path / "out", "--update-baseline") == 0
+    assert regress_here(suite, tmp_path / "out", "--update-baseline") == 0
     baseline = tmp_path / "suite" / "baselines" / "demo"
     shutil.copytree(baseline / "plant_p", baseline / "old_case")
     (baseline / "old_case" / "record.json").write_text(
         (baseline / "old_case" / "record.json").read_text().replace('"plant_p"', '"old_case"'))
-    assert regress(suite, tmp_path / "out") == 0
+    assert regress_here(suite, tmp_path / "out") == 0
     assert verdicts(tmp_path / "out")[1]["missing"] == ["old_case"]
     (baseline / "plant_p" / "rms.csv").write_text("iteration,rms\n0,abc\n")
     capsys.readouterr()
-    assert regress(suite, tmp_path / "out") == 2
+    assert regress_here(suite, tmp_path / "out") == 2
     err = capsys.readouterr().err.strip()
     assert "plant_p" in err and "rms.csv" in err and "line 2" in err and len(err.splitlines()) == 1
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
+from smcilc.cosim.api import verify
 from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
 from smcilc.cosim.errors import InputError
@@ -111,7 +112,8 @@ def test_aligned_trial_maps_u_to_y_of_t_plus_d(test_fmu_paths, test_specs, degre
 @pytest.mark.parametrize("version", [2, 3])
 def test_static_gain_learns_y_d_over_k_at_the_same_instants(tmp_path, test_fmu_paths, test_specs, version):
     k = test_specs["static_gain"].D
-    result = run_campaign(load_scenario(scenario_file(tmp_path, test_fmu_paths["static_gain", version], P_AUTO, 3)))
+    result = run_campaign(load_scenario(scenario_file(tmp_path, test_fmu_paths["static_gain", version], P_AUTO, 3)),
+                          in_process=True)
     t, y_d, u = result.signals["t"], result.signals["y_d"], result.signals["u"]
     np.testing.assert_allclose(t, 0.01 * np.arange(50), rtol=0, atol=1e-15)  # y(0..N-1): the instants of u
     np.testing.assert_allclose(y_d, np.sin(2 * np.pi * t), rtol=1e-14, atol=1e-15)
@@ -127,7 +129,8 @@ def test_static_gain_learns_y_d_over_k_at_the_same_instants(tmp_path, test_fmu_p
     ("feedthrough_lag", 2, P_AUTO, 30), ("feedthrough_lag", 3, SMC_AUTO, 30),
     ("delay_two", 2, SMC_AUTO, 160), ("delay_two", 3, P_AUTO, 160)])
 def test_feedthrough_and_delayed_plants_learn(tmp_path, test_fmu_paths, name, version, law, trials):
-    result = run_campaign(load_scenario(scenario_file(tmp_path, test_fmu_paths[name, version], law, trials)))
+    result = run_campaign(load_scenario(scenario_file(tmp_path, test_fmu_paths[name, version], law, trials)),
+                          in_process=True)
     rms = result.metrics["rms"]
     assert rms[-1] <= 1e-6 * rms[0], f"{name}: final/initial RMS {rms[-1] / rms[0]:.3g}"
     degree = result.manifest["identification"]["relative_degree"]
@@ -138,9 +141,9 @@ def test_feedthrough_and_delayed_plants_learn(tmp_path, test_fmu_paths, name, ve
 
 def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
     path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], SMC_AUTO, 2, name="delay_two_smc")
-    out = tmp_path / "verification"
-    assert main(["verify", str(path), "--out", str(out), "--quiet"]) == 0
-    certificate = json.loads((out / "certificate.json").read_text())
+    verified = verify(path, in_process=True)
+    assert verified.passed  # smcilc verify's exit status 0
+    certificate = json.loads(verified.to_json())  # what certificate.json holds
     answers = certificate["answers"]
     assert answers["optimal"]["answer"] == answers["converges"]["answer"] == "yes"
     theorem1 = next(c for c in certificate["checks"] if c["name"].startswith("Theorem 1"))
@@ -151,7 +154,7 @@ def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
 def test_an_output_that_does_not_respond_to_the_input_is_refused(tmp_path, test_fmu_paths, capsys):
     path = scenario_file(tmp_path, test_fmu_paths["no_response", 2], P_AUTO, 3, name="no_response")
     with pytest.raises(InputError, match="output 'y', input 'u': the output is the same whatever the input"):
-        run_campaign(load_scenario(path))
+        run_campaign(load_scenario(path), in_process=True)
     out = tmp_path / "never"
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
@@ -159,7 +162,7 @@ def test_an_output_that_does_not_respond_to_the_input_is_refused(tmp_path, test_
     # a delay-2 plant over a horizon of one sample: y(0..1) never sees u
     short = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], P_AUTO, 2, horizon=1, name="short")
     with pytest.raises(InputError, match="longer horizon"):
-        run_campaign(load_scenario(short))
+        run_campaign(load_scenario(short), in_process=True)
 
 
 @pytest.mark.parametrize(("name", "version"), [("static_gain", 2), ("feedthrough_lag", 3), ("delay_two", 3)])
@@ -167,11 +170,11 @@ def test_a_scenario_written_by_init_learns_and_verifies(tmp_path, test_fmu_paths
     scenario = tmp_path / f"{name}.toml"
     assert main(["init", str(test_fmu_paths[name, version]), "--input", "u", "--output", "y", "--disturbance", "tau",
                  "--out", str(scenario)]) == 0
-    assert main(["run", str(scenario), "--out", str(tmp_path / "run"), "--quiet", "--metrics-only"]) == 0
-    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    result = run_campaign(load_scenario(scenario), in_process=True)  # what smcilc run does, without its worker
+    manifest = result.manifest
     assert manifest["identification"]["relative_degree"] == (2 if name == "delay_two" else 0)
     assert manifest["summary"]["final_rms"] <= 1e-6 * manifest["summary"]["initial_rms"]
-    assert main(["verify", str(scenario), "--out", str(tmp_path / "verification"), "--quiet"]) == 0
+    assert verify(result).passed  # smcilc verify's exit status 0, on the campaign that ran
 
 
 

@@ -24,7 +24,7 @@ def test_a_second_run_into_a_locked_folder_is_refused(tmp_path, capsys):
         assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err
         assert "in use by another smcilc run" in err and str(out) in err
-    assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet"]) == 0  # released
+    assert main(["run", SCENARIO, "--trials", "2", "--out", str(out), "--quiet", "--in-process"]) == 0  # released
     assert not (out / ".smcilc.lock").exists()
 
 
@@ -40,21 +40,21 @@ def test_unwritable_output_is_refused_before_the_first_trial(tmp_path, capsys):
 
 def test_stale_files_of_a_previous_run_are_removed_and_others_kept(tmp_path):
     out = tmp_path / "out"
-    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet"]) == 0
+    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--in-process"]) == 0
     (out / "extra.csv").write_text("written by an older run")
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["files"]["extra.csv"] = {"bytes": 0, "sha256": ""}
     (out / "manifest.json").write_text(json.dumps(manifest))
     (out / "notes.txt").write_text("mine")
     (out / ".metrics.csv.abc.partial").write_text("left by a crash")
-    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--metrics-only"]) == 0
+    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--metrics-only", "--in-process"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "metrics.csv", "notes.txt"]
     assert list(json.loads((out / "manifest.json").read_text())["files"]) == ["metrics.csv"]
 
 
 def test_readers_refuse_an_incomplete_or_changed_set(tmp_path):
     out = tmp_path / "out"
-    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet"]) == 0
+    assert main(["run", SCENARIO, "--trials", "3", "--out", str(out), "--quiet", "--in-process"]) == 0
     campaign = load_campaign(out)
     assert campaign.n_trials == 3 and campaign.manifest["status"] == "completed"
     text = (out / "metrics.csv").read_text()
@@ -91,7 +91,7 @@ def test_a_scenario_named_outside_results_writes_inside(tmp_path, monkeypatch):
     path = tmp_path / "s.toml"
     path.write_text(open(SCENARIO).read().replace('name = "gantry_nominal_p"', 'name = "../../escaped"'))
     monkeypatch.chdir(tmp_path)
-    assert main(["run", str(path), "--trials", "2", "--quiet"]) == 0
+    assert main(["run", str(path), "--trials", "2", "--quiet", "--in-process"]) == 0
     assert (tmp_path / "results" / "escaped" / "manifest.json").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results", "s.toml"]
 

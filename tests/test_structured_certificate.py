@@ -129,7 +129,7 @@ CASES = ["gantry_nominal_smc", "gantry_disturbed_smc", "gantry_nominal_p", "gant
 def test_structured_certificate_agrees_with_the_dense_certificate(name):
     scenario = load_scenario(bundled_scenarios()[name])
     short = scenario.replace(trials=8, horizon=min(scenario.horizon, 60))
-    result = run_campaign(short)
+    result = run_campaign(short, in_process=True)
     kwargs, _ = verification_data(result, bundled_scenarios()[name])
     assert kwargs["H"].ndim == 2  # N <= DENSE_CERTIFICATE_MAX_N: the dense certificate
     dense = verify(VerificationData(**kwargs))
@@ -179,7 +179,7 @@ def test_verify_uses_markov_parameters_above_the_dense_limit(tmp_path):
     base = load_scenario(bundled_scenarios()["injection_nominal_p"])
     n = DENSE_CERTIFICATE_MAX_N + 100
     scenario = base.replace(trials=3, horizon=n, law=base.law.__class__(**{**base.law.__dict__, "gamma": 0.01}))
-    result = run_campaign(scenario)
+    result = run_campaign(scenario, in_process=True)
     kwargs, _ = verification_data(result, bundled_scenarios()["injection_nominal_p"])
     assert kwargs["H"].shape == (n,)
     assert kwargs["identification"]["shifted_impulse_rel_error"] < 1e-12  # the shifted impulse, into delta

@@ -63,7 +63,7 @@ def read_rows(path):
 def test_sweep_writes_rows_that_match_independent_campaigns(tmp_path, capsys):
     out = tmp_path / "sweep"
     status = main(["sweep", "gantry_disturbed_p", "--set", "law.gamma=200:600:2", "--set", "seed=1..2",
-                   "--set", "trials=12", "--verify", "--out", str(out), "--quiet"])
+                   "--set", "trials=12", "--verify", "--out", str(out), "--quiet", "--in-process"])
     assert status == 0
     rows = read_rows(out / "sweep.csv")
     assert [(float(r["law.gamma"]), int(r["seed"])) for r in rows] == [(g, s) for g in (200.0, 600.0)
@@ -72,7 +72,7 @@ def test_sweep_writes_rows_that_match_independent_campaigns(tmp_path, capsys):
     for row in (rows[0], rows[3]):
         scenario = load_scenario(base.path, {"law.gamma": float(row["law.gamma"]), "seed": int(row["seed"]),
                                              "trials": 12})
-        result = run_campaign(scenario, keep_signals=False)
+        result = run_campaign(scenario, keep_signals=False, in_process=True)
         assert float(row["final_rms"]) == result.summary["final_rms"]
         assert float(row["gamma"]) == float(row["law.gamma"]) and row["certificate"] in ("pass", "fail")
     assert rows[0]["final_rms"] != rows[1]["final_rms"]  # seeds draw different disturbances

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from smcilc.cosim.api import verify
 from smcilc.cosim.cli import main
 from smcilc.cosim.scenario import bundled_scenarios
 from smcilc.cosim.version import code_version
@@ -67,10 +68,17 @@ def test_recheck_catches_an_edited_verdict(tmp_path, capsys):
     assert main(["verify", "--recheck", str(tmp_path / "none" / "certificate.json")]) == 2
 
 
+def certify(scenario):
+    """``smcilc verify``'s certificate as certificate.json holds it, and its exit status, without the report and
+    the worker process (the certificate is what these tests check; the command's own path is tested above)."""
+    certificate = verify(scenario, in_process=True)
+    return json.loads(certificate.to_json()), 0 if certificate.passed else 1
+
+
 def test_gain_outside_theorem1_interval_answers_no_and_exits_1(tmp_path):
     path = scenario(tmp_path, "big_gain", GANTRY.replace('gamma = "auto"', "gamma = 9000.0"))
-    assert main(["verify", str(path), "--out", str(tmp_path / "v"), "--quiet"]) == 1
-    d = cert_json(tmp_path / "v")
+    d, status = certify(path)
+    assert status == 1
     assert d["answers"]["converges"]["answer"] == "no" and d["answers"]["optimal"]["answer"] == "no"
     assert d["answers"]["transient_growth"]["factor"] == "inf" and d["passed"] is False
 
@@ -85,9 +93,9 @@ def test_require_table_sets_the_exit_code(tmp_path, capsys):
     assert "verify.require" in err and "'fast'" in err and not (tmp_path / "b").exists()
 
 
-def test_injection_disturbed_design_is_ill_posed(tmp_path):
-    assert main(["verify", "injection_disturbed_smc", "--out", str(tmp_path), "--quiet"]) == 1
-    d = cert_json(tmp_path)
+def test_injection_disturbed_design_is_ill_posed():
+    d, status = certify("injection_disturbed_smc")
+    assert status == 1
     well = checks(d)["design well-posed"]
     assert well["status"] == "fail" and well["values"]["cos2_ab"] > 0.999
     assert d["answers"]["well_posed"]["answer"] == "no"
