@@ -1,17 +1,23 @@
 # Two commands do all the set-up on a fresh clone: `make demo` and `make test`.
-# Each creates (or reuses) the virtual environment .venv and installs the package into it.
+# Each creates (or reuses) the virtual environment .venv and installs the package into it (extras test + dev).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+PINNED := $(VENV)/.pinned
 
-.PHONY: demo test nightly baselines bench lint clean
+.PHONY: demo test nightly baselines bench lint wheel check-install clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+# The versions the bundled baselines were made with (constraints.txt): the nightly regression compares with them.
+$(PINNED): $(STAMP) constraints.txt
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
+	touch $(PINNED)
 
 demo: $(STAMP)
 	$(BIN)/smcilc fmus build
@@ -23,14 +29,14 @@ test: $(STAMP)
 
 # The nightly regression: both bundled suites on 2 Dask workers (JUnit + HTML under results/nightly/), then the
 # pytest nightly marker; fails if either fails (exit status of `smcilc regress`: 1 fail, 2 stale baseline, 3 error).
-nightly: $(STAMP)
+nightly: $(PINNED)
 	$(BIN)/smcilc regress nightly --workers 2 --out results/nightly; s1=$$?; \
 	$(BIN)/smcilc regress paper --workers 2 --out results/nightly/paper; s2=$$?; \
 	$(BIN)/python -m pytest -q -m nightly; s3=$$?; \
 	test $$s1 -eq 0 -a $$s2 -eq 0 -a $$s3 -eq 0
 
 # Refresh the bundled baselines after an intended change; review with `git diff cosim/suites/baselines`.
-baselines: $(STAMP)
+baselines: $(PINNED)
 	$(BIN)/smcilc regress nightly --workers 2 --update-baseline --out results/nightly
 	$(BIN)/smcilc regress paper --workers 2 --update-baseline --out results/nightly/paper
 
@@ -40,5 +46,16 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# The wheel, built once from the tracked files into dist/ (tests/test_install.py and check-install take it
+# from $$SMCILC_WHEEL, as .ci/run passes it).
+wheel: $(STAMP)
+	rm -rf dist
+	$(BIN)/python tests/wheel_build.py dist
+
+# A pip user's install path: the wheel in a fresh venv outside the checkout, the README's commands from a scratch
+# folder (tests/install_check.py).
+check-install: $(STAMP)
+	$(BIN)/python tests/install_check.py
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build dist *.egg-info

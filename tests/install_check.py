@@ -126,8 +126,7 @@ def run_checks(check: Check, wheel: Path) -> None:
     byof.mkdir()
     for command in byof_commands():
         argv = shlex.split(command)
-        check.step("README: " + " ".join(argv[:2]), argv + (["--quiet"] if argv[1] in ("run", "verify") else []),
-                   cwd=byof)
+        check.step(f"README: {command[:26]}", argv + (["--quiet"] if argv[1] in ("run", "verify") else []), cwd=byof)
     summary = json.loads((byof / "results" / "heater" / "manifest.json").read_text())["summary"]
     passed = json.loads((byof / "results" / "heater" / "verification" / "certificate.json").read_text())["passed"]
     check.expect("README walk-through", summary["final_rms"] <= 1e-6 * summary["initial_rms"] and passed,
