@@ -33,8 +33,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from smcilc.cosim.io import sha256_file
 from smcilc.cosim.scenario import Scenario
-from smcilc.fmus.build import sha256_file
 
 EXCLUDED = ("path", "name", "description", "plant.trial_timeout", "plant.memory_limit")
 """Resolved keys that never change a campaign's results (dotted: ``SECTION.KEY``)."""

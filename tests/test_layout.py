@@ -143,10 +143,6 @@ def violations(root: Path) -> list[str]:
     return sorted(set(out))
 
 
-import pytest  # noqa: E402
-
-
-@pytest.mark.xfail(strict=True, reason="issue 17: the import cycles and private imports are being removed")
 def test_layout_import_rules_hold():
     assert violations(ROOT) == []
 

@@ -17,9 +17,9 @@ import scipy.io
 from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
 from smcilc.cosim.identity import campaign_identity
+from smcilc.cosim.io import sha256_file
 from smcilc.cosim.result_file import Trajectory, read_trajectory, resample
 from smcilc.cosim.scenario import load_scenario
-from smcilc.fmus.build import sha256_file
 
 
 def _chars(rows: list[str], by_column: bool) -> np.ndarray:

@@ -145,7 +145,7 @@ def suite_text(campaigns: tuple[PaperCampaign, ...] = PAPER_CAMPAIGNS) -> str:
 
 
 if __name__ == "__main__":  # pragma: no cover - the maintainer's command that rewrites the suite file
-    from smcilc.fmus.atomic import write_text_atomic
+    from smcilc.cosim.io import write_text_atomic
 
     write_text_atomic(SUITE_FILE, suite_text())
     print(f"wrote {SUITE_FILE}", file=sys.stderr)
