@@ -24,8 +24,9 @@ demo: $(STAMP)
 	$(BIN)/smcilc fmus list
 	$(BIN)/smcilc reproduce --out results/reproduce
 
+# Two pytest-xdist workers, a test file each at a time (module fixtures stay per file; the FMUs are built once).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # The nightly regression: both bundled suites on 2 Dask workers (JUnit + HTML under results/nightly/), then the
 # pytest nightly marker; fails if either fails (exit status of `smcilc regress`: 1 fail, 2 stale baseline, 3 error).

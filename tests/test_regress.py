@@ -123,21 +123,32 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert len(history) == 7 and json.loads(history[-1])["counts"] == {"pass": 2, "fail": 1}
 
 
-def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
+def identical_records(tmp_path, plants, outs):
+    """The demo suite's baseline from plant a, then a run on plant b per engine (``outs``: name -> options):
+    every engine writes the same regress.json and case files (some verdicts fail: more to compare)."""
     suite = demo_suite(tmp_path / "suite", plants["a"])
     assert regress_here(suite, tmp_path / "base", "--update-baseline") == 0
-    shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # some verdicts fail: more to compare
-    outs = {"serial": (), "workers1": ("--workers", "1"),
-            "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")}
+    shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")
     for name, extra in outs.items():
         assert regress(suite, tmp_path / name, *extra) == 1
     texts = {name: (tmp_path / name / "regress.json").read_bytes() for name in outs}
-    assert texts["serial"] == texts["workers1"] == texts["cluster"]
+    assert len(set(texts.values())) == 1, list(texts)
     for case in ("plant_smc", "plant_p", "bundled_injection"):
         files = {name: (tmp_path / name / "cases" / case / "rms.csv").read_bytes() for name in outs}
         assert len(set(files.values())) == 1
     timing = json.loads((tmp_path / "cluster" / "timing.json").read_text())
     assert timing["workers_recycled"] == 3 and all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
+
+
+def test_serial_and_a_recycled_cluster_write_identical_records(tmp_path, plants, cluster):
+    identical_records(tmp_path, plants, {"serial": (), "cluster": ("--scheduler", cluster.scheduler_address,
+                                                                   "--recycle-after", "1")})
+
+
+@pytest.mark.nightly  # a LocalCluster of its own on top of the module's: the cheaper test above keeps the rest
+def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
+    identical_records(tmp_path, plants, {"serial": (), "workers1": ("--workers", "1"),
+                                         "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")})
 
 
 def crash_suite(folder, plants):
