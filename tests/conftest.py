@@ -3,10 +3,10 @@
 Rules for tests, so that the default suite stays under two minutes (README "Tests"):
 
 - An FMU comes from a fixture here (``fmu_paths``, ``me_fmu_paths``, ``test_fmu_paths``, ``third_party_fmus``,
-  ``array_fmu``, ``faulty_fmu``, ``identification_fmus``): built once per run into a temporary folder, shared by
-  the pytest-xdist workers (:func:`shared_build`), never per test.  Bundled scenarios find their FMUs in the
-  run's temporary FMU cache (``$SMCILC_FMU_DIR`` is set to it for the whole run).  A new FMU several tests use
-  gets a session fixture built with :func:`shared_build`.
+  ``array_fmu``, ``faulty_fmu``, ``identification_fmus``, ``hard_plant_fmus``): built once per run into a
+  temporary folder, shared by the pytest-xdist workers (:func:`shared_build`), never per test.  Bundled scenarios
+  find their FMUs in the run's temporary FMU cache (``$SMCILC_FMU_DIR`` is set to it for the whole run).  A new
+  FMU several tests use gets a session fixture built with :func:`shared_build`.
 - Campaigns run in this process (``run_campaign(..., in_process=True)``, ``smcilc run --in-process``,
   ``smcilc regress --in-process``) unless the worker process, its limits or the CLI's own isolation are what the
   test checks; use short horizons and few trials.
@@ -146,10 +146,10 @@ def hard_plant_fmus(tmp_path_factory):
     from pythonfmu.builder import FmuBuilder as Builder2
     from pythonfmu3.builder import FmuBuilder as Builder3
 
-    out = tmp_path_factory.mktemp("hard_plants")
     builders = {"pythonfmu": Builder2, "pythonfmu3": Builder3}
-    return {name: str(builders[tool].build_FMU(FMU_SOURCES / f"{name}.py", dest=out / f"{name}.fmu"))
-            for name, (tool, _, _) in HARD_PLANTS.items()}
+    return shared_build(tmp_path_factory, "hard-plants", lambda out: {
+        name: str(builders[tool].build_FMU(FMU_SOURCES / f"{name}.py", dest=out / f"{name}.fmu"))
+        for name, (tool, _, _) in HARD_PLANTS.items()})
 
 
 @pytest.fixture(scope="session")

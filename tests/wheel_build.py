@@ -29,6 +29,14 @@ def tracked_files() -> list[str]:
     return [f for f in done.stdout.decode().split("\0") if f and (ROOT / f).is_file()]
 
 
+def checkout_version() -> str:
+    """The version setuptools-scm gives the checkout (``0.1.devN+g<commit>`` between tags): the copy the wheel is
+    built from has no git history, and would otherwise get the fallback version of a release that does not exist."""
+    from setuptools_scm import get_version
+
+    return get_version(root=str(ROOT))
+
+
 def build_wheel(out: Path) -> Path:
     """Build the wheel into ``out`` from a copy of the tracked files, with this environment's setuptools."""
     setuptools = tuple(int(p) for p in metadata.version("setuptools").split(".")[:2])
@@ -42,7 +50,8 @@ def build_wheel(out: Path) -> Path:
             (src / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, src / name)
         done = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--no-build-isolation",
-                               "--no-index", "-q", "-w", str(out)], capture_output=True, text=True)
+                               "--no-index", "-q", "-w", str(out)], capture_output=True, text=True,
+                              env={**os.environ, "SETUPTOOLS_SCM_PRETEND_VERSION_FOR_SMCILC": checkout_version()})
     if done.returncode != 0:
         raise WheelError(f"pip wheel failed:\n{done.stdout}\n{done.stderr}")
     (found,) = out.glob("smcilc-*.whl")
