@@ -123,9 +123,10 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
     assert len(history) == 7 and json.loads(history[-1])["counts"] == {"pass": 2, "fail": 1}
 
 
-def identical_records(tmp_path, plants, outs):
+def identical_records(tmp_path, plants, outs, recycled):
     """The demo suite's baseline from plant a, then a run on plant b per engine (``outs``: name -> options):
-    every engine writes the same regress.json and case files (some verdicts fail: more to compare)."""
+    every engine writes the same regress.json and case files (some verdicts fail: more to compare); the
+    ``cluster`` run's cases ran on its workers, ``recycled`` of which were restarted."""
     suite = demo_suite(tmp_path / "suite", plants["a"])
     assert regress_here(suite, tmp_path / "base", "--update-baseline") == 0
     shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")
@@ -137,18 +138,21 @@ def identical_records(tmp_path, plants, outs):
         files = {name: (tmp_path / name / "cases" / case / "rms.csv").read_bytes() for name in outs}
         assert len(set(files.values())) == 1
     timing = json.loads((tmp_path / "cluster" / "timing.json").read_text())
-    assert timing["workers_recycled"] == 3 and all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
+    assert timing["workers_recycled"] == recycled
+    assert all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
 
 
-def test_serial_and_a_recycled_cluster_write_identical_records(tmp_path, plants, cluster):
-    identical_records(tmp_path, plants, {"serial": (), "cluster": ("--scheduler", cluster.scheduler_address,
-                                                                   "--recycle-after", "1")})
+def test_serial_and_a_cluster_write_identical_records(tmp_path, plants, cluster):
+    identical_records(tmp_path, plants, {"serial": (), "cluster": ("--scheduler", cluster.scheduler_address)}, 0)
 
 
-@pytest.mark.nightly  # a LocalCluster of its own on top of the module's: the cheaper test above keeps the rest
-def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
+# A LocalCluster of its own and three worker restarts (seconds each, minutes on a loaded machine): the cheaper test
+# above keeps serial = cluster in the default suite.
+@pytest.mark.nightly
+def test_serial_one_worker_and_a_recycled_cluster_write_identical_records(tmp_path, plants, cluster):
     identical_records(tmp_path, plants, {"serial": (), "workers1": ("--workers", "1"),
-                                         "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")})
+                                         "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")},
+                      3)
 
 
 def crash_suite(folder, plants):
