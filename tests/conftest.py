@@ -25,7 +25,12 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+# The exporters' own packages are imported here, before any test loads one of their FMUs in this process: such an
+# FMU puts its embedded copy of pythonfmu / pythonfmu3 (from its extracted, later deleted, folder) into
+# sys.modules, and a builder imported after that makes FMUs without binaries.
 import pytest
+import pythonfmu.builder  # noqa: F401
+import pythonfmu3.builder  # noqa: F401
 
 from smcilc.fmus.build import build_fmu
 from smcilc.fmus.example import EXAMPLE

@@ -10,6 +10,7 @@ pyproject.toml installed by the test extras (tests/wheel_build.py; the one ``mak
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -81,8 +82,13 @@ def test_it_runs_beside_user_files_named_like_its_subpackages(wheel, tmp_path):
     assert "converges: yes | passed: True" in script_out and "bad input:" in script_out
     assert (work / "gantry" / "manifest.json").is_file()
     assert (work / "gantry" / "verification" / "report.html").is_file()
-    release = wheel.name.split("-")[1]  # built without git history: the fallback release, no commit to name
-    assert f"VERSION {release} {{'version': '{release}', 'commit': None, 'modified': None}}" in script_out
+    # the checkout's setuptools-scm release (tests/wheel_build.py): the commit built, '.dYYYYMMDD' if modified
+    release = wheel.name.split("-")[1]
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+    found = re.search(r"VERSION (\S+) \{'version': '(\S+)', 'commit': '([0-9a-f]{7,})', 'modified': (True|False)\}",
+                      script_out)
+    assert found and found[1] == found[2] == release and f"+g{found[3]}" in release, script_out
+    assert head.startswith(found[3]) and found[4] == str(".d" in release.split("+")[1])
     (verify_out, _), _ = done["verify"]
     assert "gantry_nominal_smc: gamma = " in verify_out and ": PASS" in verify_out
     assert (work / "v" / "certificate.json").is_file()
