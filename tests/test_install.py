@@ -90,5 +90,5 @@ def test_it_runs_beside_user_files_named_like_its_subpackages(wheel, tmp_path):
     assert found and found[1] == found[2] == release and f"+g{found[3]}" in release, script_out
     assert head.startswith(found[3]) and found[4] == str(".d" in release.split("+")[1])
     (verify_out, _), _ = done["verify"]
-    assert "gantry_nominal_smc: gamma = " in verify_out and ": PASS" in verify_out
+    assert "gantry_nominal_smc (smc): gamma = " in verify_out and ": PASS" in verify_out
     assert (work / "v" / "certificate.json").is_file()
