@@ -122,6 +122,15 @@ def cmd_fmus_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fmus_example(args: argparse.Namespace) -> int:
+    from smcilc.fmus.example import write_example
+
+    path = write_example(args.out, force=args.force)
+    print(f"{path}: the example plant of \"Bring your own FMU\" (README); its FMU: "
+          f"pythonfmu build -f {path} -d build   (pip install pythonfmu)")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from smcilc.cosim.scenario import folder_name
     from smcilc.cosim.summary import run_summary, summary_table
@@ -291,10 +300,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from smcilc.cosim.bench import main as bench_main
+    from smcilc.cosim.bench import bench
 
-    return bench_main((["--quick"] if args.quick else []) + (["--scale"] if args.scale else [])
-                      + (["--json", args.json] if args.json else []))
+    bench(quick=args.quick, scale=args.scale, json_path=args.json)
+    return 0
 
 
 def _engine_arguments(parser: argparse.ArgumentParser) -> None:
@@ -348,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the traceback of an internal error (may be given anywhere on the command line)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
+    fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs; write the example plant's source")
     fsub = fmus.add_subparsers(dest="fmus_command", metavar="ACTION", required=True)
     for name, func, help_text in (("build", cmd_fmus_build, "generate, compile and validate the plant FMUs"),
                                   ("list", cmd_fmus_list, "print a table of the built FMUs")):
@@ -358,6 +367,11 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "build":
             p.add_argument("--force", action="store_true", help="rebuild even when a cached FMU is up to date")
         p.set_defaults(func=func)
+    example_help = "write Heater.py, the pythonfmu source of the README's Bring your own FMU example"
+    example = fsub.add_parser("example", help=example_help, description=example_help + " (no clone needed).")
+    example.add_argument("--out", metavar="DIR", default=".", help="folder to write it to (default: .)")
+    example.add_argument("--force", action="store_true", help="replace a different Heater.py there")
+    example.set_defaults(func=cmd_fmus_example)
 
     run = sub.add_parser("run", help="run one ILC campaign (a scenario) on its FMU",
                          description="Run a scenario trial by trial on its FMU and write metrics.csv, "
@@ -499,8 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
                                        "long trials. See benchmarks/README.md.")
     bench_mode = bench.add_mutually_exclusive_group()
     bench_mode.add_argument("--quick", action="store_true", help="fewer rounds and sizes (within a minute)")
-    bench_mode.add_argument("--scale", action="store_true", help="long trials: N = 1e3..1e5, native vs ctypes vs "
-                            "bare C loop per step, fitted exponent, peak memory")
+    bench_mode.add_argument("--scale", action="store_true", help="long trials: per-step cost of the native and "
+                            "ctypes loops and the bare C loop at N = 20000, campaigns at N = 1e3, 1e4, 1e5 in fresh "
+                            "processes, fitted exponent, peak memory (about a minute)")
     bench.add_argument("--json", metavar="PATH", help="also save every measured number as JSON")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -67,6 +67,12 @@ def regress(suite, out, *extra):
     return main(["regress", str(suite), "--out", str(out), "--quiet", *extra])
 
 
+def regress_here(suite, out, *extra):
+    """``regress`` with every campaign in this process: for tests of suites, baselines and comparisons, not of
+    the engine or of isolation."""
+    return regress(suite, out, "--in-process", *extra)
+
+
 def verdicts(out):
     record = json.loads((out / "regress.json").read_text())
     return {c["name"]: c["verdict"] for c in record["cases"]}, record
@@ -75,18 +81,18 @@ def verdicts(out):
 def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plants, capsys):
     suite = demo_suite(tmp_path / "suite", plants["a"])
     out = tmp_path / "out"
-    assert regress(suite, out) == 0  # no baseline yet: new cases do not fail
+    assert regress_here(suite, out) == 0  # no baseline yet: new cases do not fail
     assert verdicts(out)[0] == dict.fromkeys(("plant_smc", "plant_p", "bundled_injection"), "new")
-    assert regress(suite, out, "--update-baseline") == 0
+    assert regress_here(suite, out, "--update-baseline") == 0
     baseline = tmp_path / "suite" / "baselines" / "demo"
     assert sorted(p.name for p in (baseline / "plant_smc").iterdir()) == ["input.csv", "plant.csv", "record.json",
                                                                           "rms.csv", "sidecar.json"]
-    assert regress(suite, out) == 0
+    assert regress_here(suite, out) == 0
     assert set(verdicts(out)[0].values()) == {"pass"}
 
     shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # same variables, a11 0.60 -> 0.63
     capsys.readouterr()
-    assert regress(suite, out) == 1
+    assert regress_here(suite, out) == 1
     found, record = verdicts(out)
     assert found == {"plant_smc": "fail", "plant_p": "fail", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
@@ -115,17 +121,17 @@ def test_suite_passes_unchanged_and_fails_when_the_plant_changes(tmp_path, plant
 
     # --update-baseline rewrites only the cases run; a rerun then passes
     untouched = {p.name: p.read_bytes() for p in (baseline / "plant_p").iterdir()}
-    assert regress(suite, out, "--update-baseline", "--cases", "plant_s*") == 0
+    assert regress_here(suite, out, "--update-baseline", "--cases", "plant_s*") == 0
     assert {p.name: p.read_bytes() for p in (baseline / "plant_p").iterdir()} == untouched
-    assert regress(suite, out, "--cases", "plant_smc,bundled_*") == 0
-    assert regress(suite, out) == 1 and verdicts(out)[0]["plant_p"] == "fail"
+    assert regress_here(suite, out, "--cases", "plant_smc,bundled_*") == 0
+    assert regress_here(suite, out) == 1 and verdicts(out)[0]["plant_p"] == "fail"
     history = (out / "history.jsonl").read_text().splitlines()
     assert len(history) == 7 and json.loads(history[-1])["counts"] == {"pass": 2, "fail": 1}
 
     # --update-baseline rewrites the cases that did not pass, and only those; =all rewrites every case
     passing = {p.name: p.read_bytes() for p in (baseline / "bundled_injection").iterdir()}
     capsys.readouterr()
-    assert regress(suite, out, "--update-baseline") == 0
+    assert regress_here(suite, out, "--update-baseline") == 0
     assert "baseline: 1 of 3 case(s) rewritten (cases whose verdict was not pass)" in capsys.readouterr().out
     assert verdicts(out)[1]["baseline_rewritten"] == ["plant_p"]
     assert {p.name: p.read_bytes() for p in (baseline / "bundled_injection").iterdir()} == passing
@@ -159,21 +165,36 @@ def test_update_refuses_a_baseline_inside_an_installed_package(tmp_path, capsys)
     assert (tmp_path / "elsewhere" / "injection_nominal_p" / "plant.csv").is_file()
 
 
-def test_serial_one_and_two_workers_write_identical_records(tmp_path, plants, cluster):
+def identical_records(tmp_path, plants, outs, recycled):
+    """The demo suite's baseline from plant a, then a run on plant b per engine (``outs``: name -> options):
+    every engine writes the same regress.json and case files (some verdicts fail: more to compare); the
+    ``cluster`` run's cases ran on its workers, ``recycled`` of which were restarted."""
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    assert regress(suite, tmp_path / "base", "--update-baseline") == 0
-    shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")  # some verdicts fail: more to compare
-    outs = {"serial": (), "workers1": ("--workers", "1"),
-            "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")}
+    assert regress_here(suite, tmp_path / "base", "--update-baseline") == 0
+    shutil.copyfile(plants["b"], tmp_path / "suite" / "plant.fmu")
     for name, extra in outs.items():
         assert regress(suite, tmp_path / name, *extra) == 1
     texts = {name: (tmp_path / name / "regress.json").read_bytes() for name in outs}
-    assert texts["serial"] == texts["workers1"] == texts["cluster"]
+    assert len(set(texts.values())) == 1, list(texts)
     for case in ("plant_smc", "plant_p", "bundled_injection"):
         files = {name: (tmp_path / name / "cases" / case / "rms.csv").read_bytes() for name in outs}
         assert len(set(files.values())) == 1
     timing = json.loads((tmp_path / "cluster" / "timing.json").read_text())
-    assert timing["workers_recycled"] == 3 and all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
+    assert timing["workers_recycled"] == recycled
+    assert all(c["worker"].startswith("tcp://") for c in timing["cases"].values())
+
+
+def test_serial_and_a_cluster_write_identical_records(tmp_path, plants, cluster):
+    identical_records(tmp_path, plants, {"serial": (), "cluster": ("--scheduler", cluster.scheduler_address)}, 0)
+
+
+# A LocalCluster of its own and three worker restarts (seconds each, minutes on a loaded machine): the cheaper test
+# above keeps serial = cluster in the default suite.
+@pytest.mark.nightly
+def test_serial_one_worker_and_a_recycled_cluster_write_identical_records(tmp_path, plants, cluster):
+    identical_records(tmp_path, plants, {"serial": (), "workers1": ("--workers", "1"),
+                                         "cluster": ("--scheduler", cluster.scheduler_address, "--recycle-after", "1")},
+                      3)
 
 
 def crash_suite(folder, plants):
@@ -220,10 +241,10 @@ def test_a_dask_worker_that_dies_makes_its_case_an_error_after_the_retries(tmp_p
 
 def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    assert regress(suite, tmp_path / "out", "--update-baseline") == 0
+    assert regress_here(suite, tmp_path / "out", "--update-baseline") == 0
     (tmp_path / "suite" / "smc.toml").write_text((tmp_path / "suite" / "smc.toml").read_text()
                                                  .replace("trials = 12", "trials = 13"))
-    assert regress(suite, tmp_path / "out") == 1  # a stale baseline needs review, like a failure
+    assert regress_here(suite, tmp_path / "out") == 1  # a stale baseline needs review, like a failure
     found, record = verdicts(tmp_path / "out")
     assert found == {"plant_smc": "stale", "plant_p": "pass", "bundled_injection": "pass"}
     smc = next(c for c in record["cases"] if c["name"] == "plant_smc")
@@ -236,16 +257,16 @@ def test_stale_baseline_is_reported_not_compared(tmp_path, plants):
 
 def test_missing_case_and_bad_baseline(tmp_path, plants, capsys):
     suite = demo_suite(tmp_path / "suite", plants["a"])
-    assert regress(suite, tmp_path / "out", "--update-baseline") == 0
+    assert regress_here(suite, tmp_path / "out", "--update-baseline") == 0
     baseline = tmp_path / "suite" / "baselines" / "demo"
     shutil.copytree(baseline / "plant_p", baseline / "old_case")
     (baseline / "old_case" / "record.json").write_text(
         (baseline / "old_case" / "record.json").read_text().replace('"plant_p"', '"old_case"'))
-    assert regress(suite, tmp_path / "out") == 0
+    assert regress_here(suite, tmp_path / "out") == 0
     assert verdicts(tmp_path / "out")[1]["missing"] == ["old_case"]
     (baseline / "plant_p" / "rms.csv").write_text("iteration,rms\n0,abc\n")
     capsys.readouterr()
-    assert regress(suite, tmp_path / "out") == 2
+    assert regress_here(suite, tmp_path / "out") == 2
     err = capsys.readouterr().err.strip()
     assert "plant_p" in err and "rms.csv" in err and "line 2" in err and len(err.splitlines()) == 1
 
