@@ -91,10 +91,11 @@ __all__ = [
 #: map certified, its scope and error floor), the ``learns`` answer, the transient growth in log space.
 CERTIFICATE_FORMAT = 3
 #: ``format_version`` of a case folder's ``record.json``: a regression baseline or result
-#: (:mod:`smcilc.cosim.regress.baseline`).
-BASELINE_FORMAT = 1
-#: ``format_version`` of a regression run's ``regress.json`` (:mod:`smcilc.cosim.regress.run`).
-REGRESS_FORMAT = 1
+#: (:mod:`smcilc.cosim.regress.baseline`); 2: the plant fingerprint (``plant.csv``, record ``plant``).
+BASELINE_FORMAT = 2
+#: ``format_version`` of a regression run's ``regress.json`` (:mod:`smcilc.cosim.regress.run`); 2: comparisons carry
+#: their share of the tolerance, entries the plant fingerprint.
+REGRESS_FORMAT = 2
 #: ``format`` of a campaign checkpoint's ``state.json`` (:mod:`smcilc.cosim.checkpoint`); 2: its scenario key is
 #: the campaign identity (1 hashed the whole resolved scenario).
 CHECKPOINT_FORMAT = 2

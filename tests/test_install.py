@@ -3,29 +3,25 @@ runs (`smcilc verify`, the README's Python API example as written) from a folder
 `fmus.py`, `optim.py` and `reports.py`.
 
 The wheel is built offline from the tracked files (what a fresh clone holds), with the build requirements of
-pyproject.toml installed by the test extras, and used unzipped on PYTHONPATH ahead of the editable install.
+pyproject.toml installed by the test extras (tests/wheel_build.py; the one ``make wheel`` built when
+``$SMCILC_WHEEL`` names it), and used unzipped on PYTHONPATH ahead of the editable install.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
+import re
 import subprocess
 import sys
 import zipfile
-from importlib import metadata
 from pathlib import Path
 
 import pytest
+from wheel_build import WheelError, the_wheel, tracked_files
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPACKAGES = ("cosim", "fmus", "optim", "reports")
 DATA = ("fmus/specs/", "fmus/templates/", "cosim/scenarios/", "cosim/suites/", "cosim/fmi/native_loop.c")
-
-
-def tracked_files() -> list[str]:
-    done = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True)
-    return [f for f in done.stdout.decode().split("\0") if f and (ROOT / f).is_file()]
 
 
 def readme_example() -> str:
@@ -36,19 +32,10 @@ def readme_example() -> str:
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    setuptools = tuple(int(p) for p in metadata.version("setuptools").split(".")[:2])
-    if setuptools < (77, 0):
-        pytest.fail(f"setuptools {metadata.version('setuptools')} cannot build this project (needs >= 77, a test "
-                    "extra): reinstall with `make .venv/.installed` or `pip install -e '.[test]'`")
-    src = tmp_path_factory.mktemp("src")
-    for name in tracked_files():
-        (src / name).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(ROOT / name, src / name)
-    out = tmp_path_factory.mktemp("dist")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--no-build-isolation", "--no-index",
-                    "-q", "-w", str(out)], check=True, capture_output=True)
-    (found,) = out.glob("smcilc-*.whl")
-    return found
+    try:
+        return the_wheel(tmp_path_factory.mktemp("dist"))
+    except WheelError as exc:
+        pytest.fail(str(exc))
 
 
 def test_the_wheel_holds_one_import_name_and_the_package_data(wheel):
@@ -95,8 +82,13 @@ def test_it_runs_beside_user_files_named_like_its_subpackages(wheel, tmp_path):
     assert "converges: yes | passed: True" in script_out and "bad input:" in script_out
     assert (work / "gantry" / "manifest.json").is_file()
     assert (work / "gantry" / "verification" / "report.html").is_file()
-    release = wheel.name.split("-")[1]  # built without git history: the fallback release, no commit to name
-    assert f"VERSION {release} {{'version': '{release}', 'commit': None, 'modified': None}}" in script_out
+    # the checkout's setuptools-scm release (tests/wheel_build.py): the commit built, '.dYYYYMMDD' if modified
+    release = wheel.name.split("-")[1]
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+    found = re.search(r"VERSION (\S+) \{'version': '(\S+)', 'commit': '([0-9a-f]{7,})', 'modified': (True|False)\}",
+                      script_out)
+    assert found and found[1] == found[2] == release and f"+g{found[3]}" in release, script_out
+    assert head.startswith(found[3]) and found[4] == str(".d" in release.split("+")[1])
     (verify_out, _), _ = done["verify"]
     assert "gantry_nominal_smc (smc): gamma = " in verify_out and ": PASS" in verify_out
     assert (work / "v" / "certificate.json").is_file()
