@@ -3,10 +3,10 @@
 Rules for tests, so that the default suite stays under two minutes (README "Tests"):
 
 - An FMU comes from a fixture here (``fmu_paths``, ``me_fmu_paths``, ``test_fmu_paths``, ``third_party_fmus``,
-  ``array_fmu``, ``faulty_fmu``, ``identification_fmus``, ``hard_plant_fmus``): built once per run into a
-  temporary folder, shared by the pytest-xdist workers (:func:`shared_build`), never per test.  Bundled scenarios
-  find their FMUs in the run's temporary FMU cache (``$SMCILC_FMU_DIR`` is set to it for the whole run).  A new
-  FMU several tests use gets a session fixture built with :func:`shared_build`.
+  ``array_fmu``, ``faulty_fmu``, ``identification_fmus``, ``hard_plant_fmus``, ``saturating_fmu``): built once per
+  run into a temporary folder, shared by the pytest-xdist workers (:func:`shared_build`), never per test.
+  Bundled scenarios find their FMUs in the run's temporary FMU cache (``$SMCILC_FMU_DIR`` is set to it for the
+  whole run).  A new FMU several tests use gets a session fixture built with :func:`shared_build`.
 - Campaigns run in this process (``run_campaign(..., in_process=True)``, ``smcilc run --in-process``,
   ``smcilc regress --in-process``) unless the worker process, its limits or the CLI's own isolation are what the
   test checks; use short horizons and few trials.
@@ -155,6 +155,16 @@ def hard_plant_fmus(tmp_path_factory):
     return shared_build(tmp_path_factory, "hard-plants", lambda out: {
         name: str(builders[tool].build_FMU(FMU_SOURCES / f"{name}.py", dest=out / f"{name}.fmu"))
         for name, (tool, _, _) in HARD_PLANTS.items()})
+
+
+@pytest.fixture(scope="session")
+def saturating_fmu(tmp_path_factory):
+    """Issue 23's saturating actuator (tests/fmu_sources/SaturatingActuator.py, pythonfmu, FMI 2.0 CS): the command
+    clipped to the range [-1, 1] it declares as the input's min/max, driving a lag."""
+    from pythonfmu.builder import FmuBuilder
+
+    return shared_build(tmp_path_factory, "saturating", lambda out: str(FmuBuilder.build_FMU(
+        FMU_SOURCES / "SaturatingActuator.py", dest=out / "SaturatingActuator.fmu")))
 
 
 @pytest.fixture(scope="session")

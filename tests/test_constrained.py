@@ -25,17 +25,8 @@ from smcilc.cosim.summary import run_summary
 from smcilc.optim.constrained_checks import ConstrainedRecord, check_bounds_respected, constrained_checks
 from smcilc.reports.results import load_campaign
 
-FMU_SOURCE = __import__("pathlib").Path(__file__).parent / "fmu_sources" / "SaturatingActuator.py"
-N, POLE, U_MAX = 30, 0.8, 1.0
+N, POLE, U_MAX = 30, 0.8, 1.0  # the plant of conftest.saturating_fmu
 REFERENCE = "1.3*sin(2*pi*t/1.5)"
-
-
-@pytest.fixture(scope="session")
-def saturating_fmu(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-
-    out = tmp_path_factory.mktemp("saturating")
-    return str(FmuBuilder.build_FMU(FMU_SOURCE, dest=out / "SaturatingActuator.fmu"))
 
 
 def _scenario(tmp_path, fmu, law: str, name: str = "sat", trials: int = 5, horizon: int = N):
