@@ -96,7 +96,7 @@ _KEYS = {
               "allow_local_output", "trial_timeout", "memory_limit", "parameters", "component"},
     "reference": {"kind", "expression", "csv", "column", "file", "variable", "window", "resample"},
     "disturbance": {"kind", "seed", "csv", "column"},
-    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
+    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains", "coupling"},
     "observer": {"gains", "z0", "l"},
     "verify": {"require"},
 }
@@ -127,9 +127,9 @@ class PlantConfig:
     bundled: str | None
     fmi: int
     fmu: str | None
-    input: str
+    input: str | tuple[str, ...]
     disturbance: str | None
-    output: str
+    output: str | tuple[str, ...]
     step_size: float | None
     start_values: dict
     identification_amplitude: float | str
@@ -144,6 +144,21 @@ class PlantConfig:
     memory_limit: float = DEFAULT_MEMORY_LIMIT
     parameters: str | None = None
     component: str | None = None
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The control inputs, in order (one for a SISO plant)."""
+        return (self.input,) if isinstance(self.input, str) else tuple(self.input)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The outputs, in order (one for a SISO plant)."""
+        return (self.output,) if isinstance(self.output, str) else tuple(self.output)
+
+    @property
+    def mimo(self) -> bool:
+        """Several inputs or outputs: ``input`` and ``output`` are then tuples (lists in the file), else strings."""
+        return not isinstance(self.input, str)
 
 
 @dataclass(frozen=True)
@@ -171,6 +186,14 @@ class DisturbanceConfig:
 
 @dataclass(frozen=True)
 class LawConfig:
+    """The ``[law]`` table; keys a law does not use are None.
+
+    For a plant with several channels (:attr:`PlantConfig.mimo`): ``gamma`` may be an m x p gain matrix (a tuple
+    of m rows), ``q_weight`` / ``r_weight`` a p x p / m x m weight matrix (a list of numbers in the file is its
+    diagonal), and ``coupling`` is ``"full"`` (the law uses the whole block-lifted H) or ``"diagonal"`` (one
+    independent learner per channel pair i -> i, each on its own H_ii); None for a SISO plant.
+    """
+
     kind: str
     alpha: float | None
     switching: str | None
@@ -179,6 +202,7 @@ class LawConfig:
     q_weight: float | None
     r_weight: float | None
     allow_unsafe_gains: bool = False
+    coupling: str | None = None
 
 
 @dataclass(frozen=True)
@@ -354,6 +378,8 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         if not _start_value_ok(value):
             raise r.fail(f'plant.start_values."{name}"', "expected a number, boolean, string or (nested) list of "
                                                          f"them, found {value!r}")
+    inputs, outputs = _names(r, t, "input", "u"), _names(r, t, "output", "y")
+    mimo = len(inputs) > 1 or len(outputs) > 1
     disturbance = t.get("disturbance", "tau" if bundled is not None else "")
     if not isinstance(disturbance, str):
         raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
@@ -372,8 +398,8 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
                 raise r.fail(f"plant.{key}", 'only for model exchange (kind = "me" or "auto" on an ME-only FMU)')
     return PlantConfig(
         bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else package_fmu,
-        input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
-        output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
+        input=inputs if mimo else inputs[0], disturbance=disturbance or None,
+        output=outputs if mimo else outputs[0], step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values=dict(start_values),
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default="auto", auto=True),
         lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
@@ -386,12 +412,26 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     )
 
 
+def _names(r: _Reader, t: dict, key: str, default: str) -> tuple[str, ...]:
+    """``plant.input`` / ``plant.output``: one variable name, or a list of distinct names (several channels)."""
+    value = t.get(key, default)
+    full = f"plant.{key}"
+    if isinstance(value, str):
+        return (r.string(t, key, "plant", default),)
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise r.fail(full, f"expected a variable name or a non-empty list of variable names, found {value!r}")
+    for i, name in enumerate(value):
+        if name in value[:i]:
+            raise r.fail(full, f"{name!r} is listed twice; name each {key} once")
+    return tuple(value)
+
+
 def _result_reference(r: _Reader, t: dict) -> dict:
     """``kind = "result"``: file, variable, resample, optional window; the file is read and the window checked."""
     from smcilc.cosim.result_file import RESAMPLING, ResultFileError, check_window, read_trajectory
 
     path = r.file(t, "file", "reference")
-    variable = r.string(t, "variable", "reference", required=True)
+    variable = _one_or_many(r, t, "variable")
     if "resample" not in t:
         raise r.fail("reference.resample", f"missing; expected one of {', '.join(RESAMPLING)} (how the result is "
                                            "sampled at the trial's instants)")
@@ -404,10 +444,47 @@ def _result_reference(r: _Reader, t: dict) -> dict:
             raise r.fail("reference.window", f"expected [start, end] with start < end (result time), found {window!r}")
         window = (float(window[0]), float(window[1]))
     try:
-        check_window(read_trajectory(path, variable), window, 1e-9 * (window[1] - window[0]) if window else 0.0)
+        for name in (variable,) if isinstance(variable, str) else variable:
+            check_window(read_trajectory(path, name), window, 1e-9 * (window[1] - window[0]) if window else 0.0)
     except ResultFileError as exc:
         raise ScenarioError(f"{r.path}: key 'reference.file': {exc}") from None
     return {"file": path, "variable": variable, "window": window, "resample": method}
+
+
+def _one_or_many(r: _Reader, t: dict, key: str) -> str | tuple[str, ...]:
+    """A ``[reference]`` string key, or a list of them (one per output); a list of one is that string."""
+    value = t.get(key)
+    if isinstance(value, list):
+        if not value or not all(isinstance(v, str) and v for v in value):
+            raise r.fail(f"reference.{key}", f"expected a non-empty string or a list of them (one per output), "
+                                             f"found {value!r}")
+        return value[0] if len(value) == 1 else tuple(value)
+    return r.string(t, key, "reference", required=True)
+
+
+REFERENCE_PER_OUTPUT = {"expression": "expression", "csv": "column", "result": "variable"}
+"""The ``[reference]`` key that names one signal per output, by reference kind."""
+
+
+def _check_channels(r: _Reader, plant: PlantConfig, ref: ReferenceConfig, observer: ObserverConfig | None) -> None:
+    """One reference per output; the observer only for a single-input single-output plant."""
+    outputs = plant.outputs
+    key = REFERENCE_PER_OUTPUT.get(ref.kind)
+    if key is None:
+        if len(outputs) > 1:
+            raise r.fail("reference.kind", f"{ref.kind!r} is one signal (the paper's example), but plant.output names "
+                                           f"{len(outputs)} outputs ({', '.join(outputs)}); give one reference per "
+                                           f"output: kind = \"expression\", \"csv\" or \"result\" with a list")
+    else:
+        value = getattr(ref, key)
+        count = 1 if isinstance(value, str) else len(value)
+        if count != len(outputs):
+            raise r.fail(f"reference.{key}", f"expected {len(outputs)} (one per output of plant.output: "
+                                             f"{', '.join(outputs)}), found {count}")
+    if plant.mimo and observer is not None:
+        raise r.fail("observer", "the disturbance observer (paper eq. (9)) is defined for single-input single-output "
+                                 f"plants; this plant has {len(plant.inputs)} input(s) and {len(outputs)} output(s): "
+                                 "remove [observer]")
 
 
 def _start_value_ok(value) -> bool:
@@ -456,6 +533,97 @@ def _law(r: _Reader, t: dict) -> LawConfig:
             raise r.fail(f"law.{key}", f"not used by law kind {kind!r}")
     return LawConfig(kind=kind, alpha=alpha, switching=switching, rho=rho, gamma=gamma, q_weight=q, r_weight=rr,
                      allow_unsafe_gains=allow_unsafe)
+
+
+MIMO_LAW_KINDS = ("p", "norm_optimal")
+"""The laws defined for plants with several inputs or outputs (the SMC-ILC and Armstrong laws are SISO)."""
+COUPLINGS = ("full", "diagonal")
+
+
+def _mimo_law(r: _Reader, t: dict, plant: PlantConfig) -> LawConfig:
+    """``[law]`` of a plant with several channels: P-type with a gain matrix, norm-optimal with weight matrices."""
+    m, p = len(plant.inputs), len(plant.outputs)
+    kind = r.choice(t, "kind", LAW_KINDS, "law")
+    if kind not in MIMO_LAW_KINDS:
+        what = {"smc": "the SMC-ILC law is defined by the paper", "armstrong": "the Armstrong-type law (a "
+                "reconstruction) is defined"}.get(kind, f"law kind {kind!r} is defined")
+        raise r.fail("law.kind", f"{what} for single-input single-output plants, and this plant has {m} input(s) and "
+                                 f"{p} output(s) (plant.input, plant.output); use one of {', '.join(MIMO_LAW_KINDS)}")
+    coupling = r.choice(t, "coupling", COUPLINGS, "law", "full")
+    if coupling == "diagonal" and m != p:
+        raise r.fail("law.coupling", f"\"diagonal\" pairs input i with output i, so it needs as many inputs as outputs;"
+                                     f" found {m} inputs and {p} outputs")
+    gamma = q = rr = None
+    allow_unsafe = t.get("allow_unsafe_gains", False)
+    if not isinstance(allow_unsafe, bool):
+        raise r.fail("law.allow_unsafe_gains", f"expected true or false, found {allow_unsafe!r}")
+    if kind == "p":
+        gamma = _gain_matrix(r, t, m, p, coupling)
+    else:
+        q = _weight(r, t, "q_weight", p, "output", 1.0)
+        rr = _weight(r, t, "r_weight", m, "input", None)
+    uses = {"gamma": "p", "allow_unsafe_gains": "p", "q_weight": "norm_optimal", "r_weight": "norm_optimal"}
+    for key in sorted(t):
+        if key not in ("kind", "coupling") and uses.get(key) != kind:
+            raise r.fail(f"law.{key}", f"not used by law kind {kind!r} on a plant with several channels")
+    return LawConfig(kind=kind, alpha=None, switching=None, rho=None, gamma=gamma, q_weight=q, r_weight=rr,
+                     allow_unsafe_gains=allow_unsafe, coupling=coupling)
+
+
+def _matrix(value, rows: int, columns: int) -> tuple[tuple[float, ...], ...] | None:
+    """A rows x columns nested list of finite numbers as a tuple of rows (None if it is not one)."""
+    if not isinstance(value, list) or len(value) != rows:
+        return None
+    out = []
+    for row in value:
+        if not isinstance(row, list) or len(row) != columns or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in row):
+            return None
+        out.append(tuple(float(x) for x in row))
+    return tuple(out)
+
+
+def _gain_matrix(r: _Reader, t: dict, m: int, p: int, coupling: str):
+    """P-type ``gamma`` on several channels: "auto", a number (gamma I, m = p) or an m x p matrix."""
+    gamma = t.get("gamma", "auto")
+    if gamma == "auto":
+        return gamma
+    if isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and math.isfinite(gamma):
+        if m != p:
+            raise r.fail("law.gamma", f"a number means gamma I, which needs as many inputs as outputs (found {m} and "
+                                      f"{p}); give an {m} x {p} matrix (a list of {m} rows of {p} numbers) or \"auto\"")
+        return float(gamma)
+    matrix = _matrix(gamma, m, p)
+    if matrix is None:
+        raise r.fail("law.gamma", f"expected \"auto\", a number or an {m} x {p} gain matrix (a list of {m} rows of "
+                                  f"{p} numbers: input i from the error of output j), found {gamma!r}")
+    if coupling == "diagonal":
+        raise r.fail("law.gamma", "a gain matrix couples the channels; with coupling = \"diagonal\" give a number or "
+                                  "\"auto\" (each channel's own gain)")
+    return matrix
+
+
+def _weight(r: _Reader, t: dict, key: str, size: int, what: str, default):
+    """A norm-optimal weight: a number > 0, a list of ``size`` numbers > 0 (the diagonal) or a positive definite
+    symmetric ``size`` x ``size`` matrix."""
+    value = t.get(key, default)
+    full = f"law.{key}"
+    if value is None:
+        raise r.fail(full, "missing")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return r.number(t, key, "law", low=0.0, default=default)
+    if isinstance(value, list) and len(value) == size and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in value):
+        return tuple(tuple(float(value[i]) if i == j else 0.0 for j in range(size)) for i in range(size))
+    matrix = _matrix(value, size, size)
+    if matrix is not None:
+        import numpy as np
+
+        a = np.array(matrix)
+        if np.array_equal(a, a.T) and np.all(np.linalg.eigvalsh(a) > 0):
+            return matrix
+    raise r.fail(full, f"expected a number > 0, a list of {size} numbers > 0 (one per {what}: the diagonal) or a "
+                       f"symmetric positive definite {size} x {size} matrix, found {value!r}")
 
 
 def _vector_or_scalar(r: _Reader, value, key: str, horizon: int, check) -> float | tuple[float, ...]:
@@ -574,9 +742,9 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
     ref_kind = r.choice(reference, "kind", REFERENCE_KINDS, "reference")
     ref = ReferenceConfig(
         kind=ref_kind,
-        expression=r.string(reference, "expression", "reference", required=True) if ref_kind == "expression" else None,
+        expression=_one_or_many(r, reference, "expression") if ref_kind == "expression" else None,
         csv=r.file(reference, "csv", "reference") if ref_kind == "csv" else None,
-        column=r.string(reference, "column", "reference", required=True) if ref_kind == "csv" else None,
+        column=_one_or_many(r, reference, "column") if ref_kind == "csv" else None,
         **(_result_reference(r, reference) if ref_kind == "result" else {}),
     )
     for key in sorted({"file", "variable", "window", "resample"} & set(reference)):
@@ -589,11 +757,18 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         csv=r.file(dist, "csv", "disturbance") if dist_kind == "csv" else None,
         column=r.string(dist, "column", "disturbance") if dist_kind == "csv" else None,
     )
+    name, trials = r.string(data, "name", "", path.stem), r.integer(data, "trials", "", 1)
+    plant = _plant(r, r.table(data, "plant"))
+    law_table = r.table(data, "law")
+    if not plant.mimo and "coupling" in law_table:
+        raise r.fail("law.coupling", "only for a plant with several inputs or outputs (lists in plant.input and "
+                                     "plant.output)")
+    law = _mimo_law(r, law_table, plant) if plant.mimo else _law(r, law_table)
+    observer = _observer(r, r.table(data, "observer", required=False), horizon)
+    _check_channels(r, plant, ref, observer)
     return Scenario(
-        path=str(path), name=r.string(data, "name", "", path.stem), description=str(data.get("description", "")),
-        trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
-        plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
-        law=_law(r, r.table(data, "law")), observer=_observer(r, r.table(data, "observer", required=False), horizon),
+        path=str(path), name=name, description=str(data.get("description", "")), trials=trials, horizon=horizon,
+        seed=seed, plant=plant, reference=ref, disturbance=disturbance, law=law, observer=observer,
         verify=_verify(r, r.table(data, "verify", required=False)),
     )
 

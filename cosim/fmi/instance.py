@@ -121,7 +121,9 @@ class FmuInfo:
     restart_method, restart_reason : str
         How each trial restarts and why (capability flags, repeat-trial check, fallbacks).
     input, disturbance, output : str or None
-        The variables used (``disturbance`` None when the FMU has none).
+        The variables used (``disturbance`` None when the FMU has none); with several channels ``input`` and
+        ``output`` are tuples of names, and ``feedthrough``, ``output_dependencies`` and ``input_attributes``
+        tuples of what follows per output (``feedthrough[i][j]``: output i from input j) or per input.
     feedthrough : bool or None
         True when ``ModelStructure`` declares that the output depends directly on the control input
         (relative degree 0), False when its declared dependencies exclude it, None when undeclared.
@@ -151,11 +153,11 @@ class FmuInfo:
     restart_fallbacks: tuple[str, ...] = ()
     kind: str = "cs"
     restart_reason: str = ""
-    input: str = "u"
+    input: str | tuple[str, ...] = "u"
     disturbance: str | None = None
-    output: str = "y"
-    feedthrough: bool | None = None
-    output_dependencies: tuple[str, ...] | None = None
+    output: str | tuple[str, ...] = "y"
+    feedthrough: bool | None | tuple = None
+    output_dependencies: tuple | None = None
     generation_tool: str | None = None
     trial_loop: str = "ctypes"
     trial_loop_note: str = ""
@@ -164,7 +166,7 @@ class FmuInfo:
     max_step: float | None = None
     start_time: float = 0.0
     parameters: dict | None = None
-    input_attributes: dict | None = None
+    input_attributes: dict | tuple[dict, ...] | None = None
     rollback: str = ""
 
 
@@ -246,22 +248,29 @@ class FmuInstance:
             start_values = {**from_file, **start_values}
         self.settings = start_settings(desc, start_values)
         structural = self.settings.structural
-        self.input_port = resolve_io(desc, input, "input", "plant.input", structural)
+        self.mimo = not (isinstance(input, str) and isinstance(output, str))
+        names_in = (input,) if isinstance(input, str) else tuple(input)
+        names_out = (output,) if isinstance(output, str) else tuple(output)
+        self.input_ports = _distinct([resolve_io(desc, n, "input", "plant.input", structural) for n in names_in],
+                                     "plant.input")
+        self.input_port = self.input_ports[0]
         self.disturbance_port = None
         if disturbance:
             self.disturbance_port = resolve_io(desc, disturbance, "input", "plant.disturbance", structural)
-            if self.disturbance_port.name == self.input_port.name:
+            if _element(self.disturbance_port) in {_element(q) for q in self.input_ports}:
                 raise VariableError(f"key 'plant.disturbance': {disturbance!r} is the control input itself; name "
                                     f"another input, or \"\" for none")
-        self.output_port = resolve_io(desc, output, "output", "plant.output", structural, allow_local_output)
-        for port, key in ((self.input_port, "plant.input"), (self.disturbance_port, "plant.disturbance"),
-                          (self.output_port, "plant.output")):
+        self.output_ports = _distinct([resolve_io(desc, n, "output", "plant.output", structural, allow_local_output)
+                                       for n in names_out], "plant.output")
+        self.output_port = self.output_ports[0]
+        roles = [*((q, "plant.input") for q in self.input_ports), (self.disturbance_port, "plant.disturbance"),
+                 *((q, "plant.output") for q in self.output_ports)]
+        for port, key in roles:
             if port is not None and port.variable.type not in IO_TYPES:
                 raise VariableError(f"key '{key}': {port.name!r} is {port.variable.type}; this tool exchanges "
                                     f"Float64 (FMI 3) or Real (FMI 2) signals with the FMU")
-        self.input_vrs = [self.input_port.value_reference] + (
-            [self.disturbance_port.value_reference] if self.disturbance_port
-            and self.disturbance_port.value_reference != self.input_port.value_reference else [])
+        self.channels = channel_layout(self.input_ports, self.disturbance_port, self.output_ports)
+        self.input_vrs = list(self.channels.in_vrs)
         self.output_vr = self.output_port.value_reference
         default_step = desc.default_experiment["step_size"]
         self.step_size = float(step_size if step_size is not None else (default_step or math.nan))
@@ -269,9 +278,11 @@ class FmuInstance:
             raise DescriptionError(f"{self.path}: key 'plant.step_size': not given and the FMU declares no "
                                    "DefaultExperiment stepSize; set plant.step_size")
         self.start_time = float(start_time)
-        self.input_attributes = port_attributes(self.input_port, self.settings)
-        self.probe_amplitude = (InputRange.from_mapping(self.input_attributes).initial()[0]
-                                if probe_amplitude in (None, AUTO) else float(probe_amplitude))
+        attributes = tuple(port_attributes(q, self.settings) for q in self.input_ports)
+        self.input_attributes = attributes if self.mimo else attributes[0]
+        amplitudes = [InputRange.from_mapping(a).initial()[0] if probe_amplitude in (None, AUTO)
+                      else float(probe_amplitude) for a in attributes]
+        self.probe_amplitude = np.array(amplitudes) if self.mimo else amplitudes[0]
         self.rollback = ("not applicable: model exchange (no doStep)" if self.kind == "me" else "")
         caps = desc.capabilities[self.kind]
         self.can_get_set_state = caps["canGetAndSetFMUstate"]
@@ -440,7 +451,7 @@ class FmuInstance:
         trial ``k`` and a failure in it is reported as that trial's.
         """
         self._restart_checked = True
-        probe, zeros = np.full(n, self.probe_amplitude), np.zeros(n)
+        probe, zeros = np.full(self.input_shape(n), self.probe_amplitude), np.zeros(n)
         self._set_no_rollback(True)
         first = self._simulate(probe, zeros, k)
         tolerance = restart_tolerance(first)
@@ -511,10 +522,11 @@ class FmuInstance:
         if sample not in SAMPLES:
             raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.ascontiguousarray(u, dtype=float)
-        n = u.size
+        n = u.shape[0] if u.ndim else 0
         tau = np.zeros(n) if tau is None else np.ascontiguousarray(tau, dtype=float)
-        if tau.shape != u.shape or u.ndim != 1:
-            raise ValueError(f"u and tau must be 1-d arrays of equal length, got {u.shape} and {tau.shape}")
+        if tau.shape != (n,) or u.shape != self.input_shape(n):
+            raise ValueError(f"u must have shape {self.input_shape(n)} and tau ({n},) (samples x inputs), got "
+                             f"{u.shape} and {tau.shape}")
         if self.disturbance_port is None and np.any(tau != 0):
             raise FmuInputError(f"{self.path}: the FMU has no disturbance input (plant.disturbance), but the "
                                 "scenario's disturbance is non-zero")
@@ -524,14 +536,28 @@ class FmuInstance:
             self.restart()
         self._needs_restart = True
         y = self._simulate(u, tau, k, sample == "start")
-        bad = np.flatnonzero(~np.isfinite(y))
+        finite = np.isfinite(y) if y.ndim == 1 else np.isfinite(y).all(axis=1)
+        bad = np.flatnonzero(~finite)
         if bad.size:
+            t, value = int(bad[0]), y[bad[0]]
+            if y.ndim == 2:  # the first output that is not finite
+                column = int(np.flatnonzero(~np.isfinite(value))[0])
+                value = f"{self.output_ports[column].name} = {value[column]}"
             raise FmuError(
-                f"{self.path}: {trial_name(k)}, sample t={bad[0]}: output {'y(t)' if sample == 'start' else 'y(t+1)'} "
-                f"is not finite ({y[bad[0]]})",
-                trial=k, sample=int(bad[0]), cause="non-finite",
+                f"{self.path}: {trial_name(k)}, sample t={t}: output {'y(t)' if sample == 'start' else 'y(t+1)'} "
+                f"is not finite ({value})",
+                trial=k, sample=t, cause="non-finite",
             )
         return y
+
+    def input_shape(self, n: int) -> tuple[int, ...]:
+        """The shape of a trial's input ``u``: (N,) for a SISO plant, (N, m) with several channels."""
+        return (n, len(self.input_ports)) if self.mimo else (n,)
+
+    @property
+    def output_values(self) -> int:
+        """Values the FMU returns per sample (every element of every output variable read)."""
+        return self.channels.n_out_values
 
     # -- bookkeeping ---------------------------------------------------------------------------------------
     @property
@@ -543,18 +569,26 @@ class FmuInstance:
         return {}
 
     def info(self) -> FmuInfo:
-        """Metadata for result manifests."""
-        desc, out = self.description, self.output_port
-        deps = desc.dependencies.get(out.variable.name) if out.variable.causality == "output" else None
+        """Metadata for result manifests (with several channels: names, feedthrough and attributes per channel)."""
+        desc = self.description
+
+        def declared(out: Port):
+            return desc.dependencies.get(out.variable.name) if out.variable.causality == "output" else None
+
+        deps = [declared(out) for out in self.output_ports]
+        feed = tuple(tuple(desc.feedthrough(out.name, q.name) if d is not None else None for q in self.input_ports)
+                     for out, d in zip(self.output_ports, deps, strict=True))
+        names_in, names_out = (tuple(q.name for q in ports) for ports in (self.input_ports, self.output_ports))
         return FmuInfo(
             path=str(self.path), sha256=self.sha256, fmi_version=desc.fmi_version, model_name=desc.model_name,
             step_size=self.step_size, restart_method=self.restart_method, can_get_set_state=self.can_get_set_state,
             restart_fallbacks=tuple(self.restart_fallbacks), kind=self.kind, restart_reason=self.restart_reason,
-            input=self.input_port.name, disturbance=self.disturbance_port.name if self.disturbance_port else None,
-            output=out.name, feedthrough=desc.feedthrough(out.name, self.input_port.name) if deps is not None else None,
-            output_dependencies=deps, generation_tool=desc.generation_tool, start_time=self.start_time,
-            parameters=self.parameter_record, input_attributes=self.input_attributes, rollback=self.rollback,
-            **self._info_extra(),
+            input=names_in if self.mimo else names_in[0],
+            disturbance=self.disturbance_port.name if self.disturbance_port else None,
+            output=names_out if self.mimo else names_out[0], feedthrough=feed if self.mimo else feed[0][0],
+            output_dependencies=tuple(deps) if self.mimo else deps[0], generation_tool=desc.generation_tool,
+            start_time=self.start_time, parameters=self.parameter_record, input_attributes=self.input_attributes,
+            rollback=self.rollback, **self._info_extra(),
         )
 
     def close(self) -> None:
@@ -577,6 +611,70 @@ class FmuInstance:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _element(port: Port) -> tuple[int, int]:
+    return port.value_reference, port.index
+
+
+def _distinct(ports: list[Port], key: str) -> tuple[Port, ...]:
+    """The ports of ``key``, refused when two names are one variable element (an alias, ``u`` and ``u[1]``)."""
+    seen: dict[tuple[int, int], str] = {}
+    for port in ports:
+        other = seen.setdefault(_element(port), port.name)
+        if other != port.name:
+            raise VariableError(f"key '{key}': {other!r} and {port.name!r} are the same variable element (value "
+                                f"reference {port.value_reference}); name each channel once")
+    return tuple(ports)
+
+
+@dataclass(frozen=True)
+class Channels:
+    """Where the channels sit in the value rows exchanged with the FMU each sample.
+
+    Attributes
+    ----------
+    in_vrs, out_vrs : tuple of int
+        The distinct input variables (control inputs, then the disturbance) and output variables, set and read
+        whole each sample.
+    in_sizes, out_sizes : tuple of int
+        Their numbers of elements (FMI 3 arrays).
+    u_columns, y_columns : tuple of int
+        The column of each control input in the input row, and of each output in the output row.
+    tau_column : int or None
+        The disturbance's column.
+    """
+
+    in_vrs: tuple[int, ...]
+    in_sizes: tuple[int, ...]
+    u_columns: tuple[int, ...]
+    tau_column: int | None
+    out_vrs: tuple[int, ...]
+    out_sizes: tuple[int, ...]
+    y_columns: tuple[int, ...]
+
+    @property
+    def n_in_values(self) -> int:
+        return sum(self.in_sizes)
+
+    @property
+    def n_out_values(self) -> int:
+        return sum(self.out_sizes)
+
+    @property
+    def one_value_per_reference(self) -> bool:
+        """Only scalar variables: what the native trial loop passes (one value per value reference)."""
+        return self.n_in_values == len(self.in_vrs) and self.n_out_values == len(self.out_vrs)
+
+
+def channel_layout(inputs: tuple[Port, ...], disturbance: Port | None, outputs: tuple[Port, ...]) -> Channels:
+    """The :class:`Channels` of a plant's ports."""
+    in_ports = [*inputs, *([disturbance] if disturbance is not None else [])]
+    in_vrs, in_sizes, columns = port_row(in_ports)
+    out_vrs, out_sizes, out_columns = port_row(list(outputs))
+    return Channels(in_vrs=tuple(in_vrs), in_sizes=tuple(in_sizes), u_columns=tuple(columns[q.name] for q in inputs),
+                    tau_column=None if disturbance is None else columns[disturbance.name], out_vrs=tuple(out_vrs),
+                    out_sizes=tuple(out_sizes), y_columns=tuple(out_columns[q.name] for q in outputs))
 
 
 def restart_tolerance(first: np.ndarray) -> float:

@@ -36,7 +36,7 @@ from fmpy.fmi3 import FMU3Model
 
 from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError
-from smcilc.cosim.fmi.instance import FmuInstance, port_row, start_row
+from smcilc.cosim.fmi.instance import FmuInstance, start_row
 from smcilc.cosim.fmi.variables import VariableError
 
 SOLVERS = ("cvode", "bdf", "radau", "lsoda")
@@ -106,11 +106,12 @@ class MePlant(FmuInstance):
 
     def _bind(self) -> None:
         desc = self.description
-        ports = [self.input_port] + ([self.disturbance_port] if self.disturbance_port else [])
-        self._vrs, sizes, columns = port_row(ports)
-        self._u_col = columns[self.input_port.name]
-        self._tau_col = columns[self.disturbance_port.name] if self.disturbance_port else None
-        self._row = start_row(desc, ports, self.settings)
+        ch = self.channels
+        self._vrs = list(ch.in_vrs)
+        self._u_col = list(ch.u_columns) if self.mimo else ch.u_columns[0]
+        self._tau_col = ch.tau_column
+        self._row = start_row(desc, self.input_ports + ((self.disturbance_port,) if self.disturbance_port else ()),
+                              self.settings)
         self.max_step = float(self._max_step or self.step_size)
         self._needs_completed = desc.capabilities["me"].get("needsCompletedIntegratorStep", False)
 
@@ -125,11 +126,15 @@ class MePlant(FmuInstance):
     def _set_inputs(self, row: np.ndarray) -> None:
         (self._fmu.setFloat64 if self.fmi3 else self._fmu.setReal)(self._vrs, row.tolist())
 
-    def _get_output(self) -> float:
-        port = self.output_port
+    def _get_output(self) -> float | np.ndarray:
+        ch = self.channels
         if self.fmi3:
-            return self._fmu.getFloat64([port.value_reference], nValues=port.size)[port.index]
-        return self._fmu.getReal([port.value_reference])[0]
+            values = self._fmu.getFloat64(list(ch.out_vrs), nValues=ch.n_out_values)
+        else:
+            values = self._fmu.getReal(list(ch.out_vrs))
+        if not self.mimo:
+            return values[ch.y_columns[0]]
+        return np.array([values[c] for c in ch.y_columns])
 
     def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         try:
@@ -141,9 +146,9 @@ class MePlant(FmuInstance):
                            cause="status") from None
 
     def _integrate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
-        fmu, n = self._fmu, u.size
+        fmu, n = self._fmu, u.shape[0]
         t0, h = self.start_time, self.step_size
-        y = np.empty(n)
+        y = np.empty((n, len(self.output_ports)) if self.mimo else n)
         row = self._row.copy()
         next_event = self._initial_next_event
         stepper = _CVode(self) if self.solver == "cvode" else _Scipy(self)

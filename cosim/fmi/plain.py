@@ -18,7 +18,7 @@ import numpy as np
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
-from smcilc.cosim.fmi.instance import SETTERS, port_row, start_row
+from smcilc.cosim.fmi.instance import SETTERS, start_row
 
 
 def plain_trial(plant, u: np.ndarray, tau: np.ndarray | None = None) -> np.ndarray | str:
@@ -28,7 +28,8 @@ def plain_trial(plant, u: np.ndarray, tau: np.ndarray | None = None) -> np.ndarr
     ----------
     plant : FmuPlant
         The opened co-simulation FMU (its extracted files, variables and start values are used).
-    u, tau : ndarray, shape (N,)
+    u : ndarray, shape (N,), or (N, m) with several channels
+    tau : ndarray, shape (N,)
 
     Returns
     -------
@@ -37,13 +38,13 @@ def plain_trial(plant, u: np.ndarray, tau: np.ndarray | None = None) -> np.ndarr
     """
     if plant.only_once:
         return "not run: the FMU declares canBeInstantiatedOnlyOncePerProcess (no second instance)"
-    desc = plant.description
-    ports = [plant.input_port] + ([plant.disturbance_port] if plant.disturbance_port else [])
-    vrs, _, columns = port_row(ports)
-    row = start_row(desc, ports, plant.settings)
-    u_col = columns[plant.input_port.name]
-    tau_col = columns[plant.disturbance_port.name] if plant.disturbance_port else None
-    out = plant.output_port
+    desc, ch = plant.description, plant.channels
+    vrs, out_vrs = list(ch.in_vrs), list(ch.out_vrs)
+    row = start_row(desc, plant.input_ports + ((plant.disturbance_port,) if plant.disturbance_port else ()),
+                    plant.settings)
+    u_col = list(ch.u_columns) if plant.mimo else ch.u_columns[0]
+    y_col = list(ch.y_columns) if plant.mimo else ch.y_columns[0]
+    tau_col = ch.tau_column
     t0, h = plant.start_time, plant.step_size
     cwd = os.getcwd()
     fmu, instantiated = None, False
@@ -65,19 +66,20 @@ def plain_trial(plant, u: np.ndarray, tau: np.ndarray | None = None) -> np.ndarr
             getattr(fmu, SETTERS[version][var.type])([var.value_reference], list(values))
         fmu.enterInitializationMode(**({"startTime": t0} if plant.fmi3 else {}))
         fmu.exitInitializationMode()
-        y = np.empty(u.size)
-        for t in range(u.size):
+        n = u.shape[0]
+        y = np.empty((n, len(plant.output_ports)) if plant.mimo else n)
+        for t in range(n):
             row[u_col] = u[t]
             if tau_col is not None:
                 row[tau_col] = 0.0 if tau is None else tau[t]
             if plant.fmi3:
                 fmu.setFloat64(vrs, row.tolist())
                 fmu.doStep(currentCommunicationPoint=t0 + t * h, communicationStepSize=h)
-                y[t] = fmu.getFloat64([out.value_reference], nValues=out.size)[out.index]
+                y[t] = np.asarray(fmu.getFloat64(out_vrs, nValues=ch.n_out_values))[y_col]
             else:
                 fmu.setReal(vrs, row.tolist())
                 fmu.doStep(currentCommunicationPoint=t0 + t * h, communicationStepSize=h)
-                y[t] = fmu.getReal([out.value_reference])[0]
+                y[t] = np.asarray(fmu.getReal(out_vrs))[y_col]
         return y
     except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on a failing status
         return f"not run: plain fmpy stepping of a fresh instance failed ({exc})"

@@ -9,7 +9,8 @@ A trial runs in the native trial loop (:mod:`smcilc.cosim.fmi.native`: one C cal
 through the FMU's own function pointers) when it can be compiled, else in a ctypes loop calling the
 same C functions with preallocated ctypes arrays; both check every returned status, pass identical
 arguments and report a failure with the same message.  An FMI 3 array input or output is exchanged
-whole each sample (the other elements keep their start values); such FMUs run in the ctypes loop.
+whole each sample (the other elements keep their start values); such FMUs run in the ctypes loop.  With several
+channels (``input`` and ``output`` given as lists) a trial maps ``u`` of shape (N, m) to ``y`` of shape (N, p).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from fmpy.fmi3 import FMU3Slave
 
 from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError
-from smcilc.cosim.fmi.instance import RESTART_METHODS, FmuInfo, FmuInstance, port_row, start_row
+from smcilc.cosim.fmi.instance import RESTART_METHODS, FmuInfo, FmuInstance, start_row
 from smcilc.cosim.fmi.native import CALLS, WARNING_CALLBACK, native_library, trial_loop_choice
 
 __all__ = ["RESTART_METHODS", "FmuError", "FmuInfo", "FmuPlant"]
@@ -143,18 +144,17 @@ class FmuPlant(FmuInstance):
         self._set = bare("SetFloat64" if self.fmi3 else "SetReal")
         self._get = bare("GetFloat64" if self.fmi3 else "GetReal")
         self._do_step = bare("DoStep")
-        ports = [self.input_port] + ([self.disturbance_port] if self.disturbance_port else [])
-        vrs, sizes, columns = port_row(ports)
-        self._u_col = columns[self.input_port.name]
-        self._tau_col = columns[self.disturbance_port.name] if self.disturbance_port else None
-        self._row = start_row(self.description, ports, self.settings)
+        ch = self.channels
+        vrs = ch.in_vrs
+        self._row = start_row(self.description, self.input_ports + ((self.disturbance_port,) if self.disturbance_port
+                                                                      else ()), self.settings)
         self._component = ctypes.c_void_p(self._fmu.component)
         self._in_vr = (ctypes.c_uint32 * len(vrs))(*vrs)
         self._n_in = ctypes.c_size_t(len(vrs))
-        self._n_values = ctypes.c_size_t(sum(sizes))
-        self._out_vr = (ctypes.c_uint32 * 1)(self.output_vr)
-        self._one = ctypes.c_size_t(1)
-        self._n_out = ctypes.c_size_t(self.output_port.size)
+        self._n_values = ctypes.c_size_t(ch.n_in_values)
+        self._out_vr = (ctypes.c_uint32 * len(ch.out_vrs))(*ch.out_vrs)
+        self._n_out_vr = ctypes.c_size_t(len(ch.out_vrs))
+        self._n_out = ctypes.c_size_t(ch.n_out_values)
         self._h = ctypes.c_double(self.step_size)
         # noSetFMUStatePriorToCurrentPoint: false when trials roll the state back by a snapshot
         no_rollback = self.restart_method != "snapshot"
@@ -162,7 +162,7 @@ class FmuPlant(FmuInstance):
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last_time = ctypes.c_double()
         self._buffers: _TrialBuffers | None = None
-        if self._native is not None and (sum(sizes) != len(vrs) or self.output_port.size != 1):
+        if self._native is not None and not ch.one_value_per_reference:
             # the native routine passes one value per value reference: FMI 3 arrays use the ctypes loop
             if self._requested_loop == "native":
                 raise FmuError(f"{self.path}: trial_loop 'native' requested, but array variables need the ctypes loop")
@@ -172,7 +172,8 @@ class FmuPlant(FmuInstance):
             self._native_trial = getattr(self._native, "smcilc_trial_fmi3" if self.fmi3 else "smcilc_trial_fmi2")
             self._native_args = (self._component.value, *(ctypes.cast(f, ctypes.c_void_p).value
                                                           for f in (self._set, self._do_step, self._get)),
-                                 ctypes.addressof(self._in_vr), len(vrs), ctypes.addressof(self._out_vr), 1)
+                                 ctypes.addressof(self._in_vr), len(vrs), ctypes.addressof(self._out_vr),
+                                 len(ch.out_vrs))
             self._fail_sample, self._fail_call = ctypes.c_size_t(), ctypes.c_int()
             self._trial_k = 0
             self._warn = WARNING_CALLBACK(self._native_warning)
@@ -190,42 +191,43 @@ class FmuPlant(FmuInstance):
 
         return plain_trial(self, np.asarray(u, dtype=float), None if tau is None else np.asarray(tau, dtype=float))
 
-    def write_outputs_to(self, memory: np.ndarray) -> bool:
-        """Let every trial write ``y(1..N)`` straight into ``memory`` as the samples are produced.
+    def write_outputs_to(self, memory: np.ndarray) -> int:
+        """Let every trial write its output rows straight into ``memory`` as the samples are produced.
 
         ``memory`` is a float64 array (e.g. in shared memory): a process watching it sees how far a
         running trial got, so the worker that hosts the FMU can report the sample reached when the FMU
-        crashes or hangs (:mod:`smcilc.cosim.fmi.worker`).  Trials longer than ``memory`` use private memory.
+        crashes or hangs (:mod:`smcilc.cosim.fmi.worker`).  Row t holds the :attr:`output_values` values read at
+        sample t.  Trials longer than ``memory`` use private memory.
 
         Returns
         -------
-        bool
-            False (and nothing changes) when the output has more than one element per sample.
+        int
+            The values per sample in ``memory`` (:attr:`output_values`).
         """
-        if self.output_port.size != 1:
-            return False
         self._out_memory = memory
         self._buffers = None
-        return True
+        return self.output_values
 
     def _trial_buffers(self, n: int) -> _TrialBuffers:
         """The ctypes buffers of a trial of ``n`` samples (built once per horizon)."""
         buffers = self._buffers
         if buffers is None or buffers.n != n:
             memory = self._out_memory
-            out = memory if memory is not None and n * self.output_port.size <= memory.size else None
-            buffers = self._buffers = _TrialBuffers(n, self._row, self.output_port.size, self.start_time,
-                                                    self.step_size, out=out)
+            width = self.output_values
+            out = memory if memory is not None and n * width <= memory.size else None
+            buffers = self._buffers = _TrialBuffers(n, self._row, width, self.start_time, self.step_size, out=out)
         return buffers
 
     def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
-        buffers = self._trial_buffers(u.size)
-        buffers.inputs[:, self._u_col] = u
-        if self._tau_col is not None:
-            buffers.inputs[:, self._tau_col] = tau
-        if u.size:
+        ch = self.channels
+        n = u.shape[0]
+        buffers = self._trial_buffers(n)
+        buffers.inputs[:, ch.u_columns if self.mimo else ch.u_columns[0]] = u
+        if ch.tau_column is not None:
+            buffers.inputs[:, ch.tau_column] = tau
+        if n:
             self._run(buffers, k, at_start)
-        return buffers.outputs[:, self.output_port.index].copy()
+        return buffers.outputs[:, ch.y_columns if self.mimo else ch.y_columns[0]].copy()
 
     def _run(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
         """Step the FMU through one trial; inputs and outputs live in ``buffers``.
@@ -252,7 +254,7 @@ class FmuPlant(FmuInstance):
 
     def _run_ctypes(self, buffers: _TrialBuffers, k: int | str, at_start: bool = False) -> None:
         """The fallback loop: three ctypes calls per sample, every status checked."""
-        comp, n_in, one, h, flag = self._component, self._n_in, self._one, self._h, self._no_rollback
+        comp, n_in, n_out_vr, h, flag = self._component, self._n_in, self._n_out_vr, self._h, self._no_rollback
         set_, get, do_step, fail = self._set, self._get, self._do_step, self._fail
         in_vr, out_vr = self._in_vr, self._out_vr
         if self.fmi3:
@@ -264,14 +266,14 @@ class FmuPlant(FmuInstance):
                 if status:
                     fail(status, CALLS[0], k, t)
                 if at_start:
-                    status = get(comp, out_vr, one, out, n_out)
+                    status = get(comp, out_vr, n_out_vr, out, n_out)
                     if status:
                         fail(status, CALLS[2], k, t)
                 status = do_step(comp, time_t, h, flag, f1, f2, f3, last)
                 if status:
                     fail(status, CALLS[1], k, t)
                 if not at_start:
-                    status = get(comp, out_vr, one, out, n_out)
+                    status = get(comp, out_vr, n_out_vr, out, n_out)
                     if status:
                         fail(status, CALLS[2], k, t)
         else:
@@ -280,14 +282,14 @@ class FmuPlant(FmuInstance):
                 if status:
                     fail(status, CALLS[0], k, t)
                 if at_start:
-                    status = get(comp, out_vr, one, out)
+                    status = get(comp, out_vr, n_out_vr, out)
                     if status:
                         fail(status, CALLS[2], k, t)
                 status = do_step(comp, time_t, h, flag)
                 if status:
                     fail(status, CALLS[1], k, t)
                 if not at_start:
-                    status = get(comp, out_vr, one, out)
+                    status = get(comp, out_vr, n_out_vr, out)
                     if status:
                         fail(status, CALLS[2], k, t)
 

@@ -405,7 +405,8 @@ class WorkerPlant:
             raise
         self.start_time: float = ready["start_time"]
         self.step_size: float = ready["step_size"]
-        self._progress: bool = ready["progress"]
+        self._progress: int = ready["progress"]
+        self._inputs, self._outputs = ready["channels"]  # 0: a SISO plant's 1-d trial arrays
         self.pid: int = self._proc.pid
 
     # -- plant interface ---------------------------------------------------------------------------------
@@ -415,14 +416,17 @@ class WorkerPlant:
         if sample not in SAMPLES:
             raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.asarray(u, dtype=float)
-        n = u.size
-        if n > self._arrays.capacity:
-            self._grow(n)
+        n = u.shape[0] if u.ndim else 0
+        m, p = max(self._inputs, 1), max(self._outputs, 1)
+        if u.size != n * m:
+            raise ValueError(f"u must have {m} column(s), one per input, got shape {u.shape}")
+        if max(n * m, n * p, n * max(self._progress, 1)) > self._arrays.capacity:
+            self._grow(max(n * m, n * p, n * max(self._progress, 1)))
         arrays = self._arrays
-        arrays.u[:n] = u
+        arrays.u[:n * m] = u.ravel()
         if tau is not None:
             arrays.tau[:n] = tau
-        arrays.y[:n] = np.nan
+        arrays.y[:n * max(p, self._progress)] = np.nan
         self._check_alive()
         _send(self._sock, b"T", _TRIAL.pack(n, tau is not None, sample == "start") + _label(k))
         kind, payload = self._reply(self.trial_timeout, k, n)
@@ -432,7 +436,8 @@ class WorkerPlant:
         if rss > self.memory_limit:
             self._fail("memory", f"the worker's memory reached {rss:.0f} MB, past the limit of "
                                  f"{self.memory_limit:g} MB,", k, n)
-        return arrays.y[:n].copy()
+        y = arrays.y[:n * p].copy()
+        return y.reshape(n, p) if self._outputs else y
 
     def info(self):
         """The plant's :class:`~smcilc.cosim.fmi.plant.FmuInfo` (restart method and fallbacks as of now)."""
@@ -590,9 +595,9 @@ class WorkerPlant:
         if n is None:  # not a trial: k names what the worker was doing
             return f"while {k}", None
         sample = None
-        if self._progress and n:
-            pending = np.flatnonzero(np.isnan(self._arrays.y[:n]))
-            sample = int(pending[0]) if pending.size else n - 1
+        if self._progress and n:  # the FMU's output rows, _progress values per sample
+            pending = np.flatnonzero(np.isnan(self._arrays.y[:n * self._progress]))
+            sample = int(pending[0]) // self._progress if pending.size else n - 1
         return f"during {trial_name(k)}, sample t={'?' if sample is None else sample} of {n}", sample
 
     def _kill(self, reason: str) -> None:
@@ -732,9 +737,11 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
         for line in plant.log:
             os.write(1, (str(line) + "\n").encode("utf-8", "replace"))
         plant.log = _TeeLog(plant.log)
-    progress = hasattr(plant, "write_outputs_to") and plant.write_outputs_to(arrays.y)
+    progress = plant.write_outputs_to(arrays.y) if hasattr(plant, "write_outputs_to") else 0
+    mimo = getattr(plant, "mimo", False)
+    channels = (len(plant.input_ports), len(plant.output_ports)) if mimo else (0, 0)
     _send(sock, b"V", pickle.dumps({"start_time": plant.start_time, "step_size": plant.step_size,
-                                    "progress": progress}))
+                                    "progress": progress, "channels": channels}))
     while True:
         try:
             kind, payload = reader.message(SPIN_S)
@@ -743,9 +750,10 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
         try:
             if kind == b"T":
                 n, has_tau, at_start = _TRIAL.unpack_from(payload)
-                y = plant.trial(arrays.u[:n], arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]),
+                u = arrays.u[:n * channels[0]].reshape(n, channels[0]) if mimo else arrays.u[:n]
+                y = plant.trial(u, arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]),
                                 sample="start" if at_start else "end")
-                arrays.y[:n] = y
+                arrays.y[:y.size] = y.ravel()
                 _send(sock, b"K", _RSS.pack(resident()))
             elif kind == b"R":
                 capacity = struct.unpack("<Q", payload)[0]

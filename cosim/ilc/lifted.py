@@ -1,4 +1,4 @@
-"""Lifted (super-vector) form of a SISO discrete-time LTI plant.
+"""Lifted (super-vector) form of a discrete-time LTI plant (SISO; block-lifted with several channels).
 
 Conventions (paper eqs. (4)-(7)) for a trial of ``N`` samples:
 
@@ -14,7 +14,8 @@ O(N log N) for long trials) and is what a linear time-invariant plant gets;
 :class:`DenseOperator` keeps the N x N matrix, for time-varying or nonlinear plants,
 up to :func:`dense_limit_bytes` (``DENSE_LIMIT_BYTES`` by default, or
 ``$SMCILC_DENSE_MAX_MB``), beyond which an :class:`~smcilc.cosim.errors.InputError` names N
-and the memory needed.
+and the memory needed.  A plant with m inputs and p outputs has an (N p) x (N m) ``H``:
+:class:`BlockToeplitzOperator` (its N Markov blocks, O(N m p)) or a rectangular :class:`DenseOperator`.
 """
 
 from __future__ import annotations
@@ -36,10 +37,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DENSE_LIMIT_BYTES",
+    "BlockToeplitzOperator",
     "DenseOperator",
     "LiftedOperator",
     "ToeplitzOperator",
     "as_lifted_operator",
+    "block_lifted_matrix",
     "check_dense_memory",
     "dense_limit_bytes",
     "energy",
@@ -155,8 +158,8 @@ def format_bytes(nbytes: float) -> str:
     return f"{int(nbytes)} B"
 
 
-def check_dense_memory(n: int, why: str, remedy: str = "") -> None:
-    """Refuse a dense N x N float64 matrix above :func:`dense_limit_bytes`.
+def check_dense_memory(n: int, why: str, remedy: str = "", outputs: int = 1, inputs: int = 1) -> None:
+    """Refuse a dense (N p) x (N m) float64 matrix above :func:`dense_limit_bytes`.
 
     Parameters
     ----------
@@ -166,17 +169,21 @@ def check_dense_memory(n: int, why: str, remedy: str = "") -> None:
         Why a dense matrix is needed (ends up in the message).
     remedy : str
         A further way out, appended to the message.
+    outputs, inputs : int
+        p and m of a plant with several channels (1 for a SISO plant: an N x N matrix).
 
     Raises
     ------
     InputError
         Naming N, the memory needed and the ceiling.
     """
-    need, limit = 8 * n * n, dense_limit_bytes()
+    rows, columns = n * outputs, n * inputs
+    need, limit = 8 * rows * columns, dense_limit_bytes()
     if need > limit:
+        channels = "" if outputs == inputs == 1 else f" ({outputs} outputs x {inputs} inputs)"
         raise InputError(
-            f"N = {n}: {why} needs a dense {n} x {n} matrix of {format_bytes(need)}, above the ceiling of "
-            f"{format_bytes(limit)}; "
+            f"N = {n}: {why} needs a dense {rows} x {columns} matrix{channels} of {format_bytes(need)}, above the "
+            f"ceiling of {format_bytes(limit)}; "
             f"raise it with SMCILC_DENSE_MAX_MB{', ' if remedy else ' or '}shorten the horizon"
             + (f", or {remedy}" if remedy else ""))
 
@@ -188,40 +195,49 @@ class LiftedOperator:
     observer and the gain design use; :meth:`toarray` (and ``numpy.asarray(H)``) builds the
     dense matrix, refused above :func:`dense_limit_bytes`.
 
+    A plant with m inputs and p outputs has an (N p) x (N m) block lower-triangular ``H`` acting on lifted
+    vectors stacked sample by sample (time-major): ``v[t m + j] = u_j(t)``, ``y[t p + i] = y_i(t)``, i.e.
+    ``u.reshape(-1)`` of a (N, m) array; block (t, s) is the p x m Markov block ``G_{t-s}``.
+
     Attributes
     ----------
     kind : str
-        ``"toeplitz"`` or ``"dense"``.
+        ``"toeplitz"``, ``"block_toeplitz"`` or ``"dense"``.
     n : int
         Trial length N.
+    inputs, outputs : int
+        m and p (1 for a SISO plant).
     """
 
     kind: str = ""
     n: int = 0
+    inputs: int = 1
+    outputs: int = 1
 
     @property
     def shape(self) -> tuple[int, int]:
-        """``(N, N)``."""
-        return (self.n, self.n)
+        """``(N p, N m)``: ``(N, N)`` for a SISO plant."""
+        return (self.n * self.outputs, self.n * self.inputs)
 
     @property
     def dtype(self) -> np.dtype:
         """Always float64."""
         return np.dtype(np.float64)
 
-    def _vector(self, v: ArrayLike) -> np.ndarray:
+    def _vector(self, v: ArrayLike, size: int | None = None) -> np.ndarray:
         arr = np.asarray(v, dtype=float)
-        if arr.shape != (self.n,):
-            raise ValueError(f"H is {self.n} x {self.n}; cannot apply it to shape {arr.shape}")
+        size = self.n if size is None else size
+        if arr.shape != (size,):
+            raise ValueError(f"H is {self.shape[0]} x {self.shape[1]}; cannot apply it to shape {arr.shape}")
         return arr
 
     def matvec(self, v: ArrayLike) -> np.ndarray:
-        """``H v`` for a vector of length N."""
-        return self._matvec(self._vector(v))
+        """``H v`` for a lifted input of length N m."""
+        return self._matvec(self._vector(v, self.shape[1]))
 
     def rmatvec(self, v: ArrayLike) -> np.ndarray:
-        """``H^T v`` for a vector of length N."""
-        return self._rmatvec(self._vector(v))
+        """``H^T v`` for a lifted output of length N p."""
+        return self._rmatvec(self._vector(v, self.shape[0]))
 
     def __matmul__(self, v: ArrayLike) -> np.ndarray:
         return self.matvec(v)
@@ -328,25 +344,29 @@ class ToeplitzOperator(LiftedOperator):
 
 
 class DenseOperator(LiftedOperator):
-    """``H`` held as a dense N x N matrix (time-varying or nonlinear plants).
+    """``H`` held as a dense N x N matrix (time-varying or nonlinear plants), or (N p) x (N m) with channels.
 
     Parameters
     ----------
-    H : array_like, shape (N, N)
-        The lifted matrix.
+    H : array_like, shape (N p, N m)
+        The lifted matrix (square for a SISO plant).
     copy : bool, default True
         Copy ``H``; False keeps a read-only view of a float64 array (the caller must not change it).
+    inputs, outputs : int
+        m and p of a plant with several channels (see :class:`LiftedOperator` for the stacking).
     """
 
     kind = "dense"
 
-    def __init__(self, H: ArrayLike, copy: bool = True) -> None:
+    def __init__(self, H: ArrayLike, copy: bool = True, inputs: int = 1, outputs: int = 1) -> None:
         h = np.array(H, dtype=float) if copy else np.asarray(H, dtype=float).view()
-        if h.ndim != 2 or h.shape[0] != h.shape[1] or h.size == 0:
-            raise ValueError(f"H must be a non-empty square matrix, got shape {h.shape}")
+        n = h.shape[0] // outputs if h.ndim == 2 else 0
+        if h.ndim != 2 or h.size == 0 or h.shape != (n * outputs, n * inputs):
+            what = "square matrix" if inputs == outputs == 1 else f"(N {outputs}) x (N {inputs}) matrix"
+            raise ValueError(f"H must be a non-empty {what}, got shape {h.shape}")
         h.setflags(write=False)  # on the copy or on a view: the caller's array stays writable
         self.matrix = h
-        self.n = h.shape[0]
+        self.n, self.inputs, self.outputs = n, int(inputs), int(outputs)
         self.nbytes = h.nbytes
 
     def _matvec(self, v: np.ndarray) -> np.ndarray:
@@ -362,10 +382,117 @@ class DenseOperator(LiftedOperator):
         return float(np.max(np.abs(self.matrix)))
 
     def first_column(self) -> np.ndarray:
-        return self.matrix[:, 0].copy()
+        if self.inputs == self.outputs == 1:
+            return self.matrix[:, 0].copy()
+        return self.matrix[:, : self.inputs].reshape(self.n, self.outputs, self.inputs).copy()
 
     def toarray(self) -> np.ndarray:
         return self.matrix
+
+
+class BlockToeplitzOperator(LiftedOperator):
+    """Block lower-triangular Toeplitz ``H`` of a plant with m inputs and p outputs, kept as its Markov blocks.
+
+    ``markov[k]`` is the p x m block ``G_k`` (``markov[k, i, j]``: output i's response at sample k to an impulse
+    on input j), O(N m p) memory.  ``H v`` is a sum of p m convolutions: direct for N <=
+    :data:`DIRECT_CONVOLUTION_MAX_N`, else by real FFTs of length >= 2N - 1 (the transforms of the blocks computed
+    once, products frequency by frequency), O(N m p log N).  Lifted vectors are time-major (see
+    :class:`LiftedOperator`).
+
+    Parameters
+    ----------
+    markov : array_like, shape (N, p, m)
+        ``G_0, ..., G_{N-1}``.
+    """
+
+    kind = "block_toeplitz"
+
+    def __init__(self, markov: ArrayLike) -> None:
+        g = np.array(markov, dtype=float)
+        if g.ndim != 3 or g.size == 0:
+            raise ValueError(f"markov must be a non-empty array of shape (N, p, m), got shape {g.shape}")
+        if not np.all(np.isfinite(g)):
+            raise ValueError("markov parameters must be finite")
+        g.setflags(write=False)
+        self.markov = g
+        self.n, self.outputs, self.inputs = g.shape
+        self._fft_len = 0
+        self._g_hat = None
+        if self.n > DIRECT_CONVOLUTION_MAX_N:
+            import scipy.fft
+
+            self._fft_len = scipy.fft.next_fast_len(2 * self.n - 1, real=True)
+            self._g_hat = scipy.fft.rfft(g, self._fft_len, axis=0)
+        self.nbytes = g.nbytes + (0 if self._g_hat is None else self._g_hat.nbytes)
+
+    def _matvec(self, v: np.ndarray) -> np.ndarray:
+        n, p, m = self.markov.shape
+        x = v.reshape(n, m)
+        if self._g_hat is None:
+            y = np.zeros((n, p))
+            for i in range(p):
+                for j in range(m):
+                    y[:, i] += np.convolve(self.markov[:, i, j], x[:, j])[:n]
+            return y.reshape(-1)
+        import scipy.fft as fft
+
+        x_hat = fft.rfft(x, self._fft_len, axis=0)
+        return fft.irfft(np.einsum("fij,fj->fi", self._g_hat, x_hat), self._fft_len, axis=0)[:n].reshape(-1)
+
+    def _rmatvec(self, v: np.ndarray) -> np.ndarray:
+        n, p, m = self.markov.shape
+        w = v.reshape(n, p)
+        if self._g_hat is None:
+            x = np.zeros((n, m))
+            for i in range(p):
+                for j in range(m):
+                    x[:, j] += np.convolve(self.markov[:, i, j], w[::-1, i])[:n][::-1]
+            return x.reshape(-1)
+        import scipy.fft as fft
+
+        w_hat = fft.rfft(w, self._fft_len, axis=0)
+        return fft.irfft(np.einsum("fij,fi->fj", np.conj(self._g_hat), w_hat), self._fft_len, axis=0)[:n].reshape(-1)
+
+    def block(self, i: int, j: int) -> ToeplitzOperator:
+        """The SISO channel pair input j -> output i: a :class:`ToeplitzOperator` of ``markov[:, i, j]``."""
+        return ToeplitzOperator(self.markov[:, i, j])
+
+    def diagonal(self) -> np.ndarray:
+        raise NotImplementedError("a block-lifted H has p x m diagonal blocks: markov[0]")
+
+    def max_abs(self) -> float:
+        return float(np.max(np.abs(self.markov)))
+
+    def first_column(self) -> np.ndarray:
+        """The Markov blocks ``G_0 .. G_{N-1}``, shape (N, p, m) (the first block column)."""
+        return self.markov.copy()
+
+    def toarray(self) -> np.ndarray:
+        n, p, m = self.markov.shape
+        check_dense_memory(n, "a dense copy of the block-Toeplitz H", outputs=p, inputs=m)
+        return block_lifted_matrix(self.markov)
+
+
+def block_lifted_matrix(markov: ArrayLike) -> np.ndarray:
+    """The (N p) x (N m) block lower-triangular Toeplitz matrix of Markov blocks (time-major stacking).
+
+    Parameters
+    ----------
+    markov : array_like, shape (N, p, m)
+        ``G_0, ..., G_{N-1}``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N p, N m)
+        Block (t, s) is ``G_{t-s}`` for ``t >= s`` and zero above the block diagonal.
+    """
+    g = np.asarray(markov, dtype=float)
+    n, p, m = g.shape
+    out = np.zeros((n, p, n, m))
+    for k in range(n):
+        t = np.arange(k, n)
+        out[t, :, t - k, :] = g[k]
+    return out.reshape(n * p, n * m)
 
 
 def as_lifted_operator(H: ArrayLike | LiftedOperator) -> LiftedOperator:
