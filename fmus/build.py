@@ -151,14 +151,16 @@ def validate(path: Path, spec: PlantSpec) -> list[str]:
     problems = list(validate_fmu(str(path)))
     try:
         result = fmpy.simulate_fmu(str(path), stop_time=10 * spec.sample_time, output_interval=spec.sample_time,
-                                   output=["y"])
+                                   output=list(spec.outputs))
     except Exception as exc:  # noqa: BLE001 - any failure of the native code is a validation problem
         return [*problems, f"short simulation failed: {exc}"]
-    y = result["y"]
-    if len(y) != 11 or not np.all(np.isfinite(y)):
-        problems.append(f"short simulation returned {len(y)} samples, finite={bool(np.all(np.isfinite(y)))}")
-    elif not np.isclose(y[0], float(spec.C @ spec.x0), rtol=1e-12, atol=1e-15):
-        problems.append(f"initial output {y[0]!r} differs from C x0 = {float(spec.C @ spec.x0)!r}")
+    for name, row in zip(spec.outputs, spec.C_rows, strict=True):
+        y = result[name]
+        if len(y) != 11 or not np.all(np.isfinite(y)):
+            problems.append(f"short simulation returned {len(y)} samples of {name}, "
+                            f"finite={bool(np.all(np.isfinite(y)))}")
+        elif not np.isclose(y[0], float(row @ spec.x0), rtol=1e-12, atol=1e-15):
+            problems.append(f"initial output {name} = {y[0]!r} differs from C x0 = {float(row @ spec.x0)!r}")
     return problems
 
 

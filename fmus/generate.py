@@ -9,7 +9,9 @@ provides), the standard FMI headers, and for FMI 3.0
 1 ``tau``, 2 ``y``, then the states ``x[i]``, the initial states ``x0[i]``, the
 physical parameters, (declared in FMI 3.0 only) ``time``, and in the model
 exchange variant of a continuous plant (``kind="me"``: the importer integrates
-the right-hand side itself) the derivatives ``der(x[i])``.  A plant with direct
+the right-hand side itself) the derivatives ``der(x[i])``; a plant with several
+channels has its m inputs at 0 .. m-1, ``tau`` at m and its p outputs at
+m+1 .. m+p, the states after them.  A plant with direct
 feedthrough (``D`` or ``Dtau`` non-zero) declares in ModelStructure the inputs
 its output depends on directly; without it the sources are the same as before
 feedthrough existed.
@@ -66,6 +68,7 @@ def _spec_payload(spec: PlantSpec) -> dict:
         "A": arr(spec.A), "Bu": arr(spec.Bu), "Btau": arr(spec.Btau), "C": arr(spec.C),
         "x0": arr(spec.x0), "D": spec.D, "Dtau": spec.Dtau, "substeps": spec.substeps, "rhs_source": spec.rhs_source,
         "parameters": [[p.name, p.value, p.unit, p.description] for p in spec.parameters],
+        "inputs": list(spec.inputs), "outputs": list(spec.outputs),
     }
 
 
@@ -105,9 +108,11 @@ def model_header(spec: PlantSpec, token: str, kind: str = "cs") -> str:
         f"#define MODEL_TOKEN \"{token}\"",
         *(["#define MODEL_EXCHANGE 1"] if kind == "me" else []),
         f"#define NX {spec.nx}",
+        f"#define NU {len(spec.inputs)}",
+        f"#define NY {len(spec.outputs)}",
         f"#define NPAR {len(spec.parameters)}",
         f"#define SAMPLE_TIME {spec.sample_time!r}",
-        f"static const double C_ROW[NX] = {_c_vector(spec.C)};",
+        f"static const double C_ROW[NY][NX] = {{{', '.join(_c_vector(row) for row in spec.C_rows)}}};",
         f"static const double X0_START[NX] = {_c_vector(spec.x0)};",
     ]
     if spec.has_feedthrough:
@@ -117,7 +122,7 @@ def model_header(spec: PlantSpec, token: str, kind: str = "cs") -> str:
         lines += [
             "#define PLANT_DISCRETE 1",
             f"static const double A[NX][NX] = {{{rows}}};",
-            f"static const double BU[NX] = {_c_vector(spec.Bu)};",
+            f"static const double BU[NX][NU] = {{{', '.join(_c_vector(row) for row in spec.Bu_columns)}}};",
             f"static const double BTAU[NX] = {_c_vector(spec.Btau)};",
         ]
     else:
@@ -133,10 +138,11 @@ def _variables(spec: PlantSpec, fmi_version: int, kind: str = "cs") -> list[str]
     time_kind = "discrete" if spec.is_discrete else "continuous"
     # (name, causality, variability, initial, start, unit, description)
     rows = [
-        ("u", "input", time_kind, None, 0.0, spec.units["u"], spec.descriptions["u"]),
+        *((u, "input", time_kind, None, 0.0, spec.units[u], spec.descriptions[u]) for u in spec.inputs),
         ("tau", "input", time_kind, None, 0.0, spec.units["tau"], spec.descriptions["tau"]),
-        ("y", "output", time_kind, "calculated", None, spec.units["y"], spec.descriptions["y"]),
+        *((y, "output", time_kind, "calculated", None, spec.units[y], spec.descriptions[y]) for y in spec.outputs),
     ]
+    n_io = len(rows)
     rows += [(f"x[{i + 1}]", "local", time_kind, "calculated", None, "", f"State {s}")
              for i, s in enumerate(spec.state_names)]
     rows += [(f"x0[{i + 1}]", "parameter", "fixed", "exact", float(spec.x0[i]), "",
@@ -149,7 +155,7 @@ def _variables(spec: PlantSpec, fmi_version: int, kind: str = "cs") -> list[str]
     if kind == "me":
         rows += [(vr_time + 1 + i, f"der(x[{i + 1}])", "local", "continuous", "calculated", None, "",
                   f"Time derivative of state {s}") for i, s in enumerate(spec.state_names)]
-    state_position = {f"x[{i + 1}]": (3 + i, 4 + i) for i in range(spec.nx)}  # (value reference, FMI 2 index)
+    state_position = {f"x[{i + 1}]": (n_io + i, n_io + 1 + i) for i in range(spec.nx)}  # (value reference, FMI 2 index)
 
     elements = []
     for vr, name, causality, variability, initial, start, unit, description in rows:
@@ -187,7 +193,7 @@ def _output_dependencies(spec: PlantSpec, fmi_version: int, kind: str) -> str:
     exchange, the continuous states it is computed from).
     """
     direct = [vr for vr, gain in ((0, spec.D), (1, spec.Dtau)) if gain != 0.0]  # value references of u, tau
-    if not direct:
+    if not direct:  # (feedthrough: SISO plants only)
         return ""
     if kind == "me":
         direct += list(range(3, 3 + spec.nx))  # x[i]
@@ -206,25 +212,30 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
     units = _unit_definitions(spec)
     nx, me = spec.nx, kind == "me"
     deps = _output_dependencies(spec, fmi_version, kind)
+    m, p = len(spec.inputs), len(spec.outputs)
+    n_io = m + 1 + p
+    outputs = range(m + 1, n_io)  # value references of the outputs (FMI 2 indices: one more)
     if fmi_version == 2:
         sources = f"      <SourceFiles>\n        <File name=\"{wrapper_name(2)}\"/>\n      </SourceFiles>"
+        unknowns = "".join(f"      <Unknown index=\"{vr + 1}\"{deps}/>\n" for vr in outputs)
+        initial = "".join(f"      <Unknown index=\"{vr + 1}\"/>\n" for vr in outputs)
         if me:
             interface = (f"  <ModelExchange modelIdentifier=\"{spec.name}\" canGetAndSetFMUstate=\"true\" "
                          "canSerializeFMUstate=\"false\" canNotUseMemoryManagementFunctions=\"true\">\n"
                          f"{sources}\n  </ModelExchange>\n")
-            der = range(2 * nx + len(spec.parameters) + 4, 3 * nx + len(spec.parameters) + 4)  # FMI 2 indices
-            structure = (f"    <Outputs>\n      <Unknown index=\"3\"{deps}/>\n    </Outputs>\n    <Derivatives>\n"
+            der = range(2 * nx + len(spec.parameters) + n_io + 1, 3 * nx + len(spec.parameters) + n_io + 1)
+            structure = (f"    <Outputs>\n{unknowns}    </Outputs>\n    <Derivatives>\n"
                          + "".join(f"      <Unknown index=\"{i}\"/>\n" for i in der) + "    </Derivatives>\n"
-                         "    <InitialUnknowns>\n      <Unknown index=\"3\"/>\n"
-                         + "".join(f"      <Unknown index=\"{i}\"/>\n" for i in (*range(4, 4 + nx), *der))
+                         f"    <InitialUnknowns>\n{initial}"
+                         + "".join(f"      <Unknown index=\"{i}\"/>\n" for i in (*range(n_io + 1, n_io + 1 + nx), *der))
                          + "    </InitialUnknowns>\n")
         else:
             interface = (f"  <CoSimulation modelIdentifier=\"{spec.name}\" "
                          "canHandleVariableCommunicationStepSize=\"true\" canGetAndSetFMUstate=\"true\" "
                          "canSerializeFMUstate=\"false\" "
                          f"canNotUseMemoryManagementFunctions=\"true\">\n{sources}\n  </CoSimulation>\n")
-            structure = (f"    <Outputs>\n      <Unknown index=\"3\"{deps}/>\n    </Outputs>\n"
-                         "    <InitialUnknowns>\n      <Unknown index=\"3\"/>\n    </InitialUnknowns>\n")
+            structure = (f"    <Outputs>\n{unknowns}    </Outputs>\n"
+                         f"    <InitialUnknowns>\n{initial}    </InitialUnknowns>\n")
         return (
             "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
             f"<fmiModelDescription fmiVersion=\"2.0\" {head} guid=\"{token}\" numberOfEventIndicators=\"0\">\n"
@@ -233,20 +244,23 @@ def model_description(spec: PlantSpec, fmi_version: int, token: str, kind: str =
             f"  <ModelStructure>\n{structure}  </ModelStructure>\n"
             "</fmiModelDescription>\n"
         )
+    declared = "".join(f"    <Output valueReference=\"{vr}\"{deps}/>\n" for vr in outputs)
+    initial = "".join(f"    <InitialUnknown valueReference=\"{vr}\"/>\n" for vr in outputs)
     if me:
         interface = (f"  <ModelExchange modelIdentifier=\"{spec.name}\" canGetAndSetFMUState=\"true\" "
                      "canSerializeFMUState=\"false\"/>\n")
-        der = range(2 * nx + len(spec.parameters) + 4, 3 * nx + len(spec.parameters) + 4)  # value references
-        structure = (f"    <Output valueReference=\"2\"{deps}/>\n"
+        der = range(2 * nx + len(spec.parameters) + n_io + 1, 3 * nx + len(spec.parameters) + n_io + 1)  # value refs
+        structure = (declared
                      + "".join(f"    <ContinuousStateDerivative valueReference=\"{vr}\"/>\n" for vr in der)
-                     + "    <InitialUnknown valueReference=\"2\"/>\n"
-                     + "".join(f"    <InitialUnknown valueReference=\"{vr}\"/>\n" for vr in (*range(3, 3 + nx), *der)))
+                     + initial
+                     + "".join(f"    <InitialUnknown valueReference=\"{vr}\"/>\n"
+                               for vr in (*range(n_io, n_io + nx), *der)))
     else:
         interface = (f"  <CoSimulation modelIdentifier=\"{spec.name}\" canHandleVariableCommunicationStepSize=\"true\" "
                      "canGetAndSetFMUState=\"true\" canSerializeFMUState=\"false\" "
                      "canReturnEarlyAfterIntermediateUpdate=\"false\" hasEventMode=\"false\" "
                      "providesIntermediateUpdate=\"false\"/>\n")
-        structure = f"    <Output valueReference=\"2\"{deps}/>\n    <InitialUnknown valueReference=\"2\"/>\n"
+        structure = declared + initial
     return (
         "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
         f"<fmiModelDescription fmiVersion=\"3.0\" {head} instantiationToken=\"{token}\">\n"

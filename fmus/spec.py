@@ -7,6 +7,11 @@ nonlinear one), the optional direct feedthrough ``y = C x + D u + Dtau tau``
 (scalars ``D`` and ``Dtau`` in ``[matrices]``, both kinds, default 0), variable
 units and descriptions, and where the model comes from.  See
 ``fmus/specs/*.toml`` for the bundled plants.
+
+A plant with several channels names them: ``inputs = ["u1", "u2"]`` and ``outputs = ["y1", "y2"]`` (default
+``["u"]`` and ``["y"]``; the disturbance is always ``tau``); ``C`` is then a p x nx matrix, a discrete plant's
+``Bu`` an nx x m matrix, and the right-hand side takes the inputs as an array (``const double *u``).  Direct
+feedthrough is for SISO plants only.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from smcilc.cosim.io import FileFormatError, read_toml
 SPEC_DIR = Path(__file__).parent / "specs"
 KINDS = ("discrete_linear", "continuous_nonlinear")
 VARIABLES = ("u", "tau", "y")
+"""The variables of a SISO plant (the default ``inputs``, the disturbance, the default ``outputs``)."""
+DISTURBANCE = "tau"
 
 
 class SpecError(ValueError):
@@ -51,7 +58,9 @@ class PlantSpec:
     sample_time : float
         ILC sample time (FMU communication step).
     C, x0 : ndarray
-        Output row and initial state (length ``nx``).
+        Output row (a p x nx matrix with several outputs) and initial state (length ``nx``).
+    inputs, outputs : tuple of str
+        The control inputs and outputs (``("u",)`` and ``("y",)`` for a SISO plant).
     D, Dtau : float
         Direct feedthrough of ``u`` and ``tau`` to ``y`` (``y = C x + D u + Dtau tau``); 0 for the
         bundled plants, whose generated sources do not depend on them then.
@@ -81,11 +90,28 @@ class PlantSpec:
     substeps: int = 1
     rhs_source: str | None = None
     parameters: tuple[Parameter, ...] = field(default_factory=tuple)
+    inputs: tuple[str, ...] = ("u",)
+    outputs: tuple[str, ...] = ("y",)
 
     @property
     def nx(self) -> int:
         """Number of states."""
-        return int(self.C.size)
+        return int(self.C.shape[-1])
+
+    @property
+    def mimo(self) -> bool:
+        """Several inputs or outputs (``C`` a matrix, ``Bu`` a matrix for a discrete plant)."""
+        return len(self.inputs) > 1 or len(self.outputs) > 1
+
+    @property
+    def C_rows(self) -> np.ndarray:
+        """``C`` as a p x nx matrix (one row for a SISO plant)."""
+        return np.atleast_2d(self.C)
+
+    @property
+    def Bu_columns(self) -> np.ndarray | None:
+        """A discrete plant's ``Bu`` as an nx x m matrix (one column for a SISO plant)."""
+        return None if self.Bu is None else self.Bu.reshape(self.nx, -1)
 
     @property
     def has_feedthrough(self) -> bool:
@@ -135,6 +161,19 @@ def _string(path: Path, data: dict, key: str, default: str | None = None) -> str
     return value
 
 
+def _names(path: Path, data: dict, key: str, default: str) -> tuple[str, ...]:
+    """``inputs`` / ``outputs``: distinct C identifiers (default one, ``u`` / ``y``), never ``tau``."""
+    value = data.get(key, [default])
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise _fail(path, key, f"expected a non-empty list of variable names, found {value!r}")
+    for i, name in enumerate(value):
+        _identifier(path, key, name)
+        if name == DISTURBANCE or name in value[:i]:
+            raise _fail(path, key, f"{name!r} is " + ("the disturbance's name" if name == DISTURBANCE else
+                                                     "listed twice"))
+    return tuple(value)
+
+
 def _identifier(path: Path, key: str, value: str) -> str:
     if not (value.isidentifier() and value.isascii()):
         raise _fail(path, key, f"expected a C identifier (letters, digits, '_'), found {value!r}")
@@ -173,9 +212,12 @@ def load_spec(path: str | Path) -> PlantSpec:
     if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h <= 0:
         raise _fail(path, "sample_time", f"expected a positive finite number, found {h!r}")
 
-    C = _array(path, data, "matrices.C", 1)
+    inputs, outputs = _names(path, data, "inputs", "u"), _names(path, data, "outputs", "y")
+    C = _array(path, data, "matrices.C", 1 if len(outputs) == 1 else 2)
+    if C.ndim == 2 and C.shape[0] != len(outputs):
+        raise _fail(path, "matrices.C", f"expected {len(outputs)} rows (one per output), found {C.shape[0]}")
     x0 = _array(path, data, "matrices.x0", 1)
-    nx = C.size
+    nx = C.shape[-1]
     if x0.size != nx:
         raise _fail(path, "matrices.x0", f"expected {nx} entries (the length of C), found {x0.size}")
     states = data.get("state_names", [f"x{i + 1}" for i in range(nx)])
@@ -187,18 +229,21 @@ def load_spec(path: str | Path) -> PlantSpec:
     for table_key, table in (("units", units), ("descriptions", descriptions)):
         if not isinstance(table, dict):
             raise _fail(path, table_key, "expected a table")
-        unknown = sorted(set(table) - set(VARIABLES))
+        names = (*inputs, DISTURBANCE, *outputs)
+        unknown = sorted(set(table) - set(names))
         if unknown:
-            raise _fail(path, f"{table_key}.{unknown[0]}", f"unknown variable; allowed: {', '.join(VARIABLES)}")
+            raise _fail(path, f"{table_key}.{unknown[0]}", f"unknown variable; allowed: {', '.join(names)}")
 
     common = dict(
         path=path, name=name, kind=kind, sample_time=float(h),
         description=_string(path, data, "description"), source=_string(path, data, "source"),
         time_unit=_string(path, data, "time_unit", "s"), state_names=tuple(states),
-        units={v: str(units.get(v, "1")) for v in VARIABLES},
-        descriptions={v: str(descriptions.get(v, "")) for v in VARIABLES}, C=C, x0=x0,
-        D=_scalar(path, data, "D"), Dtau=_scalar(path, data, "Dtau"),
+        units={v: str(units.get(v, "1")) for v in (*inputs, DISTURBANCE, *outputs)},
+        descriptions={v: str(descriptions.get(v, "")) for v in (*inputs, DISTURBANCE, *outputs)}, C=C, x0=x0,
+        D=_scalar(path, data, "D"), Dtau=_scalar(path, data, "Dtau"), inputs=inputs, outputs=outputs,
     )
+    if (common["D"] or common["Dtau"]) and (len(inputs) > 1 or len(outputs) > 1):
+        raise _fail(path, "matrices.D", "direct feedthrough (D, Dtau) is for plants with one input and one output")
     if kind == "discrete_linear":
         A = _array(path, data, "matrices.A", 2)
         if A.shape[0] != A.shape[1]:
@@ -207,8 +252,12 @@ def load_spec(path: str | Path) -> PlantSpec:
             raise _fail(path, "matrices.A", f"expected {nx}x{nx} (the length of C), found {A.shape}")
         vectors = {}
         for key in ("Bu", "Btau"):
-            vec = _array(path, data, f"matrices.{key}", 1)
-            if vec.size != nx:
+            matrix = key == "Bu" and len(inputs) > 1
+            vec = _array(path, data, f"matrices.{key}", 2 if matrix else 1)
+            if matrix and vec.shape != (nx, len(inputs)):
+                raise _fail(path, f"matrices.{key}", f"expected {nx} x {len(inputs)} (states x inputs), found shape "
+                                                     f"{vec.shape}")
+            if not matrix and vec.size != nx:
                 raise _fail(path, f"matrices.{key}", f"expected {nx} entries (the size of A), found {vec.size}")
             vectors[key] = vec
         return PlantSpec(A=A, **vectors, **common)

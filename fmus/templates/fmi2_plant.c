@@ -291,7 +291,7 @@ fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t nx) {
     PlantData *d = &((Instance *)c)->d;
     if (check_nx(c, "fmi2GetDerivatives", nx) != fmi2OK) return fmi2Error;
-    plant_rhs(d->x, d->u, d->tau, d->par, dx);
+    plant_rhs(d->x, PLANT_RHS_INPUT(d), d->tau, d->par, dx);
     return fmi2OK;
 }
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t ni) {

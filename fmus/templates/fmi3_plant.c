@@ -255,7 +255,7 @@ fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 dx[], size_t n) {
     PlantData *d = &((Instance *)c)->d;
     if (check_nx(c, "fmi3GetContinuousStateDerivatives", n) != fmi3OK) return fmi3Error;
-    plant_rhs(d->x, d->u, d->tau, d->par, dx);
+    plant_rhs(d->x, PLANT_RHS_INPUT(d), d->tau, d->par, dx);
     return fmi3OK;
 }
 fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 z[], size_t n) {

@@ -7,9 +7,15 @@
  * PLANT_FEEDTHROUGH the output also depends on the inputs at the same instant,
  * y = C x + D_U u + D_TAU tau, so it changes when an input is set.
  *
- * Value references: 0 u, 1 tau, 2 y, 3.. states x, then x0, then parameters,
- * then time (VR_TIME), then (model exchange variants, MODEL_EXCHANGE) the
- * state derivatives der(x) (VR_DER).
+ * A plant with several channels (NU inputs, NY outputs, defined in model.h;
+ * 1 and 1 by default) has BU[NX][NU] and C_ROW[NY][NX], and its right-hand side
+ * takes the input array: plant_rhs(x, u, tau, p, dx) with `const double *u`
+ * (a SISO plant's takes `double u`; PLANT_RHS_INPUT passes the right one).
+ *
+ * Value references: 0 .. NU-1 the inputs u, NU tau, NU+1 .. NU+NY the outputs y,
+ * then the states x, then x0, then parameters, then time (VR_TIME), then (model
+ * exchange variants, MODEL_EXCHANGE) the state derivatives der(x) (VR_DER).
+ * A SISO plant: 0 u, 1 tau, 2 y, 3.. x.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -20,10 +26,22 @@
 #include "model.h"
 #include "core_log.h"
 
+#ifndef NU
+#define NU 1
+#endif
+#ifndef NY
+#define NY 1
+#endif
+#if NU == 1
+#define PLANT_RHS_INPUT(d) ((d)->u[0])
+#else
+#define PLANT_RHS_INPUT(d) ((d)->u)
+#endif
+
 #define VR_U 0
-#define VR_TAU 1
-#define VR_Y 2
-#define VR_X 3
+#define VR_TAU NU
+#define VR_Y (NU + 1)
+#define VR_X (NU + 1 + NY)
 #define VR_X0 (VR_X + NX)
 #define VR_PAR (VR_X0 + NX)
 #define VR_TIME (VR_PAR + NPAR)
@@ -35,7 +53,7 @@ typedef struct {
     double x[NX];
     double x0[NX];
     double par[NPAR > 0 ? NPAR : 1];
-    double u, tau;
+    double u[NU], tau;
     double start_time;
     double time;
     long long n_steps;
@@ -67,12 +85,12 @@ static void plant_start(PlantData *d, double start_time) {
     d->n_steps = 0;
 }
 
-static double plant_output(const PlantData *d) {
+static double plant_output(const PlantData *d, int k) {
     double y = 0.0;
     int i;
-    for (i = 0; i < NX; i++) y += C_ROW[i] * d->x[i];
+    for (i = 0; i < NX; i++) y += C_ROW[k][i] * d->x[i];
 #ifdef PLANT_FEEDTHROUGH
-    y += D_U * d->u + D_TAU * d->tau;
+    y += D_U * d->u[0] + D_TAU * d->tau;
 #endif
     return y;
 }
@@ -89,7 +107,9 @@ static int plant_step(PlantData *d, double h, core_logger log, void *instance) {
         return CORE_ERROR;
     }
     for (i = 0; i < NX; i++) {
-        double s = BU[i] * d->u + BTAU[i] * d->tau;
+        double s = BU[i][0] * d->u[0];
+        for (j = 1; j < NU; j++) s += BU[i][j] * d->u[j];
+        s += BTAU[i] * d->tau;
         for (j = 0; j < NX; j++) s += A[i][j] * d->x[j];
         next[i] = s;
     }
@@ -108,13 +128,13 @@ static int plant_step(PlantData *d, double h, core_logger log, void *instance) {
         return CORE_ERROR;
     }
     for (s = 0; s < N_SUBSTEPS; s++) {
-        plant_rhs(d->x, d->u, d->tau, d->par, k1);
+        plant_rhs(d->x, PLANT_RHS_INPUT(d), d->tau, d->par, k1);
         for (i = 0; i < NX; i++) tmp[i] = d->x[i] + 0.5 * dt * k1[i];
-        plant_rhs(tmp, d->u, d->tau, d->par, k2);
+        plant_rhs(tmp, PLANT_RHS_INPUT(d), d->tau, d->par, k2);
         for (i = 0; i < NX; i++) tmp[i] = d->x[i] + 0.5 * dt * k2[i];
-        plant_rhs(tmp, d->u, d->tau, d->par, k3);
+        plant_rhs(tmp, PLANT_RHS_INPUT(d), d->tau, d->par, k3);
         for (i = 0; i < NX; i++) tmp[i] = d->x[i] + dt * k3[i];
-        plant_rhs(tmp, d->u, d->tau, d->par, k4);
+        plant_rhs(tmp, PLANT_RHS_INPUT(d), d->tau, d->par, k4);
         for (i = 0; i < NX; i++)
             d->x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
@@ -125,9 +145,9 @@ static int plant_step(PlantData *d, double h, core_logger log, void *instance) {
 #endif
 
 static int plant_get(const PlantData *d, unsigned int vr, double *value) {
-    if (vr == VR_U) *value = d->u;
+    if (vr < VR_TAU) *value = d->u[vr - VR_U];
     else if (vr == VR_TAU) *value = d->tau;
-    else if (vr == VR_Y) *value = plant_output(d);
+    else if (vr < VR_X) *value = plant_output(d, (int)(vr - VR_Y));
     else if (vr < VR_X0) *value = d->x[vr - VR_X];
     else if (vr < VR_PAR) *value = d->x0[vr - VR_X0];
     else if (vr < VR_TIME) *value = d->par[vr - VR_PAR];
@@ -135,7 +155,7 @@ static int plant_get(const PlantData *d, unsigned int vr, double *value) {
 #if defined(MODEL_EXCHANGE) && !defined(PLANT_DISCRETE)
     else if (vr >= VR_DER && vr < VR_DER + NX) {
         double dx[NX];
-        plant_rhs(d->x, d->u, d->tau, d->par, dx);
+        plant_rhs(d->x, PLANT_RHS_INPUT(d), d->tau, d->par, dx);
         *value = dx[vr - VR_DER];
     }
 #endif
@@ -145,7 +165,7 @@ static int plant_get(const PlantData *d, unsigned int vr, double *value) {
 
 static int plant_set(PlantData *d, unsigned int vr, double value, core_logger log, void *instance) {
     const int configurable = d->mode == MODE_INSTANTIATED || d->mode == MODE_INITIALIZATION;
-    if (vr == VR_U) d->u = value;
+    if (vr < VR_TAU) d->u[vr - VR_U] = value;
     else if (vr == VR_TAU) d->tau = value;
     else if (vr >= VR_X0 && vr < VR_TIME) {
         if (!configurable) {
