@@ -61,6 +61,8 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     from smcilc.cosim.ilc.laws import CHOLESKY_MAX_N
 
     n, k = float(scenario.horizon), float(scenario.trials)
+    if scenario.plant.mimo:
+        return _channels_memory(scenario, keep_signals)
     parts = {"metrics (6 x trials x 8 B)": 6 * k * 8}
     if keep_signals:
         parts[f"signals ({len(SIGNALS)} x trials x horizon x 8 B)"] = len(SIGNALS) * k * n * 8
@@ -68,6 +70,24 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     parts["lifted model H (" + ("N^2" if dense else "Toeplitz, a few N") + " x 8 B)"] = (n * n if dense else 8 * n) * 8
     if scenario.law.kind == "norm_optimal" and n <= CHOLESKY_MAX_N:
         parts["norm-optimal factorisation (3 N^2 x 8 B)"] = 3 * n * n * 8
+    return parts
+
+
+def _channels_memory(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
+    """:func:`memory_estimate` of a plant with m inputs and p outputs (H block-Toeplitz: N m p, dense: N^2 m p)."""
+    from smcilc.cosim.ilc.laws import CHOLESKY_MAX_N
+    from smcilc.cosim.result_layout import ResultLayout
+
+    layout = ResultLayout.of(scenario)
+    n, k, m, p = float(scenario.horizon), float(scenario.trials), layout.inputs, layout.outputs
+    parts = {f"metrics ({len(layout.metric_columns)} x trials x 8 B)": len(layout.metric_columns) * k * 8}
+    if keep_signals:
+        parts["signals (trials x horizon x channels x 8 B)"] = sum(k * layout.row_size(s) for s in SIGNALS) * 8
+    dense = scenario.plant.lifted_model == "dense"
+    parts["lifted model H (" + ("(N p) x (N m)" if dense else "block-Toeplitz, a few N m p") + " x 8 B)"] = (
+        n * n * m * p if dense else 8 * n * m * p) * 8
+    if scenario.law.kind == "norm_optimal" and n * m <= CHOLESKY_MAX_N:
+        parts["norm-optimal factorisation (3 (N m)^2 x 8 B)"] = 3 * (n * m) ** 2 * 8
     return parts
 
 
@@ -157,13 +177,15 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
 
 
 def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
-    """Text of ``metrics.csv`` (``nan`` where a value does not exist)."""
-    lines = [",".join(METRIC_COLUMNS)]
+    """Text of ``metrics.csv`` (``nan`` where a value does not exist); with several outputs the columns
+    ``rms_1 .. rms_p`` follow (:mod:`smcilc.cosim.result_layout`)."""
+    outputs = sorted((c for c in metrics if c.startswith("rms_")), key=lambda c: int(c[4:]))
+    lines = [",".join((*METRIC_COLUMNS, *outputs))]
     for k in range(len(metrics["iteration"])):
         row = [str(int(metrics["iteration"][k]))]
         row += [repr(float(metrics[c][k])) for c in ("rms", "max_abs_error")]
         row.append(str(metrics["phase"][k]))
-        row += [repr(float(metrics[c][k])) for c in ("delta_v", "observer_rms_error")]
+        row += [repr(float(metrics[c][k])) for c in ("delta_v", "observer_rms_error", *outputs)]
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
 

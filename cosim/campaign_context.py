@@ -20,14 +20,12 @@ from smcilc.cosim.checkpoint import CampaignState
 from smcilc.cosim.errors import PlantError
 from smcilc.cosim.fmi.instance import FmuInfo
 from smcilc.cosim.ilc.identify import Identification
+from smcilc.cosim.result_layout import METRIC_COLUMNS, SIGNALS, ResultLayout, output_rms_column
 from smcilc.cosim.scenario import Scenario
 
 __all__ = ["METRIC_COLUMNS", "OPENING", "SIGNALS", "CampaignContext", "CampaignFailed", "CampaignResult",
            "CheckpointSink", "fresh_state"]
 
-METRIC_COLUMNS = ("iteration", "rms", "max_abs_error", "phase", "delta_v", "observer_rms_error")
-# per trial, N samples each (kept unless --metrics-only)
-SIGNALS = ("u", "y", "e", "tau", "theta_hat", "theta", "omega")
 OPENING = "opening the plant"  # the stage of a failure before the plant is open
 
 
@@ -41,7 +39,8 @@ class CampaignResult:
     metrics : dict of ndarray
         One entry per column of ``metrics.csv`` (length K each).
     signals : dict of ndarray or None
-        ``u, y, e, tau, theta_hat, theta, omega`` of shape (K, N) (``omega_k`` is the u = 0
+        ``u, y, e, tau, theta_hat, theta, omega`` of shape (K, N), with several channels (K, N, m) and (K, N, p)
+        (:class:`~smcilc.cosim.result_layout.ResultLayout`) (``omega_k`` is the u = 0
         probe output, measured with an observer; ``nan`` where not measured; ``tau`` holds the N
         input samples, a plant of relative degree ``d >= 2`` also ran ``d - 1`` more of the same draw),
         ``y_d`` and ``t`` (the output instants) of shape (N,); None when the campaign kept only the metrics.
@@ -89,13 +88,14 @@ class CheckpointSink(Protocol):
 
 def fresh_state(scenario: Scenario, keep_signals: bool) -> CampaignState:
     """The state before trial 0: ``u_0 = 0``, every metric and signal row NaN (no signal rows without kept signals)."""
-    n, trials = scenario.horizon, scenario.trials
-    metrics = {c: np.full(trials, np.nan) for c in METRIC_COLUMNS if c != "phase"}
+    trials, layout = scenario.trials, ResultLayout.of(scenario)
+    metrics = {c: np.full(trials, np.nan) for c in layout.metric_columns if c != "phase"}
     metrics["iteration"] = np.arange(trials)
     metrics["phase"] = [None] * trials
-    shape = (trials, n) if keep_signals else (0, n)
-    return CampaignState(k=0, u=np.zeros(n), v_prev=None, omega_next=None, gains={}, z0=None, law_state=None,
-                         metrics=metrics, signals={name: np.full(shape, np.nan) for name in SIGNALS})
+    rows = trials if keep_signals else 0
+    return CampaignState(k=0, u=np.zeros(layout.signal_shape("u")), v_prev=None, omega_next=None, gains={}, z0=None,
+                         law_state=None, metrics=metrics,
+                         signals={name: np.full((rows, *layout.signal_shape(name)), np.nan) for name in SIGNALS})
 
 
 @dataclass
@@ -186,6 +186,9 @@ class CampaignContext:
             "trials_run": k, "diverged_at": diverged_at,
         }
         scenario = self.scenario
+        if scenario.plant.mimo:
+            summary["per_output"] = [_output_summary(name, metrics[output_rms_column(i)])
+                                     for i, name in enumerate(scenario.plant.outputs)]
         has_observer = scenario.observer is not None
         manifest = {
             "status": "completed" if failed_at is None else "failed", "failed_at": failed_at,
@@ -205,6 +208,16 @@ class CampaignContext:
             signals = {**{c: v[:k] for c, v in state.signals.items()}, "y_d": y_d, "t": t}
         return CampaignResult(scenario=scenario, metrics=metrics, signals=signals, manifest=manifest,
                               identification=identification)
+
+
+def _output_summary(name: str, rms_k: np.ndarray) -> dict:
+    """One output's RMS trend: initial, final, trials to 10 % and 1 % of its own initial RMS."""
+    if not rms_k.size:
+        return {"output": name, "initial_rms": None, "final_rms": None, "trials_to_10pct": None,
+                "trials_to_1pct": None}
+    rms0 = float(rms_k[0])
+    return {"output": name, "initial_rms": rms0, "final_rms": float(rms_k[-1]),
+            "trials_to_10pct": _first_below(rms_k, 0.1 * rms0), "trials_to_1pct": _first_below(rms_k, 0.01 * rms0)}
 
 
 def _first_below(values: np.ndarray, threshold: float) -> int | None:

@@ -39,9 +39,10 @@ import numpy as np
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.identity import campaign_identity
 from smcilc.cosim.ilc.identify import Identification
-from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator
+from smcilc.cosim.ilc.lifted import BlockToeplitzOperator, DenseOperator, ToeplitzOperator
 from smcilc.cosim.io import CHECKPOINT_FORMAT as FORMAT
 from smcilc.cosim.io import atomic_path, dumps, loads, read_json, write_json
+from smcilc.cosim.result_layout import ResultLayout
 from smcilc.cosim.scenario import Scenario
 
 DEFAULT_INTERVAL_S = 3.0
@@ -155,7 +156,7 @@ class Checkpoint:
         for name, rows in state.signals.items():
             if rows.shape[0]:
                 with open(self.folder / f"{name}.f64", "r+b" if self._rows else "wb") as fh:
-                    fh.truncate(self._rows * rows.shape[1] * 8)
+                    fh.truncate(self._rows * rows[0].size * 8)
                     fh.seek(0, os.SEEK_END)
                     fh.write(np.ascontiguousarray(rows[self._rows:k]).tobytes())
                     fh.flush()
@@ -213,11 +214,13 @@ class Checkpoint:
             metrics["iteration"] = np.arange(trials)
             metrics["phase"] = list(doc["phase"]) + [None] * (trials - k)
             signals = {}
+            layout = ResultLayout.of(scenario)
             for name in doc["signals"]:
-                rows = np.full((trials, n) if keep_signals else (0, n), np.nan)
+                shape = layout.signal_shape(name)
+                rows = np.full((trials if keep_signals else 0, *shape), np.nan)
                 if keep_signals and k:
-                    data = np.fromfile(self.folder / f"{name}.f64", dtype=np.float64, count=k * n)
-                    rows[:k] = data.reshape(k, n)
+                    data = np.fromfile(self.folder / f"{name}.f64", dtype=np.float64, count=k * layout.row_size(name))
+                    rows[:k] = data.reshape(k, *shape)
                 signals[name] = rows
             law_state = None
             if doc["has_law"]:
@@ -258,7 +261,7 @@ def check_fmu(folder: Path, expected: str | None, sha256: str) -> None:
 def _write_identification(path: Path, ident: Identification) -> None:
     fields = {f.name: getattr(ident, f.name) for f in dataclasses.fields(ident) if f.name != "H"}
     H = ident.H
-    data = H.markov if isinstance(H, ToeplitzOperator) else np.asarray(H.toarray())
+    data = H.markov if isinstance(H, (ToeplitzOperator, BlockToeplitzOperator)) else np.asarray(H.toarray())
     scalars = {k: v for k, v in fields.items() if not isinstance(v, np.ndarray)}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, H=data, H_kind=np.array(H.kind), scalars=np.array(dumps(scalars, indent=None)),
@@ -268,7 +271,14 @@ def _write_identification(path: Path, ident: Identification) -> None:
 def _read_identification(path: Path) -> Identification:
     with np.load(path, allow_pickle=False) as z:
         kind = str(z["H_kind"])
-        H = ToeplitzOperator(z["H"]) if kind == "toeplitz" else DenseOperator(z["H"])
         arrays = {name: z[name] for name in z.files if name not in ("H", "H_kind", "scalars")}
         scalars = loads(str(z["scalars"]))
+        channels = scalars.get("channels") or {}
+        if kind == "toeplitz":
+            H = ToeplitzOperator(z["H"])
+        elif kind == "block_toeplitz":
+            H = BlockToeplitzOperator(z["H"])
+        else:
+            H = DenseOperator(z["H"], inputs=len(channels.get("inputs", [0])),
+                              outputs=len(channels.get("outputs", [0])))
     return Identification(H=H, **arrays, **scalars)

@@ -34,7 +34,6 @@ from pathlib import Path
 import numpy as np
 
 from smcilc.cosim.campaign_context import (
-    METRIC_COLUMNS,
     OPENING,
     SIGNALS,
     CampaignContext,
@@ -44,13 +43,13 @@ from smcilc.cosim.campaign_context import (
 from smcilc.cosim.checkpoint import CampaignState, check_fmu
 from smcilc.cosim.errors import PlantError
 from smcilc.cosim.fmi.worker import WorkerPlant
+from smcilc.cosim.result_layout import ResultLayout
 from smcilc.cosim.scenario import Scenario
 from smcilc.cosim.trial_loop import reference, run_on_plant
 
 __all__ = ["PHASES", "PhaseColumn", "run_isolated", "serve_job"]
 
 PHASES = ("reaching", "sliding", "mixed", "linear")  # the phases the laws report (smcilc.cosim.ilc.laws.Update)
-_NUMERIC = tuple(c for c in METRIC_COLUMNS if c not in ("iteration", "phase"))
 # header: FMU trials started, finished; campaign trials done; length and integer label of the trial in
 # flight; length of a text label (-1: the label is the integer); then the text label's bytes
 _STARTED, _FINISHED, _DONE, _LENGTH, _LABEL, _TEXT = range(6)
@@ -76,32 +75,42 @@ class PhaseColumn:
         return len(self.codes)
 
 
+def _numeric(layout: ResultLayout) -> tuple[str, ...]:
+    return tuple(c for c in layout.metric_columns if c not in ("iteration", "phase"))
+
+
 class _Region:
     """The campaign's shared arrays, laid out in ``buffer`` (uint8): header, metrics, phases, signals."""
 
-    def __init__(self, buffer: np.ndarray, trials: int, n: int, keep_signals: bool) -> None:
-        words = buffer[: self.bytes(trials, n, keep_signals)].view(np.int64)
+    def __init__(self, buffer: np.ndarray, trials: int, layout: ResultLayout, keep_signals: bool) -> None:
+        words = buffer[: self.bytes(trials, layout, keep_signals)].view(np.int64)
         self.header = words[:_HEADER_WORDS]
         self.text = buffer[8 * _HEADER_WORDS: 8 * _HEADER_WORDS + _LABEL_BYTES]
         start = (8 * _HEADER_WORDS + _LABEL_BYTES) // 8
         floats = buffer.view(np.float64)
-        self.metrics = {name: floats[start + i * trials: start + (i + 1) * trials] for i, name in enumerate(_NUMERIC)}
+        self.numeric = _numeric(layout)
+        self.metrics = {name: floats[start + i * trials: start + (i + 1) * trials]
+                        for i, name in enumerate(self.numeric)}
         self.metrics["iteration"] = np.arange(trials)
-        start += len(_NUMERIC) * trials
+        start += len(self.numeric) * trials
         self.metrics["phase"] = PhaseColumn(buffer[8 * start: 8 * start + trials])
         start += -(-trials // 8)
         rows = trials if keep_signals else 0
-        self.signals = {name: floats[start + i * rows * n: start + (i + 1) * rows * n].reshape(rows, n)
-                        for i, name in enumerate(SIGNALS)}
+        self.signals = {}
+        for name in SIGNALS:
+            size = rows * layout.row_size(name)
+            self.signals[name] = floats[start: start + size].reshape(rows, *layout.signal_shape(name))
+            start += size
 
     @staticmethod
-    def bytes(trials: int, n: int, keep_signals: bool) -> int:
-        words = _HEADER_WORDS + _LABEL_BYTES // 8 + len(_NUMERIC) * trials + -(-trials // 8)
-        return 8 * (words + (len(SIGNALS) * trials * n if keep_signals else 0))
+    def bytes(trials: int, layout: ResultLayout, keep_signals: bool) -> int:
+        words = _HEADER_WORDS + _LABEL_BYTES // 8 + len(_numeric(layout)) * trials + -(-trials // 8)
+        signals = sum(trials * layout.row_size(name) for name in SIGNALS) if keep_signals else 0
+        return 8 * (words + signals)
 
     def fill(self, state: CampaignState) -> None:
         """Start from ``state``: the rows of its finished trials, NaN after them."""
-        for name in _NUMERIC:
+        for name in self.numeric:
             self.metrics[name][:] = state.metrics[name]
         phases = self.metrics["phase"]
         phases.codes[:] = 0
@@ -143,8 +152,9 @@ class _Published:
 
     def trial(self, u, tau=None, k: int | str = 0, sample: str = "end"):
         n, h = len(u), self._header
-        if self._progress is not None and n <= self._progress.size:
-            self._progress[:n] = np.nan
+        width = n * getattr(self._plant, "output_values", 1)  # the FMU's output rows, as the plant writes them
+        if self._progress is not None and width <= self._progress.size:
+            self._progress[:width] = np.nan
         h[_LENGTH] = n
         if isinstance(k, str):
             label = k.encode()[:_LABEL_BYTES]
@@ -199,9 +209,10 @@ def serve_job(plant, job: dict, buffer: np.ndarray, progress: np.ndarray | None,
     scenario: Scenario = job["scenario"]
     keep = job["keep_signals"]
     buffer[:: mmap.PAGESIZE].sum()  # map the shared pages now, not one page fault at a time in the trial loop
-    region = _Region(buffer, scenario.trials, scenario.horizon, keep)
+    layout = ResultLayout.of(scenario)
+    region = _Region(buffer, scenario.trials, layout, keep)
     resumed = job["state"]  # None: a fresh campaign, u_0 = 0
-    start = resumed or {"k": 0, "u": np.zeros(scenario.horizon)}
+    start = resumed or {"k": 0, "u": np.zeros(layout.signal_shape("u"))}
     state = region.state(start["k"], start)
     updates = _Updates(send, region.header, job["interval_s"], job["fmu_sha256"], job["folder"])
     ctx = CampaignContext(scenario=scenario, state=state, keep_signals=keep, checkpoint=updates,
@@ -224,6 +235,7 @@ def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> Cam
     """
     scenario, checkpoint, keep_signals = ctx.scenario, ctx.checkpoint, ctx.keep_signals
     n, trials = scenario.horizon, scenario.trials
+    layout = ResultLayout.of(scenario)
     region: _Region | None = None
     last_update: dict = {}
     bar = None
@@ -234,7 +246,7 @@ def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> Cam
 
     def setup(buffer: np.ndarray) -> None:
         nonlocal region
-        region = _Region(buffer, trials, n, keep_signals)
+        region = _Region(buffer, trials, layout, keep_signals)
         region.header[:] = 0
         region.fill(ctx.state)
 
@@ -262,7 +274,8 @@ def run_isolated(ctx: CampaignContext, worker: WorkerPlant | None = None) -> Cam
         with contextlib.nullcontext(worker) if worker is not None else WorkerPlant(scenario, capacity=max(1024, n)) \
                 as worker:
             try:
-                value = worker.run_job(serve_job, job, samples=n, region_bytes=_Region.bytes(trials, n, keep_signals),
+                value = worker.run_job(serve_job, job, samples=n,
+                                       region_bytes=_Region.bytes(trials, layout, keep_signals),
                                        setup=setup, on_update=on_update, watch=watch, what="running the campaign")
             except PlantError as exc:
                 raise _failed(ctx, worker, region, last_update, exc) from None

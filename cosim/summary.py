@@ -24,17 +24,31 @@ def summary_table(results: Iterable) -> str:
     rows = []
     for r in results:
         s, g = r.summary, r.manifest["gains"]
+        gamma = "matrix" if isinstance(g["gamma"], list) else _fmt(g["gamma"])
         rows.append([r.scenario.name, r.scenario.law.kind, _fmt(s["initial_rms"]), _fmt(s["final_rms"]),
-                     _fmt(s["trials_to_10pct"]), _fmt(s["trials_to_1pct"]), _fmt(g["gamma"]), _fmt(g["l"]),
+                     _fmt(s["trials_to_10pct"]), _fmt(s["trials_to_1pct"]), gamma, _fmt(g["l"]),
                      "-" if s["diverged_at"] is None else f"trial {s['diverged_at']}"])
+        for o in s.get("per_output", ()):
+            rows.append([f"  {o['output']}", "", _fmt(o["initial_rms"]), _fmt(o["final_rms"]),
+                         _fmt(o["trials_to_10pct"]), _fmt(o["trials_to_1pct"]), "", "", ""])
     return format_table(["scenario", "law", "initial RMS", "final RMS", "to 10 %", "to 1 %", "gamma", "l",
                          "diverged"], rows)
+
+
+def _matrix(rows) -> str:
+    return "[" + "; ".join(", ".join(_fmt(x) for x in row) for row in rows) + "]"
 
 
 def identification_lines(info: dict, ident: dict) -> list[str]:
     """The run summary's lines on how the plant was identified: amplitude, noise floor, rollback, self-checks."""
     lines = []
-    if "amplitude_source" in ident:  # identifications before issue 19 recorded neither
+    if "channels" in ident:  # several channels: per input and per output
+        ch = ident["channels"]
+        lines.append("identification amplitudes " + ", ".join(
+            f"{name} {a:g}" for name, a in zip(ch["inputs"], ch["amplitudes"], strict=True))
+                     + f" ({ident['amplitude_source']})")
+        lines += [f"noise floor of {o['output']}: {o['noise']['described']}" for o in ch["per_output"]]
+    elif "amplitude_source" in ident:  # identifications before issue 19 recorded neither
         lines.append(f"identification amplitude {ident['amplitude']:g} ({ident['amplitude_source']}); "
                      f"noise floor {ident['noise']['described']}")
     rollback = info.get("rollback", "")
@@ -68,16 +82,26 @@ def run_summary(result) -> str:
         linear = (f"NONLINEAR (threshold {ident['superposition_threshold']:.2g}): H is a "
                   f"{ident['H_label']}")
     loop = info.get("trial_loop", "ctypes") + (f" ({info['trial_loop_note']})" if info.get("trial_loop_note") else "")
+    channels = ident.get("channels")
+    first = (f"first Markov parameter {ident['first_markov']:.4g}" if not channels else
+             "first Markov block G_" + str(d) + " = " + _matrix(channels["first_markov_block"]))
     lines = [f"plant: {info['model_name']} (FMI {info['fmi_version']}, restart by {info['restart_method']}, "
              f"trial loop {loop}); wall time {result.manifest['wall_time_s']:.2f} s",
              f"assumptions (identified from {ident['trials']} FMU trials): relative degree {d} ({degree}), "
-             f"first Markov parameter {ident['first_markov']:.4g}, repeatable trials: {repeat}, "
+             f"{first}, repeatable trials: {repeat}, "
              f"superposition error {ident['superposition_rel_error']:.2g} ({linear})",
              f"lifted model: {ident['structure']} H of {format_bytes(ident['H_bytes'])} ({ident['structure_reason']}); "
              f"prediction error {ident['prediction_rel_error']:.2g}"]
+    if channels:
+        lines.append(f"channels: inputs {', '.join(channels['inputs'])} -> outputs {', '.join(channels['outputs'])}; "
+                     "relative degree per pair (output x input) " + _matrix(channels["relative_degrees"])
+                     + ("" if channels["time_invariant"] else "; NOT time invariant on every pair"))
     lines += identification_lines(info, ident)
     safety = result.manifest["gains"].get("safety")
-    if safety is not None:
+    if channels and safety is not None:
+        lines.append(f"gain matrix: rho(I - G_d Gamma) = {safety['rho']:.4g}: "
+                     + ("safe" if safety["safe"] else "UNSAFE"))
+    elif safety is not None:
         verdict = "safe" if safety["safe"] else "UNSAFE" + (
             ", run because allow_unsafe_gains = true" if result.manifest["gains"]["gamma_source"] != "explicit"
             else ", run as given")

@@ -12,23 +12,27 @@ process, :mod:`smcilc.cosim.isolation`) runs.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
 import numpy as np
 
+from smcilc.cosim import mimo_design
 from smcilc.cosim.campaign_context import CampaignContext, CampaignResult
 from smcilc.cosim.checkpoint import CampaignState
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.fmi.instance import FmuInstance
 from smcilc.cosim.fmi.worker import WorkerPlant
 from smcilc.cosim.ilc.amplitude import InputRange
+from smcilc.cosim.ilc.channel_identify import identify_channels
 from smcilc.cosim.ilc.identify import AlignedPlant, Identification, NoResponseError, identify
 from smcilc.cosim.ilc.laws import IlcLaw
 from smcilc.cosim.ilc.lifted import LiftedOperator, energy, rms
 from smcilc.cosim.ilc.observer import DisturbanceObserver
 from smcilc.cosim.law_design import build_law, design, observer_z0
-from smcilc.cosim.scenario import Scenario
+from smcilc.cosim.result_layout import output_rms_column
+from smcilc.cosim.scenario import REFERENCE_PER_OUTPUT, Scenario
 from smcilc.cosim.signals import Disturbance, csv_column, expression_reference, gantry_reference, injection_reference
 
 __all__ = ["DIVERGED", "identify_plant", "reference", "run_on_plant"]
@@ -50,20 +54,42 @@ def identify_plant(scenario: Scenario, plant: FmuInstance | WorkerPlant) -> Iden
         what was tried and what to try next.
     """
     cfg, info = scenario.plant, plant.info()
+    tolerance = info.tolerance if info.kind == "me" else None
     try:
+        if cfg.mimo:
+            ranges = tuple(InputRange.from_mapping(a) for a in info.input_attributes)
+            return identify_channels(plant, scenario.horizon, ranges, cfg.identification_amplitude, seed=scenario.seed,
+                                     structure=cfg.lifted_model, tolerance=tolerance, output_names=tuple(info.output))
         return identify(plant, scenario.horizon, cfg.identification_amplitude, seed=scenario.seed,
-                        structure=cfg.lifted_model, tolerance=info.tolerance if info.kind == "me" else None,
-                        declared_feedthrough=info.feedthrough,
+                        structure=cfg.lifted_model, tolerance=tolerance, declared_feedthrough=info.feedthrough,
                         input_range=InputRange.from_mapping(info.input_attributes))
     except NoResponseError as exc:
+        if cfg.mimo:
+            raise InputError(f"{scenario.path}: key 'plant.output': {exc}") from None
         raise InputError(f"{scenario.path}: key 'plant.output': output {info.output!r}, input {info.input!r}: "
                          f"{exc}") from None
 
 
 def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """The reference y_d(d..N-1+d) and its sample times t = t0 + (d..N-1+d) h (``d = 1``: ``1..N``)."""
+    """The reference y_d(d..N-1+d) and its sample times t = t0 + (d..N-1+d) h (``d = 1``: ``1..N``).
+
+    With several outputs ``y_d`` is (N, p): one reference per output (a list in ``[reference]``).
+    """
     n, ref = scenario.horizon, scenario.reference
     t = plant.start_time + plant.step_size * np.arange(degree, n + degree)
+    if scenario.plant.mimo:
+        key = REFERENCE_PER_OUTPUT[ref.kind]
+        values = getattr(ref, key)
+        columns = []
+        for value in (values,) if isinstance(values, str) else values:
+            one = dataclasses.replace(ref, **{key: value})
+            columns.append(_reference(scenario, one, plant, t, n, degree))
+        return np.stack(columns, axis=1), t
+    return _reference(scenario, ref, plant, t, n, degree), t
+
+
+def _reference(scenario: Scenario, ref, plant, t: np.ndarray, n: int, degree: int) -> np.ndarray:
+    """One output's reference at the instants ``t``."""
     if ref.kind == "paper_gantry":
         y_d = gantry_reference(n, start=degree)
     elif ref.kind == "paper_injection":
@@ -83,7 +109,7 @@ def reference(scenario: Scenario, plant: FmuInstance, degree: int = 1) -> tuple[
             raise InputError(f"{ref.csv}: column {ref.column!r} has {y_d.size} rows, expected {n} (the horizon)")
     if not np.all(np.isfinite(y_d)):
         raise InputError(f"{scenario.path}: reference is not finite at sample {int(np.argmin(np.isfinite(y_d))) + 1}")
-    return np.asarray(y_d, dtype=float), t
+    return np.asarray(y_d, dtype=float)
 
 
 def run_on_plant(plant, ctx: CampaignContext) -> CampaignResult:
@@ -127,6 +153,8 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
     obs_gains = _observer_gains(scenario)
     metrics, sig, phases = state.metrics, state.signals, state.metrics["phase"]
     u, v_prev, omega_next, gains, z0 = state.u, state.v_prev, state.omega_next, state.gains, state.z0
+    mimo = scenario.plant.mimo
+    output_columns = [output_rms_column(i) for i in range(len(scenario.plant.outputs))] if mimo else []
     law = None if state.law_state is None else _law_from_state(scenario, H, state)
     diverged_at = None
     trials_run = trials
@@ -163,7 +191,10 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
                 omega_next = plant.trial(np.zeros(n), tau_next, k + 1)
             in_plant = False
             e = y_d - y
-            if law is None:
+            if law is None and mimo:
+                gains = mimo_design.design(scenario, H, e.reshape(-1))
+                law = mimo_design.build_law(scenario, H, gains)
+            elif law is None:
                 observer = None
                 theta_hat0 = None
                 if has_observer:
@@ -172,13 +203,15 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
                     observer = DisturbanceObserver(H, obs_gains, z0)
                 gains = design(scenario, H, e, theta_hat0)
                 law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
-            update = law.update(e)
-            v = energy(e)
+            update = law.update(e.reshape(-1) if mimo else e)  # several channels: the time-major lifted error
+            v = energy(e.reshape(-1) if mimo else e)
             if v_prev is not None:
                 metrics["delta_v"][k - 1] = v - v_prev  # dV(k-1) = ||e_k||^2 - ||e_{k-1}||^2
             v_prev = v
             metrics["rms"][k] = rms(e)
             metrics["max_abs_error"][k] = float(np.max(np.abs(e)))
+            for i, column in enumerate(output_columns):
+                metrics[column][k] = rms(e[:, i])
             phases[k] = update.phase
             if has_observer:
                 theta = omega_k - omega_next
@@ -187,7 +220,7 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
                 sig["u"][k], sig["y"][k], sig["e"][k], sig["tau"][k] = u, y, e, tau[:n]  # d >= 2: d - 1 more run
                 if has_observer:
                     sig["theta_hat"][k], sig["theta"][k], sig["omega"][k] = update.theta_hat, theta, omega_k
-            u = u + update.du
+            u = u + (update.du.reshape(u.shape) if mimo else update.du)
             if not np.all(np.isfinite(u)) or metrics["rms"][k] > DIVERGED * metrics["rms"][0]:
                 diverged_at = k  # a diverging law is a result, not a crash: stop and report it
                 trials_run = k + 1
@@ -224,8 +257,11 @@ def _observer_gains(scenario: Scenario) -> np.ndarray | None:
 
 def _law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) -> IlcLaw:
     """The law of a checkpointed campaign: built from its gains, then its trial-to-trial state restored."""
-    observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
-    law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
+    if scenario.plant.mimo:
+        law = mimo_design.build_law(scenario, H, state.gains)
+    else:
+        observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
+        law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
     law.restore(state.law_state)
     return law
 

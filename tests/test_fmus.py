@@ -208,11 +208,11 @@ def test_invalid_spec_is_refused_naming_file_and_field(tmp_path, old, new, field
     assert load_spec(good).nx == 2
 
 
-def test_cli_list_shows_eight_validated_fmus(fmu_dir, capsys):
+def test_cli_list_shows_twelve_validated_fmus(fmu_dir, capsys):
     assert main(["fmus", "list", "--out", str(fmu_dir)]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if "validated" in line]
-    assert len(rows) == 8  # 3 plants x FMI 2/3 co-simulation + the stage's model exchange variants
-    assert sum(" ME " in row for row in rows) == 2
+    assert len(rows) == 12  # 4 plants x FMI 2/3 co-simulation + the two continuous plants' model exchange variants
+    assert sum(" ME " in row for row in rows) == 4
 
 
 def test_cli_build_reports_bad_spec_without_traceback(tmp_path, capsys):

@@ -498,8 +498,8 @@ class WorkerPlant:
         """Run ``handler(plant, job, region, progress, send)`` in the worker, next to the FMU (see the module
         docstring; :mod:`smcilc.cosim.isolation` runs a whole campaign so).
 
-        ``samples`` is the longest trial the job runs (the shared trial arrays grow to it).  The worker gets
-        ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
+        ``samples`` is the longest trial the job runs (the shared trial arrays grow to its output rows).  The worker
+        gets ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
         (``region``: a uint8 array), ``on_update(obj)`` receives each update the job sends, and ``watch()``
         reports the trial in flight (see :meth:`_reply`); ``what`` names the job in a failure between its
         trials.  Returns the job's value.
@@ -510,6 +510,7 @@ class WorkerPlant:
             If ``handler`` is not a module-level function (the worker could not import it by its path).
         """
         path = handler_path(handler)
+        samples *= max(self._progress, 1)  # the plant's output rows, as it writes them
         if samples > self._arrays.capacity:
             self._grow(samples)
         capacity = self._arrays.capacity

@@ -161,11 +161,18 @@ class Identification:
     stepping_check : dict
         The stepping self-check: ``status`` (``"agrees"``, ``"differs"`` or ``"not run"``),
         ``max_abs_difference``, ``allowance``, ``note``.
+    channels : dict
+        Empty for a SISO plant.  With several channels (:func:`smcilc.cosim.ilc.channel_identify.identify_channels`):
+        ``inputs``, ``outputs`` (names), ``amplitudes`` (per input; ``amplitude`` is then their tuple),
+        ``relative_degrees`` (p x m, -1 where an input does not reach an output), ``first_markov_block``
+        (``G_d``, p x m), ``pairs`` (per channel pair: relative degree, causality and time-invariance errors and
+        thresholds), ``per_output`` (noise floor, superposition error and threshold), ``linear``,
+        ``time_invariant``; the scalar fields then hold the worst pair's or output's values.
     """
 
     H: LiftedOperator
     free_response: np.ndarray
-    amplitude: float
+    amplitude: float | tuple[float, ...]
     h0: float
     repeatability: float
     superposition_error: float
@@ -193,11 +200,14 @@ class Identification:
     noise: dict = field(default_factory=dict)
     reads: dict = field(default_factory=dict)
     stepping_check: dict = field(default_factory=dict)
+    channels: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "H", as_lifted_operator(self.H))  # a dense array given by a caller is wrapped
         object.__setattr__(self, "structure", self.H.kind)
         object.__setattr__(self, "amplitudes_tried", tuple(float(a) for a in self.amplitudes_tried))
+        if isinstance(self.amplitude, list):  # several channels, read back from JSON
+            object.__setattr__(self, "amplitude", tuple(self.amplitude))
 
     @property
     def repeatable(self) -> bool:
@@ -206,14 +216,24 @@ class Identification:
 
     @property
     def linear(self) -> bool:
-        """True when superposition and prediction hold to within the noise floor (a linear plant)."""
-        return (self.superposition_error <= self.superposition_threshold
-                and self.prediction_error <= self.prediction_threshold)
+        """True when superposition and prediction hold to within the noise floor (a linear plant); with several
+        channels, superposition on every output."""
+        superposition = (self.channels["linear"] if self.channels
+                         else self.superposition_error <= self.superposition_threshold)
+        return superposition and self.prediction_error <= self.prediction_threshold
 
     @property
     def time_invariant(self) -> bool:
-        """True when shifted impulses give shifted responses (and nothing before them) to within the noise floor."""
+        """True when shifted impulses give shifted responses (and nothing before them) to within the noise floor;
+        with several channels, on every channel pair."""
+        if self.channels:
+            return self.channels["time_invariant"]
         return self.toeplitz_error <= self.toeplitz_threshold and self.causality_error <= self.causality_threshold
+
+    def _amplitude_text(self) -> str:
+        if isinstance(self.amplitude, tuple):
+            return ", ".join(f"{a:g}" for a in self.amplitude) + " (per input)"
+        return f"{self.amplitude:g}"
 
     @property
     def stepping_warning(self) -> str:
@@ -230,7 +250,8 @@ class Identification:
         d = self.relative_degree
         return {
             "N": int(self.H.n), "structure": self.structure, "structure_reason": self.structure_reason,
-            "H_bytes": int(self.H.nbytes), "shift_sample": self.shift, "amplitude": self.amplitude,
+            "H_bytes": int(self.H.nbytes), "shift_sample": self.shift,
+            "amplitude": list(self.amplitude) if isinstance(self.amplitude, tuple) else self.amplitude,
             "amplitude_source": self.amplitude_source, "amplitudes_tried": list(self.amplitudes_tried),
             "relative_degree": d, "alignment": f"u(t) -> y(t+{d}): y_k = [y({d}), ..., y(N-1+{d})]",
             "first_markov": self.h0, "markov_below_degree_max_abs": self.markov_below_degree,
@@ -245,9 +266,9 @@ class Identification:
             "toeplitz_rel_error": self.toeplitz_error, "toeplitz_threshold": self.toeplitz_threshold,
             "linear": self.linear, "time_invariant": self.time_invariant,
             "H_label": "linear" if self.linear else (
-                f"local linearisation: impulse responses of amplitude {self.amplitude:g} around u = 0"),
+                f"local linearisation: impulse responses of amplitude {self._amplitude_text()} around u = 0"),
             "reads": self.reads, "stepping_check": self.stepping_check, "stepping_warning": self.stepping_warning,
-            "trials": self.trials,
+            "trials": self.trials, **({"channels": self.channels} if self.channels else {}),
         }
 
 

@@ -137,16 +137,20 @@ class AlignedPlant:
         return n_samples + self.lag
 
     def raw_trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
-        """The whole trial behind :meth:`trial`: ``y(d..N-1+d)`` for ``d = 0``, ``y(1..N+lag)`` otherwise."""
+        """The whole trial behind :meth:`trial`: ``y(d..N-1+d)`` for ``d = 0``, ``y(1..N+lag)`` otherwise.
+
+        ``u`` is (N,) or, for a plant with several inputs, (N, m) (the outputs are then (., p)).
+        """
         u = np.asarray(u, dtype=float)
-        if tau is not None and np.asarray(tau).shape != (self.run_length(u.size),):
-            raise ValueError(f"tau must have {self.run_length(u.size)} samples (the horizon {u.size} plus "
+        n = u.shape[0]
+        if tau is not None and np.asarray(tau).shape != (self.run_length(n),):
+            raise ValueError(f"tau must have {self.run_length(n)} samples (the horizon {n} plus "
                              f"{self.lag} for relative degree {self.degree}), got shape {np.asarray(tau).shape}")
         if self.degree == 0:
             return self.plant.trial(u, tau, k, sample="start")
         if self.lag == 0:
             return self.plant.trial(u, tau, k)
-        return self.plant.trial(np.concatenate([u, np.zeros(self.lag)]), tau, k)
+        return self.plant.trial(np.concatenate([u, np.zeros((self.lag, *u.shape[1:]))]), tau, k)
 
     def trial(self, u: np.ndarray, tau: np.ndarray | None = None, k: int | str = 0) -> np.ndarray:
         """Run ``u(0..N-1)`` (``tau`` of :meth:`run_length` samples, zeros when None); return ``y(d..N-1+d)``."""

@@ -1,0 +1,218 @@
+"""ILC laws for plants with several channels, on block-lifted vectors.
+
+Lifted vectors are time-major (:class:`~smcilc.cosim.ilc.lifted.LiftedOperator`): ``e[t p + i] = e_i(t)``,
+``u[t m + j] = u_j(t)``; ``H`` is (N p) x (N m).  Two laws, both linear in the error:
+
+- :class:`GainMatrixIlc`, P-type with an m x p gain matrix: ``u_{k+1}(t) = u_k(t) + Gamma e_k(t + d)``, i.e.
+  ``du = (I_N kron Gamma) e``;
+- :class:`NormOptimalMimoIlc`, norm-optimal ILC with weight matrices ``Q`` (p x p) and ``R`` (m x m):
+  ``du = argmin ||e_{k+1}||^2_Q + ||du||^2_R`` on the lifted model, ``(H^T Qb H + Rb) du = H^T Qb e`` with
+  ``Qb = I_N kron Q``, ``Rb = I_N kron R``: by Cholesky up to N m = :data:`CHOLESKY_MAX_N`, above it by conjugate
+  gradients on ``H v`` and ``H^T v`` preconditioned with the block-circulant (T. Chan) approximation of a
+  block-Toeplitz H, inverted frequency by frequency (m x m per frequency).
+
+Independent learners per channel (``coupling = "diagonal"``) are these laws on the block-diagonal model
+:func:`diagonal_model` (input i learns from output i's error with H_ii only).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from smcilc.cosim.ilc.laws import CG_MAXITER, CG_RTOL, CHOLESKY_MAX_N, NORM_OPTIMAL_SOLVERS, IlcLaw
+from smcilc.cosim.ilc.lifted import BlockToeplitzOperator, DenseOperator, LiftedOperator
+
+if TYPE_CHECKING:
+    from scipy.sparse.linalg import LinearOperator
+
+__all__ = ["GainMatrixIlc", "NormOptimalMimoIlc", "diagonal_model", "weight_matrix"]
+
+
+def weight_matrix(value: float | ArrayLike, size: int, name: str) -> np.ndarray:
+    """A weight as a symmetric positive definite ``size`` x ``size`` matrix (a number ``w`` is ``w I``)."""
+    w = np.asarray(value, dtype=float)
+    w = w * np.eye(size) if w.ndim == 0 else w
+    if w.shape != (size, size) or not np.all(np.isfinite(w)) or not np.allclose(w, w.T, rtol=0, atol=0) \
+            or np.any(np.linalg.eigvalsh(w) <= 0):
+        raise ValueError(f"{name} must be a number > 0 or a symmetric positive definite {size} x {size} matrix")
+    return w
+
+
+def diagonal_model(H: LiftedOperator) -> LiftedOperator:
+    """The block-diagonal part of a square-channel ``H``: only the pairs input i -> output i (independent learners).
+
+    Raises
+    ------
+    ValueError
+        If the plant has not as many inputs as outputs.
+    """
+    m, p = H.inputs, H.outputs
+    if m != p:
+        raise ValueError(f"independent learners pair input i with output i: {m} inputs and {p} outputs")
+    mask = np.eye(p)
+    if isinstance(H, BlockToeplitzOperator):
+        return BlockToeplitzOperator(H.markov * mask)
+    dense = np.asarray(H.toarray()).reshape(H.n, p, H.n, m) * mask[None, :, None, :]
+    return DenseOperator(dense.reshape(H.n * p, H.n * m), inputs=m, outputs=p)
+
+
+class GainMatrixIlc(IlcLaw):
+    """P-type ILC with an m x p gain matrix: ``du(t) = Gamma e(t + d)`` for every sample t.
+
+    Parameters
+    ----------
+    gamma : array_like, shape (m, p)
+        The gain matrix (``gamma[j, i]``: input j's correction per unit error of output i).
+    n : int
+        Trial length N.
+    """
+
+    name = "p"
+
+    def __init__(self, gamma: ArrayLike, n: int) -> None:
+        super().__init__()
+        g = np.array(gamma, dtype=float)
+        if g.ndim != 2 or g.size == 0 or not np.all(np.isfinite(g)):
+            raise ValueError(f"gamma must be a finite m x p matrix, got {np.asarray(gamma).shape}")
+        self.gamma = g
+        self.n = int(n)
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        m, p = self.gamma.shape
+        if e.shape != (self.n * p,):
+            raise ValueError(f"e must have length N p = {self.n * p}, got {e.shape}")
+        return (e.reshape(self.n, p) @ self.gamma.T).reshape(-1), "linear"
+
+    def _gains(self) -> dict:
+        m, p = self.gamma.shape
+        return {"gamma": self.gamma.tolist(), "inputs": m, "outputs": p,
+                "trial_map": {"form": "filter", "Q": {"taps": [np.eye(m).tolist()], "center": 0},
+                              "L": {"taps": [self.gamma.tolist()], "center": 0}}}
+
+
+def _block_circulant_preconditioner(markov: np.ndarray, q: np.ndarray, r: np.ndarray) -> LinearOperator:
+    """``(C^T Qb C + Rb)^{-1}`` for the block-circulant T. Chan approximation ``C`` of a block-Toeplitz H.
+
+    ``C``'s blocks are ``c_k = (N - k) G_k / N``; a length-N FFT block-diagonalises it, so the inverse is one m x m
+    inverse per frequency and two transforms per product.
+    """
+    import scipy.fft
+    from scipy.sparse.linalg import LinearOperator
+
+    n, p, m = markov.shape
+    c = (n - np.arange(n))[:, None, None] / n * markov
+    c_hat = scipy.fft.rfft(c, axis=0)  # (n//2 + 1, p, m)
+    normal = np.einsum("fia,ij,fjb->fab", np.conj(c_hat), q, c_hat) + r
+    inverse = np.linalg.inv(normal)
+
+    def apply(v: np.ndarray) -> np.ndarray:
+        x_hat = scipy.fft.rfft(np.ravel(v).reshape(n, m), axis=0)
+        return scipy.fft.irfft(np.einsum("fab,fb->fa", inverse, x_hat), n, axis=0).reshape(-1)
+
+    return LinearOperator((n * m, n * m), matvec=apply, dtype=float)
+
+
+class NormOptimalMimoIlc(IlcLaw):
+    """Lifted norm-optimal ILC on a plant with several channels, weight matrices ``Q`` (p x p) and ``R`` (m x m).
+
+    Minimises ``||e_{k+1}||_Qb^2 + ||du||_Rb^2`` for the nominal prediction ``e_{k+1} = e_k - H du``:
+    ``du = (H^T Qb H + Rb)^{-1} H^T Qb e_k`` (module docstring for the solvers).
+
+    Parameters
+    ----------
+    H : LiftedOperator
+        The block-lifted model ((N p) x (N m)); a block-diagonal one for independent learners.
+    q_weight : float or array_like (p, p)
+        Error weight (a number: ``q I``).
+    r_weight : float or array_like (m, m)
+        Input-change weight (a number: ``r I``).
+    solver : {"auto", "cholesky", "cg"}
+        ``"auto"``: Cholesky for N m <= :data:`CHOLESKY_MAX_N`, else CG.
+    coupling : {"full", "diagonal"}
+        Recorded in the law's parameters: what ``H`` is (the caller builds the diagonal model).
+
+    Attributes
+    ----------
+    cg_iterations : list of int
+        CG iterations of each update (empty with Cholesky).
+    """
+
+    name = "norm_optimal"
+    trial_state = ("cg_iterations",)
+
+    def __init__(self, H: LiftedOperator, q_weight, r_weight, *, solver: str = "auto",
+                 coupling: str = "full") -> None:
+        super().__init__()
+        if solver not in NORM_OPTIMAL_SOLVERS:
+            raise ValueError(f"solver must be one of {NORM_OPTIMAL_SOLVERS}, got {solver!r}")
+        self._H = H
+        self.n, self.inputs, self.outputs = H.n, H.inputs, H.outputs
+        self.q = weight_matrix(q_weight, self.outputs, "q_weight")
+        self.r = weight_matrix(r_weight, self.inputs, "r_weight")
+        self.coupling = coupling
+        size = H.shape[1]
+        self.solver = solver if solver != "auto" else ("cholesky" if size <= CHOLESKY_MAX_N else "cg")
+        self.cg_iterations: list[int] = []
+        import scipy.linalg
+        from scipy.sparse.linalg import LinearOperator
+
+        n, p, m = self.n, self.outputs, self.inputs
+        if self.solver == "cholesky":
+            dense = np.asarray(H.toarray())
+            qb = np.kron(np.eye(n), self.q)
+            self._gain_rhs = dense.T @ qb
+            normal = self._gain_rhs @ dense + np.kron(np.eye(n), self.r)
+            self._factor = scipy.linalg.cho_factor(normal)
+        else:
+            q, r = self.q, self.r
+
+            def normal(v: np.ndarray) -> np.ndarray:
+                v = np.ravel(v)
+                weighted = (H.matvec(v).reshape(n, p) @ q).reshape(-1)
+                return H.rmatvec(weighted) + (v.reshape(n, m) @ r).reshape(-1)
+
+            self._normal = LinearOperator((size, size), matvec=normal, dtype=float)
+            self._preconditioner = (_block_circulant_preconditioner(H.markov, q, r)
+                                    if isinstance(H, BlockToeplitzOperator) else None)
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        n, p = self.n, self.outputs
+        if e.shape != (n * p,):
+            raise ValueError(f"e must have length N p = {n * p}, got {e.shape}")
+        if self.solver == "cholesky":
+            import scipy.linalg
+
+            return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
+        rhs = self._H.rmatvec((e.reshape(n, p) @ self.q).reshape(-1))
+        count = [0]
+
+        def tick(_x) -> None:
+            count[0] += 1
+
+        from scipy.sparse.linalg import cg
+
+        du, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
+                      callback=tick)
+        if info != 0:
+            residual = float(np.linalg.norm(self._normal.matvec(du) - rhs) / max(np.linalg.norm(rhs), 1e-300))
+            raise RuntimeError(f"norm-optimal ILC: conjugate gradients did not reach relative residual {CG_RTOL:g} in "
+                               f"{CG_MAXITER} iterations (reached {residual:.3g}); raise r_weight")
+        self.cg_iterations.append(count[0])
+        return du, "linear"
+
+    def _gains(self) -> dict:
+        scalar = (np.array_equal(self.q, self.q[0, 0] * np.eye(self.outputs))
+                  and np.array_equal(self.r, self.r[0, 0] * np.eye(self.inputs)))
+        out = {"q_weight": float(self.q[0, 0]) if scalar else self.q.tolist(),
+               "r_weight": float(self.r[0, 0]) if scalar else self.r.tolist(),
+               "n_samples": self.n, "inputs": self.inputs, "outputs": self.outputs, "coupling": self.coupling,
+               "solver": self.solver,
+               "trial_map": {"form": "norm_optimal", "q_weight": self.q.tolist(), "r_weight": self.r.tolist(),
+                             "s_weight": 0.0, "model": "diagonal" if self.coupling == "diagonal" else "identified"}}
+        if self.solver == "cg":
+            out["cg_rtol"] = CG_RTOL
+            out["cg_max_iterations"] = max(self.cg_iterations, default=0)
+        return out
