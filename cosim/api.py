@@ -16,6 +16,7 @@ need them, so importing this module is cheap.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from collections.abc import Mapping, Sequence
@@ -74,7 +75,7 @@ def _scenario(scenario: Scenario | PathLike) -> Scenario:
 
 def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, keep_signals: bool = True,
                  resume: bool = False, checkpoint_every: float | None = None, progress: bool = False,
-                 in_process: bool = False) -> CampaignResult:
+                 in_process: bool = False, force: bool = False) -> CampaignResult:
     """Run one ILC campaign on its FMU (``smcilc run``).
 
     Parameters
@@ -96,6 +97,9 @@ def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, 
         Show a progress bar on stderr.
     in_process : bool
         Load the FMU in this process (debugging): no isolation, trial timeout or memory limit.
+    force : bool
+        Overwrite files in ``out`` that the new set writes but no smcilc manifest lists, and replace another
+        command's set there as a whole (``--force``; see :mod:`smcilc.cosim.result_set` for what is deleted).
 
     Returns
     -------
@@ -114,8 +118,8 @@ def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, 
         With ``out``: a checkpoint is left there for ``resume``.
     """
     from smcilc.cosim import campaign
-    from smcilc.cosim.checkpoint import DEFAULT_INTERVAL_S
-    from smcilc.cosim.result_set import ResultSet
+    from smcilc.cosim.checkpoint import DEFAULT_INTERVAL_S, CheckpointError
+    from smcilc.cosim.result_set import OutputError, ResultSet, run_files
 
     scenario = _scenario(scenario)
     if out is None:
@@ -125,11 +129,10 @@ def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, 
     out = Path(out)
     campaign.check_memory(scenario, keep_signals)  # before anything is written
     interval = DEFAULT_INTERVAL_S if checkpoint_every is None else checkpoint_every
-    with ResultSet(out, resume=resume, checkpoint_interval_s=interval) as result_set:
-        if keep_signals:
-            signals = next(b for what, b in campaign.memory_estimate(scenario, keep_signals).items()
-                           if what.startswith("signals"))
-            result_set.check_space(signals, "the signals of this campaign (signals.npz and its checkpoint)")
+    with ResultSet(out, resume=resume, checkpoint_interval_s=interval, names=run_files(keep_signals),
+                   force=force) as result_set:
+        need = sum(campaign.disk_estimate(scenario, keep_signals).values()) - result_set.checkpoint.bytes()
+        result_set.check_space(need, "the files of this campaign (checkpoint, signals.npz, metrics.csv, manifest.json)")
         try:
             result = campaign.run_campaign(scenario, progress=progress, keep_signals=keep_signals,
                                            in_process=in_process, checkpoint=result_set.checkpoint, resume=resume)
@@ -143,6 +146,8 @@ def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, 
         except KeyboardInterrupt:
             where = "a checkpoint" if result_set.checkpoint.exists else "no checkpoint yet"
             raise KeyboardInterrupt(f"{where} in {out}; continue with --resume") from None
+        except (OutputError, CheckpointError):  # a write failed (a full disk): the last checkpoint stands
+            raise
         except BaseException:
             if not resume:  # bad input or a bug: nothing to resume
                 result_set.checkpoint.remove()
@@ -152,7 +157,7 @@ def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, 
 
 
 def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | None = None, progress: bool = False,
-           in_process: bool = False) -> Certificate:
+           in_process: bool = False, force: bool = False) -> Certificate:
     """Verify a campaign's gains with CasADi (``smcilc verify``).
 
     Parameters
@@ -161,12 +166,15 @@ def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | No
         A campaign that ran with its signals kept, or a scenario (what :func:`load_scenario` takes), whose
         campaign is run first.
     out : str or path-like, optional
-        Write ``certificate.json``, ``arrays.npz`` (what :func:`recheck` recomputes it from) and ``report.html``
-        there; default: write nothing.
+        Write ``certificate.json``, ``arrays.npz`` (what :func:`recheck` recomputes it from), ``report.html`` and
+        ``manifest.json`` there, a result set (:mod:`smcilc.cosim.result_set`: locked while the verification
+        runs, never mixed with another command's set); default: write nothing.
     progress : bool
         Show a progress bar while the campaign runs.
     in_process : bool
         Run the campaign's FMU in this process (debugging).
+    force : bool
+        As for :func:`run_campaign` (``--force``).
 
     Returns
     -------
@@ -184,27 +192,28 @@ def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | No
     from smcilc.cosim.campaign import CampaignResult
     from smcilc.cosim.campaign import run_campaign as run
     from smcilc.cosim.regress.case import certify
-    from smcilc.cosim.verification import check_verifiable
+    from smcilc.cosim.result_set import ResultSet
+    from smcilc.cosim.verification import check_verifiable, verification_files
 
     if isinstance(campaign, CampaignResult):
-        result = campaign
-        check_verifiable(result.scenario, Path(result.scenario.path))
-        if result.signals is None:
-            raise InputError(f"{result.scenario.path}: verify needs the campaign's signals; it ran with "
+        check_verifiable(campaign.scenario, Path(campaign.scenario.path))
+        if campaign.signals is None:
+            raise InputError(f"{campaign.scenario.path}: verify needs the campaign's signals; it ran with "
                              "keep_signals=False (--metrics-only)")
     else:
-        scenario = _scenario(campaign)
-        check_verifiable(scenario, Path(scenario.path))
-        result = run(scenario, progress=progress, in_process=in_process)
-    certificate, data, theta_note = certify(result)
-    if out is not None:
-        from smcilc.reports.verification_report import render_report, write_report
+        campaign = _scenario(campaign)
+        check_verifiable(campaign, Path(campaign.path))
+    # the folder is taken (or refused) before the campaign runs, and held until its set is written
+    with contextlib.nullcontext() if out is None else ResultSet(Path(out), command="verify", force=force) as folder:
+        result = campaign if isinstance(campaign, CampaignResult) else run(campaign, progress=progress,
+                                                                            in_process=in_process)
+        certificate, data, theta_note = certify(result)
+        if folder is not None:
+            from smcilc.reports.verification_report import render_report
 
-        out = Path(out)
-        html = render_report(certificate, data, title=f"Gain verification: {result.scenario.name}",
-                             theta_note=theta_note)
-        certificate.save(out, data)
-        write_report(out / "report.html", html)
+            html = render_report(certificate, data, title=f"Gain verification: {result.scenario.name}",
+                                 theta_note=theta_note)
+            folder.write(*verification_files(certificate, data, html))
     return certificate
 
 

@@ -3,15 +3,17 @@
 A command parses its options, calls the API function of the same job (``run`` -> ``run_campaign``, ``verify``
 -> ``verify`` / ``recheck``, ``inspect``, ``init``, ``regress`` -> ``run_suite``, ``sweep``), prints, and returns
 an exit status (:data:`EXIT_STATUS`, shown by ``smcilc --help``): 0 success, 1 a failed verification or
-regression check, 2 bad input, 3 the plant failed, 4 internal error, 130 interrupted; it composes no layers
-itself.  :func:`main` maps exceptions to them and prints one line, never a traceback (except the traceback of
-an internal error with ``--debug``).  CasADi, matplotlib and Dask are imported by the API functions that need
-them, so ``smcilc fmus list`` or ``--help`` start quickly.
+regression check, 2 bad input, 3 the plant failed, 4 internal error, 130 / 143 / 129 stopped by SIGINT
+(Ctrl-C) / SIGTERM / SIGHUP; it composes no layers itself.  :func:`main` maps exceptions to them and prints one
+line, never a traceback (except the traceback of an internal error with ``--debug``).  CasADi, matplotlib and
+Dask are imported by the API functions that need them, so ``smcilc fmus list`` or ``--help`` start quickly.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 import time
 import traceback
@@ -21,15 +23,18 @@ from smcilc.cosim import api
 from smcilc.cosim.checkpoint import DEFAULT_INTERVAL_S
 from smcilc.cosim.errors import (
     EXIT_CHECK_FAILED,
+    EXIT_HANGUP,
     EXIT_INPUT,
     EXIT_INTERNAL,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_PLANT,
+    EXIT_TERMINATED,
     InputError,
     PlantError,
 )
 from smcilc.cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
+from smcilc.cosim.stop_signals import StopSignals, stop_on_signals
 from smcilc.cosim.summary import format_table
 from smcilc.fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from smcilc.fmus.generate import FMI_VERSIONS, kinds_of
@@ -41,7 +46,9 @@ EXIT_STATUS = f"""exit status:
   {EXIT_INPUT:<4} bad input: scenario, command line, FMU archive or model description, output folder
   {EXIT_PLANT:<4} the plant failed: FMI error status, non-finite output, crash, exit, timeout, memory limit
   {EXIT_INTERNAL:<4} internal error: please report it (--debug shows the traceback)
-  {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C)"""
+  {EXIT_INTERRUPTED:<4} interrupted by Ctrl-C (SIGINT); the checkpoint of `run` stands: continue with --resume
+  {EXIT_TERMINATED:<4} stopped by SIGTERM, handled like Ctrl-C
+  {EXIT_HANGUP:<4} stopped by SIGHUP (the terminal closed), handled like Ctrl-C"""
 
 
 def positive_int(text: str) -> int:
@@ -122,7 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name)
     result = api.run_campaign(scenario, out=out, keep_signals=not args.metrics_only, resume=args.resume,
                               checkpoint_every=args.checkpoint_every, progress=not args.quiet,
-                              in_process=args.in_process)
+                              in_process=args.in_process, force=args.force)
     print(summary_table([result]))
     print("\n" + run_summary(result))
     print(f"results: {out}/metrics.csv, {'signals.npz, ' if result.signals is not None else ''}manifest.json")
@@ -180,7 +187,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     scenario = api.load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
-    certificate = api.verify(scenario, out=out, progress=not args.quiet)
+    certificate = api.verify(scenario, out=out, progress=not args.quiet, force=args.force)
     rows = [[c.name, c.equation, c.status + ("" if c.decided else " (undecided)"), c.detail]
             for c in certificate.checks]
     print(format_table(["check", "eq.", "status", "detail"], rows))
@@ -360,6 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "that was fixed); the final files equal those of an uninterrupted run")
     run.add_argument("--checkpoint-every", type=positive_float, metavar="SECONDS", default=DEFAULT_INTERVAL_S,
                      help=f"least time between two checkpoints (default: {DEFAULT_INTERVAL_S:g})")
+    run.add_argument("--force", action="store_true",
+                     help="overwrite files in --out that the new result set must write but no smcilc manifest "
+                          "lists (the user's metrics.csv, a checkpoint/ folder...), and replace the set of "
+                          "another command (verify) there as a whole")
     run.add_argument("--in-process", action="store_true",
                      help="run the FMU in this process (debugging, benchmark floor): no isolation, "
                           "timeout or memory limit")
@@ -387,6 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                                "(sha256 verified); exit 0 only if every status "
                                                                "and answer is reproduced")
     ver.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>/verification)")
+    ver.add_argument("--force", action="store_true",
+                     help="overwrite files in --out that the verification writes but no smcilc manifest lists, "
+                          "and replace the set of another command (run) there as a whole")
     ver.add_argument("--quiet", action="store_true", help="no progress bar")
     ver.set_defaults(func=cmd_verify)
 
@@ -481,8 +495,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status (see :data:`EXIT_STATUS`).
 
     Bad input prints one line naming the file, key or variable (2); a plant failure one line naming
-    the cause, trial and sample (3); Ctrl-C one line (130); anything else is an internal error (4),
-    with its traceback only under ``--debug``.
+    the cause, trial and sample (3); Ctrl-C, SIGTERM and SIGHUP one line each (130, 143, 129; all handled
+    like Ctrl-C: :mod:`smcilc.cosim.stop_signals`); anything else is an internal error (4), with its
+    traceback only under ``--debug``.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
@@ -490,11 +505,26 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args([a for a in argv if a != "--debug"])
     except SystemExit as exc:  # --help (0) or a usage error (2, already printed by argparse)
         return exc.code if isinstance(exc.code, int) else EXIT_INPUT
+    with stop_on_signals() as stop:
+        try:
+            return _run(args, debug, stop)
+        except KeyboardInterrupt:  # a signal just as the command ended
+            return stop.exit_status
+
+
+def _say(line: str) -> None:
+    """One line on stderr (which may be gone: SIGHUP after the terminal closed)."""
+    with contextlib.suppress(OSError, ValueError):
+        print(line, file=sys.stderr)
+
+
+def _run(args: argparse.Namespace, debug: bool, stop: StopSignals) -> int:
     try:
         return args.func(args)
     except KeyboardInterrupt as exc:
-        print(f"smcilc: interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        by = "" if stop.received in (None, signal.SIGINT) else f" by {stop.name}"
+        _say(f"smcilc: interrupted{by}{': ' + str(exc) if str(exc) else ''}")
+        return stop.exit_status
     except (InputError, SpecError, BuildError) as exc:
         print(f"smcilc: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

@@ -37,6 +37,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,7 +53,14 @@ from smcilc.cosim.errors import trial_name
 from smcilc.cosim.fmi.archive import FmuError, FmuInputError, binary_path, extract_archive
 from smcilc.cosim.fmi.description import DescriptionError, FmuDescription, read_description
 from smcilc.cosim.fmi.ssp import ParameterSet, parameter_values
-from smcilc.cosim.fmi.variables import Port, VariableError, port_attributes, resolve_io, start_settings
+from smcilc.cosim.fmi.variables import (
+    Port,
+    VariableError,
+    check_distinct,
+    port_attributes,
+    resolve_io,
+    start_settings,
+)
 from smcilc.cosim.ilc.amplitude import AUTO, InputRange
 from smcilc.cosim.io import sha256_file
 
@@ -208,6 +216,11 @@ class FmuInstance:
     """
 
     kind = "cs"
+    on_trial: Callable[..., None] | None = None
+    """``on_trial(label, n, tracked=True)``: told of every FMU trial as it starts (its label and length; not
+    ``tracked`` when its outputs do not go to :meth:`write_outputs_to`'s memory) and of the end of each trial
+    call (label None).  The worker process publishes them so that its master times each trial -- the restart
+    check's probe trials and the stepping self-check included -- against the trial timeout, and names it."""
 
     def __init__(self, path: str | Path, input: str = "u", disturbance: str | None = "tau", output: str = "y",
                  step_size: float | None = None, start_values: dict | None = None, restart: str | None = None,
@@ -231,7 +244,7 @@ class FmuInstance:
     def _open(self, input, disturbance, output, step_size, start_values, restart, start_time, allow_local_output,
               probe_amplitude, parameters) -> None:
         extract_archive(self.path, self._tmp)
-        desc = dataclasses.replace(read_description(self._tmp), path=str(self.path), _by_name={})
+        desc = dataclasses.replace(read_description(self._tmp, self.path), path=str(self.path), _by_name={})
         if self.kind not in desc.kinds:
             other = "model exchange" if self.kind == "cs" else "co-simulation"
             hint = 'set plant.kind = "me"' if self.kind == "cs" else 'set plant.kind = "cs"'
@@ -251,21 +264,18 @@ class FmuInstance:
         self.mimo = not (isinstance(input, str) and isinstance(output, str))
         names_in = (input,) if isinstance(input, str) else tuple(input)
         names_out = (output,) if isinstance(output, str) else tuple(output)
-        self.input_ports = _distinct([resolve_io(desc, n, "input", "plant.input", structural) for n in names_in],
-                                     "plant.input")
+        self.input_ports = tuple(resolve_io(desc, n, "input", "plant.input", structural) for n in names_in)
         self.input_port = self.input_ports[0]
         self.disturbance_port = None
         if disturbance:
             self.disturbance_port = resolve_io(desc, disturbance, "input", "plant.disturbance", structural)
-            if _element(self.disturbance_port) in {_element(q) for q in self.input_ports}:
-                raise VariableError(f"key 'plant.disturbance': {disturbance!r} is the control input itself; name "
-                                    f"another input, or \"\" for none")
-        self.output_ports = _distinct([resolve_io(desc, n, "output", "plant.output", structural, allow_local_output)
-                                       for n in names_out], "plant.output")
+        self.output_ports = tuple(resolve_io(desc, n, "output", "plant.output", structural, allow_local_output)
+                                  for n in names_out)
         self.output_port = self.output_ports[0]
-        roles = [*((q, "plant.input") for q in self.input_ports), (self.disturbance_port, "plant.disturbance"),
-                 *((q, "plant.output") for q in self.output_ports)]
-        for port, key in roles:
+        roles = [*(("plant.input", q) for q in self.input_ports), ("plant.disturbance", self.disturbance_port),
+                 *(("plant.output", q) for q in self.output_ports)]
+        check_distinct(roles)
+        for key, port in roles:
             if port is not None and port.variable.type not in IO_TYPES:
                 raise VariableError(f"key '{key}': {port.name!r} is {port.variable.type}; this tool exchanges "
                                     f"Float64 (FMI 3) or Real (FMI 2) signals with the FMU")
@@ -273,10 +283,13 @@ class FmuInstance:
         self.input_vrs = list(self.channels.in_vrs)
         self.output_vr = self.output_port.value_reference
         default_step = desc.default_experiment["step_size"]
-        self.step_size = float(step_size if step_size is not None else (default_step or math.nan))
-        if not (self.step_size > 0):
-            raise DescriptionError(f"{self.path}: key 'plant.step_size': not given and the FMU declares no "
-                                   "DefaultExperiment stepSize; set plant.step_size")
+        self.step_size = float(step_size if step_size is not None else (math.nan if default_step is None
+                                                                        else default_step))
+        if not (0 < self.step_size < math.inf):
+            found = (f"the FMU's DefaultExperiment stepSize is {default_step:g}, not a positive number"
+                     if step_size is None and default_step is not None else "the FMU declares no DefaultExperiment "
+                     "stepSize" if step_size is None else f"{step_size!r} is not a positive number")
+            raise DescriptionError(f"{self.path}: key 'plant.step_size': {found}; set plant.step_size")
         self.start_time = float(start_time)
         attributes = tuple(port_attributes(q, self.settings) for q in self.input_ports)
         self.input_attributes = attributes if self.mimo else attributes[0]
@@ -452,14 +465,20 @@ class FmuInstance:
         """
         self._restart_checked = True
         probe, zeros = np.full(self.input_shape(n), self.probe_amplitude), np.zeros(n)
+        probes = 1
+        label = f"restart-check trial 1 (before {trial_name(k)})"
+        self._announce(label, n)
         self._set_no_rollback(True)
-        first = self._simulate(probe, zeros, k)
+        first = self._simulate(probe, zeros, label)
         tolerance = restart_tolerance(first)
         while True:
+            probes += 1
+            label = f"restart-check trial {probes} (before {trial_name(k)})"
+            self._announce(label, n)
             self.restart()
             snapshot = self.restart_method == "snapshot"
             self._set_no_rollback(not snapshot)
-            again = self._simulate(probe, zeros, k)
+            again = self._simulate(probe, zeros, label)
             diff = float(np.max(np.abs(again - first)))
             if diff <= tolerance:
                 self.restart_reason += f"; checked: a repeat trial after restart by {self.restart_method} " \
@@ -473,9 +492,12 @@ class FmuInstance:
             reason = (f"a repeat trial after restart by {self.restart_method} differs from the first by {diff:.3g}: "
                       "the restart does not restore the initial state")
             if snapshot and self.kind == "cs":
+                probes += 1
+                label = f"restart-check trial {probes} (before {trial_name(k)})"
+                self._announce(label, n)
                 self.restart()
                 self._set_no_rollback(True)
-                same_flag = float(np.max(np.abs(self._simulate(probe, zeros, k) - first)))
+                same_flag = float(np.max(np.abs(self._simulate(probe, zeros, label) - first)))
                 if same_flag <= tolerance:
                     evidence = (f"after a snapshot restore a trial stepped with false differs from the fresh "
                                 f"instance's (stepped with true) by {diff:.3g}; stepped with true it reproduces it")
@@ -493,6 +515,10 @@ class FmuInstance:
         self._needs_restart = True
 
     # -- trials --------------------------------------------------------------------------------------------
+    def _announce(self, label: int | str | None, n: int, tracked: bool = True) -> None:
+        if self.on_trial is not None:
+            self.on_trial(label, n, tracked)
+
     def _simulate(self, u: np.ndarray, tau: np.ndarray, k: int | str, at_start: bool = False) -> np.ndarray:
         """One trial from the current state: y(1..N) (y(0..N-1) ``at_start``) for u(0..N-1), tau(0..N-1)."""
         raise NotImplementedError
@@ -530,12 +556,17 @@ class FmuInstance:
         if self.disturbance_port is None and np.any(tau != 0):
             raise FmuInputError(f"{self.path}: the FMU has no disturbance input (plant.disturbance), but the "
                                 "scenario's disturbance is non-zero")
-        if not self._restart_checked and n and not self._needs_restart:
-            self._check_restart(n, k)
-        if self._needs_restart:
-            self.restart()
-        self._needs_restart = True
-        y = self._simulate(u, tau, k, sample == "start")
+        self._announce(k, n)
+        try:
+            if not self._restart_checked and n and not self._needs_restart:
+                self._check_restart(n, k)
+                self._announce(k, n)
+            if self._needs_restart:
+                self.restart()
+            self._needs_restart = True
+            y = self._simulate(u, tau, k, sample == "start")
+        finally:
+            self._announce(None, 0)
         finite = np.isfinite(y) if y.ndim == 1 else np.isfinite(y).all(axis=1)
         bad = np.flatnonzero(~finite)
         if bad.size:
@@ -611,21 +642,6 @@ class FmuInstance:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _element(port: Port) -> tuple[int, int]:
-    return port.value_reference, port.index
-
-
-def _distinct(ports: list[Port], key: str) -> tuple[Port, ...]:
-    """The ports of ``key``, refused when two names are one variable element (an alias, ``u`` and ``u[1]``)."""
-    seen: dict[tuple[int, int], str] = {}
-    for port in ports:
-        other = seen.setdefault(_element(port), port.name)
-        if other != port.name:
-            raise VariableError(f"key '{key}': {other!r} and {port.name!r} are the same variable element (value "
-                                f"reference {port.value_reference}); name each channel once")
-    return tuple(ports)
 
 
 @dataclass(frozen=True)
