@@ -269,7 +269,8 @@ def inspect_fmu(fmu: PathLike) -> dict[str, Any]:
     return inspect(fmu)
 
 
-def init_scenario(fmu: PathLike, input: str, output: str, *, disturbance: str | None = None,
+def init_scenario(fmu: PathLike, input: str | Sequence[str], output: str | Sequence[str], *,
+                  disturbance: str | None = None,
                   out: PathLike = "scenario.toml", kind: str | None = None, allow_local_output: bool = False,
                   force: bool = False) -> InitialScenario:
     """Write a commented, runnable starting scenario for an FMU (``smcilc init``).
@@ -282,8 +283,10 @@ def init_scenario(fmu: PathLike, input: str, output: str, *, disturbance: str | 
     ----------
     fmu : str or path-like
         The ``.fmu`` file.
-    input, output : str
-        Control input and output variable (an FMI 3 array element as ``"u[1]"``).
+    input, output : str or sequence of str
+        Control input and output variable (an FMI 3 array element as ``"u[1]"``); several of either write a
+        scenario with several channels (lists in ``plant.input`` / ``plant.output``, one reference per output,
+        norm-optimal ILC on the block-lifted H).
     disturbance : str, optional
         Disturbance input variable (default: none).
     out : str or path-like

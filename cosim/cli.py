@@ -233,7 +233,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_init(args: argparse.Namespace) -> int:
-    scenario = api.init_scenario(args.fmu, args.input, args.output, disturbance=args.disturbance or None,
+    one = len(args.input) == len(args.output) == 1  # else a scenario with several channels
+    scenario = api.init_scenario(args.fmu, args.input[0] if one else args.input,
+                                 args.output[0] if one else args.output, disturbance=args.disturbance or None,
                                  out=args.out, kind=args.kind, allow_local_output=args.allow_local_output,
                                  force=args.force)
     for note in scenario.notes:
@@ -418,8 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      "runnable scenario (step size, horizon, a reference of sensible size, P-type "
                                      "ILC with gamma = auto) to edit.")
     ini.add_argument("fmu", help="the .fmu file")
-    ini.add_argument("--input", required=True, help="control input variable (FMI 3 array element as u[1])")
-    ini.add_argument("--output", required=True, help="output variable")
+    ini.add_argument("--input", required=True, action="append",
+                     help="control input variable (FMI 3 array element as u[1]); repeat it for several inputs")
+    ini.add_argument("--output", required=True, action="append",
+                     help="output variable; repeat it for several outputs (then one reference per output)")
     ini.add_argument("--disturbance", default="", help="disturbance input variable (default: none)")
     ini.add_argument("--kind", choices=["cs", "me"], help="co-simulation or model exchange (default: cs if the FMU "
                                                           "has it)")

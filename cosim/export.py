@@ -54,7 +54,7 @@ class LearnedInput:
     time : ndarray, shape (N,)
         Input instants ``t0 + t h``, ``t = 0..N-1``.
     values : ndarray, shape (N, m)
-        One column per input (``m = 1`` until multi-input campaigns exist).
+        One column per input.
     inputs : tuple of str
         The plant's input variables, one per column.
     sample_time : float
@@ -84,8 +84,9 @@ class LearnedInput:
     fmi_version: int
 
     def table(self) -> FeedforwardTable:
-        """The table every format writes: named after the input, provenance as comments."""
-        name = identifier(self.inputs[0])
+        """The table every format writes: named after the input (``feedforward`` for several), provenance as
+        comments."""
+        name = identifier(self.inputs[0]) if len(self.inputs) == 1 else "feedforward"
         comments = (
             f"smcilc export: learned input of trial {self.trial} (of {self.trials}) of scenario {self.scenario}",
             f"plant {self.fmu} (sha256 {self.fmu_sha256[:16]}), input {', '.join(self.inputs)}; "
@@ -160,8 +161,12 @@ def learned_input(folder: str | Path, trial: int | None = None) -> LearnedInput:
     n = t.size
     # t0: recorded since start_time is in the manifest; older results: from the output instants t0 + (d..) h
     t0 = float(plant.get("start_time", t[0] - degree * h))
-    values = u[k][:, None]  # one column per input: a multi-input campaign adds columns, nothing else changes
-    inputs = [_field(manifest, mpath, "plant", "input")]
+    values = u[k] if u.ndim == 3 else u[k][:, None]  # one column per input (several: u is (K, N, m))
+    names = _field(manifest, mpath, "plant", "input")
+    inputs = [names] if isinstance(names, str) else list(names)
+    if len(inputs) != values.shape[1]:
+        raise InputError(f"{signals_path}: u has {values.shape[1]} input column(s), the manifest's plant.input "
+                         f"names {len(inputs)}")
     return LearnedInput(
         trial=k, trials=trials, time=t0 + h * np.arange(n), values=values, inputs=tuple(inputs), sample_time=h,
         relative_degree=degree, rms=float(np.sqrt(np.mean(e[k] ** 2))),

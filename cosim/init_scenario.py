@@ -12,6 +12,12 @@ y0, with A half the step response's change over the horizon.  The law is P-type 
 e_{k+1} = e_k - gamma H e_k iterated until the RMS falls to :data:`TARGET` of its initial value
 (plus a margin; at most :data:`MAX_TRIALS`).  Everything the user should look at is commented in
 the file.
+
+With several inputs or outputs (``--input u1 --input u2 --output y1 --output y2``) the scenario lists them in
+``plant.input`` / ``plant.output``, gives one reference per output (the same smooth rise, sized by that output's
+response to a step of every input at once), and uses norm-optimal ILC on the whole block-lifted H (the
+coupling between the channels is learnt, not left as a disturbance) with ``r_weight`` =
+:data:`MIMO_R_FRACTION` x ||H||_2^2 (q = 1); the trials are predicted by iterating that law on the identified H.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +39,10 @@ DEFAULT_HORIZON = 50
 MAX_HORIZON = 200
 MAX_TRIALS = 1000
 TARGET = 1e-6
+MIMO_R_FRACTION = 1e-6
+"""Several channels: the starting norm-optimal ``r_weight`` as a fraction of ``||H||_2^2`` (the largest gain of
+the plant squared): on the model, an error direction whose gain is at least 1e-3 of the largest shrinks at least
+by half per trial (the factor is r / (sigma^2 + r))."""
 
 
 @dataclass(frozen=True)
@@ -54,8 +65,8 @@ def _g(x: float) -> str:
     return f"{x:.6g}"
 
 
-def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str | None = None,
-                     out: str | Path = "scenario.toml", kind: str | None = None,
+def initial_scenario(fmu: str | Path, input: str | Sequence[str], output: str | Sequence[str],
+                     disturbance: str | None = None, out: str | Path = "scenario.toml", kind: str | None = None,
                      allow_local_output: bool = False) -> InitialScenario:
     """Write nothing; return the text of a starting scenario for ``fmu``.
 
@@ -63,8 +74,11 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
     ----------
     fmu : path
         The FMU file.
-    input, output, disturbance : str
-        Control input, output and (optional) disturbance input names.
+    input, output : str or sequence of str
+        Control input(s) and output(s); several of either make a scenario with several channels (module
+        docstring).
+    disturbance : str, optional
+        Disturbance input name.
     out : path
         Where the scenario will be written (the FMU path in it is relative to this file's folder).
     kind : {"cs", "me"}, optional
@@ -80,8 +94,18 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
 
     fmu, out = Path(fmu).resolve(), Path(out).resolve()
     desc = read_description(fmu)
-    resolve_io(desc, input, "input", "plant.input")
-    resolve_io(desc, output, "output", "plant.output", allow_local=allow_local_output)
+    inputs = (input,) if isinstance(input, str) else tuple(input)
+    outputs = (output,) if isinstance(output, str) else tuple(output)
+    for key, names in (("plant.input", inputs), ("plant.output", outputs)):
+        if not names:
+            raise InputError(f"key '{key}': no variable named")
+        twice = [n for i, n in enumerate(names) if n in names[:i]]
+        if twice:
+            raise InputError(f"key '{key}': {twice[0]!r} is given twice; name each {key.split('.')[1]} once")
+    for name in inputs:
+        resolve_io(desc, name, "input", "plant.input")
+    for name in outputs:
+        resolve_io(desc, name, "output", "plant.output", allow_local=allow_local_output)
     if disturbance:
         resolve_io(desc, disturbance, "input", "plant.disturbance")
     if kind is None:
@@ -101,6 +125,12 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
         horizon = min(max(horizon, 10), MAX_HORIZON)
     t0 = float(de["start_time"] or 0.0)
     cls = FmuPlant if kind == "cs" else MePlant
+    if len(inputs) > 1 or len(outputs) > 1:
+        plant = cls(fmu, input=list(inputs), disturbance=disturbance or None, output=list(outputs), step_size=step,
+                    allow_local_output=allow_local_output, start_time=t0, probe_amplitude="auto")
+        with plant:
+            return _initial_channels(plant, desc, fmu, out, kind, inputs, outputs, disturbance, allow_local_output,
+                                     step, horizon, t0, notes)
     plant = cls(fmu, input=input, disturbance=disturbance or None, output=output, step_size=step,
                 allow_local_output=allow_local_output, start_time=t0, probe_amplitude="auto")
     with plant:
@@ -116,8 +146,7 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
         size = 0.5 * change
         span = horizon * step
         offset = float(free[0])
-        t_expr = "t" if t0 == 0 else f"(t - {_g(t0)})"
-        reference = (f"{_g(offset)} + " if offset else "") + f"{_g(size)} * (1 - cos(pi * {t_expr} / {_g(span)})) / 2"
+        reference = _rise(size, offset, t0, span)
         text = _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, step, amplitude, info,
                      horizon, span, change, reference, notes, "{trials}")
         trials, why = _predict_trials(text, out, plant)
@@ -127,29 +156,110 @@ def initial_scenario(fmu: str | Path, input: str, output: str, disturbance: str 
                            notes=tuple(notes))
 
 
-def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
-    """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
+def _rise(size: float, offset: float, t0: float, span: float) -> str:
+    """``offset + size (1 - cos(pi (t - t0) / T)) / 2``: a smooth rise over the horizon T."""
+    t_expr = "t" if t0 == 0 else f"(t - {_g(t0)})"
+    return (f"{_g(offset)} + " if offset else "") + f"{_g(size)} * (1 - cos(pi * {t_expr} / {_g(span)})) / 2"
+
+
+def _initial_channels(plant, desc, fmu, out, kind, inputs, outputs, disturbance, allow_local_output, step, horizon,
+                      t0, notes) -> InitialScenario:
+    """The starting scenario of a plant with several channels (module docstring), ``plant`` open."""
+    amplitudes = np.atleast_1d(np.asarray(plant.probe_amplitude, dtype=float))
+    free = plant.trial(np.zeros((horizon, len(inputs)))).reshape(horizon, len(outputs))
+    stepped = plant.trial(np.tile(amplitudes, (horizon, 1))).reshape(horizon, len(outputs))
+    info = plant.info()
+    span = horizon * step
+    references = []
+    for i, name in enumerate(outputs):
+        change = float(stepped[-1, i] - free[-1, i])
+        if change == 0.0 or not math.isfinite(change):
+            peak = float(np.max(np.abs(stepped[:, i] - free[:, i])))
+            change = peak if peak > 0 else 1.0
+            notes.append(f"output {name}'s step response ends where it started: its reference size is a guess")
+        references.append(_rise(0.5 * change, float(free[0, i]), t0, span))
+    steps = ", ".join(f"{n} {_g(a)}" for n, a in zip(inputs, amplitudes, strict=True))
+    text = _channels_text(desc, fmu, out, kind, inputs, outputs, disturbance, allow_local_output, step, info,
+                          horizon, span, steps, references, notes)
+    trials, r_weight, why = _predict_channels(text, out, plant)
+    notes.append(why)
+    text = text.replace("{notes}", "\n".join(f"# NOTE: {n}" for n in notes), 1)
+    text = text.replace("{trials}", str(trials), 1).replace("{r_weight}", _g(r_weight), 1)
+    return InitialScenario(text=text, kind=kind, step_size=float(step), horizon=horizon,
+                           reference="; ".join(references), notes=tuple(notes))
+
+
+def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
+    """Several channels: ``r_weight`` from the identified H, and the trials for norm-optimal ILC on it to reach
+    TARGET x the initial RMS (the law itself iterated on the lifted model)."""
+    from scipy.sparse.linalg import LinearOperator, svds
+
     from smcilc.cosim.campaign import identify_plant, reference
-    from smcilc.cosim.law_design import design
+    from smcilc.cosim.ilc.mimo_laws import NormOptimalMimoIlc
+
+    draft = text.replace("{notes}", "#", 1).replace("{trials}", "1", 1).replace("{r_weight}", "1", 1)
+    scenario, path = _scenario_of(draft, out)
+    try:
+        ident = identify_plant(scenario, plant)
+    except InputError as exc:
+        raise InputError(str(exc).replace(path, str(out))) from None
+    H = ident.H
+    y_d, _ = reference(scenario, plant, ident.relative_degree)
+    e = (y_d - ident.free_response).reshape(-1)
+    rows, columns = H.n * H.outputs, H.n * H.inputs
+    if min(rows, columns) <= 400:
+        norm = float(np.linalg.norm(np.asarray(H.toarray()), 2))
+    else:
+        op = LinearOperator((rows, columns), matvec=lambda v: H @ v, rmatvec=lambda v: H.T @ v, dtype=float)
+        norm = float(svds(op, k=1, return_singular_vectors=False)[0])
+    r_weight = MIMO_R_FRACTION * norm ** 2
+    law = NormOptimalMimoIlc(H, 1.0, r_weight)
+    rms0 = float(np.sqrt(np.mean(e ** 2)))
+    lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
+    for k in range(MAX_TRIALS):
+        rms = float(np.sqrt(np.mean(e ** 2)))
+        if rms <= TARGET * rms0:
+            trials = min(MAX_TRIALS, int(math.ceil(1.2 * k)) + 5)
+            return trials, r_weight, (f"trials = {trials}: norm-optimal ILC with r_weight = {r_weight:.4g} "
+                                      f"({MIMO_R_FRACTION:g} x ||H||_2^2) reaches {TARGET:g} of the initial RMS on "
+                                      f"the lifted model after {k} trials, plus a margin{lin}")
+        if not math.isfinite(rms) or rms > 1e6 * rms0:
+            break
+        e = e - H @ law.update(e).du
+    return MAX_TRIALS, r_weight, (f"trials = {MAX_TRIALS}: norm-optimal ILC with r_weight = {r_weight:.4g} does not "
+                                  f"reach {TARGET:g} of the initial RMS on the lifted model within {MAX_TRIALS} "
+                                  f"trials; lower r_weight{lin}")
+
+
+def _scenario_of(text: str, out: Path):
+    """The scenario of ``text`` as if written at ``out`` (read from a temporary file beside it), and that file."""
     from smcilc.cosim.scenario import load_scenario
 
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".toml", delete=False) as fh:
-        fh.write(text.replace("{trials}", "1", 1))
+        fh.write(text)
     try:
-        scenario = load_scenario(fh.name)
+        return load_scenario(fh.name), fh.name
     finally:
         os.unlink(fh.name)
+
+
+def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
+    """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
+    from smcilc.cosim.campaign import identify_plant, reference
+    from smcilc.cosim.law_design import design
+
+    scenario, path = _scenario_of(text.replace("{trials}", "1", 1), out)
     try:
         ident = identify_plant(scenario, plant)
     except InputError as exc:  # name the scenario being written, not its temporary copy
-        raise InputError(str(exc).replace(fh.name, str(out))) from None
+        raise InputError(str(exc).replace(path, str(out))) from None
     y_d, _ = reference(scenario, plant, ident.relative_degree)
     e = y_d - ident.free_response
     try:
         gamma = design(scenario, ident.H, e, None)["gamma"]
     except InputError as exc:  # the designed gain is unsafe on this plant: say so, the user edits [law]
-        return MAX_TRIALS, f"trials = {MAX_TRIALS}: {str(exc).replace(fh.name + ': ', '')}"
+        return MAX_TRIALS, f"trials = {MAX_TRIALS}: {str(exc).replace(path + ': ', '')}"
     rms0 = float(np.sqrt(np.mean(e**2)))
     for k in range(MAX_TRIALS):
         rms = float(np.sqrt(np.mean(e**2)))
@@ -212,5 +322,60 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         "# gains = 0.2",
         "# z0 = \"zero\"",
         "# l = \"auto\"",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_list(names: Sequence[str]) -> str:
+    return "[" + ", ".join(_toml_string(n) for n in names) + "]"
+
+
+def _channels_text(desc, fmu, out, kind, inputs, outputs, disturbance, allow_local_output, step, info, horizon, span,
+                   steps, references, notes) -> str:
+    """The scenario text of a plant with several channels; ``{notes}``, ``{trials}`` and ``{r_weight}`` are filled
+    in once the trials are predicted."""
+    fmu_rel = os.path.relpath(fmu, out.parent)
+    lines = [
+        f"# Starting scenario for {fmu.name}, written by `smcilc init`; edit what you need (the references first).",
+        f"# FMU: {desc.model_name}, FMI {desc.fmi_version}, generated by {desc.generation_tool or '?'}",
+        "{notes}",
+        f"name = {_toml_string(out.stem)}",
+        f"description = {_toml_string('Norm-optimal ILC on ' + desc.model_name + ' (from smcilc init)')}",
+        "trials = {trials}                    # K (predicted, see the note above)",
+        f"horizon = {horizon}                     # N samples y(1..N) per trial ({_g(span)} time units)",
+        "seed = 1",
+        "",
+        "[plant]",
+        f"fmu = {_toml_string(fmu_rel)}",
+        f"kind = \"{kind}\"                          # cs | me (the FMU declares: {', '.join(desc.kinds)})",
+        f"input = {_toml_list(inputs)}            # {len(inputs)} control inputs (m)",
+        f"disturbance = {_toml_string(disturbance or '')}" + ("" if disturbance else "          # \"\" = none"),
+        f"output = {_toml_list(outputs)}            # {len(outputs)} outputs (p), one reference each",
+        *(["allow_local_output = true"] if allow_local_output else []),
+        f"step_size = {step!r}"
+        + ("" if desc.default_experiment["step_size"] else "            # chosen here: the FMU declares none"),
+        "identification_amplitude = \"auto\"     # one impulse per input identifies the block-lifted H: auto (from "
+        "each input's nominal, range, start and the response) or a number",
+        "# start_values = { }                     # parameters before initialisation; arrays as nested lists",
+        *([f"# solver = \"{info.solver}\"; tolerance = {info.tolerance!r}   (model exchange integration)"]
+          if kind == "me" else []),
+        f"# restart by {info.restart_method}: {info.restart_reason}",
+        "",
+        "[reference]",
+        "kind = \"expression\"                  # expression | csv (column = one name per output) | result",
+        f"# per output, a smooth rise of half its response's change to a step of every input ({steps})",
+        "expression = [",
+        *[f"    {_toml_string(r)},   # {name}" for r, name in zip(references, outputs, strict=True)],
+        "]",
+        "",
+        "[disturbance]",
+        "kind = \"none\"                        # none | csv (one column per trial) | paper_example1 | paper_example2",
+        "",
+        "[law]",
+        "kind = \"norm_optimal\"                # norm_optimal | p (the SMC-ILC and Armstrong laws are SISO)",
+        "q_weight = 1.0                       # a number, a list (the diagonal, one per output) or a p x p matrix",
+        f"r_weight = {{r_weight}}                 # the same, one per input; here {MIMO_R_FRACTION:g} x ||H||_2^2",
+        "coupling = \"full\"                    # full: learn on the whole H | diagonal: a learner per channel i -> i",
+        "# kind = \"p\"; gamma = \"auto\"        # P-type: auto (beta pinv(G_d)), a number or an m x p gain matrix",
     ]
     return "\n".join(lines) + "\n"

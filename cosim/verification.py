@@ -28,7 +28,13 @@ CERTIFICATE_FILE, ARRAYS_FILE, REPORT_FILE = VERIFY_FILES
 
 
 def check_verifiable(scenario: Scenario, path: Path) -> None:
-    """Refuse laws the paper's theorems do not apply to (no learning gain gamma)."""
+    """Refuse laws the paper's theorems do not apply to (no learning gain gamma), and plants with several channels
+    (their certificate is not built yet)."""
+    if scenario.plant.mimo:
+        raise ScenarioError(f"{path}: key 'plant.input': verify certifies single-input single-output campaigns; "
+                            f"this plant has {len(scenario.plant.inputs)} input(s) and {len(scenario.plant.outputs)} "
+                            "output(s) (the certificate of the block trial map is not built yet): run it with "
+                            "smcilc run")
     if scenario.law.kind not in VERIFIABLE_LAWS:
         raise ScenarioError(f"{path}: key 'law.kind': verify applies the paper's theorems to the gamma-laws "
                             f"(smc, p, armstrong); {scenario.law.kind!r} has no learning gain gamma")

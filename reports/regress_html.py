@@ -114,12 +114,18 @@ def figure_case(current, baseline, tolerances: dict, title: str) -> Figure:
     ax1.grid(True, alpha=0.35, linewidth=0.6)
     ax1.legend(fontsize="x-small", loc="best")
     ub, uc = np.asarray(baseline.u, dtype=float), np.asarray(current.u, dtype=float)
-    span = float(np.ptp(ub)) if ub.size else 0.0
-    band = tolerances["u_rtol"] * span
-    ax2.fill_between(np.arange(ub.size), ub - band, ub + band, color="#9e9e9e", alpha=0.35, linewidth=0,
-                     label=f"± {tolerances['u_rtol']:g} × range")
-    ax2.plot(np.arange(ub.size), ub, color="black", linestyle="--", linewidth=1.2, label="baseline")
-    ax2.plot(np.arange(uc.size), uc, color=VERDICT_COLORS["fail"], linewidth=1.4, label="this run")
+    ub, uc = (ub, uc) if ub.ndim == 2 else (ub[:, None], uc[:, None])  # one column per input
+    for j in range(ub.shape[1]):
+        span = float(np.ptp(ub[:, j])) if ub.size else 0.0
+        band = tolerances["u_rtol"] * span
+        first = j == 0
+        ax2.fill_between(np.arange(ub.shape[0]), ub[:, j] - band, ub[:, j] + band, color="#9e9e9e", alpha=0.35,
+                         linewidth=0, label=f"± {tolerances['u_rtol']:g} × range" if first else None)
+        ax2.plot(np.arange(ub.shape[0]), ub[:, j], color="black", linestyle="--", linewidth=1.2,
+                 label="baseline" if first else None)
+        if j < uc.shape[1]:
+            ax2.plot(np.arange(uc.shape[0]), uc[:, j], color=VERDICT_COLORS["fail"], linewidth=1.4,
+                     label="this run" if first else None)
     ax2.set_xlabel("sample t")
     ax2.set_ylabel("u$_K$(t)")
     ax2.set_title("learned input (last trial)")

@@ -99,4 +99,9 @@ def format_inspection(info: dict) -> str:
               f"  output (plant.output)                  {', '.join(roles['output']) or 'none'}"]
     if roles["local_output"]:
         lines.append(f"  output, with allow_local_output = true {', '.join(roles['local_output'])}")
+    inputs, outputs = roles["control_input"], roles["output"]
+    if len(inputs) > 1 and len(outputs) > 1:  # several channels: lists in plant.input / plant.output
+        lines += ["", "several channels: plant.input and plant.output take lists, e.g. `smcilc init FMU "
+                  + " ".join(f"--input {n}" for n in inputs[:2]) + " " + " ".join(f"--output {n}" for n in outputs[:2])
+                  + "`"]
     return "\n".join(lines)

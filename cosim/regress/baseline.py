@@ -3,9 +3,11 @@
 ``DIR/<case>/`` holds
 
 ``rms.csv``
-    ``iteration,rms``: the RMS tracking error of every trial run.
+    ``iteration,rms``: the RMS tracking error of every trial run; a plant with several outputs adds one column
+    per output, ``rms_1 .. rms_p`` (in the order of ``plant.output``, as in ``metrics.csv``).
 ``input.csv``
-    ``sample,u``: the learned input, i.e. the input u(0..N-1) of the last trial run.
+    ``sample,u``: the learned input, i.e. the input u(0..N-1) of the last trial run; with several inputs
+    ``sample,u_1 .. u_m`` (in the order of ``plant.input``).
 ``record.json``
     ``format_version``, ``case``, ``status`` (``ok`` or ``error``), ``scenario`` (``source``, ``hash`` and
     the ``resolved`` scenario the hash is taken of), ``summary`` (initial/final/min RMS, trials to 10 % and
@@ -50,11 +52,13 @@ class CaseData:
     record : dict
         The content of ``record.json``.
     rms : ndarray
-        RMS per trial.
+        RMS per trial (over every output).
     u : ndarray
-        The learned input (last trial), samples 0..N-1.
+        The learned input (last trial), samples 0..N-1: shape (N,), or (N, m) with several inputs.
     sidecar : dict
         The content of ``sidecar.json``.
+    channel_rms : ndarray
+        RMS per trial of each output, shape (K, p), for a plant with several outputs; (K, 0) otherwise.
     """
 
     name: str
@@ -62,15 +66,22 @@ class CaseData:
     rms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     u: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sidecar: dict = field(default_factory=dict)
+    channel_rms: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def ok(self) -> bool:
         return self.record.get("status") == "ok"
 
 
-def _csv_text(header: tuple[str, str], first: list, second: list) -> str:
-    lines = [",".join(header)] + [f"{a!r},{b!r}" for a, b in zip(first, second, strict=True)]
+def _csv_text(header: tuple[str, ...], values: np.ndarray) -> str:
+    """``header`` and one row per entry of ``values`` (K,) or (K, c): its index, then its value(s)."""
+    rows = np.asarray(values, dtype=float).reshape(len(values), -1).tolist()
+    lines = [",".join(header)] + [",".join([repr(i), *(repr(x) for x in row)]) for i, row in enumerate(rows)]
     return "\n".join(lines) + "\n"
+
+
+def _channel_columns(prefix: str, count: int) -> tuple[str, ...]:
+    return tuple(f"{prefix}_{i + 1}" for i in range(count))
 
 
 def write_case(directory: str | Path, data: CaseData) -> Path:
@@ -79,10 +90,13 @@ def write_case(directory: str | Path, data: CaseData) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     written = [RECORD_FILE]
     if data.ok:
-        rms = np.asarray(data.rms, dtype=float).tolist()
-        write_text_atomic(out / RMS_FILE, _csv_text(("iteration", "rms"), list(range(len(rms))), rms))
-        u = np.asarray(data.u, dtype=float).tolist()
-        write_text_atomic(out / INPUT_FILE, _csv_text(("sample", "u"), list(range(len(u))), u))
+        rms, per_output = np.asarray(data.rms, dtype=float), np.asarray(data.channel_rms, dtype=float)
+        outputs = per_output.shape[1] if per_output.size else 0
+        table = np.column_stack([rms, per_output]) if outputs else rms
+        write_text_atomic(out / RMS_FILE, _csv_text(("iteration", "rms", *_channel_columns("rms", outputs)), table))
+        u = np.asarray(data.u, dtype=float)
+        inputs = _channel_columns("u", u.shape[1]) if u.ndim == 2 else ("u",)
+        write_text_atomic(out / INPUT_FILE, _csv_text(("sample", *inputs), u))
         write_json(out / SIDECAR_FILE, data.sidecar)
         written = list(CASE_FILES)
     write_json(out / RECORD_FILE, {"format_version": BASELINE_FORMAT, "case": data.name, **data.record})
@@ -102,18 +116,23 @@ def _read_json(path: Path) -> dict:
     return data
 
 
-def _read_columns(path: Path, header: tuple[str, str]) -> np.ndarray:
-    """The second column of a two-column CSV whose first column counts 0, 1, 2, ..."""
+def _read_columns(path: Path, count: str, forms: str, fits) -> tuple[tuple[str, ...], np.ndarray]:
+    """The header after the first column and the values (K, c) of a CSV whose first column ``count`` counts
+    0, 1, 2, ...; ``fits(names)`` says whether the other columns are as expected (``forms`` says what is)."""
     try:
-        table = read_csv(path, header, exact=True)
-        counts, values = table.floats(header[0]), table.floats(header[1])
+        table = read_csv(path)
+        names = table.header[1:]
+        if table.header[0] != count or not fits(names):
+            raise FileFormatError(path, f"expected the header {forms}, found {','.join(table.header)!r}")
+        counts = table.floats(count)
+        values = np.column_stack([table.floats(name) for name in names]) if table.rows else None
     except FileFormatError as exc:
         raise BaselineError(str(exc)) from None
-    if not table.rows:
+    if values is None:
         raise BaselineError(f"{path}: no data rows")
     if not np.array_equal(counts, np.arange(len(values))):
-        raise BaselineError(f"{path}: column '{header[0]}' must count 0..{len(values) - 1} in order")
-    return values
+        raise BaselineError(f"{path}: column '{count}' must count 0..{len(values) - 1} in order")
+    return names, values
 
 
 def read_case(directory: str | Path) -> CaseData:
@@ -139,9 +158,13 @@ def read_case(directory: str | Path) -> CaseData:
     for key in ("summary", "gains"):
         if not isinstance(record.get(key), dict):
             raise BaselineError(f"{root / RECORD_FILE}: missing object '{key}'")
-    rms = _read_columns(root / RMS_FILE, ("iteration", "rms"))
-    u = _read_columns(root / INPUT_FILE, ("sample", "u"))
-    return CaseData(name, record, rms, u, _read_json(root / SIDECAR_FILE))
+    _, rms = _read_columns(root / RMS_FILE, "iteration", "iteration,rms (then rms_1,..,rms_p: one per output)",
+                           lambda names: names[:1] == ("rms",) and names[1:] == _channel_columns("rms", len(names) - 1))
+    names, u = _read_columns(root / INPUT_FILE, "sample", "sample,u (or sample,u_1,..,u_m: one per input)",
+                             lambda names: names == ("u",) or names == _channel_columns("u", max(len(names), 2)))
+    rms, per_output = rms[:, 0], rms[:, 1:]
+    u = u[:, 0] if names == ("u",) else u
+    return CaseData(name, record, rms, u, _read_json(root / SIDECAR_FILE), per_output)
 
 
 def baseline_cases(directory: str | Path) -> list[str]:

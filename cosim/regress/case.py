@@ -15,10 +15,13 @@ import traceback
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from smcilc.cosim.campaign import CampaignResult, run_campaign
 from smcilc.cosim.errors import InputError, PlantError
 from smcilc.cosim.regress.baseline import CaseData
 from smcilc.cosim.regress.suite import Case
+from smcilc.cosim.result_layout import output_rms_column
 from smcilc.cosim.scenario import Scenario
 from smcilc.fmus.build import BuildError
 from smcilc.fmus.spec import SpecError
@@ -102,7 +105,12 @@ def run_scenario(name: str, scenario: Scenario, verify: bool, scenario_record: d
                "fmu": {"file": Path(plant["path"]).name, "model_name": plant["model_name"],
                        "fmi_version": plant["fmi_version"], "sha256": plant["sha256"],
                        "restart_method": plant["restart_method"]}}
-    return CaseData(name, record, result.metrics["rms"].copy(), result.signals["u"][-1].copy(), sidecar)
+    outputs = result.scenario.plant.outputs if result.scenario.plant.mimo else ()
+    if outputs:
+        record["channels"] = {"inputs": list(result.scenario.plant.inputs), "outputs": list(outputs)}
+    per_output = np.column_stack([result.metrics[output_rms_column(i)] for i in range(len(outputs))]) if outputs \
+        else np.zeros((result.metrics["rms"].size, 0))
+    return CaseData(name, record, result.metrics["rms"].copy(), result.signals["u"][-1].copy(), sidecar, per_output)
 
 
 def run_case(case: Case) -> CaseData:

@@ -7,11 +7,14 @@ direction of the change where one exists, so that improvements can be told from 
     The RMS curve over trials inside a tube around the baseline in log space:
     ``|ln max(r_k, f) - ln max(b_k, f)| <= ln(1 + rms_rtol)`` with the floor
     ``f = max(rms_atol, rms_floor * b_0)``.  Round-off far below the floor never fails; a convergence
-    shifted by a trial does.  Curves of different lengths (one campaign diverged) fail.
+    shifted by a trial does.  Curves of different lengths (one campaign diverged) fail.  A plant with several
+    outputs has one more tube per output, ``rms tube <output>``, each around its own baseline curve.
 ``learned input``
-    ``max_t |u_K(t) - u_K^b(t)| <= u_rtol * (max u_K^b - min u_K^b)``, the input of the last trial.
+    ``max_t |u_K(t) - u_K^b(t)| <= u_rtol * (max u_K^b - min u_K^b)``, the input of the last trial; with several
+    inputs, each input within ``u_rtol`` of its own range.
 ``gains``
-    ``gamma`` and ``l`` within ``gains_rtol`` (relative to the larger magnitude); None only equals None.
+    ``gamma`` and ``l`` within ``gains_rtol`` (relative to the larger magnitude; a gain matrix: the largest
+    element difference relative to the larger largest element); None only equals None.
 ``trials to 10 %`` / ``trials to 1 %``
     Within ``trials_tol`` trials; "never reached" only equals "never reached".
 ``certificate``
@@ -138,8 +141,9 @@ def _g(x: float | None) -> str:
     return "none" if x is None else f"{x:.4g}"
 
 
-def compare_rms(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> Comparison:
-    """The RMS curve in the log-space tube around the baseline's (see the module docstring)."""
+def compare_rms(current: np.ndarray, baseline: np.ndarray, tol: Tolerances, name: str = "rms tube") -> Comparison:
+    """The RMS curve in the log-space tube around the baseline's (see the module docstring); ``name`` names the
+    comparison (``rms tube <output>`` for one output of several)."""
     cur, base = np.asarray(current, dtype=float), np.asarray(baseline, dtype=float)
     floor = max(tol.rms_atol, tol.rms_floor * abs(float(base[0])) if base.size else 0.0, 1e-300)
     n = min(cur.size, base.size)
@@ -150,18 +154,18 @@ def compare_rms(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> C
     bad = ~(np.abs(dev) <= limit)  # nan (one side nan) counts as outside
     if cur.size != base.size:
         direction = "worse" if cur.size < base.size else "better"  # a campaign stops early when it diverges
-        return Comparison("rms tube", "baseline", False,
+        return Comparison(name, "baseline", False,
                           f"{cur.size} trials run, baseline {base.size} (a campaign stops when it diverges)",
                           direction)
     if not bad.any():
         worst = int(np.argmax(np.abs(dev))) if n else 0
-        return Comparison("rms tube", "baseline", True,
+        return Comparison(name, "baseline", True,
                           f"inside the tube: worst factor {math.exp(abs(dev[worst])) if n else 1.0:.6g} at trial "
                           f"{worst} (allowed {1 + tol.rms_rtol:g}, floor {floor:.3g})")
     k = int(np.flatnonzero(bad)[np.argmax(np.abs(np.nan_to_num(dev[bad], nan=np.inf)))])
     outside = dev[bad]
     direction = "better" if np.all(outside < 0) else "worse" if np.all(outside > 0) else None
-    return Comparison("rms tube", "baseline", False,
+    return Comparison(name, "baseline", False,
                       f"{int(bad.sum())} of {n} trials outside the tube (first at trial "
                       f"{int(np.flatnonzero(bad)[0])}); "
                       f"worst at trial {k}: RMS {_g(float(cur[k]))} vs baseline {_g(float(base[k]))} "
@@ -169,20 +173,25 @@ def compare_rms(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> C
                       f"{1 + tol.rms_rtol:g})", direction)
 
 
-def compare_input(current: np.ndarray, baseline: np.ndarray, tol: Tolerances) -> Comparison:
-    """The learned input (last trial) within ``u_rtol`` of the baseline input's range."""
+def compare_input(current: np.ndarray, baseline: np.ndarray, tol: Tolerances,
+                  inputs: tuple[str, ...] = ()) -> Comparison:
+    """The learned input (last trial) within ``u_rtol`` of the baseline input's range; with several inputs
+    (``(N, m)`` arrays, ``inputs`` their names) each input within ``u_rtol`` of its own range."""
     cur, base = np.asarray(current, dtype=float), np.asarray(baseline, dtype=float)
     if cur.shape != base.shape:
-        return Comparison("learned input", "baseline", False, f"{cur.size} samples, baseline {base.size}")
-    span = float(np.ptp(base)) if base.size else 0.0
-    limit = tol.u_rtol * max(span, 1e-300)
-    diff = np.abs(cur - base)
-    worst = float(np.max(diff)) if diff.size else 0.0
-    ok = bool(worst <= limit) and bool(np.all(np.isfinite(cur) == np.isfinite(base)))
-    t = int(np.argmax(diff)) if diff.size else 0
+        what = "samples" if base.ndim == 1 else "samples x inputs"
+        return Comparison("learned input", "baseline", False,
+                          f"{' x '.join(map(str, cur.shape))} {what}, baseline {' x '.join(map(str, base.shape))}")
+    cur2, base2 = (cur, base) if cur.ndim == 2 else (cur[:, None], base[:, None])
+    spans = np.ptp(base2, axis=0) if base2.size else np.zeros(base2.shape[1])
+    scaled = np.abs(cur2 - base2) / np.maximum(spans, 1e-300)  # the difference in each input's range
+    t, j = np.unravel_index(int(np.argmax(scaled)), scaled.shape) if scaled.size else (0, 0)
+    worst, span = (float(np.abs(cur2 - base2)[t, j]), float(spans[j])) if scaled.size else (0.0, 0.0)
+    ok = bool(np.all(scaled <= tol.u_rtol)) and bool(np.all(np.isfinite(cur) == np.isfinite(base)))
+    which = f" of {inputs[j] if j < len(inputs) else f'input {j + 1}'}" if cur.ndim == 2 else ""
     return Comparison("learned input", "baseline", ok,
-                      f"max |u - u_baseline| = {worst:.4g} at sample {t + 1} ({worst / max(span, 1e-300):.3g} of the "
-                      f"baseline's range {span:.4g}; allowed {tol.u_rtol:g})")
+                      f"max |u - u_baseline|{which} = {worst:.4g} at sample {t + 1} ({worst / max(span, 1e-300):.3g} "
+                      f"of the baseline's range {span:.4g}; allowed {tol.u_rtol:g})")
 
 
 def compare_gains(current: dict, baseline: dict, tol: Tolerances) -> Comparison:
@@ -194,11 +203,17 @@ def compare_gains(current: dict, baseline: dict, tol: Tolerances) -> Comparison:
             if (c is None) != (b is None):
                 problems.append(f"{key} {_g(c)} vs baseline {_g(b)}")
             continue
-        scale = max(abs(c), abs(b))
-        rel = 0.0 if scale == 0.0 else abs(c - b) / scale
+        ca, ba = np.asarray(c, dtype=float), np.asarray(b, dtype=float)
+        if ca.shape != ba.shape:
+            problems.append(f"{key} of shape {ca.shape} vs baseline {ba.shape}")
+            continue
+        scale = max(float(np.max(np.abs(ca), initial=0.0)), float(np.max(np.abs(ba), initial=0.0)))
+        rel = 0.0 if scale == 0.0 else float(np.max(np.abs(ca - ba))) / scale
         worst = max(worst, rel)
         if not rel <= tol.gains_rtol:
-            problems.append(f"{key} {c:.6g} vs baseline {b:.6g} (relative {rel:.3g})")
+            text = (f"{c:.6g} vs baseline {b:.6g}" if ca.ndim == 0 else
+                    f"matrix, largest element difference {float(np.max(np.abs(ca - ba))):.6g}")
+            problems.append(f"{key} {text} (relative {rel:.3g})")
     if problems:
         return Comparison("gains", "baseline", False, "; ".join(problems) + f" (allowed {tol.gains_rtol:g})")
     return Comparison("gains", "baseline", True, f"worst relative difference {worst:.3g} (allowed {tol.gains_rtol:g})")
@@ -305,9 +320,21 @@ def compare_scenario(current: dict, baseline: dict) -> Comparison:
 def compare_case(current: CaseData, baseline: CaseData, tol: Tolerances) -> list[Comparison]:
     """Every baseline comparison of a case."""
     cs, bs = current.record["summary"], baseline.record["summary"]
+    channels = current.record.get("channels") or {}
+    outputs = list(channels.get("outputs", []))
+    per_output = []
+    if current.channel_rms.shape[1:] != baseline.channel_rms.shape[1:]:
+        per_output = [Comparison("channels", "baseline", False, f"{current.channel_rms.shape[1]} outputs, baseline "
+                                 f"{baseline.channel_rms.shape[1]}")]
+    else:
+        for i in range(current.channel_rms.shape[1]):
+            label = outputs[i] if i < len(outputs) else f"output {i + 1}"
+            per_output.append(compare_rms(current.channel_rms[:, i], baseline.channel_rms[:, i], tol,
+                                          f"rms tube {label}"))
     return [
         compare_rms(current.rms, baseline.rms, tol),
-        compare_input(current.u, baseline.u, tol),
+        *per_output,
+        compare_input(current.u, baseline.u, tol, tuple(channels.get("inputs", []))),
         compare_gains(current.record["gains"], baseline.record["gains"], tol),
         compare_trials(cs, bs, tol, "trials_to_10pct", "10 %"),
         compare_trials(cs, bs, tol, "trials_to_1pct", "1 %"),
@@ -332,9 +359,8 @@ def judge(current: CaseData, baseline: CaseData | None, tol: Tolerances, expect:
     failed = [c for c in comparisons if not c.passed]
     if not failed:
         return Verdict("pass", comparisons)
-    directions = {c.direction for c in failed if c.name in ("rms tube", "trials to 10 %", "trials to 1 %",
-                                                            "certificate")}
-    untracked = {c.name for c in failed} - {"rms tube", "trials to 10 %", "trials to 1 %", "certificate",
-                                            "learned input", "gains"}
+    tracked = ("trials to 10 %", "trials to 1 %", "certificate")
+    directions = {c.direction for c in failed if c.name in tracked or c.name.startswith("rms tube")}
+    untracked = {c.name for c in failed if not c.name.startswith("rms tube")} - {*tracked, "learned input", "gains"}
     improved = not expectation_failed and not untracked and directions == {"better"}
     return Verdict("fail", comparisons, improved)
