@@ -192,7 +192,7 @@ def _initial_channels(plant, desc, fmu, out, kind, inputs, outputs, disturbance,
 def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
     """Several channels: ``r_weight`` from the identified H, and the trials for norm-optimal ILC on it to reach
     TARGET x the initial RMS (the law itself iterated on the lifted model)."""
-    from scipy.sparse.linalg import LinearOperator, svds
+    from scipy.sparse.linalg import svds
 
     from smcilc.cosim.campaign import identify_plant, reference
     from smcilc.cosim.ilc.mimo_laws import NormOptimalMimoIlc
@@ -210,8 +210,7 @@ def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
     if min(rows, columns) <= 400:
         norm = float(np.linalg.norm(np.asarray(H.toarray()), 2))
     else:
-        op = LinearOperator((rows, columns), matvec=lambda v: H @ v, rmatvec=lambda v: H.T @ v, dtype=float)
-        norm = float(svds(op, k=1, return_singular_vectors=False)[0])
+        norm = float(svds(H.aslinearoperator(), k=1, return_singular_vectors=False)[0])
     r_weight = MIMO_R_FRACTION * norm ** 2
     law = NormOptimalMimoIlc(H, 1.0, r_weight)
     rms0 = float(np.sqrt(np.mean(e ** 2)))

@@ -253,7 +253,8 @@ def test_bundled_suites_load():
     nightly = suites["nightly"]
     pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
     assert pairs == {(name, v) for name in bundled_scenarios() for v in (2, 3)}
-    assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong")) for c in nightly.cases)
+    assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong") and not c.scenario.plant.mimo)
+               for c in nightly.cases)
 
 
 @pytest.mark.nightly  # four fresh smcilc processes and two clusters: long for the default suite
