@@ -325,3 +325,19 @@ def test_a_coupled_h_pair_is_refused_as_the_same_element(coupled3):
         FmuPlant(path, input=["u[1]", "u[2]"], output=["y[1]", "y[1]"], disturbance=None)
     with pytest.raises(VariableError, match=r"key 'plant.disturbance'"):
         FmuPlant(path, input=["u[1]"], output=["y[1]", "y[2]"], disturbance="u[1]")
+
+
+def test_a_regression_case_records_each_output_and_input(tmp_path):
+    from smcilc.cosim.regress.baseline import read_case, write_case
+    from smcilc.cosim.regress.case import run_scenario
+    from smcilc.cosim.regress.compare import Expectations, Tolerances, judge
+
+    scenario = load_scenario(SCENARIOS["two_axis_p"]).replace(trials=4, horizon=30)
+    data = run_scenario("c", scenario, False, {"source": "two_axis_p", "hash": "h", "resolved": {}}, in_process=True)
+    assert data.ok and data.record["channels"] == {"inputs": ["u1", "u2"], "outputs": ["v1", "v2"]}
+    result = run_campaign(scenario, keep_signals=True, in_process=True)
+    e = result.signals["e"]
+    np.testing.assert_allclose(data.channel_rms, np.sqrt(np.mean(e ** 2, axis=1)), rtol=1e-14)
+    assert np.array_equal(data.u, result.signals["u"][-1]) and data.u.shape == (30, 2)
+    back = read_case(write_case(tmp_path / "c", data))
+    assert judge(back, data, Tolerances(), Expectations()).verdict == "pass"

@@ -186,3 +186,55 @@ def test_malformed_case_folder_names_the_file(tmp_path, file, text, needle):
     with pytest.raises(BaselineError, match=needle) as exc:
         read_case(tmp_path / "c")
     assert file in str(exc.value)
+
+
+def mimo_data(per_output, u, gamma) -> CaseData:
+    """A case of a plant with two inputs and two outputs: RMS per output (K, 2), u (N, 2), a gain matrix."""
+    per_output = np.asarray(per_output, dtype=float)
+    case = data(rms=np.sqrt(np.mean(per_output ** 2, axis=1)), gains={"gamma": gamma, "l": None})
+    case.record["channels"] = {"inputs": ["u1", "u2"], "outputs": ["y1", "y2"]}
+    return dataclasses.replace(case, u=np.asarray(u, dtype=float), channel_rms=per_output)
+
+
+def test_mimo_case_compares_each_output_and_each_input(tmp_path):
+    per_output = np.column_stack([CURVE, 0.3 * 0.7 ** np.arange(60)])
+    u = np.column_stack([np.sin(np.linspace(0, 3, 20)), 0.01 * np.cos(np.linspace(0, 3, 20))])
+    base = mimo_data(per_output, u, [[1.0, 0.2], [0.1, 2.0]])
+    write_case(tmp_path / "c", base)
+    assert (tmp_path / "c" / "rms.csv").read_text().splitlines()[0] == "iteration,rms,rms_1,rms_2"
+    assert (tmp_path / "c" / "input.csv").read_text().splitlines()[0] == "sample,u_1,u_2"
+    back = read_case(tmp_path / "c")
+    assert np.array_equal(back.channel_rms, per_output) and np.array_equal(back.u, u)
+    assert np.array_equal(back.rms, base.rms)
+    assert judge(back, base, TOL, Expectations()).verdict == "pass"
+    # output 2 converges a trial later: its own tube fails and names it, though the total barely moves
+    late = per_output.copy()
+    late[:, 1] = np.r_[late[0, 1], late[:-1, 1]]
+    verdict = judge(mimo_data(late, u, [[1.0, 0.2], [0.1, 2.0]]), base, TOL, Expectations())
+    failed = {c.name for c in verdict.comparisons if not c.passed}
+    assert verdict.verdict == "fail" and "rms tube y2" in failed and "rms tube y1" not in failed
+    # the second input is 1/100 of the first: 2 % of its own range fails, though it is 0.02 % of the first's
+    moved = u.copy()
+    moved[:, 1] += 0.02 * np.ptp(u[:, 1])
+    result = compare_input(moved, u, TOL, ("u1", "u2"))
+    assert not result.passed and "of u2" in result.detail
+    assert compare_input(u + 1e-6 * np.ptp(u[:, 1]), u, TOL, ("u1", "u2")).passed
+    # a gain matrix: the largest element difference relative to the largest element
+    assert compare_gains({"gamma": [[1.0, 0.2], [0.1, 2.0 * (1 + 5e-4)]], "l": None}, base.record["gains"], TOL).passed
+    wrong = compare_gains({"gamma": [[1.0, 0.2], [0.1, 2.01]], "l": None}, base.record["gains"], TOL)
+    assert not wrong.passed and "matrix" in wrong.detail
+    assert not compare_gains({"gamma": [[1.0, 0.2]], "l": None}, base.record["gains"], TOL).passed
+    assert not compare_gains({"gamma": 1.0, "l": None}, base.record["gains"], TOL).passed
+
+
+@pytest.mark.parametrize(("file", "text", "needle"), [
+    ("rms.csv", "iteration,rms,rms_2\n0,1.0,1.0\n", "expected the header iteration,rms"),
+    ("input.csv", "sample,u_1\n0,1\n", "expected the header sample,u"),
+    ("input.csv", "sample,u,u_2\n0,1,2\n", "expected the header sample,u"),
+])
+def test_malformed_mimo_case_folder_names_the_file(tmp_path, file, text, needle):
+    write_case(tmp_path / "c", data())
+    (tmp_path / "c" / file).write_text(text)
+    with pytest.raises(BaselineError, match=needle) as exc:
+        read_case(tmp_path / "c")
+    assert file in str(exc.value) and "\n" not in str(exc.value)
