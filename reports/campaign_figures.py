@@ -10,6 +10,8 @@ function                 content                                       paper fig
 :func:`rms_figure`       RMS(e_k) vs iteration, phase switches marked  1, 4, 6, 7, 10
 :func:`output_figure`    y_k(t) vs reference y_d, one panel per k      2, 5, 8, 9
 :func:`observer_figure`  observer RMS estimation error vs k            3
+:func:`channel_figure`   several channels: RMS per output vs k, the    --
+                         learned input of each input (last trial)
 =======================  ============================================  ==================
 
 Colours follow the paper: the proposed SMC-ILC red, the Armstrong-type law blue and
@@ -35,6 +37,7 @@ from smcilc.reports.results import CampaignData
 __all__ = [
     "LAW_COLORS",
     "campaign_colors",
+    "channel_figure",
     "observer_figure",
     "output_figure",
     "rms_figure",
@@ -299,6 +302,52 @@ def observer_figure(
     ax.set_xlim(0, max(last, 1))
     _style_axes(ax, title, "Iteration k", "RMS($\\theta_k - \\hat{\\theta}_k$)", log_y)
     ax.legend(loc="best", fontsize="small", framealpha=0.9)
+    return fig
+
+
+def channel_figure(campaign: CampaignData, title: str, log_y: bool = True) -> Figure:
+    """A campaign on a plant with several channels: the RMS of each output against iteration, and the learned
+    input of each input (the last trial) against time.
+
+    Parameters
+    ----------
+    campaign : CampaignData
+        Any campaign (a SISO one gives one line in each panel).
+    title : str
+        Figure title.
+    log_y : bool, optional
+        Logarithmic RMS axis (default).
+
+    Returns
+    -------
+    Figure
+        Two axes: left one line per output (labelled with its name) and the RMS over every output (dashed, when
+        there are several); right one line per input, ``u_K(t)`` at the input instants ``t - d h``.
+    """
+    fig = _new_figure((2 * PANEL_SIZE[0] + 1.0, PANEL_SIZE[1] + 0.6))
+    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    per_output = campaign.channel_rms
+    for i, name in enumerate(campaign.outputs[: per_output.shape[1]]):
+        left.plot(campaign.iterations, per_output[:, i], color=OTHER_COLORS[i % len(OTHER_COLORS)],
+                  linewidth=LINE_WIDTH, label=name)
+    if per_output.shape[1] > 1:
+        left.plot(campaign.iterations, campaign.rms, color="black", linestyle="--", linewidth=1.0,
+                  label="all outputs")
+    if log_y:
+        left.set_yscale("log", nonpositive="mask")
+    _style_axes(left, "RMS per output", "Iteration k", "RMS(e$_k$)", log_y)
+    left.legend(loc="best", fontsize="small", framealpha=0.9)
+    u = campaign.signals["u"][-1]
+    u = u if u.ndim == 2 else u[:, None]
+    t = campaign.signals["t"]
+    h = float(t[1] - t[0]) if t.size > 1 else 1.0
+    degree = int(campaign.manifest.get("identification", {}).get("relative_degree", 1))
+    for j, name in enumerate(campaign.inputs[: u.shape[1]]):
+        right.step(t - degree * h, u[:, j], where="post", color=OTHER_COLORS[j % len(OTHER_COLORS)],
+                   linewidth=LINE_WIDTH, label=name)
+    _style_axes(right, f"Learned inputs (trial {campaign.n_trials - 1})", "t", "u$_K$(t)", False)
+    right.legend(loc="best", fontsize="small", framealpha=0.9)
+    fig.suptitle(title)
     return fig
 
 

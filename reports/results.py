@@ -9,6 +9,9 @@ A campaign directory, as written by ``smcilc run SCENARIO --out DIR``, holds thr
 ``signals.npz``
     Arrays ``u``, ``y``, ``e``, ``theta_hat``, ``theta`` of shape ``(K, N)`` and ``y_d``,
     ``t`` of shape ``(N,)`` (``t`` are the sample times of ``y(1..N)``).
+    A plant with several channels (m inputs, p outputs) adds the columns ``rms_1 .. rms_p`` to ``metrics.csv``
+    and a channel axis to the arrays: ``u`` (K, N, m); ``y``, ``e``, ``theta_hat``, ``theta`` (K, N, p);
+    ``y_d`` (N, p); ``gains.gamma`` is then a gain matrix (a list of rows) or null.
 ``manifest.json``
     A JSON object with at least ``scenario.name``, ``law.law``, ``gains.gamma``,
     ``gains.l``, ``summary`` (``initial_rms``, ``final_rms``, ``trials_to_10pct``,
@@ -156,8 +159,28 @@ class CampaignData:
 
     @property
     def rms(self) -> np.ndarray:
-        """RMS tracking error per trial, shape (K,)."""
+        """RMS tracking error per trial, shape (K,) (over every output)."""
         return self.metrics["rms"]
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The plant's outputs (``manifest["plant"]["output"]``; one for a SISO campaign)."""
+        names = self.manifest.get("plant", {}).get("output", "y")
+        return (names,) if isinstance(names, str) else tuple(names)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The plant's control inputs (``manifest["plant"]["input"]``)."""
+        names = self.manifest.get("plant", {}).get("input", "u")
+        return (names,) if isinstance(names, str) else tuple(names)
+
+    @property
+    def channel_rms(self) -> np.ndarray:
+        """RMS per trial of each output, shape (K, p): the ``rms_1 .. rms_p`` columns of a campaign with several
+        channels, the ``rms`` column (K, 1) otherwise."""
+        if self.signals["y_d"].ndim == 1:
+            return self.rms[:, None]
+        return np.column_stack([self.metrics[f"rms_{i + 1}"] for i in range(self.signals["y_d"].shape[1])])
 
     @property
     def has_observer(self) -> bool:
@@ -244,6 +267,12 @@ def load_campaign(directory: str | Path, label: str | None = None) -> CampaignDa
     manifest = _read_manifest(root / MANIFEST_FILE)
     metrics = _read_metrics(root / METRICS_FILE)
     signals = _read_signals(root / SIGNALS_FILE, n_trials=metrics["iteration"].shape[0])
+    if signals["y_d"].ndim == 2:  # several outputs: one RMS column each
+        missing = [f"rms_{i + 1}" for i in range(signals["y_d"].shape[1]) if f"rms_{i + 1}" not in metrics]
+        if missing or any(metrics[f"rms_{i + 1}"].dtype.kind != "f" for i in range(signals["y_d"].shape[1])):
+            raise ResultError(root / METRICS_FILE, f"needs a numeric column per output (rms_1 .. "
+                                                   f"rms_{signals['y_d'].shape[1]}: y_d has {signals['y_d'].shape[1]})"
+                                                   f"{'; missing ' + ', '.join(missing) if missing else ''}")
     _check_files(root, manifest)
     for array in (*metrics.values(), *signals.values()):
         array.setflags(write=False)
@@ -333,15 +362,24 @@ def _read_signals(path: Path, n_trials: int) -> dict[str, np.ndarray]:
     if t.ndim != 1 or t.shape[0] < 1:
         raise ResultError(path, f"array 't' must have shape (N,) with N >= 1, got {t.shape}")
     n = t.shape[0]
-    if signals["y_d"].shape != (n,):
-        raise ResultError(path, f"array 'y_d' must have shape ({n},) like 't', got {signals['y_d'].shape}")
+    y_d = signals["y_d"]
+    if y_d.shape[:1] != (n,) or y_d.ndim not in (1, 2) or (y_d.ndim == 2 and y_d.shape[1] < 1):
+        raise ResultError(path, f"array 'y_d' must have shape ({n},) like 't', or ({n}, p) with p outputs, got "
+                                f"{y_d.shape}")
+    channels = y_d.ndim == 2  # a plant with several channels: every series has a channel axis
+    u = signals["u"]
+    inputs = u.shape[2] if channels and u.ndim == 3 and u.shape[2] >= 1 else 0
     for name in SIGNAL_SERIES:
         shape = signals[name].shape
-        if shape != (n_trials, n):
+        width = (inputs if name == "u" else y_d.shape[1]) if channels else None
+        expected = (n_trials, n) if not channels else (n_trials, n, width or "m")
+        if shape != expected:
+            what = "(K, N)" if not channels else "(K, N, m)" if name == "u" else "(K, N, p)"
             raise ResultError(
                 path,
-                f"array '{name}' must have shape (K, N) = ({n_trials}, {n}) "
-                f"(K trials from {METRICS_FILE}, N samples from 't'), got {shape}",
+                f"array '{name}' must have shape {what} = ({', '.join(map(str, expected))}) "
+                f"(K trials from {METRICS_FILE}, N samples from 't'{', p outputs from y_d' if channels else ''}), "
+                f"got {shape}",
             )
     if not np.all(np.isfinite(t)):
         raise ResultError(path, "array 't' contains nan or inf")
@@ -390,8 +428,11 @@ def _read_manifest(path: Path) -> dict[str, Any]:
     gains = _require_object(path, manifest, "gains")
     for key in ("gamma", "l"):
         value = _require(path, gains, key, "gains.")
-        if value is not None and not _is_number(value):
-            raise ResultError(path, f"key 'gains.{key}' must be a number or null, got {value!r}")
+        matrix = (key == "gamma" and isinstance(value, list) and value
+                  and all(isinstance(row, list) and row and all(_is_number(x) for x in row) for row in value))
+        if value is not None and not _is_number(value) and not matrix:
+            raise ResultError(path, f"key 'gains.{key}' must be a number{', a gain matrix' if key == 'gamma' else ''} "
+                                    f"or null, got {value!r}")
 
     summary = _require_object(path, manifest, "summary")
     for key in ("initial_rms", "final_rms"):

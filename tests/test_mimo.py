@@ -217,6 +217,23 @@ def test_result_files_have_a_column_per_output_and_a_channel_axis(tmp_path, coup
     assert gamma.shape == (2, 2)  # beta pinv(G_1): G_1 Gamma = beta I
     np.testing.assert_allclose(mats["C"] @ mats["B"] @ gamma, manifest["gains"]["design"]["beta"] * np.eye(2),
                                atol=1e-9)
+    from smcilc.reports.campaign_figures import channel_figure
+    from smcilc.reports.results import ResultError, load_campaign
+
+    campaign = load_campaign(out)
+    assert campaign.outputs == ("y[1]", "y[2]") and campaign.inputs == ("u[1]", "u[2]")
+    np.testing.assert_array_equal(campaign.channel_rms[:, 1], [float(r["rms_2"]) for r in rows])
+    left, right = channel_figure(campaign, "c3").axes
+    assert [line.get_label() for line in left.lines] == ["y[1]", "y[2]", "all outputs"]
+    np.testing.assert_array_equal(right.lines[1].get_ydata(), u[-1, :, 1])
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for name in ("signals.npz", "manifest.json"):
+        (broken / name).write_bytes((out / name).read_bytes())
+    (broken / "metrics.csv").write_text("\n".join(",".join(r.split(",")[:-1]) for r in
+                                                  (out / "metrics.csv").read_text().splitlines()) + "\n")
+    with pytest.raises(ResultError, match=r"metrics.csv.*rms_1 .. rms_2.*missing rms_2"):
+        load_campaign(broken)
     assert main(["export", str(out), "--format", "csv", "--out", str(tmp_path / "u.csv")]) == 0
     exported = list(csv.reader((tmp_path / "u.csv").open()))
     assert exported[0] == ["time", "u[1]", "u[2]"]
