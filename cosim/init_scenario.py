@@ -6,18 +6,19 @@ default experiment, then runs two short probe trials on the FMU -- ``u = 0`` and
 starting identification amplitude (the input's declared nominal, else its start, else 1:
 :meth:`smcilc.cosim.ilc.amplitude.InputRange.initial`) -- so that the reference has a size the plant
 reaches: a smooth rise ``y0 + A (1 - cos(pi (t - t0) / T)) / 2`` over the horizon T from the free response's first value
-y0, with A half the step response's change over the horizon.  The law is P-type ILC with
-``gamma = "auto"``; the number of trials is predicted: H is identified from the FMU exactly as
-``smcilc run`` does, the gain designed by the same rule, and the lifted error recursion
-e_{k+1} = e_k - gamma H e_k iterated until the RMS falls to :data:`TARGET` of its initial value
-(plus a margin; at most :data:`MAX_TRIALS`).  Everything the user should look at is commented in
-the file.
+y0, with A half the step response's change over the horizon.  The law is ``kind = "auto"``: the simplest
+law whose trial map is monotone and that learns on the identified model (P-type, else Q-filtered, else
+norm-optimal: :mod:`smcilc.cosim.ilc.law_choice`); the number of trials is predicted: H is identified from
+the FMU exactly as ``smcilc run`` does, the law chosen and designed by the same rule, and run on the lifted
+model ``e_k = e_0 - H u_k`` until the RMS falls to :data:`TARGET` of its initial value (or 1.5 times the
+floor a Q filter leaves, when higher), plus a margin; at most :data:`MAX_TRIALS`.  Everything the user should
+look at is commented in the file.
 
 With several inputs or outputs (``--input u1 --input u2 --output y1 --output y2``) the scenario lists them in
 ``plant.input`` / ``plant.output``, gives one reference per output (the same smooth rise, sized by that output's
 response to a step of every input at once), and uses norm-optimal ILC on the whole block-lifted H (the
 coupling between the channels is learnt, not left as a disturbance) with ``r_weight`` =
-:data:`MIMO_R_FRACTION` x ||H||_2^2 (q = 1); the trials are predicted by iterating that law on the identified H.
+:data:`MIMO_R_FRACTION` x ||H||_2^2 (q = 1); the trials are predicted by running that law on the identified H.
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def initial_scenario(fmu: str | Path, input: str | Sequence[str], output: str | 
                      horizon, span, change, reference, notes, "{trials}")
         trials, why = _predict_trials(text, out, plant)
     notes.append(why)
-    text = text.replace("{trials}", str(trials), 1)
+    text = text.replace("{trials}", str(trials), 1).replace("{why}", f"# NOTE: {why}", 1)
     return InitialScenario(text=text, kind=kind, step_size=float(step), horizon=horizon, reference=reference,
                            notes=tuple(notes))
 
@@ -195,6 +196,7 @@ def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
     from scipy.sparse.linalg import svds
 
     from smcilc.cosim.campaign import identify_plant, reference
+    from smcilc.cosim.ilc.filter_design import predict
     from smcilc.cosim.ilc.mimo_laws import NormOptimalMimoIlc
 
     draft = text.replace("{notes}", "#", 1).replace("{trials}", "1", 1).replace("{r_weight}", "1", 1)
@@ -212,22 +214,16 @@ def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
     else:
         norm = float(svds(H.aslinearoperator(), k=1, return_singular_vectors=False)[0])
     r_weight = MIMO_R_FRACTION * norm ** 2
-    law = NormOptimalMimoIlc(H, 1.0, r_weight)
-    rms0 = float(np.sqrt(np.mean(e ** 2)))
+    pred = predict(NormOptimalMimoIlc(H, 1.0, r_weight), H, e, MAX_TRIALS, TARGET)
     lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
-    for k in range(MAX_TRIALS):
-        rms = float(np.sqrt(np.mean(e ** 2)))
-        if rms <= TARGET * rms0:
-            trials = min(MAX_TRIALS, int(math.ceil(1.2 * k)) + 5)
-            return trials, r_weight, (f"trials = {trials}: norm-optimal ILC with r_weight = {r_weight:.4g} "
-                                      f"({MIMO_R_FRACTION:g} x ||H||_2^2) reaches {TARGET:g} of the initial RMS on "
-                                      f"the lifted model after {k} trials, plus a margin{lin}")
-        if not math.isfinite(rms) or rms > 1e6 * rms0:
-            break
-        e = e - H @ law.update(e).du
-    return MAX_TRIALS, r_weight, (f"trials = {MAX_TRIALS}: norm-optimal ILC with r_weight = {r_weight:.4g} does not "
-                                  f"reach {TARGET:g} of the initial RMS on the lifted model within {MAX_TRIALS} "
-                                  f"trials; lower r_weight{lin}")
+    law = f"norm-optimal ILC with r_weight = {r_weight:.4g} ({MIMO_R_FRACTION:g} x ||H||_2^2)"
+    if pred.trials is not None:
+        trials = min(MAX_TRIALS, int(math.ceil(1.2 * pred.trials)) + 5)
+        return trials, r_weight, (f"trials = {trials}: on the lifted model {law} reaches {TARGET:g} of the initial "
+                                  f"RMS after {pred.trials} trials, plus a margin{lin}")
+    return MAX_TRIALS, r_weight, (f"trials = {MAX_TRIALS}: on the lifted model {law} does not reach {TARGET:g} of the "
+                                  f"initial RMS within {MAX_TRIALS} trials (RMS ratio {pred.final_relative:.3g}); "
+                                  f"lower r_weight{lin}")
 
 
 def _scenario_of(text: str, out: Path):
@@ -244,35 +240,31 @@ def _scenario_of(text: str, out: Path):
 
 
 def _predict_trials(text: str, out: Path, plant) -> tuple[int, str]:
-    """Trials for the lifted P-ILC recursion to reach TARGET x the initial RMS, on the identified H."""
+    """Trials for the law ``auto`` chooses to reach TARGET x the initial RMS on the identified lifted model."""
     from smcilc.cosim.campaign import identify_plant, reference
-    from smcilc.cosim.law_design import design
+    from smcilc.cosim.ilc.filter_design import predict
+    from smcilc.cosim.law_design import build_law, design
 
-    scenario, path = _scenario_of(text.replace("{trials}", "1", 1), out)
+    scenario, path = _scenario_of(text.replace("{trials}", "1", 1).replace("{why}", "#", 1), out)
     try:
         ident = identify_plant(scenario, plant)
     except InputError as exc:  # name the scenario being written, not its temporary copy
         raise InputError(str(exc).replace(path, str(out))) from None
     y_d, _ = reference(scenario, plant, ident.relative_degree)
     e = y_d - ident.free_response
-    try:
-        gamma = design(scenario, ident.H, e, None)["gamma"]
-    except InputError as exc:  # the designed gain is unsafe on this plant: say so, the user edits [law]
-        return MAX_TRIALS, f"trials = {MAX_TRIALS}: {str(exc).replace(path + ': ', '')}"
-    rms0 = float(np.sqrt(np.mean(e**2)))
-    for k in range(MAX_TRIALS):
-        rms = float(np.sqrt(np.mean(e**2)))
-        if rms <= TARGET * rms0:
-            trials = min(MAX_TRIALS, int(math.ceil(1.2 * k)) + 5)
-            lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
-            return trials, (f"trials = {trials}: the lifted model with the designed gamma = {gamma:.4g} reaches "
-                            f"{TARGET:g} of the initial RMS after {k} trials, plus a margin{lin}")
-        if not math.isfinite(rms) or rms > 1e6 * rms0:
-            break
-        e = e - gamma * (ident.H @ e)
-    return MAX_TRIALS, (f"trials = {MAX_TRIALS}: the lifted model with the designed gamma = {gamma:.4g} does not "
-                        f"reach {TARGET:g} of the initial RMS within {MAX_TRIALS} trials; consider another law "
-                        "(e.g. norm_optimal) or a larger sample time")
+    gains = design(scenario, ident.H, e, None)
+    law = build_law(scenario, ident.H, gains, None)
+    floor = (gains.get("law_design") or {}).get("floor_relative") or 0.0
+    target = max(TARGET, 1.5 * floor)
+    pred = predict(law, ident.H, e, MAX_TRIALS, target)
+    lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"
+    chosen = f"law.kind = \"auto\" chose {law.name}: {gains['auto']['reason']}"
+    if pred.trials is not None:
+        trials = min(MAX_TRIALS, int(math.ceil(1.2 * pred.trials)) + 5)
+        return trials, (f"trials = {trials}: on the lifted model the chosen law reaches {target:g} of the initial RMS "
+                        f"after {pred.trials} trials, plus a margin{lin}. {chosen}")
+    return MAX_TRIALS, (f"trials = {MAX_TRIALS}: on the lifted model the chosen law does not reach {target:g} of the "
+                        f"initial RMS within {MAX_TRIALS} trials (RMS ratio {pred.final_relative:.3g}){lin}. {chosen}")
 
 
 def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, step, amplitude, info, horizon,
@@ -282,8 +274,9 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         f"# Starting scenario for {fmu.name}, written by `smcilc init`; edit what you need (the reference first).",
         f"# FMU: {desc.model_name}, FMI {desc.fmi_version}, generated by {desc.generation_tool or '?'}",
         *[f"# NOTE: {n}" for n in notes],
+        "{why}",
         f"name = {_toml_string(out.stem)}",
-        f"description = {_toml_string('P-type ILC on ' + desc.model_name + ' (from smcilc init)')}",
+        f"description = {_toml_string('ILC on ' + desc.model_name + ' (from smcilc init)')}",
         f"trials = {trials}                    # K (predicted, see the note above)",
         f"horizon = {horizon}                     # N samples y(1..N) per trial ({_g(span)} time units)",
         "seed = 1",
@@ -313,9 +306,10 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         "kind = \"none\"                        # none | csv (one column per trial) | paper_example1 | paper_example2",
         "",
         "[law]",
-        "kind = \"p\"                           # p | armstrong | smc | norm_optimal",
-        "gamma = \"auto\"                       # a number, or auto: P-ILC's own predicted-RMS optimum (Theorem 3)",
-        "# alpha = 0.5                        # smc, armstrong; p with gamma = \"proposed\" (the SMC law's gamma*)",
+        "kind = \"auto\"                        # auto | p | qfilter | model_inverse | norm_optimal | smc | armstrong",
+        "# auto: the simplest law whose trial map is monotone and that learns on the identified model (P-type,",
+        "# else Q-filtered, else norm-optimal; the NOTE above says which and why); or give a law and its keys,",
+        "# e.g. kind = \"p\" with gamma = \"auto\" (P-ILC's own predicted-RMS optimum, Theorem 3)",
         "",
         "# [observer]                         # a disturbance observer (Theorem 3's second gain l)",
         "# gains = 0.2",

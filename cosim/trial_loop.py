@@ -175,6 +175,7 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
         checkpoint.save(boundary, ctx.wall())
 
     loop_start = time.perf_counter()
+    design_s = 0.0
     try:
         tau_next = disturbance.trial(state.k)
         for k in range(state.k, trials):
@@ -192,8 +193,10 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
             in_plant = False
             e = y_d - y
             if law is None and mimo:
+                design_start = time.perf_counter()
                 gains = mimo_design.design(scenario, H, e.reshape(-1))
                 law = mimo_design.build_law(scenario, H, gains)
+                design_s = time.perf_counter() - design_start
             elif law is None:
                 observer = None
                 theta_hat0 = None
@@ -201,8 +204,10 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
                     z0 = observer_z0(scenario, obs_gains, e)
                     theta_hat0 = obs_gains * e - z0
                     observer = DisturbanceObserver(H, obs_gains, z0)
+                design_start = time.perf_counter()
                 gains = design(scenario, H, e, theta_hat0)
-                law = build_law(scenario, H, gains["gamma"], gains["l"], observer)
+                law = build_law(scenario, H, gains, observer)
+                design_s = time.perf_counter() - design_start
             update = law.update(e.reshape(-1) if mimo else e)  # several channels: the time-major lifted error
             v = energy(e.reshape(-1) if mimo else e)
             if v_prev is not None:
@@ -246,6 +251,7 @@ def _run_trials(plant, ctx: CampaignContext) -> CampaignResult:
     ctx.info = fmu.info()  # the restart method and its fallbacks as they ended
     result = ctx.result(state, law.parameters(), diverged_at)
     result.manifest["trials_wall_s"] = loop_s  # the trial loop of this run alone (no start, identification)
+    result.manifest["design_wall_s"] = design_s  # of it, designing the law from trial 0 (0 when resumed)
     return result
 
 
@@ -267,7 +273,7 @@ def law_from_state(scenario: Scenario, H: LiftedOperator, state: CampaignState) 
         law = mimo_design.build_law(scenario, H, state.gains)
     else:
         observer = None if scenario.observer is None else DisturbanceObserver(H, _observer_gains(scenario), state.z0)
-        law = build_law(scenario, H, state.gains["gamma"], state.gains["l"], observer)
+        law = build_law(scenario, H, state.gains, observer)
     law.restore(state.law_state)
     return law
 

@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from smcilc.cosim.ilc.laws import CG_MAXITER, CG_RTOL, CHOLESKY_MAX_N, NORM_OPTIMAL_SOLVERS, IlcLaw
+from smcilc.cosim.ilc.laws import IlcLaw
 from smcilc.cosim.ilc.lifted import BlockToeplitzOperator, DenseOperator, LiftedOperator
+from smcilc.cosim.ilc.normal_equations import CG_MAXITER, CG_RTOL, CHOLESKY_MAX_N, NORMAL_SOLVERS
 
 if TYPE_CHECKING:
     from scipy.sparse.linalg import LinearOperator
@@ -88,9 +89,13 @@ class GainMatrixIlc(IlcLaw):
 
     def _gains(self) -> dict:
         m, p = self.gamma.shape
-        return {"gamma": self.gamma.tolist(), "inputs": m, "outputs": p,
-                "trial_map": {"form": "filter", "Q": {"taps": [np.eye(m).tolist()], "center": 0},
-                              "L": {"taps": [self.gamma.tolist()], "center": 0}}}
+        return {"gamma": self.gamma.tolist(), "inputs": m, "outputs": p}
+
+    def trial_map(self) -> dict:
+        """``u_{k+1} = u_k + Gamma e_k`` as a filter record whose taps are matrices (Q = I_m, L = Gamma)."""
+        m = self.gamma.shape[0]
+        return {"form": "filter", "Q": {"taps": [np.eye(m).tolist()], "center": 0},
+                "L": {"taps": [self.gamma.tolist()], "center": 0}}
 
 
 def _block_circulant_preconditioner(markov: np.ndarray, q: np.ndarray, r: np.ndarray) -> LinearOperator:
@@ -146,8 +151,8 @@ class NormOptimalMimoIlc(IlcLaw):
     def __init__(self, H: LiftedOperator, q_weight, r_weight, *, solver: str = "auto",
                  coupling: str = "full") -> None:
         super().__init__()
-        if solver not in NORM_OPTIMAL_SOLVERS:
-            raise ValueError(f"solver must be one of {NORM_OPTIMAL_SOLVERS}, got {solver!r}")
+        if solver not in NORMAL_SOLVERS:
+            raise ValueError(f"solver must be one of {NORMAL_SOLVERS}, got {solver!r}")
         self._H = H
         self.n, self.inputs, self.outputs = H.n, H.inputs, H.outputs
         self.q = weight_matrix(q_weight, self.outputs, "q_weight")
@@ -209,10 +214,14 @@ class NormOptimalMimoIlc(IlcLaw):
         out = {"q_weight": float(self.q[0, 0]) if scalar else self.q.tolist(),
                "r_weight": float(self.r[0, 0]) if scalar else self.r.tolist(),
                "n_samples": self.n, "inputs": self.inputs, "outputs": self.outputs, "coupling": self.coupling,
-               "solver": self.solver,
-               "trial_map": {"form": "norm_optimal", "q_weight": self.q.tolist(), "r_weight": self.r.tolist(),
-                             "s_weight": 0.0, "model": "diagonal" if self.coupling == "diagonal" else "identified"}}
+               "solver": self.solver}
         if self.solver == "cg":
             out["cg_rtol"] = CG_RTOL
             out["cg_max_iterations"] = max(self.cg_iterations, default=0)
         return out
+
+    def trial_map(self) -> dict:
+        """The norm-optimal record with weight matrices; ``model`` says whether the law used the identified H or
+        its block-diagonal part (independent learners)."""
+        return {"form": "norm_optimal", "q_weight": self.q.tolist(), "r_weight": self.r.tolist(), "s_weight": 0.0,
+                "model": "diagonal" if self.coupling == "diagonal" else "identified"}
