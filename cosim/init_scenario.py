@@ -193,11 +193,10 @@ def _initial_channels(plant, desc, fmu, out, kind, inputs, outputs, disturbance,
 def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
     """Several channels: ``r_weight`` from the identified H, and the trials for norm-optimal ILC on it to reach
     TARGET x the initial RMS (the law itself iterated on the lifted model)."""
-    from scipy.sparse.linalg import svds
-
     from smcilc.cosim.campaign import identify_plant, reference
     from smcilc.cosim.ilc.filter_design import predict
     from smcilc.cosim.ilc.mimo_laws import NormOptimalMimoIlc
+    from smcilc.cosim.mimo_design import operator_norm
 
     draft = text.replace("{notes}", "#", 1).replace("{trials}", "1", 1).replace("{r_weight}", "1", 1)
     scenario, path = _scenario_of(draft, out)
@@ -208,11 +207,7 @@ def _predict_channels(text: str, out: Path, plant) -> tuple[int, float, str]:
     H = ident.H
     y_d, _ = reference(scenario, plant, ident.relative_degree)
     e = (y_d - ident.free_response).reshape(-1)
-    rows, columns = H.n * H.outputs, H.n * H.inputs
-    if min(rows, columns) <= 400:
-        norm = float(np.linalg.norm(np.asarray(H.toarray()), 2))
-    else:
-        norm = float(svds(H.aslinearoperator(), k=1, return_singular_vectors=False)[0])
+    norm = operator_norm(H)
     r_weight = MIMO_R_FRACTION * norm ** 2
     pred = predict(NormOptimalMimoIlc(H, 1.0, r_weight), H, e, MAX_TRIALS, TARGET)
     lin = "" if ident.linear else " (the plant is nonlinear: H is a local linearisation, so this is a guide)"

@@ -597,13 +597,14 @@ def _qfilter_keys(r: _Reader, t: dict, horizon: int) -> dict:
             "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default="auto", auto=True)}
 
 
-MIMO_LAW_KINDS = ("p", "norm_optimal")
+MIMO_LAW_KINDS = ("p", "qfilter", "model_inverse", "norm_optimal")
 """The laws defined for plants with several inputs or outputs (the SMC-ILC and Armstrong laws are SISO)."""
 COUPLINGS = ("full", "diagonal")
 
 
-def _mimo_law(r: _Reader, t: dict, plant: PlantConfig) -> LawConfig:
-    """``[law]`` of a plant with several channels: P-type with a gain matrix, norm-optimal with weight matrices."""
+def _mimo_law(r: _Reader, t: dict, plant: PlantConfig, horizon: int) -> LawConfig:
+    """``[law]`` of a plant with several channels: P-type with a gain matrix, Q-filtered with a gain matrix and a
+    lead, model-inverse, norm-optimal with weight matrices."""
     m, p = len(plant.inputs), len(plant.outputs)
     kind = r.choice(t, "kind", LAW_KINDS, "law")
     if kind not in MIMO_LAW_KINDS:
@@ -614,6 +615,9 @@ def _mimo_law(r: _Reader, t: dict, plant: PlantConfig) -> LawConfig:
         raise r.fail("law.kind", f"{what}, and this plant has {m} input(s) and {p} output(s) (plant.input, "
                                  f"plant.output); use one of {', '.join(MIMO_LAW_KINDS)}")
     coupling = r.choice(t, "coupling", COUPLINGS, "law", "full")
+    if coupling == "diagonal" and kind in ("qfilter", "model_inverse"):
+        raise r.fail("law.coupling", f"\"diagonal\" (independent learners) is for kind = \"p\" and "
+                                     f"\"norm_optimal\"; the {kind} law learns on the whole H")
     if coupling == "diagonal" and m != p:
         raise r.fail("law.coupling", f"\"diagonal\" pairs input i with output i, so it needs as many inputs as outputs;"
                                      f" found {m} inputs and {p} outputs")
@@ -621,17 +625,32 @@ def _mimo_law(r: _Reader, t: dict, plant: PlantConfig) -> LawConfig:
     allow_unsafe = t.get("allow_unsafe_gains", False)
     if not isinstance(allow_unsafe, bool):
         raise r.fail("law.allow_unsafe_gains", f"expected true or false, found {allow_unsafe!r}")
+    extra: dict = {}
     if kind == "p":
         gamma = _gain_matrix(r, t, m, p, coupling)
-    else:
+    elif kind == "norm_optimal":
         q = _weight(r, t, "q_weight", p, "output", 1.0)
         rr = _weight(r, t, "r_weight", m, "input", None)
-    uses = {"gamma": "p", "allow_unsafe_gains": "p", "q_weight": "norm_optimal", "r_weight": "norm_optimal"}
+    elif kind == "qfilter":
+        extra = {"learning_gain": _gain_matrix(r, t, m, p, coupling, "learning_gain"),
+                 "lead": _int_in(r, t, "lead", 0, max(horizon - 1, 0), 0),
+                 "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
+                 "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default="auto",
+                                      auto=True)}
+    else:
+        extra = {"learning_rate": r.number(t, "learning_rate", "law", low=0.0, high=2.0, default=1.0),
+                 "regularisation": r.number(t, "regularisation", "law", low=0.0, default="auto", auto=True),
+                 "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
+                 "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default=1.0)}
+    uses = {"gamma": ("p",), "allow_unsafe_gains": ("p",), "q_weight": ("norm_optimal",),
+            "r_weight": ("norm_optimal",), "learning_gain": ("qfilter",), "lead": ("qfilter",),
+            "q_order": ("qfilter", "model_inverse"), "q_cutoff": ("qfilter", "model_inverse"),
+            "learning_rate": ("model_inverse",), "regularisation": ("model_inverse",)}
     for key in sorted(t):
-        if key not in ("kind", "coupling") and uses.get(key) != kind:
+        if key not in ("kind", "coupling") and kind not in uses.get(key, ()):
             raise r.fail(f"law.{key}", f"not used by law kind {kind!r} on a plant with several channels")
     return LawConfig(kind=kind, alpha=None, switching=None, rho=None, gamma=gamma, q_weight=q, r_weight=rr,
-                     allow_unsafe_gains=allow_unsafe, coupling=coupling)
+                     allow_unsafe_gains=allow_unsafe, coupling=coupling, **extra)
 
 
 def _matrix(value, rows: int, columns: int) -> tuple[tuple[float, ...], ...] | None:
@@ -647,23 +666,25 @@ def _matrix(value, rows: int, columns: int) -> tuple[tuple[float, ...], ...] | N
     return tuple(out)
 
 
-def _gain_matrix(r: _Reader, t: dict, m: int, p: int, coupling: str):
-    """P-type ``gamma`` on several channels: "auto", a number (gamma I, m = p) or an m x p matrix."""
-    gamma = t.get("gamma", "auto")
+def _gain_matrix(r: _Reader, t: dict, m: int, p: int, coupling: str, key: str = "gamma"):
+    """A learning gain on several channels (``gamma``, ``learning_gain``): "auto", a number (gamma I, m = p) or an
+    m x p matrix."""
+    gamma = t.get(key, "auto")
     if gamma == "auto":
         return gamma
+    full = f"law.{key}"
     if isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and math.isfinite(gamma):
         if m != p:
-            raise r.fail("law.gamma", f"a number means gamma I, which needs as many inputs as outputs (found {m} and "
-                                      f"{p}); give an {m} x {p} matrix (a list of {m} rows of {p} numbers) or \"auto\"")
+            raise r.fail(full, f"a number means gamma I, which needs as many inputs as outputs (found {m} and {p}); "
+                               f"give an {m} x {p} matrix (a list of {m} rows of {p} numbers) or \"auto\"")
         return float(gamma)
     matrix = _matrix(gamma, m, p)
     if matrix is None:
-        raise r.fail("law.gamma", f"expected \"auto\", a number or an {m} x {p} gain matrix (a list of {m} rows of "
-                                  f"{p} numbers: input i from the error of output j), found {gamma!r}")
+        raise r.fail(full, f"expected \"auto\", a number or an {m} x {p} gain matrix (a list of {m} rows of {p} "
+                           f"numbers: input i from the error of output j), found {gamma!r}")
     if coupling == "diagonal":
-        raise r.fail("law.gamma", "a gain matrix couples the channels; with coupling = \"diagonal\" give a number or "
-                                  "\"auto\" (each channel's own gain)")
+        raise r.fail(full, "a gain matrix couples the channels; with coupling = \"diagonal\" give a number or "
+                           "\"auto\" (each channel's own gain)")
     return matrix
 
 
@@ -827,7 +848,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
     if not plant.mimo and "coupling" in law_table:
         raise r.fail("law.coupling", "only for a plant with several inputs or outputs (lists in plant.input and "
                                      "plant.output)")
-    law = _mimo_law(r, law_table, plant) if plant.mimo else _law(r, law_table, horizon)
+    law = _mimo_law(r, law_table, plant, horizon) if plant.mimo else _law(r, law_table, horizon)
     observer = _observer(r, r.table(data, "observer", required=False), horizon)
     if law.kind == "auto" and observer is not None:
         raise r.fail("law.kind", "\"auto\" chooses among laws without the disturbance observer; give a law kind "

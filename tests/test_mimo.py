@@ -300,13 +300,23 @@ BAD = [
      'output = ["y1", "y2", "v1"]\n[reference]\nkind = "expression"\nexpression = ["t", "2 * t", "0"]\n'
      '[disturbance]\nkind = "none"', "law.coupling", "as many inputs as outputs"),
     ('r_weight = 1e-6', 'r_weight = 1e-6\n[observer]\ngains = 0.5', "observer", "single-input single-output"),
+    ('kind = "norm_optimal"\nr_weight = 1e-6', 'kind = "qfilter"\ncoupling = "diagonal"', "law.coupling",
+     "learns on the whole H"),
+    ('kind = "norm_optimal"\nr_weight = 1e-6', 'kind = "qfilter"\nlearning_gain = [[1.0]]', "law.learning_gain",
+     "2 x 2 gain matrix"),
+    ('kind = "norm_optimal"\nr_weight = 1e-6', 'kind = "qfilter"\nlead = 10', "law.lead", "0 <= lead <= 9"),
+    ('kind = "norm_optimal"\nr_weight = 1e-6', 'kind = "model_inverse"\nlearning_rate = 2.5', "law.learning_rate",
+     "2"),
+    ('kind = "norm_optimal"\nr_weight = 1e-6', 'kind = "model_inverse"\ngamma = 1.0', "law.gamma",
+     "not used by law kind 'model_inverse'"),
+    ('kind = "norm_optimal"\nr_weight = 1e-6', 'kind = "auto"', "law.kind", "not yet for several channels"),
 ]
 
 
 @pytest.mark.parametrize(("old", "new", "key", "needle"), BAD)
 def test_wrong_mimo_syntax_gets_one_line_naming_the_key(tmp_path, old, new, key, needle):
     text = BASE.replace(old, new, 1)
-    if key == "law.coupling":
+    if key == "law.coupling" and "coupling" not in new:  # three outputs: diagonal pairs need m = p
         text += 'coupling = "diagonal"\n'
     assert text != BASE
     good, path = tmp_path / "good.toml", tmp_path / "bad.toml"
@@ -358,3 +368,60 @@ def test_a_regression_case_records_each_output_and_input(tmp_path):
     assert np.array_equal(data.u, result.signals["u"][-1]) and data.u.shape == (30, 2)
     back = read_case(write_case(tmp_path / "c", data))
     assert judge(back, data, Tolerances(), Expectations()).verdict == "pass"
+
+
+def _random_blocks(n, p, m, seed):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, p, m)) * 0.7 ** np.arange(n)[:, None, None] + np.eye(p, m)[None] * (np.arange(n) == 0)[
+        :, None, None]
+
+
+def test_mimo_qfilter_and_model_inverse_laws_follow_their_formulas():
+    from smcilc.cosim.ilc.fir import Fir, zero_phase_lowpass
+    from smcilc.cosim.ilc.mimo_laws import GainMatrixIlc, ModelInverseMimoIlc, QFilterMimoIlc
+    from smcilc.cosim.mimo_design import block_symbol, filter_bound
+
+    n, p, m = 16, 2, 3
+    g = _random_blocks(n, p, m, 1)
+    H, dense = BlockToeplitzOperator(g), block_toeplitz_dense(g)
+    rng = np.random.default_rng(2)
+    gamma, e, e2 = rng.normal(size=(m, p)), rng.normal(size=n * p), rng.normal(size=n * p)
+    np.testing.assert_array_equal(QFilterMimoIlc(n, gamma, 0, Fir.identity()).update(e).du,
+                                  GainMatrixIlc(gamma, n).update(e).du)
+    # Q and a lead of 2, against the lifted matrices built here: u+ = Qb (u + Lb e)
+    q = zero_phase_lowpass(2, 0.4, n)
+    law = QFilterMimoIlc(n, gamma, 2, q)
+    qb = np.kron(q.matrix(n), np.eye(m))
+    lb = np.kron(np.eye(n, k=2), gamma)  # (L e)(t) = Gamma e(t + 2), zero past the end
+    u1 = qb @ (lb @ e)
+    np.testing.assert_allclose(law.update(e).du, u1, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(law.update(e2).du, qb @ (u1 + lb @ e2) - u1, rtol=0, atol=1e-13)
+    # model-inverse: beta (H'H + eps I)^-1 H' e, by Cholesky and by CG
+    expected = 0.7 * np.linalg.solve(dense.T @ dense + 1e-3 * np.eye(n * m), dense.T @ e)
+    for solver in ("cholesky", "cg"):
+        du = ModelInverseMimoIlc(H, 0.7, 1e-3, solver=solver).update(e).du
+        np.testing.assert_allclose(du, expected, rtol=0, atol=1e-9 * np.max(np.abs(expected)))
+    # the frequency-domain bound, against the symbol summed here at each grid frequency
+    bound, at = filter_bound(block_symbol(BlockToeplitzOperator(g[:, :, :p])), gamma[:p], 1, q)
+    symbol = sum(g[k, :, :p] * np.exp(-1j * at * k) for k in range(n))
+    direct = np.linalg.norm(q.symbol(np.array([at]))[0].real * (np.eye(p) - gamma[:p] * np.exp(1j * at) @ symbol), 2)
+    assert bound == pytest.approx(direct, rel=1e-12)
+    with pytest.raises(ValueError, match="lead must be"):
+        QFilterMimoIlc(n, gamma, n, q)
+    with pytest.raises(ValueError, match="learning_rate"):
+        ModelInverseMimoIlc(H, 2.0, 1e-3)
+
+
+def test_qfilter_and_model_inverse_campaigns_on_the_coupled_stage(tmp_path):
+    qf = load_scenario(SCENARIOS["two_axis_qfilter"]).replace(trials=30)
+    result = run_campaign(qf, keep_signals=False, in_process=True)
+    gains, rms = result.manifest["gains"], result.metrics["rms"]
+    # measured: Q cut at 0.107 of Nyquist, bound 0.9987; the RMS falls to 1.9 % of the initial (Q's floor)
+    assert gains["filter_bound"]["max_sigma"] <= 0.999 and 0 < gains["q_cutoff"] < 1
+    assert result.manifest["law"]["trial_map"]["Q"]["per_input"] is True
+    assert rms[-1] <= 0.05 * rms[0] and np.all(np.diff(rms) < 0)
+    text = SCENARIOS["two_axis_norm_optimal"].read_text()
+    (tmp_path / "mi.toml").write_text(text[:text.index("[law]")] + '[law]\nkind = "model_inverse"\n')
+    mi = load_scenario(tmp_path / "mi.toml").replace(trials=5)
+    rms = run_campaign(mi, keep_signals=False, in_process=True).metrics["rms"]
+    assert rms[1] <= 1e-5 * rms[0]  # measured 1.6e-7: the regularisation rule keeps the inverse nearly exact

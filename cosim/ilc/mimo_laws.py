@@ -1,7 +1,7 @@
 """ILC laws for plants with several channels, on block-lifted vectors.
 
 Lifted vectors are time-major (:class:`~smcilc.cosim.ilc.lifted.LiftedOperator`): ``e[t p + i] = e_i(t)``,
-``u[t m + j] = u_j(t)``; ``H`` is (N p) x (N m).  Two laws, both linear in the error:
+``u[t m + j] = u_j(t)``; ``H`` is (N p) x (N m).  The laws, all linear in the error:
 
 - :class:`GainMatrixIlc`, P-type with an m x p gain matrix: ``u_{k+1}(t) = u_k(t) + Gamma e_k(t + d)``, i.e.
   ``du = (I_N kron Gamma) e``;
@@ -9,7 +9,11 @@ Lifted vectors are time-major (:class:`~smcilc.cosim.ilc.lifted.LiftedOperator`)
   ``du = argmin ||e_{k+1}||^2_Q + ||du||^2_R`` on the lifted model, ``(H^T Qb H + Rb) du = H^T Qb e`` with
   ``Qb = I_N kron Q``, ``Rb = I_N kron R``: by Cholesky up to N m = :data:`CHOLESKY_MAX_N`, above it by conjugate
   gradients on ``H v`` and ``H^T v`` preconditioned with the block-circulant (T. Chan) approximation of a
-  block-Toeplitz H, inverted frequency by frequency (m x m per frequency).
+  block-Toeplitz H, inverted frequency by frequency (m x m per frequency);
+- :class:`QFilterMimoIlc`, Q-filtered ILC ``u_{k+1} = Q (u_k + L e_k)`` with ``(L e)(t) = Gamma e(t + lead)`` (an
+  m x p gain matrix with a lead) and one zero-phase low-pass Q applied to every input;
+- :class:`ModelInverseMimoIlc`, ``u_{k+1} = Q (u_k + beta (H^T H + eps I)^{-1} H^T e_k)``, the normal equations
+  solved as for the norm-optimal law (Q = I, R = eps I).
 
 Independent learners per channel (``coupling = "diagonal"``) are these laws on the block-diagonal model
 :func:`diagonal_model` (input i learns from output i's error with H_ii only).
@@ -22,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from smcilc.cosim.ilc.fir import Fir
 from smcilc.cosim.ilc.laws import IlcLaw
 from smcilc.cosim.ilc.lifted import BlockToeplitzOperator, DenseOperator, LiftedOperator
 from smcilc.cosim.ilc.normal_equations import CG_MAXITER, CG_RTOL, CHOLESKY_MAX_N, NORMAL_SOLVERS
@@ -29,7 +34,8 @@ from smcilc.cosim.ilc.normal_equations import CG_MAXITER, CG_RTOL, CHOLESKY_MAX_
 if TYPE_CHECKING:
     from scipy.sparse.linalg import LinearOperator
 
-__all__ = ["GainMatrixIlc", "NormOptimalMimoIlc", "diagonal_model", "weight_matrix"]
+__all__ = ["GainMatrixIlc", "ModelInverseMimoIlc", "NormOptimalMimoIlc", "QFilterMimoIlc", "diagonal_model",
+           "weight_matrix"]
 
 
 def weight_matrix(value: float | ArrayLike, size: int, name: str) -> np.ndarray:
@@ -120,6 +126,65 @@ def _block_circulant_preconditioner(markov: np.ndarray, q: np.ndarray, r: np.nda
     return LinearOperator((n * m, n * m), matvec=apply, dtype=float)
 
 
+class WeightedNormal:
+    """Solves ``(H^T Qb H + Rb) x = b`` (``Qb = I_N kron Q``, ``Rb = I_N kron R``) for a block-lifted ``H``.
+
+    By Cholesky up to N m = :data:`CHOLESKY_MAX_N` (or ``solver = "cholesky"``), else by conjugate gradients on
+    ``H v`` and ``H^T v``, preconditioned with the block-circulant approximation of a block-Toeplitz ``H``.
+    ``what`` names the law in the message of a solve that does not converge.
+    """
+
+    def __init__(self, H: LiftedOperator, q: np.ndarray, r: np.ndarray, solver: str, what: str) -> None:
+        if solver not in NORMAL_SOLVERS:
+            raise ValueError(f"solver must be one of {NORMAL_SOLVERS}, got {solver!r}")
+        self.H, self.q, self.r, self.what = H, q, r, what
+        size = H.shape[1]
+        self.solver = solver if solver != "auto" else ("cholesky" if size <= CHOLESKY_MAX_N else "cg")
+        n, p, m = H.n, H.outputs, H.inputs
+        if self.solver == "cholesky":
+            import scipy.linalg
+
+            dense = np.asarray(H.toarray())
+            self._weighted_t = dense.T @ np.kron(np.eye(n), q)
+            self._factor = scipy.linalg.cho_factor(self._weighted_t @ dense + np.kron(np.eye(n), r))
+        else:
+            from scipy.sparse.linalg import LinearOperator
+
+            def normal(v: np.ndarray) -> np.ndarray:
+                v = np.ravel(v)
+                weighted = (H.matvec(v).reshape(n, p) @ q).reshape(-1)
+                return H.rmatvec(weighted) + (v.reshape(n, m) @ r).reshape(-1)
+
+            self._normal = LinearOperator((size, size), matvec=normal, dtype=float)
+            self._preconditioner = (_block_circulant_preconditioner(H.markov, q, r)
+                                    if isinstance(H, BlockToeplitzOperator) else None)
+
+    def solve_for_error(self, e: np.ndarray) -> tuple[np.ndarray, int]:
+        """``x`` for ``b = H^T Qb e`` and the CG iterations it took (0 with Cholesky)."""
+        n, p = self.H.n, self.H.outputs
+        if e.shape != (n * p,):
+            raise ValueError(f"e must have length N p = {n * p}, got {e.shape}")
+        if self.solver == "cholesky":
+            import scipy.linalg
+
+            return scipy.linalg.cho_solve(self._factor, self._weighted_t @ e), 0
+        from scipy.sparse.linalg import cg
+
+        rhs = self.H.rmatvec((e.reshape(n, p) @ self.q).reshape(-1))
+        count = [0]
+
+        def tick(_x) -> None:
+            count[0] += 1
+
+        x, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
+                     callback=tick)
+        if info != 0:
+            residual = float(np.linalg.norm(self._normal.matvec(x) - rhs) / max(np.linalg.norm(rhs), 1e-300))
+            raise RuntimeError(f"{self.what}: conjugate gradients did not reach relative residual {CG_RTOL:g} in "
+                               f"{CG_MAXITER} iterations (reached {residual:.3g}); raise the regularisation")
+        return x, count[0]
+
+
 class NormOptimalMimoIlc(IlcLaw):
     """Lifted norm-optimal ILC on a plant with several channels, weight matrices ``Q`` (p x p) and ``R`` (m x m).
 
@@ -151,61 +216,18 @@ class NormOptimalMimoIlc(IlcLaw):
     def __init__(self, H: LiftedOperator, q_weight, r_weight, *, solver: str = "auto",
                  coupling: str = "full") -> None:
         super().__init__()
-        if solver not in NORMAL_SOLVERS:
-            raise ValueError(f"solver must be one of {NORMAL_SOLVERS}, got {solver!r}")
-        self._H = H
         self.n, self.inputs, self.outputs = H.n, H.inputs, H.outputs
         self.q = weight_matrix(q_weight, self.outputs, "q_weight")
         self.r = weight_matrix(r_weight, self.inputs, "r_weight")
         self.coupling = coupling
-        size = H.shape[1]
-        self.solver = solver if solver != "auto" else ("cholesky" if size <= CHOLESKY_MAX_N else "cg")
+        self._equations = WeightedNormal(H, self.q, self.r, solver, "norm-optimal ILC")
+        self.solver = self._equations.solver
         self.cg_iterations: list[int] = []
-        import scipy.linalg
-        from scipy.sparse.linalg import LinearOperator
-
-        n, p, m = self.n, self.outputs, self.inputs
-        if self.solver == "cholesky":
-            dense = np.asarray(H.toarray())
-            qb = np.kron(np.eye(n), self.q)
-            self._gain_rhs = dense.T @ qb
-            normal = self._gain_rhs @ dense + np.kron(np.eye(n), self.r)
-            self._factor = scipy.linalg.cho_factor(normal)
-        else:
-            q, r = self.q, self.r
-
-            def normal(v: np.ndarray) -> np.ndarray:
-                v = np.ravel(v)
-                weighted = (H.matvec(v).reshape(n, p) @ q).reshape(-1)
-                return H.rmatvec(weighted) + (v.reshape(n, m) @ r).reshape(-1)
-
-            self._normal = LinearOperator((size, size), matvec=normal, dtype=float)
-            self._preconditioner = (_block_circulant_preconditioner(H.markov, q, r)
-                                    if isinstance(H, BlockToeplitzOperator) else None)
 
     def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
-        n, p = self.n, self.outputs
-        if e.shape != (n * p,):
-            raise ValueError(f"e must have length N p = {n * p}, got {e.shape}")
-        if self.solver == "cholesky":
-            import scipy.linalg
-
-            return scipy.linalg.cho_solve(self._factor, self._gain_rhs @ e), "linear"
-        rhs = self._H.rmatvec((e.reshape(n, p) @ self.q).reshape(-1))
-        count = [0]
-
-        def tick(_x) -> None:
-            count[0] += 1
-
-        from scipy.sparse.linalg import cg
-
-        du, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
-                      callback=tick)
-        if info != 0:
-            residual = float(np.linalg.norm(self._normal.matvec(du) - rhs) / max(np.linalg.norm(rhs), 1e-300))
-            raise RuntimeError(f"norm-optimal ILC: conjugate gradients did not reach relative residual {CG_RTOL:g} in "
-                               f"{CG_MAXITER} iterations (reached {residual:.3g}); raise r_weight")
-        self.cg_iterations.append(count[0])
+        du, iterations = self._equations.solve_for_error(e)
+        if self.solver == "cg":
+            self.cg_iterations.append(iterations)
         return du, "linear"
 
     def _gains(self) -> dict:
@@ -225,3 +247,125 @@ class NormOptimalMimoIlc(IlcLaw):
         its block-diagonal part (independent learners)."""
         return {"form": "norm_optimal", "q_weight": self.q.tolist(), "r_weight": self.r.tolist(), "s_weight": 0.0,
                 "model": "diagonal" if self.coupling == "diagonal" else "identified"}
+
+
+def _per_input(fir: Fir, x: np.ndarray, n: int, m: int) -> np.ndarray:
+    """``fir`` applied to each input's samples of a time-major lifted ``x`` (length N m)."""
+    if fir.is_identity:
+        return x.copy()
+    op = fir.operator(n)
+    columns = x.reshape(n, m)
+    return np.column_stack([op.apply(columns[:, j]) for j in range(m)]).reshape(-1)
+
+
+class QFilterMimoIlc(IlcLaw):
+    """Q-filtered ILC on several channels: ``u_{k+1} = Q (u_k + L e_k)``, ``(L e)(t) = Gamma e(t + lead)``.
+
+    Parameters
+    ----------
+    n : int
+        Trial length N.
+    gamma : array_like, shape (m, p)
+        The learning gain matrix.
+    lead : int
+        Samples of lead beyond the relative degree (the lifted vectors are already aligned on it); the last
+        ``lead`` samples of the trial get no correction (zero outside the trial).
+    q_filter : Fir
+        The low-pass Q, applied to every input alike.
+    design : dict, optional
+        How the law was designed (recorded in :meth:`parameters`).
+    """
+
+    name = "qfilter"
+    trial_state = ("u",)
+
+    def __init__(self, n: int, gamma: ArrayLike, lead: int, q_filter: Fir, design: dict | None = None) -> None:
+        super().__init__()
+        g = np.array(gamma, dtype=float)
+        if g.ndim != 2 or g.size == 0 or not np.all(np.isfinite(g)):
+            raise ValueError(f"gamma must be a finite m x p matrix, got {np.asarray(gamma).shape}")
+        if not 0 <= int(lead) < int(n):
+            raise ValueError(f"lead must be 0 <= lead < N = {n}, got {lead}")
+        self.n, self.gamma, self.lead, self.q_filter = int(n), g, int(lead), q_filter
+        self.design = dict(design or {})
+        self.u = np.zeros(self.n * g.shape[0])
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        m, p = self.gamma.shape
+        if e.shape != (self.n * p,):
+            raise ValueError(f"e must have length N p = {self.n * p}, got {e.shape}")
+        shifted = np.zeros((self.n, p))
+        shifted[: self.n - self.lead] = e.reshape(self.n, p)[self.lead:]
+        v = self.u + (shifted @ self.gamma.T).reshape(-1)
+        return _per_input(self.q_filter, v, self.n, m) - self.u, "linear"
+
+    def _gains(self) -> dict:
+        m, p = self.gamma.shape
+        return {"gamma": self.gamma.tolist(), "lead": self.lead, "inputs": m, "outputs": p, "n_samples": self.n,
+                "design": self.design}
+
+    def trial_map(self) -> dict:
+        """A filter record: Q's scalar taps act on every input (``"per_input": true``), L's one tap is Gamma."""
+        return {"form": "filter", "Q": {**self.q_filter.to_dict(), "per_input": True},
+                "L": {"taps": [self.gamma.tolist()], "center": self.lead}}
+
+
+class ModelInverseMimoIlc(IlcLaw):
+    """Model-inverse ILC on several channels: ``u_{k+1} = Q (u_k + beta (H^T H + eps I)^{-1} H^T e_k)``.
+
+    With Q = 1 the error map ``I - beta H (H^T H + eps I)^{-1} H^T`` is symmetric with eigenvalues
+    ``1 - beta s^2 / (s^2 + eps)`` over the singular values of the block-lifted H: monotone for 0 < beta < 2.
+
+    Parameters
+    ----------
+    H : LiftedOperator
+        The block-lifted model.
+    learning_rate : float
+        ``0 < beta < 2``.
+    regularisation : float
+        ``eps > 0`` (absolute, in the units of ``H^T H``).
+    q_filter : Fir, optional
+        Q (default 1), applied to every input alike.
+    design : dict, optional
+    solver : {"auto", "cholesky", "cg"}
+    """
+
+    name = "model_inverse"
+    trial_state = ("u", "cg_iterations")
+
+    def __init__(self, H: LiftedOperator, learning_rate: float, regularisation: float, q_filter: Fir | None = None,
+                 design: dict | None = None, *, solver: str = "auto") -> None:
+        super().__init__()
+        if not 0.0 < float(learning_rate) < 2.0:
+            raise ValueError(f"learning_rate must satisfy 0 < beta < 2, got {learning_rate}")
+        if not (np.isfinite(float(regularisation)) and float(regularisation) > 0.0):
+            raise ValueError(f"regularisation must be a finite number > 0, got {regularisation}")
+        self.learning_rate, self.regularisation = float(learning_rate), float(regularisation)
+        self.n, self.inputs, self.outputs = H.n, H.inputs, H.outputs
+        self.q_filter = q_filter or Fir.identity()
+        self._equations = WeightedNormal(H, np.eye(H.outputs), self.regularisation * np.eye(H.inputs), solver,
+                                         "model-inverse ILC")
+        self.solver = self._equations.solver
+        self.design = dict(design or {})
+        self.cg_iterations: list[int] = []
+        self.u = np.zeros(H.n * H.inputs)
+
+    def _correction(self, e: np.ndarray) -> tuple[np.ndarray, str]:
+        x, iterations = self._equations.solve_for_error(e)
+        if self.solver == "cg":
+            self.cg_iterations.append(iterations)
+        step = self.learning_rate * x
+        if self.q_filter.is_identity:
+            return step, "linear"
+        return _per_input(self.q_filter, self.u + step, self.n, self.inputs) - self.u, "linear"
+
+    def _gains(self) -> dict:
+        out = {"learning_rate": self.learning_rate, "regularisation": self.regularisation, "n_samples": self.n,
+               "inputs": self.inputs, "outputs": self.outputs, "solver": self.solver, "design": self.design}
+        if self.solver == "cg":
+            out["cg_max_iterations"] = max(self.cg_iterations, default=0)
+        return out
+
+    def trial_map(self) -> dict:
+        return {"form": "model_inverse", "learning_rate": self.learning_rate, "regularisation": self.regularisation,
+                "Q": {**self.q_filter.to_dict(), "per_input": True}}
