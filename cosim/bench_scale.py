@@ -20,7 +20,10 @@ On the bundled injection plant (FMI 2.0) it measures
    the campaign table above (their own fitted exponent: O(N log N) per trial above the FFT threshold), and
    at N = ``target_n`` for ``target_trials`` trials side by side with the P law: ``robust_rounds`` rounds,
    alternating the order, medians; the ratio of each law's wall time and of its cost per trial (the trial
-   loop without the law's design from trial 0, ``manifest["design_wall_s"]``) to the P law's.
+   loop without the law's design from trial 0, ``manifest["design_wall_s"]``) to the P law's;
+5. **several channels** (``mimo_n``): norm-optimal ILC on the bundled two-axis stage (2 inputs, 2 outputs,
+   block-Toeplitz H, the scenario ``two_axis_norm_optimal``) and the SISO norm-optimal law on this plant at the
+   same N, ``mimo_trials`` trials each, side by side (BLAS single-threaded), with the ratio of their times.
 
 The exponent is fitted twice, on the whole campaign and on its trial loop alone
 (``manifest["trials_wall_s"]``: without worker start-up and identification, which are constant in N
@@ -54,6 +57,8 @@ TARGET_MEMORY_MB = 1024.0
 TARGET_EXPONENT = 1.2
 TARGET_RUNNER_BARE = 2.0
 TARGET_ROBUST_SECONDS = 10.0
+TARGET_MIMO_SECONDS = 10.0
+"""A 2 x 2 plant: ``mimo_trials`` trials of norm-optimal ILC at N = ``mimo_n`` within this wall time."""
 """The laws for real plants: ``target_trials`` trials at N = ``target_n`` within this wall time."""
 STEP_VARIANTS = ("runner_native", "runner_ctypes", "bare_c")
 SINGLE_THREAD_ENV = {name: "1" for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
@@ -87,6 +92,8 @@ class ScaleConfig:
         The laws for real plants measured beside the P law (keys of :data:`smcilc.cosim.bench_common.LAW_TOML`).
     robust_rounds : int
         Rounds of the side-by-side comparison at ``target_n`` (order alternating; medians).
+    mimo_n, mimo_trials : int
+        The MIMO campaign and its SISO twin (0: not run).
     """
 
     sizes: tuple[int, ...] = (1000, 10_000, 100_000)
@@ -101,6 +108,8 @@ class ScaleConfig:
     fmi: int = 2
     robust_laws: tuple[str, ...] = ("qfilter", "model_inverse")
     robust_rounds: int = 2
+    mimo_n: int = 10_000
+    mimo_trials: int = 100
 
 
 SCALE = ScaleConfig()
@@ -139,9 +148,19 @@ def campaign_child(scenario_path: str) -> dict:
             "trial_loop": plant["trial_loop"], "fmu_trials": result.manifest["fmu_trials"]}
 
 
+def _mimo_text(n: int, trials: int) -> str:
+    """The bundled ``two_axis_norm_optimal`` scenario at horizon ``n`` and ``trials`` trials."""
+    from smcilc.cosim.scenario import bundled_scenarios
+
+    text = bundled_scenarios()["two_axis_norm_optimal"].read_text(encoding="utf-8")
+    head = f'name = "scale_mimo_{n}"\ntrials = {trials}\nhorizon = {n}\nseed = 1\n'
+    return head + text[text.index("[plant]"):]
+
+
 def _campaign(cfg: ScaleConfig, folder: Path, n: int, law: str, trials: int, single_thread: bool = False) -> dict:
     path = folder / f"scale_{law}_{n}_{trials}.toml"
-    path.write_text(_scenario_text(cfg, n, law, trials), encoding="utf-8")
+    path.write_text(_mimo_text(n, trials) if law == "mimo_norm_optimal" else _scenario_text(cfg, n, law, trials),
+                    encoding="utf-8")
     env = {**os.environ, **(SINGLE_THREAD_ENV if single_thread else {})}
     proc = subprocess.run([sys.executable, "-m", "smcilc.cosim.bench_scale", str(path)], capture_output=True, text=True,
                           env=env)
@@ -222,6 +241,16 @@ def _side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
     return rows
 
 
+def _mimo_side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
+    """Norm-optimal ILC on the 2 x 2 stage and on this SISO plant at N = mimo_n (BLAS single-threaded)."""
+    mimo = _campaign(cfg, folder, cfg.mimo_n, "mimo_norm_optimal", cfg.mimo_trials, single_thread=True)
+    siso = _campaign(cfg, folder, cfg.mimo_n, "norm_optimal", cfg.mimo_trials, single_thread=True)
+    _print_campaigns([mimo, siso], f"Several channels: norm-optimal ILC, {cfg.mimo_trials} trials at N = {cfg.mimo_n}, "
+                                   "the 2 x 2 two-axis stage beside this SISO plant", out)
+    return {"mimo": mimo, "siso": siso, "wall_ratio": mimo["wall_s"] / siso["wall_s"],
+            "loop_ratio": mimo["loop_s"] / siso["loop_s"]}
+
+
 def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     """Run ``bench --scale``, print its tables and the three closing lines to ``out``; return the numbers.
 
@@ -260,6 +289,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         _print_campaigns([target, target_1t], f"Target campaign: {cfg.target_trials} trials with observer at "
                                               f"N = {cfg.target_n}", out)
         robust = _side_by_side(cfg, Path(tmp), out) if cfg.robust_laws else {}
+        channels = _mimo_side_by_side(cfg, Path(tmp), out) if cfg.mimo_n else {}
 
     def fit(key: str, sizes, laws=cfg.laws) -> dict[str, float]:
         return {law: slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
@@ -282,7 +312,8 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     report.update(campaigns=rows, target=target, target_single_thread_blas=target_1t, exponents=exponents,
                   loop_exponents=loop_exponents, local_exponents=local,
                   scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
-                  robust_laws=robust, robust_loop_exponents=robust_exponents, wall_s=time.perf_counter() - start)
+                  robust_laws=robust, robust_loop_exponents=robust_exponents, channels=channels,
+                  wall_s=time.perf_counter() - start)
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
@@ -302,6 +333,12 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
               f"{row['wall_ratio_to_p']:.2f}x the P law's wall time, {row['loop_ratio_to_p']:.2f}x its cost per trial "
               f"(design {row['design_s']:.2f} s)",
               file=out)
+    if channels:
+        mimo = channels["mimo"]
+        print(f"2 x 2 norm-optimal: {cfg.mimo_trials} trials at N={cfg.mimo_n}: {mimo['wall_s']:.1f} s (< "
+              f"{TARGET_MIMO_SECONDS:g} s: {verdict(mimo['wall_s'] < TARGET_MIMO_SECONDS)}), {mimo['peak_rss_mb']:.0f} "
+              f"MB, {channels['wall_ratio']:.2f}x the SISO campaign's wall time, {channels['loop_ratio']:.2f}x its "
+              "trial loop", file=out)
     print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
     print(f"scale exponent time: {exponent:.2f}", file=out)
     print(f"peak memory at N={cfg.target_n}: {peak:.0f} MB", file=out)

@@ -14,7 +14,7 @@ from smcilc.cosim.cli import main
 from smcilc.cosim.io import dumps
 
 TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
-                   min_block_s=0.0, robust_laws=())
+                   min_block_s=0.0, robust_laws=(), mimo_n=0)
 
 
 def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
@@ -63,3 +63,17 @@ def test_scale_bench_times_the_laws_for_real_plants_beside_the_p_law():
 def test_scale_and_quick_exclude_each_other(capsys):
     assert main(["bench", "--scale", "--quick"]) == 2
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+@pytest.mark.nightly
+def test_scale_bench_times_a_mimo_campaign_beside_the_siso_one():
+    config = dataclasses.replace(TINY, mimo_n=300, mimo_trials=3)
+    out = io.StringIO()
+    report = run_scale(out=out, config=config)
+    text = out.getvalue()
+    assert "Several channels: norm-optimal ILC, 3 trials at N = 300" in text
+    mimo, siso = report["channels"]["mimo"], report["channels"]["siso"]
+    assert mimo["structure"] == "block_toeplitz" and siso["structure"] == "toeplitz"
+    assert mimo["trials_run"] == siso["trials_run"] == 3 and mimo["N"] == siso["N"] == 300
+    assert report["channels"]["wall_ratio"] == mimo["wall_s"] / siso["wall_s"]
+    assert "2 x 2 norm-optimal: 3 trials at N=300: " in text
