@@ -276,22 +276,9 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
         f"horizon = {horizon}                     # N samples y(1..N) per trial ({_g(span)} time units)",
         "seed = 1",
         "",
-        "[plant]",
-        f"fmu = {_toml_string(fmu_rel)}",
-        f"kind = \"{kind}\"                          # cs | me (the FMU declares: {', '.join(desc.kinds)})",
-        f"input = {_toml_string(input)}",
-        f"disturbance = {_toml_string(disturbance or '')}" + ("" if disturbance else "          # \"\" = none"),
-        f"output = {_toml_string(output)}",
-        *(["allow_local_output = true"] if allow_local_output else []),
-        f"step_size = {step!r}"
-        + ("" if desc.default_experiment["step_size"] else "            # chosen here: the FMU declares none"),
-        "identification_amplitude = \"auto\"     # impulses that identify H: auto (from the input's nominal, range, "
-        "start and the response) or a number",
-        "# start_values = { }                     # parameters before initialisation; arrays as nested lists",
-        *([f"# solver = \"{info.solver}\"; tolerance = {info.tolerance!r}   (model exchange integration)"]
-          if kind == "me" else []),
-        f"# restart by {info.restart_method}: {info.restart_reason}",
-        "",
+        *_plant_lines(desc, fmu_rel, kind, f"input = {_toml_string(input)}", f"output = {_toml_string(output)}",
+                      disturbance, allow_local_output, step, info, "impulses that identify H: auto (from the "
+                      "input's nominal, range, start and the response) or a number"),
         "[reference]",
         "kind = \"expression\"                  # expression | csv",
         f"# a smooth rise of half the {_g(amplitude)}-step response's change ({_g(change)}) over the horizon",
@@ -314,6 +301,28 @@ def _text(desc, fmu, out, kind, input, output, disturbance, allow_local_output, 
     return "\n".join(lines) + "\n"
 
 
+def _plant_lines(desc, fmu_rel, kind, input_line, output_line, disturbance, allow_local_output, step, info,
+                 amplitude_note) -> list[str]:
+    """The ``[plant]`` table of a starting scenario, with its comments (ending in a blank line)."""
+    return [
+        "[plant]",
+        f"fmu = {_toml_string(fmu_rel)}",
+        f"kind = \"{kind}\"                          # cs | me (the FMU declares: {', '.join(desc.kinds)})",
+        input_line,
+        f"disturbance = {_toml_string(disturbance or '')}" + ("" if disturbance else "          # \"\" = none"),
+        output_line,
+        *(["allow_local_output = true"] if allow_local_output else []),
+        f"step_size = {step!r}"
+        + ("" if desc.default_experiment["step_size"] else "            # chosen here: the FMU declares none"),
+        f"identification_amplitude = \"auto\"     # {amplitude_note}",
+        "# start_values = { }                     # parameters before initialisation; arrays as nested lists",
+        *([f"# solver = \"{info.solver}\"; tolerance = {info.tolerance!r}   (model exchange integration)"]
+          if kind == "me" else []),
+        f"# restart by {info.restart_method}: {info.restart_reason}",
+        "",
+    ]
+
+
 def _toml_list(names: Sequence[str]) -> str:
     return "[" + ", ".join(_toml_string(n) for n in names) + "]"
 
@@ -333,22 +342,10 @@ def _channels_text(desc, fmu, out, kind, inputs, outputs, disturbance, allow_loc
         f"horizon = {horizon}                     # N samples y(1..N) per trial ({_g(span)} time units)",
         "seed = 1",
         "",
-        "[plant]",
-        f"fmu = {_toml_string(fmu_rel)}",
-        f"kind = \"{kind}\"                          # cs | me (the FMU declares: {', '.join(desc.kinds)})",
-        f"input = {_toml_list(inputs)}            # {len(inputs)} control inputs (m)",
-        f"disturbance = {_toml_string(disturbance or '')}" + ("" if disturbance else "          # \"\" = none"),
-        f"output = {_toml_list(outputs)}            # {len(outputs)} outputs (p), one reference each",
-        *(["allow_local_output = true"] if allow_local_output else []),
-        f"step_size = {step!r}"
-        + ("" if desc.default_experiment["step_size"] else "            # chosen here: the FMU declares none"),
-        "identification_amplitude = \"auto\"     # one impulse per input identifies the block-lifted H: auto (from "
-        "each input's nominal, range, start and the response) or a number",
-        "# start_values = { }                     # parameters before initialisation; arrays as nested lists",
-        *([f"# solver = \"{info.solver}\"; tolerance = {info.tolerance!r}   (model exchange integration)"]
-          if kind == "me" else []),
-        f"# restart by {info.restart_method}: {info.restart_reason}",
-        "",
+        *_plant_lines(desc, fmu_rel, kind, f"input = {_toml_list(inputs)}          # {len(inputs)} control inputs (m)",
+                      f"output = {_toml_list(outputs)}          # {len(outputs)} outputs (p), one reference each",
+                      disturbance, allow_local_output, step, info, "one impulse per input identifies the "
+                      "block-lifted H: auto (from each input's nominal, range, start and the response) or a number"),
         "[reference]",
         "kind = \"expression\"                  # expression | csv (column = one name per output) | result",
         f"# per output, a smooth rise of half its response's change to a step of every input ({steps})",

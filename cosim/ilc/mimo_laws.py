@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 from smcilc.cosim.ilc.fir import Fir
 from smcilc.cosim.ilc.laws import IlcLaw
 from smcilc.cosim.ilc.lifted import BlockToeplitzOperator, DenseOperator, LiftedOperator
-from smcilc.cosim.ilc.normal_equations import CG_MAXITER, CG_RTOL, CHOLESKY_MAX_N, NORMAL_SOLVERS
+from smcilc.cosim.ilc.normal_equations import CG_RTOL, CHOLESKY_MAX_N, NORMAL_SOLVERS, NormalEquations
 
 if TYPE_CHECKING:
     from scipy.sparse.linalg import LinearOperator
@@ -126,8 +126,9 @@ def _block_circulant_preconditioner(markov: np.ndarray, q: np.ndarray, r: np.nda
     return LinearOperator((n * m, n * m), matvec=apply, dtype=float)
 
 
-class WeightedNormal:
-    """Solves ``(H^T Qb H + Rb) x = b`` (``Qb = I_N kron Q``, ``Rb = I_N kron R``) for a block-lifted ``H``.
+class WeightedNormal(NormalEquations):
+    """The normal equations ``(H^T Qb H + Rb) x = H^T Qb e`` (``Qb = I_N kron Q``, ``Rb = I_N kron R``) of a
+    block-lifted ``H``, solved as :class:`~smcilc.cosim.ilc.normal_equations.NormalEquations` solves the SISO ones.
 
     By Cholesky up to N m = :data:`CHOLESKY_MAX_N` (or ``solver = "cholesky"``), else by conjugate gradients on
     ``H v`` and ``H^T v``, preconditioned with the block-circulant approximation of a block-Toeplitz ``H``.
@@ -137,16 +138,17 @@ class WeightedNormal:
     def __init__(self, H: LiftedOperator, q: np.ndarray, r: np.ndarray, solver: str, what: str) -> None:
         if solver not in NORMAL_SOLVERS:
             raise ValueError(f"solver must be one of {NORMAL_SOLVERS}, got {solver!r}")
-        self.H, self.q, self.r, self.what = H, q, r, what
+        self._H, self.weight_q, self.weight_r, self.what = H, q, r, what
         size = H.shape[1]
+        self.n = H.n
         self.solver = solver if solver != "auto" else ("cholesky" if size <= CHOLESKY_MAX_N else "cg")
         n, p, m = H.n, H.outputs, H.inputs
         if self.solver == "cholesky":
             import scipy.linalg
 
             dense = np.asarray(H.toarray())
-            self._weighted_t = dense.T @ np.kron(np.eye(n), q)
-            self._factor = scipy.linalg.cho_factor(self._weighted_t @ dense + np.kron(np.eye(n), r))
+            normal = dense.T @ np.kron(np.eye(n), q) @ dense + np.kron(np.eye(n), r)
+            self._factor = scipy.linalg.cho_factor(normal)
         else:
             from scipy.sparse.linalg import LinearOperator
 
@@ -160,29 +162,11 @@ class WeightedNormal:
                                     if isinstance(H, BlockToeplitzOperator) else None)
 
     def solve_for_error(self, e: np.ndarray) -> tuple[np.ndarray, int]:
-        """``x`` for ``b = H^T Qb e`` and the CG iterations it took (0 with Cholesky)."""
-        n, p = self.H.n, self.H.outputs
+        """``x`` for the error ``e`` (lifted, length N p) and the CG iterations it took (0 with Cholesky)."""
+        n, p = self._H.n, self._H.outputs
         if e.shape != (n * p,):
             raise ValueError(f"e must have length N p = {n * p}, got {e.shape}")
-        if self.solver == "cholesky":
-            import scipy.linalg
-
-            return scipy.linalg.cho_solve(self._factor, self._weighted_t @ e), 0
-        from scipy.sparse.linalg import cg
-
-        rhs = self.H.rmatvec((e.reshape(n, p) @ self.q).reshape(-1))
-        count = [0]
-
-        def tick(_x) -> None:
-            count[0] += 1
-
-        x, info = cg(self._normal, rhs, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER, M=self._preconditioner,
-                     callback=tick)
-        if info != 0:
-            residual = float(np.linalg.norm(self._normal.matvec(x) - rhs) / max(np.linalg.norm(rhs), 1e-300))
-            raise RuntimeError(f"{self.what}: conjugate gradients did not reach relative residual {CG_RTOL:g} in "
-                               f"{CG_MAXITER} iterations (reached {residual:.3g}); raise the regularisation")
-        return x, count[0]
+        return self.solve(self._H.rmatvec((e.reshape(n, p) @ self.weight_q).reshape(-1)))
 
 
 class NormOptimalMimoIlc(IlcLaw):
