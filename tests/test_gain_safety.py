@@ -163,7 +163,7 @@ def test_a_given_gain_runs_as_given_and_is_reported_unsafe(tmp_path):
 def test_bundled_scenarios_design_safe_gains_or_say_why_not():
     for name, path in SCENARIOS.items():
         s = load_scenario(path)
-        if s.law.kind == "norm_optimal":
+        if s.law.kind in ("norm_optimal", "qfilter", "model_inverse"):  # no rho(I - gamma H): their own records
             continue
         safety = run_campaign(s.replace(trials=1), keep_signals=False).manifest["gains"]["safety"]
         if s.law.allow_unsafe_gains:
