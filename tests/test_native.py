@@ -23,12 +23,12 @@ from smcilc.fmus.spec import bundled_spec_paths, load_spec
 _FAULTS = {
     "set": ("{P}Set{T}", 'if (vr[i] == VR_U && {V}[i] == 777.0) {{ core_log({L}, c, CORE_ERROR, '
             '"test fault: u = 777 refused"); return {P}Discard; }}'),
-    "get": ("{P}Get{T}", 'if (inst->d.u == 555.0) {{ core_log({L}, c, CORE_ERROR, "test fault: cannot read y '
+    "get": ("{P}Get{T}", 'if (inst->d.u[0] == 555.0) {{ core_log({L}, c, CORE_ERROR, "test fault: cannot read y '
             'after u = 555"); return {P}Error; }}'),
 }
-_STEP_FAULT = ('if (inst->d.u > 1000.0) {{ core_log({L}, c, CORE_ERROR, "test fault: doStep with u = %g", inst->d.u); '
-               'return {P}Error; }}\n    if (inst->d.u < -1000.0) {{ core_log({L}, c, CORE_WARNING, "test fault: '
-               'large negative u = %g", inst->d.u); return plant_step(&inst->d, communicationStepSize, {L}, c) == '
+_STEP_FAULT = ('if (inst->d.u[0] > 1000.0) {{ core_log({L}, c, CORE_ERROR, "test fault: doStep with u = %g", inst->d.u[0]); '
+               'return {P}Error; }}\n    if (inst->d.u[0] < -1000.0) {{ core_log({L}, c, CORE_WARNING, "test fault: '
+               'large negative u = %g", inst->d.u[0]); return plant_step(&inst->d, communicationStepSize, {L}, c) == '
                'CORE_OK ? {P}Warning : {P}Error; }}\n')
 
 
