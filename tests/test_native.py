@@ -26,8 +26,9 @@ _FAULTS = {
     "get": ("{P}Get{T}", 'if (inst->d.u[0] == 555.0) {{ core_log({L}, c, CORE_ERROR, "test fault: cannot read y '
             'after u = 555"); return {P}Error; }}'),
 }
-_STEP_FAULT = ('if (inst->d.u[0] > 1000.0) {{ core_log({L}, c, CORE_ERROR, "test fault: doStep with u = %g", inst->d.u[0]); '
-               'return {P}Error; }}\n    if (inst->d.u[0] < -1000.0) {{ core_log({L}, c, CORE_WARNING, "test fault: '
+_STEP_FAULT = ('if (inst->d.u[0] > 1000.0) {{ core_log({L}, c, CORE_ERROR, "test fault: doStep with u = %g", '
+               'inst->d.u[0]); return {P}Error; }}\n    if (inst->d.u[0] < -1000.0) {{ core_log({L}, c, CORE_WARNING, '
+               '"test fault: '
                'large negative u = %g", inst->d.u[0]); return plant_step(&inst->d, communicationStepSize, {L}, c) == '
                'CORE_OK ? {P}Warning : {P}Error; }}\n')
 
