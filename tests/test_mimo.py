@@ -422,6 +422,9 @@ def test_qfilter_and_model_inverse_campaigns_on_the_coupled_stage(tmp_path):
     assert rms[-1] <= 0.05 * rms[0] and np.all(np.diff(rms) < 0)
     text = SCENARIOS["two_axis_norm_optimal"].read_text()
     (tmp_path / "mi.toml").write_text(text[:text.index("[law]")] + '[law]\nkind = "model_inverse"\n')
-    mi = load_scenario(tmp_path / "mi.toml").replace(trials=5)
-    rms = run_campaign(mi, keep_signals=False, in_process=True).metrics["rms"]
-    assert rms[1] <= 1e-5 * rms[0]  # measured 1.6e-7: the regularisation rule keeps the inverse nearly exact
+    mi = load_scenario(tmp_path / "mi.toml").replace(trials=5, horizon=60)
+    assert mi.law.kind == "model_inverse"
+    result = run_campaign(mi, keep_signals=False, in_process=True)
+    rms = result.metrics["rms"]
+    # measured: the rule picks eps = 1e-8 ||H||_2^2, and trial 1 is at 5.3e-6 of the initial RMS
+    assert result.manifest["gains"]["regularisation_relative"] == 1e-8 and rms[1] <= 1e-5 * rms[0]
