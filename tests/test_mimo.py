@@ -428,3 +428,47 @@ def test_qfilter_and_model_inverse_campaigns_on_the_coupled_stage(tmp_path):
     rms = result.metrics["rms"]
     # measured: the rule picks eps = 1e-8 ||H||_2^2, and trial 1 is at 5.3e-6 of the initial RMS
     assert result.manifest["gains"]["regularisation_relative"] == 1e-8 and rms[1] <= 1e-5 * rms[0]
+
+
+class StateSpacePlant:
+    """A discrete plant stated here, x(t+1) = A x(t) + B(t) u(t) (+ 0.3 u_1(t)^2 on x_1 when ``square``), y = C x:
+    the identification's checks per channel pair fed a plant whose every property is known."""
+
+    A = np.array([[0.6, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 1.0, 0.0]])  # x_3 is x_2 one sample later
+    B = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    C = np.array([[1.0, 0.0, 0.3], [0.2, 0.0, 1.0]])
+
+    def __init__(self, varying: bool = False, square: bool = False) -> None:
+        self.varying, self.square = varying, square
+
+    def trial(self, u, tau=None, k=0, sample="end"):
+        u = np.asarray(u, dtype=float)
+        x, out = np.zeros(3), []
+        for t in range(u.shape[0]):
+            start = self.C @ x
+            b = self.B.copy()
+            if self.varying:  # input 1 reaches x_1 (so y_1, y_2) more strongly as the trial goes on
+                b[0, 0] *= 1.0 + 0.5 * t / u.shape[0]
+            x = self.A @ x + b @ u[t] + (np.array([0.3 * u[t, 0] ** 2, 0.0, 0.0]) if self.square else 0.0)
+            out.append(start if sample == "start" else self.C @ x)
+        return np.array(out)
+
+
+def test_identification_checks_each_channel_pair():
+    ranges, names = (InputRange(name="u1"), InputRange(name="u2")), ("y1", "y2")
+    n = 12
+    lti = identify_channels(StateSpacePlant(), n, ranges, 1.0, output_names=names)
+    ch = lti.channels
+    assert lti.structure == "block_toeplitz" and lti.linear and lti.time_invariant
+    assert ch["relative_degrees"] == [[1, 2], [1, 2]] and lti.relative_degree == 1  # u2 reaches both via x_3 only
+    expected = markov_blocks(StateSpacePlant.A, StateSpacePlant.B, StateSpacePlant.C, n)
+    np.testing.assert_allclose(lti.H.markov, expected, rtol=0, atol=1e-12)
+    assert all(pair["time_invariant"] for pair in ch["pairs"]) and len(ch["pairs"]) == 4
+    varying = identify_channels(StateSpacePlant(varying=True), n, ranges, 1.0, output_names=names)
+    assert varying.structure == "dense" and not varying.time_invariant and varying.linear
+    failed = {f"{q['input']} -> {q['output']}" for q in varying.channels["pairs"] if not q["time_invariant"]}
+    assert failed == {"u1 -> y1", "u1 -> y2"} and "time-invariance test failed on u1 -> y1" in varying.structure_reason
+    square = identify_channels(StateSpacePlant(square=True), n, ranges, 1.0, output_names=names)
+    assert square.structure == "dense" and not square.linear
+    assert {o["output"] for o in square.channels["per_output"] if not o["linear"]} == {"y1", "y2"}
+    assert square.structure_reason.startswith("linearity test failed on y1, y2")
