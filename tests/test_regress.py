@@ -214,7 +214,8 @@ def test_missing_case_and_bad_baseline(tmp_path, plants, capsys):
     ('[[case]]\nscenario = "injection_nominal_p"\nspeed = 1\n', "key 'speed': unknown key"),
     ('[[case]]\nscenario = "injection_nominal_p"\n[[case]]\nscenario = "injection_nominal_p"\n', "already used"),
     ('[[case]]\nscenario = "injection_nominal_p"\ncertificate = "pass"\n', "verify = false"),
-    ('[[case]]\nscenario = "injection_nominal_norm_optimal"\nverify = true\n', "law.kind"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nverify = true\ncertificate = "fail"\n', "key 'reason': missing"),
+    ('[[case]]\nscenario = "injection_nominal_p"\nverify = true\nreason = "x"\n', "beside certificate"),
     ('[[case]]\nscenario = "injection_nominal_p"\ntolerances = { rms_rtol = -1 }\n', "rms_rtol"),
     ('[[case]]\nscenario = "injection_nominal_p"\ntolerances = { rms_tol = 1 }\n', "unknown tolerance"),
     ('[[case]]\nscenario = "injection_nominal_p"\nset = { "law.gama" = 1 }\n', "unknown key 'gama'"),
@@ -253,8 +254,11 @@ def test_bundled_suites_load():
     nightly = suites["nightly"]
     pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
     assert pairs == {(name, v) for name in bundled_scenarios() for v in (2, 3)}
-    assert all(c.verify == (c.scenario.law.kind in ("smc", "p", "armstrong") and not c.scenario.plant.mimo)
-               for c in nightly.cases)
+    # every SISO case verified, each with the verdict it must give; a case expected to fail says why (a plant with
+    # several channels has no certificate yet)
+    assert all(c.verify == (not c.scenario.plant.mimo) for c in nightly.cases)
+    assert all(c.expectations.certificate in ("pass", "fail") for c in nightly.cases if c.verify)
+    assert all(c.expectations.reason for c in nightly.cases if c.expectations.certificate == "fail")
 
 
 @pytest.mark.nightly  # four fresh smcilc processes and two clusters: long for the default suite
