@@ -153,7 +153,7 @@ def figure_case(current, baseline, tolerances: dict, title: str) -> Figure:
         if record.get("structure") == "dense":
             noise *= math.sqrt(base_plant.size)
         allowed = max(allowed, noise / scale)
-        what = "h$_i$" if record.get("structure") == "toeplitz" else "column norm"
+        what = "column norm" if record.get("structure") == "dense" else "h$_i$"
         _tube_axes(axes[2], np.arange(base_plant.size), (cur_plant - base_plant) / scale, -allowed, allowed,
                    f"± {allowed:.2g}", f"Δ{what} / max |{what}$_b$|", "plant response (fingerprint)", log=False)
         axes[2].set_xlabel("index i")

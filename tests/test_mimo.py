@@ -8,6 +8,7 @@ the scenario written by ``init``, the result files per channel, resume, and the 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import importlib.util
 import json
 import re
@@ -368,6 +369,18 @@ def test_a_regression_case_records_each_output_and_input(tmp_path):
     assert np.array_equal(data.u, result.signals["u"][-1]) and data.u.shape == (30, 2)
     back = read_case(write_case(tmp_path / "c", data))
     assert judge(back, data, Tolerances(), Expectations()).verdict == "pass"
+    # the plant fingerprint: the identified Markov blocks h_t[output, input], flat; a changed block fails
+    fingerprint = data.record["plant"]
+    assert fingerprint["structure"] == "block_toeplitz" and fingerprint["channels"] == [2, 2]
+    blocks = data.plant.reshape(-1, 2, 2)
+    np.testing.assert_array_equal(back.plant, data.plant)
+    t, i, j = np.unravel_index(int(np.argmax(np.abs(blocks))), blocks.shape)
+    moved = blocks.copy()
+    moved[t, i, j] *= 1 + 1e-4
+    changed = dataclasses.replace(data, plant=moved.ravel())
+    verdict = judge(changed, back, Tolerances(), Expectations())
+    plant = next(c for c in verdict.comparisons if c.name == "plant response")
+    assert verdict.verdict == "fail" and not plant.passed and f"h[{t}][{i},{j}]" in plant.detail
 
 
 def _random_blocks(n, p, m, seed):

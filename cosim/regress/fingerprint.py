@@ -5,6 +5,8 @@ unchanged and moves the learned input by less than 1 %.  The fingerprint compare
 campaign identified it before trial 0:
 
 - a **Toeplitz** H (linear, time-invariant plant): its Markov parameters ``h_0 .. h_(N-1)`` (the first column);
+- a **block-Toeplitz** H (linear, time-invariant plant with several inputs or outputs): its Markov blocks
+  ``h_t[i, j]`` (output i, input j), stored flat in the order t, i, j;
 - a **dense** H (nonlinear or time-varying plant): the 2-norm of each column, and the matrix's Frobenius,
   spectral, 1- and infinity-norms (H itself, N^2 numbers, is not stored).
 
@@ -30,7 +32,8 @@ import numpy as np
 __all__ = ["FINGERPRINT_KINDS", "plant_deviation", "plant_fingerprint"]
 
 #: What the values of a fingerprint are, by H's structure, and the CSV header they are stored under.
-FINGERPRINT_KINDS = {"toeplitz": ("index", "markov"), "dense": ("column", "norm")}
+FINGERPRINT_KINDS = {"toeplitz": ("index", "markov"), "block_toeplitz": ("index", "markov"),
+                     "dense": ("column", "norm")}
 _NORMS = ("fro", "two", "one", "inf")
 
 
@@ -46,8 +49,9 @@ def plant_fingerprint(identification) -> tuple[dict, np.ndarray]:
     record : dict
         ``structure``, ``relative_degree``, ``N``, ``values`` (what they are: ``markov`` or ``column_norms``),
         ``noise`` (the identification's ``markov_threshold``), ``sha256`` of H, and ``norms`` for a dense H.
-    values : ndarray, shape (N,)
-        Markov parameters (Toeplitz) or column 2-norms (dense).
+    values : ndarray
+        Markov parameters (Toeplitz, shape (N,)), Markov blocks flat (block-Toeplitz, shape (N p m,)) or column
+        2-norms (dense).
     """
     H = identification.H
     record = {"structure": identification.structure, "relative_degree": int(identification.relative_degree),
@@ -55,6 +59,12 @@ def plant_fingerprint(identification) -> tuple[dict, np.ndarray]:
     if identification.structure == "toeplitz":
         values = np.asarray(H.first_column(), dtype=float).copy()
         record.update(values="markov", sha256=hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest())
+        return record, values
+    if identification.structure == "block_toeplitz":
+        blocks = np.ascontiguousarray(H.markov, dtype=float)
+        values = blocks.ravel().copy()
+        record.update(values="markov_blocks", channels=[int(blocks.shape[1]), int(blocks.shape[2])],
+                      sha256=hashlib.sha256(values.tobytes()).hexdigest())
         return record, values
     dense = np.ascontiguousarray(H.toarray(), dtype=float)
     values = np.linalg.norm(dense, axis=0)
@@ -81,8 +91,8 @@ def plant_deviation(current: dict | None, current_values: np.ndarray, baseline: 
                      "--update-baseline", None)
     if current is None:
         return False, "this run has no plant fingerprint", None
-    changed = [f"{key} {baseline.get(key)} -> {current.get(key)}" for key in ("structure", "relative_degree", "N")
-               if current.get(key) != baseline.get(key)]
+    changed = [f"{key} {baseline.get(key)} -> {current.get(key)}"
+               for key in ("structure", "relative_degree", "N", "channels") if current.get(key) != baseline.get(key)]
     if changed:
         return False, "plant response changed: " + "; ".join(changed), math.inf
     cur, base = np.asarray(current_values, dtype=float), np.asarray(baseline_values, dtype=float)
@@ -98,7 +108,7 @@ def plant_deviation(current: dict | None, current_values: np.ndarray, baseline: 
     diff = np.where(np.isnan(diff), np.inf, diff)
     worst_i = int(np.argmax(diff)) if diff.size else 0
     worst = float(diff[worst_i]) if diff.size else 0.0
-    what = "h" if current["structure"] == "toeplitz" else "column norm"
+    what = "column norm" if current["structure"] == "dense" else "h"
     norm_note = ""
     if current["structure"] == "dense":
         for name in _NORMS:
@@ -110,7 +120,12 @@ def plant_deviation(current: dict | None, current_values: np.ndarray, baseline: 
                 worst, norm_note = rel * scale, f"; ||H||_{name} {c:.8g} vs baseline {b:.8g}"
     unit = scale if scale > 0 else 1.0
     share = worst / allowed
-    where = f"{what}[{worst_i}] {cur[worst_i]:.8g} vs baseline {base[worst_i]:.8g}" if diff.size else "no values"
+    index = f"{worst_i}"
+    if current["structure"] == "block_toeplitz" and current.get("channels"):
+        p, m = current["channels"]
+        t, i, j = np.unravel_index(worst_i, (cur.size // (p * m), p, m))
+        index = f"{t}][{i},{j}"  # h[t][output, input]
+    where = f"{what}[{index}] {cur[worst_i]:.8g} vs baseline {base[worst_i]:.8g}" if diff.size else "no values"
     relative = f"{worst / unit:.3g} of max |{what}|"
     if not finite or not share <= 1.0:
         return False, f"plant response changed by {relative} (allowed {allowed / unit:.3g}): {where}{norm_note}", share
