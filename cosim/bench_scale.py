@@ -24,7 +24,10 @@ On the bundled injection plant (FMI 2.0) it measures
    the campaign table above (their own fitted exponent: O(N log N) per trial above the FFT threshold), and
    at N = ``target_n`` for ``target_trials`` trials side by side with the P law: ``robust_rounds`` rounds,
    alternating the order, medians; the ratio of each law's wall time and of its cost per trial (the trial
-   loop without the law's design from trial 0, ``manifest["design_wall_s"]``) to the P law's.
+   loop without the law's design from trial 0, ``manifest["design_wall_s"]``) to the P law's;
+5. **several channels** (``mimo_n``): norm-optimal ILC on the bundled two-axis stage (2 inputs, 2 outputs,
+   block-Toeplitz H, the scenario ``two_axis_norm_optimal``) and the SISO norm-optimal law on this plant at the
+   same N, ``mimo_trials`` trials each, side by side (BLAS single-threaded), with the ratio of their times.
 
 The exponent is fitted twice, on the whole campaign and on its trial loop alone
 (``manifest["trials_wall_s"]``: without worker start-up and identification, which are constant in N
@@ -58,6 +61,8 @@ TARGET_MEMORY_MB = 1024.0
 TARGET_EXPONENT = 1.2
 TARGET_RUNNER_BARE = 2.0
 TARGET_ROBUST_SECONDS = 10.0
+TARGET_MIMO_SECONDS = 10.0
+"""A 2 x 2 plant: ``mimo_trials`` trials of norm-optimal ILC at N = ``mimo_n`` within this wall time."""
 """The laws for real plants: ``target_trials`` trials at N = ``target_n`` within this wall time."""
 TARGET_CONSTRAINED_TRIAL_S = 1.0
 """Constrained norm-optimal ILC: cost per trial at the largest of ``constrained_sizes`` (N = 10^4)."""
@@ -95,6 +100,8 @@ class ScaleConfig:
         Rounds of the side-by-side comparisons (order alternating; medians).
     constrained_sizes, constrained_trials : tuple of int, int
         N and trials of the constrained norm-optimal rows (empty: none).
+    mimo_n, mimo_trials : int
+        The MIMO campaign and its SISO twin (0: not run).
     """
 
     sizes: tuple[int, ...] = (1000, 10_000, 100_000)
@@ -111,6 +118,8 @@ class ScaleConfig:
     robust_rounds: int = 2
     constrained_sizes: tuple[int, ...] = (1000, 10_000)
     constrained_trials: int = 10
+    mimo_n: int = 10_000
+    mimo_trials: int = 100
 
 
 SCALE = ScaleConfig()
@@ -149,9 +158,19 @@ def campaign_child(scenario_path: str) -> dict:
             "trial_loop": plant["trial_loop"], "fmu_trials": result.manifest["fmu_trials"]}
 
 
+def _mimo_text(n: int, trials: int) -> str:
+    """The bundled ``two_axis_norm_optimal`` scenario at horizon ``n`` and ``trials`` trials."""
+    from smcilc.cosim.scenario import bundled_scenarios
+
+    text = bundled_scenarios()["two_axis_norm_optimal"].read_text(encoding="utf-8")
+    head = f'name = "scale_mimo_{n}"\ntrials = {trials}\nhorizon = {n}\nseed = 1\n'
+    return head + text[text.index("[plant]"):]
+
+
 def _campaign(cfg: ScaleConfig, folder: Path, n: int, law: str, trials: int, single_thread: bool = False) -> dict:
     path = folder / f"scale_{law}_{n}_{trials}.toml"
-    path.write_text(_scenario_text(cfg, n, law, trials), encoding="utf-8")
+    path.write_text(_mimo_text(n, trials) if law == "mimo_norm_optimal" else _scenario_text(cfg, n, law, trials),
+                    encoding="utf-8")
     env = {**os.environ, **(SINGLE_THREAD_ENV if single_thread else {})}
     proc = subprocess.run([sys.executable, "-m", "smcilc.cosim.bench_scale", str(path)], capture_output=True, text=True,
                           env=env)
@@ -257,6 +276,16 @@ def constrained_rows(cfg: ScaleConfig, folder: Path, out) -> list[dict]:
     return rows
 
 
+def _mimo_side_by_side(cfg: ScaleConfig, folder: Path, out) -> dict:
+    """Norm-optimal ILC on the 2 x 2 stage and on this SISO plant at N = mimo_n (BLAS single-threaded)."""
+    mimo = _campaign(cfg, folder, cfg.mimo_n, "mimo_norm_optimal", cfg.mimo_trials, single_thread=True)
+    siso = _campaign(cfg, folder, cfg.mimo_n, "norm_optimal", cfg.mimo_trials, single_thread=True)
+    _print_campaigns([mimo, siso], f"Several channels: norm-optimal ILC, {cfg.mimo_trials} trials at N = {cfg.mimo_n}, "
+                                   "the 2 x 2 two-axis stage beside this SISO plant", out)
+    return {"mimo": mimo, "siso": siso, "wall_ratio": mimo["wall_s"] / siso["wall_s"],
+            "loop_ratio": mimo["loop_s"] / siso["loop_s"]}
+
+
 def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
     """Run ``bench --scale``, print its tables and the three closing lines to ``out``; return the numbers.
 
@@ -296,6 +325,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
                                               f"N = {cfg.target_n}", out)
         robust = _side_by_side(cfg, Path(tmp), out) if cfg.robust_laws else {}
         constrained = constrained_rows(cfg, Path(tmp), out) if cfg.constrained_sizes else []
+        channels = _mimo_side_by_side(cfg, Path(tmp), out) if cfg.mimo_n else {}
 
     def fit(key: str, sizes, laws=cfg.laws) -> dict[str, float]:
         return {law: slope(list(sizes), [next(r[key] for r in rows if r["law"] == law and r["N"] == n)
@@ -319,6 +349,7 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
                   loop_exponents=loop_exponents, local_exponents=local,
                   scale_exponent_time=exponent, peak_memory_mb_at_target_n=peak, ratio_runner_native_per_step=ratio,
                   robust_laws=robust, robust_loop_exponents=robust_exponents, constrained=constrained,
+                  channels=channels,
                   wall_s=time.perf_counter() - start)
 
     def verdict(ok: bool) -> str:
@@ -345,6 +376,12 @@ def run_scale(out=sys.stdout, config: ScaleConfig | None = None) -> dict:
         print(f"constrained norm-optimal at N={top}: {fmt_time(row['per_trial_s'])} per trial (< "
               f"{TARGET_CONSTRAINED_TRIAL_S:g} s: {verdict(row['per_trial_s'] < TARGET_CONSTRAINED_TRIAL_S)}), "
               f"peak memory {row['peak_rss_mb']:.0f} MB", file=out)
+    if channels:
+        mimo = channels["mimo"]
+        print(f"2 x 2 norm-optimal: {cfg.mimo_trials} trials at N={cfg.mimo_n}: {mimo['wall_s']:.1f} s (< "
+              f"{TARGET_MIMO_SECONDS:g} s: {verdict(mimo['wall_s'] < TARGET_MIMO_SECONDS)}), {mimo['peak_rss_mb']:.0f} "
+              f"MB, {channels['wall_ratio']:.2f}x the SISO campaign's wall time, {channels['loop_ratio']:.2f}x its "
+              "trial loop", file=out)
     print(f"bench wall time: {report['wall_s']:.1f} s", file=out)
     print(f"scale exponent time: {exponent:.2f}", file=out)
     print(f"peak memory at N={cfg.target_n}: {peak:.0f} MB", file=out)

@@ -69,6 +69,8 @@ def campaign_bounds(scenario: Scenario, input_attributes: dict | None) -> Campai
         When the declared range and a given bound leave no input (``u_min > u_max``), naming the keys.
     """
     law = scenario.law
+    if scenario.plant.mimo:  # bounds are for single-input plants (the scenario refuses constraint keys there)
+        return CampaignBounds(bounds=InputBounds(), enforced=False)
     cfg = effective_constraints(law.kind, law.constraints, scenario.observer is not None)
     attrs = input_attributes or {}
     name = attrs.get("name", scenario.plant.input)

@@ -14,7 +14,7 @@ from smcilc.cosim.cli import main
 from smcilc.cosim.io import dumps
 
 TINY = ScaleConfig(sizes=(60, 240), trials=2, target_n=240, target_trials=3, step_n=300, rounds=2,
-                   min_block_s=0.0, robust_laws=(), constrained_sizes=())
+                   min_block_s=0.0, robust_laws=(), constrained_sizes=(), mimo_n=0)
 
 
 def test_scale_bench_prints_its_tables_and_the_three_closing_lines():
@@ -79,3 +79,16 @@ def test_scale_bench_times_constrained_norm_optimal_beside_the_unconstrained_law
         assert len(r["runs"]) == 2 and all(run["trials_run"] == 3 for run in r["runs"])
         assert r["per_trial_s"] == float(np.median([run["update_loop_s"] for run in r["runs"]])) / 3
     assert re.search(r"constrained norm-optimal at N=240: .* per trial \(< 1 s: (met|NOT met)\)", text)
+
+
+def test_scale_bench_times_a_mimo_campaign_beside_the_siso_one():
+    config = dataclasses.replace(TINY, mimo_n=300, mimo_trials=3)
+    out = io.StringIO()
+    report = run_scale(out=out, config=config)
+    text = out.getvalue()
+    assert "Several channels: norm-optimal ILC, 3 trials at N = 300" in text
+    mimo, siso = report["channels"]["mimo"], report["channels"]["siso"]
+    assert mimo["structure"] == "block_toeplitz" and siso["structure"] == "toeplitz"
+    assert mimo["trials_run"] == siso["trials_run"] == 3 and mimo["N"] == siso["N"] == 300
+    assert report["channels"]["wall_ratio"] == mimo["wall_s"] / siso["wall_s"]
+    assert "2 x 2 norm-optimal: 3 trials at N=300: " in text

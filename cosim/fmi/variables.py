@@ -65,12 +65,14 @@ class Port:
 _ROLES = {"plant.input": "the control input", "plant.disturbance": "the disturbance", "plant.output": "the output"}
 
 
-def check_distinct(ports: dict[str, Port | None]) -> None:
+def check_distinct(ports: list[tuple[str, Port | None]]) -> None:
     """Refuse two roles (scenario key -> port: input, disturbance, output) on one value of the FMU.
 
     One value is one variable element: the same name, or an alias (another name with the same type and value
     reference: FMI 2 declares aliases so), or the same element of an array.  An output on the input's value
-    would echo the input, and a disturbance on it would overwrite the control input.
+    would echo the input, and a disturbance on it would overwrite the control input.  ``ports`` is a list of
+    (key, port) pairs: with several channels a key appears once per channel (several inputs under
+    ``plant.input``), and two channels of one key must be distinct values too.
 
     Raises
     ------
@@ -78,7 +80,7 @@ def check_distinct(ports: dict[str, Port | None]) -> None:
         Naming both keys, both variables and the value reference they share.
     """
     seen: dict[tuple, tuple[str, Port]] = {}
-    for key, port in ports.items():
+    for key, port in ports:
         if port is None:
             continue
         value = (port.variable.type, port.value_reference, port.index)

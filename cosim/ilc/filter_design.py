@@ -121,7 +121,7 @@ def predict(law, H: LiftedOperator, e0: np.ndarray, max_trials: int, target: flo
     Stops after ``max_trials`` updates, or when the RMS exceeds ``1e6`` times the initial one.
     """
     r0 = rms(e0)
-    e, u = np.array(e0, dtype=float), np.zeros_like(e0, dtype=float)
+    e, u = np.array(e0, dtype=float), 0.0  # u takes the law's input shape (N m with several channels)
     peak = 1.0
     ratio = 1.0
     for k in range(max_trials + 1):
