@@ -341,3 +341,16 @@ def test_init_writes_the_declared_range(saturating_fmu, tmp_path):
                       .replace("\n# u_min = -1.0\n# u_max = 1.0\n", "\nu_min = -1.0\nu_max = 1.0\n"))
     cfg = load_scenario(edited).law.constraints
     assert (cfg.u_min, cfg.u_max, cfg.project) == (-1.0, 1.0, True)
+
+
+def test_bounds_on_a_plant_with_several_channels_are_refused(tmp_path):
+    (tmp_path / "x.fmu").write_bytes(b"")
+    path = tmp_path / "mimo.toml"
+    path.write_text('trials = 2\nhorizon = 12\n[plant]\nfmu = "x.fmu"\ninput = ["u[1]", "u[2]"]\n'
+                    'output = ["y[1]", "y[2]"]\ndisturbance = ""\n[reference]\nkind = "expression"\n'
+                    'expression = ["sin(t)", "1 - cos(t)"]\n[law]\nkind = "norm_optimal"\nr_weight = 1e-3\n'
+                    "u_max = 1.0\n")
+    with pytest.raises(ScenarioError, match=r"law\.u_max.*one input and one output"):
+        load_scenario(path)
+    path.write_text(path.read_text().replace("u_max = 1.0\n", ""))
+    assert load_scenario(path).law.constraints is None  # the same scenario without the bound loads
