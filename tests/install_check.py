@@ -96,7 +96,9 @@ def run_checks(check: Check, wheel: Path) -> None:
 
     check.step("smcilc fmus build", ["smcilc", "fmus", "build"])
     built = sorted(Path(check.env["SMCILC_FMU_DIR"]).glob("*.fmu"))
-    check.expect("smcilc fmus build", len(built) == 8, f"expected the 8 bundled FMUs, found {len(built)}")
+    # 4 plants (gantry, injection, positioning stage, two-axis stage) x FMI 2/3 co-simulation + the two continuous
+    # plants' model-exchange variants on FMI 2/3
+    check.expect("smcilc fmus build", len(built) == 12, f"expected the 12 bundled FMUs, found {len(built)}")
 
     check.step("smcilc run", ["smcilc", "run", "gantry_nominal_smc", "--out", "run", "--quiet"])
     summary = json.loads((check.work / "run" / "manifest.json").read_text())["summary"]
