@@ -443,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     reg = sub.add_parser("regress", help="run a regression suite against its baseline: JUnit XML, HTML, exit 0/1/2/3",
                          description="Run every case of a suite (campaign, and verification where asked), compare "
-                                     "with the baseline (RMS tube, learned input, gains, trials to 10 %% / 1 %%, "
+                                     "with the baseline (RMS tube, learned input, gains, trials to 10 % / 1 %, "
                                      "certificate statuses) and the case's expectations. Exit 0 all pass, 1 a case "
                                      "failed, 2 bad suite or baseline (also: a stale baseline), 3 a case is an error.")
     reg.add_argument("suite", help="suite TOML file, or the name of a bundled suite (nightly, paper)")

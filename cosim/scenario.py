@@ -69,6 +69,7 @@ from pathlib import Path
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.identify import STRUCTURES
 from smcilc.cosim.io import FileFormatError, read_toml
+from smcilc.cosim.result_file import RESAMPLING
 from smcilc.fmus.generate import kinds_of
 from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
@@ -88,20 +89,6 @@ RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 INPUT_FILE_KEYS = (("plant", "parameters"), ("reference", "csv"), ("reference", "file"), ("disturbance", "csv"))
 """(section, key) of every scenario key naming a file the campaign reads (see :meth:`Scenario.input_files`)."""
 
-_KEYS = {
-    "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
-         "observer", "verify"},
-    "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
-              "allow_local_output", "trial_timeout", "memory_limit", "parameters", "component"},
-    "reference": {"kind", "expression", "csv", "column", "file", "variable", "window", "resample"},
-    "disturbance": {"kind", "seed", "csv", "column"},
-    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains"},
-    "observer": {"gains", "z0", "l"},
-    "verify": {"require"},
-}
-
-
 class ScenarioError(InputError):
     """A scenario file is invalid; the message names the file, the key and what is allowed."""
 
@@ -109,6 +96,113 @@ class ScenarioError(InputError):
 DEFAULT_TRIAL_TIMEOUT = 60.0  # seconds: one trial (or opening the FMU) in the worker process
 DEFAULT_MEMORY_LIMIT = 2048.0  # MB: resident memory of the worker process hosting the FMU
 MIN_MEMORY_LIMIT = 64.0  # MB: below this the worker's Python alone does not fit
+
+
+@dataclass(frozen=True)
+class ScenarioKey:
+    """One key of the scenario format: the loader accepts exactly these keys, ``docs/scenario-keys.md`` lists them.
+
+    ``section`` is ``""`` for the top level (where a table is a key too), ``value`` what the key takes,
+    ``default`` its value when omitted (``"required"`` when it must be given), ``meaning`` what it does.
+    """
+
+    section: str
+    name: str
+    value: str
+    default: str
+    meaning: str
+
+
+def _one_of(choices: tuple[str, ...]) -> str:
+    return " | ".join(f'"{c}"' for c in choices)
+
+
+SCENARIO_SECTIONS = ("", "plant", "reference", "disturbance", "law", "observer", "verify")
+SCENARIO_KEYS: tuple[ScenarioKey, ...] = (
+    ScenarioKey("", "name", "string", "the file's stem", "the campaign's name (default result folder results/NAME)"),
+    ScenarioKey("", "description", "string", '""', "free text, recorded in the manifest"),
+    ScenarioKey("", "trials", "integer >= 1", "required", "K, the number of trials"),
+    ScenarioKey("", "horizon", "integer >= 1", "required", "N, the samples y(1..N) of one trial"),
+    ScenarioKey("", "seed", "integer >= 0", "0", "seeds every random draw (trial k draws from default_rng([seed, k]))"),
+    ScenarioKey("", "plant", "table", "required", "which FMU, which variables, how it is run"),
+    ScenarioKey("", "reference", "table", "required", "the output to track, y_d"),
+    ScenarioKey("", "disturbance", "table", "kind = \"none\"", "the disturbance input's signal per trial"),
+    ScenarioKey("", "law", "table", "required", "the learning law and its gains"),
+    ScenarioKey("", "observer", "table", "no observer", "the disturbance observer (paper eq. (9))"),
+    ScenarioKey("", "verify", "table", "the defaults below", "what `smcilc verify` requires for exit status 0"),
+    ScenarioKey("plant", "bundled", "a bundled plant's name (`smcilc fmus list`)", "",
+                "a plant this project builds; exactly one of bundled, fmu or parameters = \"*.ssp\""),
+    ScenarioKey("plant", "fmi", "2 | 3", "2", "the FMI version a bundled plant is built for (bundled plants only)"),
+    ScenarioKey("plant", "fmu", "path", "", "your own FMU, co-simulation or model exchange (relative to the scenario)"),
+    ScenarioKey("plant", "input", "variable name", '"u"', "the control input; FMI 3 array elements as \"u[1]\" "
+                "(1-based, row-major)"),
+    ScenarioKey("plant", "disturbance", "variable name, or \"\"", '"tau" (bundled), none (your FMU)',
+                "the disturbance input; \"\" for none"),
+    ScenarioKey("plant", "output", "variable name", '"y"', "the output (a local only with allow_local_output)"),
+    ScenarioKey("plant", "allow_local_output", "boolean", "false", "accept a local variable as the output"),
+    ScenarioKey("plant", "step_size", "number > 0", "the FMU's DefaultExperiment stepSize", "the sample time h"),
+    ScenarioKey("plant", "start_values", "table: name = value", "{}", "start values of any FMI type, set before "
+                "initialisation (arrays as nested lists, FMI 3 structural parameters first)"),
+    ScenarioKey("plant", "identification_amplitude", "number > 0, or \"auto\"", '"auto"',
+                "the impulse size for identifying H (auto: from the input's nominal, start, min/max)"),
+    ScenarioKey("plant", "lifted_model", _one_of(STRUCTURES), '"auto"',
+                "how H is identified and held (auto: Toeplitz when the plant is linear and time invariant)"),
+    ScenarioKey("plant", "kind", _one_of(PLANT_KINDS), '"auto"',
+                "co-simulation or model exchange (auto: co-simulation when the FMU has it)"),
+    ScenarioKey("plant", "solver", _one_of(SOLVERS), '"cvode"', "model exchange: the integrator (cvode: SUNDIALS "
+                "from fmpy; the others scipy's solve_ivp)"),
+    ScenarioKey("plant", "tolerance", "0 < number < 1", "1e-8", "model exchange: relative tolerance (absolute: "
+                "tolerance x each state's nominal)"),
+    ScenarioKey("plant", "max_step", "number > 0", "the sample time", "model exchange: the largest integrator step"),
+    ScenarioKey("plant", "restart", _one_of(RESTART_METHODS), "the best, checked",
+                "force how each trial restarts from the initial state"),
+    ScenarioKey("plant", "trial_timeout", "number > 0 (seconds)", f"{DEFAULT_TRIAL_TIMEOUT:g}",
+                "the longest one FMU trial (or opening the FMU) may take; `--trial-timeout` overrides it"),
+    ScenarioKey("plant", "memory_limit", f"number >= {MIN_MEMORY_LIMIT:g} (MB)", f"{DEFAULT_MEMORY_LIMIT:g}",
+                "resident memory of the worker process hosting the FMU; `--memory-limit` overrides it"),
+    ScenarioKey("plant", "parameters", "path to .ssv or .ssp", "", "an SSP parameter set applied as start values "
+                "(start_values win), or an SSP package bringing the plant FMU and its parameter sets"),
+    ScenarioKey("plant", "component", "string", "the package's only FMU", ".ssp only: the FMU component"),
+    ScenarioKey("reference", "kind", _one_of(REFERENCE_KINDS), "required", "where y_d comes from"),
+    ScenarioKey("reference", "expression", "numpy-style expression in t", "", "kind = \"expression\": y_d(t) at "
+                "the output instants t"),
+    ScenarioKey("reference", "csv", "path", "", "kind = \"csv\": a CSV file with N rows"),
+    ScenarioKey("reference", "column", "string", "", "kind = \"csv\": the column holding y_d"),
+    ScenarioKey("reference", "file", "path", "", "kind = \"result\": a Dymola/OpenModelica .mat or a CSV with a "
+                "time column"),
+    ScenarioKey("reference", "variable", "string", "", "kind = \"result\": the variable to track"),
+    ScenarioKey("reference", "resample", _one_of(RESAMPLING), "", "kind = \"result\" (required): how the result is "
+                "sampled at the trial's instants"),
+    ScenarioKey("reference", "window", "[start, end]", "the result's own time", "kind = \"result\": the part of the "
+                "result used, its start at the trial's start"),
+    ScenarioKey("disturbance", "kind", _one_of(DISTURBANCE_KINDS), "required",
+                "the disturbance (Example 2's upsilon redrawn every trial, or drawn once per campaign)"),
+    ScenarioKey("disturbance", "seed", "integer >= 0", "the scenario's seed", "seeds the disturbance's draws"),
+    ScenarioKey("disturbance", "csv", "path", "", "kind = \"csv\": one column per trial, or column = NAME"),
+    ScenarioKey("disturbance", "column", "string", "", "kind = \"csv\": the same column every trial"),
+    ScenarioKey("law", "kind", _one_of(LAW_KINDS), "required", "the learning law"),
+    ScenarioKey("law", "alpha", "0 < number < 1", "", "smc, armstrong (required); p only with gamma = \"proposed\""),
+    ScenarioKey("law", "switching", _one_of(SWITCHING), '"lyapunov"', "smc: the reaching/sliding switch "
+                "(lyapunov: Remark 7; boundary_layer needs rho)"),
+    ScenarioKey("law", "rho", "number > 0", "", "smc with switching = \"boundary_layer\": the layer's width"),
+    ScenarioKey("law", "gamma", "number, " + _one_of(GAMMA_RULES), '"auto"', "the learning gain (auto: Theorem 3 "
+                "for this law's own direction; proposed: the proposed SMC law's gamma*, p and armstrong)"),
+    ScenarioKey("law", "allow_unsafe_gains", "boolean", "false", "run a designed gain with rho(I - gamma H) >= 1 "
+                "or an ill-posed design"),
+    ScenarioKey("law", "q_weight", "number > 0", "1.0", "norm_optimal: Q = q I"),
+    ScenarioKey("law", "r_weight", "number > 0", "required (norm_optimal)", "norm_optimal: R = r I"),
+    ScenarioKey("observer", "gains", "number, or a list of N numbers", "required", "k_i, each |1 - k_i| < 1"),
+    ScenarioKey("observer", "z0", _one_of(Z0_KINDS) + ", or a list of N numbers", '"zero"',
+                "the observer's initial state (k_e0: theta_hat_0 = 0)"),
+    ScenarioKey("observer", "l", "number, or \"auto\"", '"auto"', "the compensation gain (auto: Theorem 3)"),
+    ScenarioKey("verify", "require", "list of " + _one_of(VERIFY_ANSWERS), str(list(VERIFY_DEFAULT_REQUIRE)),
+                "the answers that must be yes for exit status 0"),
+)
+"""Every scenario key; :func:`load_scenario` refuses any other, and ``make docs`` writes the table from it."""
+
+_KEYS = {section: {k.name for k in SCENARIO_KEYS if k.section == section} for section in SCENARIO_SECTIONS}
+
+
 
 
 @dataclass(frozen=True)
