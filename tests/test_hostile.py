@@ -29,6 +29,7 @@ import fmpy
 import numpy as np
 import pytest
 from hostile import FAULTS, compile_faulty, faulty_entries, pack_fmu, scenario_text
+from json_schemas import check_file
 
 from smcilc.cosim.cli import main
 from smcilc.cosim.fmi.archive import MAX_ARCHIVE_ENTRIES
@@ -359,6 +360,7 @@ def test_hostile_input(case, sandbox, faulty_library, capsys):
         if case.code == 3 and (out / "manifest.json").exists():
             manifest = json.loads((out / "manifest.json").read_text())
             assert manifest["status"] == "failed" and manifest["failed_at"]["cause"]
+            check_file(out / "manifest.json", "manifest")
         if case.code == 2:
             assert not any(p.is_file() for p in out.rglob("*"))  # bad input writes no results
 
