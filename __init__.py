@@ -1,6 +1,6 @@
 """smcilc: FMU-in-the-loop iterative learning control with formal gain verification.
 
-The public API (numpydoc in each function, README section "Python API")::
+The public API (numpydoc in each function, the README's example, docs/api.md)::
 
     import smcilc
 

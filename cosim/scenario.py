@@ -1,6 +1,6 @@
 """Scenarios: one TOML file describes one ILC campaign, validated on load.
 
-Format (every key is documented in the README, section "Scenario format")::
+Format (every key: docs/scenario-keys.md, generated from :data:`SCENARIO_KEYS`; docs/scenarios.md)::
 
     name = "gantry_nominal_smc"        # optional, defaults to the file stem
     description = "..."

@@ -83,15 +83,42 @@ def test_the_scenario_keys_are_the_loaders(tmp_path):
             load_scenario(path, {f"{section + '.' if section else ''}undocumented": 1})
 
 
-LINK = re.compile(r"\]\(([^)#\s]+)(#[^)\s]*)?\)")
+LINK = re.compile(r"\]\(([^)#\s]*)(?:#([^)\s]*))?\)")
+
+
+def anchors(page: Path) -> set[str]:
+    """The heading anchors of a Markdown page, as GitHub makes them (lower case, punctuation dropped, - for blanks)."""
+    text = re.sub(r"(?ms)^```.*?^```", "", page.read_text(encoding="utf-8"))
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+            for h in re.findall(r"(?m)^#+ (.*)$", text)}
+
+
+def broken_links(pages: list[Path]) -> list[str]:
+    """Links of the pages to files that do not exist, or to headings the page linked to does not have."""
+    broken = []
+    for page in pages:
+        for target, anchor in LINK.findall(page.read_text(encoding="utf-8")):
+            if "://" in target:
+                continue
+            path = (page.parent / target) if target else page
+            if not path.exists():
+                broken.append(f"{page.name} -> {target}")
+            elif anchor and path.suffix == ".md" and anchor not in anchors(path):
+                broken.append(f"{page.name} -> {target}#{anchor}")
+    return broken
 
 
 def test_links_between_the_pages_resolve():
     pages = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
     assert len(pages) > 5
-    broken = []
-    for page in pages:
-        for target, _ in LINK.findall(page.read_text(encoding="utf-8")):
-            if "://" not in target and not (page.parent / target).exists():
-                broken.append(f"{page.relative_to(ROOT)} -> {target}")
-    assert broken == []
+    assert broken_links(pages) == []
+
+
+def test_a_broken_link_or_anchor_is_found(tmp_path):
+    (tmp_path / "a.md").write_text("# A page\n\n## Long trials (`smcilc bench --scale`)\n\n```\n# not a heading\n```\n"
+                                   "[ok](#a-page) [ok](b.md#b) [gone](c.md) [no heading](b.md#not-a-heading) "
+                                   "[code](#not-a-heading)\n")
+    (tmp_path / "b.md").write_text("# B\n[ok](a.md#long-trials-smcilc-bench---scale)\n")
+    assert anchors(tmp_path / "a.md") == {"a-page", "long-trials-smcilc-bench---scale"}
+    assert broken_links([tmp_path / "a.md", tmp_path / "b.md"]) == [
+        "a.md -> c.md", "a.md -> b.md#not-a-heading", "a.md -> #not-a-heading"]

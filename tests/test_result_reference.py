@@ -146,11 +146,11 @@ def test_bad_result_references_exit_2_with_one_line(tmp_path, capsys):
 
 
 def test_readme_worked_example_runs(tmp_path, monkeypatch, capsys):
-    """The README's worked example of "Back into the Modelica tool chain", with the files it names."""
+    """The worked example of docs/modelica.md ("Back into the Modelica tool chain"), with the files it names."""
     from test_ssp import real, ssv
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    section = text.split("## Back into the Modelica tool chain", 1)[1].split("**Worked example.**", 1)[1]
+    text = (Path(__file__).resolve().parents[1] / "docs" / "modelica.md").read_text(encoding="utf-8")
+    section = text.split("# Back into the Modelica tool chain", 1)[1].split("**Worked example.**", 1)[1]
     (tmp_path / "loop.toml").write_text(re.search(r"```toml\n(.*?)```", section, re.S).group(1))
     commands = [line.split("  #", 1)[0].split()[1:] for line in re.search(r"```sh\n(.*?)```", section, re.S)
                 .group(1).splitlines() if line.startswith("smcilc")]
@@ -164,4 +164,4 @@ def test_readme_worked_example_runs(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "results" / "loop" / "feedforward.txt").read_text().startswith("#1\n")
     with np.load(tmp_path / "results" / "loop" / "signals.npz") as sig:
         np.testing.assert_allclose(sig["y_d"], f(5.0 + np.arange(1.0, 31.0)), rtol=1e-13, atol=0)
-        assert np.sqrt(np.mean(sig["e"][-1] ** 2)) == pytest.approx(4.46, abs=0.005)  # the number the README gives
+        assert np.sqrt(np.mean(sig["e"][-1] ** 2)) == pytest.approx(4.46, abs=0.005)  # as docs/modelica.md says

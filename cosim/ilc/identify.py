@@ -226,7 +226,7 @@ class Identification:
                 f"tool sees is not the FMU's; {check['note']}")
 
     def summary(self) -> dict:
-        """JSON-able checks (without the matrices); the keys are documented in the README."""
+        """JSON-able checks (without the matrices); the keys are documented in docs/identification.md."""
         d = self.relative_degree
         return {
             "N": int(self.H.n), "structure": self.structure, "structure_reason": self.structure_reason,

@@ -6,7 +6,7 @@ one-line message) and the other cases go on.
 
 Verification composes the campaign with :func:`smcilc.optim.verify` exactly as ``smcilc verify`` does; this
 module is therefore, beside the CLI, the one place in ``cosim`` allowed to import ``optim`` (lazily, only
-when a case verifies; see the import rules in the README).
+when a case verifies; see the import rules in docs/development.md).
 """
 
 from __future__ import annotations

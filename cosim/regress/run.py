@@ -1,6 +1,6 @@
 """A regression run: select cases, run them on the engine, compare with the baseline, write the records.
 
-Files written into ``--out`` (README, section "Regression suites"):
+Files written into ``--out`` (docs/regression.md):
 
 ``regress.json``
     The run's verdicts: per case the verdict (pass, fail, error, new, stale), whether it improved, every

@@ -1,6 +1,6 @@
 """Suite files: many campaigns, each with its tolerances and expectations, validated on load.
 
-Format (README, section "Regression suites")::
+Format (docs/regression.md)::
 
     name = "nightly"                    # optional, default: the file stem
     description = "..."
