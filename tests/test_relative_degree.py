@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from json_schemas import check_file
 
 from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.cli import main
@@ -140,6 +141,8 @@ def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
     path = scenario_file(tmp_path, test_fmu_paths["delay_two", 2], SMC_AUTO, 2, name="delay_two_smc")
     out = tmp_path / "verification"
     assert main(["verify", str(path), "--out", str(out), "--quiet"]) == 0
+    check_file(out / "certificate.json", "certificate")
+    check_file(out / "manifest.json", "manifest")
     certificate = json.loads((out / "certificate.json").read_text())
     answers = certificate["answers"]
     assert answers["optimal"]["answer"] == answers["converges"]["answer"] == "yes"

@@ -7,6 +7,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from json_schemas import check_file
 
 from smcilc.cosim.campaign import run_campaign
 from smcilc.cosim.scenario import bundled_scenarios, load_scenario
@@ -173,6 +174,7 @@ def test_large_n_certificate_is_o_of_n_and_rechecks(tmp_path):
     with np.load(tmp_path / "arrays.npz") as npz:
         assert npz["H"].shape == (n,)
     assert recheck(tmp_path / "certificate.json").ok
+    check_file(tmp_path / "certificate.json", "certificate")  # the structured certificate's bounds, as the schema says
 
 
 def test_verify_uses_markov_parameters_above_the_dense_limit(tmp_path):
