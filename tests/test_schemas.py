@@ -17,7 +17,7 @@ from smcilc.cosim.io import CERTIFICATE_FORMAT
 
 
 @pytest.fixture(scope="module")
-def written(tmp_path_factory, fmu_paths):
+def written(tmp_path_factory):
     """A short verified campaign with an export, and a metrics-only campaign: the files as smcilc writes them."""
     root = tmp_path_factory.mktemp("schemas")
     scenario = smcilc.load_scenario("gantry_disturbed_smc", {"trials": 4})
