@@ -158,7 +158,7 @@ def run_campaign(scenario: Scenario | PathLike, *, out: PathLike | None = None, 
 
 def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | None = None, progress: bool = False,
            in_process: bool = False, force: bool = False) -> Certificate:
-    """Verify a campaign's gains with CasADi (``smcilc verify``).
+    """Certify a campaign's law and what it did (``smcilc verify``): every law, from its trial map.
 
     Parameters
     ----------
@@ -180,12 +180,13 @@ def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | No
     -------
     Certificate
         Checks, answers and margins; :attr:`Certificate.passed` is True when every answer the scenario's
-        ``[verify] require`` names is ``yes`` (the exit status 0 of ``smcilc verify``).
+        ``[verify] require`` names (default: the law's) is ``yes`` and the campaign did not end above its
+        initial RMS (the exit status 0 of ``smcilc verify``).
 
     Raises
     ------
     InputError
-        A law the theorems do not apply to (norm-optimal), fewer than 2 trials, a campaign without signals.
+        Fewer than 2 trials, a gain beyond the float range, a campaign without signals.
     PlantError
         The campaign's plant failed.
     """
@@ -211,8 +212,8 @@ def verify(campaign: CampaignResult | Scenario | PathLike, *, out: PathLike | No
         if folder is not None:
             from smcilc.reports.verification_report import render_report
 
-            html = render_report(certificate, data, title=f"Gain verification: {result.scenario.name}",
-                                 theta_note=theta_note)
+            title = f"Verification of the {certificate.law['name']} law: {result.scenario.name}"
+            html = render_report(certificate, data, title=title, theta_note=theta_note)
             folder.write(*verification_files(certificate, data, html))
     return certificate
 

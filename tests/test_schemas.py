@@ -65,6 +65,7 @@ def _broken(document: dict, path: tuple, value) -> dict:
     (("answers", "converges", "answer"), "maybe", "answers/converges/answer"),
     (("checks", 0, "status"), "passed", "checks/0/status"),
     (("inputs", "arrays_file"), "../arrays.npz", "inputs/arrays_file"),
+    (("law", "trial_map"), KeyError, "law"),
     (("inputs", "inputs_sha256"), "not-a-digest", "inputs/inputs_sha256"),
     (("cosim", "rms", 0), None, "cosim/rms/0"),
     (("passed",), KeyError, "(top)"),
