@@ -13,7 +13,8 @@ function                    content
 :func:`figure_spectral`     rho(I - gamma H), ||I - gamma H||_2 vs gamma, Theorem 1 set
 :func:`figure_transient`    ||(I - gamma H)^k||_2 vs k (transient growth) and the co-simulated RMS
 :func:`figure_lemma1`       observer error max_j |theta_tilde| vs k, Lemma 1 bound
-:func:`render_report`       the HTML page: answers banner, checks, evidence, figures (inline PNG, CSS)
+:func:`render_report`       the HTML page (template ``templates/verification_report.html``, autoescaped):
+                            answers banner, checks, evidence, figures (inline PNG, CSS)
 :func:`write_report`        atomic write of the page
 ==========================  ==========================================================
 
@@ -24,7 +25,6 @@ state is used and nothing is shown.
 from __future__ import annotations
 
 import base64
-import html
 import io
 import math
 import os
@@ -57,6 +57,7 @@ from smcilc.optim.theorem_checks import (
     theorem2_bound,
 )
 from smcilc.optim.trial_map import LiftedMap
+from smcilc.reports.pages import render
 
 __all__ = [
     "DEFAULT_TITLE",
@@ -488,47 +489,6 @@ def figure_png(fig: Figure, dpi: int = DPI) -> bytes:
 
 
 # --------------------------------------------------------------------------- HTML
-_CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',Helvetica,Arial,sans-serif;margin:1.5em auto;max-width:1180px;
-color:#1b1b1b;line-height:1.4;padding:0 1em}
-h1{font-size:1.5em;margin-bottom:.2em}h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:.2em;
-margin-top:1.6em}
-.banner{font-size:1.3em;font-weight:bold;padding:.6em 1em;border-radius:6px;margin:1em 0;color:#fff}
-.banner.pass{background:#1e7b34}.banner.fail{background:#b3261e}
-.banner small{display:block;font-size:.65em;font-weight:normal}
-.warn{background:#fff4ce;border-left:5px solid #c99a00;padding:.6em 1em;margin:1em 0}
-table{border-collapse:collapse;width:100%;font-size:.88em}
-th,td{border:1px solid #d0d0d0;padding:.3em .5em;vertical-align:top;text-align:left}
-th{background:#f1f3f5}
-table.inputs{width:auto}table.inputs th{width:14em}
-tr.fail td{background:#fdecea}tr.fail td.status{background:#b3261e;color:#fff;font-weight:bold}
-tr.pass td.status{background:#1e7b34;color:#fff;font-weight:bold}
-tr.paper td{background:#fff4ce}tr.paper td.status{background:#b36b00;color:#fff;font-weight:bold}
-tr.na td{color:#666}tr.na td.status{background:#9e9e9e;color:#fff}
-.chips{display:flex;flex-wrap:wrap;gap:.4em;margin-bottom:.4em}
-.chip{font-size:.7em;font-weight:normal;padding:.15em .6em;border-radius:1em;background:#fff;color:#1b1b1b}
-.chip.required{outline:2px solid #fff}.chip.a-yes b{color:#1e7b34}.chip.a-no b{color:#b3261e}
-.chip.a-undecided b{color:#b36b00}.chip.a-na b{color:#666}
-tr.ans.a-yes td.status{background:#1e7b34;color:#fff}tr.ans.a-no td.status{background:#b3261e;color:#fff}
-tr.ans.a-undecided td.status{background:#b36b00;color:#fff}tr.ans.a-na td.status{background:#9e9e9e;color:#fff}
-.tag.und{background:#7a5c00}
-.tag{display:inline-block;font-size:.75em;padding:0 .4em;border-radius:3px;background:#b36b00;color:#fff;
-margin-left:.3em}
-code,.mono{font-family:ui-monospace,'SFMono-Regular',Menlo,Consolas,monospace;font-size:.92em}
-.values{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.85em;white-space:normal}
-.values div{margin:0}
-figure{margin:1em 0;text-align:center}figure img{max-width:100%;border:1px solid #ddd}
-figcaption{font-size:.88em;color:#444;text-align:left;max-width:52em;margin:.4em auto}
-.grid{display:grid;grid-template-columns:repeat(auto-fit,minmax(520px,1fr));gap:1em}
-dt{font-weight:bold;margin-top:.6em}dd{margin-left:1.5em}
-details pre{font-size:.78em;background:#f6f8fa;padding:.8em;overflow:auto;max-height:30em}
-"""
-
-
-def _e(x: Any) -> str:
-    return html.escape(str(x), quote=True)
-
-
 def _num(x: Any) -> str:
     """Compact number formatting (4 significant digits)."""
     if isinstance(x, bool):
@@ -568,25 +528,17 @@ _ANSWER_LABEL = {"optimal": "optimal", "converges": "converges", "monotone": "mo
                  "paper_conditions": "paper's conditions (as printed)"}
 
 
-def _check_row(index: int, check: Check) -> str:
+def _check_context(index: int, check: Check) -> dict[str, Any]:
     paper = check.answer is None and check.status == "fail"
-    cls = "paper" if paper else _STATUS_CLASS[check.status]
-    tag = '<span class="tag">finding about the paper</span>' if paper else ""
-    if not check.decided:
-        tag += '<span class="tag und">undecided</span>'
-    values = "".join(f"<div>{_e(k)} = {_e(_fmt_value(v))}</div>" for k, v in check.values.items())
-    return (
-        f'<tr class="{cls}" data-check="{_e(check.name)}" data-status="{check.status}"><td>{index}</td>'
-        f"<td>{_e(check.name)}{tag}</td><td>{_e(check.equation)}</td><td>{_e(check.answer or '—')}</td>"
-        f'<td class="status">{_STATUS_TEXT[check.status]}</td><td>{_e(_num(check.tolerance))}</td>'
-        f'<td class="values">{values}</td><td>{_e(check.detail)}</td></tr>'
-    )
+    return {"index": index, "name": check.name, "equation": check.equation, "answer": check.answer or "—",
+            "status": check.status, "status_text": _STATUS_TEXT[check.status], "decided": check.decided,
+            "css": "paper" if paper else _STATUS_CLASS[check.status], "paper": paper,
+            "tolerance": _num(check.tolerance), "detail": check.detail,
+            "key_values": [(k, _fmt_value(v)) for k, v in check.values.items()]}
 
 
-def _img(fig: Figure, alt: str, caption: str) -> str:
-    data = base64.b64encode(figure_png(fig)).decode("ascii")
-    return (f'<figure><img alt="{_e(alt)}" src="data:image/png;base64,{data}">'
-            f"<figcaption>{_e(caption)}</figcaption></figure>")
+def _figure(fig: Figure, alt: str, caption: str) -> dict[str, str]:
+    return {"alt": alt, "caption": caption, "png": base64.b64encode(figure_png(fig)).decode("ascii")}
 
 
 def _k_summary(k: Sequence[float]) -> str:
@@ -601,27 +553,13 @@ def _growth_text(g: dict[str, Any], symbol: str) -> str:
     return describe_growth(g, symbol)
 
 
-def _banner(certificate: Certificate) -> str:
-    passed = certificate.passed
-    chips = []
+def _answer_context(certificate: Certificate) -> list[dict[str, Any]]:
+    out = []
     for name, label in _ANSWER_LABEL.items():
-        ans = certificate.answers[name]["answer"]
-        req = " required" if name in certificate.required else ""
-        chips.append(f'<span class="chip a-{ans.replace("/", "")}{req}" data-answer="{name}" data-value="{ans}">'
-                     f"{_e(label)}: <b>{_e(ans)}</b></span>")
-    growth = _growth_text(certificate.answers["transient_growth"], certificate.law.get("map_symbol", "M"))
-    verdict = ("PASS: every required answer is yes" if passed
-               else "FAIL: " + "; ".join(certificate.failures()))
-    return (f'<div class="banner {"pass" if passed else "fail"}" id="verdict" data-passed="{str(passed).lower()}">'
-            f'<div class="chips">{"".join(chips)}</div>'
-            f"<div>Transient growth: {_e(growth)}</div>"
-            f"<small>{_e(verdict)} (required: {_e(', '.join(certificate.required))}; set [verify] require "
-            "in the scenario)</small></div>")
-
-
-def _table(rows: list[tuple[str, str]]) -> str:
-    return ('<table class="inputs">' + "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
-            + "</table>")
+        a = certificate.answers[name]
+        out.append({"name": name, "label": label, "value": a["answer"], "css": a["answer"].replace("/", ""),
+                    "required": name in certificate.required, "checks": a["checks"], "detail": a["detail"]})
+    return out
 
 
 def render_report(certificate: Certificate, data: VerificationData, title: str = DEFAULT_TITLE,
@@ -667,18 +605,9 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
                                law_coefficient(data.e0, problem.law, data.alpha, data.rho, problem.mode))
         l_eff = None if problem.one_gain else data.l
 
-    parts: list[str] = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>",
-        f"<h1>{_e(title)}</h1>",
-        f"<p>Scenario: <b>{_e(data.scenario or '(unnamed)')}</b> · law <b>{_e(data.law)}</b>"
-        + (f" (gains designed for the {_e(data.design_law)} law)" if data.design_law not in (None, data.law)
-           else "") + "</p>",
-        _banner(certificate),
-        f'<div class="warn">What the theorems hold for: {_e(law.get("scope", ""))}</div>',
-    ]
+    passed = certificate.passed
+    chips = [{"name": a["name"], "label": a["label"], "value": a["value"], "css": a["css"], "required": a["required"]}
+             for a in _answer_context(certificate)]
     floor = law.get("error_floor") or {}
     rows = [
         ("N (trial length)", str(data.N)),
@@ -709,34 +638,11 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
         ("library versions", ", ".join(f"{k} {v}" for k, v in sorted(inp["versions"].items()) if k != "smcilc")),
         ("code", describe(inp["versions"]["smcilc"]) if "smcilc" in inp["versions"] else "not recorded"),
     ]
-    parts.append("<h2>Inputs</h2>" + _table(rows))
     hashes = [(f"array {k} {tuple(v['shape'])}", v["sha256"]) for k, v in sorted(inp["arrays"].items())]
     hashes += sorted(data.hashes.items()) + [("inputs_sha256", inp["inputs_sha256"])]
-    parts.append("<h3>SHA-256 (arrays saved in arrays.npz; smcilc verify --recheck recomputes from them)</h3>"
-                 + "<table class=\"inputs\">" + "".join(f"<tr><th>{_e(k)}</th><td><code>{_e(v)}</code></td></tr>"
-                                                          for k, v in hashes) + "</table>")
-
-    # ---- answers and checks
-    parts.append("<h2>Answers</h2><table class=\"checks\"><thead><tr><th>answer</th><th>value</th><th>required"
-                 "</th><th>deciding checks</th><th>why</th></tr></thead><tbody>")
-    for name, label in _ANSWER_LABEL.items():
-        a = certificate.answers[name]
-        parts.append(f'<tr class="ans a-{a["answer"].replace("/", "")}"><td>{_e(label)}</td><td class="status">'
-                     f'{_e(a["answer"])}</td><td>{"yes" if name in certificate.required else ""}</td>'
-                     f'<td>{_e("; ".join(a["checks"]))}</td><td>{_e(a["detail"])}</td></tr>')
-    parts.append("</tbody></table>")
     order = sorted(range(len(checks)), key=lambda i: ({"fail": 0, "pass": 1, "not_applicable": 2}[checks[i].status], i))
-    parts.append("<h2>Checks</h2><p>Each check compares two independently obtained quantities or tests a condition "
-                 "a plausible design violates. Failing checks come first, not-applicable ones last (they are never "
-                 "counted as passed); # is the order in which the checks ran.</p>")
-    parts.append('<table class="checks"><thead><tr><th>#</th><th>check</th><th>equation</th><th>answer</th>'
-                 "<th>status</th><th>tolerance</th><th>key values</th><th>detail</th></tr></thead><tbody>")
-    parts += [_check_row(i + 1, checks[i]) for i in order]
-    parts.append("</tbody></table>")
-
-    # ---- evidence and margins
     m = certificate.margins
-    parts.append("<h2>Margins against the identification uncertainty</h2>" + _table([
+    margins = [
         ("identification uncertainty δ (relative)", _num(m["identification_uncertainty"])),
         ("from", str(m["identification"])),
         ("converges stays yes while C·Bu is off by less than",
@@ -745,68 +651,67 @@ def render_report(certificate: Certificate, data: VerificationData, title: str =
          "—" if m["monotone_max_multiplicative_uncertainty"] is None
          else f"{_num(m['monotone_max_multiplicative_uncertainty'])} ({m['monotone_uncertainty_measured_as']})"),
         ("uncertainty model", m["model"]),
-    ]))
+    ]
     cs = certificate.cosim
-    if cs is not None:
-        parts.append("<h2>Co-simulated evidence</h2>" + _table([
-            ("trials run", str(cs["trials"])),
-            ("RMS: initial → final", f"{_num(cs['initial_rms'])} → {_num(cs['final_rms'])} "
-                                     f"(final/initial {_num(cs['final_over_initial'])})"),
-            ("largest RMS / initial", f"{_num(cs['max_over_initial'])} at trial {cs['max_at_trial']}"),
-            ("trials to 10 % / 1 % of initial", f"{_num(cs['trials_to_10pct'])} / {_num(cs['trials_to_1pct'])}"),
-            ("monotone decrease", _num(cs["monotone_decrease"])),
-            ("diverged at", "—" if cs["diverged_at"] is None else str(cs["diverged_at"])),
-            ("true θ_k", theta_note or "—"),
-        ]))
+    evidence = None if cs is None else [
+        ("trials run", str(cs["trials"])),
+        ("RMS: initial → final", f"{_num(cs['initial_rms'])} → {_num(cs['final_rms'])} "
+                                 f"(final/initial {_num(cs['final_over_initial'])})"),
+        ("largest RMS / initial", f"{_num(cs['max_over_initial'])} at trial {cs['max_at_trial']}"),
+        ("trials to 10 % / 1 % of initial", f"{_num(cs['trials_to_10pct'])} / {_num(cs['trials_to_1pct'])}"),
+        ("monotone decrease", _num(cs["monotone_decrease"])),
+        ("diverged at", "—" if cs["diverged_at"] is None else str(cs["diverged_at"])),
+        ("true θ_k", theta_note or "—"),
+    ]
+    return render("verification_report.html", title=title, scenario=data.scenario or "(unnamed)", law=data.law,
+                  design_law=data.design_law if data.design_law not in (None, data.law) else None,
+                  passed=passed, chips=chips, required=certificate.required,
+                  growth=_growth_text(growth, law.get("map_symbol", "M")),
+                  verdict="PASS: every required answer is yes" if passed
+                  else "FAIL: " + "; ".join(certificate.failures()),
+                  scope=law.get("scope", ""), inputs=rows, hashes=hashes, answers=_answer_context(certificate),
+                  checks=[_check_context(i + 1, checks[i]) for i in order], margins=margins, evidence=evidence,
+                  figures=_figures(certificate, data, problem, sol, cf, l_eff, growth),
+                  meanings=[(f"{c.name} {c.equation}", next((t for key, t in _EXPLANATIONS if key in c.name),
+                                                             "See the detail column.")) for c in checks],
+                  certificate_json=certificate.to_json())
 
-    # ---- figures
-    parts.append("<h2>Figures</h2><div class=\"grid\">")
+
+def _figures(certificate: Certificate, data: VerificationData, problem, sol, cf, l_eff, growth) -> list[dict]:
+    """The report's figures, in order, as inline PNG with their alt text and caption."""
+    figures = []
     if data.gamma_law:
         cap1 = ("Figure 1. Predicted mean-square error of trial 1, J = ‖ê1‖²/N, of the law that runs, with the "
                 "closed form (32) (as printed and with the law's sign of l), CasADi/ipopt's optimum (hollow circle) "
                 "and the gains used.")
-        parts.append(_img(figure_objective(problem, cf, sol, data.gamma, l_eff), "J of the gains", cap1))
-        parts.append(_img(
+        figures.append(_figure(figure_objective(problem, cf, sol, data.gamma, l_eff), "J of the gains", cap1))
+        figures.append(_figure(
             figure_delta_v(problem, data.gamma, l_eff), "Delta V(0) against gamma",
             "Figure 2. Predicted decrease ΔV(0) = ‖ê1‖² − ‖e0‖² against γ. Green: the exact set where ΔV(0) < 0; "
             "hatched: the set Theorem 2 admits; dashed red: the bound (31) ‖e0‖/‖m‖ (smc law only)."))
     if data.gamma_law and data.law != "armstrong":
-        parts.append(_img(
+        figures.append(_figure(
             figure_spectral(data.H, data.gamma, norm_set=GainInterval(
                 *certificate.check(MONOTONE).values["interval"])), "spectral radius against gamma",
             "Figure 3. ρ(I − γH) (Theorem 1) and ‖I − γH‖₂ (monotone, (19)) against γ. Green: the Theorem 1 interval; "
             "the orange bar marks where the norm is below 1; the red line is the gain used."))
-        parts.append(_img(
+        figures.append(_figure(
             figure_transient(data.H, data.gamma, data.e, data.linear_from, growth.get("trial")), "transient growth",
             "Figure 4. Worst-case amplification ‖(I − γH)^k‖₂ of the linear learning dynamics against k (it converges "
             "when ρ < 1, but may first grow: the transient growth), and the co-simulated error relative to the start "
             "of the linear phase."))
     elif not data.gamma_law and not data.structured:
         M = LiftedMap(data.law_map, np.asarray(data.H)).M
-        parts.append(_img(
+        figures.append(_figure(
             figure_transient(data.H, None, data.e, data.linear_from, growth.get("trial"), trial_map=M),
             "transient growth", "Figure 1. Worst-case amplification ‖M^k‖₂ of the law's trial map against k, and the "
             "co-simulated error relative to trial 0."))
     if data.theta is not None and data.theta_hat is not None and np.all(np.isfinite(data.theta)):
-        parts.append(_img(
+        figures.append(_figure(
             figure_lemma1(data.theta, data.theta_hat, data.K), "observer error against iteration",
             "Figure 5. Observer estimation error θ̃k = θk − θ̂k (worst sample) with Lemma 1's bound β/(1 − |μj|), β "
             "measured from the data (top), and the worst ratio of the error to each bound (bottom)."))
-    parts.append("</div>")
-
-    parts.append("<h2>What each check means</h2><dl>")
-    for c in checks:
-        text = next((t for key, t in _EXPLANATIONS if key in c.name), "See the detail column.")
-        parts.append(f"<dt>{_e(c.name)} {_e(c.equation)}</dt><dd>{_e(text)}</dd>")
-    parts.append("</dl>")
-    parts.append("<p>" + _e("Notation: e0 is the trial-0 tracking error, H the lifted plant matrix (Markov "
-                            "parameters), θ̂0 = K e0 − z0 the observer's first disturbance estimate, ê1 = e0 − H Δu0 "
-                            "+ θ̂0 the predicted error of trial 1 (34), J = ‖ê1‖²/N the predicted mean square Theorem 3 "
-                            "minimises.") + "</p>")
-    parts.append("<h2>Certificate (JSON)</h2><details><summary>show the full certificate</summary>"
-                 f"<pre>{_e(certificate.to_json())}</pre></details>")
-    parts.append("</body></html>")
-    return "\n".join(parts) + "\n"
+    return figures
 
 
 def write_report(path: str | os.PathLike[str], html: str) -> Path:

@@ -21,7 +21,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SUBPACKAGES = ("cosim", "fmus", "optim", "reports")
 DATA = ("fmus/specs/", "fmus/templates/", "cosim/scenarios/", "cosim/suites/", "cosim/schemas/",
-        "cosim/fmi/native_loop.c")
+        "reports/templates/", "cosim/fmi/native_loop.c")
 
 
 def tracked_files() -> list[str]:

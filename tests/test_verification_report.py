@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import base64
-import html
 import re
 
 import numpy as np
 import pytest
 from lifted_campaign import data_kwargs, gantry_H, gantry_reference, simulate, toeplitz_lower
+from markupsafe import escape
 from matplotlib.figure import Figure
 
 from smcilc.optim import Certificate, PredictedRmsProblem, VerificationData, closed_form_gains, verify
@@ -74,10 +74,10 @@ def test_banner_states_the_answers_not_a_bare_fail(gantry_case, tmp_path):
     assert f"max_k ||(I - gamma H)^k||_2 = {growth['factor']:.4g} at trial {growth['trial']}" in page
     assert "<title>Gantry &lt;nominal&gt;</title>" in page
     for check in cert.checks:
-        assert html.escape(check.name, quote=True) in page
+        assert escape(check.name) in page
     # not-applicable checks are shown as such, never as passed
     na = re.findall(r'data-check="([^"]+)" data-status="not_applicable"', page)
-    assert html.escape("observer gains |1 - k_i| < 1", quote=True) in na
+    assert escape("observer gains |1 - k_i| < 1") in na
     out = write_report(tmp_path / "sub" / "report.html", page)
     assert out.read_text(encoding="utf-8") == page and [p.name for p in out.parent.iterdir()] == ["report.html"]
 
