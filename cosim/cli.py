@@ -35,7 +35,7 @@ from smcilc.cosim.errors import (
 )
 from smcilc.cosim.scenario import DEFAULT_MEMORY_LIMIT, DEFAULT_TRIAL_TIMEOUT, MIN_MEMORY_LIMIT
 from smcilc.cosim.stop_signals import StopSignals, stop_on_signals
-from smcilc.cosim.summary import format_table
+from smcilc.cosim.summary import format_table, terminal_width, use_colour, verify_summary
 from smcilc.fmus.build import BuildError, build_fmu, default_fmu_dir, fmu_path, read_built
 from smcilc.fmus.generate import FMI_VERSIONS, kinds_of
 from smcilc.fmus.spec import SpecError, bundled_specs
@@ -156,21 +156,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _answer_rows(certificate) -> list[list[str]]:
-    rows = []
-    for name, a in certificate.answers.items():
-        if name == "transient_growth":
-            continue
-        mark = "required" if name in certificate.required else ""
-        rows.append([name, a["answer"], mark, a["detail"]])
-    return rows
-
-
-def _growth_line(certificate) -> str:
+def _growth(certificate) -> str:
     from smcilc.optim.growth import describe_growth
 
-    return "transient growth: " + describe_growth(certificate.answers["transient_growth"],
-                                                  certificate.law.get("map_symbol", "M"))
+    return describe_growth(certificate.answers["transient_growth"], certificate.law.get("map_symbol", "M"))
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -183,24 +172,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
     scenario = api.load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("results") / folder_name(scenario.name) / "verification"
     certificate = api.verify(scenario, out=out, progress=not args.quiet, force=args.force)
-    rows = [[c.name, c.equation, c.status + ("" if c.decided else " (undecided)"), c.detail]
-            for c in certificate.checks]
-    print(format_table(["check", "eq.", "status", "detail"], rows))
-    print()
-    print(format_table(["answer", "", "", "decided by"], _answer_rows(certificate)))
-    print(_growth_line(certificate))
-    law = certificate.law
-    floor = law.get("error_floor") or {}
-    print(f"law: {law['update']}\nscope: {law['scope']}")
-    if floor.get("rms"):
-        print(f"converged error floor: RMS {floor['rms']:.4g} ({floor['over_initial']:.3g} x the initial; "
-              f"{floor['how']})")
-    verdict = "PASS" if certificate.passed else "FAIL (" + "; ".join(certificate.failures()) + ")"
-    gamma, comp = certificate.inputs["gamma"], certificate.inputs["l"]
-    gains = ("" if gamma is None else f": gamma = {gamma:.6g}") + ("" if comp is None else f", l = {comp:.6g}")
-    print(f"\n{scenario.name} ({certificate.law['name']}){gains}; required {', '.join(certificate.required)}: "
-          f"{verdict}")
-    print(f"certificate: {out / 'certificate.json'} (arrays: {out / 'arrays.npz'})\nreport:      {out / 'report.html'}")
+    sys.stderr.flush()  # the progress bar (stderr) is closed; nothing of it runs into the summary
+    print(verify_summary(certificate, scenario.name, out, _growth(certificate), terminal_width(),
+                         use_colour(sys.stdout)))
     return 0 if certificate.passed else 1
 
 

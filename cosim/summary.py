@@ -1,15 +1,125 @@
-"""Plain-text tables and summaries that the CLI prints."""
+"""Plain-text tables and summaries that the CLI prints, sized to the terminal.
+
+:func:`format_table` lays a table out in at most ``width`` columns when given (every line, the rule under the header
+too): the columns keep their natural width while the table fits, and the widest give way first, their cells
+wrapped at word boundaries (a word longer than its column is broken).  :func:`terminal_width` asks the terminal
+(``COLUMNS`` wins; output into a pipe or a file gets :data:`DEFAULT_WIDTH`).  Colour (:func:`paint`) is added only
+when :func:`use_colour` says the stream is a TTY, ``NO_COLOR`` (https://no-color.org) is not set and the terminal
+is not ``dumb``; colour codes never count toward a width.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import os
+import shutil
+import textwrap
+from collections.abc import Callable, Iterable, Sequence
+from typing import TextIO
+
+#: Width used when the output is not a terminal (a pipe, a file) and ``COLUMNS`` is not set.
+DEFAULT_WIDTH = 100
+#: The narrowest a column is made before every column gets an equal share of the width.
+MIN_COLUMN = 8
+_GAP = "  "
+_ANSI = {"green": "32", "red": "31", "yellow": "33", "grey": "90", "bold": "1"}
+#: Colour of each status, answer and verdict word.
+COLOURS = {"pass": "green", "fail": "red", "not_applicable": "grey", "yes": "green", "no": "red",
+           "undecided": "yellow", "n/a": "grey", "PASS": "green", "FAIL": "red", "error": "red", "stale": "yellow",
+           "new": "yellow", "missing": "grey", "improved": "green"}
 
 
-def format_table(header: list[str], rows: list[list[str]]) -> str:
-    """A plain-text table with left-aligned columns."""
-    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in [header, *rows]]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+def terminal_width() -> int:
+    """Columns of the terminal the output goes to (``COLUMNS`` if set; :data:`DEFAULT_WIDTH` for a pipe or file)."""
+    return max(20, shutil.get_terminal_size((DEFAULT_WIDTH, 24)).columns)
+
+
+def use_colour(stream: TextIO) -> bool:
+    """Whether to colour what goes to ``stream``: a TTY, no ``NO_COLOR``, a terminal that is not ``dumb``."""
+    isatty = getattr(stream, "isatty", None)
+    return bool(isatty and isatty()) and "NO_COLOR" not in os.environ and os.environ.get("TERM") != "dumb"
+
+
+def paint(text: str, colour: str | None, enabled: bool) -> str:
+    """``text`` in ``colour`` (green, red, yellow, grey, bold) when ``enabled``, else ``text`` as it is."""
+    if not enabled or not colour or not text:
+        return text
+    return f"\033[{_ANSI[colour]}m{text}\033[0m"
+
+
+def wrap(text: str, width: int | None, indent: str = "  ") -> str:
+    """Prose wrapped at ``width`` at word boundaries (continuation lines indented); None: as it is."""
+    if width is None:
+        return text
+    return "\n".join(textwrap.fill(line, width, subsequent_indent=indent, break_on_hyphens=False) or line
+                     for line in text.split("\n"))
+
+
+def _widths(natural: list[int], room: int) -> list[int]:
+    """Column widths summing to at most ``room``: the widest columns are capped first, at one common width (what the
+    cap leaves over goes back to them); if even MIN_COLUMN does not fit, every column gets an equal share."""
+    if sum(natural) <= room:
+        return list(natural)
+    for cap in range(max(natural), MIN_COLUMN - 1, -1):
+        widths = [min(w, cap) for w in natural]
+        if sum(widths) <= room:
+            spare = room - sum(widths)
+            for i in (i for i, w in enumerate(natural) if w > cap):
+                give = min(spare, natural[i] - cap)
+                widths[i] += give
+                spare -= give
+            return widths
+    share = max(1, room // len(natural))
+    return [min(w, share) for w in natural]
+
+
+def _pieces(text: str, width: int | None) -> list[str]:
+    """A cell's line as the lines of its column: wrapped at words at ``width`` (None: as it is)."""
+    if width is None:
+        return [text]
+    return textwrap.wrap(text, max(1, width), break_on_hyphens=False) or [""]
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[object]], width: int | None = None,
+                 style: Callable[[int, int, str], str | None] | None = None, colour: bool = False) -> str:
+    """A plain-text table with left-aligned columns, in at most ``width`` columns when given.
+
+    Parameters
+    ----------
+    header : sequence of str
+        Column titles (an empty title makes an untitled column).
+    rows : sequence of sequences
+        Cells, shown with ``str``; a cell's own line breaks are kept.
+    width : int, optional
+        The most characters any line may have (cells wrap at words); None: every cell on one line.
+    style : callable, optional
+        ``style(row, column, text)``: the colour name of a data cell (row 0 is the first data row), or None.
+    colour : bool
+        Apply ``style`` (see :func:`use_colour`).
+
+    Returns
+    -------
+    str
+        The header, a rule, the rows; trailing blanks stripped.
+    """
+    table = [[str(c) for c in header], *[[str(c) for c in row] for row in rows]]
+    n = len(table[0])
+    if any(len(row) != n for row in table):
+        raise ValueError(f"every row needs {n} cells")
+    natural = [max(len(part) for row in table for part in row[i].split("\n")) for i in range(n)]
+    widths = natural if width is None else _widths(natural, max(n, width - len(_GAP) * (n - 1)))
+    lines = []
+    for r, row in enumerate(table):
+        cells = [[piece for part in row[i].split("\n") for piece in _pieces(part, widths[i] if width else None)]
+                 for i in range(n)]
+        for k in range(max(len(c) for c in cells)):
+            parts = []
+            for i in range(n):
+                text = cells[i][k] if k < len(cells[i]) else ""
+                name = style(r - 1, i, row[i]) if style is not None and colour and r > 0 else None
+                parts.append(paint(text, name, colour) + " " * (widths[i] - len(text)))
+            lines.append(_GAP.join(parts).rstrip())
+        if r == 0:
+            lines.append(_GAP.join("-" * w for w in widths))
     return "\n".join(lines)
 
 
@@ -116,3 +226,74 @@ def law_lines(manifest: dict) -> list[str]:
         out.append(f"norm-optimal ILC: q = {d['q_weight']:.6g}, r = {d['r_weight']:.6g}, s = {d['s_weight']:.6g} "
                    f"({d['rule']}); monotone by construction")
     return out
+
+
+def _after_nonblank(text: str, count: int) -> int:
+    """The index in ``text`` of its first non-blank character after ``count`` non-blank ones (wrapping keeps them)."""
+    seen = 0
+    for i, char in enumerate(text):
+        if not char.isspace():
+            if seen == count:
+                return i
+            seen += 1
+    return len(text)
+
+
+def verify_summary(certificate, name: str, out, growth: str, width: int | None = None, colour: bool = False) -> str:
+    """What ``smcilc verify`` prints: the verdict and the answers first, the checks compactly, the files.
+
+    Parameters
+    ----------
+    certificate : smcilc.optim.Certificate
+        The certificate (read by its attributes; cosim does not import optim).
+    name : str
+        The scenario's name.
+    out : path-like
+        The folder the certificate, its arrays and the report were written to.
+    growth : str
+        The transient growth in words.
+    width : int, optional
+        The most characters a line may have (see :func:`format_table`).
+    colour : bool
+        Colour verdict, answers and statuses (a TTY only: :func:`use_colour`).
+
+    Returns
+    -------
+    str
+        Every check's name, equation and status; the detail of the checks that failed or were not decided
+        (the full text of every check is in ``report.html`` and ``certificate.json``).
+    """
+    law = certificate.law
+    gamma, comp = certificate.inputs["gamma"], certificate.inputs["l"]
+    gains = ("" if gamma is None else f": gamma = {gamma:.6g}") + ("" if comp is None else f", l = {comp:.6g}")
+    verdict = "PASS" if certificate.passed else "FAIL"
+    first = wrap(f"{name} ({law['name']}){gains}: {verdict}"
+                 + ("" if certificate.passed else " (" + "; ".join(certificate.failures()) + ")"), width)
+    at = _after_nonblank(first, len("".join(f"{name} ({law['name']}){gains}:".split())))
+    # painted after wrapping: colour codes take no columns
+    lines = [first[:at] + paint(verdict, COLOURS[verdict], colour) + first[at + len(verdict):], ""]
+    answers = [[n, a["answer"], "required" if n in certificate.required else "", a["detail"]]
+               for n, a in certificate.answers.items() if n != "transient_growth"]
+    lines.append(format_table(["answer", "", "", "decided by"], answers, width,
+                              lambda r, c, text: COLOURS.get(text) if c == 1 else None, colour))
+    lines.append(wrap(f"transient growth: {growth}", width))
+    lines.append(wrap(f"law: {law['update']}", width))
+    lines.append(wrap(f"scope: {law['scope']}", width))
+    floor = law.get("error_floor") or {}
+    if floor.get("rms"):
+        lines.append(wrap(f"converged error floor: RMS {floor['rms']:.4g} ({floor['over_initial']:.3g} x the "
+                          f"initial; {floor['how']})", width))
+    checks = certificate.checks
+    counts = {s: sum(c.status == s for c in checks) for s in ("pass", "fail", "not_applicable")}
+    lines += ["", f"{len(checks)} checks: {counts['pass']} pass, {counts['fail']} fail, "
+                  f"{counts['not_applicable']} not applicable"]
+    rows = [[c.name, c.equation, c.status + ("" if c.decided else " (undecided)")] for c in checks]
+    lines.append(format_table(["check", "eq.", "status"], rows, width,
+                              lambda r, c, text: COLOURS.get(text.split()[0]) if c == 2 else None, colour))
+    notes = [c for c in checks if c.status == "fail" or not c.decided]
+    if notes:
+        lines += ["", "why (full text of every check: report.html, certificate.json):"]
+        lines += [wrap(f"- {c.name}: {c.detail}", width) for c in notes]
+    lines += ["", wrap(f"certificate: {out}/certificate.json (arrays: arrays.npz)", width),
+              wrap(f"report:      {out}/report.html", width)]
+    return "\n".join(lines)
