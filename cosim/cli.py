@@ -188,7 +188,7 @@ def _recheck(args: argparse.Namespace) -> int:
         return 1
     stored = {c.name: c for c in r.stored.checks}
     rows = [[c.name, stored[c.name].status if c.name in stored else "-", c.status] for c in r.recomputed.checks]
-    print(format_table(["check", "stored", "recomputed"], rows))
+    print(format_table(["check", "stored", "recomputed"], rows, terminal_width()))
     for d in r.differences:
         print(f"NOT REPRODUCED: {d}")
     if r.differences:
