@@ -1,4 +1,4 @@
-"""The HTML pages' templates: one jinja2 environment, autoescaped, for the verification report and the regression page.
+"""The HTML pages' templates: one jinja2 environment, autoescaped (today the verification report's page).
 
 Templates live in ``reports/templates/`` (package data).  Every value a page shows is passed to its template as text
 and escaped there (``autoescape``), so a scenario name, a check's detail or an FMU's log cannot add markup;
