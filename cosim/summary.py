@@ -267,9 +267,10 @@ def verify_summary(certificate, name: str, out, growth: str, width: int | None =
     gamma, comp = certificate.inputs["gamma"], certificate.inputs["l"]
     gains = ("" if gamma is None else f": gamma = {gamma:.6g}") + ("" if comp is None else f", l = {comp:.6g}")
     verdict = "PASS" if certificate.passed else "FAIL"
-    first = wrap(f"{name} ({law['name']}){gains}: {verdict}"
-                 + ("" if certificate.passed else " (" + "; ".join(certificate.failures()) + ")"), width)
-    at = _after_nonblank(first, len("".join(f"{name} ({law['name']}){gains}:".split())))
+    head = f"{name} ({law['name']}){gains}; required {', '.join(certificate.required)}:"
+    first = wrap(f"{head} {verdict}" + ("" if certificate.passed else " (" + "; ".join(certificate.failures()) + ")"),
+                 width)
+    at = _after_nonblank(first, len("".join(head.split())))
     # painted after wrapping: colour codes take no columns
     lines = [first[:at] + paint(verdict, COLOURS[verdict], colour) + first[at + len(verdict):], ""]
     answers = [[n, a["answer"], "required" if n in certificate.required else "", a["detail"]]

@@ -49,6 +49,7 @@ def test_the_verify_summary_fits_the_width(verified, width):
     wide = verify_summary(certificate, scenario.name, out, _growth(certificate))
     assert max(len(line) for line in wide.splitlines()) > 120  # the cells are long enough to need wrapping
     assert text.splitlines()[0].startswith(f"{scenario.name} (smc)") and ": FAIL (" in " ".join(text.split())
+    assert "; required optimal, converges, learns, well_posed, cosim_consistent: FAIL (" in " ".join(text.split())
     for check in certificate.checks:  # rows wrap within their column: the name's first words are on its first line
         assert " ".join(check.name.split()[:3]) in text
     statuses = re.findall(r"  (pass|fail|not_applicable)( \(undecided\))?$", text, re.M)
