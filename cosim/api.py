@@ -320,18 +320,20 @@ def init_scenario(fmu: PathLike, input: str, output: str, *, disturbance: str | 
     return scenario
 
 
-def _engine(workers: int, scheduler: str | None, retries: int | None, recycle_after: int | None, progress: bool):
+def _engine(workers: int, scheduler: str | None, retries: int | None, recycle_after: int | None, progress: bool,
+            cluster_wait: float | None = None):
     from smcilc.cosim.regress.engine import EngineConfig
 
-    given = {k: v for k, v in (("retries", retries), ("recycle_after", recycle_after)) if v is not None}
+    given = {k: v for k, v in (("retries", retries), ("recycle_after", recycle_after), ("cluster_wait", cluster_wait))
+             if v is not None}
     return EngineConfig(workers=workers or 0, scheduler=scheduler, progress=progress, **given)
 
 
 def run_suite(suite: PathLike, *, out: PathLike | None = None, baseline: PathLike | None = None,
-              update_baseline: bool = False, cases: Sequence[str] | None = None, junit: PathLike | None = None,
-              html: PathLike | None = None, workers: int = 0, scheduler: str | None = None,
-              retries: int | None = None, recycle_after: int | None = None, progress: bool = False,
-              in_process: bool = False) -> SuiteRun:
+              update_baseline: bool | str = False, cases: Sequence[str] | None = None,
+              junit: PathLike | None = None, html: PathLike | None = None, workers: int = 0,
+              scheduler: str | None = None, retries: int | None = None, recycle_after: int | None = None,
+              progress: bool = False, in_process: bool = False, cluster_wait: float | None = None) -> SuiteRun:
     """Run a regression suite against its baseline (``smcilc regress``).
 
     Parameters
@@ -343,8 +345,10 @@ def run_suite(suite: PathLike, *, out: PathLike | None = None, baseline: PathLik
         ``results/regress/<suite name>``).
     baseline : str or path-like, optional
         Baseline folder (default: the suite's, beside the suite file).
-    update_baseline : bool
-        Write the cases that ran without error (and only those) into the baseline, for review as a git diff.
+    update_baseline : bool or {"changed", "all"}
+        Rewrite the baseline of the cases whose verdict is not pass (True or ``"changed"``: fail, stale, new) or
+        of every case that ran without error (``"all"``); never a baseline inside an installed package unless
+        ``baseline`` is given.  False: no update.
     cases : sequence of str, optional
         Run only the cases whose names match one of these glob patterns.
     junit : str or path-like, optional
@@ -357,6 +361,9 @@ def run_suite(suite: PathLike, *, out: PathLike | None = None, baseline: PathLik
         Run on an existing Dask cluster at this address instead (``"tcp://host:8786"``).
     retries, recycle_after : int, optional
         Extra attempts when a worker dies; cases a worker runs before it is restarted (defaults: the engine's).
+    cluster_wait : float, optional
+        Seconds to wait for a worker when none is left and for a lost scheduler (3 reconnect attempts) before
+        the cases not run become errors (default: the engine's, 60).
     progress : bool
         Show a progress bar on stderr.
     in_process : bool
@@ -366,8 +373,8 @@ def run_suite(suite: PathLike, *, out: PathLike | None = None, baseline: PathLik
     -------
     SuiteRun
         The verdicts (``record``, the content of ``regress.json``), timing, history and the files written;
-        :attr:`SuiteRun.exit_status` is ``smcilc regress``'s: 0 pass, 1 a case failed, 2 a stale baseline,
-        3 a case is an error.
+        :attr:`SuiteRun.exit_status` is ``smcilc regress``'s: 0 pass, 1 a case failed or a baseline is stale,
+        3 a case is an error (plant, worker, cluster, version skew).
 
     Raises
     ------
@@ -381,8 +388,9 @@ def run_suite(suite: PathLike, *, out: PathLike | None = None, baseline: PathLik
 
     loaded = load_suite(resolve_suite(str(suite)))
     out = Path(out) if out is not None else Path("results") / "regress" / loaded.name
-    run = regress.run_suite(loaded, out, _engine(workers, scheduler, retries, recycle_after, progress),
-                            baseline=baseline, update_baseline=update_baseline,
+    mode = {False: None, None: None, True: "changed"}.get(update_baseline, update_baseline)
+    run = regress.run_suite(loaded, out, _engine(workers, scheduler, retries, recycle_after, progress, cluster_wait),
+                            baseline=baseline, update_baseline=mode,
                             patterns=list(cases) if cases else None, in_process=in_process)
     junit_path = write_junit(Path(junit) if junit is not None else out / "junit.xml", run.record, run.timing)
     html_path = write_regress_html(Path(html) if html is not None else out, run.record, run.timing, run.history,
@@ -392,7 +400,8 @@ def run_suite(suite: PathLike, *, out: PathLike | None = None, baseline: PathLik
 
 def sweep(scenario: PathLike, sets: Mapping[str, Any] | Sequence[str], *, out: PathLike | None = None,
           verify: bool = False, workers: int = 0, scheduler: str | None = None, retries: int | None = None,
-          recycle_after: int | None = None, progress: bool = False, in_process: bool = False) -> SweepResult:
+          recycle_after: int | None = None, progress: bool = False, in_process: bool = False,
+          cluster_wait: float | None = None) -> SweepResult:
     """Run a scenario at every point of a grid over scenario keys (``smcilc sweep``).
 
     Parameters
@@ -408,7 +417,7 @@ def sweep(scenario: PathLike, sets: Mapping[str, Any] | Sequence[str], *, out: P
         ``results/sweep/<scenario name>``).
     verify : bool
         Also verify each point's gains (the ``certificate`` column).
-    workers, scheduler, retries, recycle_after, progress, in_process
+    workers, scheduler, retries, recycle_after, progress, in_process, cluster_wait
         Where and how the points run, as in :func:`run_suite`.
 
     Returns
@@ -430,7 +439,7 @@ def sweep(scenario: PathLike, sets: Mapping[str, Any] | Sequence[str], *, out: P
     path = resolve_scenario(str(scenario))
     name = load(path).name
     out = Path(out) if out is not None else Path("results") / "sweep" / name
-    result = run_sweep(path, sets, out, _engine(workers, scheduler, retries, recycle_after, progress),
+    result = run_sweep(path, sets, out, _engine(workers, scheduler, retries, recycle_after, progress, cluster_wait),
                        verify=verify, in_process=in_process)
     curves = {p.index: d.rms for p, d in zip(result.points, result.data, strict=True) if d.ok}
     figures = write_sweep_figures(out, result.rows, curves, result.keys, name) if curves else []

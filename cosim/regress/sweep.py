@@ -42,10 +42,13 @@ from smcilc.cosim.io import toml_value, write_json, write_text_atomic
 from smcilc.cosim.regress.baseline import CaseData
 from smcilc.cosim.regress.case import run_scenario
 from smcilc.cosim.regress.engine import Engine, EngineConfig
+from smcilc.cosim.regress.shipping import case_bundles
 from smcilc.cosim.result_set import refuse_other_sets
 from smcilc.cosim.scenario import Scenario, ScenarioError, load_scenario
 from smcilc.cosim.summary import format_table
 from smcilc.cosim.verification import check_verifiable
+from smcilc.fmus.build import BuildError
+from smcilc.fmus.spec import SpecError
 
 MAX_POINTS = 100_000
 RESULT_COLUMNS = ("initial_rms", "final_rms", "min_rms", "trials_to_10pct", "trials_to_1pct", "trials_run",
@@ -225,10 +228,22 @@ def _shown(params: dict) -> str:
     return ", ".join(f"{k}={v!r}" for k, v in params.items())
 
 
-def run_point(point: SweepPoint) -> CaseData:
-    """The engine's task: one campaign (and verification) of a sweep point."""
+def run_point(point: SweepPoint, shipped: list | None = None) -> CaseData:
+    """The engine's task: one campaign (and verification) of a sweep point.
+
+    ``shipped``: the point's files as sent to a cluster worker (:func:`smcilc.cosim.regress.shipping.materialize`).
+    """
+    name, scenario = f"point-{point.index}", point.scenario
+    if shipped is not None:
+        from smcilc.cosim.regress.shipping import ShippingError, materialize
+
+        try:
+            _, scenario = materialize(scenario, shipped)
+        except (ShippingError, SpecError, BuildError) as exc:
+            kind = "shipping" if isinstance(exc, ShippingError) else "build"
+            return CaseData(name, {"status": "error", "error": {"kind": kind, "message": str(exc).splitlines()[0]}})
     record = {"params": point.params, "hash": point.identity.digest, "resolved": point.identity.keys}
-    return run_scenario(f"point-{point.index}", point.scenario, point.verify, record, point.in_process)
+    return run_scenario(name, scenario, point.verify, record, point.in_process)
 
 
 def _row(point: SweepPoint, data: CaseData) -> dict:
@@ -287,10 +302,11 @@ def run_sweep(path: str | Path, sets: Sequence[str] | Mapping[str, object], out:
     keys, points = sweep_points(path, sets, verify)
     points = [dataclasses.replace(p, in_process=in_process) for p in points]
     start = time.perf_counter()
+    shipped = [case_bundles(p.scenario) for p in points] if engine.workers or engine.scheduler else None
     with Engine(engine) as eng:
-        results = eng.map(run_point, points, [f"point-{p.index}" for p in points], label="sweep")
+        results = eng.map(run_point, points, [f"point-{p.index}" for p in points], label="sweep", shipped=shipped)
     data = [r.value if r.lost is None else CaseData(f"point-{p.index}", {"status": "error", "error": {
-        "kind": "worker_lost", "message": r.lost}}) for p, r in zip(points, results, strict=True)]
+        "kind": r.kind, "message": r.lost}}) for p, r in zip(points, results, strict=True)]
     rows = [_row(p, d) for p, d in zip(points, data, strict=True)]
     diverged = sum(1 for r in rows if r["diverged"])
     errors = sum(1 for r in rows if r["error"])
