@@ -3,7 +3,7 @@
 :func:`format_table` lays a table out in at most ``width`` columns when given (every line, the rule under the header
 too): the columns keep their natural width while the table fits, and the widest give way first, their cells
 wrapped at word boundaries (a word longer than its column is broken).  :func:`terminal_width` asks the terminal
-(``COLUMNS`` wins; output into a pipe or a file gets :data:`DEFAULT_WIDTH`).  Colour (:func:`paint`) is added only
+(``COLUMNS`` wins; output into a pipe or a file is not wrapped).  Colour (:func:`paint`) is added only
 when :func:`use_colour` says the stream is a TTY, ``NO_COLOR`` (https://no-color.org) is not set and the terminal
 is not ``dumb``; colour codes never count toward a width.
 """
@@ -11,13 +11,11 @@ is not ``dumb``; colour codes never count toward a width.
 from __future__ import annotations
 
 import os
-import shutil
+import sys
 import textwrap
 from collections.abc import Callable, Iterable, Sequence
 from typing import TextIO
 
-#: Width used when the output is not a terminal (a pipe, a file) and ``COLUMNS`` is not set.
-DEFAULT_WIDTH = 100
 #: The narrowest a column is made before every column gets an equal share of the width.
 MIN_COLUMN = 8
 _GAP = "  "
@@ -28,9 +26,18 @@ COLOURS = {"pass": "green", "fail": "red", "not_applicable": "grey", "yes": "gre
            "new": "yellow", "missing": "grey", "improved": "green"}
 
 
-def terminal_width() -> int:
-    """Columns of the terminal the output goes to (``COLUMNS`` if set; :data:`DEFAULT_WIDTH` for a pipe or file)."""
-    return max(20, shutil.get_terminal_size((DEFAULT_WIDTH, 24)).columns)
+def terminal_width(stream: TextIO | None = None) -> int | None:
+    """Columns of the terminal ``stream`` (default stdout) shows: ``COLUMNS`` if set, else the terminal's own width;
+    None for a pipe or a file (lines are not wrapped there, so they stay one line each for grep and logs)."""
+    columns = os.environ.get("COLUMNS", "")
+    if columns.isdigit() and int(columns) > 0:
+        return max(20, int(columns))
+    stream = sys.stdout if stream is None else stream
+    try:
+        columns = os.get_terminal_size(stream.fileno()).columns if stream.isatty() else 0
+    except (AttributeError, OSError, ValueError):  # no file descriptor (a captured stream), or a closed one
+        return None
+    return max(20, columns) if columns else None  # a terminal that does not say its size: not wrapped
 
 
 def use_colour(stream: TextIO) -> bool:

@@ -126,6 +126,6 @@ def test_verify_certifies_the_law_auto_chose(init_scenarios, tmp_path, capsys):
     out = tmp_path / "verification"
     assert main(["verify", str(init_scenarios["DoubleIntegrator"]), "--out", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "(norm_optimal); required converges, learns, well_posed, cosim_consistent: PASS" in printed
+    assert "(norm_optimal); required converges, learns, well_posed, cosim_consistent: PASS" in " ".join(printed.split())
     cert = json.loads((out / "certificate.json").read_text())
     assert cert["law"]["trial_map"]["form"] == "norm_optimal" and cert["answers"]["learns"]["answer"] == "yes"

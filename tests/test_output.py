@@ -13,7 +13,7 @@ import pytest
 
 import smcilc
 from smcilc.cosim.cli import main
-from smcilc.cosim.summary import format_table, paint, use_colour, verify_summary
+from smcilc.cosim.summary import format_table, paint, terminal_width, use_colour, verify_summary
 
 MARKUP = '<img src=x onerror="alert(1)">&<b>'
 ANSI = re.compile(r"\033\[[0-9;]*m")
@@ -97,3 +97,18 @@ def test_format_table_wraps_at_words_and_refuses_ragged_rows():
     assert max(map(len, long.splitlines())) <= 20 and "".join(long.splitlines()[2:]) == "x" * 50
     with pytest.raises(ValueError, match="every row needs 2 cells"):
         format_table(["k", "value"], [["only one"]])
+
+
+def test_the_width_is_the_terminals_and_a_pipe_is_not_wrapped(monkeypatch, tmp_path):
+    import fcntl
+    import struct
+    import termios
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    leader, follower = os.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+    with open(follower, "w") as tty, open(tmp_path / "file.txt", "w") as file:
+        assert terminal_width(tty) == 120 and terminal_width(file) is None
+        monkeypatch.setenv("COLUMNS", "80")
+        assert terminal_width(tty) == terminal_width(file) == 80
+    os.close(leader)

@@ -69,7 +69,7 @@ def test_q_filtered_and_model_inverse_campaigns_are_certified(hard_plant_fmus, t
     out = tmp_path / "verification"
     status, printed, cert = verify(scenario(tmp_path, hard_plant_fmus, plant, 4, law), out, capsys)
     assert status == 0 and f"({law['kind']}); required converges, learns, well_posed, cosim_consistent: PASS" \
-        in printed
+        in " ".join(printed.split())  # the summary wraps at the terminal's width (COLUMNS)
     trial_map = cert["law"]["trial_map"]
     q = trial_map["Q"]
     assert trial_map["form"] == form and cert["law"]["name"] == law["kind"]
