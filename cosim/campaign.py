@@ -61,6 +61,8 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     from smcilc.cosim.ilc.laws import CHOLESKY_MAX_N
 
     n, k = float(scenario.horizon), float(scenario.trials)
+    if scenario.plant.mimo:
+        return _channels_memory(scenario, keep_signals)
     parts = {"metrics (6 x trials x 8 B)": 6 * k * 8}
     if keep_signals:
         parts[f"signals ({len(SIGNALS)} x trials x horizon x 8 B)"] = len(SIGNALS) * k * n * 8
@@ -71,6 +73,24 @@ def memory_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     return parts
 
 
+def _channels_memory(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
+    """:func:`memory_estimate` of a plant with m inputs and p outputs (H block-Toeplitz: N m p, dense: N^2 m p)."""
+    from smcilc.cosim.ilc.laws import CHOLESKY_MAX_N
+    from smcilc.cosim.result_layout import ResultLayout
+
+    layout = ResultLayout.of(scenario)
+    n, k, m, p = float(scenario.horizon), float(scenario.trials), layout.inputs, layout.outputs
+    parts = {f"metrics ({len(layout.metric_columns)} x trials x 8 B)": len(layout.metric_columns) * k * 8}
+    if keep_signals:
+        parts["signals (trials x horizon x channels x 8 B)"] = sum(k * layout.row_size(s) for s in SIGNALS) * 8
+    dense = scenario.plant.lifted_model == "dense"
+    parts["lifted model H (" + ("(N p) x (N m)" if dense else "block-Toeplitz, a few N m p") + " x 8 B)"] = (
+        n * n * m * p if dense else 8 * n * m * p) * 8
+    if scenario.law.kind == "norm_optimal" and n * m <= CHOLESKY_MAX_N:
+        parts["norm-optimal factorisation (3 (N m)^2 x 8 B)"] = 3 * (n * m) ** 2 * 8
+    return parts
+
+
 def disk_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     """Bytes a campaign will write to its ``--out`` folder at most, by file (checked before it starts).
 
@@ -78,16 +98,21 @@ def disk_estimate(scenario: Scenario, keep_signals: bool) -> dict[str, float]:
     set (``signals.npz`` when kept, ``metrics.csv``, ``manifest.json``), all on disk together just before the
     set is committed, when the previous set is still there too.
     """
-    n, k = float(scenario.horizon), float(scenario.trials)
-    rows = len(SIGNALS) * k * n * 8 if keep_signals else 0.0
+    from smcilc.cosim.result_layout import ResultLayout
+
+    layout = ResultLayout.of(scenario)  # m inputs, p outputs (1 and 1 for a SISO plant)
+    n, k, m, p = float(scenario.horizon), float(scenario.trials), layout.inputs, layout.outputs
+    rows = sum(k * layout.row_size(s) for s in SIGNALS) * 8 if keep_signals else 0.0
     dense = scenario.plant.lifted_model == "dense"
+    columns = len(layout.metric_columns)
     parts = {"checkpoint signal rows": rows,
-             "checkpoint states": 2 * ((8 * n + 6 * k) * 8 + 16 * k + 8192),
-             "checkpoint identification": ((n * n if dense else 8 * n) + 8 * n) * 8 + 8192,
-             "metrics.csv": 160 * k + 128,
-             "manifest.json": 65536 + 32 * n}
+             "checkpoint states": 2 * ((8 * n * m + columns * k) * 8 + 16 * k + 8192),
+             "checkpoint identification": ((n * n if dense else 8 * n) * m * p + 8 * n * p) * 8 + 8192,
+             "metrics.csv": 27 * columns * k + 128,
+             "manifest.json": 65536 + 32 * n * p}
     if keep_signals:
-        parts[SIGNALS_FILE] = 1.001 * (rows + 2 * n * 8) + 300 * (len(SIGNALS) + 2) + 1024  # as npz_bytes bounds
+        parts[SIGNALS_FILE] = (1.001 * (rows + (n * p + n) * 8) + 300 * (len(SIGNALS) + 2)
+                               + 1024)  # as npz_bytes bounds
     return parts
 
 
@@ -177,13 +202,15 @@ def run_campaign(scenario: Scenario, plant: FmuInstance | WorkerPlant | None = N
 
 
 def metrics_csv(metrics: dict[str, np.ndarray]) -> str:
-    """Text of ``metrics.csv`` (``nan`` where a value does not exist)."""
-    lines = [",".join(METRIC_COLUMNS)]
+    """Text of ``metrics.csv`` (``nan`` where a value does not exist); with several outputs the columns
+    ``rms_1 .. rms_p`` follow (:mod:`smcilc.cosim.result_layout`)."""
+    outputs = sorted((c for c in metrics if c.startswith("rms_")), key=lambda c: int(c[4:]))
+    lines = [",".join((*METRIC_COLUMNS, *outputs))]
     for k in range(len(metrics["iteration"])):
         row = [str(int(metrics["iteration"][k]))]
         row += [repr(float(metrics[c][k])) for c in ("rms", "max_abs_error")]
         row.append(str(metrics["phase"][k]))
-        row += [repr(float(metrics[c][k])) for c in ("delta_v", "observer_rms_error")]
+        row += [repr(float(metrics[c][k])) for c in ("delta_v", "observer_rms_error", *outputs)]
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
 

@@ -49,9 +49,10 @@ import numpy as np
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.identity import campaign_identity
 from smcilc.cosim.ilc.identify import Identification
-from smcilc.cosim.ilc.lifted import DenseOperator, ToeplitzOperator, format_bytes
+from smcilc.cosim.ilc.lifted import BlockToeplitzOperator, DenseOperator, ToeplitzOperator, format_bytes
 from smcilc.cosim.io import CHECKPOINT_FORMAT as FORMAT
 from smcilc.cosim.io import atomic_path, dumps, loads, read_json, write_json
+from smcilc.cosim.result_layout import ResultLayout
 from smcilc.cosim.scenario import Scenario
 
 DEFAULT_INTERVAL_S = 3.0
@@ -199,8 +200,9 @@ class Checkpoint:
             if rows.shape[0]:
                 journal = self.folder / f"{name}.f64"
                 mode = "r+b" if self._rows else "wb"
-                with _naming(journal, (k - self._rows) * rows.shape[1] * 8), open(journal, mode) as fh:
-                    fh.truncate(self._rows * rows.shape[1] * 8)
+                row_bytes = rows[0].size * 8  # N values, or N x channels with several channels
+                with _naming(journal, (k - self._rows) * row_bytes), open(journal, mode) as fh:
+                    fh.truncate(self._rows * row_bytes)
                     fh.seek(0, os.SEEK_END)
                     fh.write(np.ascontiguousarray(rows[self._rows:k]).tobytes())
                     fh.flush()
@@ -260,7 +262,8 @@ class Checkpoint:
             _expect(path, "arrays", name, isinstance(name, str) and re.fullmatch(r"state-\d+\.npz", name) is not None,
                     "a file name state-<k>.npz beside it")
             arrays = _read_npz(self.folder / name)
-            _shape(self.folder / name, "u", arrays.get("u"), (n,))
+            layout = dataclasses.replace(ResultLayout.of(scenario), n=n)  # the caller's horizon n
+            _shape(self.folder / name, "u", arrays.get("u"), layout.signal_shape("u"))
             for optional in ("omega_next", "z0"):
                 if optional in arrays:
                     _shape(self.folder / name, optional, arrays[optional], (n,))
@@ -282,15 +285,16 @@ class Checkpoint:
                     f"a list of signal names ({', '.join(SIGNALS)})")
             signals = {}
             for signal in names:
-                rows = np.full((trials, n) if keep_signals else (0, n), np.nan)
+                shape, size = layout.signal_shape(signal), layout.row_size(signal)
+                rows = np.full((trials if keep_signals else 0, *shape), np.nan)
                 if keep_signals and k:
                     journal = self.folder / f"{signal}.f64"
                     have = journal.stat().st_size // 8 if journal.is_file() else 0
-                    if have < k * n:
-                        raise CheckpointError(f"{journal}: holds {have // n} signal rows of {n} samples, the "
+                    if have < k * size:
+                        raise CheckpointError(f"{journal}: holds {have // size} signal rows of {size} values, the "
                                               f"checkpoint needs {k} (truncated?); run without --resume to start "
                                               "afresh")
-                    rows[:k] = np.fromfile(journal, dtype=np.float64, count=k * n).reshape(k, n)
+                    rows[:k] = np.fromfile(journal, dtype=np.float64, count=k * size).reshape(k, *shape)
                 signals[signal] = rows
             law_state = None
             if doc["has_law"]:
@@ -298,7 +302,7 @@ class Checkpoint:
                         and {"gamma", "l"} <= set(doc["gains"]), "the gains gamma and l")
                 _expect(path, "law_state", doc["law_state"], isinstance(doc["law_state"], dict), "an object")
                 law_state = {**doc["law_state"], **{a: arrays[f"law.{a}"] for a in doc["law_arrays"]}}
-            identification = _read_identification(self.folder / "identification.npz", n)
+            identification = _read_identification(self.folder / "identification.npz", layout)
             v_prev, wall_s = doc["v_prev"], float(doc["wall_s"])
             _expect(path, "v_prev", v_prev, v_prev is None or (isinstance(v_prev, (int, float))
                                                                 and not isinstance(v_prev, bool)), "a number or null")
@@ -404,7 +408,7 @@ def check_fmu(folder: Path, expected: str | None, sha256: str) -> None:
 def _write_identification(path: Path, ident: Identification) -> None:
     fields = {f.name: getattr(ident, f.name) for f in dataclasses.fields(ident) if f.name != "H"}
     H = ident.H
-    data = H.markov if isinstance(H, ToeplitzOperator) else np.asarray(H.toarray())
+    data = H.markov if isinstance(H, (ToeplitzOperator, BlockToeplitzOperator)) else np.asarray(H.toarray())
     scalars = {k: v for k, v in fields.items() if not isinstance(v, np.ndarray)}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, H=data, H_kind=np.array(H.kind), scalars=np.array(dumps(scalars, indent=None)),
@@ -432,13 +436,21 @@ def _shape(path: Path, name: str, array, shape: tuple[int, ...]) -> None:
                               f"numbers of shape {shape} (a checkpoint of another campaign?); run without --resume")
 
 
-def _read_identification(path: Path, n: int) -> Identification:
+def _read_identification(path: Path, layout: ResultLayout) -> Identification:
+    """The identification of the checkpoint, its arrays checked to fit the campaign's ``layout``."""
     z = _read_npz(path)
     kind = str(z["H_kind"])
-    _shape(path, "H", z["H"], (n,) if kind == "toeplitz" else (n, n))
-    H = ToeplitzOperator(z["H"]) if kind == "toeplitz" else DenseOperator(z["H"])
+    n, m, p = layout.n, layout.inputs, layout.outputs
+    shapes = {"toeplitz": (n,), "block_toeplitz": (n, p, m)}
+    _shape(path, "H", z["H"], shapes.get(kind, (n * p, n * m)))
+    if kind == "toeplitz":
+        H = ToeplitzOperator(z["H"])
+    elif kind == "block_toeplitz":
+        H = BlockToeplitzOperator(z["H"])
+    else:
+        H = DenseOperator(z["H"], inputs=m, outputs=p)
     arrays = {name: a for name, a in z.items() if name not in ("H", "H_kind", "scalars")}
-    _shape(path, "free_response", arrays.get("free_response"), (n,))
+    _shape(path, "free_response", arrays.get("free_response"), layout.signal_shape("y"))
     scalars = loads(str(z["scalars"]))
     if not isinstance(scalars, dict):
         raise CheckpointError(f"{path}: 'scalars' is not an object; run without --resume to start afresh")

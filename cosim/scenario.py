@@ -145,11 +145,13 @@ SCENARIO_KEYS: tuple[ScenarioKey, ...] = (
                 "a plant this project builds; exactly one of bundled, fmu or parameters = \"*.ssp\""),
     ScenarioKey("plant", "fmi", "2 | 3", "2", "the FMI version a bundled plant is built for (bundled plants only)"),
     ScenarioKey("plant", "fmu", "path", "", "your own FMU, co-simulation or model exchange (relative to the scenario)"),
-    ScenarioKey("plant", "input", "variable name", '"u"', "the control input; FMI 3 array elements as \"u[1]\" "
+    ScenarioKey("plant", "input", "variable name, or a list of them (several channels)", '"u"',
+                "the control input; FMI 3 array elements as \"u[1]\" "
                 "(1-based, row-major)"),
     ScenarioKey("plant", "disturbance", "variable name, or \"\"", '"tau" (bundled), none (your FMU)',
                 "the disturbance input; \"\" for none"),
-    ScenarioKey("plant", "output", "variable name", '"y"', "the output (a local only with allow_local_output)"),
+    ScenarioKey("plant", "output", "variable name, or a list of them (several channels)", '"y"',
+                "the output (a local only with allow_local_output)"),
     ScenarioKey("plant", "allow_local_output", "boolean", "false", "accept a local variable as the output"),
     ScenarioKey("plant", "step_size", "number > 0", "the FMU's DefaultExperiment stepSize", "the sample time h"),
     ScenarioKey("plant", "start_values", "table: name = value", "{}", "start values of any FMI type, set before "
@@ -218,6 +220,8 @@ SCENARIO_KEYS: tuple[ScenarioKey, ...] = (
     ScenarioKey("law", "q_cutoff", "0 < number <= 1, or \"auto\" (qfilter)", '"auto" (qfilter), 1 (model_inverse)',
                 "qfilter, model_inverse: Q's cutoff as a fraction of Nyquist (1: no Q; auto: the widest band)"),
     ScenarioKey("law", "learning_rate", "0 < number < 2", "1.0", "model_inverse: the learning rate beta"),
+    ScenarioKey("law", "coupling", '"full" | "diagonal"', '"full"', "several channels: the law uses the whole "
+                "block-lifted H (full), or one learner per input-output pair i -> i (diagonal)"),
     ScenarioKey("law", "regularisation", "number > 0, or \"auto\"", '"auto"',
                 "model_inverse: eps / ||H||_2^2 (auto: the regularisation rule)"),
     ScenarioKey("observer", "gains", "number, or a list of N numbers", "required", "k_i, each |1 - k_i| < 1"),
@@ -256,9 +260,9 @@ class PlantConfig:
     bundled: str | None
     fmi: int
     fmu: str | None
-    input: str
+    input: str | tuple[str, ...]
     disturbance: str | None
-    output: str
+    output: str | tuple[str, ...]
     step_size: float | None
     start_values: dict
     identification_amplitude: float | str
@@ -273,6 +277,21 @@ class PlantConfig:
     memory_limit: float = DEFAULT_MEMORY_LIMIT
     parameters: str | None = None
     component: str | None = None
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The control inputs, in order (one for a SISO plant)."""
+        return (self.input,) if isinstance(self.input, str) else tuple(self.input)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The outputs, in order (one for a SISO plant)."""
+        return (self.output,) if isinstance(self.output, str) else tuple(self.output)
+
+    @property
+    def mimo(self) -> bool:
+        """Several inputs or outputs: ``input`` and ``output`` are then tuples (lists in the file), else strings."""
+        return not isinstance(self.input, str)
 
 
 @dataclass(frozen=True)
@@ -305,6 +324,11 @@ class LawConfig:
     ``r_weight``, ``lead``, ``inverse_taps``, ``learning_gain``, ``q_cutoff`` (qfilter) and ``regularisation``
     may be ``"auto"`` (designed from trial 0, :mod:`smcilc.cosim.law_design`); ``regularisation`` is relative to
     ``||H||_2^2``.
+
+    For a plant with several channels (:attr:`PlantConfig.mimo`): ``gamma`` may be an m x p gain matrix (a tuple
+    of m rows), ``q_weight`` / ``r_weight`` a p x p / m x m weight matrix (a list of numbers in the file is its
+    diagonal), and ``coupling`` is ``"full"`` (the law uses the whole block-lifted H) or ``"diagonal"`` (one
+    independent learner per channel pair i -> i, each on its own H_ii); None for a SISO plant.
     """
 
     kind: str
@@ -324,6 +348,7 @@ class LawConfig:
     q_cutoff: float | str | None = None
     learning_rate: float | None = None
     regularisation: float | str | None = None
+    coupling: str | None = None
 
 
 @dataclass(frozen=True)
@@ -506,6 +531,8 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
         if not _start_value_ok(value):
             raise r.fail(f'plant.start_values."{name}"', "expected a number, boolean, string or (nested) list of "
                                                          f"them, found {value!r}")
+    inputs, outputs = _names(r, t, "input", "u"), _names(r, t, "output", "y")
+    mimo = len(inputs) > 1 or len(outputs) > 1
     disturbance = t.get("disturbance", "tau" if bundled is not None else "")
     if not isinstance(disturbance, str):
         raise r.fail("plant.disturbance", f"expected a variable name, or \"\" for none, found {disturbance!r}")
@@ -524,8 +551,8 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
                 raise r.fail(f"plant.{key}", 'only for model exchange (kind = "me" or "auto" on an ME-only FMU)')
     return PlantConfig(
         bundled=bundled, fmi=fmi, fmu=r.file(t, "fmu", "plant") if has_fmu else package_fmu,
-        input=r.string(t, "input", "plant", "u"), disturbance=disturbance or None,
-        output=r.string(t, "output", "plant", "y"), step_size=r.number(t, "step_size", "plant", low=0.0),
+        input=inputs if mimo else inputs[0], disturbance=disturbance or None,
+        output=outputs if mimo else outputs[0], step_size=r.number(t, "step_size", "plant", low=0.0),
         start_values=dict(start_values),
         identification_amplitude=r.number(t, "identification_amplitude", "plant", low=0.0, default="auto", auto=True),
         lifted_model=r.choice(t, "lifted_model", STRUCTURES, "plant", "auto"),
@@ -538,12 +565,26 @@ def _plant(r: _Reader, t: dict) -> PlantConfig:
     )
 
 
+def _names(r: _Reader, t: dict, key: str, default: str) -> tuple[str, ...]:
+    """``plant.input`` / ``plant.output``: one variable name, or a list of distinct names (several channels)."""
+    value = t.get(key, default)
+    full = f"plant.{key}"
+    if isinstance(value, str):
+        return (r.string(t, key, "plant", default),)
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise r.fail(full, f"expected a variable name or a non-empty list of variable names, found {value!r}")
+    for i, name in enumerate(value):
+        if name in value[:i]:
+            raise r.fail(full, f"{name!r} is listed twice; name each {key} once")
+    return tuple(value)
+
+
 def _result_reference(r: _Reader, t: dict) -> dict:
     """``kind = "result"``: file, variable, resample, optional window; the file is read and the window checked."""
     from smcilc.cosim.result_file import RESAMPLING, ResultFileError, check_window, read_trajectory
 
     path = r.file(t, "file", "reference")
-    variable = r.string(t, "variable", "reference", required=True)
+    variable = _one_or_many(r, t, "variable")
     if "resample" not in t:
         raise r.fail("reference.resample", f"missing; expected one of {', '.join(RESAMPLING)} (how the result is "
                                            "sampled at the trial's instants)")
@@ -556,10 +597,47 @@ def _result_reference(r: _Reader, t: dict) -> dict:
             raise r.fail("reference.window", f"expected [start, end] with start < end (result time), found {window!r}")
         window = (float(window[0]), float(window[1]))
     try:
-        check_window(read_trajectory(path, variable), window, 1e-9 * (window[1] - window[0]) if window else 0.0)
+        for name in (variable,) if isinstance(variable, str) else variable:
+            check_window(read_trajectory(path, name), window, 1e-9 * (window[1] - window[0]) if window else 0.0)
     except ResultFileError as exc:
         raise ScenarioError(f"{r.path}: key 'reference.file': {exc}") from None
     return {"file": path, "variable": variable, "window": window, "resample": method}
+
+
+def _one_or_many(r: _Reader, t: dict, key: str) -> str | tuple[str, ...]:
+    """A ``[reference]`` string key, or a list of them (one per output); a list of one is that string."""
+    value = t.get(key)
+    if isinstance(value, list):
+        if not value or not all(isinstance(v, str) and v for v in value):
+            raise r.fail(f"reference.{key}", f"expected a non-empty string or a list of them (one per output), "
+                                             f"found {value!r}")
+        return value[0] if len(value) == 1 else tuple(value)
+    return r.string(t, key, "reference", required=True)
+
+
+REFERENCE_PER_OUTPUT = {"expression": "expression", "csv": "column", "result": "variable"}
+"""The ``[reference]`` key that names one signal per output, by reference kind."""
+
+
+def _check_channels(r: _Reader, plant: PlantConfig, ref: ReferenceConfig, observer: ObserverConfig | None) -> None:
+    """One reference per output; the observer only for a single-input single-output plant."""
+    outputs = plant.outputs
+    key = REFERENCE_PER_OUTPUT.get(ref.kind)
+    if key is None:
+        if len(outputs) > 1:
+            raise r.fail("reference.kind", f"{ref.kind!r} is one signal (the paper's example), but plant.output names "
+                                           f"{len(outputs)} outputs ({', '.join(outputs)}); give one reference per "
+                                           f"output: kind = \"expression\", \"csv\" or \"result\" with a list")
+    else:
+        value = getattr(ref, key)
+        count = 1 if isinstance(value, str) else len(value)
+        if count != len(outputs):
+            raise r.fail(f"reference.{key}", f"expected {len(outputs)} (one per output of plant.output: "
+                                             f"{', '.join(outputs)}), found {count}")
+    if plant.mimo and observer is not None:
+        raise r.fail("observer", "the disturbance observer (paper eq. (9)) is defined for single-input single-output "
+                                 f"plants; this plant has {len(plant.inputs)} input(s) and {len(outputs)} output(s): "
+                                 "remove [observer]")
 
 
 def _start_value_ok(value) -> bool:
@@ -649,6 +727,120 @@ def _qfilter_keys(r: _Reader, t: dict, horizon: int) -> dict:
             "learning_gain": gain if gain == "auto" else float(gain),
             "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
             "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default="auto", auto=True)}
+
+
+MIMO_LAW_KINDS = ("p", "qfilter", "model_inverse", "norm_optimal")
+"""The laws defined for plants with several inputs or outputs (the SMC-ILC and Armstrong laws are SISO)."""
+COUPLINGS = ("full", "diagonal")
+
+
+def _mimo_law(r: _Reader, t: dict, plant: PlantConfig, horizon: int) -> LawConfig:
+    """``[law]`` of a plant with several channels: P-type with a gain matrix, Q-filtered with a gain matrix and a
+    lead, model-inverse, norm-optimal with weight matrices."""
+    m, p = len(plant.inputs), len(plant.outputs)
+    kind = r.choice(t, "kind", LAW_KINDS, "law")
+    if kind not in MIMO_LAW_KINDS:
+        what = {"smc": "the SMC-ILC law is defined by the paper for single-input single-output plants",
+                "armstrong": "the Armstrong-type law (a reconstruction) is defined for single-input single-output "
+                             "plants"}.get(kind, f"law kind {kind!r} is built for single-input single-output plants "
+                                             "only (not yet for several channels)")
+        raise r.fail("law.kind", f"{what}, and this plant has {m} input(s) and {p} output(s) (plant.input, "
+                                 f"plant.output); use one of {', '.join(MIMO_LAW_KINDS)}")
+    coupling = r.choice(t, "coupling", COUPLINGS, "law", "full")
+    if coupling == "diagonal" and kind in ("qfilter", "model_inverse"):
+        raise r.fail("law.coupling", f"\"diagonal\" (independent learners) is for kind = \"p\" and "
+                                     f"\"norm_optimal\"; the {kind} law learns on the whole H")
+    if coupling == "diagonal" and m != p:
+        raise r.fail("law.coupling", f"\"diagonal\" pairs input i with output i, so it needs as many inputs as outputs;"
+                                     f" found {m} inputs and {p} outputs")
+    gamma = q = rr = None
+    allow_unsafe = t.get("allow_unsafe_gains", False)
+    if not isinstance(allow_unsafe, bool):
+        raise r.fail("law.allow_unsafe_gains", f"expected true or false, found {allow_unsafe!r}")
+    extra: dict = {}
+    if kind == "p":
+        gamma = _gain_matrix(r, t, m, p, coupling)
+    elif kind == "norm_optimal":
+        q = _weight(r, t, "q_weight", p, "output", 1.0)
+        rr = _weight(r, t, "r_weight", m, "input", None)
+    elif kind == "qfilter":
+        extra = {"learning_gain": _gain_matrix(r, t, m, p, coupling, "learning_gain"),
+                 "lead": _int_in(r, t, "lead", 0, max(horizon - 1, 0), 0),
+                 "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
+                 "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default="auto",
+                                      auto=True)}
+    else:
+        extra = {"learning_rate": r.number(t, "learning_rate", "law", low=0.0, high=2.0, default=1.0),
+                 "regularisation": r.number(t, "regularisation", "law", low=0.0, default="auto", auto=True),
+                 "q_order": _int_in(r, t, "q_order", 1, MAX_Q_ORDER, 2),
+                 "q_cutoff": r.number(t, "q_cutoff", "law", low=0.0, high=1.0, open_high=False, default=1.0)}
+    uses = {"gamma": ("p",), "allow_unsafe_gains": ("p",), "q_weight": ("norm_optimal",),
+            "r_weight": ("norm_optimal",), "learning_gain": ("qfilter",), "lead": ("qfilter",),
+            "q_order": ("qfilter", "model_inverse"), "q_cutoff": ("qfilter", "model_inverse"),
+            "learning_rate": ("model_inverse",), "regularisation": ("model_inverse",)}
+    for key in sorted(t):
+        if key not in ("kind", "coupling") and kind not in uses.get(key, ()):
+            raise r.fail(f"law.{key}", f"not used by law kind {kind!r} on a plant with several channels")
+    return LawConfig(kind=kind, alpha=None, switching=None, rho=None, gamma=gamma, q_weight=q, r_weight=rr,
+                     allow_unsafe_gains=allow_unsafe, coupling=coupling, **extra)
+
+
+def _matrix(value, rows: int, columns: int) -> tuple[tuple[float, ...], ...] | None:
+    """A rows x columns nested list of finite numbers as a tuple of rows (None if it is not one)."""
+    if not isinstance(value, list) or len(value) != rows:
+        return None
+    out = []
+    for row in value:
+        if not isinstance(row, list) or len(row) != columns or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in row):
+            return None
+        out.append(tuple(float(x) for x in row))
+    return tuple(out)
+
+
+def _gain_matrix(r: _Reader, t: dict, m: int, p: int, coupling: str, key: str = "gamma"):
+    """A learning gain on several channels (``gamma``, ``learning_gain``): "auto", a number (gamma I, m = p) or an
+    m x p matrix."""
+    gamma = t.get(key, "auto")
+    if gamma == "auto":
+        return gamma
+    full = f"law.{key}"
+    if isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and math.isfinite(gamma):
+        if m != p:
+            raise r.fail(full, f"a number means gamma I, which needs as many inputs as outputs (found {m} and {p}); "
+                               f"give an {m} x {p} matrix (a list of {m} rows of {p} numbers) or \"auto\"")
+        return float(gamma)
+    matrix = _matrix(gamma, m, p)
+    if matrix is None:
+        raise r.fail(full, f"expected \"auto\", a number or an {m} x {p} gain matrix (a list of {m} rows of {p} "
+                           f"numbers: input i from the error of output j), found {gamma!r}")
+    if coupling == "diagonal":
+        raise r.fail(full, "a gain matrix couples the channels; with coupling = \"diagonal\" give a number or "
+                           "\"auto\" (each channel's own gain)")
+    return matrix
+
+
+def _weight(r: _Reader, t: dict, key: str, size: int, what: str, default):
+    """A norm-optimal weight: a number > 0, a list of ``size`` numbers > 0 (the diagonal) or a positive definite
+    symmetric ``size`` x ``size`` matrix."""
+    value = t.get(key, default)
+    full = f"law.{key}"
+    if value is None:
+        raise r.fail(full, "missing")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return r.number(t, key, "law", low=0.0, default=default)
+    if isinstance(value, list) and len(value) == size and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in value):
+        return tuple(tuple(float(value[i]) if i == j else 0.0 for j in range(size)) for i in range(size))
+    matrix = _matrix(value, size, size)
+    if matrix is not None:
+        import numpy as np
+
+        a = np.array(matrix)
+        if np.array_equal(a, a.T) and np.all(np.linalg.eigvalsh(a) > 0):
+            return matrix
+    raise r.fail(full, f"expected a number > 0, a list of {size} numbers > 0 (one per {what}: the diagonal) or a "
+                       f"symmetric positive definite {size} x {size} matrix, found {value!r}")
 
 
 def _vector_or_scalar(r: _Reader, value, key: str, horizon: int, check) -> float | tuple[float, ...]:
@@ -771,9 +963,9 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
     ref_kind = r.choice(reference, "kind", REFERENCE_KINDS, "reference")
     ref = ReferenceConfig(
         kind=ref_kind,
-        expression=r.string(reference, "expression", "reference", required=True) if ref_kind == "expression" else None,
+        expression=_one_or_many(r, reference, "expression") if ref_kind == "expression" else None,
         csv=r.file(reference, "csv", "reference") if ref_kind == "csv" else None,
-        column=r.string(reference, "column", "reference", required=True) if ref_kind == "csv" else None,
+        column=_one_or_many(r, reference, "column") if ref_kind == "csv" else None,
         **(_result_reference(r, reference) if ref_kind == "result" else {}),
     )
     for key in sorted({"file", "variable", "window", "resample"} & set(reference)):
@@ -786,16 +978,21 @@ def load_scenario(path: str | Path, overrides: Mapping[str, object] | None = Non
         csv=r.file(dist, "csv", "disturbance") if dist_kind == "csv" else None,
         column=r.string(dist, "column", "disturbance") if dist_kind == "csv" else None,
     )
-    law = _law(r, r.table(data, "law"), horizon)
+    name, trials = r.string(data, "name", "", path.stem), r.integer(data, "trials", "", 1)
+    plant = _plant(r, r.table(data, "plant"))
+    law_table = r.table(data, "law")
+    if not plant.mimo and "coupling" in law_table:
+        raise r.fail("law.coupling", "only for a plant with several inputs or outputs (lists in plant.input and "
+                                     "plant.output)")
+    law = _mimo_law(r, law_table, plant, horizon) if plant.mimo else _law(r, law_table, horizon)
     observer = _observer(r, r.table(data, "observer", required=False), horizon)
     if law.kind == "auto" and observer is not None:
         raise r.fail("law.kind", "\"auto\" chooses among laws without the disturbance observer; give a law kind "
                                  "(p, smc, norm_optimal, ...) to use [observer], or remove [observer]")
+    _check_channels(r, plant, ref, observer)
     return Scenario(
-        path=str(path), name=r.string(data, "name", "", path.stem), description=str(data.get("description", "")),
-        trials=r.integer(data, "trials", "", 1), horizon=horizon, seed=seed,
-        plant=_plant(r, r.table(data, "plant")), reference=ref, disturbance=disturbance,
-        law=law, observer=observer,
+        path=str(path), name=name, description=str(data.get("description", "")), trials=trials, horizon=horizon,
+        seed=seed, plant=plant, reference=ref, disturbance=disturbance, law=law, observer=observer,
         verify=_verify(r, r.table(data, "verify", required=False)),
     )
 

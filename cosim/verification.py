@@ -28,7 +28,13 @@ CERTIFICATE_FILE, ARRAYS_FILE, REPORT_FILE = VERIFY_FILES
 
 
 def check_verifiable(scenario: Scenario, path: Path) -> None:
-    """Refuse what no certificate can be computed for (every law that runs can be verified)."""
+    """Refuse what no certificate can be computed for (every law that runs can be verified, on a plant with one
+    input and one output: the certificate of a block trial map is not built yet)."""
+    if scenario.plant.mimo:
+        raise ScenarioError(f"{path}: key 'plant.input': verify certifies single-input single-output campaigns; "
+                            f"this plant has {len(scenario.plant.inputs)} input(s) and {len(scenario.plant.outputs)} "
+                            "output(s) (the certificate of the block trial map is not built yet): run it with "
+                            "smcilc run")
     if scenario.trials < 2:
         raise ScenarioError(f"{path}: key 'trials': verify needs at least 2 trials (the co-simulated e1 is "
                             f"compared with the prediction), found {scenario.trials}")

@@ -135,11 +135,14 @@ def figure_case(current, baseline, tolerances: dict, title: str) -> Figure:
                "RMS / baseline RMS", f"RMS tracking error{note}", log=True)
     axes[0].set_xlabel("trial k")
     ub, uc = np.asarray(baseline.u, dtype=float), np.asarray(current.u, dtype=float)
-    span = max(float(np.ptp(ub)) if ub.size else 0.0, 1e-300)
     if ub.shape == uc.shape:
-        _tube_axes(axes[1], np.arange(ub.size), (uc - ub) / span, -tolerances["u_rtol"], tolerances["u_rtol"],
-                   f"± {tolerances['u_rtol']:g}", "(u - u$_b$) / range(u$_b$)", "learned input (last trial)",
-                   log=False)
+        ub2, uc2 = (ub, uc) if ub.ndim == 2 else (ub[:, None], uc[:, None])  # one column per input
+        spans = np.maximum(np.ptp(ub2, axis=0), 1e-300) if ub2.size else np.ones(ub2.shape[1])
+        scaled = (uc2 - ub2) / spans  # each input in its own range; several inputs: the worst at each sample
+        worst = scaled[np.arange(scaled.shape[0]), np.argmax(np.abs(scaled), axis=1)] if scaled.size else scaled[:, 0]
+        _tube_axes(axes[1], np.arange(ub2.shape[0]), worst, -tolerances["u_rtol"], tolerances["u_rtol"],
+                   f"± {tolerances['u_rtol']:g}", "(u - u$_b$) / range(u$_b$)",
+                   "learned input (last trial)" + (", worst input per sample" if ub.ndim == 2 else ""), log=False)
     axes[1].set_xlabel("sample t")
     if fingerprints:
         record = current.record.get("plant") or {}
@@ -150,7 +153,7 @@ def figure_case(current, baseline, tolerances: dict, title: str) -> Figure:
         if record.get("structure") == "dense":
             noise *= math.sqrt(base_plant.size)
         allowed = max(allowed, noise / scale)
-        what = "h$_i$" if record.get("structure") == "toeplitz" else "column norm"
+        what = "column norm" if record.get("structure") == "dense" else "h$_i$"
         _tube_axes(axes[2], np.arange(base_plant.size), (cur_plant - base_plant) / scale, -allowed, allowed,
                    f"± {allowed:.2g}", f"Δ{what} / max |{what}$_b$|", "plant response (fingerprint)", log=False)
         axes[2].set_xlabel("index i")

@@ -317,8 +317,10 @@ def test_bundled_suites_load():
     nightly = suites["nightly"]
     pairs = {(c.source, c.scenario.plant.fmi) for c in nightly.cases}
     assert pairs == {(name, v) for name in bundled_scenarios() for v in (2, 3)}
-    # every case verified, each with the verdict it must give; a case expected to fail says why
-    assert all(c.verify and c.expectations.certificate in ("pass", "fail") for c in nightly.cases)
+    # every SISO case verified, each with the verdict it must give; a case expected to fail says why (a plant with
+    # several channels has no certificate yet)
+    assert all(c.verify == (not c.scenario.plant.mimo) for c in nightly.cases)
+    assert all(c.expectations.certificate in ("pass", "fail") for c in nightly.cases if c.verify)
     assert all(c.expectations.reason for c in nightly.cases if c.expectations.certificate == "fail")
 
 

@@ -256,6 +256,7 @@ class _InFlight:
         self.words = np.frombuffer(shared, dtype=np.int64, count=self.WORDS)
         self.text = np.frombuffer(shared, dtype=np.uint8, count=self.TEXT, offset=8 * self.WORDS)
         self.progress = progress  # the worker's: the output array the plant writes sample by sample, or None
+        self.width = 1  # values the plant writes per sample (every element of every output read)
 
     def __call__(self, label: int | str | None, n: int, tracked: bool = True) -> None:
         """Publish the trial ``label`` of ``n`` samples as started (None: the plant's trial call ended)."""
@@ -269,8 +270,8 @@ class _InFlight:
         else:
             w[1], w[2] = int(label), self._INTEGER
         w[3] = n if tracked else -n
-        if label is not None and tracked and self.progress is not None and n <= self.progress.size:
-            self.progress[:n] = np.nan  # the master finds the sample reached as the first NaN
+        if label is not None and tracked and self.progress is not None and n * self.width <= self.progress.size:
+            self.progress[:n * self.width] = np.nan  # the master finds the sample reached as the first NaN
         w[0] += 1
 
     def read(self) -> tuple[int, int | str | None, int]:
@@ -468,7 +469,8 @@ class WorkerPlant:
             raise
         self.start_time: float = ready["start_time"]
         self.step_size: float = ready["step_size"]
-        self._progress: bool = ready["progress"]
+        self._progress: int = ready["progress"]
+        self._inputs, self._outputs = ready["channels"]  # 0: a SISO plant's 1-d trial arrays
         self.pid: int = self._proc.pid
 
     # -- plant interface ---------------------------------------------------------------------------------
@@ -478,21 +480,25 @@ class WorkerPlant:
         if sample not in SAMPLES:
             raise ValueError(f"sample must be one of {', '.join(SAMPLES)}, got {sample!r}")
         u = np.asarray(u, dtype=float)
-        n = u.size
-        if n > self._arrays.capacity:
-            self._grow(n)
+        n = u.shape[0] if u.ndim else 0
+        m, p = max(self._inputs, 1), max(self._outputs, 1)
+        if u.size != n * m:
+            raise ValueError(f"u must have {m} column(s), one per input, got shape {u.shape}")
+        if max(n * m, n * p, n * max(self._progress, 1)) > self._arrays.capacity:
+            self._grow(max(n * m, n * p, n * max(self._progress, 1)))
         arrays = self._arrays
-        arrays.u[:n] = u
+        arrays.u[:n * m] = u.ravel()
         if tau is not None:
             arrays.tau[:n] = tau
-        arrays.y[:n] = np.nan
+        arrays.y[:n * max(p, self._progress)] = np.nan
         self._check_alive()
         _send(self._sock, b"T", _TRIAL.pack(n, tau is not None, sample == "start") + _label(k))
         kind, payload = self._reply(self.trial_timeout, k, n)
         if kind != b"K":
             self._fail("protocol", f"the worker answered a trial with message {kind!r}", k, n)
         self._check_memory(_RSS.unpack(payload)[0], k, n)
-        return arrays.y[:n].copy()
+        y = arrays.y[:n * p].copy()
+        return y.reshape(n, p) if self._outputs else y
 
     def info(self):
         """The plant's :class:`~smcilc.cosim.fmi.plant.FmuInfo` (restart method and fallbacks as of now)."""
@@ -553,8 +559,8 @@ class WorkerPlant:
         """Run ``handler(plant, job, region, progress, send)`` in the worker, next to the FMU (see the module
         docstring; :mod:`smcilc.cosim.isolation` runs a whole campaign so).
 
-        ``samples`` is the longest trial the job runs (the shared trial arrays grow to it).  The worker gets
-        ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
+        ``samples`` is the longest trial the job runs (the shared trial arrays grow to its output rows).  The worker
+        gets ``region_bytes`` of shared memory after the trial arrays; ``setup(region)`` prepares them here first
         (``region``: a uint8 array), ``on_update(obj)`` receives each update the job sends, and ``poll()``, if
         given, is called every :data:`POLL_S` while the job runs (a progress bar).  Each FMU trial of the job
         must finish within the trial timeout (its time between trials is not limited); ``what`` names the job
@@ -566,6 +572,7 @@ class WorkerPlant:
             If ``handler`` is not a module-level function (the worker could not import it by its path).
         """
         path = handler_path(handler)
+        samples *= max(self._progress, 1)  # the plant's output rows, as it writes them
         if samples > self._arrays.capacity:
             self._grow(samples)
         capacity = self._arrays.capacity
@@ -658,9 +665,9 @@ class WorkerPlant:
         if n is None:  # not a trial: k names what the worker was doing
             return f"while {k}", None
         sample = None
-        if self._progress and n and not (label is not None and length < 0):
-            pending = np.flatnonzero(np.isnan(self._arrays.y[:n]))
-            sample = int(pending[0]) if pending.size else n - 1
+        if self._progress and n and not (label is not None and length < 0):  # _progress values per sample
+            pending = np.flatnonzero(np.isnan(self._arrays.y[:n * self._progress]))
+            sample = int(pending[0]) // self._progress if pending.size else n - 1
         return f"during {trial_name(k)}, sample t={'?' if sample is None else sample} of {n}", sample
 
     def _kill(self, reason: str) -> None:
@@ -779,16 +786,19 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
         for line in plant.log:
             os.write(1, (str(line) + "\n").encode("utf-8", "replace"))
         plant.log = _TeeLog(plant.log)
-    progress = hasattr(plant, "write_outputs_to") and plant.write_outputs_to(arrays.y)
+    progress = plant.write_outputs_to(arrays.y) if hasattr(plant, "write_outputs_to") else 0
+    mimo = getattr(plant, "mimo", False)
+    channels = (len(plant.input_ports), len(plant.output_ports)) if mimo else (0, 0)
 
     def publish(arrays: _Arrays) -> None:  # every FMU trial of the plant goes into the shared header
         arrays.flight.progress = arrays.y if progress else None
+        arrays.flight.width = max(progress, 1)
         if hasattr(plant, "on_trial"):
             plant.on_trial = arrays.flight
 
     publish(arrays)
     _send(sock, b"V", pickle.dumps({"start_time": plant.start_time, "step_size": plant.step_size,
-                                    "progress": progress}))
+                                    "progress": progress, "channels": channels}))
     while True:
         try:
             kind, payload = reader.message(SPIN_S)
@@ -797,9 +807,10 @@ def serve(sock_fd: int, memory_fd: int, capacity: int) -> None:
         try:
             if kind == b"T":
                 n, has_tau, at_start = _TRIAL.unpack_from(payload)
-                y = plant.trial(arrays.u[:n], arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]),
+                u = arrays.u[:n * channels[0]].reshape(n, channels[0]) if mimo else arrays.u[:n]
+                y = plant.trial(u, arrays.tau[:n] if has_tau else None, _unlabel(payload[_TRIAL.size:]),
                                 sample="start" if at_start else "end")
-                arrays.y[:n] = y
+                arrays.y[:y.size] = y.ravel()
                 rss = private_resident(me)
                 _send(sock, b"K", _RSS.pack(-1 if rss is None else rss))
             elif kind == b"R":
