@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PINNED := $(VENV)/.pinned
 
-.PHONY: demo test nightly baselines bench lint wheel check-install clean
+.PHONY: demo test nightly baselines bench lint docs wheel check-install clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -48,6 +48,10 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# The generated pages of docs/ (CLI reference, scenario keys) from the code; tests/test_docs.py fails when they drift.
+docs: $(STAMP)
+	$(BIN)/python docs/generate.py
 
 # The wheel, built once from the tracked files into dist/ (tests/test_install.py and check-install take it
 # from $$SMCILC_WHEEL, as .ci/run passes it).

@@ -1,6 +1,6 @@
 """Scenarios: one TOML file describes one ILC campaign, validated on load.
 
-Format (every key is documented in the README, section "Scenario format")::
+Format (every key: docs/scenario-keys.md, generated from :data:`SCENARIO_KEYS`; docs/scenarios.md)::
 
     name = "gantry_nominal_smc"        # optional, defaults to the file stem
     description = "..."
@@ -76,6 +76,7 @@ from smcilc.cosim.constraints import CONSTRAINT_KEYS, ConstraintConfig, read_con
 from smcilc.cosim.errors import InputError
 from smcilc.cosim.ilc.identify import STRUCTURES
 from smcilc.cosim.io import FileFormatError, read_toml
+from smcilc.cosim.result_file import RESAMPLING
 from smcilc.fmus.generate import kinds_of
 from smcilc.fmus.spec import bundled_spec_paths, load_spec
 
@@ -100,22 +101,6 @@ RESTART_METHODS = ("snapshot", "reset", "reinstantiate")
 INPUT_FILE_KEYS = (("plant", "parameters"), ("reference", "csv"), ("reference", "file"), ("disturbance", "csv"))
 """(section, key) of every scenario key naming a file the campaign reads (see :meth:`Scenario.input_files`)."""
 
-_KEYS = {
-    "": {"name", "description", "trials", "horizon", "seed", "plant", "reference", "disturbance", "law",
-         "observer", "verify"},
-    "plant": {"bundled", "fmi", "fmu", "input", "disturbance", "output", "step_size", "start_values",
-              "identification_amplitude", "lifted_model", "kind", "solver", "tolerance", "max_step", "restart",
-              "allow_local_output", "trial_timeout", "memory_limit", "parameters", "component"},
-    "reference": {"kind", "expression", "csv", "column", "file", "variable", "window", "resample"},
-    "disturbance": {"kind", "seed", "csv", "column"},
-    "law": {"kind", "alpha", "switching", "rho", "gamma", "q_weight", "r_weight", "allow_unsafe_gains", "s_weight",
-            "learning_filter", "lead", "inverse_taps", "learning_gain", "q_order", "q_cutoff", "learning_rate",
-            "regularisation", "coupling", *CONSTRAINT_KEYS},
-    "observer": {"gains", "z0", "l"},
-    "verify": {"require", "tolerance", "growth_bound"},
-}
-
-
 class ScenarioError(InputError):
     """A scenario file is invalid; the message names the file, the key and what is allowed."""
 
@@ -123,6 +108,151 @@ class ScenarioError(InputError):
 DEFAULT_TRIAL_TIMEOUT = 60.0  # seconds: one trial (or opening the FMU) in the worker process
 DEFAULT_MEMORY_LIMIT = 2048.0  # MB: resident memory of the worker process hosting the FMU
 MIN_MEMORY_LIMIT = 64.0  # MB: below this the worker's Python alone does not fit
+
+
+@dataclass(frozen=True)
+class ScenarioKey:
+    """One key of the scenario format: the loader accepts exactly these keys, ``docs/scenario-keys.md`` lists them.
+
+    ``section`` is ``""`` for the top level (where a table is a key too), ``value`` what the key takes,
+    ``default`` its value when omitted (``"required"`` when it must be given), ``meaning`` what it does.
+    """
+
+    section: str
+    name: str
+    value: str
+    default: str
+    meaning: str
+
+
+def _one_of(choices: tuple[str, ...]) -> str:
+    return " | ".join(f'"{c}"' for c in choices)
+
+
+SCENARIO_SECTIONS = ("", "plant", "reference", "disturbance", "law", "observer", "verify")
+SCENARIO_KEYS: tuple[ScenarioKey, ...] = (
+    ScenarioKey("", "name", "string", "the file's stem", "the campaign's name (default result folder results/NAME)"),
+    ScenarioKey("", "description", "string", '""', "free text, recorded in the manifest"),
+    ScenarioKey("", "trials", "integer >= 1", "required", "K, the number of trials"),
+    ScenarioKey("", "horizon", "integer >= 1", "required", "N, the samples y(1..N) of one trial"),
+    ScenarioKey("", "seed", "integer >= 0", "0", "seeds every random draw (trial k draws from default_rng([seed, k]))"),
+    ScenarioKey("", "plant", "table", "required", "which FMU, which variables, how it is run"),
+    ScenarioKey("", "reference", "table", "required", "the output to track, y_d"),
+    ScenarioKey("", "disturbance", "table", "kind = \"none\"", "the disturbance input's signal per trial"),
+    ScenarioKey("", "law", "table", "required", "the learning law and its gains"),
+    ScenarioKey("", "observer", "table", "no observer", "the disturbance observer (paper eq. (9))"),
+    ScenarioKey("", "verify", "table", "the defaults below", "what `smcilc verify` requires for exit status 0"),
+    ScenarioKey("plant", "bundled", "a bundled plant's name (`smcilc fmus list`)", "",
+                "a plant this project builds; exactly one of bundled, fmu or parameters = \"*.ssp\""),
+    ScenarioKey("plant", "fmi", "2 | 3", "2", "the FMI version a bundled plant is built for (bundled plants only)"),
+    ScenarioKey("plant", "fmu", "path", "", "your own FMU, co-simulation or model exchange (relative to the scenario)"),
+    ScenarioKey("plant", "input", "variable name, or a list of them (several channels)", '"u"',
+                "the control input; FMI 3 array elements as \"u[1]\" "
+                "(1-based, row-major)"),
+    ScenarioKey("plant", "disturbance", "variable name, or \"\"", '"tau" (bundled), none (your FMU)',
+                "the disturbance input; \"\" for none"),
+    ScenarioKey("plant", "output", "variable name, or a list of them (several channels)", '"y"',
+                "the output (a local only with allow_local_output)"),
+    ScenarioKey("plant", "allow_local_output", "boolean", "false", "accept a local variable as the output"),
+    ScenarioKey("plant", "step_size", "number > 0", "the FMU's DefaultExperiment stepSize", "the sample time h"),
+    ScenarioKey("plant", "start_values", "table: name = value", "{}", "start values of any FMI type, set before "
+                "initialisation (arrays as nested lists, FMI 3 structural parameters first)"),
+    ScenarioKey("plant", "identification_amplitude", "number > 0, or \"auto\"", '"auto"',
+                "the impulse size for identifying H (auto: from the input's nominal, start, min/max)"),
+    ScenarioKey("plant", "lifted_model", _one_of(STRUCTURES), '"auto"',
+                "how H is identified and held (auto: Toeplitz when the plant is linear and time invariant)"),
+    ScenarioKey("plant", "kind", _one_of(PLANT_KINDS), '"auto"',
+                "co-simulation or model exchange (auto: co-simulation when the FMU has it)"),
+    ScenarioKey("plant", "solver", _one_of(SOLVERS), '"cvode"', "model exchange: the integrator (cvode: SUNDIALS "
+                "from fmpy; the others scipy's solve_ivp)"),
+    ScenarioKey("plant", "tolerance", "0 < number < 1", "1e-8", "model exchange: relative tolerance (absolute: "
+                "tolerance x each state's nominal)"),
+    ScenarioKey("plant", "max_step", "number > 0", "the sample time", "model exchange: the largest integrator step"),
+    ScenarioKey("plant", "restart", _one_of(RESTART_METHODS), "the best, checked",
+                "force how each trial restarts from the initial state"),
+    ScenarioKey("plant", "trial_timeout", "number > 0 (seconds)", f"{DEFAULT_TRIAL_TIMEOUT:g}",
+                "the longest one FMU trial (or opening the FMU) may take; `--trial-timeout` overrides it"),
+    ScenarioKey("plant", "memory_limit", f"number >= {MIN_MEMORY_LIMIT:g} (MB)", f"{DEFAULT_MEMORY_LIMIT:g}",
+                "resident memory of the worker process hosting the FMU; `--memory-limit` overrides it"),
+    ScenarioKey("plant", "parameters", "path to .ssv or .ssp", "", "an SSP parameter set applied as start values "
+                "(start_values win), or an SSP package bringing the plant FMU and its parameter sets"),
+    ScenarioKey("plant", "component", "string", "the package's only FMU", ".ssp only: the FMU component"),
+    ScenarioKey("reference", "kind", _one_of(REFERENCE_KINDS), "required", "where y_d comes from"),
+    ScenarioKey("reference", "expression", "numpy-style expression in t", "", "kind = \"expression\": y_d(t) at "
+                "the output instants t"),
+    ScenarioKey("reference", "csv", "path", "", "kind = \"csv\": a CSV file with N rows"),
+    ScenarioKey("reference", "column", "string", "", "kind = \"csv\": the column holding y_d"),
+    ScenarioKey("reference", "file", "path", "", "kind = \"result\": a Dymola/OpenModelica .mat or a CSV with a "
+                "time column"),
+    ScenarioKey("reference", "variable", "string", "", "kind = \"result\": the variable to track"),
+    ScenarioKey("reference", "resample", _one_of(RESAMPLING), "", "kind = \"result\" (required): how the result is "
+                "sampled at the trial's instants"),
+    ScenarioKey("reference", "window", "[start, end]", "the result's own time", "kind = \"result\": the part of the "
+                "result used, its start at the trial's start"),
+    ScenarioKey("disturbance", "kind", _one_of(DISTURBANCE_KINDS), "required",
+                "the disturbance (Example 2's upsilon redrawn every trial, or drawn once per campaign)"),
+    ScenarioKey("disturbance", "seed", "integer >= 0", "the scenario's seed", "seeds the disturbance's draws"),
+    ScenarioKey("disturbance", "csv", "path", "", "kind = \"csv\": one column per trial, or column = NAME"),
+    ScenarioKey("disturbance", "column", "string", "", "kind = \"csv\": the same column every trial"),
+    ScenarioKey("law", "kind", _one_of(LAW_KINDS), "required", "the learning law"),
+    ScenarioKey("law", "alpha", "0 < number < 1", "", "smc, armstrong (required); p only with gamma = \"proposed\""),
+    ScenarioKey("law", "switching", _one_of(SWITCHING), '"lyapunov"', "smc: the reaching/sliding switch "
+                "(lyapunov: Remark 7; boundary_layer needs rho)"),
+    ScenarioKey("law", "rho", "number > 0", "", "smc with switching = \"boundary_layer\": the layer's width"),
+    ScenarioKey("law", "gamma", "number, " + _one_of(GAMMA_RULES), '"auto"', "the learning gain (auto: Theorem 3 "
+                "for this law's own direction; proposed: the proposed SMC law's gamma*, p and armstrong)"),
+    ScenarioKey("law", "allow_unsafe_gains", "boolean", "false", "run a designed gain with rho(I - gamma H) >= 1 "
+                "or an ill-posed design"),
+    ScenarioKey("law", "q_weight", "number > 0", "1.0", "norm_optimal: the error weight q"),
+    ScenarioKey("law", "r_weight", "number > 0, or \"auto\"", "required (norm_optimal)",
+                "norm_optimal: the input-change weight r (auto: the regularisation rule)"),
+    ScenarioKey("law", "s_weight", "number >= 0", "0", "norm_optimal: the input weight s (leaves a floor, adds "
+                "robustness)"),
+    ScenarioKey("law", "learning_filter", _one_of(LEARNING_FILTERS), '"auto"',
+                "qfilter: the learning filter L (lead: gain q^lead; inverse: gain h^-1, truncated)"),
+    ScenarioKey("law", "lead", "0 <= integer <= N-1, or \"auto\"", '"auto"',
+                "qfilter with learning_filter = \"lead\": samples beyond the relative degree"),
+    ScenarioKey("law", "inverse_taps", "1 <= integer <= N, or \"auto\"", '"auto"',
+                "qfilter with learning_filter = \"inverse\": taps of the truncated inverse"),
+    ScenarioKey("law", "learning_gain", "non-zero number, or \"auto\"", '"auto"',
+                "qfilter: the gain of L (auto: minimises max |Q (1 - L G)|)"),
+    ScenarioKey("law", "q_order", f"integer 1..{MAX_Q_ORDER}", "2",
+                "qfilter, model_inverse: the Butterworth order of one pass of Q"),
+    ScenarioKey("law", "q_cutoff", "0 < number <= 1, or \"auto\" (qfilter)", '"auto" (qfilter), 1 (model_inverse)',
+                "qfilter, model_inverse: Q's cutoff as a fraction of Nyquist (1: no Q; auto: the widest band)"),
+    ScenarioKey("law", "learning_rate", "0 < number < 2", "1.0", "model_inverse: the learning rate beta"),
+    ScenarioKey("law", "coupling", '"full" | "diagonal"', '"full"', "several channels: the law uses the whole "
+                "block-lifted H (full), or one learner per input-output pair i -> i (diagonal)"),
+    ScenarioKey("law", "regularisation", "number > 0, or \"auto\"", '"auto"',
+                "model_inverse: eps / ||H||_2^2 (auto: the regularisation rule)"),
+    ScenarioKey("law", "u_min", 'number, "declared" or "none"', '"declared" (norm_optimal; "none" with the observer)',
+                "lower bound of the learned input (declared: the input variable's declared min, if any)"),
+    ScenarioKey("law", "u_max", 'number, "declared" or "none"', '"declared" (norm_optimal; "none" with the observer)',
+                "upper bound of the learned input (declared: the input variable's declared max, if any)"),
+    ScenarioKey("law", "du_max", "number > 0", "none", "largest change of the input from one sample to the next "
+                "within a trial"),
+    ScenarioKey("law", "y_min", "number", "none", "norm_optimal: lower bound of the predicted output"),
+    ScenarioKey("law", "y_max", "number", "none", "norm_optimal: upper bound of the predicted output"),
+    ScenarioKey("law", "project", "boolean", "false", "p / qfilter: project each update onto u_min, u_max, du_max "
+                "(a heuristic; norm_optimal solves the bounded problem itself)"),
+    ScenarioKey("observer", "gains", "number, or a list of N numbers", "required", "k_i, each |1 - k_i| < 1"),
+    ScenarioKey("observer", "z0", _one_of(Z0_KINDS) + ", or a list of N numbers", '"zero"',
+                "the observer's initial state (k_e0: theta_hat_0 = 0)"),
+    ScenarioKey("observer", "l", "number, or \"auto\"", '"auto"', "the compensation gain (auto: Theorem 3)"),
+    ScenarioKey("verify", "require", "list of " + _one_of(VERIFY_ANSWERS),
+                "[" + ", ".join(f'"{a}"' for a in VERIFY_DEFAULT_REQUIRE) + "]",
+                "the answers that must be yes for exit status 0 (the default without optimal for a law that has no "
+                "gain optimum)"),
+    ScenarioKey("verify", "tolerance", "number > 0", f"{VERIFY_DEFAULT_TOLERANCE:g}",
+                "learns: the fraction of the initial RMS to reach (above a Q-filtered law's floor)"),
+    ScenarioKey("verify", "growth_bound", "number >= 1", f"{VERIFY_DEFAULT_GROWTH_BOUND:g}",
+                "learns: the RMS may never exceed this multiple of the initial RMS"),
+)
+"""Every scenario key; :func:`load_scenario` refuses any other, and ``make docs`` writes the table from it."""
+
+_KEYS = {section: {k.name for k in SCENARIO_KEYS if k.section == section} for section in SCENARIO_SECTIONS}
+
+
 
 
 @dataclass(frozen=True)
@@ -200,7 +330,7 @@ class DisturbanceConfig:
 
 @dataclass(frozen=True)
 class LawConfig:
-    """The ``[law]`` table; keys a law does not use are None (see the module docstring and the README).
+    """The ``[law]`` table; keys a law does not use are None (see docs/scenario-keys.md and docs/certificates.md).
 
     ``r_weight``, ``lead``, ``inverse_taps``, ``learning_gain``, ``q_cutoff`` (qfilter) and ``regularisation``
     may be ``"auto"`` (designed from trial 0, :mod:`smcilc.cosim.law_design`); ``regularisation`` is relative to

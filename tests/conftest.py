@@ -1,6 +1,6 @@
 """Shared fixtures: the bundled plant FMUs and the test plants, built once per test run.
 
-Rules for tests, so that the default suite stays under two minutes (README "Tests"):
+Rules for tests, so that the default suite stays under two minutes (docs/development.md, "Tests"):
 
 - An FMU comes from a fixture here (``fmu_paths``, ``me_fmu_paths``, ``test_fmu_paths``, ``third_party_fmus``,
   ``array_fmu``, ``faulty_fmu``, ``identification_fmus``, ``hard_plant_fmus``, ``saturating_fmu``): built once per

@@ -1,4 +1,4 @@
-"""The exit-status convention of every command, as `smcilc --help` and the README ("Exit status") document it."""
+"""The exit-status convention of every command, as `smcilc --help` and docs/results.md ("Exit status") document it."""
 
 from __future__ import annotations
 

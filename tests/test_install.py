@@ -21,7 +21,8 @@ from wheel_build import WheelError, the_wheel, tracked_files
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPACKAGES = ("cosim", "fmus", "optim", "reports")
-DATA = ("fmus/specs/", "fmus/templates/", "cosim/scenarios/", "cosim/suites/", "cosim/fmi/native_loop.c")
+DATA = ("fmus/specs/", "fmus/templates/", "cosim/scenarios/", "cosim/suites/", "cosim/schemas/",
+        "reports/templates/", "cosim/fmi/native_loop.c")
 
 
 def readme_example() -> str:

@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from json_schemas import problems
 
 from smcilc.cosim.api import verify
 from smcilc.cosim.campaign import run_campaign
@@ -144,6 +145,7 @@ def test_verify_certifies_the_aligned_model(tmp_path, test_fmu_paths):
     verified = verify(path, in_process=True)
     assert not verified.passed  # smcilc verify's exit status 1: two trials do not learn to 1e-3
     certificate = json.loads(verified.to_json())  # what certificate.json holds
+    assert problems(certificate, "certificate") == []
     answers = certificate["answers"]
     assert answers["optimal"]["answer"] == answers["converges"]["answer"] == answers["monotone"]["answer"] == "yes"
     assert answers["learns"]["answer"] == "no" and certificate["passed"] is False
