@@ -290,17 +290,20 @@ def test_a_constrained_law_that_forgets_its_input_is_caught():
 def test_verify_certifies_the_constrained_campaign_and_fails_the_unconstrained_one(saturating_fmu, tmp_path, capsys):
     constrained = _scenario(tmp_path, saturating_fmu, NORM_OPTIMAL, "vc", trials=4)
     assert main(["verify", str(constrained), "--out", str(tmp_path / "vc"), "--quiet"]) == 0
-    out = capsys.readouterr().out
-    assert "constrained ILC: reaches the best error the bounds allow" in out and "RMS 0.2933" in out
+    out = " ".join(capsys.readouterr().out.split())  # the summary wraps at the terminal's width
+    assert "constrained ILC: reaches the best error the bounds allow" in out
     cert = __import__("json").loads((tmp_path / "vc" / "certificate.json").read_text())
     statuses = {c["name"]: c["status"] for c in cert["checks"]}
+    best = next(c for c in cert["checks"] if c["name"].startswith("constrained ILC: reaches the best error"))
+    assert "RMS 0.2933" in best["detail"]  # a passed check's detail: in the certificate and the report
     assert [s for n, s in statuses.items() if n.startswith("constrained ILC")] == ["pass"] * 4
     assert cert["law"]["error_floor"]["rms"] == pytest.approx(0.2933, abs=1e-4)  # learns uses the best feasible
     assert main(["verify", "--recheck", str(tmp_path / "vc" / "certificate.json")]) == 0
     free = _scenario(tmp_path, saturating_fmu, NORM_OPTIMAL + '\nu_min = "none"\nu_max = "none"', "vf", trials=4)
     assert main(["verify", str(free), "--out", str(tmp_path / "vf"), "--quiet"]) == 1  # stalls on the saturated plant
-    verdict = [line for line in capsys.readouterr().out.splitlines() if line.startswith("vf (norm_optimal)")]
-    assert len(verdict) == 1 and "FAIL" in verdict[0] and "learns: no" in verdict[0], verdict
+    out = " ".join(capsys.readouterr().out.split())
+    verdict = out[out.index("vf (norm_optimal)"):].split(" answer ")[0]  # the verdict comes first, then the answers
+    assert "FAIL" in verdict and "learns: no" in verdict, verdict
 
 
 def test_the_regression_baseline_compares_the_active_set(saturating_runs):
