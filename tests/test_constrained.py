@@ -291,7 +291,7 @@ def test_verify_certifies_the_constrained_campaign_and_fails_the_unconstrained_o
     constrained = _scenario(tmp_path, saturating_fmu, NORM_OPTIMAL, "vc", trials=4)
     assert main(["verify", str(constrained), "--out", str(tmp_path / "vc"), "--quiet"]) == 0
     out = " ".join(capsys.readouterr().out.split())  # the summary wraps at the terminal's width
-    assert "constrained ILC: reaches the best error the bounds allow" in out
+    assert "constrained ILC: reaches the best error" in out  # a table cell wraps: the rest is on its next row
     cert = __import__("json").loads((tmp_path / "vc" / "certificate.json").read_text())
     statuses = {c["name"]: c["status"] for c in cert["checks"]}
     best = next(c for c in cert["checks"] if c["name"].startswith("constrained ILC: reaches the best error"))
